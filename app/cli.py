@@ -1,0 +1,129 @@
+"""Command line: the live demo (default), headless runs, the report, the benchmark.
+
+Exit codes: 0 success, 1 a run failed its own checks or crashed, 2 bad input
+(a scenario file or ``--set`` override), with one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.errors import HqpError, ScenarioError
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+DEFAULT_SCENARIO = SCENARIO_DIR / "teleop.toml"
+
+
+def _add_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. --set tasks.manipulability=false "
+                        "(repeatable; VALUE is a TOML value)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m app",
+        description="Hierarchical QP collision avoidance for two surgical manipulators. "
+                    "Without a command, serves the live teleoperation demo.")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to bind the web server (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8080, help="web server port (default 8080)")
+    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
+                        help="scenario file of the live demo (default scenarios/teleop.toml)")
+    _add_set(parser)
+    sub = parser.add_subparsers(dest="command")
+
+    run = sub.add_parser("run", help="run a scenario headless; write metrics.json and plots")
+    run.add_argument("scenario_file", type=Path)
+    run.add_argument("--out", type=Path, required=True, help="output directory")
+    run.add_argument("--no-plots", action="store_true", help="only write metrics.json")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_set(run)
+
+    rep = sub.add_parser("report", help="run the four paper cases; write a Markdown report")
+    rep.add_argument("--out", type=Path, required=True, help="output directory")
+    _add_set(rep)
+
+    bench = sub.add_parser("bench", help="time the two-arm control cycle")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    bench.add_argument("--cycles", type=int, default=5000, help="timed cycles (default 5000)")
+    bench.add_argument("--scenario", dest="bench_scenario", type=Path,
+                       default=SCENARIO_DIR / "case4_two_tools.toml")
+    _add_set(bench)
+    return parser
+
+
+def _summary(metrics: dict) -> str:
+    lines = [f"{metrics['scenario']}: {metrics['steps']} steps, "
+             f"collisions {metrics['collisions']}, failed solves {metrics['failed_solves']}, "
+             f"cycle median {metrics['solve_time_ms']['median']:.3f} ms"]
+    for name in metrics["arm_names"]:
+        a = metrics[name]
+        md = a["min_distance_m"]
+        lines.append(
+            f"  {name:5s} EE err mean {a['ee_pos_error_m']['mean'] * 1e6:8.3f} um "
+            f"max {a['ee_pos_error_m']['max'] * 1e6:8.3f} um final "
+            f"{a['ee_pos_error_m']['final'] * 1e6:7.3f} um | RCM max "
+            f"{a['rcm_error_m']['max'] * 1e6:7.3f} um | manip {a['manipulability']['mean']:.3f}"
+            f" | min dist {'-' if md is None else f'{md * 1e3:.2f} mm'}")
+    return "\n".join(lines)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from app.scenario import load_scenario
+    from app.sim.metrics import compute_metrics
+    from app.sim.plots import write_plots
+    from app.sim.runner import run_scenario
+
+    scenario = load_scenario(args.scenario_file, args.overrides)
+    log = run_scenario(scenario, progress=not args.quiet)
+    metrics = compute_metrics(log)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if not args.no_plots:
+        write_plots(log, args.out)
+    if not args.quiet:
+        print(_summary(metrics))
+        print(f"wrote {args.out / 'metrics.json'}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from app.sim.report import write_report
+
+    path = write_report(args.out, SCENARIO_DIR, args.overrides)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from app.bench import run_bench
+
+    result = run_bench(args.bench_scenario, args.cycles, args.overrides, quiet=args.json)
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from app.web.server import serve
+
+    return serve(args.scenario, args.host, args.port, args.overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, None: cmd_serve}
+    try:
+        return commands[args.command](args)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except HqpError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130

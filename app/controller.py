@@ -1,0 +1,294 @@
+"""The two-arm hierarchy: tasks and limits wired into the HQP cascade.
+
+Priority levels (highest first), over the stacked driven joints of all arms:
+
+0. joint position/velocity limits -- solved in closed form (see
+   :mod:`app.limits.joint_limits`) and imposed as hard bounds on every level;
+1. ``rcm``: the RCM task of every arm;
+2. ``safety`` (if ``tasks.collision_damper``): one velocity-damper inequality per
+   collision pair, relaxed with slack; the optimal slack is kept below;
+3. ``tracking``: 6D pose tracking of every arm, weight ``1 - beta_arm``, blended
+   with one collision-avoidance row per pair, weight ``beta_pair`` (the paper's
+   smooth priority transition);
+4. ``manipulability``: one manipulability-gradient row per arm; this level's
+   damping is the final regularisation.
+
+:class:`HqpController` owns the kinematic states, the collision shapes and the
+QP objects; :meth:`HqpController.step` is one control cycle.  It never returns a
+non-finite velocity: a failed level yields ``dq = 0`` (hold still) and the reason.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from app.errors import SolverError
+from app.hqp import HierarchicalQP, LevelProblem, LevelReport, LevelSpec
+from app.limits import damper_bound, joint_velocity_bounds
+from app.model.collision import CAPSULES, CapsuleShape, SphereShape, tool_capsules
+from app.model.robot import N_CONTROLLED, ArmModel
+from app.model.state import ArmState
+from app.scenario.spec import CollisionSpec, TaskSpec
+from app.scenario.trajectory import TargetSample
+from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
+from app.tasks.collision import CollisionPair, PairResult, beta_transition, place_capsules
+from app.tasks.manipulability import manipulability_gradient
+from app.tasks.pose import PoseTask
+from app.tasks.rcm import RcmTask
+
+N = N_CONTROLLED
+
+
+@dataclass
+class ObstacleSample:
+    """An obstacle sphere at one instant: centre [m], velocity [m/s], radius [m]."""
+
+    centre_m: np.ndarray
+    velocity_m_s: np.ndarray
+
+
+@dataclass
+class ArmReport:
+    """Per-arm quantities at the *input* state of a cycle.
+
+    Attributes:
+        ee_pos_error_m: |p_des - p_tip| [m].
+        ee_rot_error_rad: angle of R_tip^T R_des [rad].
+        rcm_error_m: distance from the trocar to the shaft line [m].
+        manipulability: sqrt(det(J J^T)) of the 6x9 tip Jacobian.
+        beta: transition gain of this arm (max over its pairs).
+        min_distance_m: smallest distance of this tool to an obstacle or the other tool [m].
+    """
+
+    ee_pos_error_m: float
+    ee_rot_error_rad: float
+    rcm_error_m: float
+    manipulability: float
+    beta: float
+    min_distance_m: float
+
+
+@dataclass
+class StepResult:
+    """One control cycle: joint velocities per arm [rad/s] and diagnostics."""
+
+    dq: list[np.ndarray]
+    arms: list[ArmReport]
+    pairs: list[PairResult]
+    betas: np.ndarray
+    ok: bool
+    message: str
+    levels: list[LevelReport] = field(default_factory=list)
+    phases_us: dict[str, float] = field(default_factory=dict)
+
+
+class HqpController:
+    """Hierarchical controller of one or two surgical manipulators.
+
+    Args:
+        arms: arm models (their order fixes the column blocks of ``dq``).
+        trocars_m: trocar point of each arm [m].
+        obstacle_radii_m: radius of each obstacle sphere [m].
+        tasks, collision: gains and switches (see :mod:`app.scenario.spec`).
+        dt_s: control period [s].
+    """
+
+    def __init__(self, arms: list[ArmModel], trocars_m: list[np.ndarray],
+                 obstacle_radii_m: list[float], tasks: TaskSpec, collision: CollisionSpec,
+                 dt_s: float, obstacle_names: list[str] | None = None) -> None:
+        self.arms = arms
+        self.dt_s = float(dt_s)
+        self.tasks = tasks
+        self.collision = collision
+        self.n_arms = len(arms)
+        self.n = N * self.n_arms
+        self.states = [ArmState(a) for a in arms]
+        self.rcm = [RcmTask(np.asarray(t, float), tasks.rcm_gain_per_s, tasks.rcm_rows)
+                    for t in trocars_m]
+        self.pose = PoseTask(tasks.tracking_gain_per_s, tasks.tracking_max_linear_m_s,
+                             tasks.tracking_max_angular_rad_s)
+        self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
+        self.spheres = [SphereShape(r) for r in obstacle_radii_m]
+        names = obstacle_names or [f"obstacle{i}" for i in range(len(self.spheres))]
+        self.pairs: list[CollisionPair] = []
+        for i, arm in enumerate(arms):
+            for c in self.capsules[i]:
+                for k, sph in enumerate(self.spheres):
+                    self.pairs.append(CollisionPair(f"{arm.name}.{c.spec.name}|{names[k]}", i, c,
+                                                    sphere=sph, obstacle_index=k))
+        if self.n_arms == 2 and collision.tool_tool:
+            for ca in self.capsules[0]:
+                for cb in self.capsules[1]:
+                    self.pairs.append(CollisionPair(
+                        f"{arms[0].name}.{ca.spec.name}|{arms[1].name}.{cb.spec.name}",
+                        0, ca, arm_b=1, capsule_b=cb))
+        self.n_pairs = len(self.pairs)
+        self._pair_arms = [
+            [p.arm_a] + ([p.arm_b] if p.arm_b is not None else []) for p in self.pairs
+        ]
+        self.rcm_rows = tasks.rcm_rows
+        specs = [LevelSpec("rcm", self.rcm_rows * self.n_arms, damping=tasks.damping)]
+        self.use_damper = tasks.collision_damper and tasks.collision_avoidance and self.n_pairs > 0
+        if self.use_damper:
+            specs.append(LevelSpec("safety", 0, self.n_pairs, damping=tasks.damping,
+                                   slack_weight=1.0))
+        specs.append(LevelSpec("tracking", 6 * self.n_arms + self.n_pairs, damping=tasks.damping))
+        specs.append(LevelSpec("manipulability", self.n_arms, damping=max(tasks.damping, 1e-4)))
+        self.specs = specs
+        self.hqp = HierarchicalQP(self.n, specs)
+        self._q_lower = np.concatenate([a.q_lower[:N] for a in arms])
+        self._q_upper = np.concatenate([a.q_upper[:N] for a in arms])
+        self._v_max = np.concatenate([a.v_max[:N] for a in arms])
+        self.capsule_names = CAPSULES
+
+    # ------------------------------------------------------------------ helpers
+    def _block(self, i: int) -> slice:
+        return slice(N * i, N * (i + 1))
+
+    def update_kinematics(self, q: list[np.ndarray]) -> None:
+        """Refresh every arm's kinematics and capsule placements at ``q`` [rad]."""
+        for st, qi, caps in zip(self.states, q, self.capsules, strict=True):
+            st.update(qi)
+            place_capsules(st, caps)
+
+    def evaluate_pairs(self, obstacles: list[ObstacleSample]) -> list[PairResult]:
+        """Distances and Jacobian rows of every pair (kinematics must be current)."""
+        for sph, ob in zip(self.spheres, obstacles, strict=True):
+            sph.place(ob.centre_m)
+        out = []
+        for pair in self.pairs:
+            vel = (obstacles[pair.obstacle_index].velocity_m_s
+                   if pair.obstacle_index is not None else None)
+            out.append(pair.evaluate(self.states, vel, self.n))
+        return out
+
+    # --------------------------------------------------------------- the cycle
+    def step(self, q: list[np.ndarray], targets: list[TargetSample],
+             obstacles: list[ObstacleSample]) -> StepResult:
+        """One control cycle at joint positions ``q`` (one 10-vector per arm).
+
+        Returns joint velocities of the driven joints per arm (9 each) [rad/s];
+        all zeros when a QP fails (``ok`` False, ``message`` says why).
+        """
+        t0 = time.perf_counter()
+        cfg, col = self.tasks, self.collision
+        self.update_kinematics(q)
+        t1 = time.perf_counter()
+        pairs = self.evaluate_pairs(obstacles) if self.n_pairs else []
+        t2 = time.perf_counter()
+
+        # Transition gains.
+        avoid = cfg.collision_avoidance
+        betas = np.array([beta_transition(p.distance_m, col.safety_distance_m,
+                                          col.activation_distance_m) if avoid else 0.0
+                          for p in pairs])
+        beta_arm = np.zeros(self.n_arms)
+        for b, arms_of in zip(betas, self._pair_arms, strict=True):
+            for i in arms_of:
+                beta_arm[i] = max(beta_arm[i], b)
+
+        # Level 1: RCM.
+        n, r = self.n, self.rcm_rows
+        J1 = np.zeros((r * self.n_arms, n))
+        b1 = np.zeros(r * self.n_arms)
+        for i, (task, st) in enumerate(zip(self.rcm, self.states, strict=True)):
+            J, tgt = task.rows_for(st)
+            J1[r * i:r * (i + 1), self._block(i)] = J
+            b1[r * i:r * (i + 1)] = tgt
+        problems = [LevelProblem(TaskRows(J1, b1, np.ones(r * self.n_arms)))]
+
+        # Level 2: velocity dampers (hard safety, relaxed by kept slack).
+        if self.use_damper:
+            C = np.zeros((self.n_pairs, n))
+            d = np.full(self.n_pairs, INACTIVE_BOUND)
+            for k, p in enumerate(pairs):
+                d[k] = damper_bound(p.distance_m, p.d_dot_ext, col.safety_distance_m,
+                                    col.damper_influence_distance_m, col.damper_xi_m_s)
+                C[k] = -p.J
+            problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                                         InequalityRows(C, d)))
+
+        # Level 3: tracking blended with collision avoidance.
+        m3 = 6 * self.n_arms + self.n_pairs
+        J3 = np.zeros((m3, n))
+        b3 = np.zeros(m3)
+        w3 = np.zeros(m3)
+        ee_pos, ee_rot = [], []
+        for i, (st, tg) in enumerate(zip(self.states, targets, strict=True)):
+            J, tgt = self.pose.rows_for(st, tg.T_world_target, tg.twist_body)
+            J3[6 * i:6 * i + 6, self._block(i)] = J
+            b3[6 * i:6 * i + 6] = tgt
+            w3[6 * i:6 * i + 6] = 1.0 - beta_arm[i]
+            ee_pos.append(float(np.linalg.norm(tg.T_world_target.translation
+                                               - st.T_world_tip.translation)))
+            ee_rot.append(float(np.linalg.norm(pin.log3(st.T_world_tip.rotation.T
+                                                        @ tg.T_world_target.rotation))))
+        base = 6 * self.n_arms
+        for k, p in enumerate(pairs):
+            J3[base + k] = p.J
+            b3[base + k] = cfg.collision_gain_per_s * (col.activation_distance_m
+                                                       - p.distance_m) - p.d_dot_ext
+            w3[base + k] = cfg.collision_weight * betas[k]
+        problems.append(LevelProblem(TaskRows(J3, b3, w3)))
+
+        # Level 4: manipulability.
+        J4 = np.zeros((self.n_arms, n))
+        b4 = np.zeros(self.n_arms)
+        w4 = np.zeros(self.n_arms)
+        manip = []
+        for i, st in enumerate(self.states):
+            m, grad = manipulability_gradient(st.J_tip_world)
+            manip.append(m)
+            if cfg.manipulability:
+                J4[i, self._block(i)] = grad
+                b4[i] = cfg.manipulability_gain_per_s * m
+                w4[i] = cfg.manipulability_weight
+        problems.append(LevelProblem(TaskRows(J4, b4, w4)))
+        t3 = time.perf_counter()
+
+        q_all = np.concatenate([qi[:N] for qi in q])
+        lower, upper = joint_velocity_bounds(q_all, self._q_lower, self._q_upper, self._v_max,
+                                             self.dt_s, cfg.joint_limit_gain)
+        ok, message = True, ""
+        levels: list[LevelReport] = []
+        try:
+            result = self.hqp.solve(lower, upper, problems)
+            dq_all = result.dq
+            levels = result.levels
+            if not np.all(np.isfinite(dq_all)):
+                raise SolverError("cascade", "non-finite joint velocity")
+        except SolverError as exc:
+            ok, message = False, str(exc)
+            dq_all = np.zeros(n)
+        t4 = time.perf_counter()
+
+        min_dist = np.full(self.n_arms, np.inf)
+        for p, arms_of in zip(pairs, self._pair_arms, strict=True):
+            for i in arms_of:
+                min_dist[i] = min(min_dist[i], p.distance_m)
+        reports = [
+            ArmReport(ee_pos[i], ee_rot[i], self.rcm[i].distance(self.states[i]), manip[i],
+                      float(beta_arm[i]), float(min_dist[i]))
+            for i in range(self.n_arms)
+        ]
+        phases = {
+            "kinematics": (t1 - t0) * 1e6,
+            "distances": (t2 - t1) * 1e6,
+            "assembly": (t3 - t2) * 1e6,
+            "qp": (t4 - t3) * 1e6,
+        }
+        return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
+                          pairs, betas, ok, message, levels, phases)
+
+    def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
+        """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""
+        out = []
+        for qi, dqi in zip(q, dq, strict=True):
+            qn = qi.copy()
+            qn[:N] += dqi * self.dt_s
+            out.append(qn)
+        return out

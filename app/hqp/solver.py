@@ -1,0 +1,229 @@
+"""Prioritised cascade of QPs, one proxsuite dense solver per level (paper eq. 4-7).
+
+Level ``p`` solves, over ``x = [z, w]`` (``z`` in joint-velocity space, ``w``
+slack of the level's own inequalities)::
+
+    min  |W^1/2 (J (N z + dq*) - b)|^2 + K_d |z|^2 + K_w |w|^2
+    s.t. lower <= N z + dq* <= upper                 (joint limits, slack-optimal box)
+         C_p (N z + dq*) - w <= d_p                  (own inequalities, relaxed)
+         C_k (N z + dq*)     <= d_k + w_k*   k < p   (higher levels' optimal slack kept)
+
+then ``dq* <- dq* + N z`` and ``N <- N - V V^T`` where the columns of ``V`` are an
+orthonormal basis of the row space of ``W^1/2 J N`` (from its SVD): lower levels
+move only where this level's task rows do not, so they can never change a
+higher level's task velocity.  ``N`` is an orthogonal projector throughout.
+
+Sizes are fixed per level (inactive rows have zero weight or an infinite
+bound), so each proxsuite object is initialised once and warm-started.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import proxsuite
+
+from app.errors import SolverError
+from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
+
+_PROX = proxsuite.proxqp
+_SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
+_INF_HALF = 0.5 * INACTIVE_BOUND
+
+
+@dataclass(frozen=True)
+class LevelSpec:
+    """Fixed shape and weights of one priority level.
+
+    Attributes:
+        name: label used in reports and errors.
+        n_objective: number of least-squares rows.
+        n_inequality: number of own inequality rows (each gets a slack variable).
+        damping: ``K_d``, regularisation of the level's joint-velocity step.
+        slack_weight: ``K_w``, weight of the slack norm.
+    """
+
+    name: str
+    n_objective: int
+    n_inequality: int = 0
+    damping: float = 1e-6
+    slack_weight: float = 1.0
+
+
+@dataclass
+class LevelProblem:
+    """Data of one level for one cycle (shapes as in its :class:`LevelSpec`)."""
+
+    objective: TaskRows
+    inequality: InequalityRows | None = None
+
+
+@dataclass
+class LevelReport:
+    """Outcome of one level: proxsuite status, iterations, solve time [us]."""
+
+    name: str
+    status: str
+    iterations: int
+    solve_time_us: float
+    skipped: bool = False
+
+
+@dataclass
+class HqpResult:
+    """Joint velocity [rad/s] and per-level reports of one cascade."""
+
+    dq: np.ndarray
+    levels: list[LevelReport] = field(default_factory=list)
+
+
+class HierarchicalQP:
+    """A cascade of proxsuite dense QPs with fixed sizes, kept across cycles.
+
+    Args:
+        n: number of joint velocities (all arms stacked).
+        specs: levels from the highest priority to the lowest.
+        eps_abs: proxsuite absolute tolerance.
+        max_iter: iteration budget of one level; exceeding it is a failure.
+        rank_tol: singular values of a level's weighted rows below this are
+            treated as zero when building the next null-space projector.
+    """
+
+    def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-9,
+                 max_iter: int = 200, rank_tol: float = 1e-7) -> None:
+        self.n = n
+        self.specs = list(specs)
+        self.rank_tol = rank_tol
+        self._qps: list[proxsuite.proxqp.dense.QP] = []
+        self._initialised: list[bool] = []
+        self._n_in: list[int] = []
+        carried = 0
+        for spec in self.specs:
+            n_var = n + spec.n_inequality
+            n_in = n + spec.n_inequality + carried
+            qp = _PROX.dense.QP(n_var, 0, n_in)
+            qp.settings.eps_abs = eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = max_iter
+            qp.settings.verbose = False
+            # The default infeasibility thresholds (1e-4) mistake a small damping
+            # for an unbounded direction; our levels are feasible by construction.
+            qp.settings.eps_primal_inf = 1e-12
+            qp.settings.eps_dual_inf = 1e-12
+            self._qps.append(qp)
+            self._initialised.append(False)
+            self._n_in.append(n_in)
+            carried += spec.n_inequality
+
+    def reset(self) -> None:
+        """Forget warm starts (after a jump of the state, e.g. a scenario reset)."""
+        self._initialised = [False] * len(self._qps)
+
+    def solve(self, lower: np.ndarray, upper: np.ndarray,
+              problems: list[LevelProblem]) -> HqpResult:
+        """Run the cascade.
+
+        Args:
+            lower, upper: joint velocity bounds [rad/s] (``lower <= upper``).
+            problems: one per level, in priority order.
+
+        Raises:
+            SolverError: a level did not converge or returned non-finite values.
+        """
+        n = self.n
+        dq = np.zeros(n)
+        N = np.eye(n)
+        carried_C: list[np.ndarray] = []
+        carried_u: list[np.ndarray] = []
+        reports: list[LevelReport] = []
+        last = len(self.specs) - 1
+        for p, (spec, prob) in enumerate(zip(self.specs, problems, strict=True)):
+            obj = prob.objective
+            sw = np.sqrt(np.maximum(obj.weight, 0.0))
+            A = sw[:, None] * obj.J
+            AN = A @ N
+            r0 = sw * (obj.target - obj.J @ dq)
+            ineq = prob.inequality
+            own_active = (ineq is not None and ineq.d.size > 0
+                          and bool(np.any(ineq.d < _INF_HALF)))
+            if not np.any(sw > 0.0) and not own_active:
+                reports.append(LevelReport(spec.name, "skipped", 0, 0.0, skipped=True))
+                w_opt = np.zeros(spec.n_inequality)
+            else:
+                z, w_opt, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
+                                                     ineq, carried_C, carried_u)
+                reports.append(report)
+                dq = dq + N @ z
+            if ineq is not None and spec.n_inequality:
+                Cq = ineq.C @ dq
+                carried_C.append(ineq.C)
+                bound = np.where(ineq.d < _INF_HALF,
+                                 np.maximum(ineq.d + np.maximum(w_opt, 0.0), Cq) + 1e-10,
+                                 INACTIVE_BOUND)
+                carried_u.append(bound)
+            if p < last and A.shape[0]:
+                _, s, Vt = np.linalg.svd(AN, full_matrices=False)
+                Vr = Vt[s > self.rank_tol]
+                if Vr.shape[0]:
+                    N = N - Vr.T @ Vr
+        # Solver tolerances may leave dq a hair outside the box: never let it through.
+        np.clip(dq, lower, upper, out=dq)
+        return HqpResult(dq, reports)
+
+    def _solve_level(self, p: int, spec: LevelSpec, AN: np.ndarray, r0: np.ndarray,
+                     N: np.ndarray, dq: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                     ineq: InequalityRows | None, carried_C: list[np.ndarray],
+                     carried_u: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, LevelReport]:
+        n, m = self.n, spec.n_inequality
+        n_var = n + m
+        H = np.zeros((n_var, n_var))
+        H[:n, :n] = AN.T @ AN
+        H[np.arange(n), np.arange(n)] += spec.damping
+        if m:
+            H[np.arange(n, n_var), np.arange(n, n_var)] = spec.slack_weight
+        g = np.zeros(n_var)
+        g[:n] = -AN.T @ r0
+        C = np.zeros((self._n_in[p], n_var))
+        lo = np.full(self._n_in[p], -INACTIVE_BOUND)
+        up = np.full(self._n_in[p], INACTIVE_BOUND)
+        C[:n, :n] = N
+        # z = 0 (keep the higher levels' solution) must stay feasible.
+        lo[:n] = np.minimum(lower - dq, 0.0)
+        up[:n] = np.maximum(upper - dq, 0.0)
+        row = n
+        if m:
+            assert ineq is not None
+            C[row:row + m, :n] = ineq.C @ N
+            C[row:row + m, n:] = -np.eye(m)
+            up[row:row + m] = np.where(ineq.d < _INF_HALF, ineq.d - ineq.C @ dq, INACTIVE_BOUND)
+            row += m
+        for Ck, uk in zip(carried_C, carried_u, strict=True):
+            k = Ck.shape[0]
+            C[row:row + k, :n] = Ck @ N
+            up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, 0.0),
+                                       INACTIVE_BOUND)
+            row += k
+        qp = self._qps[p]
+        t0 = time.perf_counter()
+        if not self._initialised[p]:
+            # proxsuite 0.8.0 trap: no warm start from a previous result before the
+            # first solve; initialise and solve cold, then switch to warm starts.
+            qp.settings.initial_guess = _PROX.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            qp.init(H, g, None, None, C, lo, up)
+            qp.solve()
+            self._initialised[p] = True
+            qp.settings.initial_guess = _PROX.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        else:
+            qp.update(H, g, None, None, C, lo, up)
+            qp.solve()
+        elapsed_us = (time.perf_counter() - t0) * 1e6
+        info = qp.results.info
+        status = info.status
+        x = qp.results.x
+        report = LevelReport(spec.name, status.name, int(info.iter), elapsed_us)
+        if status != _SOLVED or not np.all(np.isfinite(x)):
+            self._initialised[p] = False  # start the next cycle cold
+            raise SolverError(spec.name, status.name if np.all(np.isfinite(x)) else "non-finite")
+        return x[:n].copy(), x[n:].copy(), report

@@ -1,0 +1,5 @@
+"""Robot models: pinocchio kinematics of a Panda arm with a 3-DOF surgical tool."""
+
+from app.model.robot import ArmModel, ToolGeometry, build_arm_model, panda_description_dir
+
+__all__ = ["ArmModel", "ToolGeometry", "build_arm_model", "panda_description_dir"]

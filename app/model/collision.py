@@ -1,0 +1,125 @@
+"""Coal collision geometry: tool capsules and obstacle spheres, pairwise distances.
+
+Each tool carries three capsules (paper Fig. 4C splits shaft and jaw; we add the
+11.5 mm wrist link between them so no part of the tool is uncovered):
+
+- ``shaft``: from the tool base to the pitch axis, on the shaft link;
+- ``wrist``: from the pitch axis to the yaw axis, on the wrist link;
+- ``jaw``:   from the yaw axis to the jaw tip, on the jaw link.
+
+A :class:`DistanceQuery` returns the signed distance between the two surfaces
+[m] and the witness points on each surface (world frame).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from app.model.robot import ToolGeometry
+
+CapsuleName = str  # "shaft" | "wrist" | "jaw"
+CAPSULES: tuple[CapsuleName, ...] = ("shaft", "wrist", "jaw")
+
+
+@dataclass(frozen=True)
+class CapsuleSpec:
+    """A capsule along the local z axis of a tool frame, from ``z0_m`` to ``z1_m``."""
+
+    name: CapsuleName
+    frame: str  # "shaft" | "wrist" | "jaw": which ArmState placement carries it
+    z0_m: float
+    z1_m: float
+    radius_m: float
+
+    @property
+    def length_m(self) -> float:
+        return self.z1_m - self.z0_m
+
+
+def tool_capsules(g: ToolGeometry) -> tuple[CapsuleSpec, ...]:
+    """The three capsules of a tool with geometry ``g``."""
+    return (
+        CapsuleSpec("shaft", "shaft", 0.0, g.shaft_length_m, g.shaft_radius_m),
+        CapsuleSpec("wrist", "wrist", 0.0, g.wrist_length_m, g.shaft_radius_m),
+        CapsuleSpec("jaw", "jaw", 0.0, g.jaw_length_m, g.jaw_radius_m),
+    )
+
+
+@dataclass
+class DistanceQuery:
+    """Result of one distance query between shapes A and B (world frame).
+
+    Attributes:
+        distance_m: surface-to-surface distance (negative when penetrating).
+        p_a, p_b: witness points on A and B [m].
+        normal: unit vector from A towards B (``p_b - p_a`` direction).
+    """
+
+    distance_m: float
+    p_a: np.ndarray
+    p_b: np.ndarray
+    normal: np.ndarray
+
+
+class CapsuleShape:
+    """A coal capsule placed by a frame placement and the capsule spec."""
+
+    def __init__(self, spec: CapsuleSpec) -> None:
+        self.spec = spec
+        self.geometry = coal.Capsule(spec.radius_m, spec.length_m)
+        self.offset = pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.5 * (spec.z0_m + spec.z1_m)]))
+        self.transform = coal.Transform3s()
+
+    def place(self, T_world_frame: pin.SE3) -> None:
+        """Move the capsule with its carrying frame."""
+        T = T_world_frame * self.offset
+        self.transform.setRotation(T.rotation)
+        self.transform.setTranslation(T.translation)
+
+    def segment(self) -> tuple[np.ndarray, np.ndarray]:
+        """End points of the capsule's axis in the world [m]."""
+        R = self.transform.getRotation()
+        c = self.transform.getTranslation()
+        h = 0.5 * self.spec.length_m * R[:, 2]
+        return c - h, c + h
+
+
+class SphereShape:
+    """A coal sphere of radius ``radius_m`` at ``centre_m`` (world)."""
+
+    def __init__(self, radius_m: float) -> None:
+        self.radius_m = radius_m
+        self.geometry = coal.Sphere(radius_m)
+        self.transform = coal.Transform3s()
+
+    def place(self, centre_m: np.ndarray) -> None:
+        self.transform.setTranslation(np.asarray(centre_m, dtype=float))
+
+
+_REQUEST = coal.DistanceRequest()
+_REQUEST.enable_nearest_points = True
+_REQUEST.enable_signed_distance = True
+
+
+def query_distance(
+    geom_a: coal.CollisionGeometry,
+    tf_a: coal.Transform3s,
+    geom_b: coal.CollisionGeometry,
+    tf_b: coal.Transform3s,
+) -> DistanceQuery:
+    """Distance and witness points between two placed coal shapes."""
+    result = coal.DistanceResult()
+    d = coal.distance(geom_a, tf_a, geom_b, tf_b, _REQUEST, result)
+    p_a = np.array(result.getNearestPoint1())
+    p_b = np.array(result.getNearestPoint2())
+    diff = p_b - p_a
+    norm = float(np.linalg.norm(diff))
+    normal = diff / norm if norm > 1e-12 else np.array(result.normal, dtype=float)
+    if d < 0.0:
+        # Penetrating: coal's normal points from A to B; keep that convention.
+        normal = np.array(result.normal, dtype=float)
+    return DistanceQuery(float(d), p_a, p_b, normal)

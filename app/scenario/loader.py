@@ -1,0 +1,547 @@
+"""Read a TOML scenario file into the frozen dataclasses of :mod:`app.scenario.spec`.
+
+Validation is table driven: each TOML table has a dict of *rules* (key -> converter).
+A converter takes the raw value and its dotted path and returns the typed value, or
+raises with a message naming that path.  Keys absent from the file are left out, so
+the defaults come from the dataclasses.  Every error surfaces as one
+:class:`~app.errors.ScenarioError` line ``<file>: <dotted.field>: <problem>, got <value>``.
+
+``--set dotted.key=value`` overrides are applied onto the raw TOML dict before
+validation, so they are checked exactly like the file itself.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import operator
+import re
+import sys
+from collections.abc import Callable, Collection, Iterable, Mapping
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+from typing import Any, NoReturn
+
+from app.errors import ScenarioError
+from app.scenario.spec import (
+    ArmSpec,
+    CircleTarget,
+    CollisionSpec,
+    FixedTarget,
+    ObstacleSpec,
+    Scenario,
+    TaskSpec,
+    TeleopTarget,
+    Vec3,
+)
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10 fallback declared in pyproject.toml
+    import tomli as tomllib
+
+__all__ = [
+    "apply_overrides",
+    "load_scenario",
+    "parse_overrides",
+    "parse_scenario",
+    "scenario_to_dict",
+]
+
+Rule = Callable[[object, str], Any]
+"""Converter of one raw TOML value, given its dotted path."""
+
+Override = tuple[list[str], object]
+"""A parsed ``--set``: the key path and the value."""
+
+N_ARM_JOINTS = 7
+N_JOINTS = 10  # 7 arm joints, then tool pitch, yaw and grasp (see app.model.robot)
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
+_NOTHING = object()
+
+
+class _Invalid(Exception):
+    """Internal: a field is invalid; the message still lacks the file name."""
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _show(value: object, limit: int = 80) -> str:
+    """Return ``repr(value)``, shortened to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _fail(where: str, what: str, value: object = _NOTHING) -> NoReturn:
+    """Raise the internal error for the field at dotted path ``where``."""
+    got = "" if value is _NOTHING else f", got {_show(value)}"
+    raise _Invalid(f"{where or '(top level)'}: {what}{got}")
+
+
+def _join(where: str, key: str) -> str:
+    """Return the dotted path of ``key`` inside the table at ``where``."""
+    return f"{where}.{key}" if where else key
+
+
+def _error(message: str) -> ScenarioError:
+    """Build the public error, with line breaks collapsed so that it is one line."""
+    return ScenarioError(" ".join(message.splitlines()))
+
+
+def _table(
+    value: object, where: str, allowed: Collection[str] | None = None, context: str = ""
+) -> dict[str, Any]:
+    """Check that ``value`` is a table whose keys are all in ``allowed``.
+
+    Args:
+        value: the raw value.
+        where: its dotted path.
+        allowed: permitted keys; ``None`` accepts any key.
+        context: appended to "unknown key", e.g. ``" for kind 'fixed'"``.
+
+    Returns:
+        The table itself.
+    """
+    if not isinstance(value, dict):
+        _fail(where, "must be a table", value)
+    if allowed is None:
+        return value
+    for key, item in value.items():
+        if key not in allowed:
+            what = "unknown table" if isinstance(item, dict) else "unknown key"
+            close = difflib.get_close_matches(key, list(allowed), n=1, cutoff=0.75)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            _fail(_join(where, key), what + context + hint, item)
+    return value
+
+
+def _read(
+    value: object,
+    where: str,
+    rules: Mapping[str, Rule],
+    required: Iterable[str] = (),
+    context: str = "",
+) -> dict[str, Any]:
+    """Validate a table against ``rules`` and convert the keys it contains.
+
+    Args:
+        value: the raw table.
+        where: its dotted path.
+        rules: converter of each permitted key.
+        required: keys that must be present.
+        context: see :func:`_table`.
+
+    Returns:
+        Converted values of the keys present, ready for ``Dataclass(**result)``.
+    """
+    table = _table(value, where, rules, context)
+    for key in required:
+        if key not in table:
+            _fail(_join(where, key), "required key is missing")
+    return {key: rules[key](item, _join(where, key)) for key, item in table.items()}
+
+
+def _float(
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> Rule:
+    """Rule for a finite number (int or float, not bool) within optional bounds."""
+    checks = [
+        (test, f"{symbol} {bound!r}", bound)
+        for test, symbol, bound in (
+            (operator.gt, ">", gt),
+            (operator.ge, ">=", ge),
+            (operator.lt, "<", lt),
+            (operator.le, "<=", le),
+        )
+        if bound is not None
+    ]
+
+    def read(value: object, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _fail(where, "must be a number", value)
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            _fail(where, "must be finite", value)
+        if not all(test(number, bound) for test, _, bound in checks):
+            _fail(where, "must be " + " and ".join(text for _, text, _ in checks), value)
+        return number
+
+    return read
+
+
+_number = _float()
+
+
+def _bool(value: object, where: str) -> bool:
+    """Rule for a TOML boolean (``true``/``false``; numbers are rejected)."""
+    if not isinstance(value, bool):
+        _fail(where, "must be a boolean (true or false)", value)
+    return value
+
+
+def _str(value: object, where: str) -> str:
+    """Rule for a string."""
+    if not isinstance(value, str):
+        _fail(where, "must be a string", value)
+    return value
+
+
+def _one_of(*options: object) -> Rule:
+    """Rule for a value equal to, and of the same type as, one of ``options``."""
+
+    def read(value: object, where: str) -> Any:
+        if not any(type(value) is type(opt) and value == opt for opt in options):
+            _fail(where, "must be one of " + ", ".join(map(repr, options)), value)
+        return value
+
+    return read
+
+
+def _numbers(value: object, where: str, lengths: Collection[int]) -> tuple[float, ...]:
+    """Convert an array of finite numbers whose length is one of ``lengths``."""
+    if not isinstance(value, (list, tuple)):
+        _fail(where, "must be an array of numbers", value)
+    if len(value) not in lengths:
+        counts = " or ".join(map(str, lengths))
+        _fail(where, f"must have {counts} numbers, not {len(value)}", value)
+    return tuple(_number(item, f"{where}[{i}]") for i, item in enumerate(value))
+
+
+def _vec3(*, nonzero: bool = False) -> Rule:
+    """Rule for ``[x, y, z]``; ``nonzero`` rejects the zero vector."""
+
+    def read(value: object, where: str) -> Vec3:
+        x, y, z = _numbers(value, where, (3,))
+        if nonzero and x == y == z == 0.0:
+            _fail(where, "must have a nonzero norm", value)
+        return (x, y, z)
+
+    return read
+
+
+_point = _vec3()
+
+
+def _joints(value: object, where: str) -> tuple[float, ...]:
+    """Rule for start joints: 7 arm joints (tool joints set to 0) or all 10."""
+    q = _numbers(value, where, (N_ARM_JOINTS, N_JOINTS))
+    return q + (0.0,) * (N_JOINTS - len(q))
+
+
+def _waypoints(value: object, where: str) -> tuple[Vec3, ...]:
+    """Rule for a non-empty array of points."""
+    if not isinstance(value, (list, tuple)) or not value:
+        _fail(where, "must be a non-empty array of [x, y, z] points", value)
+    return tuple(_point(item, f"{where}[{i}]") for i, item in enumerate(value))
+
+
+def _choose(
+    table: dict[str, Any], where: str, key: str, options: Collection[str], default: str = ""
+) -> str:
+    """Read the selector ``key`` (``kind``, ``motion``) that picks a table's rules."""
+    if key not in table and not default:
+        _fail(_join(where, key), "required key is missing")
+    return _one_of(*options)(table.get(key, default), _join(where, key))
+
+
+def _named(value: object, where: str, read: Callable[[str, object, str], Any]) -> tuple[Any, ...]:
+    """Read a table of named sub-tables (arms, obstacles) with ``read(name, raw, path)``."""
+    items = []
+    for name, raw in _table(value, where).items():
+        path = _join(where, name)
+        if not NAME.fullmatch(name):
+            _fail(path, f"name must match {NAME.pattern}", name)
+        items.append(read(name, raw, path))
+    return tuple(items)
+
+
+# --------------------------------------------------------------------------- rules
+
+_SCENARIO: dict[str, Rule] = {
+    "name": _str,
+    "description": _str,
+    "dt_s": _float(gt=0, le=0.1),
+    "duration_s": _float(gt=0, le=3600),
+}
+
+_TASKS: dict[str, Rule] = {
+    **{f.name: _bool if isinstance(f.default, bool) else _float(ge=0) for f in fields(TaskSpec)},
+    "rcm_rows": _one_of(1, 2),
+    "tracking_max_linear_m_s": _float(gt=0),
+    "tracking_max_angular_rad_s": _float(gt=0),
+    "damping": _float(gt=0),
+    "joint_limit_gain": _float(gt=0, le=1),
+}
+
+_COLLISION: dict[str, Rule] = {
+    "activation_distance_m": _float(ge=0),
+    "safety_distance_m": _float(ge=0),
+    "damper_influence_distance_m": _float(ge=0),
+    "damper_xi_m_s": _float(gt=0),
+    "tool_tool": _bool,
+}
+
+_POSE: dict[str, Rule] = {"kind": _str, "position_m": _point, "rpy_rad": _point}
+_CIRCLE: dict[str, Rule] = {
+    "kind": _str,
+    "centre_m": _point,
+    "radius_m": _float(gt=0),
+    "period_s": _float(gt=0),
+    "normal": _vec3(nonzero=True),
+    "phase_rad": _number,
+    "direction": _one_of(1, -1),
+    "rpy_rad": _point,
+    "orientation_amplitude_rad": _float(ge=0, lt=math.pi / 2),
+    "orientation_axis": _vec3(nonzero=True),
+}
+_TARGETS: dict[str, tuple[type, dict[str, Rule], tuple[str, ...]]] = {
+    "fixed": (FixedTarget, _POSE, ("position_m",)),
+    "teleop": (TeleopTarget, _POSE, ("position_m",)),
+    "circle": (CircleTarget, _CIRCLE, ("centre_m", "radius_m", "period_s")),
+}
+
+_STATIC: dict[str, Rule] = {
+    "centre_m": _point,
+    "radius_m": _float(gt=0),
+    "motion": _str,
+}
+_MOVING: dict[str, Rule] = {"speed_m_s": _float(gt=0), "start_time_s": _float(ge=0), "loop": _bool}
+_MOTIONS: dict[str, tuple[dict[str, Rule], tuple[str, ...]]] = {
+    "static": (_STATIC, ()),
+    "linear": ({**_STATIC, "end_m": _point, **_MOVING}, ("end_m", "speed_m_s")),
+    "waypoints": ({**_STATIC, "waypoints_m": _waypoints, **_MOVING}, ("waypoints_m", "speed_m_s")),
+}
+
+
+def _target(value: object, where: str) -> Any:
+    """Rule for an arm's ``target`` table; its ``kind`` selects the permitted keys."""
+    table = _table(value, where)
+    kind = _choose(table, where, "kind", _TARGETS)
+    cls, rules, required = _TARGETS[kind]
+    return cls(**_read(table, where, rules, required, f" for kind {kind!r}"))
+
+
+_ARM: dict[str, Rule] = {
+    "base_position_m": _point,
+    "base_rpy_rad": _point,
+    "trocar_m": _point,
+    "initial_joints_rad": _joints,
+    "grasp_rad": _float(ge=0, le=0.6),
+    "target": _target,
+}
+
+
+def _arm(name: str, value: object, where: str) -> ArmSpec:
+    """Read one ``[arms.<name>]`` table."""
+    spec = _read(value, where, _ARM, ("base_position_m", "trocar_m", "target"))
+    spec.setdefault("base_rpy_rad", (0.0, 0.0, 0.0))
+    return ArmSpec(name=name, **spec)
+
+
+def _obstacle(name: str, value: object, where: str) -> ObstacleSpec:
+    """Read one ``[obstacles.<name>]`` table; its ``motion`` selects the permitted keys."""
+    table = _table(value, where)
+    motion = _choose(table, where, "motion", _MOTIONS, default="static")
+    rules, required = _MOTIONS[motion]
+    spec = _read(table, where, rules, ("centre_m", "radius_m", *required),
+                 f" for motion {motion!r}")
+    return ObstacleSpec(name=name, **spec)
+
+
+def _collision(value: object) -> CollisionSpec:
+    """Read ``[collision]`` and check that the safety distance is the smallest."""
+    spec = CollisionSpec(**_read(value, "collision", _COLLISION))
+    for other in ("activation_distance_m", "damper_influence_distance_m"):
+        bound = getattr(spec, other)
+        if not spec.safety_distance_m < bound:
+            _fail("collision.safety_distance_m", f"must be < {other} ({bound!r})",
+                  spec.safety_distance_m)
+    return spec
+
+
+def _scenario(raw: object, source: Path | None) -> Scenario:
+    """Validate the whole raw document (raises :class:`_Invalid`)."""
+    top = _table(raw, "", ("scenario", "tasks", "collision", "arms", "obstacles"))
+    for key in ("scenario", "arms"):
+        if key not in top:
+            _fail(key, "required table is missing")
+    head = _read(top["scenario"], "scenario", _SCENARIO, ("name", "dt_s", "duration_s"))
+    if head["duration_s"] < head["dt_s"]:
+        _fail("scenario.duration_s", f"must be >= dt_s ({head['dt_s']!r})", head["duration_s"])
+    tasks = TaskSpec(**_read(top.get("tasks", {}), "tasks", _TASKS))
+    collision = _collision(top.get("collision", {}))
+    arms = _named(top["arms"], "arms", _arm)
+    if not 1 <= len(arms) <= 2:
+        _fail("arms", "must define 1 or 2 arms", [arm.name for arm in arms])
+    obstacles = _named(top.get("obstacles", {}), "obstacles", _obstacle)
+    return Scenario(arms=arms, obstacles=obstacles, tasks=tasks, collision=collision,
+                    source=source, **head)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def parse_scenario(raw: Mapping[str, Any], source: str | Path | None = None) -> Scenario:
+    """Validate an already parsed TOML document (same layout as a scenario file).
+
+    Args:
+        raw: the document, e.g. from ``tomllib.load`` or :func:`scenario_to_dict`.
+        source: file it came from; used in messages and stored as ``Scenario.source``.
+
+    Returns:
+        The validated scenario.
+
+    Raises:
+        ScenarioError: one line ``<source>: <dotted.field>: <problem>, got <value>``.
+    """
+    path = None if source is None else Path(source)
+    try:
+        return _scenario(raw, path)
+    except _Invalid as exc:
+        label = "<scenario>" if source is None else str(source)
+        raise _error(f"{label}: {exc}") from None
+
+
+def parse_overrides(items: Iterable[str] | None) -> list[Override]:
+    """Parse ``--set`` strings ``dotted.key=value``.
+
+    The value is read as a TOML value (``false``, ``0.02``, ``[0, 0, 1]``, ``"circle"``);
+    if that fails it is kept as a bare string (so ``scenario.name=Case I`` works).
+
+    Args:
+        items: the override strings (``None`` means none).
+
+    Returns:
+        ``(key_path, value)`` pairs, in order.
+
+    Raises:
+        ScenarioError: an item has no ``=`` or an empty key part.
+    """
+    parsed: list[Override] = []
+    for item in items or ():
+        key, sep, text = item.partition("=")
+        path = [part.strip() for part in key.split(".")]
+        if not sep or not all(path):
+            raise _error(f"--set: expected dotted.key=value, got {item!r}")
+        parsed.append((path, _override_value(text.strip())))
+    return parsed
+
+
+def _override_value(text: str) -> object:
+    """Read ``text`` as one TOML value, or return it unchanged if it is not one."""
+    try:
+        document = tomllib.loads(f"value = {text}")
+    except tomllib.TOMLDecodeError:
+        return text
+    return document["value"] if len(document) == 1 else text
+
+
+def apply_overrides(raw: Mapping[str, Any], parsed: Iterable[Override]) -> dict[str, Any]:
+    """Return a deep copy of ``raw`` with the overrides set (missing tables are created).
+
+    Args:
+        raw: the TOML document.
+        parsed: output of :func:`parse_overrides`.
+
+    Returns:
+        The modified copy; ``raw`` is untouched.
+
+    Raises:
+        ScenarioError: an override descends into a value that is not a table.
+    """
+    document = copy.deepcopy(dict(raw))
+    for path, value in parsed:
+        node = document
+        for depth, key in enumerate(path[:-1], start=1):
+            node = node.setdefault(key, {})
+            if not isinstance(node, dict):
+                where = ".".join(path[:depth])
+                raise _error(f"--set {'.'.join(path)}: {where} is not a table, got {_show(node)}")
+        node[path[-1]] = copy.deepcopy(value)
+    return document
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read, override and validate a TOML scenario file.
+
+    Args:
+        path: the ``.toml`` file.
+        overrides: ``--set`` strings ``dotted.key=value``, applied before validation.
+
+    Returns:
+        The validated scenario, with ``source`` set to ``path``.
+
+    Raises:
+        ScenarioError: unreadable file, TOML syntax error, bad override or invalid field;
+            the message is one line starting with the file name.
+    """
+    parsed = parse_overrides(overrides)
+    label = str(path)
+    try:
+        raw = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise _error(f"{label}: cannot read file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise _error(f"{label}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise _error(f"{label}: TOML syntax error: {exc}") from None
+    return parse_scenario(apply_overrides(raw, parsed), path)
+
+
+def _plain(obj: object) -> Any:
+    """Dataclasses to dicts (``None`` fields dropped), tuples to lists."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(v) for f in fields(obj) if (v := getattr(obj, f.name)) is not None}
+    if isinstance(obj, tuple):
+        return [_plain(item) for item in obj]
+    return obj
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """Return a TOML-ready dict in the scenario file layout (inverse of :func:`parse_scenario`).
+
+    ``None`` fields are omitted and each obstacle only carries the keys of its motion, so
+    ``parse_scenario(scenario_to_dict(s), s.source) == s``.
+
+    Args:
+        scenario: a validated scenario.
+
+    Returns:
+        Nested dicts of str, bool, int, float and lists.
+    """
+    arms = {}
+    for arm in scenario.arms:
+        spec = _plain(arm)
+        del spec["name"]
+        target = spec.pop("target")
+        arms[arm.name] = {**spec, "target": {"kind": target.pop("kind"), **target}}
+    document: dict[str, Any] = {
+        "scenario": {
+            "name": scenario.name,
+            "description": scenario.description,
+            "dt_s": scenario.dt_s,
+            "duration_s": scenario.duration_s,
+        },
+        "tasks": _plain(scenario.tasks),
+        "collision": _plain(scenario.collision),
+        "arms": arms,
+    }
+    if scenario.obstacles:
+        document["obstacles"] = {
+            obstacle.name: {
+                key: value
+                for key, value in _plain(obstacle).items()
+                if key in _MOTIONS[obstacle.motion][0]
+            }
+            for obstacle in scenario.obstacles
+        }
+    return document

@@ -1,0 +1,143 @@
+"""Typed scenario description (what a TOML file in ``scenarios/`` becomes once validated).
+
+Units are in the field names: ``_m`` metres, ``_s`` seconds, ``_rad`` radians,
+``_per_s`` 1/s, ``_m_s`` m/s.  Orientations are roll-pitch-yaw (XYZ, fixed axes)
+in radians; ``None`` means "automatic": the tool z axis points from the arm's
+trocar to the target point, which is the natural posture for a tool through
+that trocar.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class FixedTarget:
+    """The tool tip holds one pose."""
+
+    position_m: Vec3
+    rpy_rad: Vec3 | None = None
+    kind: Literal["fixed"] = "fixed"
+
+
+@dataclass(frozen=True)
+class TeleopTarget:
+    """The target is moved by the user (live app); headless it holds its start pose."""
+
+    position_m: Vec3
+    rpy_rad: Vec3 | None = None
+    kind: Literal["teleop"] = "teleop"
+
+
+@dataclass(frozen=True)
+class CircleTarget:
+    """6D circular path: the tip runs a circle while the orientation oscillates.
+
+    Position: ``centre + radius (cos(th) u + sin(th) v)`` with ``th = phase +
+    direction 2 pi t / period`` and ``(u, v)`` an orthonormal basis of the plane
+    normal to ``normal``.  Orientation: the base orientation (``rpy_rad`` or
+    automatic, taken at the centre) rotated about ``orientation_axis`` (tool
+    frame) by ``orientation_amplitude_rad * sin(2 pi t / period)``.
+    """
+
+    centre_m: Vec3
+    radius_m: float
+    period_s: float
+    normal: Vec3 = (0.0, 0.0, 1.0)
+    phase_rad: float = 0.0
+    direction: int = 1
+    rpy_rad: Vec3 | None = None
+    orientation_amplitude_rad: float = 0.0
+    orientation_axis: Vec3 = (0.0, 1.0, 0.0)
+    kind: Literal["circle"] = "circle"
+
+
+Target = FixedTarget | TeleopTarget | CircleTarget
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One manipulator: base placement, trocar, target, optional start joints."""
+
+    name: str
+    base_position_m: Vec3
+    base_rpy_rad: Vec3
+    trocar_m: Vec3
+    target: Target
+    initial_joints_rad: tuple[float, ...] | None = None
+    grasp_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """A spherical obstacle, static or moving at constant speed along a polyline.
+
+    ``motion = "linear"`` goes from ``centre_m`` to ``end_m``; ``"waypoints"``
+    visits ``centre_m`` then each of ``waypoints_m``.  Motion starts at
+    ``start_time_s``; ``loop`` returns to the start and repeats.
+    """
+
+    name: str
+    centre_m: Vec3
+    radius_m: float
+    motion: Literal["static", "linear", "waypoints"] = "static"
+    end_m: Vec3 | None = None
+    waypoints_m: tuple[Vec3, ...] = ()
+    speed_m_s: float = 0.0
+    start_time_s: float = 0.0
+    loop: bool = False
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Which tasks are on, and their gains."""
+
+    manipulability: bool = True
+    collision_avoidance: bool = True
+    collision_damper: bool = True
+    rcm_rows: int = 2
+    rcm_gain_per_s: float = 200.0
+    tracking_gain_per_s: float = 200.0
+    tracking_max_linear_m_s: float = 0.05
+    tracking_max_angular_rad_s: float = 1.0
+    collision_gain_per_s: float = 20.0
+    collision_weight: float = 1.0
+    manipulability_gain_per_s: float = 1.0
+    manipulability_weight: float = 1e-3
+    damping: float = 1e-6
+    joint_limit_gain: float = 0.5
+
+
+@dataclass(frozen=True)
+class CollisionSpec:
+    """Distances of the smooth priority transition and of the velocity damper [m]."""
+
+    activation_distance_m: float = 0.03
+    safety_distance_m: float = 0.005
+    damper_influence_distance_m: float = 0.02
+    damper_xi_m_s: float = 0.05
+    tool_tool: bool = True
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated experiment."""
+
+    name: str
+    dt_s: float
+    duration_s: float
+    arms: tuple[ArmSpec, ...]
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    tasks: TaskSpec = field(default_factory=TaskSpec)
+    collision: CollisionSpec = field(default_factory=CollisionSpec)
+    description: str = ""
+    source: Path | None = None
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_s / self.dt_s))

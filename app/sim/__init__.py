@@ -1,0 +1,1 @@
+"""Headless simulation: scene setup from a scenario, closed-loop runs, metrics, plots."""

@@ -1,0 +1,140 @@
+"""PNG figures of a run, in the spirit of the paper's Fig. 6-9 (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from app.sim.runner import RunLog  # noqa: E402
+
+_COLOURS = ["tab:blue", "tab:orange"]
+
+
+def _floor(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 1e-12)
+
+
+def plot_errors(log: RunLog, path: Path) -> Path:
+    """EE position and RCM errors over time, log scale (Fig. 6)."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for i, name in enumerate(log.arm_names):
+        axes[0].semilogy(log.t_s, _floor(log.ee_pos_error_m[:, i]) * 1e6, color=_COLOURS[i],
+                         lw=0.9, label=name)
+        axes[1].semilogy(log.t_s, _floor(log.rcm_error_m[:, i]) * 1e6, color=_COLOURS[i],
+                         lw=0.9, label=name)
+    axes[0].set_ylabel("EE position error [um]")
+    axes[1].set_ylabel("RCM error [um]")
+    axes[1].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="upper right")
+    axes[0].set_title(log.scenario.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_manipulability(log: RunLog, path: Path, baseline: RunLog | None = None,
+                        arm: int = 0) -> Path:
+    """Manipulability over time, with the run without the task if given (Fig. 7)."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    name = log.arm_names[arm]
+    ax.plot(log.t_s, log.manipulability[:, arm], color="tab:green", lw=1.2,
+            label=f"{name}: with maximisation (mean {log.manipulability[:, arm].mean():.3f})")
+    if baseline is not None:
+        ax.plot(baseline.t_s, baseline.manipulability[:, arm], color="tab:gray", lw=1.2, ls="--",
+                label=f"{name}: without (mean {baseline.manipulability[:, arm].mean():.3f})")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("manipulability index")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(log.scenario.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_transition(log: RunLog, path: Path) -> Path:
+    """Transition gain, EE and RCM errors and distance over time (Fig. 8A / 9A)."""
+    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    sc = log.scenario
+    for i, name in enumerate(log.arm_names):
+        c = _COLOURS[i]
+        axes[0].plot(log.t_s, log.beta[:, i], color=c, lw=1.0, label=name)
+        axes[1].semilogy(log.t_s, _floor(log.ee_pos_error_m[:, i]) * 1e3, color=c, lw=0.9,
+                         label=name)
+        axes[2].semilogy(log.t_s, _floor(log.rcm_error_m[:, i]) * 1e3, color=c, lw=0.9,
+                         label=name)
+        axes[3].plot(log.t_s, log.min_distance_m[:, i] * 1e3, color=c, lw=1.0, label=name)
+    axes[3].axhline(sc.collision.safety_distance_m * 1e3, color="tab:red", ls="--", lw=1,
+                    label="safety distance")
+    axes[3].axhline(sc.collision.activation_distance_m * 1e3, color="tab:gray", ls=":", lw=1,
+                    label="activation distance")
+    axes[0].set_ylabel("beta")
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[1].set_ylabel("EE error [mm]")
+    axes[2].set_ylabel("RCM error [mm]")
+    axes[3].set_ylabel("min distance [mm]")
+    top = np.nanmax(np.where(np.isfinite(log.min_distance_m), log.min_distance_m, np.nan))
+    if np.isfinite(top):
+        axes[3].set_ylim(0, min(top * 1e3 * 1.1, 3 * sc.collision.activation_distance_m * 1e3))
+    axes[3].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[0].set_title(sc.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_path(log: RunLog, path: Path) -> Path:
+    """Tool-tip paths against the desired ones, top view (x-y) and side view (x-z)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    views = ((0, 1, "x [mm]", "y [mm]"), (0, 2, "x [mm]", "z [mm]"))
+    for ax, (a, b, la, lb) in zip(axes, views, strict=True):
+        for i, name in enumerate(log.arm_names):
+            c = _COLOURS[i]
+            ax.plot(log.tip_desired_m[:, i, a] * 1e3, log.tip_desired_m[:, i, b] * 1e3,
+                    color=c, ls="--", lw=1.0, alpha=0.7, label=f"{name} desired")
+            ax.plot(log.tip_m[:, i, a] * 1e3, log.tip_m[:, i, b] * 1e3, color=c, lw=1.4,
+                    label=f"{name} actual")
+        for o, spec in enumerate(log.scenario.obstacles):
+            centres = log.obstacle_m[:, o]
+            if spec.motion != "static":
+                ax.plot(centres[:, a] * 1e3, centres[:, b] * 1e3, color="tab:red", lw=0.8,
+                        ls=":", label=f"{spec.name} centre path")
+            # Obstacle at its closest approach to any tool.
+            k = int(np.argmin(np.min(log.min_distance_m, axis=1)))
+            circ = plt.Circle((centres[k, a] * 1e3, centres[k, b] * 1e3), spec.radius_m * 1e3,
+                              color="tab:red", alpha=0.3, label=f"{spec.name} (closest approach)")
+            ax.add_patch(circ)
+        ax.set_xlabel(la)
+        ax.set_ylabel(lb)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=7)
+    fig.suptitle(f"{log.scenario.name}: tool-tip paths")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_plots(log: RunLog, out_dir: Path, baseline: RunLog | None = None) -> list[Path]:
+    """All figures of a run into ``out_dir``; returns their paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_errors(log, out_dir / "errors.png"),
+        plot_manipulability(log, out_dir / "manipulability.png", baseline),
+        plot_transition(log, out_dir / "transition.png"),
+        plot_path(log, out_dir / "path.png"),
+    ]

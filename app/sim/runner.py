@@ -1,0 +1,139 @@
+"""Closed-loop headless runs: the controller stepped over a scenario, with a log.
+
+Time convention: cycle ``k`` reads the state ``q_k`` at ``t_k = k dt`` and the
+targets and obstacles at ``t_k``, and integrates to ``q_{k+1}``.  The errors a
+cycle reports are those of its *input* state, i.e. of the previous step against
+that step's desired pose; the log therefore keeps cycles ``1..steps`` (the last
+one is a measurement only).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.model.robot import N_CONTROLLED
+from app.scenario.spec import Scenario
+from app.sim.setup import Scene, build_scene
+
+
+@dataclass
+class RunLog:
+    """Per-step records of a run (arrays indexed by step, then by arm)."""
+
+    scenario: Scenario
+    arm_names: list[str]
+    t_s: np.ndarray
+    ee_pos_error_m: np.ndarray
+    ee_rot_error_rad: np.ndarray
+    rcm_error_m: np.ndarray
+    manipulability: np.ndarray
+    beta: np.ndarray
+    min_distance_m: np.ndarray
+    tip_m: np.ndarray
+    tip_desired_m: np.ndarray
+    obstacle_m: np.ndarray
+    cycle_ms: np.ndarray
+    ok: np.ndarray
+    limit_violations: np.ndarray
+    phases_us: dict[str, np.ndarray] = field(default_factory=dict)
+    messages: list[str] = field(default_factory=list)
+
+
+class _Progress:
+    """A one-line progress bar on stderr when it is a terminal."""
+
+    def __init__(self, total: int, label: str, enabled: bool) -> None:
+        self.total = max(total, 1)
+        self.label = label
+        self.enabled = enabled and sys.stderr.isatty()
+        self._last = -1
+        self._t0 = time.perf_counter()
+
+    def update(self, k: int) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * k / self.total)
+        if pct == self._last:
+            return
+        self._last = pct
+        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+        elapsed = time.perf_counter() - self._t0
+        sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}%  {elapsed:5.1f} s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) -> RunLog:
+    """Run ``steps`` control cycles (default: the scenario's duration)."""
+    sc = scene.scenario
+    ctl = scene.controller
+    steps = sc.steps if steps is None else steps
+    n_arms = len(scene.arms)
+    shape = (steps, n_arms)
+    log = RunLog(
+        scenario=sc, arm_names=[a.name for a in scene.arms],
+        t_s=np.arange(1, steps + 1) * sc.dt_s,
+        ee_pos_error_m=np.zeros(shape), ee_rot_error_rad=np.zeros(shape),
+        rcm_error_m=np.zeros(shape), manipulability=np.zeros(shape), beta=np.zeros(shape),
+        min_distance_m=np.full(shape, np.inf), tip_m=np.zeros((steps, n_arms, 3)),
+        tip_desired_m=np.zeros((steps, n_arms, 3)),
+        obstacle_m=np.zeros((steps, len(scene.obstacles), 3)),
+        cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
+        limit_violations=np.zeros(shape, int),
+    )
+    phases: dict[str, list[float]] = {}
+    bar = _Progress(steps, sc.name, progress)
+    q = [qi.copy() for qi in scene.q0]
+    lower = [a.q_lower[:N_CONTROLLED] for a in scene.arms]
+    upper = [a.q_upper[:N_CONTROLLED] for a in scene.arms]
+    for k in range(steps + 1):
+        t = k * sc.dt_s
+        targets = [tr.sample(t) for tr in scene.trajectories]
+        obstacles = scene.obstacle_samples(t)
+        t0 = time.perf_counter()
+        res = ctl.step(q, targets, obstacles)
+        q_next = ctl.integrate(q, res.dq)
+        cycle_ms = (time.perf_counter() - t0) * 1e3
+        if k >= 1:
+            j = k - 1
+            for i, rep in enumerate(res.arms):
+                log.ee_pos_error_m[j, i] = rep.ee_pos_error_m
+                log.ee_rot_error_rad[j, i] = rep.ee_rot_error_rad
+                log.rcm_error_m[j, i] = rep.rcm_error_m
+                log.manipulability[j, i] = rep.manipulability
+                log.beta[j, i] = rep.beta
+                log.min_distance_m[j, i] = rep.min_distance_m
+                log.tip_m[j, i] = ctl.states[i].T_world_tip.translation
+                log.tip_desired_m[j, i] = targets[i].T_world_target.translation
+                qi = q[i][:N_CONTROLLED]
+                log.limit_violations[j, i] = int(np.any(qi < lower[i] - 1e-12)
+                                                 or np.any(qi > upper[i] + 1e-12))
+            for o, ob in enumerate(obstacles):
+                log.obstacle_m[j, o] = ob.centre_m
+        if k == steps:
+            break
+        log.cycle_ms[k] = cycle_ms
+        log.ok[k] = res.ok
+        if not res.ok and len(log.messages) < 20:
+            log.messages.append(f"t={t:.3f} s: {res.message}")
+        for name, us in res.phases_us.items():
+            phases.setdefault(name, []).append(us)
+        q = q_next
+        if k % 100 == 0:
+            bar.update(k)
+    bar.update(steps)
+    bar.close()
+    log.phases_us = {k: np.array(v) for k, v in phases.items()}
+    return log
+
+
+def run_scenario(scenario: Scenario, steps: int | None = None, progress: bool = False) -> RunLog:
+    """Build the scene of ``scenario`` and run it."""
+    return run_scene(build_scene(scenario), steps=steps, progress=progress)

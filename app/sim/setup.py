@@ -1,0 +1,109 @@
+"""Build a controller, trajectories and obstacle motions from a :class:`Scenario`.
+
+The initial configuration of each arm is found by the controller itself: from
+the Panda ready posture (or the scenario's ``initial_joints_rad`` as a seed) the
+same hierarchy (RCM over tracking) is iterated with a coarse step until the
+shaft passes through the trocar and the tip sits on the target's start pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pinocchio as pin
+
+from app.controller import HqpController, ObstacleSample
+from app.errors import ModelError
+from app.model.robot import GRASP_INDEX, N_ARM, ArmModel, build_arm_model
+from app.scenario.spec import Scenario
+from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
+
+
+@dataclass
+class Scene:
+    """Everything a run needs, built once from a scenario."""
+
+    scenario: Scenario
+    arms: list[ArmModel]
+    controller: HqpController
+    trajectories: list[Trajectory]
+    obstacles: list[ObstacleMotion]
+    q0: list[np.ndarray]
+
+    def obstacle_samples(self, t_s: float) -> list[ObstacleSample]:
+        """Obstacle centres and velocities at ``t_s``."""
+        return [ObstacleSample(*m.sample(t_s)) for m in self.obstacles]
+
+
+def build_arms(scenario: Scenario) -> list[ArmModel]:
+    """Arm models placed at the scenario's base poses."""
+    return [build_arm_model(a.name, pin.SE3(rotation_from_rpy(a.base_rpy_rad),
+                                            np.asarray(a.base_position_m, float)))
+            for a in scenario.arms]
+
+
+def build_scene(scenario: Scenario) -> Scene:
+    """Models, controller, trajectories, obstacle motions and the initial joints."""
+    arms = build_arms(scenario)
+    trocars = [np.asarray(a.trocar_m, float) for a in scenario.arms]
+    trajectories = [Trajectory(spec.target, t, arm.T_world_base.rotation)
+                    for spec, t, arm in zip(scenario.arms, trocars, arms, strict=True)]
+    obstacles = [ObstacleMotion(o) for o in scenario.obstacles]
+    controller = HqpController(arms, trocars, [o.radius_m for o in scenario.obstacles],
+                               scenario.tasks, scenario.collision, scenario.dt_s,
+                               [o.name for o in scenario.obstacles])
+    seeds = []
+    for arm, spec in zip(arms, scenario.arms, strict=True):
+        q = arm.neutral()
+        if spec.initial_joints_rad is not None:
+            given = np.asarray(spec.initial_joints_rad, float)
+            q[:len(given)] = given
+        q[GRASP_INDEX] = spec.grasp_rad
+        seeds.append(q)
+    q0 = find_initial_configuration(arms, trocars, [tr.sample(0.0).T_world_target
+                                                    for tr in trajectories], seeds, scenario)
+    return Scene(scenario, arms, controller, trajectories, obstacles, q0)
+
+
+def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
+                               T_world_targets: list[pin.SE3], seeds: list[np.ndarray],
+                               scenario: Scenario, dt_s: float = 0.01,
+                               max_iterations: int = 3000, tol_m: float = 1e-9
+                               ) -> list[np.ndarray]:
+    """Joint positions with the shaft through the trocar and the tip on target.
+
+    Runs the RCM and tracking levels (no collision, no manipulability) with a
+    10 ms pseudo-step and gains of half a step, from ``seeds``.
+
+    Raises:
+        ModelError: the RCM or the tip pose did not converge below ``tol_m``.
+    """
+    gain = 0.5 / dt_s
+    tasks = replace(scenario.tasks, manipulability=False, collision_avoidance=False,
+                    collision_damper=False, rcm_gain_per_s=gain, tracking_gain_per_s=gain,
+                    tracking_max_linear_m_s=0.5, tracking_max_angular_rad_s=5.0,
+                    joint_limit_gain=0.5)
+    ik = HqpController(arms, trocars, [], tasks, scenario.collision, dt_s)
+    from app.scenario.trajectory import TargetSample
+
+    targets = [TargetSample(T, np.zeros(6)) for T in T_world_targets]
+    q = [s.copy() for s in seeds]
+    res = None
+    for _ in range(max_iterations):
+        res = ik.step(q, targets, [])
+        if not res.ok:
+            break
+        if all(a.rcm_error_m < tol_m and a.ee_pos_error_m < tol_m and a.ee_rot_error_rad < 1e-8
+               for a in res.arms):
+            return q
+        q = ik.integrate(q, res.dq)
+    assert res is not None
+    worst = max(res.arms, key=lambda a: a.rcm_error_m + a.ee_pos_error_m)
+    raise ModelError(
+        f"{scenario.source or scenario.name}: no initial configuration found "
+        f"(RCM error {worst.rcm_error_m:.3g} m, tip error {worst.ee_pos_error_m:.3g} m"
+        f"{'; ' + res.message if not res.ok else ''}); move the base, trocar or target closer")
+
+
+__all__ = ["N_ARM", "Scene", "build_arms", "build_scene", "find_initial_configuration"]

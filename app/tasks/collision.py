@@ -1,0 +1,132 @@
+"""Collision pairs: distance, witness points and the distance Jacobian.
+
+For shapes A and B with witness points ``p_a``, ``p_b`` and unit normal ``n``
+from A to B, the distance rate is ``d_dot = n^T (v_b - v_a)`` where ``v`` are
+the velocities of the witness points taken as fixed on their bodies (the
+nearest points slide along the surfaces, but to first order that does not change
+the distance).  This replaces the paper's eq. (11)-(12), which differentiates the
+point-to-segment distance by hand, with the same derivative for any pair of convex
+shapes coal supports.  A tool-tool pair puts ``-n^T J_a`` in the columns of
+arm a and ``+n^T J_b`` in those of arm b, so both tools move to avoid each other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.model.collision import CapsuleShape, DistanceQuery, SphereShape, query_distance
+from app.model.state import ArmState
+
+N_DRIVEN = 9
+
+
+def beta_transition(distance_m: float, safety_m: float, activation_m: float) -> float:
+    """Smooth-priority transition gain beta in [0, 1].
+
+    The paper's ``beta = 1 - d / eps_c`` with activation at ``d_eps = eps_c +
+    alpha_c`` is ``-alpha_c / eps_c < 0`` when it switches on, so the weights
+    jump.  We use the linear ramp that is 0 at the activation distance and 1 at
+    the safety distance, clipped to [0, 1]::
+
+        beta = clip((d_eps - d) / (d_eps - eps_c), 0, 1)
+
+    which is continuous in ``d`` (and Lipschitz with constant ``1/alpha_c``).
+    """
+    span = activation_m - safety_m
+    return float(np.clip((activation_m - distance_m) / span, 0.0, 1.0))
+
+
+@dataclass
+class PairResult:
+    """One evaluated pair: distance [m], world witness points, Jacobian row.
+
+    Attributes:
+        J: (n_total,) row with ``d_dot = J @ dq + d_dot_ext``.
+        d_dot_ext: distance rate caused by obstacle motion [m/s].
+    """
+
+    distance_m: float
+    p_a: np.ndarray
+    p_b: np.ndarray
+    J: np.ndarray
+    d_dot_ext: float
+
+
+class CollisionPair:
+    """A capsule of arm ``arm_a`` against an obstacle sphere or another arm's capsule.
+
+    Args:
+        label: human-readable name (``left.jaw|ball``).
+        arm_a: index of the arm carrying capsule A.
+        capsule_a: the capsule shape of arm a.
+        arm_b: index of the other arm, or ``None`` for an obstacle.
+        capsule_b: the other arm's capsule (tool-tool pair).
+        sphere: the obstacle (arm-obstacle pair).
+        obstacle_index: index of that obstacle in the scene.
+    """
+
+    def __init__(self, label: str, arm_a: int, capsule_a: CapsuleShape, *,
+                 arm_b: int | None = None, capsule_b: CapsuleShape | None = None,
+                 sphere: SphereShape | None = None, obstacle_index: int | None = None) -> None:
+        if (capsule_b is None) == (sphere is None):
+            raise ValueError("a pair needs exactly one of capsule_b and sphere")
+        self.label = label
+        self.arm_a = arm_a
+        self.capsule_a = capsule_a
+        self.arm_b = arm_b
+        self.capsule_b = capsule_b
+        self.sphere = sphere
+        self.obstacle_index = obstacle_index
+
+    @property
+    def is_tool_tool(self) -> bool:
+        return self.capsule_b is not None
+
+    def query(self) -> DistanceQuery:
+        """Distance between the placed shapes (capsules must be placed first)."""
+        shape_b = self.capsule_b if self.capsule_b is not None else self.sphere
+        assert shape_b is not None
+        return query_distance(self.capsule_a.geometry, self.capsule_a.transform,
+                              shape_b.geometry, shape_b.transform)
+
+    def evaluate(self, states: list[ArmState], obstacle_velocity: np.ndarray | None = None,
+                 n_total: int | None = None) -> PairResult:
+        """Distance, witness points and Jacobian row over all arms' driven joints."""
+        n_total = n_total if n_total is not None else N_DRIVEN * len(states)
+        res = self.query()
+        J = np.zeros(n_total)
+        J_pa = _witness_jacobian(states[self.arm_a], self.capsule_a, res.p_a)
+        sa = self.arm_a * N_DRIVEN
+        J[sa:sa + N_DRIVEN] -= res.normal @ J_pa
+        d_dot_ext = 0.0
+        if self.capsule_b is not None:
+            assert self.arm_b is not None
+            J_pb = _witness_jacobian(states[self.arm_b], self.capsule_b, res.p_b)
+            sb = self.arm_b * N_DRIVEN
+            J[sb:sb + N_DRIVEN] += res.normal @ J_pb
+        elif obstacle_velocity is not None:
+            d_dot_ext = float(res.normal @ obstacle_velocity)
+        return PairResult(res.distance_m, res.p_a, res.p_b, J, d_dot_ext)
+
+
+def _witness_jacobian(state: ArmState, capsule: CapsuleShape, point: np.ndarray) -> np.ndarray:
+    """3x9 Jacobian of a point fixed on the link that carries ``capsule``."""
+    frame = capsule.spec.frame
+    if frame == "shaft":
+        J, T = state.J_shaft_lwa, state.T_world_shaft
+    elif frame == "wrist":
+        J, T = state.J_wrist_lwa, state.T_world_wrist
+    else:
+        J, T = state.J_jaw_lwa, state.T_world_jaw
+    return state.point_jacobian(J, T.translation, point)
+
+
+def place_capsules(state: ArmState, capsules: list[CapsuleShape]) -> None:
+    """Move an arm's capsules to its current link placements."""
+    for c in capsules:
+        frame = c.spec.frame
+        T = (state.T_world_shaft if frame == "shaft"
+             else state.T_world_wrist if frame == "wrist" else state.T_world_jaw)
+        c.place(T)

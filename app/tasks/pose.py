@@ -1,0 +1,70 @@
+"""6D tool-tip pose tracking with the SE(3) logarithm.
+
+The paper writes the residual in the world, ``log6(X_des X_act^-1)``.  We use the
+equivalent body form, ``e = log6(X_act^-1 X_des)`` (the twist, in the tip frame,
+that carries the actual pose onto the desired one), because its Jacobian is
+exact with pinocchio's ``Jlog6``:  with ``M = X_act^-1 X_des`` and the tip body
+Jacobian ``J`` (``LOCAL``), perturbing ``X_act <- X_act exp(J dq)`` gives
+``M <- M exp(-Ad(M^-1) J dq)``, hence::
+
+    d e / dq = -Jlog6(M) Ad(M^-1) J        =: -J_e
+
+and for a target moving with body twist ``nu_des``, ``de/dt = Jlog6(M) nu_des - J_e dq``.
+The rows ask ``J_e dq = K e + Jlog6(M) nu_des``: exponential convergence at rate
+``K`` [1/s] plus a feed-forward of the target motion, so a moving target is
+followed with an error of second order in the control period.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from app.model.state import ArmState
+
+
+class PoseTask:
+    """Tip pose task of one arm.
+
+    Args:
+        gain_per_s: convergence rate K [1/s].
+        max_linear_m_s: cap on the corrective linear rate ``|K e_lin|`` [m/s]
+            (the feed-forward is not capped), so a far target is approached at
+            a bounded speed instead of saturating the joints.
+        max_angular_rad_s: same cap for the angular part [rad/s].
+    """
+
+    def __init__(self, gain_per_s: float, max_linear_m_s: float = 0.05,
+                 max_angular_rad_s: float = 1.0) -> None:
+        self.gain_per_s = float(gain_per_s)
+        self.max_linear_m_s = float(max_linear_m_s)
+        self.max_angular_rad_s = float(max_angular_rad_s)
+
+    @staticmethod
+    def error(state: ArmState, T_world_target: pin.SE3) -> np.ndarray:
+        """``log6(X_act^-1 X_des)`` as (v, w) in the tip frame [m, rad]."""
+        return pin.log6(state.T_world_tip.actInv(T_world_target)).vector
+
+    @staticmethod
+    def jacobian(state: ArmState, T_world_target: pin.SE3) -> np.ndarray:
+        """``J_e`` (6 x 9) with ``de/dq = -J_e``."""
+        M = state.T_world_tip.actInv(T_world_target)
+        return pin.Jlog6(M) @ M.inverse().action @ state.J_tip_local
+
+    def rows_for(self, state: ArmState, T_world_target: pin.SE3,
+                 twist_target_body: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobian and target rate ``K e`` (capped) ``+ Jlog6(M) nu_des``."""
+        M = state.T_world_tip.actInv(T_world_target)
+        e = pin.log6(M).vector
+        Jlog = pin.Jlog6(M)
+        J = Jlog @ M.inverse().action @ state.J_tip_local
+        corr = self.gain_per_s * e
+        lin = float(np.linalg.norm(corr[:3]))
+        if lin > self.max_linear_m_s:
+            corr[:3] *= self.max_linear_m_s / lin
+        ang = float(np.linalg.norm(corr[3:]))
+        if ang > self.max_angular_rad_s:
+            corr[3:] *= self.max_angular_rad_s / ang
+        if twist_target_body is not None:
+            corr = corr + Jlog @ twist_target_body
+        return J, corr
