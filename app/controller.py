@@ -107,7 +107,8 @@ class HqpController:
         self.n_arms = len(arms)
         self.n = N * self.n_arms
         self.states = [ArmState(a) for a in arms]
-        self.rcm = [RcmTask(np.asarray(t, float), tasks.rcm_gain_per_s, tasks.rcm_rows)
+        self.rcm = [RcmTask(np.asarray(t, float), tasks.rcm_gain_per_s, tasks.rcm_rows,
+                            tasks.tracking_max_linear_m_s)
                     for t in trocars_m]
         self.pose = PoseTask(tasks.tracking_gain_per_s, tasks.tracking_max_linear_m_s,
                              tasks.tracking_max_angular_rad_s)

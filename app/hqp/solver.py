@@ -92,7 +92,7 @@ class HierarchicalQP:
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-9,
-                 max_iter: int = 200, rank_tol: float = 1e-7) -> None:
+                 max_iter: int = 1000, rank_tol: float = 1e-7) -> None:
         self.n = n
         self.specs = list(specs)
         self.rank_tol = rank_tol

@@ -105,8 +105,8 @@ class TaskSpec:
     tracking_gain_per_s: float = 200.0
     tracking_max_linear_m_s: float = 0.05
     tracking_max_angular_rad_s: float = 1.0
-    collision_gain_per_s: float = 20.0
-    collision_weight: float = 1.0
+    collision_gain_per_s: float = 1.0
+    collision_weight: float = 0.1
     manipulability_gain_per_s: float = 1.0
     manipulability_weight: float = 1e-3
     damping: float = 1e-6

@@ -45,14 +45,18 @@ class RcmTask:
         trocar_m: trocar point in the world [m].
         gain_per_s: convergence rate of the RCM error [1/s].
         rows: 1 (distance form) or 2 (vector form).
+        max_rate_m_s: cap on the corrective rate ``|gain * error|`` [m/s]; only a
+            far-off start (the initial IK) ever reaches it.
     """
 
-    def __init__(self, trocar_m: np.ndarray, gain_per_s: float, rows: int = 2) -> None:
+    def __init__(self, trocar_m: np.ndarray, gain_per_s: float, rows: int = 2,
+                 max_rate_m_s: float = 0.05) -> None:
         if rows not in (1, 2):
             raise ValueError("rows must be 1 or 2")
         self.trocar_m = np.asarray(trocar_m, dtype=float)
         self.gain_per_s = float(gain_per_s)
         self.rows = rows
+        self.max_rate_m_s = float(max_rate_m_s)
 
     def error_vector(self, state: ArmState) -> np.ndarray:
         """``e = p_t - p_rcm`` in the world [m] (normal to the shaft)."""
@@ -94,8 +98,12 @@ class RcmTask:
         return (-J_v + skew(p_loc) @ J_w)[:2]
 
     def rows_for(self, state: ArmState) -> tuple[np.ndarray, np.ndarray]:
-        """Jacobian and target rate ``-gain * error`` [m/s]."""
-        return self.jacobian(state), -self.gain_per_s * self.error(state)
+        """Jacobian and target rate ``-gain * error`` (capped) [m/s]."""
+        rate = -self.gain_per_s * self.error(state)
+        norm = float(np.linalg.norm(rate))
+        if norm > self.max_rate_m_s:
+            rate *= self.max_rate_m_s / norm
+        return self.jacobian(state), rate
 
 
 def rcm_rows(task: RcmTask, state: ArmState, weight: float) -> TaskRows:
