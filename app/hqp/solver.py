@@ -15,6 +15,13 @@ higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 
 Sizes are fixed per level (inactive rows have zero weight or an infinite
 bound), so each proxsuite object is initialised once and warm-started.
+
+Shortcut (exact): a level's QP is convex, so if the minimiser of its objective
+without constraints (one 9n x 9n linear solve, ``w = 0``) satisfies every
+constraint, it *is* the QP's solution.  Most cycles no limit or damper row is
+active and the cascade then needs no iterative solve at all; proxsuite runs
+only when a constraint would be violated (``unconstrained_first=False`` always
+calls proxsuite, e.g. to benchmark it).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 _PROX = proxsuite.proxqp
 _SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
 _INF_HALF = 0.5 * INACTIVE_BOUND
+_FEAS_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,8 @@ class LevelReport:
     iterations: int
     solve_time_us: float
     skipped: bool = False
+    qp: bool = True
+    """False when the unconstrained minimiser was feasible (no proxsuite call)."""
 
 
 @dataclass
@@ -92,8 +102,13 @@ class HierarchicalQP:
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-9,
-                 max_iter: int = 1000, rank_tol: float = 1e-7) -> None:
+                 max_iter: int = 1000, rank_tol: float = 1e-7,
+                 unconstrained_first: bool = True) -> None:
         self.n = n
+        self.unconstrained_first = unconstrained_first
+        # Kept inequality rows are relaxed by this much [units of the row, m/s for
+        # the damper] so the solver tolerance cannot make them infeasible below.
+        self.keep_tol = 1e-7
         self.specs = list(specs)
         self.rank_tol = rank_tol
         self._qps: list[proxsuite.proxqp.dense.QP] = []
@@ -160,14 +175,11 @@ class HierarchicalQP:
                 Cq = ineq.C @ dq
                 carried_C.append(ineq.C)
                 bound = np.where(ineq.d < _INF_HALF,
-                                 np.maximum(ineq.d + np.maximum(w_opt, 0.0), Cq) + 1e-10,
+                                 np.maximum(ineq.d + np.maximum(w_opt, 0.0), Cq) + self.keep_tol,
                                  INACTIVE_BOUND)
                 carried_u.append(bound)
             if p < last and A.shape[0]:
-                _, s, Vt = np.linalg.svd(AN, full_matrices=False)
-                Vr = Vt[s > self.rank_tol]
-                if Vr.shape[0]:
-                    N = N - Vr.T @ Vr
+                N = self._project_out(N, AN[sw > 0.0])
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         np.clip(dq, lower, upper, out=dq)
         return HqpResult(dq, reports)
@@ -177,6 +189,15 @@ class HierarchicalQP:
                      ineq: InequalityRows | None, carried_C: list[np.ndarray],
                      carried_u: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, LevelReport]:
         n, m = self.n, spec.n_inequality
+        if self.unconstrained_first:
+            t0 = time.perf_counter()
+            G = AN.T @ AN
+            G[np.arange(n), np.arange(n)] += spec.damping
+            z = np.linalg.solve(G, AN.T @ r0)
+            if self._feasible(z, N, dq, lower, upper, ineq, carried_C, carried_u):
+                elapsed_us = (time.perf_counter() - t0) * 1e6
+                return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us,
+                                                   qp=False)
         n_var = n + m
         H = np.zeros((n_var, n_var))
         H[:n, :n] = AN.T @ AN
@@ -218,6 +239,13 @@ class HierarchicalQP:
         else:
             qp.update(H, g, None, None, C, lo, up)
             qp.solve()
+            if qp.results.info.status != _SOLVED:
+                # A stale warm start can mislead the infeasibility detection when
+                # the active set changes abruptly: retry once from a cold start.
+                qp.settings.initial_guess = _PROX.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+                qp.init(H, g, None, None, C, lo, up)
+                qp.solve()
+                qp.settings.initial_guess = _PROX.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         elapsed_us = (time.perf_counter() - t0) * 1e6
         info = qp.results.info
         status = info.status
@@ -227,3 +255,47 @@ class HierarchicalQP:
             self._initialised[p] = False  # start the next cycle cold
             raise SolverError(spec.name, status.name if np.all(np.isfinite(x)) else "non-finite")
         return x[:n].copy(), x[n:].copy(), report
+
+    def _project_out(self, N: np.ndarray, AN: np.ndarray) -> np.ndarray:
+        """``N`` minus the orthogonal projector onto the row space of ``AN``.
+
+        Fast path: with ``AN`` of full row rank, that projector is
+        ``AN^T (AN AN^T)^-1 AN`` (Cholesky of the small Gram matrix).  When the
+        Gram matrix is rank deficient or badly conditioned (more active rows
+        than free directions), the SVD gives the row space with singular values
+        below ``rank_tol`` dropped.
+        """
+        if AN.shape[0] == 0:
+            return N
+        K = AN @ AN.T
+        try:
+            L = np.linalg.cholesky(K)
+            d = np.diag(L)
+            if d.min() > self.rank_tol and d.min() > 1e-6 * d.max():
+                X = np.linalg.solve(L, AN)  # rows: orthonormal basis of the row space
+                return N - X.T @ X
+        except np.linalg.LinAlgError:
+            pass
+        _, s, Vt = np.linalg.svd(AN, full_matrices=False)
+        Vr = Vt[s > self.rank_tol]
+        return N - Vr.T @ Vr if Vr.shape[0] else N
+
+    @staticmethod
+    def _feasible(z: np.ndarray, N: np.ndarray, dq: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray, ineq: InequalityRows | None,
+                  carried_C: list[np.ndarray], carried_u: list[np.ndarray]) -> bool:
+        """Does ``dq + N z`` satisfy the box, the own rows (w = 0) and the kept rows?
+
+        Rows are checked to ``_FEAS_TOL``, the accuracy the iterative solver
+        itself would deliver; the box is clipped exactly after the cascade.
+        """
+        if not np.all(np.isfinite(z)):
+            return False
+        x = dq + N @ z
+        tol = _FEAS_TOL
+        if np.any(x < lower - tol) or np.any(x > upper + tol):
+            return False
+        if ineq is not None and ineq.d.size and np.any(ineq.C @ x > ineq.d + tol):
+            return False
+        return all(not np.any(Ck @ x > uk + tol)
+                   for Ck, uk in zip(carried_C, carried_u, strict=True))

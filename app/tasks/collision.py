@@ -15,8 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
-from app.model.collision import CapsuleShape, DistanceQuery, SphereShape, query_distance
+from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery, SphereShape
 from app.model.state import ArmState
 
 N_DRIVEN = 9
@@ -79,6 +80,10 @@ class CollisionPair:
         self.capsule_b = capsule_b
         self.sphere = sphere
         self.obstacle_index = obstacle_index
+        shape_b = capsule_b if capsule_b is not None else sphere
+        assert shape_b is not None
+        self._shape_b = shape_b
+        self._distance = DistanceFunctor(capsule_a.geometry, shape_b.geometry)
 
     @property
     def is_tool_tool(self) -> bool:
@@ -86,10 +91,7 @@ class CollisionPair:
 
     def query(self) -> DistanceQuery:
         """Distance between the placed shapes (capsules must be placed first)."""
-        shape_b = self.capsule_b if self.capsule_b is not None else self.sphere
-        assert shape_b is not None
-        return query_distance(self.capsule_a.geometry, self.capsule_a.transform,
-                              shape_b.geometry, shape_b.transform)
+        return self._distance(self.capsule_a.transform, self._shape_b.transform)
 
     def evaluate(self, states: list[ArmState], obstacle_velocity: np.ndarray | None = None,
                  n_total: int | None = None) -> PairResult:
@@ -97,36 +99,46 @@ class CollisionPair:
         n_total = n_total if n_total is not None else N_DRIVEN * len(states)
         res = self.query()
         J = np.zeros(n_total)
-        J_pa = _witness_jacobian(states[self.arm_a], self.capsule_a, res.p_a)
         sa = self.arm_a * N_DRIVEN
-        J[sa:sa + N_DRIVEN] -= res.normal @ J_pa
+        J[sa:sa + N_DRIVEN] -= _normal_row(states[self.arm_a], self.capsule_a, res.p_a,
+                                           res.normal)
         d_dot_ext = 0.0
         if self.capsule_b is not None:
             assert self.arm_b is not None
-            J_pb = _witness_jacobian(states[self.arm_b], self.capsule_b, res.p_b)
             sb = self.arm_b * N_DRIVEN
-            J[sb:sb + N_DRIVEN] += res.normal @ J_pb
+            J[sb:sb + N_DRIVEN] += _normal_row(states[self.arm_b], self.capsule_b, res.p_b,
+                                               res.normal)
         elif obstacle_velocity is not None:
             d_dot_ext = float(res.normal @ obstacle_velocity)
         return PairResult(res.distance_m, res.p_a, res.p_b, J, d_dot_ext)
 
 
-def _witness_jacobian(state: ArmState, capsule: CapsuleShape, point: np.ndarray) -> np.ndarray:
-    """3x9 Jacobian of a point fixed on the link that carries ``capsule``."""
+def _frame_of(state: ArmState, capsule: CapsuleShape) -> tuple[np.ndarray, pin.SE3]:
+    """World-aligned Jacobian and placement of the link carrying ``capsule``."""
     frame = capsule.spec.frame
     if frame == "shaft":
-        J, T = state.J_shaft_lwa, state.T_world_shaft
-    elif frame == "wrist":
-        J, T = state.J_wrist_lwa, state.T_world_wrist
-    else:
-        J, T = state.J_jaw_lwa, state.T_world_jaw
-    return state.point_jacobian(J, T.translation, point)
+        return state.J_shaft_lwa, state.T_world_shaft
+    if frame == "wrist":
+        return state.J_wrist_lwa, state.T_world_wrist
+    return state.J_jaw_lwa, state.T_world_jaw
+
+
+def _normal_row(state: ArmState, capsule: CapsuleShape, point: np.ndarray,
+                normal: np.ndarray) -> np.ndarray:
+    """``n^T J_p``: velocity along ``normal`` of a point fixed on the capsule's link.
+
+    With ``J_p = J_v - [r]x J_w`` (``r`` from the link origin to the point),
+    ``n^T J_p = n^T J_v + (r x n)^T J_w``: one 6-vector times the 6x9 Jacobian.
+    """
+    J, T = _frame_of(state, capsule)
+    r = point - T.translation
+    rxn = np.array([r[1] * normal[2] - r[2] * normal[1],
+                    r[2] * normal[0] - r[0] * normal[2],
+                    r[0] * normal[1] - r[1] * normal[0]])
+    return np.concatenate([normal, rxn]) @ J
 
 
 def place_capsules(state: ArmState, capsules: list[CapsuleShape]) -> None:
     """Move an arm's capsules to its current link placements."""
     for c in capsules:
-        frame = c.spec.frame
-        T = (state.T_world_shaft if frame == "shaft"
-             else state.T_world_wrist if frame == "wrist" else state.T_world_jaw)
-        c.place(T)
+        c.place(_frame_of(state, c)[1])

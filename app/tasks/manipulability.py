@@ -7,8 +7,8 @@ screw axes.  For a serial chain the derivative of a screw axis is a Lie bracket:
 
     dS_j/dq_i = [S_i, S_j] = (w_i x v_j + v_i x w_j,  w_i x w_j)   for i < j, else 0
 
-and ``dm/dq_i = m tr(J^+ dJ/dq_i)`` (Yoshikawa).  This costs one 9x9 bracket
-table instead of 2n forward kinematics; ``tests/test_jacobians.py`` checks it
+and ``dm/dq_i = m tr(J^+ dJ/dq_i)`` (Yoshikawa).  This costs a few 3xn
+products instead of 2n forward kinematics; ``tests/test_jacobians.py`` checks it
 against central finite differences.
 
 Paper note: eq. (14) as printed, ``dt^2/2 q^T g g^T q + m dt g^T q``, *decreases*
@@ -31,24 +31,39 @@ def manipulability(J: np.ndarray) -> float:
 def manipulability_gradient(S: np.ndarray) -> tuple[float, np.ndarray]:
     """Manipulability and its gradient w.r.t. the driven joints.
 
+    With ``P = J^+`` (rows ``p_j = (p_vj, p_wj)``) and the bracket above,
+    ``tr(J^+ dJ/dq_i) = sum_{j>i} p_j . [S_i, S_j]``; by the cyclic triple
+    product this is ``w_i . sum_{j>i} A_j + v_i . sum_{j>i} B_j`` with
+    ``A_j = v_j x p_vj + w_j x p_wj`` and ``B_j = w_j x p_vj``, so the whole
+    gradient costs two suffix sums (O(n), no n x n x 6 tensor).
+
     Args:
         S: 6xn spatial Jacobian of the tip (pinocchio ``WORLD``), rows (v, w).
 
     Returns:
         ``(m, grad)`` with ``grad[i] = dm/dq_i``.
     """
-    n = S.shape[1]
     JJt = S @ S.T
     det = float(np.linalg.det(JJt))
     if det <= 0.0:
-        return 0.0, np.zeros(n)
+        return 0.0, np.zeros(S.shape[1])
     m = float(np.sqrt(det))
-    J_pinv = S.T @ np.linalg.inv(JJt)  # n x 6
-    v, w = S[:3].T, S[3:].T  # n x 3 each
-    # dS[i, :, j] = [S_i, S_j] for j > i.
-    lin = np.cross(w[:, None, :], v[None, :, :]) + np.cross(v[:, None, :], w[None, :, :])
-    ang = np.cross(w[:, None, :], w[None, :, :])
-    mask = np.triu(np.ones((n, n)), k=1)[:, :, None]
-    dS = np.concatenate([lin * mask, ang * mask], axis=2)  # (i, j, 6)
-    grad = m * np.einsum("jk,ijk->i", J_pinv, dS)
+    P = np.linalg.solve(JJt, S)  # (J J^T)^-1 J = (J^+)^T, 6 x n
+    v, w = S[:3], S[3:]
+    pv, pw = P[:3], P[3:]
+    A = _cross_cols(v, pv) + _cross_cols(w, pw)
+    B = _cross_cols(w, pv)
+    # Suffix sums over j > i.
+    SA = np.cumsum(A[:, ::-1], axis=1)[:, ::-1]
+    SB = np.cumsum(B[:, ::-1], axis=1)[:, ::-1]
+    SA = np.concatenate([SA[:, 1:], np.zeros((3, 1))], axis=1)
+    SB = np.concatenate([SB[:, 1:], np.zeros((3, 1))], axis=1)
+    grad = m * (np.sum(w * SA, axis=0) + np.sum(v * SB, axis=0))
     return m, grad
+
+
+def _cross_cols(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise cross product of two 3xn arrays."""
+    return np.array([a[1] * b[2] - a[2] * b[1],
+                     a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
