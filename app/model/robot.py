@@ -90,8 +90,10 @@ def panda_description_dir() -> Path:
     try:
         dist = metadata.distribution("example-robot-data")
     except metadata.PackageNotFoundError as exc:  # pragma: no cover - install problem
-        raise ModelError("example-robot-data is not installed (pip install example-robot-data)") from exc
-    path = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots/panda_description")))
+        raise ModelError(
+            "example-robot-data is not installed (pip install example-robot-data)") from exc
+    rel = "cmeel.prefix/share/example-robot-data/robots/panda_description"
+    path = Path(str(dist.locate_file(rel)))
     if not (path / "urdf" / "panda.urdf").is_file():  # pragma: no cover - install problem
         raise ModelError(f"Panda URDF not found under {path}")
     return path
@@ -112,7 +114,6 @@ def _arm_tool_model() -> pin.Model:
     tool = pin.buildModelFromUrdf(str(TOOL_URDF))
     flange = panda.getFrameId("panda_link8")
     model = pin.appendModel(panda, tool, flange, pin.SE3.Identity())
-    # Drop the hand frames: the hand is not mounted.
     if model.nq != N_CONTROLLED + 1:
         raise ModelError(f"expected 10 joints in arm+tool model, got {model.nq}")
     _BASE_MODEL_CACHE["arm_tool"] = model

@@ -57,7 +57,8 @@ class ArmState:
         self.J_wrist_lwa = pin.getFrameJacobian(model, data, arm.wrist_frame, _LWA)[:, :n]
         self.J_jaw_lwa = pin.getFrameJacobian(model, data, arm.jaw_frame, _LWA)[:, :n]
 
-    def point_jacobian(self, J_frame_lwa: np.ndarray, origin: np.ndarray, point: np.ndarray) -> np.ndarray:
+    def point_jacobian(self, J_frame_lwa: np.ndarray, origin: np.ndarray,
+                       point: np.ndarray) -> np.ndarray:
         """3x9 Jacobian of a point rigidly attached to a frame.
 
         Args:
