@@ -53,7 +53,7 @@ def plot_manipulability(log: RunLog, path: Path, baseline: RunLog | None = None,
     ax.set_xlabel("time [s]")
     ax.set_ylabel("manipulability index")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="best", fontsize=8)
     ax.set_title(log.scenario.name)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
