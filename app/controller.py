@@ -35,7 +35,13 @@ from app.model.state import ArmState
 from app.scenario.spec import CollisionSpec, TaskSpec
 from app.scenario.trajectory import TargetSample
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
-from app.tasks.collision import CollisionPair, PairResult, beta_transition, place_capsules
+from app.tasks.collision import (
+    CollisionPair,
+    PairResult,
+    beta_transition,
+    evaluate_pairs,
+    place_capsules,
+)
 from app.tasks.manipulability import manipulability_gradient
 from app.tasks.pose import PoseTask
 from app.tasks.rcm import RcmTask
@@ -160,12 +166,8 @@ class HqpController:
         """Distances and Jacobian rows of every pair (kinematics must be current)."""
         for sph, ob in zip(self.spheres, obstacles, strict=True):
             sph.place(ob.centre_m)
-        out = []
-        for pair in self.pairs:
-            vel = (obstacles[pair.obstacle_index].velocity_m_s
-                   if pair.obstacle_index is not None else None)
-            out.append(pair.evaluate(self.states, vel, self.n))
-        return out
+        return evaluate_pairs(self.pairs, self.states, [ob.velocity_m_s for ob in obstacles],
+                              self.n)
 
     # --------------------------------------------------------------- the cycle
     def step(self, q: list[np.ndarray], targets: list[TargetSample],

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import proxsuite
+from scipy.linalg import lapack
 
 from app.errors import SolverError
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
@@ -150,6 +151,7 @@ class HierarchicalQP:
         n = self.n
         dq = np.zeros(n)
         N = np.eye(n)
+        identity = True  # N is still the identity (first level): skip A @ N
         carried_C: list[np.ndarray] = []
         carried_u: list[np.ndarray] = []
         reports: list[LevelReport] = []
@@ -158,7 +160,7 @@ class HierarchicalQP:
             obj = prob.objective
             sw = np.sqrt(np.maximum(obj.weight, 0.0))
             A = sw[:, None] * obj.J
-            AN = A @ N
+            AN = A if identity else A @ N
             r0 = sw * (obj.target - obj.J @ dq)
             ineq = prob.inequality
             own_active = (ineq is not None and ineq.d.size > 0
@@ -180,6 +182,7 @@ class HierarchicalQP:
                 carried_u.append(bound)
             if p < last and A.shape[0]:
                 N = self._project_out(N, AN[sw > 0.0])
+                identity = False
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         np.clip(dq, lower, upper, out=dq)
         return HqpResult(dq, reports)
@@ -192,8 +195,11 @@ class HierarchicalQP:
         if self.unconstrained_first:
             t0 = time.perf_counter()
             G = AN.T @ AN
-            G[np.arange(n), np.arange(n)] += spec.damping
-            z = np.linalg.solve(G, AN.T @ r0)
+            G.flat[::n + 1] += spec.damping
+            # G is symmetric positive definite (damping > 0): LAPACK dposv.
+            z, info = lapack.dposv(G, AN.T @ r0)[1:]
+            if info != 0:
+                z = np.full(n, np.nan)
             if self._feasible(z, N, dq, lower, upper, ineq, carried_C, carried_u):
                 elapsed_us = (time.perf_counter() - t0) * 1e6
                 return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us,
@@ -268,14 +274,13 @@ class HierarchicalQP:
         if AN.shape[0] == 0:
             return N
         K = AN @ AN.T
-        try:
-            L = np.linalg.cholesky(K)
+        L, info = lapack.dpotrf(K, lower=1, clean=1)
+        if info == 0:
             d = np.diag(L)
             if d.min() > self.rank_tol and d.min() > 1e-6 * d.max():
-                X = np.linalg.solve(L, AN)  # rows: orthonormal basis of the row space
-                return N - X.T @ X
-        except np.linalg.LinAlgError:
-            pass
+                X, info = lapack.dtrtrs(L, AN, lower=1)  # rows: orthonormal row-space basis
+                if info == 0:
+                    return N - X.T @ X
         _, s, Vt = np.linalg.svd(AN, full_matrices=False)
         Vr = Vt[s > self.rank_tol]
         return N - Vr.T @ Vr if Vr.shape[0] else N

@@ -142,3 +142,62 @@ def place_capsules(state: ArmState, capsules: list[CapsuleShape]) -> None:
     """Move an arm's capsules to its current link placements."""
     for c in capsules:
         c.place(_frame_of(state, c)[1])
+
+
+def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
+                   obstacle_velocities: list[np.ndarray], n_total: int) -> list[PairResult]:
+    """All pairs at once: one coal query each, then the Jacobian rows in bulk.
+
+    Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
+    the per-pair numpy work (``n^T J_p`` for each witness point) batched into a
+    few array operations.
+    """
+    P = len(pairs)
+    if P == 0:
+        return []
+    queries = [p.query() for p in pairs]
+    normal = np.array([q.normal for q in queries])
+    p_a = np.array([q.p_a for q in queries])
+    p_b = np.array([q.p_b for q in queries])
+    J = np.zeros((P, n_total))
+    # Side A (every pair): -n^T J_pa.
+    links_a = [_frame_of(states[p.arm_a], p.capsule_a) for p in pairs]
+    o_a = np.array([T.translation for _, T in links_a])
+    U_a = np.concatenate([normal, _cross_rows(p_a - o_a, normal)], axis=1)
+    rows_a = np.einsum("pk,pkj->pj", U_a, np.array([Jl for Jl, _ in links_a]))
+    # Side B (tool-tool pairs): +n^T J_pb.
+    tt = [k for k, p in enumerate(pairs) if p.capsule_b is not None]
+    rows_b = None
+    if tt:
+        links_b = []
+        for k in tt:
+            pair = pairs[k]
+            assert pair.arm_b is not None and pair.capsule_b is not None
+            links_b.append(_frame_of(states[pair.arm_b], pair.capsule_b))
+        o_b = np.array([T.translation for _, T in links_b])
+        U_b = np.concatenate([normal[tt], _cross_rows(p_b[tt] - o_b, normal[tt])], axis=1)
+        rows_b = np.einsum("pk,pkj->pj", U_b, np.array([Jl for Jl, _ in links_b]))
+    out = []
+    j = 0
+    for k, pair in enumerate(pairs):
+        sa = pair.arm_a * N_DRIVEN
+        J[k, sa:sa + N_DRIVEN] -= rows_a[k]
+        d_dot_ext = 0.0
+        if pair.capsule_b is not None:
+            assert pair.arm_b is not None and rows_b is not None
+            sb = pair.arm_b * N_DRIVEN
+            J[k, sb:sb + N_DRIVEN] += rows_b[j]
+            j += 1
+        elif pair.obstacle_index is not None:
+            d_dot_ext = float(normal[k] @ obstacle_velocities[pair.obstacle_index])
+        out.append(PairResult(queries[k].distance_m, p_a[k], p_b[k], J[k], d_dot_ext))
+    return out
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (P, 3) arrays (``np.cross`` costs ~15 us here)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
