@@ -139,8 +139,10 @@ class HqpController:
         ]
         self.rcm_rows = tasks.rcm_rows
         specs = [LevelSpec("rcm", self.rcm_rows * self.n_arms, damping=tasks.damping)]
-        self.use_damper = tasks.collision_damper and tasks.collision_avoidance and self.n_pairs > 0
-        if self.use_damper:
+        # The safety level exists whenever there are pairs, so that switching the
+        # damper on or off live (``configure``) never changes the QP sizes.
+        self.has_safety_level = self.n_pairs > 0
+        if self.has_safety_level:
             specs.append(LevelSpec("safety", 0, self.n_pairs, damping=tasks.damping,
                                    slack_weight=1.0))
         specs.append(LevelSpec("tracking", 6 * self.n_arms + self.n_pairs, damping=tasks.damping))
@@ -151,6 +153,24 @@ class HqpController:
         self._q_upper = np.concatenate([a.q_upper[:N] for a in arms])
         self._v_max = np.concatenate([a.v_max[:N] for a in arms])
         self.capsule_names = CAPSULES
+
+    def configure(self, tasks: TaskSpec | None = None,
+                  collision: CollisionSpec | None = None) -> None:
+        """Change switches, gains and distances between cycles (sizes stay fixed).
+
+        ``rcm_rows`` cannot change after construction (it sets the QP sizes).
+        """
+        if tasks is not None:
+            if tasks.rcm_rows != self.rcm_rows:
+                raise ValueError("rcm_rows is fixed when the controller is built")
+            self.tasks = tasks
+            self.pose = PoseTask(tasks.tracking_gain_per_s, tasks.tracking_max_linear_m_s,
+                                 tasks.tracking_max_angular_rad_s)
+            for task in self.rcm:
+                task.gain_per_s = tasks.rcm_gain_per_s
+                task.max_rate_m_s = tasks.tracking_max_linear_m_s
+        if collision is not None:
+            self.collision = collision
 
     # ------------------------------------------------------------------ helpers
     def _block(self, i: int) -> slice:
@@ -205,13 +225,14 @@ class HqpController:
         problems = [LevelProblem(TaskRows(J1, b1, np.ones(r * self.n_arms)))]
 
         # Level 2: velocity dampers (hard safety, relaxed by kept slack).
-        if self.use_damper:
+        if self.has_safety_level:
             C = np.zeros((self.n_pairs, n))
             d = np.full(self.n_pairs, INACTIVE_BOUND)
-            for k, p in enumerate(pairs):
-                d[k] = damper_bound(p.distance_m, p.d_dot_ext, col.safety_distance_m,
-                                    col.damper_influence_distance_m, col.damper_xi_m_s)
-                C[k] = -p.J
+            if cfg.collision_damper and avoid:
+                for k, p in enumerate(pairs):
+                    d[k] = damper_bound(p.distance_m, p.d_dot_ext, col.safety_distance_m,
+                                        col.damper_influence_distance_m, col.damper_xi_m_s)
+                    C[k] = -p.J
             problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
                                          InequalityRows(C, d)))
 

@@ -494,7 +494,11 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scena
         raise _error(f"{label}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise _error(f"{label}: TOML syntax error: {exc}") from None
-    return parse_scenario(apply_overrides(raw, parsed), path)
+    try:
+        document = apply_overrides(raw, parsed)
+    except ScenarioError as exc:
+        raise _error(f"{label}: {exc}") from None
+    return parse_scenario(document, path)
 
 
 def _plain(obj: object) -> Any:

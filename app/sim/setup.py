@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.controller import HqpController, ObstacleSample
-from app.errors import ModelError
+from app.errors import ScenarioError
 from app.model.robot import GRASP_INDEX, N_ARM, ArmModel, build_arm_model
 from app.scenario.spec import Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
@@ -77,7 +77,8 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
     10 ms pseudo-step and gains of half a step, from ``seeds``.
 
     Raises:
-        ModelError: the RCM or the tip pose did not converge below ``tol_m``.
+        ScenarioError: the RCM or the tip pose did not converge below ``tol_m``
+            (the scenario's geometry is out of reach).
     """
     gain = 0.5 / dt_s
     tasks = replace(scenario.tasks, manipulability=False, collision_avoidance=False,
@@ -100,10 +101,13 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
         q = ik.integrate(q, res.dq)
     assert res is not None
     worst = max(res.arms, key=lambda a: a.rcm_error_m + a.ee_pos_error_m)
-    raise ModelError(
-        f"{scenario.source or scenario.name}: no initial configuration found "
+    i = res.arms.index(worst)
+    raise ScenarioError(
+        f"{scenario.source or scenario.name}: arms.{arms[i].name}: no initial configuration "
+        f"with the shaft through the trocar and the tip on the target "
         f"(RCM error {worst.rcm_error_m:.3g} m, tip error {worst.ee_pos_error_m:.3g} m"
-        f"{'; ' + res.message if not res.ok else ''}); move the base, trocar or target closer")
+        f"{'; ' + res.message if not res.ok else ''}); move the base, trocar or target closer, "
+        f"got trocar_m={tuple(round(float(x), 4) for x in trocars[i])}")
 
 
 __all__ = ["N_ARM", "Scene", "build_arms", "build_scene", "find_initial_configuration"]
