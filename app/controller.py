@@ -90,6 +90,8 @@ class StepResult:
     message: str
     levels: list[LevelReport] = field(default_factory=list)
     phases_us: dict[str, float] = field(default_factory=dict)
+    contacts: list[str] = field(default_factory=list)
+    """Labels of pairs closer than the safety distance at the input state."""
 
 
 class HqpController:
@@ -305,8 +307,10 @@ class HqpController:
             "assembly": (t3 - t2) * 1e6,
             "qp": (t4 - t3) * 1e6,
         }
+        contacts = [pair.label for pair, p in zip(self.pairs, pairs, strict=True)
+                    if p.distance_m < col.safety_distance_m]
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
-                          pairs, betas, ok, message, levels, phases)
+                          pairs, betas, ok, message, levels, phases, contacts)
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
         """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""

@@ -29,6 +29,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import daqp
 import numpy as np
 import proxsuite
 from scipy.linalg import lapack
@@ -149,7 +150,10 @@ class HierarchicalQP:
             SolverError: a level did not converge or returned non-finite values.
         """
         n = self.n
-        dq = np.zeros(n)
+        # Start from the point of the box nearest to zero (zero inside the limits): then
+        # "keep the higher levels' solution" (z = 0) is feasible for every level, also
+        # when a joint outside its position limit makes the box exclude zero.
+        dq = np.clip(np.zeros(n), lower, upper)
         N = np.eye(n)
         identity = True  # N is still the identity (first level): skip A @ N
         carried_C: list[np.ndarray] = []
@@ -216,9 +220,14 @@ class HierarchicalQP:
         lo = np.full(self._n_in[p], -INACTIVE_BOUND)
         up = np.full(self._n_in[p], INACTIVE_BOUND)
         C[:n, :n] = N
-        # z = 0 (keep the higher levels' solution) must stay feasible.
-        lo[:n] = np.minimum(lower - dq, 0.0)
-        up[:n] = np.maximum(upper - dq, 0.0)
+        # z = 0 (keep the higher levels' solution) must stay feasible: dq is in the box
+        # up to the solver tolerance, which this relaxation absorbs.
+        # A margin of _FEAS_TOL keeps the feasible set full-dimensional around z = 0:
+        # with rows of a rank-deficient N tight at exactly 0, both proxsuite and DAQP
+        # have been seen to declare such feasible levels infeasible.  The final clip
+        # removes the margin.
+        lo[:n] = np.minimum(lower - dq, -_FEAS_TOL)
+        up[:n] = np.maximum(upper - dq, _FEAS_TOL)
         row = n
         if m:
             assert ineq is not None
@@ -229,7 +238,7 @@ class HierarchicalQP:
         for Ck, uk in zip(carried_C, carried_u, strict=True):
             k = Ck.shape[0]
             C[row:row + k, :n] = Ck @ N
-            up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, 0.0),
+            up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, _FEAS_TOL),
                                        INACTIVE_BOUND)
             row += k
         qp = self._qps[p]
@@ -252,14 +261,21 @@ class HierarchicalQP:
                 qp.init(H, g, None, None, C, lo, up)
                 qp.solve()
                 qp.settings.initial_guess = _PROX.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        elapsed_us = (time.perf_counter() - t0) * 1e6
         info = qp.results.info
         status = info.status
         x = qp.results.x
-        report = LevelReport(spec.name, status.name, int(info.iter), elapsed_us)
+        name, iterations = status.name, int(info.iter)
         if status != _SOLVED or not np.all(np.isfinite(x)):
+            # proxsuite's infeasibility test can misfire on these degenerate (rank-deficient
+            # N) but feasible-by-construction levels; DAQP, a dual active-set method, solves
+            # them exactly.  Only if both fail is the cycle lost.
             self._initialised[p] = False  # start the next cycle cold
-            raise SolverError(spec.name, status.name if np.all(np.isfinite(x)) else "non-finite")
+            x, ok = _daqp_fallback(H, g, C, lo, up)
+            if not ok:
+                raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
+            name = f"{name}->DAQP_SOLVED"
+        elapsed_us = (time.perf_counter() - t0) * 1e6
+        report = LevelReport(spec.name, name, iterations, elapsed_us)
         return x[:n].copy(), x[n:].copy(), report
 
     def _project_out(self, N: np.ndarray, AN: np.ndarray) -> np.ndarray:
@@ -304,3 +320,14 @@ class HierarchicalQP:
             return False
         return all(not np.any(Ck @ x > uk + tol)
                    for Ck, uk in zip(carried_C, carried_u, strict=True))
+
+
+def _daqp_fallback(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                   up: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP; ``(x, success)``."""
+    big = _INF_HALF
+    lo_d = np.where(lo < -big, -1e30, lo)
+    up_d = np.where(up > big, 1e30, up)
+    x, _, exitflag, _ = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9)
+    x = np.asarray(x, dtype=float)
+    return x, bool(exitflag >= 1 and np.all(np.isfinite(x)))
