@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from app.errors import SolverError
 from app.hqp import HierarchicalQP, LevelProblem, LevelReport, LevelSpec
-from app.limits import damper_bound, joint_velocity_bounds
+from app.limits import damper_bounds, joint_velocity_bounds
 from app.model.collision import CAPSULES, CapsuleShape, SphereShape, tool_capsules
 from app.model.robot import N_CONTROLLED, ArmModel
 from app.model.state import ArmState
@@ -37,8 +37,8 @@ from app.scenario.trajectory import TargetSample
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 from app.tasks.collision import (
     CollisionPair,
+    PairBatch,
     PairResult,
-    beta_transition,
     evaluate_pairs,
     place_capsules,
 )
@@ -136,9 +136,12 @@ class HqpController:
                         f"{arms[0].name}.{ca.spec.name}|{arms[1].name}.{cb.spec.name}",
                         0, ca, arm_b=1, capsule_b=cb))
         self.n_pairs = len(self.pairs)
-        self._pair_arms = [
-            [p.arm_a] + ([p.arm_b] if p.arm_b is not None else []) for p in self.pairs
-        ]
+        # _pair_member[i, k]: pair k involves arm i.
+        self._pair_member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
+        for k, p in enumerate(self.pairs):
+            self._pair_member[p.arm_a, k] = True
+            if p.arm_b is not None:
+                self._pair_member[p.arm_b, k] = True
         self.rcm_rows = tasks.rcm_rows
         specs = [LevelSpec("rcm", self.rcm_rows * self.n_arms, damping=tasks.damping)]
         # The safety level exists whenever there are pairs, so that switching the
@@ -184,12 +187,16 @@ class HqpController:
             st.update(qi)
             place_capsules(st, caps)
 
-    def evaluate_pairs(self, obstacles: list[ObstacleSample]) -> list[PairResult]:
-        """Distances and Jacobian rows of every pair (kinematics must be current)."""
+    def evaluate_pair_batch(self, obstacles: list[ObstacleSample]) -> PairBatch:
+        """Distances and Jacobian rows of every pair as arrays (kinematics must be current)."""
         for sph, ob in zip(self.spheres, obstacles, strict=True):
             sph.place(ob.centre_m)
         return evaluate_pairs(self.pairs, self.states, [ob.velocity_m_s for ob in obstacles],
                               self.n)
+
+    def evaluate_pairs(self, obstacles: list[ObstacleSample]) -> list[PairResult]:
+        """Distances and Jacobian rows of every pair, one result each."""
+        return self.evaluate_pair_batch(obstacles).results()
 
     # --------------------------------------------------------------- the cycle
     def step(self, q: list[np.ndarray], targets: list[TargetSample],
@@ -203,18 +210,19 @@ class HqpController:
         cfg, col = self.tasks, self.collision
         self.update_kinematics(q)
         t1 = time.perf_counter()
-        pairs = self.evaluate_pairs(obstacles) if self.n_pairs else []
+        batch = self.evaluate_pair_batch(obstacles)
+        dist = batch.distance_m
         t2 = time.perf_counter()
 
-        # Transition gains.
+        # Transition gains (fixed paper formula, see beta_transition), per pair and per arm.
         avoid = cfg.collision_avoidance
-        betas = np.array([beta_transition(p.distance_m, col.safety_distance_m,
-                                          col.activation_distance_m) if avoid else 0.0
-                          for p in pairs])
-        beta_arm = np.zeros(self.n_arms)
-        for b, arms_of in zip(betas, self._pair_arms, strict=True):
-            for i in arms_of:
-                beta_arm[i] = max(beta_arm[i], b)
+        if avoid:
+            betas = np.clip((col.activation_distance_m - dist)
+                            / (col.activation_distance_m - col.safety_distance_m), 0.0, 1.0)
+        else:
+            betas = np.zeros(self.n_pairs)
+        beta_arm = (np.where(self._pair_member, betas, 0.0).max(axis=1) if self.n_pairs
+                    else np.zeros(self.n_arms))
 
         # Level 1: RCM.
         n, r = self.n, self.rcm_rows
@@ -231,10 +239,9 @@ class HqpController:
             C = np.zeros((self.n_pairs, n))
             d = np.full(self.n_pairs, INACTIVE_BOUND)
             if cfg.collision_damper and avoid:
-                for k, p in enumerate(pairs):
-                    d[k] = damper_bound(p.distance_m, p.d_dot_ext, col.safety_distance_m,
-                                        col.damper_influence_distance_m, col.damper_xi_m_s)
-                    C[k] = -p.J
+                d = damper_bounds(dist, batch.d_dot_ext, col.safety_distance_m,
+                                  col.damper_influence_distance_m, col.damper_xi_m_s)
+                C = -batch.J
             problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
                                          InequalityRows(C, d)))
 
@@ -254,11 +261,10 @@ class HqpController:
             ee_rot.append(float(np.linalg.norm(pin.log3(st.T_world_tip.rotation.T
                                                         @ tg.T_world_target.rotation))))
         base = 6 * self.n_arms
-        for k, p in enumerate(pairs):
-            J3[base + k] = p.J
-            b3[base + k] = cfg.collision_gain_per_s * (col.activation_distance_m
-                                                       - p.distance_m) - p.d_dot_ext
-            w3[base + k] = cfg.collision_weight * betas[k]
+        J3[base:] = batch.J
+        b3[base:] = (cfg.collision_gain_per_s * (col.activation_distance_m - dist)
+                     - batch.d_dot_ext)
+        w3[base:] = cfg.collision_weight * betas
         problems.append(LevelProblem(TaskRows(J3, b3, w3)))
 
         # Level 4: manipulability.
@@ -292,10 +298,8 @@ class HqpController:
             dq_all = np.zeros(n)
         t4 = time.perf_counter()
 
-        min_dist = np.full(self.n_arms, np.inf)
-        for p, arms_of in zip(pairs, self._pair_arms, strict=True):
-            for i in arms_of:
-                min_dist[i] = min(min_dist[i], p.distance_m)
+        min_dist = (np.where(self._pair_member, dist, np.inf).min(axis=1) if self.n_pairs
+                    else np.full(self.n_arms, np.inf))
         reports = [
             ArmReport(ee_pos[i], ee_rot[i], self.rcm[i].distance(self.states[i]), manip[i],
                       float(beta_arm[i]), float(min_dist[i]))
@@ -307,10 +311,9 @@ class HqpController:
             "assembly": (t3 - t2) * 1e6,
             "qp": (t4 - t3) * 1e6,
         }
-        contacts = [pair.label for pair, p in zip(self.pairs, pairs, strict=True)
-                    if p.distance_m < col.safety_distance_m]
+        contacts = [self.pairs[k].label for k in np.flatnonzero(dist < col.safety_distance_m)]
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
-                          pairs, betas, ok, message, levels, phases, contacts)
+                          batch.results(), betas, ok, message, levels, phases, contacts)
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
         """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""

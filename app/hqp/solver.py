@@ -180,8 +180,9 @@ class HierarchicalQP:
             if ineq is not None and spec.n_inequality:
                 Cq = ineq.C @ dq
                 carried_C.append(ineq.C)
-                bound = np.where(ineq.d < _INF_HALF,
-                                 np.maximum(ineq.d + np.maximum(w_opt, 0.0), Cq) + self.keep_tol,
+                # The kept slack is the violation this level actually left,
+                # max(0, C dq - d), not the solver's reported w (which can be larger).
+                bound = np.where(ineq.d < _INF_HALF, np.maximum(ineq.d, Cq) + self.keep_tol,
                                  INACTIVE_BOUND)
                 carried_u.append(bound)
             if p < last and A.shape[0]:
@@ -196,36 +197,18 @@ class HierarchicalQP:
                      ineq: InequalityRows | None, carried_C: list[np.ndarray],
                      carried_u: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, LevelReport]:
         n, m = self.n, spec.n_inequality
-        if self.unconstrained_first:
-            t0 = time.perf_counter()
-            G = AN.T @ AN
-            G.flat[::n + 1] += spec.damping
-            # G is symmetric positive definite (damping > 0): LAPACK dposv.
-            z, info = lapack.dposv(G, AN.T @ r0)[1:]
-            if info != 0:
-                z = np.full(n, np.nan)
-            if self._feasible(z, N, dq, lower, upper, ineq, carried_C, carried_u):
-                elapsed_us = (time.perf_counter() - t0) * 1e6
-                return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us,
-                                                   qp=False)
-        n_var = n + m
-        H = np.zeros((n_var, n_var))
-        H[:n, :n] = AN.T @ AN
-        H[np.arange(n), np.arange(n)] += spec.damping
-        if m:
-            H[np.arange(n, n_var), np.arange(n, n_var)] = spec.slack_weight
-        g = np.zeros(n_var)
-        g[:n] = -AN.T @ r0
-        C = np.zeros((self._n_in[p], n_var))
-        lo = np.full(self._n_in[p], -INACTIVE_BOUND)
-        up = np.full(self._n_in[p], INACTIVE_BOUND)
+        n_var, n_in = n + m, self._n_in[p]
+        t0 = time.perf_counter()
+        # Constraint rows over x = [z, w], built once for the shortcut and for proxsuite.
+        C = np.zeros((n_in, n_var))
+        lo = np.full(n_in, -INACTIVE_BOUND)
+        up = np.full(n_in, INACTIVE_BOUND)
         C[:n, :n] = N
         # z = 0 (keep the higher levels' solution) must stay feasible: dq is in the box
-        # up to the solver tolerance, which this relaxation absorbs.
-        # A margin of _FEAS_TOL keeps the feasible set full-dimensional around z = 0:
-        # with rows of a rank-deficient N tight at exactly 0, both proxsuite and DAQP
-        # have been seen to declare such feasible levels infeasible.  The final clip
-        # removes the margin.
+        # up to the solver tolerance, which this relaxation absorbs.  A margin of
+        # _FEAS_TOL keeps the feasible set full-dimensional around z = 0: with rows of
+        # a rank-deficient N tight at exactly 0, both proxsuite and DAQP have been seen
+        # to declare such feasible levels infeasible.  The final clip removes it.
         lo[:n] = np.minimum(lower - dq, -_FEAS_TOL)
         up[:n] = np.maximum(upper - dq, _FEAS_TOL)
         row = n
@@ -241,8 +224,25 @@ class HierarchicalQP:
             up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, _FEAS_TOL),
                                        INACTIVE_BOUND)
             row += k
+        G = AN.T @ AN
+        G.flat[::n + 1] += spec.damping
+        g_z = -(AN.T @ r0)
+        if self.unconstrained_first:
+            # G is symmetric positive definite (damping > 0): LAPACK dposv.
+            z, info = lapack.dposv(G, -g_z)[1:]
+            if info == 0:
+                v = C[:, :n] @ z  # own rows with w = 0
+                if np.isfinite(v).all() and max((v - up).max(), (lo - v).max()) <= _FEAS_TOL:
+                    elapsed_us = (time.perf_counter() - t0) * 1e6
+                    return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0,
+                                                       elapsed_us, qp=False)
+        H = np.zeros((n_var, n_var))
+        H[:n, :n] = G
+        if m:
+            H.flat[n * (n_var + 1)::n_var + 1] = spec.slack_weight
+        g = np.zeros(n_var)
+        g[:n] = g_z
         qp = self._qps[p]
-        t0 = time.perf_counter()
         if not self._initialised[p]:
             # proxsuite 0.8.0 trap: no warm start from a previous result before the
             # first solve; initialise and solve cold, then switch to warm starts.
@@ -297,29 +297,11 @@ class HierarchicalQP:
                 X, info = lapack.dtrtrs(L, AN, lower=1)  # rows: orthonormal row-space basis
                 if info == 0:
                     return N - X.T @ X
-        _, s, Vt = np.linalg.svd(AN, full_matrices=False)
+        _, s, Vt, info = lapack.dgesdd(AN, compute_uv=1, full_matrices=0)
+        if info != 0:
+            _, s, Vt = np.linalg.svd(AN, full_matrices=False)
         Vr = Vt[s > self.rank_tol]
         return N - Vr.T @ Vr if Vr.shape[0] else N
-
-    @staticmethod
-    def _feasible(z: np.ndarray, N: np.ndarray, dq: np.ndarray, lower: np.ndarray,
-                  upper: np.ndarray, ineq: InequalityRows | None,
-                  carried_C: list[np.ndarray], carried_u: list[np.ndarray]) -> bool:
-        """Does ``dq + N z`` satisfy the box, the own rows (w = 0) and the kept rows?
-
-        Rows are checked to ``_FEAS_TOL``, the accuracy the iterative solver
-        itself would deliver; the box is clipped exactly after the cascade.
-        """
-        if not np.all(np.isfinite(z)):
-            return False
-        x = dq + N @ z
-        tol = _FEAS_TOL
-        if np.any(x < lower - tol) or np.any(x > upper + tol):
-            return False
-        if ineq is not None and ineq.d.size and np.any(ineq.C @ x > ineq.d + tol):
-            return False
-        return all(not np.any(Ck @ x > uk + tol)
-                   for Ck, uk in zip(carried_C, carried_u, strict=True))
 
 
 def _daqp_fallback(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,

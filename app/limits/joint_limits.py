@@ -35,8 +35,11 @@ def joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarra
         dt_s: control period [s].
         gain: fraction of the remaining range usable per step, in (0, 1].
     """
-    lower = np.maximum(gain * (q_lower - q) / dt_s, -v_max)
-    upper = np.minimum(gain * (q_upper - q) / dt_s, v_max)
+    # A few ulps of margin so that q + dq dt, rounded, cannot land beyond a limit
+    # even with gain = 1.
+    ulp = 4.0 * np.finfo(float).eps * (np.abs(q) + np.maximum(np.abs(q_lower), np.abs(q_upper)))
+    lower = np.maximum(gain * (q_lower - q) / dt_s + ulp / dt_s, -v_max)
+    upper = np.minimum(gain * (q_upper - q) / dt_s - ulp / dt_s, v_max)
     bad = lower > upper
     if np.any(bad):
         mid = 0.5 * (lower + upper)

@@ -15,7 +15,16 @@ discrete time ``d`` then converges to ``d_s`` from above at the rate
 
 from __future__ import annotations
 
+import numpy as np
+
 from app.tasks.base import INACTIVE_BOUND
+
+
+def damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: float,
+                  influence_m: float, xi_m_s: float) -> np.ndarray:
+    """:func:`damper_bound` for arrays of pairs (one row each)."""
+    active = xi_m_s * (distance_m - safety_m) / (influence_m - safety_m) + d_dot_ext
+    return np.where(distance_m < influence_m, active, INACTIVE_BOUND)
 
 
 def damper_bound(distance_m: float, d_dot_ext: float, safety_m: float, influence_m: float,

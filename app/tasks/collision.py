@@ -144,8 +144,31 @@ def place_capsules(state: ArmState, capsules: list[CapsuleShape]) -> None:
         c.place(_frame_of(state, c)[1])
 
 
+@dataclass
+class PairBatch:
+    """All pairs of one cycle as arrays (row ``k`` is pair ``k``).
+
+    Attributes:
+        distance_m: (P,) distances [m].
+        p_a, p_b: (P, 3) witness points [m].
+        J: (P, n) distance Jacobian rows, ``d_dot = J @ dq + d_dot_ext``.
+        d_dot_ext: (P,) distance rates from obstacle motion [m/s].
+    """
+
+    distance_m: np.ndarray
+    p_a: np.ndarray
+    p_b: np.ndarray
+    J: np.ndarray
+    d_dot_ext: np.ndarray
+
+    def results(self) -> list[PairResult]:
+        """The batch as one :class:`PairResult` per pair (views, no copies)."""
+        return [PairResult(float(self.distance_m[k]), self.p_a[k], self.p_b[k], self.J[k],
+                           float(self.d_dot_ext[k])) for k in range(len(self.distance_m))]
+
+
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
-                   obstacle_velocities: list[np.ndarray], n_total: int) -> list[PairResult]:
+                   obstacle_velocities: list[np.ndarray], n_total: int) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in bulk.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
@@ -153,21 +176,25 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     few array operations.
     """
     P = len(pairs)
-    if P == 0:
-        return []
     queries = [p.query() for p in pairs]
-    normal = np.array([q.normal for q in queries])
-    p_a = np.array([q.p_a for q in queries])
-    p_b = np.array([q.p_b for q in queries])
+    distance = np.array([q.distance_m for q in queries])
+    normal = np.array([q.normal for q in queries]).reshape(P, 3)
+    p_a = np.array([q.p_a for q in queries]).reshape(P, 3)
+    p_b = np.array([q.p_b for q in queries]).reshape(P, 3)
     J = np.zeros((P, n_total))
+    d_dot_ext = np.zeros(P)
+    if P == 0:
+        return PairBatch(distance, p_a, p_b, J, d_dot_ext)
     # Side A (every pair): -n^T J_pa.
     links_a = [_frame_of(states[p.arm_a], p.capsule_a) for p in pairs]
     o_a = np.array([T.translation for _, T in links_a])
     U_a = np.concatenate([normal, _cross_rows(p_a - o_a, normal)], axis=1)
     rows_a = np.einsum("pk,pkj->pj", U_a, np.array([Jl for Jl, _ in links_a]))
+    for k, pair in enumerate(pairs):
+        sa = pair.arm_a * N_DRIVEN
+        J[k, sa:sa + N_DRIVEN] = -rows_a[k]
     # Side B (tool-tool pairs): +n^T J_pb.
     tt = [k for k, p in enumerate(pairs) if p.capsule_b is not None]
-    rows_b = None
     if tt:
         links_b = []
         for k in tt:
@@ -177,21 +204,16 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
         o_b = np.array([T.translation for _, T in links_b])
         U_b = np.concatenate([normal[tt], _cross_rows(p_b[tt] - o_b, normal[tt])], axis=1)
         rows_b = np.einsum("pk,pkj->pj", U_b, np.array([Jl for Jl, _ in links_b]))
-    out = []
-    j = 0
-    for k, pair in enumerate(pairs):
-        sa = pair.arm_a * N_DRIVEN
-        J[k, sa:sa + N_DRIVEN] -= rows_a[k]
-        d_dot_ext = 0.0
-        if pair.capsule_b is not None:
-            assert pair.arm_b is not None and rows_b is not None
-            sb = pair.arm_b * N_DRIVEN
+        for j, k in enumerate(tt):
+            arm_b = pairs[k].arm_b
+            assert arm_b is not None
+            sb = arm_b * N_DRIVEN
             J[k, sb:sb + N_DRIVEN] += rows_b[j]
-            j += 1
-        elif pair.obstacle_index is not None:
-            d_dot_ext = float(normal[k] @ obstacle_velocities[pair.obstacle_index])
-        out.append(PairResult(queries[k].distance_m, p_a[k], p_b[k], J[k], d_dot_ext))
-    return out
+    # Obstacle motion: d_dot_ext = n . v_obstacle.
+    for k, pair in enumerate(pairs):
+        if pair.obstacle_index is not None:
+            d_dot_ext[k] = float(normal[k] @ obstacle_velocities[pair.obstacle_index])
+    return PairBatch(distance, p_a, p_b, J, d_dot_ext)
 
 
 def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
