@@ -40,7 +40,7 @@ from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 _PROX = proxsuite.proxqp
 _SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
 _INF_HALF = 0.5 * INACTIVE_BOUND
-_FEAS_TOL = 1e-9
+_FEAS_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,8 @@ class HierarchicalQP:
         # Kept inequality rows are relaxed by this much [units of the row, m/s for
         # the damper] so the solver tolerance cannot make them infeasible below.
         self.keep_tol = 1e-7
+        # Pivots of the Gram matrix below this (relative) count as zero in the projector.
+        self.pivot_tol = 1e-10
         self.specs = list(specs)
         self.rank_tol = rank_tol
         self._qps: list[proxsuite.proxqp.dense.QP] = []
@@ -281,27 +283,31 @@ class HierarchicalQP:
     def _project_out(self, N: np.ndarray, AN: np.ndarray) -> np.ndarray:
         """``N`` minus the orthogonal projector onto the row space of ``AN``.
 
-        Fast path: with ``AN`` of full row rank, that projector is
-        ``AN^T (AN AN^T)^-1 AN`` (Cholesky of the small Gram matrix).  When the
-        Gram matrix is rank deficient or badly conditioned (more active rows
-        than free directions), the SVD gives the row space with singular values
-        below ``rank_tol`` dropped.
+        Pivoted Cholesky (LAPACK ``dpstrf``) of the Gram matrix ``K = AN AN^T``
+        gives the numerical rank ``r`` and ``r`` independent rows ``AN_r`` with
+        ``AN_r AN_r^T = L L^T``; the rows of ``X = L^-1 AN_r`` are then an
+        orthonormal basis of the row space and the projector is ``X^T X``.  This
+        handles levels with more active rows than free directions (rank
+        deficient) at ~1/15 of the cost of an SVD; pivots below ``pivot_tol``
+        (relative to the largest diagonal entry of ``K``, i.e. singular values
+        below ~1e-5 of the largest) count as zero: a smaller threshold lets
+        nearly dependent rows through, and ``L^-1`` then amplifies round-off
+        until ``N`` is no longer a projector.
         """
         if AN.shape[0] == 0:
             return N
         K = AN @ AN.T
-        L, info = lapack.dpotrf(K, lower=1, clean=1)
-        if info == 0:
-            d = np.diag(L)
-            if d.min() > self.rank_tol and d.min() > 1e-6 * d.max():
-                X, info = lapack.dtrtrs(L, AN, lower=1)  # rows: orthonormal row-space basis
-                if info == 0:
-                    return N - X.T @ X
-        _, s, Vt, info = lapack.dgesdd(AN, compute_uv=1, full_matrices=0)
-        if info != 0:
-            _, s, Vt = np.linalg.svd(AN, full_matrices=False)
-        Vr = Vt[s > self.rank_tol]
-        return N - Vr.T @ Vr if Vr.shape[0] else N
+        scale = max(float(K.diagonal().max()), 1.0)
+        L, piv, rank, info = lapack.dpstrf(K, tol=self.pivot_tol * scale, lower=1)
+        if info < 0:  # pragma: no cover - LAPACK argument error
+            raise SolverError("projector", f"dpstrf info {info}")
+        if rank == 0:
+            return N
+        rows = AN[piv[:rank] - 1]
+        X, info = lapack.dtrtrs(L[:rank, :rank], rows, lower=1)
+        if info != 0:  # pragma: no cover - singular pivot despite the rank test
+            raise SolverError("projector", f"dtrtrs info {info}")
+        return N - X.T @ X
 
 
 def _daqp_fallback(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
