@@ -36,10 +36,15 @@ def joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarra
         gain: fraction of the remaining range usable per step, in (0, 1].
     """
     # A few ulps of margin so that q + dq dt, rounded, cannot land beyond a limit
-    # even with gain = 1.
+    # even with gain = 1; never past zero, so a joint inside its limits keeps
+    # lower <= 0 <= upper (zero velocity is always allowed).
     ulp = 4.0 * np.finfo(float).eps * (np.abs(q) + np.maximum(np.abs(q_lower), np.abs(q_upper)))
-    lower = np.maximum(gain * (q_lower - q) / dt_s + ulp / dt_s, -v_max)
-    upper = np.minimum(gain * (q_upper - q) / dt_s - ulp / dt_s, v_max)
+    to_lower = gain * (q_lower - q) / dt_s
+    to_upper = gain * (q_upper - q) / dt_s
+    to_lower = np.where(to_lower < 0.0, np.minimum(to_lower + ulp / dt_s, 0.0), to_lower)
+    to_upper = np.where(to_upper > 0.0, np.maximum(to_upper - ulp / dt_s, 0.0), to_upper)
+    lower = np.maximum(to_lower, -v_max)
+    upper = np.minimum(to_upper, v_max)
     bad = lower > upper
     if np.any(bad):
         mid = 0.5 * (lower + upper)
