@@ -42,7 +42,7 @@ from app.tasks.collision import (
     evaluate_pairs,
     place_capsules,
 )
-from app.tasks.manipulability import manipulability_gradient
+from app.tasks.manipulability import manipulability_gradients
 from app.tasks.pose import PoseTask
 from app.tasks.rcm import RcmTask
 
@@ -271,14 +271,12 @@ class HqpController:
         J4 = np.zeros((self.n_arms, n))
         b4 = np.zeros(self.n_arms)
         w4 = np.zeros(self.n_arms)
-        manip = []
-        for i, st in enumerate(self.states):
-            m, grad = manipulability_gradient(st.J_tip_world)
-            manip.append(m)
-            if cfg.manipulability:
-                J4[i, self._block(i)] = grad
-                b4[i] = cfg.manipulability_gain_per_s * m
-                w4[i] = cfg.manipulability_weight
+        manip, grads = manipulability_gradients(np.array([st.J_tip_world for st in self.states]))
+        if cfg.manipulability:
+            for i in range(self.n_arms):
+                J4[i, self._block(i)] = grads[i]
+            b4[:] = cfg.manipulability_gain_per_s * manip
+            w4[:] = cfg.manipulability_weight
         problems.append(LevelProblem(TaskRows(J4, b4, w4)))
         t3 = time.perf_counter()
 
@@ -301,7 +299,7 @@ class HqpController:
         min_dist = (np.where(self._pair_member, dist, np.inf).min(axis=1) if self.n_pairs
                     else np.full(self.n_arms, np.inf))
         reports = [
-            ArmReport(ee_pos[i], ee_rot[i], self.rcm[i].distance(self.states[i]), manip[i],
+            ArmReport(ee_pos[i], ee_rot[i], self.rcm[i].distance(self.states[i]), float(manip[i]),
                       float(beta_arm[i]), float(min_dist[i]))
             for i in range(self.n_arms)
         ]

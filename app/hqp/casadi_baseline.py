@@ -1,236 +1,35 @@
-"""Reference cascades for the benchmark: the same hierarchy, other QP solvers.
+"""Other QP backends for the same cascade, for the benchmark.
 
-:class:`ReferenceCascade` re-implements the cascade of
-:class:`app.hqp.solver.HierarchicalQP` (null-space projector, slack-optimal kept
-inequalities, joint-velocity box on every level, fixed sizes) independently of
-it, with the level QP handed to a backend:
+Both classes subclass :class:`app.hqp.solver.HierarchicalQP` and replace only
+its level-QP hook ``_solve_qp``: the formulation (null-space projector,
+slack-optimal kept inequalities, joint-velocity box on every level, fixed
+sizes) is the one the controller runs, so the benchmark can feed them the
+problems the controller built in the same cycle and compare joint velocities
+before comparing times.
 
 - :class:`CasadiOsqpCascade`: the paper's set-up, CasADi's ``conic`` interface
   with the OSQP plugin, one solver object per level created once and
   warm-started from the previous cycle's primal and dual solution.  Every level
   is solved by OSQP (no unconstrained shortcut, no skipped level).
 - :class:`DaqpCascade`: DAQP (dual active set), one ``daqp.Model`` per level,
-  optionally with the same exact unconstrained-first shortcut as
-  :class:`~app.hqp.solver.HierarchicalQP`.
+  optionally with the exact unconstrained-first shortcut.
 
-Both expose ``solve(lower, upper, problems) -> HqpResult`` like
-:class:`~app.hqp.solver.HierarchicalQP`, so the benchmark can feed them the
-problems the controller built in the same cycle and compare joint velocities
-before comparing times.  Every backend result is checked (status and finite
-values) before it is used; a failure is retried once from a cold start and then
-raised as :class:`~app.errors.SolverError`.
-
-Level ``p`` over ``x = [z, w]`` (``n`` joint-velocity step variables, ``m``
-slacks of the level's own inequalities), exactly as in :mod:`app.hqp.solver`::
-
-    min  1/2 x^T H x + g^T x,   H = [[ (W^1/2 J N)^T (W^1/2 J N) + K_d I, 0 ], [0, K_w I]]
-    s.t. min(lower - dq*, 0) <= N z            <= max(upper - dq*, 0)
-                                C_p N z - w    <= d_p - C_p dq*
-                                C_k N z        <= max(u_k - C_k dq*, 0)   k < p
+Every backend result is checked (status and finite values) before it is used; a
+failure is retried once from a cold start and then raised as
+:class:`~app.errors.SolverError`.
 """
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
 
 from app.errors import SolverError
-from app.hqp.solver import HqpResult, LevelProblem, LevelReport, LevelSpec
-from app.tasks.base import INACTIVE_BOUND, InequalityRows
+from app.hqp.solver import HierarchicalQP, LevelSpec
+from app.tasks.base import INACTIVE_BOUND
 
 _INF_HALF = 0.5 * INACTIVE_BOUND
-_FEAS_TOL = 1e-9
-
-
-class ReferenceCascade:
-    """The HQP cascade with a pluggable level-QP backend (see the module docstring).
-
-    Args:
-        n: number of joint velocities (all arms stacked).
-        specs: levels from the highest priority to the lowest.
-        unconstrained_first: try the exact unconstrained minimiser of a level
-            before calling the backend (as :class:`~app.hqp.solver.HierarchicalQP`
-            does by default); ``False`` solves every level with the backend.
-        skip_trivial: skip a level with no weighted row and no active inequality
-            (its solution is ``z = 0``); ``False`` still solves it.
-        rank_tol: singular values of a level's weighted rows below this are
-            treated as zero when building the next null-space projector.
-    """
-
-    backend = "none"
-
-    def __init__(self, n: int, specs: list[LevelSpec], *, unconstrained_first: bool = False,
-                 skip_trivial: bool = False, rank_tol: float = 1e-7) -> None:
-        self.n = n
-        self.specs = list(specs)
-        self.unconstrained_first = unconstrained_first
-        self.skip_trivial = skip_trivial
-        self.rank_tol = rank_tol
-        self.keep_tol = 1e-7
-        self.n_var: list[int] = []
-        self.n_in: list[int] = []
-        carried = 0
-        for spec in self.specs:
-            self.n_var.append(n + spec.n_inequality)
-            self.n_in.append(n + spec.n_inequality + carried)
-            carried += spec.n_inequality
-        self.n_backend_calls = 0
-        self.n_cold_retries = 0
-
-    # ---------------------------------------------------------------- backend
-    def reset(self) -> None:
-        """Forget warm starts."""
-
-    def _solve_qp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                  up: np.ndarray) -> tuple[np.ndarray, str, int]:
-        """Solve level ``p``'s QP ``min 1/2 x'Hx + g'x, lo <= C x <= up``.
-
-        Infinite bounds are ``+-INACTIVE_BOUND``.  Returns ``(x, status, iterations)``.
-
-        Raises:
-            SolverError: the backend failed (after its own retry) or returned non-finite x.
-        """
-        raise NotImplementedError
-
-    # ---------------------------------------------------------------- cascade
-    def solve(self, lower: np.ndarray, upper: np.ndarray,
-              problems: list[LevelProblem]) -> HqpResult:
-        """Run the cascade.
-
-        Args:
-            lower, upper: joint velocity bounds [rad/s] (``lower <= upper``).
-            problems: one per level, in priority order.
-
-        Returns:
-            The joint velocity [rad/s] and one report per level (solve times in us).
-
-        Raises:
-            SolverError: a level's QP failed or returned non-finite values.
-        """
-        n = self.n
-        dq = np.zeros(n)
-        N = np.eye(n)
-        carried_C: list[np.ndarray] = []
-        carried_u: list[np.ndarray] = []
-        reports: list[LevelReport] = []
-        last = len(self.specs) - 1
-        for p, (spec, prob) in enumerate(zip(self.specs, problems, strict=True)):
-            obj = prob.objective
-            sw = np.sqrt(np.maximum(obj.weight, 0.0))
-            A = sw[:, None] * obj.J
-            AN = A @ N
-            r0 = sw * (obj.target - obj.J @ dq)
-            ineq = prob.inequality
-            own_active = (ineq is not None and ineq.d.size > 0
-                          and bool(np.any(ineq.d < _INF_HALF)))
-            if self.skip_trivial and not np.any(sw > 0.0) and not own_active:
-                reports.append(LevelReport(spec.name, "skipped", 0, 0.0, skipped=True))
-                w_opt = np.zeros(spec.n_inequality)
-            else:
-                z, w_opt, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
-                                                     ineq, carried_C, carried_u)
-                reports.append(report)
-                dq = dq + N @ z
-            if ineq is not None and spec.n_inequality:
-                Cq = ineq.C @ dq
-                carried_C.append(ineq.C)
-                bound = np.where(ineq.d < _INF_HALF,
-                                 np.maximum(ineq.d + np.maximum(w_opt, 0.0), Cq) + self.keep_tol,
-                                 INACTIVE_BOUND)
-                carried_u.append(bound)
-            if p < last and A.shape[0]:
-                N = self._project_out(N, AN[sw > 0.0])
-        np.clip(dq, lower, upper, out=dq)
-        return HqpResult(dq, reports)
-
-    def _solve_level(self, p: int, spec: LevelSpec, AN: np.ndarray, r0: np.ndarray,
-                     N: np.ndarray, dq: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                     ineq: InequalityRows | None, carried_C: list[np.ndarray],
-                     carried_u: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, LevelReport]:
-        n, m = self.n, spec.n_inequality
-        t0 = time.perf_counter()
-        if self.unconstrained_first:
-            G = AN.T @ AN
-            G[np.arange(n), np.arange(n)] += spec.damping
-            z = np.linalg.solve(G, AN.T @ r0)
-            if _feasible(z, N, dq, lower, upper, ineq, carried_C, carried_u):
-                elapsed_us = (time.perf_counter() - t0) * 1e6
-                return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us,
-                                                   qp=False)
-        n_var = n + m
-        H = np.zeros((n_var, n_var))
-        H[:n, :n] = AN.T @ AN
-        H[np.arange(n), np.arange(n)] += spec.damping
-        if m:
-            H[np.arange(n, n_var), np.arange(n, n_var)] = spec.slack_weight
-        g = np.zeros(n_var)
-        g[:n] = -AN.T @ r0
-        n_in = self.n_in[p]
-        C = np.zeros((n_in, n_var))
-        lo = np.full(n_in, -INACTIVE_BOUND)
-        up = np.full(n_in, INACTIVE_BOUND)
-        C[:n, :n] = N
-        lo[:n] = np.minimum(lower - dq, 0.0)
-        up[:n] = np.maximum(upper - dq, 0.0)
-        row = n
-        if m:
-            assert ineq is not None
-            C[row:row + m, :n] = ineq.C @ N
-            C[row:row + m, n:] = -np.eye(m)
-            up[row:row + m] = np.where(ineq.d < _INF_HALF, ineq.d - ineq.C @ dq, INACTIVE_BOUND)
-            row += m
-        for Ck, uk in zip(carried_C, carried_u, strict=True):
-            k = Ck.shape[0]
-            C[row:row + k, :n] = Ck @ N
-            up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, 0.0),
-                                       INACTIVE_BOUND)
-            row += k
-        self.n_backend_calls += 1
-        try:
-            x, status, iters = self._solve_qp(p, H, g, C, lo, up)
-        except SolverError as exc:
-            raise SolverError(spec.name, exc.status) from exc
-        elapsed_us = (time.perf_counter() - t0) * 1e6
-        return x[:n].copy(), x[n:].copy(), LevelReport(spec.name, status, iters, elapsed_us)
-
-    def _project_out(self, N: np.ndarray, AN: np.ndarray) -> np.ndarray:
-        """``N`` minus the orthogonal projector onto the row space of ``AN``.
-
-        Cholesky of the Gram matrix when ``AN`` has well-conditioned full row
-        rank, else the SVD with singular values below ``rank_tol`` dropped.
-        """
-        if AN.shape[0] == 0:
-            return N
-        K = AN @ AN.T
-        try:
-            L = np.linalg.cholesky(K)
-            d = np.diag(L)
-            if d.min() > self.rank_tol and d.min() > 1e-6 * d.max():
-                X = np.linalg.solve(L, AN)
-                return N - X.T @ X
-        except np.linalg.LinAlgError:
-            pass
-        _, s, Vt = np.linalg.svd(AN, full_matrices=False)
-        Vr = Vt[s > self.rank_tol]
-        return N - Vr.T @ Vr if Vr.shape[0] else N
-
-
-def _feasible(z: np.ndarray, N: np.ndarray, dq: np.ndarray, lower: np.ndarray,
-              upper: np.ndarray, ineq: InequalityRows | None,
-              carried_C: list[np.ndarray], carried_u: list[np.ndarray]) -> bool:
-    """Does ``dq + N z`` satisfy the box, the own rows (w = 0) and the kept rows (to 1e-9)?"""
-    if not np.all(np.isfinite(z)):
-        return False
-    x = dq + N @ z
-    tol = _FEAS_TOL
-    if np.any(x < lower - tol) or np.any(x > upper + tol):
-        return False
-    if ineq is not None and ineq.d.size and np.any(ineq.C @ x > ineq.d + tol):
-        return False
-    return all(not np.any(Ck @ x > uk + tol)
-               for Ck, uk in zip(carried_C, carried_u, strict=True))
 
 
 def _finite_bounds(b: np.ndarray) -> np.ndarray:
@@ -241,19 +40,22 @@ def _finite_bounds(b: np.ndarray) -> np.ndarray:
     return out
 
 
-class CasadiOsqpCascade(ReferenceCascade):
+class CasadiOsqpCascade(HierarchicalQP):
     """The paper's baseline: every level by OSQP through CasADi's ``conic`` interface.
 
     One ``casadi.conic(name, "osqp", {"h": ..., "a": ...}, opts)`` per level,
     with the structural sparsity of that level's Hessian (dense joint block,
     diagonal slack block) and constraint matrix, created once.  Each call is
     warm-started from the level's previous primal and dual solution
-    (``x0``, ``lam_x0``, ``lam_a0``).  OSQP's tolerances are tightened and
-    solution polishing is on, so the result agrees with proxsuite's to well
-    below 1e-6 rad/s.
+    (``x0``, ``lam_x0``, ``lam_a0``).  OSQP's tolerances are tightened
+    (``eps_abs = 1e-12``, ``eps_rel = 0``) and solution polishing is on: the
+    levels' Hessians have eigenvalues down to the damping (1e-6), so a dual
+    residual ``eps`` leaves an error of about ``eps / 1e-6`` in the flat
+    directions; with these settings OSQP agrees with DAQP (an exact active-set
+    method) to ~1e-7 rad/s on the bench's worst case.
 
     Args:
-        n, specs: as for :class:`ReferenceCascade`.
+        n, specs: as for :class:`~app.hqp.solver.HierarchicalQP`.
         eps_abs, eps_rel: OSQP absolute and relative tolerances.
         max_iter: OSQP iteration budget per level.
         osqp_options: extra OSQP settings (override the defaults above).
@@ -264,11 +66,13 @@ class CasadiOsqpCascade(ReferenceCascade):
 
     backend = "casadi-osqp"
 
-    def __init__(self, n: int, specs: list[LevelSpec], *, eps_abs: float = 1e-10,
+    def __init__(self, n: int, specs: list[LevelSpec], *, eps_abs: float = 1e-12,
                  eps_rel: float = 0.0, max_iter: int = 20000,
                  osqp_options: dict[str, Any] | None = None, rank_tol: float = 1e-7) -> None:
         super().__init__(n, specs, unconstrained_first=False, skip_trivial=False,
                          rank_tol=rank_tol)
+        self.n_cold_retries = 0
+        self.n_kkt_accepted = 0
         import casadi as ca
 
         self._ca = ca
@@ -276,15 +80,16 @@ class CasadiOsqpCascade(ReferenceCascade):
                 "eps_prim_inf": 1e-12, "eps_dual_inf": 1e-12, "max_iter": max_iter,
                 "polishing": True, "polish_refine_iter": 10}
         osqp.update(osqp_options or {})
-        opts = {"osqp": osqp, "warm_start_primal": True, "warm_start_dual": True,
-                "error_on_fail": False}
+        self.osqp_settings: dict[str, Any] = dict(osqp)
+        opts: dict[str, Any] = {"osqp": osqp, "warm_start_primal": True,
+                                "warm_start_dual": True, "error_on_fail": False}
         self._solvers: list[Any] = []
         self._warm: list[tuple[Any, Any, Any] | None] = []
         carried = 0
         for p, spec in enumerate(specs):
             m = spec.n_inequality
             h_sp = ca.Sparsity.dense(n, n)
-            a_sp = ca.Sparsity.dense(self.n_in[p], n)
+            a_sp = ca.Sparsity.dense(self._n_in[p], n)
             if m:
                 h_sp = ca.diagcat(h_sp, ca.Sparsity.diag(m))
                 a_sp = ca.horzcat(a_sp, ca.vertcat(ca.Sparsity(n, m), ca.Sparsity.diag(m),
@@ -306,33 +111,75 @@ class CasadiOsqpCascade(ReferenceCascade):
         warm = self._warm[p]
         if warm is not None:
             args["x0"], args["lam_x0"], args["lam_a0"] = warm
-        out = solver(**args)
-        status = str(solver.stats()["return_status"])
-        x = np.asarray(out["x"]).ravel()
-        if status != "solved" or not np.all(np.isfinite(x)):
+        x, status, out = self._call(solver, args, H, g, C, lo, up)
+        if x is None:
             # Cold retry: a stale warm start should never decide the outcome.
             self.n_cold_retries += 1
             for key in ("x0", "lam_x0", "lam_a0"):
                 args.pop(key, None)
-            out = solver(**args)
-            status = str(solver.stats()["return_status"])
-            x = np.asarray(out["x"]).ravel()
-            if status != "solved" or not np.all(np.isfinite(x)):
+            x, status, out = self._call(solver, args, H, g, C, lo, up)
+            if x is None:
                 self._warm[p] = None
-                raise SolverError(f"level {p}", status if np.all(np.isfinite(x))
-                                  else "non-finite")
+                raise SolverError(f"level {p}", status)
         self._warm[p] = (out["x"], out["lam_x"], out["lam_a"])
         return x, status, -1
 
+    def _call(self, solver: Any, args: dict[str, Any], H: np.ndarray, g: np.ndarray,
+              C: np.ndarray, lo: np.ndarray, up: np.ndarray
+              ) -> tuple[np.ndarray | None, str, dict[str, Any]]:
+        """One OSQP call; ``x`` is None unless the result is usable.
 
-class DaqpCascade(ReferenceCascade):
+        Usable: status ``solved`` with finite ``x``, or (``solved inaccurate`` /
+        ``maximum iterations reached``) with a solution that passes
+        :func:`kkt_satisfied` -- at ``eps_abs = 1e-12`` OSQP sometimes stalls just
+        above the tolerance with an exact answer in hand.
+        """
+        out = solver(**args)
+        status = str(solver.stats()["return_status"])
+        x = np.asarray(out["x"]).ravel()
+        if not np.all(np.isfinite(x)):
+            return None, f"{status} (non-finite)", out
+        if status == "solved":
+            return x, status, out
+        if status in ("solved inaccurate", "maximum iterations reached") and kkt_satisfied(
+                H, g, C, lo, up, x, np.asarray(out["lam_a"]).ravel(),
+                np.asarray(out["lam_x"]).ravel()):
+            self.n_kkt_accepted += 1
+            return x, f"{status} (KKT checked)", out
+        return None, status, out
+
+
+def kkt_satisfied(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray, up: np.ndarray,
+                  x: np.ndarray, lam_a: np.ndarray, lam_x: np.ndarray,
+                  tol: float = 1e-10) -> bool:
+    """Is ``x`` (with CasADi's multipliers) optimal for ``min 1/2 x'Hx + g'x, lo <= Cx <= up``?
+
+    Checks primal feasibility, stationarity ``H x + g + C' lam_a + lam_x = 0``
+    and complementarity (a positive ``lam_a`` only on an upper bound, a negative
+    one only on a lower bound), all to ``tol`` in absolute terms.
+    """
+    Cx = C @ x
+    if np.any(Cx > up + tol) or np.any(Cx < lo - tol):
+        return False
+    if np.max(np.abs(H @ x + g + C.T @ lam_a + lam_x), initial=0.0) > tol:
+        return False
+    on_upper = lam_a > 0.0
+    on_lower = lam_a < 0.0
+    if np.any(on_upper & (up >= _INF_HALF)) or np.any(on_lower & (lo <= -_INF_HALF)):
+        return False
+    comp = np.concatenate([lam_a[on_upper] * (up - Cx)[on_upper],
+                           -lam_a[on_lower] * (Cx - lo)[on_lower]])
+    return bool(np.max(comp, initial=0.0) <= tol)
+
+
+class DaqpCascade(HierarchicalQP):
     """The cascade with DAQP (dual active set) as the level-QP backend.
 
     One ``daqp.Model`` per level, set up on the first solve and then updated
     in place; DAQP warm-starts from the previous cycle's working set.
 
     Args:
-        n, specs: as for :class:`ReferenceCascade`.
+        n, specs: as for :class:`~app.hqp.solver.HierarchicalQP`.
         unconstrained_first: the exact shortcut of
             :class:`~app.hqp.solver.HierarchicalQP` before calling DAQP.
         primal_tol, dual_tol: DAQP tolerances.
@@ -348,6 +195,7 @@ class DaqpCascade(ReferenceCascade):
                  rank_tol: float = 1e-7) -> None:
         super().__init__(n, specs, unconstrained_first=unconstrained_first,
                          skip_trivial=unconstrained_first, rank_tol=rank_tol)
+        self.n_cold_retries = 0
         import daqp
 
         self._daqp = daqp

@@ -97,17 +97,21 @@ class HierarchicalQP:
     Args:
         n: number of joint velocities (all arms stacked).
         specs: levels from the highest priority to the lowest.
-        eps_abs: proxsuite absolute tolerance.
+        eps_abs: proxsuite absolute tolerance.  The levels' Hessians have
+            eigenvalues down to the damping (1e-6), so a residual ``eps`` leaves an
+            error of ~``eps / 1e-6`` in the flat directions: 1e-12 keeps joint
+            velocities within ~1e-6 rad/s of an exact active-set solution (DAQP).
         max_iter: iteration budget of one level; exceeding it is a failure.
         rank_tol: singular values of a level's weighted rows below this are
             treated as zero when building the next null-space projector.
     """
 
-    def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-9,
+    def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-12,
                  max_iter: int = 1000, rank_tol: float = 1e-7,
-                 unconstrained_first: bool = True) -> None:
+                 unconstrained_first: bool = True, skip_trivial: bool = True) -> None:
         self.n = n
         self.unconstrained_first = unconstrained_first
+        self.skip_trivial = skip_trivial
         # Kept inequality rows are relaxed by this much [units of the row, m/s for
         # the damper] so the solver tolerance cannot make them infeasible below.
         self.keep_tol = 1e-7
@@ -171,12 +175,14 @@ class HierarchicalQP:
             ineq = prob.inequality
             own_active = (ineq is not None and ineq.d.size > 0
                           and bool(np.any(ineq.d < _INF_HALF)))
-            if not np.any(sw > 0.0) and not own_active:
-                reports.append(LevelReport(spec.name, "skipped", 0, 0.0, skipped=True))
-                w_opt = np.zeros(spec.n_inequality)
+            no_objective = not np.any(sw > 0.0)
+            if self.skip_trivial and no_objective and (
+                    not own_active or self._feasible(dq, lower, upper, ineq, [], [])):
+                # Only damping and slack: z = 0, w = 0 is optimal when it is feasible.
+                reports.append(LevelReport(spec.name, "skipped", 0, 0.0, skipped=True, qp=False))
             else:
-                z, w_opt, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
-                                                     ineq, carried_C, carried_u)
+                z, _, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
+                                                 ineq, carried_C, carried_u)
                 reports.append(report)
                 dq = dq + N @ z
             if ineq is not None and spec.n_inequality:
@@ -201,7 +207,18 @@ class HierarchicalQP:
         n, m = self.n, spec.n_inequality
         n_var, n_in = n + m, self._n_in[p]
         t0 = time.perf_counter()
-        # Constraint rows over x = [z, w], built once for the shortcut and for proxsuite.
+        G = AN.T @ AN
+        G.flat[::n + 1] += spec.damping
+        g_z = -(AN.T @ r0)
+        if self.unconstrained_first:
+            # G is symmetric positive definite (damping > 0): LAPACK dposv.
+            z, info = lapack.dposv(G, -g_z)[1:]
+            if info == 0 and self._feasible(dq + N @ z, lower, upper, ineq, carried_C,
+                                            carried_u):
+                elapsed_us = (time.perf_counter() - t0) * 1e6
+                return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us,
+                                                   qp=False)
+        # Constraint rows over x = [z, w].
         C = np.zeros((n_in, n_var))
         lo = np.full(n_in, -INACTIVE_BOUND)
         up = np.full(n_in, INACTIVE_BOUND)
@@ -226,24 +243,45 @@ class HierarchicalQP:
             up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, _FEAS_TOL),
                                        INACTIVE_BOUND)
             row += k
-        G = AN.T @ AN
-        G.flat[::n + 1] += spec.damping
-        g_z = -(AN.T @ r0)
-        if self.unconstrained_first:
-            # G is symmetric positive definite (damping > 0): LAPACK dposv.
-            z, info = lapack.dposv(G, -g_z)[1:]
-            if info == 0:
-                v = C[:, :n] @ z  # own rows with w = 0
-                if np.isfinite(v).all() and max((v - up).max(), (lo - v).max()) <= _FEAS_TOL:
-                    elapsed_us = (time.perf_counter() - t0) * 1e6
-                    return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0,
-                                                       elapsed_us, qp=False)
         H = np.zeros((n_var, n_var))
         H[:n, :n] = G
         if m:
             H.flat[n * (n_var + 1)::n_var + 1] = spec.slack_weight
         g = np.zeros(n_var)
         g[:n] = g_z
+        x, name, iterations = self._solve_qp(p, H, g, C, lo, up)
+        elapsed_us = (time.perf_counter() - t0) * 1e6
+        report = LevelReport(spec.name, name, iterations, elapsed_us)
+        return x[:n].copy(), x[n:].copy(), report
+
+    @staticmethod
+    def _feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                  ineq: InequalityRows | None, carried_C: list[np.ndarray],
+                  carried_u: list[np.ndarray]) -> bool:
+        """Does ``x`` satisfy the box, the own rows (with zero slack) and the kept rows?
+
+        To ``_FEAS_TOL``, the margin the QP itself is given; the box is clipped
+        exactly after the cascade.
+        """
+        tol = _FEAS_TOL
+        if not (x - upper).max() <= tol or not (lower - x).max() <= tol:  # NaN fails too
+            return False
+        if ineq is not None and ineq.d.size and not (ineq.C @ x - ineq.d).max() <= tol:
+            return False
+        return all((Ck @ x - uk).max() <= tol for Ck, uk in zip(carried_C, carried_u,
+                                                                strict=True))
+
+    def _solve_qp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                  up: np.ndarray) -> tuple[np.ndarray, str, int]:
+        """Solve level ``p``'s QP ``min 1/2 x'Hx + g'x s.t. lo <= C x <= up``.
+
+        The backend hook (the benchmark's baselines override it).  Bounds beyond
+        ``+-INACTIVE_BOUND/2`` are infinite.  Returns ``(x, status, iterations)``.
+
+        Raises:
+            SolverError: no usable (converged, finite) solution.
+        """
+        spec = self.specs[p]
         qp = self._qps[p]
         if not self._initialised[p]:
             # proxsuite 0.8.0 trap: no warm start from a previous result before the
@@ -276,9 +314,7 @@ class HierarchicalQP:
             if not ok:
                 raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
             name = f"{name}->DAQP_SOLVED"
-        elapsed_us = (time.perf_counter() - t0) * 1e6
-        report = LevelReport(spec.name, name, iterations, elapsed_us)
-        return x[:n].copy(), x[n:].copy(), report
+        return x, name, iterations
 
     def _project_out(self, N: np.ndarray, AN: np.ndarray) -> np.ndarray:
         """``N`` minus the orthogonal projector onto the row space of ``AN``.

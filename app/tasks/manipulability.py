@@ -31,39 +31,49 @@ def manipulability(J: np.ndarray) -> float:
 def manipulability_gradient(S: np.ndarray) -> tuple[float, np.ndarray]:
     """Manipulability and its gradient w.r.t. the driven joints.
 
-    With ``P = J^+`` (rows ``p_j = (p_vj, p_wj)``) and the bracket above,
-    ``tr(J^+ dJ/dq_i) = sum_{j>i} p_j . [S_i, S_j]``; by the cyclic triple
-    product this is ``w_i . sum_{j>i} A_j + v_i . sum_{j>i} B_j`` with
-    ``A_j = v_j x p_vj + w_j x p_wj`` and ``B_j = w_j x p_vj``, so the whole
-    gradient costs two suffix sums (O(n), no n x n x 6 tensor).
-
     Args:
         S: 6xn spatial Jacobian of the tip (pinocchio ``WORLD``), rows (v, w).
 
     Returns:
         ``(m, grad)`` with ``grad[i] = dm/dq_i``.
     """
-    JJt = S @ S.T
-    det = float(np.linalg.det(JJt))
-    if det <= 0.0:
-        return 0.0, np.zeros(S.shape[1])
-    m = float(np.sqrt(det))
-    P = np.linalg.solve(JJt, S)  # (J J^T)^-1 J = (J^+)^T, 6 x n
-    v, w = S[:3], S[3:]
-    pv, pw = P[:3], P[3:]
-    A = _cross_cols(v, pv) + _cross_cols(w, pw)
-    B = _cross_cols(w, pv)
-    # Suffix sums over j > i.
-    SA = np.cumsum(A[:, ::-1], axis=1)[:, ::-1]
-    SB = np.cumsum(B[:, ::-1], axis=1)[:, ::-1]
-    SA = np.concatenate([SA[:, 1:], np.zeros((3, 1))], axis=1)
-    SB = np.concatenate([SB[:, 1:], np.zeros((3, 1))], axis=1)
-    grad = m * (np.sum(w * SA, axis=0) + np.sum(v * SB, axis=0))
-    return m, grad
+    m, grad = manipulability_gradients(S[None])
+    return float(m[0]), grad[0]
 
 
-def _cross_cols(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise cross product of two 3xn arrays."""
-    return np.array([a[1] * b[2] - a[2] * b[1],
-                     a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+def manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`manipulability_gradient` for a stack of arms, ``S`` of shape (k, 6, n).
+
+    With ``P = J^+`` (rows ``p_j = (p_vj, p_wj)``) and the bracket above,
+    ``tr(J^+ dJ/dq_i) = sum_{j>i} p_j . [S_i, S_j]``; by the cyclic triple
+    product this is ``w_i . sum_{j>i} A_j + v_i . sum_{j>i} B_j`` with
+    ``A_j = v_j x p_vj + w_j x p_wj`` and ``B_j = w_j x p_vj``, so the whole
+    gradient costs two suffix sums (O(n), no n x n x 6 tensor), batched over arms.
+
+    Returns:
+        ``(m, grad)`` of shapes (k,) and (k, n); an arm at a singularity gets 0, 0.
+    """
+    k, _, n = S.shape
+    JJt = S @ S.transpose(0, 2, 1)
+    det = np.linalg.det(JJt)
+    ok = det > 0.0
+    m = np.sqrt(np.where(ok, det, 0.0))
+    if not ok.all():
+        JJt = np.where(ok[:, None, None], JJt, np.eye(6))
+    P = np.linalg.solve(JJt, S)  # (J J^T)^-1 J = (J^+)^T, k x 6 x n
+    v, w = S[:, :3], S[:, 3:]
+    pv, pw = P[:, :3], P[:, 3:]
+    A = _cross(v, pv) + _cross(w, pw)
+    B = _cross(w, pv)
+    # Suffix sums over j > i: total minus inclusive prefix sums.
+    SA = A.sum(axis=2, keepdims=True) - np.cumsum(A, axis=2)
+    SB = B.sum(axis=2, keepdims=True) - np.cumsum(B, axis=2)
+    grad = m[:, None] * ((w * SA).sum(axis=1) + (v * SB).sum(axis=1))
+    return m, np.where(ok[:, None], grad, 0.0)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product along axis 1 of two (k, 3, n) arrays."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
