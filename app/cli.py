@@ -51,7 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--cycles", type=int, default=5000, help="timed cycles (default 5000)")
     bench.add_argument("--scenario", dest="bench_scenario", type=Path,
-                       default=SCENARIO_DIR / "case4_two_tools.toml")
+                       default=SCENARIO_DIR / "bench_worst_case.toml",
+                       help="scenario to time (default scenarios/bench_worst_case.toml)")
+    bench.add_argument("--memory-cycles", type=int, default=0, metavar="N",
+                       help="also run N untimed cycles and report the resident memory "
+                            "after 1000 and after N (default 0: off; 100000 takes ~2 min)")
+    bench.add_argument("--no-baselines", dest="baselines", action="store_false",
+                       help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
     _add_set(bench)
     return parser
 
@@ -102,7 +108,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app.bench import run_bench
 
-    result = run_bench(args.bench_scenario, args.cycles, args.overrides, quiet=args.json)
+    result = run_bench(args.bench_scenario, args.cycles, args.overrides, quiet=args.json,
+                       memory_cycles=args.memory_cycles, baselines=args.baselines)
     if args.json:
         print(json.dumps(result))
     return 0
