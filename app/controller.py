@@ -84,7 +84,7 @@ class StepResult:
 
     dq: list[np.ndarray]
     arms: list[ArmReport]
-    pairs: list[PairResult]
+    batch: PairBatch
     betas: np.ndarray
     ok: bool
     message: str
@@ -92,6 +92,11 @@ class StepResult:
     phases_us: dict[str, float] = field(default_factory=dict)
     contacts: list[str] = field(default_factory=list)
     """Labels of pairs closer than the safety distance at the input state."""
+
+    @property
+    def pairs(self) -> list[PairResult]:
+        """Every collision pair's distance, witness points and Jacobian row."""
+        return self.batch.results()
 
 
 class HqpController:
@@ -311,7 +316,7 @@ class HqpController:
         }
         contacts = [self.pairs[k].label for k in np.flatnonzero(dist < col.safety_distance_m)]
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
-                          batch.results(), betas, ok, message, levels, phases, contacts)
+                          batch, betas, ok, message, levels, phases, contacts)
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
         """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""

@@ -116,12 +116,21 @@ class DistanceFunctor:
         self._result = coal.DistanceResult()
 
     def __call__(self, tf_a: coal.Transform3s, tf_b: coal.Transform3s) -> DistanceQuery:
+        p_a, p_b, normal = np.empty(3), np.empty(3), np.empty(3)
+        d = self.into(tf_a, tf_b, p_a, p_b, normal)
+        return DistanceQuery(d, p_a, p_b, normal)
+
+    def into(self, tf_a: coal.Transform3s, tf_b: coal.Transform3s, p_a: np.ndarray,
+             p_b: np.ndarray, normal: np.ndarray) -> float:
+        """Distance [m]; witness points and normal written into the given 3-vectors."""
         res = self._result
         res.clear()
         d = self._compute(tf_a, tf_b, _REQUEST, res)
+        p_a[:] = res.getNearestPoint1()
+        p_b[:] = res.getNearestPoint2()
         # coal's normal is the unit vector from A to B (also when penetrating).
-        return DistanceQuery(float(d), res.getNearestPoint1().copy(),
-                             res.getNearestPoint2().copy(), np.array(res.normal, dtype=float))
+        normal[:] = res.normal
+        return float(d)
 
 
 def query_distance(

@@ -93,6 +93,11 @@ class CollisionPair:
         """Distance between the placed shapes (capsules must be placed first)."""
         return self._distance(self.capsule_a.transform, self._shape_b.transform)
 
+    def query_into(self, p_a: np.ndarray, p_b: np.ndarray, normal: np.ndarray) -> float:
+        """:meth:`query` writing witness points and normal into the given 3-vectors."""
+        return self._distance.into(self.capsule_a.transform, self._shape_b.transform, p_a, p_b,
+                                   normal)
+
     def evaluate(self, states: list[ArmState], obstacle_velocity: np.ndarray | None = None,
                  n_total: int | None = None) -> PairResult:
         """Distance, witness points and Jacobian row over all arms' driven joints."""
@@ -176,11 +181,12 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     few array operations.
     """
     P = len(pairs)
-    queries = [p.query() for p in pairs]
-    distance = np.array([q.distance_m for q in queries])
-    normal = np.array([q.normal for q in queries]).reshape(P, 3)
-    p_a = np.array([q.p_a for q in queries]).reshape(P, 3)
-    p_b = np.array([q.p_b for q in queries]).reshape(P, 3)
+    distance = np.empty(P)
+    normal = np.empty((P, 3))
+    p_a = np.empty((P, 3))
+    p_b = np.empty((P, 3))
+    for k, pair in enumerate(pairs):
+        distance[k] = pair.query_into(p_a[k], p_b[k], normal[k])
     J = np.zeros((P, n_total))
     d_dot_ext = np.zeros(P)
     if P == 0:
