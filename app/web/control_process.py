@@ -1,0 +1,258 @@
+"""The control loop in a process of its own, so it shares no GIL with the web server.
+
+Measured on the 2-core target (see :mod:`app.web.server`): with the control
+loop as a thread next to viser's event loop and the scene publisher, three
+connected clients take 15-20 % of the interpreter and the loop falls 10-20 %
+short of 1 kHz even with a 0.44 ms step; the same loop in its own process
+holds 990-996 Hz under the same load.
+
+The child (``python -m app.web.control_process FD SCENARIO [OVERRIDE ...]``)
+builds the scene and runs an ordinary :class:`~app.web.control_loop.ControlLoop`;
+its main thread is a bridge over a socket pair (``multiprocessing`` framing and
+pickling) that applies incoming inputs to the child's slot and sends the newest
+snapshot at :data:`SNAPSHOT_HZ` and the plot window every :data:`HISTORY_PERIOD_S`.
+The parent keeps the real :class:`~app.web.inputs.InputSlot` (viser callbacks
+write to it), forwards it whenever it changes, and rebuilds the same scene
+locally for drawing (``build_scene`` is deterministic), so snapshots travel
+without their scene.  A child started with ``python -m`` avoids
+``multiprocessing``'s re-import of the parent's ``__main__`` (``python -m app``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import cast
+
+import numpy as np
+
+from app.errors import HqpError
+from app.sim.setup import Scene
+from app.web.control_loop import PLOT_COLUMNS, ControlLoop, load_scene
+from app.web.inputs import InputSlot
+from app.web.snapshot import Snapshot
+
+SNAPSHOT_HZ = 60.0
+"""Snapshots sent to the parent per second [Hz] (the publisher draws at ~30 Hz)."""
+HISTORY_PERIOD_S = 0.25
+"""Period of the plot-window updates [s]."""
+START_TIMEOUT_S = 60.0
+"""Longest wait for the child's first snapshot [s]."""
+
+_ROOT = Path(__file__).resolve().parents[2]
+
+
+class _History:
+    """The newest plot window received from the child."""
+
+    def __init__(self) -> None:
+        self._window: dict[str, np.ndarray] = {c: np.zeros(0) for c in PLOT_COLUMNS}
+
+    def set(self, window: dict[str, np.ndarray]) -> None:
+        self._window = window
+
+    def window(self) -> dict[str, np.ndarray]:
+        return self._window
+
+
+class ControlProcess:
+    """A :class:`~app.web.control_loop.ControlSource` running in a child process.
+
+    Args:
+        scenario_path: the scenario the child starts with.
+        scene: the parent's copy of that scene (for drawing).
+        slot: the parent's input slot; its changes are forwarded.
+        overrides: ``--set`` overrides (the child applies them to every scenario).
+    """
+
+    def __init__(self, scenario_path: Path, scene: Scene, slot: InputSlot,
+                 overrides: Sequence[str] = ()) -> None:
+        self.scenario_path = Path(scenario_path)
+        self.slot = slot
+        self.overrides = tuple(overrides)
+        self._scenes: dict[int, Scene] = {0: scene}
+        self._history = _History()
+        self._snapshot: Snapshot | None = None
+        self._first = threading.Event()
+        self._stop = threading.Event()
+        self._send_lock = threading.Lock()
+        self._conn: Connection | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._threads: list[threading.Thread] = []
+        self.error = ""
+
+    # ------------------------------------------------------------ protocol
+    @property
+    def snapshot(self) -> Snapshot:
+        """The newest snapshot from the child, with the parent's scene."""
+        if self._snapshot is None:
+            raise RuntimeError("control process not started")
+        return self._snapshot
+
+    @property
+    def history(self) -> _History:
+        return self._history
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def start(self) -> None:
+        """Start the child and wait for its first snapshot.
+
+        Raises:
+            HqpError: the child could not start (its error message is included).
+        """
+        parent_sock, child_sock = socket.socketpair()
+        fd = child_sock.fileno()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(_ROOT),
+                                                          env.get("PYTHONPATH", "")]))
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "app.web.control_process", str(fd),
+             str(self.scenario_path), *self.overrides],
+            pass_fds=[fd], env=env, cwd=_ROOT)
+        child_sock.close()
+        self._conn = Connection(parent_sock.detach())
+        self._threads = [threading.Thread(target=self._receive, name="hqp-control-rx",
+                                          daemon=True),
+                         threading.Thread(target=self._forward, name="hqp-control-tx",
+                                          daemon=True)]
+        for t in self._threads:
+            t.start()
+        if not self._first.wait(START_TIMEOUT_S) or self._snapshot is None:
+            self.stop()
+            raise HqpError(f"control process did not start: {self.error or 'timeout'}")
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Ask the child to stop, wait for it (kill it if it hangs) [s]."""
+        self._stop.set()
+        if self._conn is not None:
+            with contextlib.suppress(OSError):
+                self._send(("stop", None))
+        if self._proc is not None:
+            try:
+                self._proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(timeout_s)
+        for t in self._threads:
+            t.join(timeout_s)
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    # ------------------------------------------------------------- bridges
+    def _send(self, message: tuple[str, object]) -> None:
+        assert self._conn is not None
+        with self._send_lock:
+            self._conn.send(message)
+
+    def _forward(self) -> None:
+        """Parent -> child: the slot's newest state whenever it changes."""
+        while not self._stop.is_set():
+            if not self.slot.changed.wait(0.05):
+                continue
+            self.slot.changed.clear()
+            _, state = self.slot.take()
+            try:
+                self._send(("inputs", state))
+            except (OSError, ValueError):
+                return
+
+    def _receive(self) -> None:
+        """Child -> parent: snapshots, plot windows, errors."""
+        assert self._conn is not None
+        conn = self._conn
+        while not self._stop.is_set():
+            try:
+                kind, payload = conn.recv()
+            except (EOFError, OSError):
+                break
+            if kind == "snapshot":
+                snap, source = payload
+                self._snapshot = snap._replace(scene=self._scene_for(snap.epoch, source))
+                self._first.set()
+            elif kind == "history":
+                self._history.set(payload)
+            elif kind == "error":
+                self.error = str(payload)
+                self._first.set()
+
+    def _scene_for(self, epoch: int, source: tuple[str, tuple[str, ...]] | None) -> Scene:
+        scene = self._scenes.get(epoch)
+        if scene is None:
+            assert source is not None, "a new epoch always carries its scenario"
+            scene = load_scene(Path(source[0]), source[1])
+            self._scenes = {epoch: scene}
+        return scene
+
+
+# ------------------------------------------------------------------ the child
+
+
+def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...]) -> None:
+    try:
+        scene = load_scene(scenario, overrides)
+    except HqpError as exc:
+        conn.send(("error", str(exc)))
+        return
+    slot = InputSlot()
+    loop = ControlLoop(scene, slot, overrides)
+    loop.start()
+    sent_epoch = -1
+    period = 1.0 / SNAPSHOT_HZ
+    next_history = 0.0
+    last_sent: Snapshot | None = None
+    try:
+        while loop.running:
+            if conn.poll(period):
+                kind, payload = conn.recv()
+                if kind == "stop":
+                    break
+                if kind == "inputs":
+                    slot.replace(payload)
+            snap = loop.snapshot
+            if snap is not last_sent:
+                last_sent = snap
+                source = None
+                if snap.epoch != sent_epoch:
+                    src = snap.scene.scenario.source or scenario
+                    source = (str(src), tuple(loop.scene_overrides))
+                    sent_epoch = snap.epoch
+                # The scene stays here: the parent rebuilds it from ``source``.
+                wire = snap._replace(scene=cast(Scene, None))
+                conn.send(("snapshot", (wire, source)))
+            now = time.monotonic()
+            if now >= next_history:
+                next_history = now + HISTORY_PERIOD_S
+                conn.send(("history", loop.history.window()))
+    except (EOFError, OSError):
+        pass  # the parent went away
+    finally:
+        loop.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Child entry point: ``FD SCENARIO [OVERRIDE ...]``."""
+    args = sys.argv[1:] if argv is None else argv
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    conn = Connection(int(args[0]))
+    try:
+        _child(conn, Path(args[1]), tuple(args[2:]))
+    finally:
+        conn.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,133 @@
+"""Fixed-rate pacing with deadline accounting, and a sliding-window rate meter.
+
+:class:`Pacer` keeps an absolute schedule (``deadline_k = start + k * period``)
+so wake-up jitter does not accumulate.  A cycle that ends past its deadline is
+an *overrun*; the next cycle then starts at once but the schedule is kept only
+while the lag is under one period.  A larger lag resets the schedule to "now"
+and the skipped slots are counted as *dropped*: the loop never bursts to catch
+up, and the caller advances simulated time by one period per cycle regardless.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+
+class PacerCounters(NamedTuple):
+    """Deadline accounting since start.
+
+    Attributes:
+        cycles: completed cycles.
+        overruns: cycles that ended after their deadline.
+        dropped: schedule slots skipped after a lag of more than one period.
+        wake_late_max_s: worst lateness of a wake-up from sleep [s].
+    """
+
+    cycles: int
+    overruns: int
+    dropped: int
+    wake_late_max_s: float
+
+
+class Pacer:
+    """Sleep until the next deadline of a fixed period.
+
+    Args:
+        period_s: cycle period [s].
+        clock: monotonic clock [s] (``time.perf_counter``).
+        sleep: sleep function [s] (``time.sleep``; it releases the GIL).
+        spin_s: the last part of a wait [s] is spent yielding (``sleep(0)``, which
+            releases the GIL) instead of sleeping, so the core does not go idle.
+    """
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period must be positive, got {period_s}")
+        self.period_s = float(period_s)
+        self.spin_s = max(0.0, float(spin_s))
+        self._clock = clock
+        self._sleep = sleep
+        self._slot_start = clock()
+        self.cycles = 0
+        self.overruns = 0
+        self.dropped = 0
+        self.wake_late_s = 0.0
+        self.wake_late_max_s = 0.0
+
+    def restart(self) -> None:
+        """Start a fresh schedule now (after a pause or a long scene rebuild)."""
+        self._slot_start = self._clock()
+
+    def wait(self) -> None:
+        """End the current cycle: sleep until its deadline, or account for the overrun."""
+        self.cycles += 1
+        deadline = self._slot_start + self.period_s
+        now = self._clock()
+        if now <= deadline:
+            if deadline - now > self.spin_s:
+                self._sleep(deadline - now - self.spin_s)
+            while self._clock() < deadline:
+                self._sleep(0.0)
+            late = self._clock() - deadline
+            self.wake_late_s = late
+            if late > self.wake_late_max_s:
+                self.wake_late_max_s = late
+            self._slot_start = deadline
+            return
+        self.overruns += 1
+        lag = now - deadline
+        if lag > self.period_s:
+            self.dropped += int(lag / self.period_s)
+            self._slot_start = now
+        else:
+            self._slot_start = deadline
+
+    def counters(self) -> PacerCounters:
+        """Counters since construction."""
+        return PacerCounters(self.cycles, self.overruns, self.dropped, self.wake_late_max_s)
+
+
+class RateMeter:
+    """Achieved event rate over a sliding window of the last ``capacity`` ticks.
+
+    ``tick`` is one list store (cheap enough for a 1 kHz loop); ``rate_hz``
+    does the arithmetic when asked.
+    """
+
+    def __init__(self, capacity: int, clock: Callable[[], float] = time.perf_counter) -> None:
+        if capacity < 2:
+            raise ValueError("capacity must be at least 2")
+        self._clock = clock
+        self._times = [0.0] * capacity
+        self._count = 0
+
+    def reset(self) -> None:
+        """Forget past ticks (after a pause)."""
+        self._count = 0
+
+    def tick(self) -> None:
+        """Record one event now."""
+        self._times[self._count % len(self._times)] = self._clock()
+        self._count += 1
+
+    def rate_hz(self) -> float:
+        """Events per second over the window, 0 with fewer than two ticks [Hz]."""
+        n = min(self._count, len(self._times))
+        if n < 2:
+            return 0.0
+        cap = len(self._times)
+        newest = self._times[(self._count - 1) % cap]
+        oldest = self._times[(self._count - n) % cap]
+        span = newest - oldest
+        return (n - 1) / span if span > 0.0 else 0.0
+
+    def window_s(self) -> float:
+        """Time covered by the ticks in the window [s]."""
+        n = min(self._count, len(self._times))
+        if n < 2:
+            return 0.0
+        cap = len(self._times)
+        return self._times[(self._count - 1) % cap] - self._times[(self._count - n) % cap]

@@ -1,0 +1,272 @@
+"""The control panel: scenario picker, play/pause/reset, task switches, gains,
+grasp sliders, per-arm numbers, rates and live uPlot plots.
+
+Pure wiring: widget callbacks validate and store into the
+:class:`~app.web.inputs.InputSlot`; :meth:`Panel.update` shows a snapshot.
+Widgets live in ``server.gui``, so every browser tab shares them.  Values the
+server writes itself (on a scenario switch) fire the callbacks with no client;
+those are ignored.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import viser
+import viser.uplot
+
+from app.model.robot import GRASP_INDEX
+from app.web.control_loop import scenario_settings
+from app.web.inputs import (
+    InputSlot,
+    InvalidInput,
+    LiveSettings,
+    LoadScenario,
+    validate_settings,
+)
+from app.web.snapshot import Snapshot
+from app.web.status import Status
+
+STATUS_COLOURS = {"ok": "#1f7a3a", "info": "#1d5fa8", "warning": "#a86100", "error": "#b3261e"}
+SERIES_COLOURS = ("#2882e6", "#eb781e", "#5a9e3c", "#8e44ad")
+
+
+class PublisherStats(NamedTuple):
+    """Rates of the scene publisher, for the panel.
+
+    Attributes:
+        rate_hz: frames published per second [Hz].
+        frame_ms: mean time to publish one frame [ms].
+        writes: mean node properties written per frame.
+        clients: browser connections.
+    """
+
+    rate_hz: float
+    frame_ms: float
+    writes: float
+    clients: int
+
+
+def _assign(handle: Any, value: object) -> None:
+    """Set a widget's value (viser's setter accepts more types than its getter returns)."""
+    handle.value = value
+
+
+def _finite(x: np.ndarray) -> np.ndarray:
+    """No NaN or infinity leaves the server: gaps become 0."""
+    return np.nan_to_num(np.asarray(x, float), nan=0.0, posinf=0.0, neginf=0.0)
+
+
+class Panel:
+    """Builds the GUI once and refreshes it from snapshots.
+
+    Args:
+        server: the viser server.
+        slot: where widget changes go.
+        scenario_files: the files offered by the picker.
+        on_capsules: called with the capsule checkbox value.
+        current: the file running at start (the picker's first value).
+    """
+
+    def __init__(self, server: viser.ViserServer, slot: InputSlot,
+                 scenario_files: Sequence[Path], on_capsules: Callable[[bool], None],
+                 current: Path | None = None) -> None:
+        self.server = server
+        self.slot = slot
+        self._files = {p.name: p for p in scenario_files}
+        self._on_capsules = on_capsules
+        self._shown: dict[str, str] = {}
+        self._epoch = -1
+        gui = server.gui
+        gui.configure_theme(control_width="medium", show_share_button=False,
+                            brand_color=(40, 110, 200))
+        gui.main_panel.dock_right()
+        gui.add_markdown("**HQP surgical teleoperation**: drag a tool's gizmo to move it, "
+                         "the red sphere's gizmo to move the obstacle.")
+        self._status = gui.add_html(self._status_html(Status("info", "Starting ...")))
+        with gui.add_folder("Scenario"):
+            names = list(self._files)
+            first = current.name if current is not None and current.name in self._files \
+                else names[0]
+            self._picker = gui.add_dropdown("Scenario", names, initial_value=first)
+            self._transport = gui.add_button_group("Run", ("Play", "Pause", "Reset"))
+            self._picker.on_update(self._pick)
+            self._transport.on_click(self._transport_click)
+        with gui.add_folder("Tasks and gains"):
+            self._manip = gui.add_checkbox("Manipulability", True)
+            self._avoid = gui.add_checkbox("Collision avoidance", True)
+            self._activation = gui.add_slider("Activation [mm]", 5.0, 60.0, 0.5, 30.0)
+            self._safety = gui.add_slider("Safety [mm]", 0.0, 20.0, 0.5, 5.0)
+            self._capsules = gui.add_checkbox("Show capsules", False)
+            for h in (self._manip, self._avoid, self._activation, self._safety):
+                h.on_update(self._settings_changed)
+            self._capsules.on_update(self._capsules_changed)
+        self._grasp_folder = gui.add_folder("Grasp")
+        self._grasp: list[viser.GuiSliderHandle[float]] = []
+        with gui.add_folder("Arms"):
+            self._arms_md = gui.add_markdown("")
+        with gui.add_folder("Rates"):
+            self._rates_md = gui.add_markdown("")
+        with gui.add_folder("Plots"):
+            self._plots = self._add_plots(gui)
+
+    # ----------------------------------------------------------- building
+    def _add_plots(self, gui: viser.GuiApi) -> dict[str, viser.GuiUplotHandle]:
+        specs = {
+            "ee": "EE position error [mm]",
+            "rcm": "RCM error [um]",
+            "beta": "beta",
+            "dmin": "Min distance [mm]",
+            "time": "Step time [ms]",
+        }
+        plots = {}
+        x = np.zeros(1)
+        for key, title in specs.items():
+            labels = ("step", "qp") if key == "time" else ("left", "right")
+            series = (viser.uplot.Series(label="t [s]"),) + tuple(
+                viser.uplot.Series(label=lab, stroke=SERIES_COLOURS[k], width=1.5)
+                for k, lab in enumerate(labels))
+            plots[key] = gui.add_uplot(
+                (x,) + tuple(np.zeros(1) for _ in labels), series, title=title,
+                scales={"x": viser.uplot.Scale(time=False, auto=True),
+                        "y": viser.uplot.Scale(auto=True)},
+                legend=viser.uplot.Legend(show=True), aspect=2.2)
+        return plots
+
+    def configure(self, snap: Snapshot) -> None:
+        """Align the widgets with a freshly (re)built scene."""
+        scene = snap.scene
+        if scene.scenario.source is not None and scene.scenario.source.name in self._files:
+            _assign(self._picker, scene.scenario.source.name)
+        s = scenario_settings(scene.scenario)
+        _assign(self._manip, s.manipulability)
+        _assign(self._avoid, s.collision_avoidance)
+        _assign(self._activation, round(s.activation_distance_m * 1e3, 1))
+        _assign(self._safety, round(s.safety_distance_m * 1e3, 1))
+        for h in self._grasp:
+            h.remove()
+        self._grasp = []
+        with self._grasp_folder:
+            for i, arm in enumerate(scene.arms):
+                lo, hi = float(arm.q_lower[GRASP_INDEX]), float(arm.q_upper[GRASP_INDEX])
+                value = float(snap.arms[i].q[GRASP_INDEX])
+                h = self.server.gui.add_slider(f"{arm.name} grasp [rad]", lo, hi, 0.01,
+                                               round(value, 2))
+                h.on_update(self._make_grasp_cb(i))
+                self._grasp.append(h)
+        self._epoch = snap.epoch
+
+    # ----------------------------------------------------------- callbacks
+    async def _pick(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None:
+            return
+        path = self._files.get(str(self._picker.value))
+        if path is not None:
+            self.slot.command(LoadScenario(path), clear_inputs=True)
+
+    async def _transport_click(self, event: viser.GuiEvent[Any]) -> None:
+        value = str(self._transport.value)
+        if value == "Play":
+            self.slot.command("play")
+        elif value == "Pause":
+            self.slot.command("pause")
+        elif value == "Reset":
+            self.slot.command("reset", clear_inputs=True)
+
+    async def _settings_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None:
+            return
+        settings = LiveSettings(bool(self._manip.value), bool(self._avoid.value),
+                                float(self._activation.value) * 1e-3,
+                                float(self._safety.value) * 1e-3)
+        try:
+            self.slot.set_settings(validate_settings(settings))
+        except InvalidInput as exc:
+            self.slot.notify(f"gains rejected: {exc}")
+
+    async def _capsules_changed(self, event: viser.GuiEvent[Any]) -> None:
+        self._on_capsules(bool(self._capsules.value))
+
+    def _make_grasp_cb(self, arm: int) -> Callable[[viser.GuiEvent[Any]], Any]:
+        async def on_grasp(event: viser.GuiEvent[Any]) -> None:
+            if event.client_id is None:
+                return
+            value = float(event.target.value)
+            if math.isfinite(value):
+                self.slot.set_grasp(arm, value)
+        return on_grasp
+
+    # ------------------------------------------------------------- showing
+    @staticmethod
+    def _status_html(status: Status) -> str:
+        colour = STATUS_COLOURS[status.level]
+        return (f'<div id="hqp-status" style="padding:6px 10px;border-radius:6px;'
+                f'background:{colour};color:white;font-size:0.9em">'
+                f"{html.escape(status.text)}</div>")
+
+    def _set(self, key: str, handle: Any, text: str) -> None:
+        if self._shown.get(key) != text:
+            self._shown[key] = text
+            handle.content = text
+
+    def update_status(self, status: Status) -> None:
+        """Show the status line (written only when it changes)."""
+        self._set("status", self._status, self._status_html(status))
+
+    def update_numbers(self, snap: Snapshot, pub: PublisherStats) -> None:
+        """Per-arm numbers and the loop and publisher rates."""
+        if snap.epoch != self._epoch:
+            self.configure(snap)
+        names = [a.name for a in snap.scene.arms]
+        rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+
+        def row(label: str, fmt: Callable[[Any], str]) -> None:
+            rows.append(f"| {label} | " + " | ".join(fmt(a) for a in snap.arms) + " |")
+
+        row("EE error", lambda a: f"{a.ee_pos_error_m * 1e3:.3f} mm, "
+                                  f"{math.degrees(a.ee_rot_error_rad):.2f} deg")
+        row("RCM error", lambda a: f"{a.rcm_error_m * 1e6:.2f} um")
+        row("manipulability", lambda a: f"{a.manipulability:.4f}")
+        row("beta", lambda a: f"{a.beta:.2f}")
+        row("min distance", lambda a: "-" if not math.isfinite(a.min_distance_m)
+            else f"{a.min_distance_m * 1e3:.1f} mm")
+        row("target", lambda a: "gizmo" if a.user_target else "scenario")
+        self._set("arms", self._arms_md, "\n".join(rows))
+        st = snap.stats
+        pct = 100.0 * st.achieved_hz / st.target_hz if st.target_hz else 0.0
+        over = 100.0 * st.overruns / st.cycles if st.cycles else 0.0
+        state = "running" if snap.playing else "paused"
+        lines = [
+            f"**Control loop** ({state}): **{st.achieved_hz:.1f} Hz** of {st.target_hz:.0f} Hz "
+            f"({pct:.1f} %), real-time factor {st.realtime_factor:.3f}",
+            f"step {st.step_ms_mean:.3f} ms mean, {st.step_ms_max:.3f} ms max; "
+            f"cycle work {st.cycle_ms_mean:.3f} ms",
+            f"overruns {st.overrun_pct_window:.1f} % (last s), {st.overruns} in all "
+            f"({over:.1f} %), dropped slots {st.dropped}",
+            f"worst wake-up {st.wake_late_ms_max:.2f} ms late (last s), "
+            f"failed solves {st.failed_solves}",
+            f"**Scene publisher**: {pub.rate_hz:.1f} Hz, {pub.frame_ms:.2f} ms/frame, "
+            f"{pub.writes:.0f} writes/frame, **{pub.clients} client(s)**",
+            f"t = {snap.sim_time_s:.2f} s simulated, cycle {snap.cycle}",
+        ]
+        self._set("rates", self._rates_md, "  \n".join(lines))
+
+    def update_plots(self, history: dict[str, np.ndarray], n_arms: int) -> None:
+        """Refresh the uPlot charts from the loop's plot history."""
+        t = history["t_s"]
+        if t.size < 2:
+            return
+        t = _finite(t)
+        arms = range(min(n_arms, 2))
+        cols = {"ee": "ee_mm", "rcm": "rcm_um", "beta": "beta", "dmin": "dmin_mm"}
+        for key, col in cols.items():
+            ys = [_finite(history[f"{col}_{i}"]) for i in arms]
+            while len(ys) < 2:
+                ys.append(np.zeros_like(t))
+            self._plots[key].data = (t, *ys)
+        self._plots["time"].data = (t, _finite(history["step_ms"]), _finite(history["qp_ms"]))

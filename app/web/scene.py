@@ -1,0 +1,366 @@
+"""The 3D scene: node creation and the per-frame publish of one snapshot.
+
+Scene names (contract in DESIGN.md):
+
+- ``/<arm>/...``: every node of an arm.  The kinematic chain is nested
+  (``/<arm>/panda_link0/panda_link1/.../tool_jaw/tool_jaw_a``), each node at
+  its joint's placement relative to its parent, so a frame costs one property
+  write (``wxyz``; the offsets of revolute joints never change).
+- ``/<arm>/tool_tip``: the tool-tip frame, world pose (``/<arm>`` is the identity).
+- ``/<arm>/target``: the target gizmo (6D); ``/<arm>/path``: the desired path.
+- ``/obstacles/<name>``: obstacle gizmos (translation only); the spheres
+  themselves are ``/obstacle_spheres/<name>`` at the controller's centre.
+- ``/collision/pairs``: one segment between the witness points of each active
+  pair, coloured by beta (green 0 -> red 1).
+
+Only what changed is written, inside the publisher's ``server.atomic()``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Coroutine
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import viser
+
+from app.model.collision import tool_capsules
+from app.model.robot import GRASP_INDEX, ArmModel
+from app.scenario.spec import CircleTarget
+from app.sim.setup import Scene
+from app.web import meshes
+from app.web.inputs import InputSlot, InvalidInput, validate_point, validate_pose
+from app.web.snapshot import Snapshot
+
+JOINT_EPS_RAD = 1e-6
+"""Joint motion below this is not redrawn [rad]."""
+TIP_EPS_M = 1e-7
+"""Tip motion below this is not redrawn [m]."""
+PATH_SAMPLES = 240
+ARM_RGB: tuple[tuple[int, int, int], ...] = ((40, 130, 230), (235, 120, 30))
+OBSTACLE_RGB = (225, 70, 60)
+
+
+def wxyz_of(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix."""
+    q = pin.Quaternion(R)
+    return np.array([q.w, q.x, q.y, q.z])
+
+
+def beta_rgb(beta: np.ndarray) -> np.ndarray:
+    """Colours (N, 3) uint8 for transition gains in [0, 1]: green, yellow, red."""
+    b = np.clip(np.asarray(beta, float), 0.0, 1.0)[:, None]
+    green, yellow, red = (np.array(c, float) for c in ((40, 200, 90), (250, 200, 40),
+                                                       (230, 40, 40)))
+    lo = green + (yellow - green) * np.clip(2.0 * b, 0.0, 1.0)
+    out = np.where(b < 0.5, lo, yellow + (red - yellow) * np.clip(2.0 * b - 1.0, 0.0, 1.0))
+    return out.astype(np.uint8)
+
+
+@dataclass
+class _ArmNodes:
+    """Handles of one arm and the state last drawn."""
+
+    arm: ArmModel
+    data: pin.Data
+    joints: list[tuple[int, int, viser.FrameHandle]]  # (joint id, q index, node)
+    grasp_joint: int
+    jaw_b: viser.FrameHandle
+    tip: viser.FrameHandle
+    target: viser.TransformControlsHandle
+    capsules: list[viser.MeshHandle]
+    moving_target: bool
+    last_q: np.ndarray
+    last_tip: np.ndarray = field(default_factory=lambda: np.full(7, np.nan))
+
+
+class SceneView:
+    """Creates the scene of a :class:`~app.sim.setup.Scene` and redraws snapshots.
+
+    Args:
+        server: the viser server.
+        slot: where gizmo callbacks store the user's targets and obstacle moves.
+    """
+
+    def __init__(self, server: viser.ViserServer, slot: InputSlot) -> None:
+        self.server = server
+        self.slot = slot
+        self.epoch = -1
+        self._resets = -1
+        self._handles: list[viser.SceneNodeHandle] = []
+        self._arms: list[_ArmNodes] = []
+        self._gizmos: list[viser.TransformControlsHandle] = []
+        self._spheres: list[viser.IcosphereHandle] = []
+        self._moving_obstacles: list[bool] = []
+        self._pairs: viser.LineSegmentsHandle | None = None
+        self._pair_state: tuple[int, bytes] = (-1, b"")
+        self._sphere_last: list[np.ndarray] = []
+        self.capsules_visible = False
+        self.writes = 0
+
+    # ------------------------------------------------------------- building
+    def build(self, snap: Snapshot) -> None:
+        """(Re)create every node for the scene of ``snap`` (removes the old ones)."""
+        names = {h.name for h in self._handles}
+        for h in self._handles:  # removing a node removes its subtree
+            parts = h.name.split("/")
+            if not any("/".join(parts[:k]) in names for k in range(2, len(parts))):
+                h.remove()
+        self._handles, self._arms, self._gizmos, self._spheres = [], [], [], []
+        self._sphere_last, self._pairs, self._pair_state = [], None, (-1, b"")
+        scene = snap.scene
+        sc = self.server.scene
+        trocars = [np.asarray(a.trocar_m, float) for a in scene.scenario.arms]
+        base_z = min(float(a.T_world_base.translation[2]) for a in scene.arms)
+        self._keep(sc.add_grid("/floor", 2.4, 1.6, cell_size=0.1, section_size=0.5,
+                               position=(0.0, 0.0, base_z), shadow_opacity=0.2))
+        wall = meshes.abdominal_wall_mesh(trocars)
+        self._keep(sc.add_mesh_simple("/body/abdominal_wall", wall.vertices, wall.faces,
+                                      color=wall.rgb, opacity=0.32, side="double",
+                                      cast_shadow=False, receive_shadow=False))
+        for i, arm in enumerate(scene.arms):
+            self._arms.append(self._build_arm(i, arm, scene, snap, trocars[i]))
+        self._build_obstacles(scene, snap)
+        if scene.controller.n_pairs:
+            self._pairs = sc.add_line_segments(
+                "/collision/pairs", np.zeros((1, 2, 3), np.float32), (0, 0, 0),
+                thickness=4.0, thickness_units="screen", visible=False)
+            self._keep(self._pairs)
+        self.epoch = snap.epoch
+        self._resets = snap.resets
+
+    def _keep(self, handle: viser.SceneNodeHandle) -> viser.SceneNodeHandle:
+        self._handles.append(handle)
+        return handle
+
+    def _build_arm(self, i: int, arm: ArmModel, scene: Scene, snap: Snapshot,
+                   trocar_m: np.ndarray) -> _ArmNodes:
+        sc = self.server.scene
+        model = arm.model
+        data = model.createData()
+        q = np.asarray(snap.arms[i].q, float)
+        pin.forwardKinematics(model, data, q)
+        pin.updateFramePlacements(model, data)
+        root = f"/{arm.name}"
+        self._keep(sc.add_frame(root, show_axes=False))
+        link0 = model.frames[model.getFrameId("panda_link0")].placement
+        path = {0: f"{root}/panda_link0"}
+        self._keep(sc.add_frame(path[0], show_axes=False, wxyz=wxyz_of(link0.rotation),
+                                position=link0.translation))
+        self._keep(sc.add_glb(f"{path[0]}/visual", meshes.panda_link_glb(0)))
+        # Joint 1 is placed relative to the universe, i.e. relative to /<arm>.
+        path[0] = root
+        joints: list[tuple[int, int, viser.FrameHandle]] = []
+        body = {f.parentJoint: f.name for f in reversed(list(model.frames))
+                if f.type == pin.FrameType.BODY and f.placement.isIdentity()}
+        for j in range(1, model.njoints):
+            name = body.get(j, model.names[j])
+            node_path = f"{path[model.parents[j]]}/{name}"
+            path[j] = node_path
+            M = data.liMi[j]
+            node = sc.add_frame(node_path, show_axes=False, wxyz=wxyz_of(M.rotation),
+                                position=M.translation)
+            self._keep(node)
+            joints.append((j, int(model.joints[j].idx_q), node))
+            if name.startswith("panda_link"):
+                self._keep(sc.add_glb(f"{node_path}/visual",
+                                      meshes.panda_link_glb(int(name[len('panda_link'):]))))
+        g = arm.geometry
+        shaft = model.frames[arm.shaft_frame]
+        base_path = f"{path[shaft.parentJoint]}/tool_base"
+        self._keep(sc.add_frame(base_path, show_axes=False,
+                                wxyz=wxyz_of(shaft.placement.rotation),
+                                position=shaft.placement.translation))
+        for part, mesh in (("housing", meshes.housing_mesh()), ("shaft", meshes.shaft_mesh(g))):
+            self._add_mesh(f"{base_path}/{part}", mesh)
+        wrist_path = path[model.frames[arm.wrist_frame].parentJoint]
+        jaw_path = path[model.frames[arm.jaw_frame].parentJoint]
+        grasp_joint = next(j for j, iq, _ in joints if iq == GRASP_INDEX)
+        self._add_mesh(f"{wrist_path}/wrist", meshes.wrist_mesh(g))
+        self._add_mesh(f"{path[grasp_joint]}/jaw", meshes.jaw_mesh(g, +1))
+        jaw_b = sc.add_frame(f"{jaw_path}/tool_jaw_b", show_axes=False,
+                             wxyz=self._mirror_wxyz(model, data, grasp_joint),
+                             position=data.liMi[grasp_joint].translation)
+        self._keep(jaw_b)
+        self._add_mesh(f"{jaw_path}/tool_jaw_b/jaw", meshes.jaw_mesh(g, -1))
+        capsule_parent = {"shaft": base_path, "wrist": wrist_path, "jaw": jaw_path}
+        capsules = []
+        for spec in tool_capsules(g):
+            mesh = meshes.capsule_mesh(spec)
+            h = sc.add_mesh_simple(f"{capsule_parent[spec.frame]}/capsule_{spec.name}",
+                                   mesh.vertices, mesh.faces, color=mesh.rgb, opacity=0.45,
+                                   cast_shadow=False, receive_shadow=False,
+                                   visible=self.capsules_visible)
+            self._keep(h)
+            capsules.append(h)
+        T_tip = snap.arms[i].T_world_tip
+        tip = sc.add_frame(f"{root}/tool_tip", axes_length=0.012, axes_radius=0.0007,
+                           wxyz=wxyz_of(T_tip.rotation), position=T_tip.translation)
+        self._keep(tip)
+        # Trocar, oriented along the shaft at the start.
+        axis = data.oMf[arm.shaft_frame].rotation[:, 2]
+        self._add_mesh(f"{root}/trocar", meshes.trocar_mesh(axis), position=trocar_m)
+        target = self._add_target_gizmo(i, arm, snap, trocar_m)
+        traj = scene.trajectories[i]
+        moving = isinstance(traj.spec, CircleTarget)
+        if moving:
+            assert isinstance(traj.spec, CircleTarget)
+            ts = np.linspace(0.0, traj.spec.period_s, PATH_SAMPLES + 1)
+            pts = np.array([traj.sample(float(t)).T_world_target.translation for t in ts])
+            segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+            self._keep(sc.add_line_segments(f"{root}/path", segs, ARM_RGB[i % len(ARM_RGB)],
+                                            thickness=2.0, thickness_units="screen"))
+        return _ArmNodes(arm, data, joints, grasp_joint, jaw_b, tip, target, capsules, moving,
+                         q.copy())
+
+    def _add_mesh(self, name: str, mesh: meshes.MeshData,
+                  position: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        self._keep(self.server.scene.add_mesh_simple(name, mesh.vertices, mesh.faces,
+                                                     color=mesh.rgb, position=position))
+
+    @staticmethod
+    def _mirror_wxyz(model: pin.Model, data: pin.Data, grasp_joint: int) -> np.ndarray:
+        """Orientation of the second jaw: the grasp joint's rotation, reversed."""
+        P = model.jointPlacements[grasp_joint].rotation
+        R = data.liMi[grasp_joint].rotation
+        return wxyz_of(P @ (P.T @ R).T)
+
+    def _add_target_gizmo(self, i: int, arm: ArmModel, snap: Snapshot,
+                          trocar_m: np.ndarray) -> viser.TransformControlsHandle:
+        T = snap.arms[i].T_world_target
+        gizmo = self.server.scene.add_transform_controls(
+            f"/{arm.name}/target", scale=0.03, line_width=2.5, depth_test=False,
+            opacity=0.9, wxyz=wxyz_of(T.rotation), position=T.translation)
+        self._keep(gizmo)
+        slot, name = self.slot, arm.name
+
+        @gizmo.on_update
+        async def _(event: viser.TransformControlsEvent) -> None:
+            try:
+                pose = validate_pose(event.target.position, event.target.wxyz, trocar_m)
+            except InvalidInput as exc:
+                slot.notify(f"{name} target rejected: {exc}")
+                return
+            slot.set_target(i, pose)
+
+        return gizmo
+
+    def _build_obstacles(self, scene: Scene, snap: Snapshot) -> None:
+        sc = self.server.scene
+        self._moving_obstacles = []
+        for k, spec in enumerate(scene.scenario.obstacles):
+            centre = snap.obstacle_centres_m[k]
+            gizmo = sc.add_transform_controls(
+                f"/obstacles/{spec.name}", scale=0.025, line_width=2.0, disable_rotations=True,
+                depth_test=False, opacity=0.85, position=centre)
+            self._keep(gizmo)
+            self._gizmos.append(gizmo)
+            sphere = sc.add_icosphere(f"/obstacle_spheres/{spec.name}", radius=spec.radius_m,
+                                      color=OBSTACLE_RGB, subdivisions=3, position=centre)
+            self._keep(sphere)
+            self._spheres.append(sphere)
+            self._sphere_last.append(np.array(centre, float))
+            self._moving_obstacles.append(spec.motion != "static")
+            gizmo.on_update(self._obstacle_callback(k, spec.name))
+
+    def _obstacle_callback(self, index: int, label: str
+                           ) -> Callable[[viser.TransformControlsEvent], Coroutine[Any, Any, None]]:
+        slot = self.slot
+
+        async def on_update(event: viser.TransformControlsEvent) -> None:
+            try:
+                slot.set_obstacle(index, validate_point(event.target.position))
+            except InvalidInput as exc:
+                slot.notify(f"obstacle {label} rejected: {exc}")
+
+        return on_update
+
+    # ------------------------------------------------------------- drawing
+    def set_capsules_visible(self, visible: bool) -> None:
+        """Show or hide the collision capsules of every tool."""
+        self.capsules_visible = visible
+        for a in self._arms:
+            for h in a.capsules:
+                h.visible = visible
+
+    def update(self, snap: Snapshot) -> int:
+        """Draw ``snap``; returns the number of node properties written.
+
+        Call inside ``server.atomic()`` so clients apply the frame at once.
+        """
+        if snap.epoch != self.epoch:
+            self.build(snap)
+        writes = 0
+        reset = snap.resets != self._resets
+        self._resets = snap.resets
+        for i, nodes in enumerate(self._arms):
+            writes += self._update_arm(i, nodes, snap, reset)
+        for k, sphere in enumerate(self._spheres):
+            c = snap.obstacle_centres_m[k]
+            if not np.array_equal(c, self._sphere_last[k]):
+                sphere.position = c
+                self._sphere_last[k] = np.array(c, float)
+                writes += 1
+            follows = self._moving_obstacles[k] and not snap.obstacle_user[k]
+            if reset or (follows and not self.slot.has_obstacle(k)):
+                self._gizmos[k].position = c
+                writes += 1
+        writes += self._update_pairs(snap)
+        self.writes += writes
+        return writes
+
+    def _update_arm(self, i: int, nodes: _ArmNodes, snap: Snapshot, reset: bool) -> int:
+        a = snap.arms[i]
+        q = a.q
+        writes = 0
+        moved = np.abs(q - nodes.last_q) > JOINT_EPS_RAD
+        if moved.any():
+            model, data = nodes.arm.model, nodes.data
+            pin.forwardKinematics(model, data, q)
+            for j, iq, node in nodes.joints:
+                if moved[iq]:
+                    node.wxyz = wxyz_of(data.liMi[j].rotation)
+                    writes += 1
+            if moved[GRASP_INDEX]:
+                nodes.jaw_b.wxyz = self._mirror_wxyz(model, data, nodes.grasp_joint)
+                writes += 1
+            nodes.last_q = q.copy()
+        T = a.T_world_tip
+        tip = np.concatenate([T.translation, wxyz_of(T.rotation)])
+        if not np.all(np.abs(tip - nodes.last_tip) < TIP_EPS_M):
+            nodes.tip.position = tip[:3]
+            nodes.tip.wxyz = tip[3:]
+            nodes.last_tip = tip
+            writes += 2
+        scripted = nodes.moving_target and not a.user_target and not self.slot.has_target(i)
+        if reset or scripted:
+            nodes.target.position = a.T_world_target.translation
+            nodes.target.wxyz = wxyz_of(a.T_world_target.rotation)
+            writes += 2
+        return writes
+
+    def _update_pairs(self, snap: Snapshot) -> int:
+        if self._pairs is None:
+            return 0
+        active = [k for k, b in enumerate(snap.betas) if b > 0.0]
+        if not active:
+            if self._pair_state[0] != 0:
+                self._pairs.visible = False
+                self._pair_state = (0, b"")
+                return 1
+            return 0
+        pts = np.array([[snap.pairs[k].p_a, snap.pairs[k].p_b] for k in active], np.float32)
+        key = (len(active), pts.tobytes())
+        if key == self._pair_state:
+            return 0
+        colours = np.repeat(beta_rgb(snap.betas[active])[:, None, :], 2, axis=1)
+        self._pairs.points = pts
+        self._pairs.colors = colours
+        writes = 2
+        if self._pair_state[0] <= 0:
+            self._pairs.visible = True
+            writes += 1
+        self._pair_state = key
+        return writes

@@ -1,0 +1,212 @@
+"""The live app: viser server, control loop, scene publisher; ``serve`` for the CLI.
+
+Jobs, one each:
+
+- the **control loop** (:class:`~app.web.control_loop.ControlLoop`) owns the
+  scene and the controller and runs at the scenario's rate.  By default it runs
+  in a child process (:class:`~app.web.control_process.ControlProcess`);
+  ``control="thread"`` keeps it in this process;
+- the **scene publisher** (:class:`~app.web.publisher.ScenePublisher`) draws its
+  snapshots at ~30 Hz;
+- viser's **event loop** thread serves HTTP and websockets and runs the gizmo
+  and widget callbacks, which only store the newest input in the
+  :class:`~app.web.inputs.InputSlot`.
+
+GIL, measured on the 2-core machine with three clients dragging: as a thread,
+the control loop shares the interpreter with viser's event loop (7-13 % of a
+core) and the publisher (3-9 %); every time it wakes while one of them holds
+the GIL it waits, and its step time rises by 30-60 %.  A 0.44 ms step
+(one-arm scene) then held only 81-95 % of 1 kHz; in a child process the same
+loop holds 98.4-99.3 %.  Hence the process is the default.  In thread mode
+:class:`LiveApp` lowers the switch interval to :data:`SWITCH_INTERVAL_S` (CPython
+waits up to 5 ms by default before handing the GIL to a waiting thread).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Literal
+
+import viser
+
+from app.web import meshes
+from app.web.control_loop import ControlLoop, ControlSource, load_scene
+from app.web.control_process import ControlProcess
+from app.web.inputs import InputSlot
+from app.web.panel import Panel
+from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
+from app.web.scene import SceneView
+
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
+SWITCH_INTERVAL_S = 0.0005
+"""GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
+REPORT_PERIOD_S = 10.0
+"""How often ``serve`` prints the achieved rates [s]."""
+CAMERA_POSITION_M = (0.26, -1.12, 0.30)
+CAMERA_LOOK_AT_M = (0.0, 0.0, -0.12)
+
+
+def scenario_files(current: Path, directory: Path = SCENARIO_DIR) -> list[Path]:
+    """Every ``*.toml`` in ``directory`` (sorted), plus ``current`` if it lives elsewhere."""
+    files = sorted(directory.glob("*.toml"))
+    current = current.resolve()
+    if current not in [f.resolve() for f in files]:
+        files.insert(0, current)
+    return files
+
+
+class LiveApp:
+    """The live teleoperation app, startable and stoppable from code and tests.
+
+    Args:
+        scenario_path: scenario file to start with.
+        host: address to bind (``127.0.0.1`` unless told otherwise).
+        port: TCP port; 0 picks a free one (see :attr:`port`).
+        overrides: ``--set`` overrides, applied to every scenario loaded.
+        publish_hz: scene frames per second [Hz].
+        control: ``"process"`` runs the control loop in a child process (no GIL
+            shared with the server); ``"thread"`` runs it in this process.
+        switch_interval_s: GIL switch interval while running in thread mode [s];
+            ``None`` keeps the interpreter's.
+        verbose: let viser print its banner and connection log.
+    """
+
+    def __init__(self, scenario_path: Path | str, host: str = "127.0.0.1", port: int = 8080,
+                 overrides: Sequence[str] = (), *, publish_hz: float = DEFAULT_RATE_HZ,
+                 control: Literal["process", "thread"] = "process",
+                 switch_interval_s: float | None = SWITCH_INTERVAL_S,
+                 verbose: bool = False) -> None:
+        self.scenario_path = Path(scenario_path)
+        self.host = host
+        self.requested_port = int(port)
+        self.overrides = tuple(overrides)
+        self.publish_hz = publish_hz
+        self.control = control
+        self.switch_interval_s = switch_interval_s
+        self.verbose = verbose
+        self._old_switch_interval: float | None = None
+        self.server: viser.ViserServer | None = None
+        self.slot = InputSlot()
+        self.loop: ControlSource | None = None
+        self.view: SceneView | None = None
+        self.panel: Panel | None = None
+        self.publisher: ScenePublisher | None = None
+
+    # ----------------------------------------------------------- lifecycle
+    def start(self) -> LiveApp:
+        """Load the scenario, bind the port, start the control and publisher threads.
+
+        Raises:
+            HqpError: a bad scenario file or override, or an unreadable mesh.
+        """
+        scene = load_scene(self.scenario_path, self.overrides)
+        meshes.check_meshes_available()
+        server = viser.ViserServer(host=self.host, port=self.requested_port,
+                                   label="HQP teleoperation", verbose=self.verbose)
+        self.server = server
+        try:
+            server.initial_camera.position = CAMERA_POSITION_M
+            server.initial_camera.look_at = CAMERA_LOOK_AT_M
+            server.initial_camera.up = (0.0, 0.0, 1.0)
+            if self.control == "process":
+                self.loop = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
+                self.loop.start()
+            else:
+                self.loop = ControlLoop(scene, self.slot, self.overrides)
+            self.view = SceneView(server, self.slot)
+            self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
+                               self.view.set_capsules_visible, self.scenario_path)
+            snap = self.loop.snapshot
+            self.view.build(snap)
+            self.panel.configure(snap)
+            self.publisher = ScenePublisher(server, self.loop, self.view, self.panel,
+                                            self.slot, self.publish_hz)
+            if self.control == "thread":
+                if self.switch_interval_s is not None:
+                    self._old_switch_interval = sys.getswitchinterval()
+                    sys.setswitchinterval(self.switch_interval_s)
+                self.loop.start()
+            self.publisher.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        """Stop the publisher, the control loop and the server; frees the port."""
+        if self.publisher is not None:
+            self.publisher.stop()
+        if self.loop is not None:
+            self.loop.stop()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+        if self._old_switch_interval is not None:
+            sys.setswitchinterval(self._old_switch_interval)
+            self._old_switch_interval = None
+
+    def __enter__(self) -> LiveApp:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    # ----------------------------------------------------------- queries
+    @property
+    def port(self) -> int:
+        """The port actually bound (viser moves to the next free one if taken)."""
+        if self.server is None:
+            raise RuntimeError("the app is not running")
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        """``http://host:port`` of the running app."""
+        return f"http://{self.host}:{self.port}"
+
+    def report(self) -> str:
+        """One line with the achieved control and publisher rates."""
+        assert self.loop is not None and self.publisher is not None
+        st = self.loop.snapshot.stats
+        pub = self.publisher.stats()
+        pct = 100.0 * st.achieved_hz / st.target_hz if st.target_hz else 0.0
+        return (f"control {st.achieved_hz:.1f} Hz of {st.target_hz:.0f} Hz ({pct:.1f} %), "
+                f"step {st.step_ms_mean:.3f} ms mean / {st.step_ms_max:.3f} ms max, "
+                f"overruns {st.overrun_pct_window:.1f} %, "
+                f"wake-up late max {st.wake_late_ms_max:.2f} ms (last s) | "
+                f"publisher {pub.rate_hz:.1f} Hz, {pub.frame_ms:.2f} ms/frame | "
+                f"{pub.clients} client(s)")
+
+
+def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str]) -> int:
+    """Serve the live app until Ctrl-C or SIGTERM; returns the exit code (0).
+
+    Raises:
+        HqpError: a bad scenario file or override (the CLI turns it into exit 2).
+    """
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    app = LiveApp(scenario_path, host, port, overrides, verbose=True)
+    try:
+        app.start()
+        if port and app.port != port:
+            print(f"port {port} is taken; serving on {app.port} instead", flush=True)
+        print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
+        while not stop.wait(REPORT_PERIOD_S):
+            print(app.report(), flush=True)
+    finally:
+        app.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print("stopped", flush=True)
+    return 0

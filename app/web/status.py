@@ -1,0 +1,96 @@
+"""The status line: what the user must know now, most important first.
+
+A target is reported *unreachable* when its tip error stays above
+:data:`REACH_TOL_M` (or :data:`REACH_TOL_RAD`) without shrinking over
+:data:`REACH_WINDOW_S` of simulated time: the hierarchy is then following it as
+closely as the RCM and the joint limits allow, and the remaining error is shown.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Literal, NamedTuple
+
+from app.web.snapshot import Snapshot
+
+REACH_TOL_M = 1e-3
+"""Tip position error above which a settled target counts as unreachable [m]."""
+REACH_TOL_RAD = math.radians(1.0)
+"""Tip orientation error above which a settled target counts as unreachable [rad]."""
+REACH_WINDOW_S = 0.5
+"""Simulated time over which the error must have stopped shrinking [s]."""
+REACH_PROGRESS = 0.02
+"""Relative decrease over the window below which the error counts as settled."""
+
+Level = Literal["ok", "info", "warning", "error"]
+
+
+class Status(NamedTuple):
+    """One status line: its severity and its text."""
+
+    level: Level
+    text: str
+
+
+class ReachMonitor:
+    """Tells, per arm, whether the tip error has settled above tolerance."""
+
+    def __init__(self) -> None:
+        self._samples: list[deque[tuple[float, float, float]]] = []
+        self._key: tuple[int, int] = (-1, -1)
+
+    def update(self, snap: Snapshot) -> list[bool]:
+        """Feed one snapshot; returns per arm whether its target is unreachable."""
+        key = (snap.epoch, snap.resets)
+        if key != self._key or len(self._samples) != len(snap.arms):
+            self._key = key
+            self._samples = [deque() for _ in snap.arms]
+        out = []
+        for a, samples in zip(snap.arms, self._samples, strict=True):
+            if not samples or snap.sim_time_s > samples[-1][0]:
+                samples.append((snap.sim_time_s, a.ee_pos_error_m, a.ee_rot_error_rad))
+            while len(samples) > 2 and snap.sim_time_s - samples[1][0] >= REACH_WINDOW_S:
+                samples.popleft()
+            t0, e0, r0 = samples[0]
+            settled_window = snap.sim_time_s - t0 >= REACH_WINDOW_S
+            far = a.ee_pos_error_m > REACH_TOL_M or a.ee_rot_error_rad > REACH_TOL_RAD
+            stalled = (a.ee_pos_error_m > (1.0 - REACH_PROGRESS) * e0
+                       or a.ee_pos_error_m <= REACH_TOL_M) and (
+                a.ee_rot_error_rad > (1.0 - REACH_PROGRESS) * r0
+                or a.ee_rot_error_rad <= REACH_TOL_RAD)
+            out.append(settled_window and far and stalled)
+        return out
+
+
+def compose_status(snap: Snapshot, unreachable: list[bool], notice: str) -> Status:
+    """The single most important message for ``snap``.
+
+    Order: loading, failed solve, notices (rejected inputs, load errors),
+    unreachable targets, active collision avoidance, paused, all well.
+    """
+    names = [a.name for a in snap.scene.arms]
+    if snap.loading:
+        return Status("info", "Loading scenario ...")
+    if not snap.ok:
+        return Status("error", f"Solve failed: {snap.message}. Arms hold still.")
+    if snap.notice:
+        return Status("warning", snap.notice)
+    if notice:
+        return Status("warning", notice)
+    parts = []
+    for name, a, bad in zip(names, snap.arms, unreachable, strict=True):
+        if bad:
+            why = (" (collision avoidance has priority)" if a.beta > 0.0
+                   else " (RCM and joint limits kept)")
+            parts.append(f"{name} target unreachable: {a.ee_pos_error_m * 1e3:.1f} mm, "
+                         f"{math.degrees(a.ee_rot_error_rad):.1f} deg remaining{why}")
+    if parts:
+        return Status("warning", "; ".join(parts))
+    avoiding = [f"{name} avoiding at {a.min_distance_m * 1e3:.1f} mm (beta {a.beta:.2f})"
+                for name, a in zip(names, snap.arms, strict=True) if a.beta > 0.0]
+    if avoiding:
+        return Status("info", "; ".join(avoiding))
+    if not snap.playing:
+        return Status("info", f"Paused at t = {snap.sim_time_s:.2f} s")
+    return Status("ok", f"Running, t = {snap.sim_time_s:.1f} s: all targets tracked")

@@ -1,0 +1,98 @@
+"""Deadline pacing and the rate meter, on a simulated clock (no wall-clock asserts)."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.web.pacing import Pacer, RateMeter
+
+
+class FakeClock:
+    """A clock that moves only when told; ``sleep`` advances it (plus a lateness)."""
+
+    def __init__(self, wake_late_s: float = 0.0) -> None:
+        self.t = 100.0
+        self.wake_late_s = wake_late_s
+        self.sleeps: list[float] = []
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.sleeps.append(s)
+        self.t += s + self.wake_late_s
+
+
+def run(pacer: Pacer, clock: FakeClock, work_s: list[float]) -> None:
+    for w in work_s:
+        clock.t += w
+        pacer.wait()
+
+
+def test_sleeps_until_absolute_deadlines() -> None:
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep)
+    run(pacer, clock, [0.0004] * 10)
+    assert pacer.overruns == 0 and pacer.dropped == 0
+    assert clock.sleeps == pytest.approx([0.0006] * 10)
+    assert clock.t == pytest.approx(100.010)
+
+
+def test_wake_lateness_does_not_accumulate() -> None:
+    clock = FakeClock(wake_late_s=0.0001)
+    pacer = Pacer(0.001, clock, clock.sleep)
+    run(pacer, clock, [0.0004] * 100)
+    # Each cycle wakes 0.1 ms late but the next sleep is shorter: 100 cycles take 100 ms.
+    assert clock.t == pytest.approx(100.1 + 0.0001, abs=1e-9)
+    assert pacer.wake_late_max_s == pytest.approx(0.0001)
+    assert pacer.overruns == 0
+
+
+def test_small_overrun_keeps_schedule_without_bursts() -> None:
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep)
+    run(pacer, clock, [0.0015, 0.0004, 0.0004])
+    # The 1.5 ms cycle overran by 0.5 ms; the next starts at once and the schedule
+    # is kept: cycle 2 ends at 1.9 ms and sleeps to its 2 ms deadline.
+    assert pacer.overruns == 1 and pacer.dropped == 0
+    assert clock.sleeps[0] == pytest.approx(0.0001)
+    assert clock.t == pytest.approx(100.003)
+
+
+def test_large_overrun_resets_schedule_and_counts_dropped_slots() -> None:
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep)
+    run(pacer, clock, [0.0055])
+    assert pacer.overruns == 1 and pacer.dropped == 4
+    run(pacer, clock, [0.0004])
+    # New schedule from the end of the long cycle: a full period for the next one.
+    assert clock.sleeps[-1] == pytest.approx(0.0006)
+
+
+def test_persistent_overrun_runs_back_to_back_never_faster() -> None:
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep)
+    run(pacer, clock, [0.0013] * 100)
+    assert clock.sleeps == []
+    assert clock.t == pytest.approx(100.0 + 0.13)
+    assert pacer.overruns == 100
+
+
+def test_rate_meter_over_window() -> None:
+    clock = FakeClock()
+    meter = RateMeter(10, clock)
+    assert meter.rate_hz() == 0.0
+    for _ in range(25):
+        clock.t += 0.002
+        meter.tick()
+    assert meter.rate_hz() == pytest.approx(500.0)
+    assert meter.window_s() == pytest.approx(0.018)
+    meter.reset()
+    assert meter.rate_hz() == 0.0
+
+
+def test_invalid_arguments() -> None:
+    with pytest.raises(ValueError):
+        Pacer(0.0)
+    with pytest.raises(ValueError):
+        RateMeter(1)

@@ -1,0 +1,251 @@
+"""The live app end to end: a real server on a free port and clients speaking viser's protocol.
+
+Timeouts here are bail-outs for a broken app, never performance assertions.
+"""
+
+from __future__ import annotations
+
+import http.client
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from app.web import LiveApp
+from app.web.wire_client import WireClient
+from tests.support import ROOT, scenario_path
+
+BAIL_OUT_S = 60.0
+RCM_TOL_M = 1e-4
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def port_refuses(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+    except OSError:
+        return True
+    return False
+
+
+def port_bindable(port: int) -> bool:
+    """Whether a server could listen on ``port`` again (as viser does, with SO_REUSEADDR)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+            s.listen()
+        except OSError:
+            return False
+    return True
+
+
+def poll(predicate: Callable[[], bool], timeout_s: float = BAIL_OUT_S,
+         every: Callable[[], None] | None = None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if every is not None:
+            every()
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+@pytest.fixture(params=["process", "thread"])
+def live_app(request: pytest.FixtureRequest) -> Iterator[LiveApp]:
+    """The app with its control loop in a child process (default) or in a thread."""
+    app = LiveApp(scenario_path("teleop"), port=0, control=request.param).start()
+    try:
+        yield app
+    finally:
+        app.stop()
+
+
+def connected(app: LiveApp) -> WireClient:
+    client = WireClient(app.url).connect()
+    names = ("/left/target", "/right/target", "/left/tool_tip", "/right/tool_tip",
+             "/obstacles/ball")
+    assert client.wait_for(lambda c: all(n in c.positions for n in names), BAIL_OUT_S)
+    return client
+
+
+def rcm_ok(app: LiveApp) -> None:
+    assert app.loop is not None
+    for a in app.loop.snapshot.arms:
+        assert a.rcm_error_m < RCM_TOL_M
+
+
+def test_server_starts_on_free_port_and_frees_it() -> None:
+    port = free_port()
+    app = LiveApp(scenario_path("teleop"), port=port).start()
+    try:
+        assert app.port == port
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        conn.request("GET", "/")
+        response = conn.getresponse()
+        assert response.status == 200 and b"<html" in response.read().lower()
+        conn.close()
+        assert app.loop is not None and app.loop.running
+    finally:
+        app.stop()
+    assert app.loop is not None and not app.loop.running  # the child process has exited
+    assert not [t for t in threading.enumerate() if t.name.startswith("hqp-") and t.is_alive()]
+    assert port_refuses(port) and port_bindable(port)
+
+
+def test_client_drag_moves_tool_and_keeps_rcm(live_app: LiveApp) -> None:
+    client = connected(live_app)
+    try:
+        T = client.world_pose("/left/target")
+        goal = T.translation + np.array([0.01, 0.0, 0.0])
+        wxyz = client.orientations["/left/target"]
+        client.drag("/left/target", goal, wxyz, steps=5)
+
+        def tip_error() -> float:
+            return float(np.linalg.norm(client.world_pose("/left/tool_tip").translation - goal))
+
+        assert poll(lambda: tip_error() < 1e-3, every=lambda: rcm_ok(live_app)), \
+            f"tip still {tip_error() * 1e3:.2f} mm from the target"
+        assert live_app.loop is not None
+        snap = live_app.loop.snapshot
+        assert snap.arms[0].user_target
+        assert np.allclose(snap.arms[0].T_world_target.translation, goal)
+        assert client.non_finite == []
+    finally:
+        client.close()
+
+
+def test_obstacle_drag_changes_collision_rows(live_app: LiveApp) -> None:
+    assert live_app.loop is not None
+    client = connected(live_app)
+    try:
+        labels = [p.label for p in live_app.loop.snapshot.scene.controller.pairs]
+        jaw = labels.index("left.jaw|ball")
+        before = live_app.loop.snapshot
+        d0, beta0 = before.pairs[jaw].distance_m, before.betas[jaw]
+        tip = client.world_pose("/left/tool_tip").translation
+        goal = tip + np.array([0.0, 0.018, 0.0])
+        client.drag("/obstacles/ball", goal, np.array([1.0, 0.0, 0.0, 0.0]), steps=4)
+
+        def rows_changed() -> bool:
+            s = live_app.loop.snapshot  # type: ignore[union-attr]
+            return bool(s.betas[jaw] > beta0 and s.pairs[jaw].distance_m < d0 - 0.01)
+
+        assert poll(rows_changed, every=lambda: rcm_ok(live_app))
+        sphere = "/obstacle_spheres/ball"
+        assert client.wait_for(
+            lambda c: np.linalg.norm(c.world_pose(sphere).translation - goal) < 1e-3, BAIL_OUT_S)
+
+        def pair_drawn(c: WireClient) -> bool:
+            pts = c.nodes.get("/collision/pairs", {}).get("props", {}).get("points")
+            return pts is not None and len(pts) >= 6
+        assert client.wait_for(pair_drawn, BAIL_OUT_S)
+        assert client.non_finite == []
+    finally:
+        client.close()
+
+
+def test_two_clients_drag_at_once_and_see_the_same_scene(live_app: LiveApp) -> None:
+    a, b = connected(live_app), connected(live_app)
+    try:
+        goals = {}
+        for client, arm, dx in ((a, "left", 0.008), (b, "right", -0.008)):
+            T = client.world_pose(f"/{arm}/target")
+            goals[arm] = T.translation + np.array([dx, 0.0, 0.004])
+            client.drag(f"/{arm}/target", goals[arm], client.orientations[f"/{arm}/target"])
+        for client in (a, b):
+            for arm, goal in goals.items():
+                assert client.wait_for(
+                    lambda c, arm=arm, goal=goal: np.linalg.norm(
+                        c.world_pose(f"/{arm}/tool_tip").translation - goal) < 1e-3,
+                    BAIL_OUT_S), f"{arm} tip not at its target for a client"
+        # Each sees the gizmo the other dragged where it was left.
+        assert np.allclose(a.positions["/right/target"], goals["right"])
+        assert np.allclose(b.positions["/left/target"], goals["left"])
+        rcm_ok(live_app)
+        assert live_app.publisher is not None
+        assert poll(lambda: live_app.publisher.stats().clients == 2)  # type: ignore[union-attr]
+        assert a.non_finite == [] and b.non_finite == []
+    finally:
+        a.close()
+        b.close()
+
+
+def test_panel_shows_rates_and_status(live_app: LiveApp) -> None:
+    client = connected(live_app)
+    try:
+        def panel_text(c: WireClient) -> str:
+            props = [m.get("props", {}) for m in c.gui_values()]
+            return " ".join(str(p.get("content", p.get("_markdown", ""))) for p in props)
+
+        assert client.wait_for(lambda c: "Control loop" in panel_text(c)
+                               and "client(s)" in panel_text(c)
+                               and "hqp-status" in panel_text(c), BAIL_OUT_S)
+        labels = {m.get("props", {}).get("label") for m in client.gui_values()}
+        assert {"Scenario", "Manipulability", "Collision avoidance", "Activation [mm]",
+                "Safety [mm]", "left grasp [rad]", "right grasp [rad]"} <= labels
+        plots = [m for m in client.gui_values() if m.get("type") == "GuiUplotMessage"]
+        assert len(plots) == 5
+    finally:
+        client.close()
+
+
+def test_panel_switches_scenario_pauses_and_toggles(live_app: LiveApp) -> None:
+    assert live_app.loop is not None
+    loop = live_app.loop
+    client = connected(live_app)
+    try:
+        client.set_gui("Collision avoidance", False)
+        assert poll(lambda: not loop.snapshot.settings.collision_avoidance
+                    and float(loop.snapshot.betas.max()) == 0.0)
+        client.set_gui("Scenario", "case4_two_tools.toml")
+        assert poll(lambda: loop.snapshot.epoch == 1 and not loop.snapshot.loading)
+        assert loop.snapshot.settings.collision_avoidance  # the new scenario's own settings
+        # The scripted path is drawn and the target gizmo follows the moving target.
+        assert client.wait_for(lambda c: "/left/path" in c.nodes, BAIL_OUT_S)
+        p0 = client.positions["/left/target"].copy()
+        assert client.wait_for(
+            lambda c: np.linalg.norm(c.positions["/left/target"] - p0) > 2e-3, BAIL_OUT_S)
+        client.set_gui("Run", "Pause")
+        assert poll(lambda: not loop.snapshot.playing)
+        t = loop.snapshot.sim_time_s
+        time.sleep(0.2)
+        assert loop.snapshot.sim_time_s == t
+        client.set_gui("Run", "Reset")
+        client.set_gui("Run", "Play")
+        assert poll(lambda: loop.snapshot.playing and loop.snapshot.resets == 1)
+        rcm_ok(live_app)
+        assert client.non_finite == []
+    finally:
+        client.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_the_cli_server_and_frees_the_port(sig: signal.Signals) -> None:
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "app", "--port", str(port)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert poll(lambda: not port_refuses(port) or proc.poll() is not None)
+        assert proc.poll() is None, proc.communicate()[0]
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=BAIL_OUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, out
+    assert "stopped" in out
+    assert port_refuses(port) and port_bindable(port)
