@@ -5,8 +5,10 @@ Priority levels (highest first), over the stacked driven joints of all arms:
 0. joint position/velocity limits -- solved in closed form (see
    :mod:`app.limits.joint_limits`) and imposed as hard bounds on every level;
 1. ``rcm``: the RCM task of every arm;
-2. ``safety`` (if ``tasks.collision_damper``): one velocity-damper inequality per
-   collision pair, relaxed with slack; the optimal slack is kept below;
+2. ``safety``: one velocity-damper inequality per collision pair (if
+   ``tasks.collision_damper``) and two insertion limits per arm (the trocar stays
+   on the shaft, :mod:`app.limits.insertion`), relaxed with slack; the optimal
+   slack is kept below;
 3. ``tracking``: 6D pose tracking of every arm, weight ``1 - beta_arm``, blended
    with one collision-avoidance row per pair, weight ``beta_pair`` (the paper's
    smooth priority transition);
@@ -29,6 +31,7 @@ import pinocchio as pin
 from app.errors import SolverError
 from app.hqp import HierarchicalQP, LevelProblem, LevelReport, LevelSpec
 from app.limits import damper_bounds, joint_velocity_bounds
+from app.limits.insertion import insertion_rows
 from app.model.collision import CAPSULES, CapsuleShape, SphereShape, tool_capsules
 from app.model.robot import N_CONTROLLED, ArmModel
 from app.model.state import ArmState
@@ -151,10 +154,10 @@ class HqpController:
         specs = [LevelSpec("rcm", self.rcm_rows * self.n_arms, damping=tasks.damping)]
         # The safety level exists whenever there are pairs, so that switching the
         # damper on or off live (``configure``) never changes the QP sizes.
-        self.has_safety_level = self.n_pairs > 0
-        if self.has_safety_level:
-            specs.append(LevelSpec("safety", 0, self.n_pairs, damping=tasks.damping,
-                                   slack_weight=1.0))
+        # Safety rows: one damper per pair, then two insertion limits per arm.
+        self.n_safety = self.n_pairs + 2 * self.n_arms
+        specs.append(LevelSpec("safety", 0, self.n_safety, damping=tasks.damping,
+                               slack_weight=1.0))
         specs.append(LevelSpec("tracking", 6 * self.n_arms + self.n_pairs, damping=tasks.damping))
         specs.append(LevelSpec("manipulability", self.n_arms, damping=max(tasks.damping, 1e-4)))
         self.specs = specs
@@ -240,15 +243,21 @@ class HqpController:
         problems = [LevelProblem(TaskRows(J1, b1, np.ones(r * self.n_arms)))]
 
         # Level 2: velocity dampers (hard safety, relaxed by kept slack).
-        if self.has_safety_level:
-            C = np.zeros((self.n_pairs, n))
-            d = np.full(self.n_pairs, INACTIVE_BOUND)
-            if cfg.collision_damper and avoid:
-                d = damper_bounds(dist, batch.d_dot_ext, col.safety_distance_m,
+        C = np.zeros((self.n_safety, n))
+        d = np.full(self.n_safety, INACTIVE_BOUND)
+        P = self.n_pairs
+        if cfg.collision_damper and avoid and P:
+            d[:P] = damper_bounds(dist, batch.d_dot_ext, col.safety_distance_m,
                                   col.damper_influence_distance_m, col.damper_xi_m_s)
-                C = -batch.J
-            problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
-                                         InequalityRows(C, d)))
+            C[:P] = -batch.J
+        if cfg.insertion_limits:
+            for i, (task, st) in enumerate(zip(self.rcm, self.states, strict=True)):
+                Ci, di = insertion_rows(st, task.trocar_m, cfg.shaft_trocar_min_m,
+                                        cfg.shaft_trocar_max_m, cfg.insertion_gain_per_s)
+                C[P + 2 * i:P + 2 * i + 2, self._block(i)] = Ci
+                d[P + 2 * i:P + 2 * i + 2] = di
+        problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                                     InequalityRows(C, d)))
 
         # Level 3: tracking blended with collision avoidance.
         m3 = 6 * self.n_arms + self.n_pairs

@@ -280,6 +280,8 @@ _TASKS: dict[str, Rule] = {
     "tracking_max_angular_rad_s": _float(gt=0),
     "damping": _float(gt=0),
     "joint_limit_gain": _float(gt=0, le=1),
+    "shaft_trocar_min_m": _float(ge=0, le=0.28),
+    "shaft_trocar_max_m": _float(ge=0, le=0.28),
 }
 
 _COLLISION: dict[str, Rule] = {
@@ -378,6 +380,9 @@ def _scenario(raw: object, source: Path | None) -> Scenario:
     if head["duration_s"] < head["dt_s"]:
         _fail("scenario.duration_s", f"must be >= dt_s ({head['dt_s']!r})", head["duration_s"])
     tasks = TaskSpec(**_read(top.get("tasks", {}), "tasks", _TASKS))
+    if not tasks.shaft_trocar_min_m < tasks.shaft_trocar_max_m:
+        _fail("tasks.shaft_trocar_min_m", f"must be < shaft_trocar_max_m "
+              f"({tasks.shaft_trocar_max_m!r})", tasks.shaft_trocar_min_m)
     collision = _collision(top.get("collision", {}))
     arms = _named(top["arms"], "arms", _arm)
     if not 1 <= len(arms) <= 2:

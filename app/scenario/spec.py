@@ -111,6 +111,13 @@ class TaskSpec:
     manipulability_weight: float = 1e-3
     damping: float = 1e-6
     joint_limit_gain: float = 0.5
+    insertion_limits: bool = True
+    shaft_trocar_min_m: float = 0.03
+    """The trocar stays at least this far along the shaft from the tool base, i.e. the
+    flange stays outside the body: the deepest insertion [m]."""
+    shaft_trocar_max_m: float = 0.27
+    """... and at most this far (the wrist is at 0.28 m): the shallowest insertion [m]."""
+    insertion_gain_per_s: float = 20.0
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,7 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
     """
     gain = 0.5 / dt_s
     tasks = replace(scenario.tasks, manipulability=False, collision_avoidance=False,
+                    insertion_limits=False,
                     collision_damper=False, rcm_gain_per_s=gain, tracking_gain_per_s=gain,
                     tracking_max_linear_m_s=0.5, tracking_max_angular_rad_s=5.0,
                     joint_limit_gain=0.5)
