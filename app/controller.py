@@ -252,10 +252,11 @@ class HqpController:
             C[:P] = -batch.J
         if cfg.insertion_limits:
             for i, (task, st) in enumerate(zip(self.rcm, self.states, strict=True)):
-                Ci, di = insertion_rows(st, task.trocar_m, cfg.shaft_trocar_min_m,
-                                        cfg.shaft_trocar_max_m, cfg.insertion_gain_per_s)
-                C[P + 2 * i:P + 2 * i + 2, self._block(i)] = Ci
-                d[P + 2 * i:P + 2 * i + 2] = di
+                rows = insertion_rows(st, task.trocar_m, cfg.shaft_trocar_min_m,
+                                      cfg.shaft_trocar_max_m, cfg.insertion_gain_per_s)
+                if rows is not None:
+                    C[P + 2 * i:P + 2 * i + 2, self._block(i)] = rows[0]
+                    d[P + 2 * i:P + 2 * i + 2] = rows[1]
         problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
                                      InequalityRows(C, d)))
 

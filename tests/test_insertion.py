@@ -47,10 +47,12 @@ def test_rows_inactive_in_the_middle_and_active_near_a_bound() -> None:
     trocar = np.array(scene.scenario.arms[0].trocar_m)
     sigma = trocar_arc_length(st, trocar)
     assert 0.05 < sigma < 0.25
-    _, d = insertion_rows(st, trocar, 0.03, 0.27, 20.0)
-    assert np.all(d > 1e19)
-    _, d = insertion_rows(st, trocar, 0.03, sigma + 0.01, 20.0)
+    assert insertion_rows(st, trocar, 0.03, 0.27, 20.0) is None
+    rows = insertion_rows(st, trocar, 0.03, sigma + 0.01, 20.0)
+    assert rows is not None
+    C, d = rows
     assert d[0] > 1e19 and abs(d[1] - 20.0 * 0.01) < 1e-12
+    np.testing.assert_array_equal(C[0], -C[1])
 
 
 def test_deep_target_cannot_push_the_flange_into_the_body() -> None:

@@ -44,15 +44,21 @@ def trocar_arc_jacobian(state: ArmState, trocar_m: np.ndarray) -> np.ndarray:
 
 def insertion_rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float,
                    sigma_max_m: float, gain_per_s: float, influence_m: float = 0.02
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Two inequality rows ``C dq <= d`` (lower bound first) over the arm's 9 joints."""
+                   ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Two inequality rows ``C dq <= d`` (lower bound first) over the arm's 9 joints.
+
+    Returns ``None`` when the trocar is farther than ``influence_m`` from both
+    bounds (both rows inactive), without computing the Jacobian.
+    """
     sigma = trocar_arc_length(state, trocar_m)
+    near_min = sigma - sigma_min_m < influence_m
+    near_max = sigma_max_m - sigma < influence_m
+    if not (near_min or near_max):
+        return None
     J = trocar_arc_jacobian(state, trocar_m)
-    C = np.vstack([-J, J])
-    d = np.array([
-        gain_per_s * (sigma - sigma_min_m) if sigma - sigma_min_m < influence_m
-        else INACTIVE_BOUND,
-        gain_per_s * (sigma_max_m - sigma) if sigma_max_m - sigma < influence_m
-        else INACTIVE_BOUND,
-    ])
+    C = np.empty((2, J.size))
+    C[0] = -J
+    C[1] = J
+    d = np.array([gain_per_s * (sigma - sigma_min_m) if near_min else INACTIVE_BOUND,
+                  gain_per_s * (sigma_max_m - sigma) if near_max else INACTIVE_BOUND])
     return C, d
