@@ -41,6 +41,7 @@ from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 from app.tasks.collision import (
     CollisionPair,
     PairBatch,
+    PairIndex,
     PairResult,
     evaluate_pairs,
     place_capsules,
@@ -144,6 +145,7 @@ class HqpController:
                         f"{arms[0].name}.{ca.spec.name}|{arms[1].name}.{cb.spec.name}",
                         0, ca, arm_b=1, capsule_b=cb))
         self.n_pairs = len(self.pairs)
+        self._pair_index = PairIndex(self.pairs)
         # _pair_member[i, k]: pair k involves arm i.
         self._pair_member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
         for k, p in enumerate(self.pairs):
@@ -200,7 +202,7 @@ class HqpController:
         for sph, ob in zip(self.spheres, obstacles, strict=True):
             sph.place(ob.centre_m)
         return evaluate_pairs(self.pairs, self.states, [ob.velocity_m_s for ob in obstacles],
-                              self.n)
+                              self.n, self._pair_index)
 
     def evaluate_pairs(self, obstacles: list[ObstacleSample]) -> list[PairResult]:
         """Distances and Jacobian rows of every pair, one result each."""

@@ -172,13 +172,39 @@ class PairBatch:
                            float(self.d_dot_ext[k])) for k in range(len(self.distance_m))]
 
 
+_LINK_INDEX = {"shaft": 0, "wrist": 1, "jaw": 2}
+
+
+class PairIndex:
+    """Index arrays of a fixed list of pairs, so a cycle's rows are built in bulk.
+
+    Links are numbered ``3 * arm + {shaft: 0, wrist: 1, jaw: 2}``.
+    """
+
+    def __init__(self, pairs: list[CollisionPair]) -> None:
+        self.pairs = pairs
+        self.link_a = np.array([3 * p.arm_a + _LINK_INDEX[p.capsule_a.spec.frame]
+                                for p in pairs], dtype=int)
+        self.arm_a = np.array([p.arm_a for p in pairs], dtype=int)
+        self.tt = np.array([k for k, p in enumerate(pairs) if p.capsule_b is not None], dtype=int)
+        self.link_b = np.array([3 * p.arm_b + _LINK_INDEX[p.capsule_b.spec.frame]
+                                for p in pairs if p.capsule_b is not None and p.arm_b is not None],
+                               dtype=int)
+        self.arm_b = np.array([p.arm_b for p in pairs if p.capsule_b is not None], dtype=int)
+        self.obs = np.array([k for k, p in enumerate(pairs) if p.obstacle_index is not None],
+                            dtype=int)
+        self.obs_index = np.array([p.obstacle_index for p in pairs
+                                   if p.obstacle_index is not None], dtype=int)
+
+
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
-                   obstacle_velocities: list[np.ndarray], n_total: int) -> PairBatch:
+                   obstacle_velocities: list[np.ndarray], n_total: int,
+                   index: PairIndex | None = None) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in bulk.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
     the per-pair numpy work (``n^T J_p`` for each witness point) batched into a
-    few array operations.
+    few array operations over all links (``index`` caches the pair layout).
     """
     P = len(pairs)
     distance = np.empty(P)
@@ -187,39 +213,30 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     p_b = np.empty((P, 3))
     for k, pair in enumerate(pairs):
         distance[k] = pair.query_into(p_a[k], p_b[k], normal[k])
-    J = np.zeros((P, n_total))
+    n_arms = len(states)
+    J = np.zeros((P, n_arms, N_DRIVEN))
     d_dot_ext = np.zeros(P)
     if P == 0:
-        return PairBatch(distance, p_a, p_b, J, d_dot_ext)
-    # Side A (every pair): -n^T J_pa.
-    links_a = [_frame_of(states[p.arm_a], p.capsule_a) for p in pairs]
-    o_a = np.array([T.translation for _, T in links_a])
-    U_a = np.concatenate([normal, _cross_rows(p_a - o_a, normal)], axis=1)
-    rows_a = np.einsum("pk,pkj->pj", U_a, np.array([Jl for Jl, _ in links_a]))
-    for k, pair in enumerate(pairs):
-        sa = pair.arm_a * N_DRIVEN
-        J[k, sa:sa + N_DRIVEN] = -rows_a[k]
+        return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
+    ix = index if index is not None else PairIndex(pairs)
+    # All link Jacobians (world-aligned) and origins: link 3 * arm + {shaft, wrist, jaw}.
+    J_links = np.array([Jl for st in states
+                        for Jl in (st.J_shaft_lwa, st.J_wrist_lwa, st.J_jaw_lwa)])
+    o_links = np.array([T.translation for st in states
+                        for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)])
+    # Side A (every pair): -n^T J_pa, with n^T J_p = [n, r x n] . J_link.
+    U_a = np.concatenate([normal, _cross_rows(p_a - o_links[ix.link_a], normal)], axis=1)
+    J[np.arange(P), ix.arm_a] = -np.einsum("pk,pkj->pj", U_a, J_links[ix.link_a])
     # Side B (tool-tool pairs): +n^T J_pb.
-    tt = [k for k, p in enumerate(pairs) if p.capsule_b is not None]
-    if tt:
-        links_b = []
-        for k in tt:
-            pair = pairs[k]
-            assert pair.arm_b is not None and pair.capsule_b is not None
-            links_b.append(_frame_of(states[pair.arm_b], pair.capsule_b))
-        o_b = np.array([T.translation for _, T in links_b])
-        U_b = np.concatenate([normal[tt], _cross_rows(p_b[tt] - o_b, normal[tt])], axis=1)
-        rows_b = np.einsum("pk,pkj->pj", U_b, np.array([Jl for Jl, _ in links_b]))
-        for j, k in enumerate(tt):
-            arm_b = pairs[k].arm_b
-            assert arm_b is not None
-            sb = arm_b * N_DRIVEN
-            J[k, sb:sb + N_DRIVEN] += rows_b[j]
+    if ix.tt.size:
+        n_tt = normal[ix.tt]
+        U_b = np.concatenate([n_tt, _cross_rows(p_b[ix.tt] - o_links[ix.link_b], n_tt)], axis=1)
+        J[ix.tt, ix.arm_b] += np.einsum("pk,pkj->pj", U_b, J_links[ix.link_b])
     # Obstacle motion: d_dot_ext = n . v_obstacle.
-    for k, pair in enumerate(pairs):
-        if pair.obstacle_index is not None:
-            d_dot_ext[k] = float(normal[k] @ obstacle_velocities[pair.obstacle_index])
-    return PairBatch(distance, p_a, p_b, J, d_dot_ext)
+    if ix.obs.size:
+        V = np.asarray(obstacle_velocities, dtype=float).reshape(-1, 3)
+        d_dot_ext[ix.obs] = np.einsum("pk,pk->p", normal[ix.obs], V[ix.obs_index])
+    return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
 
 
 def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
