@@ -37,7 +37,7 @@ from app.model.robot import N_CONTROLLED, ArmModel
 from app.model.state import ArmState
 from app.scenario.spec import CollisionSpec, TaskSpec
 from app.scenario.trajectory import TargetSample
-from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
+from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows, vec_norm
 from app.tasks.collision import (
     CollisionPair,
     PairBatch,
@@ -273,10 +273,9 @@ class HqpController:
             J3[6 * i:6 * i + 6, self._block(i)] = J
             b3[6 * i:6 * i + 6] = tgt
             w3[6 * i:6 * i + 6] = 1.0 - beta_arm[i]
-            ee_pos.append(float(np.linalg.norm(tg.T_world_target.translation
-                                               - st.T_world_tip.translation)))
-            ee_rot.append(float(np.linalg.norm(pin.log3(st.T_world_tip.rotation.T
-                                                        @ tg.T_world_target.rotation))))
+            ee_pos.append(vec_norm(tg.T_world_target.translation - st.T_world_tip.translation))
+            ee_rot.append(vec_norm(pin.log3(st.T_world_tip.rotation.T
+                                            @ tg.T_world_target.rotation)))
         base = 6 * self.n_arms
         J3[base:] = batch.J
         b3[base:] = (cfg.collision_gain_per_s * (col.activation_distance_m - dist)

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def vec_norm(v: np.ndarray) -> float:
+    """Euclidean norm of a short vector (``np.linalg.norm`` costs ~4 us a call)."""
+    return math.sqrt(float(v @ v))
 
 
 @dataclass

@@ -63,8 +63,9 @@ def manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     P = np.linalg.solve(JJt, S)  # (J J^T)^-1 J = (J^+)^T, k x 6 x n
     v, w = S[:, :3], S[:, 3:]
     pv, pw = P[:, :3], P[:, 3:]
-    A = _cross(v, pv) + _cross(w, pw)
-    B = _cross(w, pv)
+    c = _cross(np.concatenate([v, w, w]), np.concatenate([pv, pw, pv]))  # one call, 3k rows
+    A = c[:k] + c[k:2 * k]
+    B = c[2 * k:]
     # Suffix sums over j > i: total minus inclusive prefix sums.
     SA = A.sum(axis=2, keepdims=True) - np.cumsum(A, axis=2)
     SB = B.sum(axis=2, keepdims=True) - np.cumsum(B, axis=2)

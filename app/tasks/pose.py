@@ -21,6 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.model.state import ArmState
+from app.tasks.base import vec_norm
 
 
 class PoseTask:
@@ -59,10 +60,10 @@ class PoseTask:
         Jlog = pin.Jlog6(M)
         J = Jlog @ M.inverse().action @ state.J_tip_local
         corr = self.gain_per_s * e
-        lin = float(np.linalg.norm(corr[:3]))
+        lin = vec_norm(corr[:3])
         if lin > self.max_linear_m_s:
             corr[:3] *= self.max_linear_m_s / lin
-        ang = float(np.linalg.norm(corr[3:]))
+        ang = vec_norm(corr[3:])
         if ang > self.max_angular_rad_s:
             corr[3:] *= self.max_angular_rad_s / ang
         if twist_target_body is not None:

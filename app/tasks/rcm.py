@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from app.model.state import ArmState, skew
-from app.tasks.base import TaskRows
+from app.tasks.base import TaskRows, vec_norm
 
 
 class RcmTask:
@@ -66,7 +66,7 @@ class RcmTask:
 
     def distance(self, state: ArmState) -> float:
         """RCM error: distance from the trocar to the shaft line [m]."""
-        return float(np.linalg.norm(self.error_vector(state)))
+        return vec_norm(self.error_vector(state))
 
     def local_offset(self, state: ArmState) -> np.ndarray:
         """Trocar in the shaft frame, (x, y) components [m]."""
@@ -84,7 +84,7 @@ class RcmTask:
         T = state.T_world_shaft
         if self.rows == 1:
             e = self.error_vector(state)
-            norm = float(np.linalg.norm(e))
+            norm = vec_norm(e)
             if norm < 1e-12:
                 return np.zeros((1, state.J_shaft_lwa.shape[1]))
             p_rcm = self.trocar_m - e
@@ -100,7 +100,7 @@ class RcmTask:
     def rows_for(self, state: ArmState) -> tuple[np.ndarray, np.ndarray]:
         """Jacobian and target rate ``-gain * error`` (capped) [m/s]."""
         rate = -self.gain_per_s * self.error(state)
-        norm = float(np.linalg.norm(rate))
+        norm = vec_norm(rate)
         if norm > self.max_rate_m_s:
             rate *= self.max_rate_m_s / norm
         return self.jacobian(state), rate
