@@ -181,7 +181,7 @@ class HierarchicalQP:
                 # Only damping and slack: z = 0, w = 0 is optimal when it is feasible.
                 reports.append(LevelReport(spec.name, "skipped", 0, 0.0, skipped=True, qp=False))
             else:
-                z, _, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
+                z, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
                                                  ineq, carried_C, carried_u)
                 reports.append(report)
                 dq = dq + N @ z
@@ -203,7 +203,7 @@ class HierarchicalQP:
     def _solve_level(self, p: int, spec: LevelSpec, AN: np.ndarray, r0: np.ndarray,
                      N: np.ndarray, dq: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                      ineq: InequalityRows | None, carried_C: list[np.ndarray],
-                     carried_u: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, LevelReport]:
+                     carried_u: list[np.ndarray]) -> tuple[np.ndarray, LevelReport]:
         n, m = self.n, spec.n_inequality
         n_var, n_in = n + m, self._n_in[p]
         t0 = time.perf_counter()
@@ -216,8 +216,7 @@ class HierarchicalQP:
             if info == 0 and self._feasible(dq + N @ z, lower, upper, ineq, carried_C,
                                             carried_u):
                 elapsed_us = (time.perf_counter() - t0) * 1e6
-                return z, np.zeros(m), LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us,
-                                                   qp=False)
+                return z, LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us, qp=False)
         # Constraint rows over x = [z, w].
         C = np.zeros((n_in, n_var))
         lo = np.full(n_in, -INACTIVE_BOUND)
@@ -252,7 +251,7 @@ class HierarchicalQP:
         x, name, iterations = self._solve_qp(p, H, g, C, lo, up)
         elapsed_us = (time.perf_counter() - t0) * 1e6
         report = LevelReport(spec.name, name, iterations, elapsed_us)
-        return x[:n].copy(), x[n:].copy(), report
+        return x[:n].copy(), report
 
     @staticmethod
     def _feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray,

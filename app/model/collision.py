@@ -131,13 +131,3 @@ class DistanceFunctor:
         # coal's normal is the unit vector from A to B (also when penetrating).
         normal[:] = res.normal
         return float(d)
-
-
-def query_distance(
-    geom_a: coal.CollisionGeometry,
-    tf_a: coal.Transform3s,
-    geom_b: coal.CollisionGeometry,
-    tf_b: coal.Transform3s,
-) -> DistanceQuery:
-    """Distance and witness points between two placed coal shapes (one-off query)."""
-    return DistanceFunctor(geom_a, geom_b)(tf_a, tf_b)
