@@ -59,6 +59,22 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--no-baselines", dest="baselines", action="store_false",
                        help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
     _add_set(bench)
+
+    soak = sub.add_parser("soak", help="drag targets and obstacles from simulated clients "
+                                       "against the live app; check the invariants every cycle")
+    soak.add_argument("--minutes", type=float, default=1.0,
+                      help="length of the run [min] (default 1)")
+    soak.add_argument("--clients", type=int, default=3,
+                      help="websocket clients connected (default 3)")
+    soak.add_argument("--draggers", type=int, default=2,
+                      help="how many of the clients drag (default 2)")
+    soak.add_argument("--seed", type=int, default=0, help="seed of the drags (default 0)")
+    soak.add_argument("--scenario", dest="soak_scenario", type=Path, default=DEFAULT_SCENARIO,
+                      help="scenario served (default scenarios/teleop.toml)")
+    soak.add_argument("--control", choices=("process", "thread"), default="process",
+                      help="run the control loop in a child process (default) or a thread")
+    soak.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_set(soak)
     return parser
 
 
@@ -115,6 +131,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    from app.soak import main as soak_main
+
+    if not (0.0 < args.minutes < float("inf") and args.clients >= 1
+            and 0 <= args.draggers <= args.clients):
+        print("error: soak needs --minutes > 0, --clients >= 1 and "
+              "0 <= --draggers <= --clients", file=sys.stderr)
+        return 2
+    return soak_main(args.minutes, args.clients, args.draggers, args.seed, args.soak_scenario,
+                     args.overrides, args.json, args.control)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.web.server import serve
 
@@ -123,7 +151,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, None: cmd_serve}
+    commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
+                None: cmd_serve}
     try:
         return commands[args.command](args)
     except ScenarioError as exc:

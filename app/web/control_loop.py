@@ -40,6 +40,7 @@ from app.scenario.trajectory import TargetSample
 from app.sim.setup import Scene, build_scene
 from app.web.history import PlotHistory
 from app.web.inputs import InputSlot, InputState, LiveSettings, LoadScenario, PoseInput
+from app.web.invariants import InvariantMonitor, InvariantSummary
 from app.web.pacing import Pacer, RateMeter
 from app.web.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
 
@@ -56,6 +57,8 @@ SPIN_S = 0.0
 """Final part of each wait spent yielding instead of sleeping [s] (see :class:`Pacer`)."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
+STATS_PERIOD_S = 0.1
+"""Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
 MAX_PLOT_ARMS = 2
 PLOT_COLUMNS: tuple[str, ...] = ("t_s", "step_ms", "qp_ms") + tuple(
     f"{name}_{i}" for i in range(MAX_PLOT_ARMS)
@@ -158,6 +161,7 @@ class ControlLoop:
         self._seen_version = -1
         self._failed = 0
         self._stats = EMPTY_STATS
+        self._stats_t = 0.0
         self.scene_overrides = self._overrides
         """The overrides the running scene was built with."""
         # Per-scene state, (re)set by _install.
@@ -184,6 +188,8 @@ class ControlLoop:
         self._block_qp_max = 0.0
         self._dirty = True
         self.history = PlotHistory(PLOT_COLUMNS, 2)
+        self._monitor = InvariantMonitor(scene.arms, scene.controller.collision.safety_distance_m,
+                                         [p.label for p in scene.controller.pairs])
         self._snapshot: Snapshot
         self._install(scene, scene.controller)
 
@@ -205,6 +211,12 @@ class ControlLoop:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
+
+    @property
+    def invariants(self) -> InvariantSummary:
+        """The invariant counters now (:attr:`snapshot` carries them every
+        :data:`STATS_EVERY` cycles or :data:`STATS_PERIOD_S` in its statistics)."""
+        return self._monitor.summary()
 
     @property
     def running(self) -> bool:
@@ -251,7 +263,9 @@ class ControlLoop:
                 self._wake_ring[k] = 0.0 if late else self._pacer.wake_late_s
                 self._overrun_ring[k] = 1.0 if late else 0.0
                 self._meter.tick()
-                if self._pacer.cycles % STATS_EVERY == 0:
+                if (self._pacer.cycles % STATS_EVERY == 0
+                        or t0 - self._stats_t > STATS_PERIOD_S):
+                    self._stats_t = t0
                     self._stats = self._compute_stats()
             except Exception as exc:  # keep the app alive; show what happened
                 traceback.print_exc()
@@ -271,6 +285,7 @@ class ControlLoop:
         res = self._controller.step(q, targets, obstacles)
         self._q = self._controller.integrate(q, res.dq)
         step_s = time.perf_counter() - t0
+        self._monitor.observe(q, res)
         k = self._cycle_index % len(self._step_ring)
         self._step_ring[k] = step_s
         self._cycle_index += 1
@@ -322,6 +337,7 @@ class ControlLoop:
         if settings != self._settings:
             self._controller = build_controller(self._scene, settings)
             self._settings = settings
+            self._configure_monitor()
 
     def _reset(self) -> None:
         scene = self._scene
@@ -391,11 +407,18 @@ class ControlLoop:
         self._block_qp_max = 0.0
         self._dirty = True
         self.history = PlotHistory(PLOT_COLUMNS, max(2, round(PLOT_WINDOW_S / PLOT_PERIOD_S)))
+        self._configure_monitor()
         # A first evaluation at q0 (not integrated) fills the snapshot and warms the QPs.
         targets = self._targets(0.0)
         obstacles = self._obstacle_samples()
         res = self._controller.step(self._q, targets, obstacles)
         self._snapshot = self._make_snapshot(0.0, self._q, targets, obstacles, res, self._playing)
+
+    def _configure_monitor(self) -> None:
+        """Point the invariant monitor at the running controller (counters kept)."""
+        c = self._controller
+        self._monitor.configure(self._scene.arms, c.collision.safety_distance_m,
+                                [p.label for p in c.pairs])
 
     def _targets(self, t: float) -> list[TargetSample]:
         out = []
@@ -496,4 +519,5 @@ class ControlLoop:
             wake_late_ms_max=1e3 * max(wakes, default=0.0),
             realtime_factor=achieved * self._dt,
             failed_solves=self._failed,
+            invariants=self._monitor.summary(),
         )

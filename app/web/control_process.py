@@ -106,6 +106,11 @@ class ControlProcess:
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
 
+    @property
+    def pid(self) -> int | None:
+        """Process id of the child (``None`` before :meth:`start`)."""
+        return None if self._proc is None else self._proc.pid
+
     def start(self) -> None:
         """Start the child and wait for its first snapshot.
 

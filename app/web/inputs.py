@@ -84,6 +84,18 @@ class InputState:
     commands: tuple[Command, ...]
 
 
+def _vector(value: object, what: str) -> np.ndarray:
+    """``value`` as a flat float array (a copy).
+
+    Raises:
+        InvalidInput: not a list of numbers.
+    """
+    try:
+        return np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InvalidInput(f"{what} is not a list of numbers") from exc
+
+
 def validate_pose(position: object, wxyz: object, trocar_m: np.ndarray,
                   max_distance_m: float = MAX_TARGET_DISTANCE_M) -> PoseInput:
     """Check a gizmo pose and return it with a unit quaternion.
@@ -97,21 +109,43 @@ def validate_pose(position: object, wxyz: object, trocar_m: np.ndarray,
     Raises:
         InvalidInput: not finite, zero quaternion, or too far from the trocar.
     """
-    p = np.array(position, dtype=float).reshape(-1)  # copies: viser reuses its arrays
-    q = np.array(wxyz, dtype=float).reshape(-1)
+    p = _vector(position, "position")  # copies: viser reuses its arrays
+    q = _vector(wxyz, "orientation")
     if p.shape != (3,) or q.shape != (4,):
         raise InvalidInput(f"expected 3 position and 4 quaternion values, "
                            f"got {p.size} and {q.size}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
         raise InvalidInput("pose is not finite")
-    norm = float(np.linalg.norm(q))
-    if norm < 1e-6:
+    # Scale before squaring: the norm of (1e308, 1e308, 0, 0) must not overflow.
+    scale = float(np.abs(q).max())
+    unit = q / scale if scale > 0.0 else q
+    norm = float(np.linalg.norm(unit))
+    if scale * norm < 1e-6:
         raise InvalidInput("orientation quaternion is zero")
-    distance = float(np.linalg.norm(p - trocar_m))
+    offset = p - trocar_m
+    if float(np.abs(offset).max()) > max_distance_m:  # (before the norm can overflow)
+        raise InvalidInput(f"more than {max_distance_m * 1e3:.0f} mm from the trocar")
+    distance = float(np.linalg.norm(offset))
     if distance > max_distance_m:
         raise InvalidInput(f"{distance * 1e3:.0f} mm from the trocar "
                            f"(at most {max_distance_m * 1e3:.0f} mm)")
-    return PoseInput(p, q / norm)
+    return PoseInput(p, unit / norm)
+
+
+def validate_orientation(wxyz: object) -> np.ndarray:
+    """Check a gizmo orientation: 4 finite numbers, not all zero; returns it unit.
+
+    Raises:
+        InvalidInput: wrong size, not finite or zero.
+    """
+    q = _vector(wxyz, "orientation")
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise InvalidInput("orientation must be 4 finite numbers")
+    scale = float(np.abs(q).max())
+    if scale == 0.0:
+        raise InvalidInput("orientation quaternion is zero")
+    unit = q / scale
+    return unit / float(np.linalg.norm(unit))
 
 
 def validate_point(position: object) -> np.ndarray:
@@ -120,7 +154,7 @@ def validate_point(position: object) -> np.ndarray:
     Raises:
         InvalidInput: wrong size or not finite.
     """
-    p = np.array(position, dtype=float).reshape(-1)
+    p = _vector(position, "obstacle position")
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise InvalidInput("obstacle position must be 3 finite numbers")
     return p

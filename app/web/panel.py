@@ -62,6 +62,19 @@ def _finite(x: np.ndarray) -> np.ndarray:
     return np.nan_to_num(np.asarray(x, float), nan=0.0, posinf=0.0, neginf=0.0)
 
 
+def _check_slider(handle: Any) -> float:
+    """A slider's value [its unit], which must be finite and within the slider's range.
+
+    Raises:
+        InvalidInput: a client sent a value no slider can produce.
+    """
+    value = float(handle.value)
+    lo, hi = float(handle.min), float(handle.max)
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise InvalidInput(f"{handle.label} {value:g} outside [{lo:g}, {hi:g}]")
+    return value
+
+
 class Panel:
     """Builds the GUI once and refreshes it from snapshots.
 
@@ -82,6 +95,8 @@ class Panel:
         self._on_capsules = on_capsules
         self._shown: dict[str, str] = {}
         self._epoch = -1
+        self._valid_settings: LiveSettings | None = None
+        self._valid_grasp: list[float] = []
         gui = server.gui
         gui.configure_theme(control_width="medium", show_share_button=False,
                             brand_color=(40, 110, 200))
@@ -93,6 +108,7 @@ class Panel:
             names = list(self._files)
             first = current.name if current is not None and current.name in self._files \
                 else names[0]
+            self._current = first
             self._picker = gui.add_dropdown("Scenario", names, initial_value=first)
             self._transport = gui.add_button_group("Run", ("Play", "Pause", "Reset"))
             self._picker.on_update(self._pick)
@@ -142,15 +158,15 @@ class Panel:
         """Align the widgets with a freshly (re)built scene."""
         scene = snap.scene
         if scene.scenario.source is not None and scene.scenario.source.name in self._files:
-            _assign(self._picker, scene.scenario.source.name)
+            self._current = scene.scenario.source.name
+            _assign(self._picker, self._current)
         s = scenario_settings(scene.scenario)
-        _assign(self._manip, s.manipulability)
-        _assign(self._avoid, s.collision_avoidance)
-        _assign(self._activation, round(s.activation_distance_m * 1e3, 1))
-        _assign(self._safety, round(s.safety_distance_m * 1e3, 1))
+        self._valid_settings = s
+        self._show_settings(s)
         for h in self._grasp:
             h.remove()
         self._grasp = []
+        self._valid_grasp = []
         with self._grasp_folder:
             for i, arm in enumerate(scene.arms):
                 lo, hi = float(arm.q_lower[GRASP_INDEX]), float(arm.q_upper[GRASP_INDEX])
@@ -159,15 +175,22 @@ class Panel:
                                                round(value, 2))
                 h.on_update(self._make_grasp_cb(i))
                 self._grasp.append(h)
+                self._valid_grasp.append(float(h.value))
         self._epoch = snap.epoch
 
     # ----------------------------------------------------------- callbacks
     async def _pick(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None:
             return
+        # Only a file the picker offers is loaded: a client's value never names a path.
         path = self._files.get(str(self._picker.value))
-        if path is not None:
-            self.slot.command(LoadScenario(path), clear_inputs=True)
+        if path is None:
+            self.slot.notify(f"scenario rejected: {str(self._picker.value)[:80]!r} "
+                             f"is not one of the offered files")
+            _assign(self._picker, self._current)  # every client shows the real one again
+            return
+        self._current = path.name
+        self.slot.command(LoadScenario(path), clear_inputs=True)
 
     async def _transport_click(self, event: viser.GuiEvent[Any]) -> None:
         value = str(self._transport.value)
@@ -181,13 +204,26 @@ class Panel:
     async def _settings_changed(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None:
             return
-        settings = LiveSettings(bool(self._manip.value), bool(self._avoid.value),
-                                float(self._activation.value) * 1e-3,
-                                float(self._safety.value) * 1e-3)
         try:
+            for h in (self._activation, self._safety):
+                _check_slider(h)
+            settings = LiveSettings(bool(self._manip.value), bool(self._avoid.value),
+                                    float(self._activation.value) * 1e-3,
+                                    float(self._safety.value) * 1e-3)
             self.slot.set_settings(validate_settings(settings))
+            self._valid_settings = settings
         except InvalidInput as exc:
             self.slot.notify(f"gains rejected: {exc}")
+            self._show_settings(self._valid_settings)
+
+    def _show_settings(self, s: LiveSettings | None) -> None:
+        """Write ``s`` back into the widgets (their callbacks ignore server writes)."""
+        if s is None:
+            return
+        _assign(self._manip, s.manipulability)
+        _assign(self._avoid, s.collision_avoidance)
+        _assign(self._activation, round(s.activation_distance_m * 1e3, 1))
+        _assign(self._safety, round(s.safety_distance_m * 1e3, 1))
 
     async def _capsules_changed(self, event: viser.GuiEvent[Any]) -> None:
         self._on_capsules(bool(self._capsules.value))
@@ -196,9 +232,17 @@ class Panel:
         async def on_grasp(event: viser.GuiEvent[Any]) -> None:
             if event.client_id is None:
                 return
-            value = float(event.target.value)
-            if math.isfinite(value):
-                self.slot.set_grasp(arm, value)
+            handle = event.target
+            try:
+                value = _check_slider(handle)
+            except InvalidInput as exc:
+                self.slot.notify(f"grasp rejected: {exc}")
+                if arm < len(self._valid_grasp):
+                    _assign(handle, self._valid_grasp[arm])
+                return
+            if arm < len(self._valid_grasp):
+                self._valid_grasp[arm] = value
+            self.slot.set_grasp(arm, value)
         return on_grasp
 
     # ------------------------------------------------------------- showing

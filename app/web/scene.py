@@ -31,7 +31,13 @@ from app.model.robot import GRASP_INDEX, ArmModel
 from app.scenario.spec import CircleTarget
 from app.sim.setup import Scene
 from app.web import meshes
-from app.web.inputs import InputSlot, InvalidInput, validate_point, validate_pose
+from app.web.inputs import (
+    InputSlot,
+    InvalidInput,
+    validate_orientation,
+    validate_point,
+    validate_pose,
+)
 from app.web.snapshot import Snapshot
 
 JOINT_EPS_RAD = 1e-6
@@ -41,6 +47,9 @@ TIP_EPS_M = 1e-7
 PATH_SAMPLES = 240
 ARM_RGB: tuple[tuple[int, int, int], ...] = ((40, 130, 230), (235, 120, 30))
 OBSTACLE_RGB = (225, 70, 60)
+IDENTITY_WXYZ = np.array([1.0, 0.0, 0.0, 0.0])
+UNIT_TOL = 1e-6
+"""A gizmo quaternion farther than this from unit is written back normalised."""
 
 
 def wxyz_of(R: np.ndarray) -> np.ndarray:
@@ -92,6 +101,7 @@ class SceneView:
         self._handles: list[viser.SceneNodeHandle] = []
         self._arms: list[_ArmNodes] = []
         self._gizmos: list[viser.TransformControlsHandle] = []
+        self._valid: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._spheres: list[viser.IcosphereHandle] = []
         self._moving_obstacles: list[bool] = []
         self._pairs: viser.LineSegmentsHandle | None = None
@@ -110,6 +120,7 @@ class SceneView:
                 h.remove()
         self._handles, self._arms, self._gizmos, self._spheres = [], [], [], []
         self._sphere_last, self._pairs, self._pair_state = [], None, (-1, b"")
+        self._valid = {}
         scene = snap.scene
         sc = self.server.scene
         trocars = [np.asarray(a.trocar_m, float) for a in scene.scenario.arms]
@@ -234,6 +245,7 @@ class SceneView:
             f"/{arm.name}/target", scale=0.03, line_width=2.5, depth_test=False,
             opacity=0.9, wxyz=wxyz_of(T.rotation), position=T.translation)
         self._keep(gizmo)
+        self._remember(gizmo, T.translation, wxyz_of(T.rotation))
         slot, name = self.slot, arm.name
 
         @gizmo.on_update
@@ -242,10 +254,40 @@ class SceneView:
                 pose = validate_pose(event.target.position, event.target.wxyz, trocar_m)
             except InvalidInput as exc:
                 slot.notify(f"{name} target rejected: {exc}")
+                self._restore(gizmo)
                 return
             slot.set_target(i, pose)
+            if not np.allclose(pose.wxyz, event.target.wxyz, rtol=0.0, atol=UNIT_TOL):
+                self._restore(gizmo, pose.position_m, pose.wxyz)  # show it unit
+            else:
+                self._remember(gizmo, pose.position_m, pose.wxyz)
 
         return gizmo
+
+    def _remember(self, gizmo: viser.TransformControlsHandle, position: np.ndarray,
+                  wxyz: np.ndarray) -> None:
+        """Record the gizmo's newest valid pose (what a rejected update reverts to)."""
+        self._valid[gizmo.name] = (np.array(position, float), np.array(wxyz, float))
+
+    def _restore(self, gizmo: viser.TransformControlsHandle, position: np.ndarray | None = None,
+                 wxyz: np.ndarray | None = None) -> None:
+        """Put ``gizmo`` back at a valid pose (default: its last valid one), for every client.
+
+        Called from the gizmo's own callback: viser has already stored the
+        client's values as sent (any length, NaN ...) and, after the callbacks,
+        echoes the stored pose to the other clients and to later joiners.  The
+        stored arrays are replaced first so the setters compare well-formed
+        values and broadcast the valid pose instead.
+        """
+        if position is None or wxyz is None:
+            if gizmo.name not in self._valid:  # a gizmo of a scene already replaced
+                return
+            position, wxyz = self._valid[gizmo.name]
+        self._remember(gizmo, position, wxyz)
+        gizmo._impl.position = np.full(3, np.nan)  # viser internals, see above
+        gizmo._impl.wxyz = np.full(4, np.nan)
+        gizmo.position = self._valid[gizmo.name][0]
+        gizmo.wxyz = self._valid[gizmo.name][1]
 
     def _build_obstacles(self, scene: Scene, snap: Snapshot) -> None:
         sc = self.server.scene
@@ -257,6 +299,7 @@ class SceneView:
                 depth_test=False, opacity=0.85, position=centre)
             self._keep(gizmo)
             self._gizmos.append(gizmo)
+            self._remember(gizmo, centre, IDENTITY_WXYZ)
             sphere = sc.add_icosphere(f"/obstacle_spheres/{spec.name}", radius=spec.radius_m,
                                       color=OBSTACLE_RGB, subdivisions=3, position=centre)
             self._keep(sphere)
@@ -270,10 +313,19 @@ class SceneView:
         slot = self.slot
 
         async def on_update(event: viser.TransformControlsEvent) -> None:
+            gizmo = event.target
             try:
-                slot.set_obstacle(index, validate_point(event.target.position))
+                centre = validate_point(gizmo.position)
+                validate_orientation(gizmo.wxyz)
             except InvalidInput as exc:
                 slot.notify(f"obstacle {label} rejected: {exc}")
+                self._restore(gizmo)
+                return
+            slot.set_obstacle(index, centre)
+            if not np.allclose(gizmo.wxyz, IDENTITY_WXYZ, rtol=0.0, atol=UNIT_TOL):
+                self._restore(gizmo, centre, IDENTITY_WXYZ)  # it does not rotate
+            else:
+                self._remember(gizmo, centre, IDENTITY_WXYZ)
 
         return on_update
 
@@ -306,6 +358,7 @@ class SceneView:
             follows = self._moving_obstacles[k] and not snap.obstacle_user[k]
             if reset or (follows and not self.slot.has_obstacle(k)):
                 self._gizmos[k].position = c
+                self._remember(self._gizmos[k], c, IDENTITY_WXYZ)
                 writes += 1
         writes += self._update_pairs(snap)
         self.writes += writes
@@ -336,8 +389,10 @@ class SceneView:
             writes += 2
         scripted = nodes.moving_target and not a.user_target and not self.slot.has_target(i)
         if reset or scripted:
+            wxyz = wxyz_of(a.T_world_target.rotation)
             nodes.target.position = a.T_world_target.translation
-            nodes.target.wxyz = wxyz_of(a.T_world_target.rotation)
+            nodes.target.wxyz = wxyz
+            self._remember(nodes.target, a.T_world_target.translation, wxyz)
             writes += 2
         return writes
 

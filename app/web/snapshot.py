@@ -16,6 +16,7 @@ import pinocchio as pin
 from app.sim.setup import Scene
 from app.tasks.collision import PairResult
 from app.web.inputs import LiveSettings
+from app.web.invariants import EMPTY_SUMMARY, InvariantSummary
 
 
 class ArmSnapshot(NamedTuple):
@@ -63,6 +64,7 @@ class LoopStats(NamedTuple):
         wake_late_ms_max: worst wake-up lateness after sleeping, over the window [ms].
         realtime_factor: simulated seconds per wall-clock second.
         failed_solves: cycles whose QP failed (arms held still).
+        invariants: the per-cycle invariant counters (:mod:`app.web.invariants`).
     """
 
     target_hz: float
@@ -77,6 +79,7 @@ class LoopStats(NamedTuple):
     wake_late_ms_max: float
     realtime_factor: float
     failed_solves: int
+    invariants: InvariantSummary = EMPTY_SUMMARY
 
 
 EMPTY_STATS = LoopStats(0.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)

@@ -209,6 +209,11 @@ class WireClient:
         assert self._ws is not None
         self._ws.send(msgspec.msgpack.encode(message))
 
+    def send_raw(self, data: bytes | str) -> None:
+        """Send one websocket frame as is (binary for bytes, text for str), for fuzzing."""
+        assert self._ws is not None
+        self._ws.send(data)
+
     def set_gui(self, label: str, value: object) -> None:
         """Change the GUI input labelled ``label`` as a user would (value or button click)."""
         with self._lock:
@@ -219,20 +224,37 @@ class WireClient:
             raise KeyError(f"no GUI input labelled {label!r}")
         self.send({"type": "GuiUpdateMessage", "uuid": uuids[-1], "updates": {"value": value}})
 
+    def drag_start(self, name: str) -> None:
+        """Begin dragging the gizmo ``name`` (the browser's pointer-down)."""
+        self.send({"type": "TransformControlsDragStartMessage", "name": name, "owner": ""})
+
+    def drag_update(self, name: str, position: np.ndarray, wxyz: np.ndarray) -> None:
+        """Move the gizmo ``name`` to a pose [m, unit wxyz] during a drag.
+
+        The server echoes a drag to the other clients only, so the pose sent is
+        also recorded here (``positions``, ``orientations``).
+        """
+        p = [float(v) for v in position]
+        q = [float(v) for v in wxyz]
+        self.send({"type": "TransformControlsUpdateMessage", "name": name, "wxyz": q,
+                   "position": p, "owner": ""})
+        with self._lock:
+            self.positions[name] = np.array(p)
+            self.orientations[name] = np.array(q)
+
+    def drag_end(self, name: str) -> None:
+        """End dragging the gizmo ``name`` (the browser's pointer-up)."""
+        self.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": ""})
+
     def drag(self, name: str, position: np.ndarray, wxyz: np.ndarray, steps: int = 1) -> None:
         """Drag the gizmo ``name`` to a pose, as the browser does (start, updates, end).
 
         Intermediate poses interpolate the position linearly from the gizmo's
-        current one over ``steps`` updates.
+        current one over ``steps`` updates, sent back to back.
         """
         start = self.positions.get(name, np.asarray(position, float))
-        self.send({"type": "TransformControlsDragStartMessage", "name": name, "owner": ""})
+        goal = np.asarray(position, float)
+        self.drag_start(name)
         for k in range(1, steps + 1):
-            p = start + (np.asarray(position, float) - start) * (k / steps)
-            self.send({"type": "TransformControlsUpdateMessage", "name": name,
-                       "wxyz": [float(v) for v in wxyz], "position": [float(v) for v in p],
-                       "owner": ""})
-        self.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": ""})
-        with self._lock:  # the server echoes a drag to the other clients only
-            self.positions[name] = np.array(position, float)
-            self.orientations[name] = np.array(wxyz, float)
+            self.drag_update(name, start + (goal - start) * (k / steps), wxyz)
+        self.drag_end(name)

@@ -1,0 +1,590 @@
+"""Soak test of the live app: simulated browser clients drag targets and obstacles.
+
+``python -m app soak --minutes M`` (or :func:`run_soak`) starts the live app on
+a free loopback port, connects ``clients`` headless websocket clients
+(:class:`~app.web.wire_client.WireClient`), and lets ``draggers`` of them drag
+random poses of the tool targets and the obstacle gizmos at browser-like rates
+(10-60 updates per second) for the whole run:
+
+- targets: a few centimetres around the tool tip (reachable), far from the
+  trocar or beyond the arm's reach (unreachable; beyond
+  :data:`~app.web.inputs.MAX_TARGET_DISTANCE_M` the app rejects them), or
+  straight into the other tool;
+- obstacles: onto a tool tip, or anywhere around the tools.
+
+The invariants are checked on every control cycle where the cycles run (the
+control loop, in its child process by default; see :mod:`app.web.invariants`);
+this module samples their counters and the cycle count once per second, then
+prints the summary: cycles, achieved rate (mean and minimum over 1 s windows,
+and relative to a first phase with one idle client), the invariant counters,
+and the resident memory of the server and of the control process at start and
+end.  It also checks at the end that the page is still served and that a new
+client connects and receives only finite values.
+
+Everything is bounded: loopback only, a fixed duration, every thread stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import http.client
+import json
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pinocchio as pin
+
+from app.web.invariants import RCM_LIMIT_M, InvariantSummary
+from app.web.server import LiveApp
+from app.web.wire_client import WireClient
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "teleop.toml"
+DEFAULT_CLIENTS = 3
+DEFAULT_DRAGGERS = 2
+DRAG_RATE_HZ = (10.0, 60.0)
+"""Range of the update rate of one drag [Hz] (a browser sends one per pointer event)."""
+DRAG_DURATION_S = (0.3, 2.0)
+"""Range of the length of one drag [s]."""
+PAUSE_S = (0.0, 0.4)
+"""Range of the pause between two drags of one client [s]."""
+SAMPLE_PERIOD_S = 1.0
+"""Period of the rate and counter samples [s] (the rate windows)."""
+BASELINE_FRACTION = 0.1
+BASELINE_MAX_S = 10.0
+"""The first phase (one idle client) lasts this share of the run, at most this long [s]."""
+CONNECT_TIMEOUT_S = 60.0
+"""Bail-out for a client to receive the scene [s]."""
+SETTLE_S = 0.3
+"""Wait after the drags stop before the final counters are read [s]."""
+REACH_RADIUS_M = 0.03
+"""Reachable targets are drawn within this distance of the current tip [m]."""
+UNREACHABLE_RANGE_M = (0.15, 0.7)
+"""Unreachable targets are drawn this far from the trocar [m]."""
+TURN_MAX_RAD = 0.4
+"""Largest orientation change of a reachable target [rad]."""
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class SoakConfig:
+    """What a soak run does.
+
+    Attributes:
+        duration_s: length of the run, both phases [s].
+        clients: websocket clients connected during the loaded phase.
+        draggers: how many of them drag (the others only watch).
+        seed: seed of the drag generators.
+        scenario: scenario file served.
+        overrides: ``--set`` overrides.
+        control: where the control loop runs (see :class:`~app.web.server.LiveApp`).
+    """
+
+    duration_s: float
+    clients: int = DEFAULT_CLIENTS
+    draggers: int = DEFAULT_DRAGGERS
+    seed: int = 0
+    scenario: Path = DEFAULT_SCENARIO
+    overrides: tuple[str, ...] = ()
+    control: Literal["process", "thread"] = "process"
+
+    def __post_init__(self) -> None:
+        if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
+            raise ValueError("the duration must be positive")
+        if self.clients < 1:
+            raise ValueError("at least one client is needed")
+        if not 0 <= self.draggers <= self.clients:
+            raise ValueError("draggers must be between 0 and the number of clients")
+
+
+@dataclass
+class SoakReport:
+    """The outcome of a soak run (see :meth:`lines` and :meth:`to_dict`).
+
+    Rates are over windows of :data:`SAMPLE_PERIOD_S` (longer only when the
+    loop publishes no statistics for that long), timed by the control loop's own
+    clock stamps; ``baseline_hz`` is the mean over the first phase
+    (one idle client), the others over the loaded phase.  Memory is VmRSS [kB];
+    ``load_average`` is the machine's 1-minute load at start and end (other
+    work on the machine slows the loop).
+    """
+
+    config: SoakConfig
+    wall_s: float = 0.0
+    target_hz: float = 0.0
+    baseline_hz: float = math.nan
+    rate_mean_hz: float = math.nan
+    rate_min_hz: float = math.nan
+    rate_max_hz: float = math.nan
+    windows: int = 0
+    invariants: InvariantSummary | None = None
+    drags: dict[str, int] = field(default_factory=dict)
+    updates_sent: int = 0
+    client_non_finite: int = 0
+    client_disconnects: int = 0
+    publisher_errors: int = 0
+    rss_server_kb: tuple[int, int] = (0, 0)
+    rss_control_kb: tuple[int, int] = (0, 0)
+    control_pid: int = 0
+    load_average: tuple[float, float] = (math.nan, math.nan)
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """Every invariant held and the app kept running and serving."""
+        return not self.problems and self.invariants is not None and self.invariants.ok
+
+    @property
+    def rate_ratio(self) -> float:
+        """Loaded mean rate over the one-idle-client rate."""
+        if not (self.baseline_hz > 0.0 and math.isfinite(self.rate_mean_hz)):
+            return math.nan
+        return self.rate_mean_hz / self.baseline_hz
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as JSON-ready values (``None`` for infinities and NaNs)."""
+        inv = self.invariants
+        out: dict[str, Any] = {
+            "ok": self.ok,
+            "minutes": self.config.duration_s / 60.0,
+            "wall_s": self.wall_s,
+            "scenario": self.config.scenario.name,
+            "clients": self.config.clients,
+            "draggers": self.config.draggers,
+            "seed": self.config.seed,
+            "control": self.config.control,
+            "cycles": inv.cycles if inv else 0,
+            "target_hz": self.target_hz,
+            "rate_hz": {"mean": self.rate_mean_hz, "min": self.rate_min_hz,
+                        "max": self.rate_max_hz, "windows": self.windows,
+                        "baseline_one_idle_client": self.baseline_hz,
+                        "loaded_over_baseline": self.rate_ratio},
+            "invariants": None if inv is None else {
+                k: v for k, v in inv._asdict().items() if k != "wall_s"},
+            "rcm_limit_m": RCM_LIMIT_M,
+            "drags": dict(self.drags),
+            "updates_sent": self.updates_sent,
+            "client_non_finite": self.client_non_finite,
+            "client_disconnects": self.client_disconnects,
+            "publisher_errors": self.publisher_errors,
+            "rss_kb": {"server": {"start": self.rss_server_kb[0], "end": self.rss_server_kb[1]},
+                       "control": {"pid": self.control_pid, "start": self.rss_control_kb[0],
+                                   "end": self.rss_control_kb[1]}},
+            "load_average_1min": {"start": self.load_average[0], "end": self.load_average[1]},
+            "problems": list(self.problems),
+        }
+        return _json_safe(out)
+
+    def lines(self) -> list[str]:
+        """The human-readable summary."""
+        c = self.config
+        inv = self.invariants
+        where = "in its own process" if c.control == "process" else "in a thread"
+        out = [f"soak: {c.duration_s / 60.0:.2f} min ({self.wall_s:.0f} s wall), "
+               f"{c.scenario.name}, {c.clients} client(s), {c.draggers} dragging, seed {c.seed}, "
+               f"control loop {where}"]
+        if inv is not None:
+            out.append(f"cycles {inv.cycles:,}; rate over 1 s windows: mean "
+                       f"{self.rate_mean_hz:.1f} Hz, min {self.rate_min_hz:.1f} Hz, max "
+                       f"{self.rate_max_hz:.1f} Hz of {self.target_hz:.0f} Hz "
+                       f"({self.windows} windows); one idle client {self.baseline_hz:.1f} Hz, "
+                       f"loaded/idle {self.rate_ratio:.3f}")
+            dmin = inv.min_distance_m
+            out.append(f"max RCM error {inv.max_rcm_error_m * 1e3:.5f} mm "
+                       f"(limit {RCM_LIMIT_M * 1e3:.1f} mm); min distance "
+                       f"{'-' if not math.isfinite(dmin) else f'{dmin * 1e3:.2f} mm'}; "
+                       f"contact cycles {inv.contact_cycles:,}; failed solves "
+                       f"{inv.failed_solves:,}"
+                       + (f" (first: {inv.first_failure})" if inv.first_failure else ""))
+            out.append(f"non-finite values {inv.non_finite}, joint-limit violations "
+                       f"{inv.limit_violations} (max excess {inv.max_limit_excess_rad:.3g} rad), "
+                       f"RCM violations {inv.rcm_violations}, unreported contacts "
+                       f"{inv.unreported_contacts}"
+                       + (f"; first: {inv.first_violation}" if inv.first_violation else ""))
+        kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.drags.items()))
+        out.append(f"drags {sum(self.drags.values()):,} ({kinds}); updates sent "
+                   f"{self.updates_sent:,}; client non-finite {self.client_non_finite}, "
+                   f"disconnects {self.client_disconnects}; publisher errors "
+                   f"{self.publisher_errors}")
+        s0, s1 = self.rss_server_kb
+        c0, c1 = self.rss_control_kb
+        out.append(f"memory (VmRSS): server {s0 / 1024:.1f} -> {s1 / 1024:.1f} MB, control "
+                   f"process {c0 / 1024:.1f} -> {c1 / 1024:.1f} MB; machine load "
+                   f"{self.load_average[0]:.2f} -> {self.load_average[1]:.2f} (1 min)")
+        for p in self.problems:
+            out.append(f"problem: {p}")
+        out.append("result: PASS, all invariants held" if self.ok else "result: FAIL")
+        return out
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def rss_kb(pid: int) -> int:
+    """Resident set size of process ``pid`` [kB] (``VmRSS`` of ``/proc/<pid>/status``),
+    0 if unavailable."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def wxyz_of(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix."""
+    q = pin.Quaternion(R)
+    return np.array([q.w, q.x, q.y, q.z])
+
+
+# ------------------------------------------------------------------ the drags
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Names and fixed points of the scene the draggers need."""
+
+    arms: tuple[str, ...]
+    trocars_m: tuple[np.ndarray, ...]
+    obstacles: tuple[str, ...]
+
+
+class _Dragger:
+    """One simulated user: drags random gizmo poses until stopped, on its own thread.
+
+    Args:
+        client: its connection.
+        layout: arm and obstacle names, trocars.
+        rng: its random generator.
+        stop: set to end the run.
+    """
+
+    def __init__(self, client: WireClient, layout: _Layout, rng: np.random.Generator,
+                 stop: threading.Event) -> None:
+        self.client = client
+        self.layout = layout
+        self.rng = rng
+        self.stop = stop
+        self.drags: dict[str, int] = {}
+        self.updates = 0
+        self.error = ""
+        self._thread = threading.Thread(target=self._run, name="soak-dragger", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self, timeout_s: float) -> None:
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        try:
+            while not self.stop.is_set():
+                name, kind, position, wxyz = self._goal()
+                self.drags[kind] = self.drags.get(kind, 0) + 1
+                self._drag(name, position, wxyz)
+                self.stop.wait(float(self.rng.uniform(*PAUSE_S)))
+        except Exception as exc:  # a closed connection, reported by the soak
+            if not self.stop.is_set():
+                self.error = f"{type(exc).__name__}: {exc}"
+
+    def _goal(self) -> tuple[str, str, np.ndarray, np.ndarray]:
+        """A gizmo and where to drag it: (name, kind, position [m], wxyz)."""
+        rng, lay, c = self.rng, self.layout, self.client
+        n_arms = len(lay.arms)
+        if not lay.obstacles or rng.random() < 0.7:
+            i = int(rng.integers(n_arms))
+            name = f"/{lay.arms[i]}/target"
+            T = c.world_pose(name)
+            tip = c.world_pose(f"/{lay.arms[i]}/tool_tip").translation
+            roll = rng.random()
+            if roll < 0.6:
+                p = tip + _in_ball(rng, REACH_RADIUS_M)
+                return name, "target_reachable", p, wxyz_of(T.rotation @ _turn(rng))
+            if roll < 0.85 or n_arms < 2:
+                direction = rng.normal(size=3)
+                direction /= np.linalg.norm(direction)
+                p = lay.trocars_m[i] + direction * rng.uniform(*UNREACHABLE_RANGE_M)
+                q = rng.normal(size=4)
+                return name, "target_unreachable", p, q / np.linalg.norm(q)
+            other = lay.arms[(i + 1) % n_arms]
+            p = c.world_pose(f"/{other}/tool_tip").translation + rng.normal(0.0, 0.002, 3)
+            return name, "target_into_other_tool", p, wxyz_of(T.rotation)
+        k = int(rng.integers(len(lay.obstacles)))
+        name = lay.obstacles[k]
+        tips = [c.world_pose(f"/{a}/tool_tip").translation for a in lay.arms]
+        identity = np.array([1.0, 0.0, 0.0, 0.0])
+        if rng.random() < 0.5:
+            p = tips[int(rng.integers(n_arms))] + rng.normal(0.0, 0.003, 3)
+            return name, "obstacle_onto_tool", p, identity
+        p = np.mean(tips, axis=0) + rng.uniform(-0.05, 0.05, 3)
+        return name, "obstacle_around", p, identity
+
+    def _drag(self, name: str, goal_p: np.ndarray, goal_q: np.ndarray) -> None:
+        """Drag from the gizmo's current pose to the goal at a random rate and length."""
+        c = self.client
+        T = c.world_pose(name)
+        p0 = T.translation.copy()
+        q0 = pin.Quaternion(T.rotation)
+        q1 = pin.Quaternion(float(goal_q[0]), float(goal_q[1]), float(goal_q[2]),
+                            float(goal_q[3]))
+        rate = float(self.rng.uniform(*DRAG_RATE_HZ))
+        steps = max(1, round(rate * float(self.rng.uniform(*DRAG_DURATION_S))))
+        period = 1.0 / rate
+        c.drag_start(name)
+        deadline = time.monotonic()
+        try:
+            for k in range(1, steps + 1):
+                s = k / steps
+                q = q0.slerp(s, q1)
+                c.drag_update(name, p0 + (goal_p - p0) * s, np.array([q.w, q.x, q.y, q.z]))
+                self.updates += 1
+                deadline += period
+                if self.stop.wait(max(0.0, deadline - time.monotonic())):
+                    break
+        finally:
+            c.drag_end(name)
+
+
+def _in_ball(rng: np.random.Generator, radius_m: float) -> np.ndarray:
+    """A uniform random point in the ball of ``radius_m`` around the origin [m]."""
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v) * radius_m * float(rng.random()) ** (1.0 / 3.0)
+
+
+def _turn(rng: np.random.Generator) -> np.ndarray:
+    """A random rotation of at most :data:`TURN_MAX_RAD`."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    return np.asarray(pin.exp3(axis * rng.uniform(0.0, TURN_MAX_RAD)))
+
+
+# ------------------------------------------------------------------ the run
+
+
+def _connect(url: str, arms: Sequence[str]) -> WireClient:
+    client = WireClient(url).connect()
+    names = [f"/{a}/{n}" for a in arms for n in ("target", "tool_tip")]
+    if not client.wait_for(lambda c: all(n in c.positions for n in names), CONNECT_TIMEOUT_S):
+        client.close()
+        raise RuntimeError("a client did not receive the scene in time")
+    return client
+
+
+def _page_served(host: str, port: int) -> bool:
+    try:
+        conn = http.client.HTTPConnection(host, port, timeout=10)
+        conn.request("GET", "/")
+        response = conn.getresponse()
+        ok = response.status == 200 and b"<html" in response.read().lower()
+        conn.close()
+        return ok
+    except OSError:
+        return False
+
+
+def _rates(samples: Sequence[tuple[float, int]]) -> list[float]:
+    """Cycle rates [Hz] between consecutive (clock [s], cycles) samples."""
+    out = []
+    for (t0, n0), (t1, n1) in zip(samples, samples[1:], strict=False):
+        if t1 > t0:
+            out.append((n1 - n0) / (t1 - t0))
+    return out
+
+
+def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport:
+    """Run one soak and return its report (see the module docstring).
+
+    Args:
+        config: what to run.
+        progress: called with a line about once a minute (and at each phase).
+
+    Raises:
+        HqpError: a bad scenario file or override.
+    """
+    say = progress or (lambda _line: None)
+    report = SoakReport(config)
+    app = LiveApp(config.scenario, host="127.0.0.1", port=0, overrides=config.overrides,
+                  control=config.control)
+    clients: list[WireClient] = []
+    draggers: list[_Dragger] = []
+    stop = threading.Event()
+    t_start = time.monotonic()
+    load_start = os.getloadavg()[0]
+    app.start()
+    try:
+        loop = app.loop
+        assert loop is not None
+        scene = loop.snapshot.scene
+        layout = _Layout(tuple(a.name for a in scene.arms),
+                         tuple(np.asarray(a.trocar_m, float) for a in scene.scenario.arms),
+                         tuple(f"/obstacles/{o.name}" for o in scene.scenario.obstacles))
+        pid = getattr(loop, "pid", None)
+        report.control_pid = int(pid) if pid is not None else os.getpid()
+        report.target_hz = 1.0 / float(scene.scenario.dt_s)
+        clients.append(_connect(app.url, layout.arms))
+
+        def sample() -> tuple[float, int]:
+            inv = loop.snapshot.stats.invariants
+            return inv.wall_s, inv.cycles
+
+        def run_phase(until: float, samples: list[tuple[float, int]]) -> None:
+            samples.append(sample())
+            next_sample = time.monotonic() + SAMPLE_PERIOD_S
+            next_note = time.monotonic() + 60.0
+            while (now := time.monotonic()) < until:
+                time.sleep(max(0.0, min(next_sample, until) - now))
+                if time.monotonic() >= next_sample:
+                    next_sample += SAMPLE_PERIOD_S
+                    s = sample()
+                    if not samples or s[0] > samples[-1][0]:
+                        samples.append(s)
+                    _check_alive(app, report)
+                    if report.problems:
+                        return
+                if time.monotonic() >= next_note:
+                    next_note += 60.0
+                    inv = loop.snapshot.stats.invariants
+                    rates = _rates(samples[-61:])
+                    say(f"  {time.monotonic() - t_start:6.0f} s: {inv.cycles:,} cycles, "
+                        f"{np.mean(rates) if rates else math.nan:.1f} Hz last minute, "
+                        f"max RCM {inv.max_rcm_error_m * 1e3:.4f} mm, "
+                        f"violations {inv.violations}")
+
+        # Phase 1: one idle client (the reference rate).
+        baseline_s = min(BASELINE_MAX_S, BASELINE_FRACTION * config.duration_s)
+        base: list[tuple[float, int]] = []
+        say(f"phase 1: one idle client for {baseline_s:.0f} s")
+        run_phase(time.monotonic() + baseline_s, base)
+        base_rates = _rates(base)
+        report.baseline_hz = float(np.mean(base_rates)) if base_rates else math.nan
+
+        # Phase 2: every client connected, the draggers dragging.
+        while len(clients) < config.clients:
+            clients.append(_connect(app.url, layout.arms))
+        rss_start_server = rss_kb(os.getpid())
+        for k in range(config.draggers):
+            d = _Dragger(clients[k], layout, np.random.default_rng([config.seed, k]), stop)
+            draggers.append(d)
+            d.start()
+        report.rss_server_kb = (rss_start_server, 0)
+        report.rss_control_kb = (rss_kb(report.control_pid), 0)
+        loaded: list[tuple[float, int]] = []
+        say(f"phase 2: {config.clients} client(s), {config.draggers} dragging, for "
+            f"{config.duration_s - baseline_s:.0f} s")
+        run_phase(t_start + config.duration_s, loaded)
+        rates = _rates(loaded)
+        if rates:
+            report.rate_mean_hz = float(np.mean(rates))
+            report.rate_min_hz = float(np.min(rates))
+            report.rate_max_hz = float(np.max(rates))
+        report.windows = len(rates)
+
+        # Wind down: stop dragging, let the counters catch up, check the app still serves.
+        stop.set()
+        for d in draggers:
+            d.join(10.0)
+        time.sleep(SETTLE_S)
+        settle_from = time.monotonic()
+        while (loop.snapshot.stats.invariants.wall_s < settle_from
+               and time.monotonic() - settle_from < 5.0 and loop.running):
+            time.sleep(0.02)
+        report.invariants = loop.snapshot.stats.invariants
+        report.rss_server_kb = (rss_start_server, rss_kb(os.getpid()))
+        report.rss_control_kb = (report.rss_control_kb[0], rss_kb(report.control_pid))
+        _check_alive(app, report)
+        if not _page_served(app.host, app.port):
+            report.problems.append("the page is no longer served over HTTP")
+        try:
+            fresh = _connect(app.url, layout.arms)
+            clients.append(fresh)
+            time.sleep(0.2)
+        except (OSError, RuntimeError) as exc:
+            report.problems.append(f"a new client cannot connect: {exc}")
+        for d in draggers:
+            for kind, n in d.drags.items():
+                report.drags[kind] = report.drags.get(kind, 0) + n
+            report.updates_sent += d.updates
+            if d.error:
+                report.problems.append(f"a dragging client failed: {d.error}")
+        report.client_non_finite = sum(len(c.non_finite) for c in clients)
+        report.client_disconnects = sum(1 for c in clients if c.closed)
+        if report.client_non_finite:
+            first = next(c.non_finite[0] for c in clients if c.non_finite)
+            report.problems.append(f"clients received {report.client_non_finite} non-finite "
+                                   f"value(s), first in {first}")
+        if report.client_disconnects:
+            report.problems.append(f"{report.client_disconnects} client(s) were disconnected")
+        assert app.publisher is not None
+        report.publisher_errors = app.publisher.errors
+        if report.publisher_errors:
+            report.problems.append(f"the scene publisher failed {report.publisher_errors} time(s)")
+        if report.invariants.cycles == 0:
+            report.problems.append("the control loop ran no cycle")
+    finally:
+        stop.set()
+        for d in draggers:
+            d.join(10.0)
+        for c in clients:
+            c.close()
+        app.stop()
+        report.wall_s = time.monotonic() - t_start
+        report.load_average = (load_start, os.getloadavg()[0])
+    return report
+
+
+def _check_alive(app: LiveApp, report: SoakReport) -> None:
+    """Record a problem if the control loop died or stopped on an error."""
+    loop = app.loop
+    if loop is None or not loop.running:
+        if "the control loop is not running" not in report.problems:
+            report.problems.append("the control loop is not running")
+        return
+    notice = loop.snapshot.notice
+    if notice.startswith("control loop error") and notice not in report.problems:
+        report.problems.append(notice)
+
+
+def main(minutes: float, clients: int = DEFAULT_CLIENTS, draggers: int = DEFAULT_DRAGGERS,
+         seed: int = 0, scenario: Path = DEFAULT_SCENARIO, overrides: Sequence[str] = (),
+         as_json: bool = False, control: Literal["process", "thread"] = "process") -> int:
+    """The ``soak`` command: run, print the summary (or one JSON object).
+
+    Returns:
+        0 if every invariant held and the app kept serving, 1 otherwise.
+    """
+    config = SoakConfig(minutes * 60.0, clients, draggers, seed, Path(scenario),
+                        tuple(overrides), control)
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr if as_json else sys.stdout, flush=True)
+
+    if as_json:  # stdout carries the JSON object only (viser prints a banner)
+        with contextlib.redirect_stdout(sys.stderr):
+            report = run_soak(config, progress)
+    else:
+        report = run_soak(config, progress)
+    if as_json:
+        print(json.dumps(report.to_dict()))
+    else:
+        print("\n".join(report.lines()), flush=True)
+    return 0 if report.ok else 1
+
+
+__all__ = ["SoakConfig", "SoakReport", "main", "rss_kb", "run_soak"]

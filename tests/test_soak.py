@@ -1,0 +1,179 @@
+"""The per-cycle invariant monitor and a short soak of the live app.
+
+The soak asserts the invariants and that the app kept running and serving; it
+reports the achieved rate but never asserts it (no wall-clock assertions).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.controller import StepResult
+from app.model.robot import N_CONTROLLED
+from app.soak import SoakConfig, rss_kb, run_soak
+from app.web.control_loop import ControlLoop, load_scene
+from app.web.inputs import InputSlot
+from app.web.invariants import LIMIT_TOL_RAD, RCM_LIMIT_M, InvariantMonitor
+from tests.support import ROOT, scenario_path
+
+SOAK_S = 12.0
+"""Length of the in-suite soak [s] (the 20-minute one is run by hand)."""
+
+
+@pytest.fixture(scope="module")
+def stepped() -> tuple[ControlLoop, list[np.ndarray], StepResult]:
+    """A teleop control loop, its joint state and one step result at that state."""
+    loop = ControlLoop(load_scene(scenario_path("teleop"), ()), InputSlot())
+    c = loop._controller
+    q = [qi.copy() for qi in loop._q]
+    res = c.step(q, loop._targets(0.0), loop._obstacle_samples())
+    assert res.ok
+    return loop, q, res
+
+
+def monitor_for(loop: ControlLoop) -> InvariantMonitor:
+    c = loop._controller
+    return InvariantMonitor(loop._scene.arms, c.collision.safety_distance_m,
+                            [p.label for p in c.pairs])
+
+
+def with_arm(res: StepResult, i: int, **changes: float) -> StepResult:
+    arms = list(res.arms)
+    arms[i] = replace(arms[i], **changes)
+    return replace(res, arms=arms)
+
+
+def test_clean_cycles_hold(stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
+    loop, q, res = stepped
+    m = monitor_for(loop)
+    for _ in range(5):
+        assert m.observe(q, res)
+    s = m.summary()
+    assert s.ok and s.cycles == 5 and s.violations == 0 and s.first_violation == ""
+    assert s.max_rcm_error_m == pytest.approx(max(a.rcm_error_m for a in res.arms))
+    assert s.min_distance_m == pytest.approx(min(a.min_distance_m for a in res.arms))
+
+
+def test_each_violation_is_counted(
+        stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
+    loop, q, res = stepped
+    arm = loop._scene.arms[1]
+    m = monitor_for(loop)
+
+    bad_q = [qi.copy() for qi in q]
+    bad_q[0][3] = np.nan
+    assert not m.observe(bad_q, res)
+    assert m.summary().non_finite == 1 and "non-finite q" in m.summary().first_violation
+
+    bad_dq = replace(res, dq=[res.dq[0], np.full(N_CONTROLLED, np.inf)])
+    assert not m.observe(q, bad_dq)
+    assert m.summary().non_finite == 2
+
+    beyond = [qi.copy() for qi in q]
+    beyond[1][2] = arm.q_upper[2] + 1e-3
+    assert not m.observe(beyond, res)
+    s = m.summary()
+    assert s.limit_violations == 1 and s.max_limit_excess_rad == pytest.approx(1e-3)
+    at_limit = [qi.copy() for qi in q]
+    at_limit[1][2] = arm.q_upper[2] + 0.5 * LIMIT_TOL_RAD  # rounding, not a violation
+    assert m.observe(at_limit, res)
+
+    assert not m.observe(q, with_arm(res, 0, rcm_error_m=2 * RCM_LIMIT_M))
+    s = m.summary()
+    assert s.rcm_violations == 1 and s.max_rcm_error_m == pytest.approx(2 * RCM_LIMIT_M)
+
+    assert not m.observe(q, with_arm(res, 1, rcm_error_m=math.nan))
+    assert m.summary().non_finite == 3
+
+    failed = replace(res, ok=False, message="QP level 'rcm' failed: test")
+    assert m.observe(q, failed)  # counted, not a violation
+    assert m.summary().failed_solves == 1
+    assert m.summary().first_failure == "cycle 7: QP level 'rcm' failed: test"
+
+    s = m.summary()
+    assert not s.ok and s.violations == 3 + 1 + 1
+    assert s.first_violation.startswith("cycle 1: non-finite q")
+
+
+def test_contacts_must_be_reported(
+        stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
+    loop, q, res = stepped
+    m = monitor_for(loop)
+    labels = [p.label for p in loop._controller.pairs]
+    k = labels.index("left.jaw|ball")
+    dist = res.batch.distance_m.copy()
+    dist[k] = 0.001  # below the 5 mm safety distance
+    close = with_arm(replace(res, batch=replace(res.batch, distance_m=dist)), 0,
+                     min_distance_m=0.001)
+    assert m.observe(q, replace(close, contacts=[labels[k]]))
+    s = m.summary()
+    assert s.ok and s.contact_cycles == 1 and s.min_distance_m == pytest.approx(0.001)
+    assert not m.observe(q, replace(close, contacts=[]))
+    s = m.summary()
+    assert s.unreported_contacts == 1 and "left.jaw|ball" in s.first_violation
+
+
+def test_configure_keeps_the_counters(
+        stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
+    loop, q, res = stepped
+    m = monitor_for(loop)
+    m.observe(q, with_arm(res, 0, rcm_error_m=2 * RCM_LIMIT_M))
+    c = loop._controller
+    m.configure(loop._scene.arms, 0.002, [p.label for p in c.pairs])
+    assert m.observe(q, res)
+    assert m.summary().cycles == 2 and m.summary().rcm_violations == 1
+
+
+def test_the_loop_checks_every_cycle() -> None:
+    loop = ControlLoop(load_scene(scenario_path("teleop"), ()), InputSlot())
+    loop.run_cycles(30)
+    s = loop.invariants
+    assert s.cycles == 30 and s.ok
+    assert 0.0 < s.max_rcm_error_m < RCM_LIMIT_M
+
+
+def test_short_soak_holds_the_invariants() -> None:
+    report = run_soak(SoakConfig(SOAK_S, clients=3, draggers=2, seed=7))
+    print("\n".join(report.lines()))
+    inv = report.invariants
+    assert inv is not None
+    assert report.problems == [], report.problems
+    assert inv.ok, inv.first_violation
+    assert inv.non_finite == 0 and inv.limit_violations == 0
+    assert inv.rcm_violations == 0 and inv.max_rcm_error_m < RCM_LIMIT_M
+    assert inv.unreported_contacts == 0
+    assert inv.cycles > 0 and report.windows > 0  # the loop kept running
+    assert sum(report.drags.values()) > 0 and report.updates_sent > 0
+    assert report.client_non_finite == 0 and report.client_disconnects == 0
+    assert report.rss_server_kb[0] > 0 and report.rss_control_kb[1] > 0
+    assert report.control_pid > 0 and rss_kb(report.control_pid) == 0  # it has exited
+    assert report.ok and report.lines()[-1].startswith("result: PASS")
+    assert json.loads(json.dumps(report.to_dict()))["ok"] is True
+
+
+def test_soak_command_prints_one_json_object() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "app", "soak", "--minutes", "0.1", "--clients", "2",
+         "--draggers", "1", "--seed", "3", "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["ok"] is True and out["clients"] == 2 and out["draggers"] == 1
+    assert out["cycles"] > 0 and out["invariants"]["non_finite"] == 0
+    assert set(out["rate_hz"]) >= {"mean", "min", "baseline_one_idle_client"}
+    assert out["rss_kb"]["control"]["start"] > 0
+
+
+@pytest.mark.parametrize("args", [["--minutes", "0"], ["--clients", "2", "--draggers", "3"],
+                                  ["--minutes", "nan"]])
+def test_soak_command_rejects_bad_arguments(args: list[str]) -> None:
+    proc = subprocess.run([sys.executable, "-m", "app", "soak", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "error" in proc.stderr
