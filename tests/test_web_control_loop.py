@@ -125,17 +125,20 @@ def test_pause_play_reset(loop: ControlLoop) -> None:
 
 def test_live_settings_rebuild_the_controller(loop: ControlLoop) -> None:
     snap = loop.run_cycles(1)
-    assert snap.betas.max() > 0.0  # the tools start 25 mm apart, inside 30 mm
+    assert np.all(snap.betas == 0.0)  # nearest pair (jaw-ball) ~36 mm, outside 30 mm
+    loop.slot.set_settings(LiveSettings(True, True, 0.06, 0.005))
+    snap = loop.run_cycles(2)
+    assert snap.betas.max() > 0.0  # inside a 60 mm activation distance
     loop.slot.set_settings(LiveSettings(False, False, 0.03, 0.005))
     snap = loop.run_cycles(2)
     assert snap.settings == LiveSettings(False, False, 0.03, 0.005)
     assert np.all(snap.betas == 0.0)
     loop.slot.set_settings(LiveSettings(True, True, 0.02, 0.005))
     snap = loop.run_cycles(2)
-    assert np.all(snap.betas == 0.0)  # 25 mm is outside a 20 mm activation distance
-    loop.slot.set_settings(LiveSettings(True, True, 0.05, 0.01))
+    assert np.all(snap.betas == 0.0)  # ~36 mm is outside a 20 mm activation distance
+    loop.slot.set_settings(LiveSettings(True, True, 0.06, 0.03))
     snap = loop.run_cycles(2)
-    assert snap.betas.max() > 0.5
+    assert snap.betas.max() > 0.5  # (60 - 36) / (60 - 30) = 0.8
     rcm_ok(snap)
 
 
