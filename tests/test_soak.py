@@ -8,17 +8,20 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import subprocess
 import sys
 from dataclasses import replace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from app.controller import StepResult
 from app.model.robot import N_CONTROLLED
 from app.soak import SoakConfig, rss_kb, run_soak
 from app.web.control_loop import ControlLoop, load_scene
+from app.web.control_process import _from_wire, _to_wire
 from app.web.inputs import InputSlot
 from app.web.invariants import LIMIT_TOL_RAD, RCM_LIMIT_M, InvariantMonitor
 from tests.support import ROOT, scenario_path
@@ -177,3 +180,21 @@ def test_soak_command_rejects_bad_arguments(args: list[str]) -> None:
     proc = subprocess.run([sys.executable, "-m", "app", "soak", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "error" in proc.stderr
+
+
+def test_snapshot_wire_form_round_trips_exactly(
+        stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
+    """Snapshots cross the process boundary with their poses as float lists (no
+    ``pin.SE3`` is unpickled: that leaks in pinocchio 4.1, which the soak's memory
+    figures showed), and come back identical."""
+    loop, _, _ = stepped
+    snap = loop.snapshot
+    wire = pickle.loads(pickle.dumps(_to_wire(snap)))
+    assert wire.scene is None
+    assert all(isinstance(a.T_world_tip, list) for a in wire.arms)
+    back = _from_wire(wire)
+    for a, b in zip(back.arms, snap.arms, strict=True):
+        assert isinstance(a.T_world_tip, pin.SE3)
+        assert np.array_equal(a.T_world_tip.homogeneous, b.T_world_tip.homogeneous)
+        assert np.array_equal(a.T_world_target.homogeneous, b.T_world_target.homogeneous)
+        assert np.array_equal(a.q, b.q)

@@ -106,10 +106,15 @@ def build_controller(scene: Scene, settings: LiveSettings) -> HqpController:
 
 
 def target_from_pose(pose: PoseInput) -> TargetSample:
-    """A motionless target at a gizmo pose (``wxyz`` must be unit)."""
+    """A motionless target at a gizmo pose (``wxyz`` must be unit).
+
+    The translation is rebuilt from Python floats: in the control process the
+    pose arrives unpickled, and a ``pin.SE3`` made from an unpickled array leaks
+    ~130 B (pinocchio 4.1 / eigenpy; see :mod:`app.web.control_process`).
+    """
     w, x, y, z = (float(v) for v in pose.wxyz)
     R = pin.Quaternion(w, x, y, z).toRotationMatrix()
-    return TargetSample(pin.SE3(R, np.array(pose.position_m, dtype=float)), _ZERO6)
+    return TargetSample(pin.SE3(R, np.array([float(v) for v in pose.position_m])), _ZERO6)
 
 
 class HistorySource(Protocol):

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import cast
 
 import numpy as np
+import pinocchio as pin
 
 from app.errors import HqpError
 from app.sim.setup import Scene
@@ -185,7 +186,8 @@ class ControlProcess:
                 break
             if kind == "snapshot":
                 snap, source = payload
-                self._snapshot = snap._replace(scene=self._scene_for(snap.epoch, source))
+                self._snapshot = _from_wire(snap)._replace(
+                    scene=self._scene_for(snap.epoch, source))
                 self._first.set()
             elif kind == "history":
                 self._history.set(payload)
@@ -200,6 +202,31 @@ class ControlProcess:
             scene = load_scene(Path(source[0]), source[1])
             self._scenes = {epoch: scene}
         return scene
+
+
+# ------------------------------------------------------------------ the wire
+
+
+def _to_wire(snap: Snapshot) -> Snapshot:
+    """``snap`` for sending: without its scene, arm poses as nested lists.
+
+    Unpickling ``pin.SE3`` (or building one from unpickled arrays) leaks ~130 B
+    per object in pinocchio 4.1 / eigenpy (25 MB per 200 000, linear), i.e.
+    ~0.5 MB/min in the parent at 60 snapshots/s; floats in lists do not.
+    """
+    arms = tuple(a._replace(T_world_tip=cast(pin.SE3, a.T_world_tip.homogeneous.tolist()),
+                            T_world_target=cast(pin.SE3,
+                                                a.T_world_target.homogeneous.tolist()))
+                 for a in snap.arms)
+    return snap._replace(scene=cast(Scene, None), arms=arms)
+
+
+def _from_wire(snap: Snapshot) -> Snapshot:
+    """Undo :func:`_to_wire` (the scene is put back by the caller)."""
+    arms = tuple(a._replace(T_world_tip=pin.SE3(np.array(a.T_world_tip)),
+                            T_world_target=pin.SE3(np.array(a.T_world_target)))
+                 for a in snap.arms)
+    return snap._replace(arms=arms)
 
 
 # ------------------------------------------------------------------ the child
@@ -235,7 +262,7 @@ def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...]) -> None
                     source = (str(src), tuple(loop.scene_overrides))
                     sent_epoch = snap.epoch
                 # The scene stays here: the parent rebuilds it from ``source``.
-                wire = snap._replace(scene=cast(Scene, None))
+                wire = _to_wire(snap)
                 conn.send(("snapshot", (wire, source)))
             now = time.monotonic()
             if now >= next_history:

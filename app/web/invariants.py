@@ -3,10 +3,10 @@
 :class:`InvariantMonitor` is fed each cycle's input joint state and
 :class:`~app.controller.StepResult` (``observe``) and keeps counters only: no
 per-cycle allocation beyond a few small temporaries, a handful of numpy calls
-(~3-5 us per cycle on the 2-core target, see ``tests/test_soak.py``).  The
-loop publishes :meth:`InvariantMonitor.summary` with its statistics
-(:attr:`~app.web.snapshot.LoopStats.invariants`), so in process mode the parent
-reads what the child checked.
+(4-6 us per cycle on the 2-core target, timed over 50 000 calls with a real
+two-arm step result).  The loop publishes :meth:`InvariantMonitor.summary` with
+its statistics (:attr:`~app.web.snapshot.LoopStats.invariants`), so in process
+mode the parent reads what the child checked.
 
 Invariants (a cycle that breaks one is counted once per kind):
 
