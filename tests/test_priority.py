@@ -11,8 +11,8 @@ levels (``dq_k``), every level ``j < k`` has
 
 and ``dq`` always lies in the joint-velocity box ``[lower, upper]``.
 
-Tolerances.  A level's rows are projected out above singular value ``rank_tol``
-= 1e-7, proxsuite stops at ``eps_abs`` = 1e-9, and kept inequality rows are
+Tolerances.  A level's rows are projected out above a relative squared residual
+norm ``pivot_tol`` = 1e-10, proxsuite stops at ``eps_abs`` = 1e-9, and kept inequality rows are
 relaxed by ``keep_tol`` = 1e-7 (all in ``app/hqp/solver.py``).  Residual
 components therefore agree to ~1e-7 * |dq| (|dq| <= ~3 rad/s here) and kept rows
 may be exceeded by ~1e-7: we accept 1e-7 abs on residuals (the brief's figure; we

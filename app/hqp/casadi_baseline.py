@@ -68,9 +68,8 @@ class CasadiOsqpCascade(HierarchicalQP):
 
     def __init__(self, n: int, specs: list[LevelSpec], *, eps_abs: float = 1e-12,
                  eps_rel: float = 0.0, max_iter: int = 20000,
-                 osqp_options: dict[str, Any] | None = None, rank_tol: float = 1e-7) -> None:
-        super().__init__(n, specs, unconstrained_first=False, skip_trivial=False,
-                         rank_tol=rank_tol)
+                 osqp_options: dict[str, Any] | None = None) -> None:
+        super().__init__(n, specs, unconstrained_first=False, skip_trivial=False)
         self.n_cold_retries = 0
         self.n_kkt_accepted = 0
         import casadi as ca
@@ -191,10 +190,9 @@ class DaqpCascade(HierarchicalQP):
     backend = "daqp"
 
     def __init__(self, n: int, specs: list[LevelSpec], *, unconstrained_first: bool = True,
-                 primal_tol: float = 1e-9, dual_tol: float = 1e-12,
-                 rank_tol: float = 1e-7) -> None:
+                 primal_tol: float = 1e-9, dual_tol: float = 1e-12) -> None:
         super().__init__(n, specs, unconstrained_first=unconstrained_first,
-                         skip_trivial=unconstrained_first, rank_tol=rank_tol)
+                         skip_trivial=unconstrained_first)
         self.n_cold_retries = 0
         import daqp
 

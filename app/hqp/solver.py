@@ -9,7 +9,8 @@ slack of the level's own inequalities)::
          C_k (N z + dq*)     <= d_k + w_k*   k < p   (higher levels' optimal slack kept)
 
 then ``dq* <- dq* + N z`` and ``N <- N - V V^T`` where the columns of ``V`` are an
-orthonormal basis of the row space of ``W^1/2 J N`` (from its SVD): lower levels
+orthonormal basis of the row space of ``W^1/2 J N`` (pivoted Gram-Schmidt,
+:func:`app.hqp.kernels.project_out`): lower levels
 move only where this level's task rows do not, so they can never change a
 higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 
@@ -21,7 +22,10 @@ without constraints (one 9n x 9n linear solve, ``w = 0``) satisfies every
 constraint, it *is* the QP's solution.  Most cycles no limit or damper row is
 active and the cascade then needs no iterative solve at all; proxsuite runs
 only when a constraint would be violated (``unconstrained_first=False`` always
-calls proxsuite, e.g. to benchmark it).
+calls proxsuite, e.g. to benchmark it).  The shortcut, the trivial-level skip,
+the kept bounds and the projector are compiled with numba
+(:mod:`app.hqp.kernels`): numpy's per-call overhead on these 18 x 18 problems
+cost ~5x the arithmetic.
 """
 
 from __future__ import annotations
@@ -32,9 +36,9 @@ from dataclasses import dataclass, field
 import daqp
 import numpy as np
 import proxsuite
-from scipy.linalg import lapack
 
 from app.errors import SolverError
+from app.hqp import kernels
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
 _PROX = proxsuite.proxqp
@@ -102,12 +106,10 @@ class HierarchicalQP:
             error of ~``eps / 1e-6`` in the flat directions: 1e-12 keeps joint
             velocities within ~1e-6 rad/s of an exact active-set solution (DAQP).
         max_iter: iteration budget of one level; exceeding it is a failure.
-        rank_tol: singular values of a level's weighted rows below this are
-            treated as zero when building the next null-space projector.
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-12,
-                 max_iter: int = 1000, rank_tol: float = 1e-7,
+                 max_iter: int = 1000,
                  unconstrained_first: bool = True, skip_trivial: bool = True) -> None:
         self.n = n
         self.unconstrained_first = unconstrained_first
@@ -115,10 +117,9 @@ class HierarchicalQP:
         # Kept inequality rows are relaxed by this much [units of the row, m/s for
         # the damper] so the solver tolerance cannot make them infeasible below.
         self.keep_tol = 1e-7
-        # Pivots of the Gram matrix below this (relative) count as zero in the projector.
+        # Squared residual row norms below this (relative) count as zero in the projector.
         self.pivot_tol = 1e-10
         self.specs = list(specs)
-        self.rank_tol = rank_tol
         self._qps: list[proxsuite.proxqp.dense.QP] = []
         self._initialised: list[bool] = []
         self._n_in: list[int] = []
@@ -139,14 +140,66 @@ class HierarchicalQP:
             self._initialised.append(False)
             self._n_in.append(n_in)
             carried += spec.n_inequality
+        # Stacked rows of all levels (see app.hqp.kernels), filled each cycle.
+        self._obj_off = np.concatenate([[0], np.cumsum([s.n_objective for s in self.specs])]
+                                       ).astype(np.int64)
+        self._in_off = np.concatenate([[0], np.cumsum([s.n_inequality for s in self.specs])]
+                                      ).astype(np.int64)
+        n_obj, n_ineq = int(self._obj_off[-1]), int(self._in_off[-1])
+        self._A = np.zeros((n_obj, n))
+        self._r = np.zeros(n_obj)
+        self._active = np.zeros(n_obj, dtype=np.bool_)
+        self._C = np.zeros((n_ineq, n))
+        self._d = np.full(n_ineq, INACTIVE_BOUND)
+        self._u = np.full(n_ineq, INACTIVE_BOUND)
+        self._damping = np.array([s.damping for s in self.specs], dtype=float)
+        self._status = np.zeros(len(self.specs), dtype=np.int64)
+        self._eye = np.eye(n)
+        self._N = np.eye(n)
 
     def reset(self) -> None:
         """Forget warm starts (after a jump of the state, e.g. a scenario reset)."""
         self._initialised = [False] * len(self._qps)
 
+    def _pack(self, problems: list[LevelProblem]) -> None:
+        """Copy the levels' rows into the stacked arrays the kernels read."""
+        if len(problems) != len(self.specs):
+            raise ValueError(f"{len(problems)} level problems for {len(self.specs)} levels")
+        A, r, act, C, d = self._A, self._r, self._active, self._C, self._d
+        n = self.n
+        for p, (spec, prob) in enumerate(zip(self.specs, problems, strict=True)):
+            a0, a1 = self._obj_off[p], self._obj_off[p + 1]
+            obj = prob.objective
+            if obj.J.shape != (a1 - a0, n):
+                raise ValueError(f"level {spec.name!r}: objective rows of shape {obj.J.shape}, "
+                                 f"expected {(a1 - a0, n)}")
+            if a1 > a0:
+                sw = np.sqrt(np.maximum(obj.weight, 0.0))
+                np.multiply(sw[:, None], obj.J, out=A[a0:a1])
+                np.multiply(sw, obj.target, out=r[a0:a1])
+                np.greater(sw, 0.0, out=act[a0:a1])
+            i0, i1 = self._in_off[p], self._in_off[p + 1]
+            ineq = prob.inequality
+            rows = 0 if ineq is None else ineq.d.size
+            if rows not in (0, i1 - i0):
+                raise ValueError(f"level {spec.name!r}: {rows} inequality rows, "
+                                 f"expected {i1 - i0}")
+            if i1 > i0:
+                if ineq is None or rows == 0:
+                    d[i0:i1] = INACTIVE_BOUND
+                else:
+                    C[i0:i1] = ineq.C
+                    d[i0:i1] = ineq.d
+
     def solve(self, lower: np.ndarray, upper: np.ndarray,
               problems: list[LevelProblem]) -> HqpResult:
         """Run the cascade.
+
+        Consecutive levels that need no iterative QP run in one compiled call
+        (:func:`app.hqp.kernels.run_levels`); a level whose unconstrained
+        minimiser violates a constraint is solved by proxsuite and the cascade
+        continues after it.  The time of a compiled run is shared equally by
+        the levels it covered (their individual times are not measured).
 
         Args:
             lower, upper: joint velocity bounds [rad/s] (``lower <= upper``).
@@ -154,69 +207,71 @@ class HierarchicalQP:
 
         Raises:
             SolverError: a level did not converge or returned non-finite values.
+            ValueError: a level's rows do not have the sizes of its spec.
         """
-        n = self.n
+        self._pack(problems)
+        lower = np.ascontiguousarray(lower, dtype=float)
+        upper = np.ascontiguousarray(upper, dtype=float)
         # Start from the point of the box nearest to zero (zero inside the limits): then
         # "keep the higher levels' solution" (z = 0) is feasible for every level, also
         # when a joint outside its position limit makes the box exclude zero.
-        dq = np.clip(np.zeros(n), lower, upper)
-        N = np.eye(n)
+        dq = np.minimum(np.maximum(0.0, lower), upper)
+        N = self._N
+        N[:] = self._eye
         identity = True  # N is still the identity (first level): skip A @ N
-        carried_C: list[np.ndarray] = []
-        carried_u: list[np.ndarray] = []
+        status = self._status
         reports: list[LevelReport] = []
-        last = len(self.specs) - 1
-        for p, (spec, prob) in enumerate(zip(self.specs, problems, strict=True)):
-            obj = prob.objective
-            sw = np.sqrt(np.maximum(obj.weight, 0.0))
-            A = sw[:, None] * obj.J
-            AN = A if identity else A @ N
-            r0 = sw * (obj.target - obj.J @ dq)
-            ineq = prob.inequality
-            own_active = (ineq is not None and ineq.d.size > 0
-                          and bool(np.any(ineq.d < _INF_HALF)))
-            no_objective = not np.any(sw > 0.0)
-            if self.skip_trivial and no_objective and (
-                    not own_active or self._feasible(dq, lower, upper, ineq, [], [])):
-                # Only damping and slack: z = 0, w = 0 is optimal when it is feasible.
-                reports.append(LevelReport(spec.name, "skipped", 0, 0.0, skipped=True, qp=False))
-            else:
-                z, report = self._solve_level(p, spec, AN, r0, N, dq, lower, upper,
-                                                 ineq, carried_C, carried_u)
-                reports.append(report)
-                dq = dq + N @ z
-            if ineq is not None and spec.n_inequality:
-                Cq = ineq.C @ dq
-                carried_C.append(ineq.C)
-                # The kept slack is the violation this level actually left,
-                # max(0, C dq - d), not the solver's reported w (which can be larger).
-                bound = np.where(ineq.d < _INF_HALF, np.maximum(ineq.d, Cq) + self.keep_tol,
-                                 INACTIVE_BOUND)
-                carried_u.append(bound)
-            if p < last and A.shape[0]:
-                N = self._project_out(N, AN[sw > 0.0])
-                identity = False
+        n_levels = len(self.specs)
+        p = 0
+        while p < n_levels:
+            t0 = time.perf_counter()
+            stop, identity = kernels.run_levels(
+                p, self._A, self._r, self._active, self._obj_off, self._C, self._d,
+                self._in_off, self._u, self._damping, lower, upper, dq, N, identity,
+                self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
+                self.pivot_tol, INACTIVE_BOUND, status)
+            ran = range(p, min(stop, n_levels))
+            share_us = (time.perf_counter() - t0) * 1e6 / max(len(ran), 1)
+            for k in ran:
+                if status[k] == kernels.STATUS_SKIPPED:
+                    reports.append(LevelReport(self.specs[k].name, "skipped", 0, share_us,
+                                               skipped=True, qp=False))
+                else:
+                    reports.append(LevelReport(self.specs[k].name, "UNCONSTRAINED", 0,
+                                               share_us, qp=False))
+            if stop >= n_levels:
+                break
+            z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
+            reports.append(report)
+            dq += N @ z
+            kernels.keep_bounds(self._C, self._d, dq, self._u, self._in_off[stop],
+                                self._in_off[stop + 1], self.keep_tol, INACTIVE_BOUND)
+            if stop < n_levels - 1:
+                rows = np.flatnonzero(self._active[self._obj_off[stop]:self._obj_off[stop + 1]])
+                if rows.size:
+                    kernels.project_out(N, AN, rows, self.pivot_tol)
+                    identity = False
+            p = stop + 1
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         np.clip(dq, lower, upper, out=dq)
         return HqpResult(dq, reports)
 
-    def _solve_level(self, p: int, spec: LevelSpec, AN: np.ndarray, r0: np.ndarray,
-                     N: np.ndarray, dq: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                     ineq: InequalityRows | None, carried_C: list[np.ndarray],
-                     carried_u: list[np.ndarray]) -> tuple[np.ndarray, LevelReport]:
+    def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
+                     lower: np.ndarray, upper: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, LevelReport]:
+        """Level ``p`` by an iterative QP; returns ``z``, ``A N`` and the report."""
+        spec = self.specs[p]
         n, m = self.n, spec.n_inequality
         n_var, n_in = n + m, self._n_in[p]
+        a0, a1 = self._obj_off[p], self._obj_off[p + 1]
+        i0, i1 = self._in_off[p], self._in_off[p + 1]
         t0 = time.perf_counter()
+        A = self._A[a0:a1]
+        AN = A.copy() if identity else A @ N
+        r0 = self._r[a0:a1] - A @ dq
         G = AN.T @ AN
         G.flat[::n + 1] += spec.damping
         g_z = -(AN.T @ r0)
-        if self.unconstrained_first:
-            # G is symmetric positive definite (damping > 0): LAPACK dposv.
-            z, info = lapack.dposv(G, -g_z)[1:]
-            if info == 0 and self._feasible(dq + N @ z, lower, upper, ineq, carried_C,
-                                            carried_u):
-                elapsed_us = (time.perf_counter() - t0) * 1e6
-                return z, LevelReport(spec.name, "UNCONSTRAINED", 0, elapsed_us, qp=False)
         # Constraint rows over x = [z, w].
         C = np.zeros((n_in, n_var))
         lo = np.full(n_in, -INACTIVE_BOUND)
@@ -231,17 +286,17 @@ class HierarchicalQP:
         up[:n] = np.maximum(upper - dq, _FEAS_TOL)
         row = n
         if m:
-            assert ineq is not None
-            C[row:row + m, :n] = ineq.C @ N
+            Cp, dp = self._C[i0:i1], self._d[i0:i1]
+            C[row:row + m, :n] = Cp @ N
             C[row:row + m, n:] = -np.eye(m)
-            up[row:row + m] = np.where(ineq.d < _INF_HALF, ineq.d - ineq.C @ dq, INACTIVE_BOUND)
+            up[row:row + m] = np.where(dp < _INF_HALF, dp - Cp @ dq, INACTIVE_BOUND)
             row += m
-        for Ck, uk in zip(carried_C, carried_u, strict=True):
-            k = Ck.shape[0]
-            C[row:row + k, :n] = Ck @ N
-            up[row:row + k] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, _FEAS_TOL),
-                                       INACTIVE_BOUND)
-            row += k
+        if i0:
+            Ck, uk = self._C[:i0], self._u[:i0]
+            C[row:row + i0, :n] = Ck @ N
+            up[row:row + i0] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, _FEAS_TOL),
+                                        INACTIVE_BOUND)
+            row += i0
         H = np.zeros((n_var, n_var))
         H[:n, :n] = G
         if m:
@@ -251,24 +306,7 @@ class HierarchicalQP:
         x, name, iterations = self._solve_qp(p, H, g, C, lo, up)
         elapsed_us = (time.perf_counter() - t0) * 1e6
         report = LevelReport(spec.name, name, iterations, elapsed_us)
-        return x[:n].copy(), report
-
-    @staticmethod
-    def _feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                  ineq: InequalityRows | None, carried_C: list[np.ndarray],
-                  carried_u: list[np.ndarray]) -> bool:
-        """Does ``x`` satisfy the box, the own rows (with zero slack) and the kept rows?
-
-        To ``_FEAS_TOL``, the margin the QP itself is given; the box is clipped
-        exactly after the cascade.
-        """
-        tol = _FEAS_TOL
-        if not (x - upper).max() <= tol or not (lower - x).max() <= tol:  # NaN fails too
-            return False
-        if ineq is not None and ineq.d.size and not (ineq.C @ x - ineq.d).max() <= tol:
-            return False
-        return all((Ck @ x - uk).max() <= tol for Ck, uk in zip(carried_C, carried_u,
-                                                                strict=True))
+        return x[:n].copy(), AN, report
 
     def _solve_qp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                   up: np.ndarray) -> tuple[np.ndarray, str, int]:
@@ -314,35 +352,6 @@ class HierarchicalQP:
                 raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
             name = f"{name}->DAQP_SOLVED"
         return x, name, iterations
-
-    def _project_out(self, N: np.ndarray, AN: np.ndarray) -> np.ndarray:
-        """``N`` minus the orthogonal projector onto the row space of ``AN``.
-
-        Pivoted Cholesky (LAPACK ``dpstrf``) of the Gram matrix ``K = AN AN^T``
-        gives the numerical rank ``r`` and ``r`` independent rows ``AN_r`` with
-        ``AN_r AN_r^T = L L^T``; the rows of ``X = L^-1 AN_r`` are then an
-        orthonormal basis of the row space and the projector is ``X^T X``.  This
-        handles levels with more active rows than free directions (rank
-        deficient) at ~1/15 of the cost of an SVD; pivots below ``pivot_tol``
-        (relative to the largest diagonal entry of ``K``, i.e. singular values
-        below ~1e-5 of the largest) count as zero: a smaller threshold lets
-        nearly dependent rows through, and ``L^-1`` then amplifies round-off
-        until ``N`` is no longer a projector.
-        """
-        if AN.shape[0] == 0:
-            return N
-        K = AN @ AN.T
-        scale = max(float(K.diagonal().max()), 1.0)
-        L, piv, rank, info = lapack.dpstrf(K, tol=self.pivot_tol * scale, lower=1)
-        if info < 0:  # pragma: no cover - LAPACK argument error
-            raise SolverError("projector", f"dpstrf info {info}")
-        if rank == 0:
-            return N
-        rows = AN[piv[:rank] - 1]
-        X, info = lapack.dtrtrs(L[:rank, :rank], rows, lower=1)
-        if info != 0:  # pragma: no cover - singular pivot despite the rank test
-            raise SolverError("projector", f"dtrtrs info {info}")
-        return N - X.T @ X
 
 
 def _daqp_fallback(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,

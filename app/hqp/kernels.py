@@ -1,0 +1,309 @@
+"""Compiled (numba) building blocks of the HQP cascade.
+
+The cascade of :mod:`app.hqp.solver` spends most cycles in small dense linear
+algebra on 18 x 18 matrices, where numpy's per-call overhead (~1-3 us) costs
+more than the arithmetic.  These kernels do the same work in one call per run of
+levels:
+
+* :func:`run_levels` runs consecutive levels that need no iterative QP -- the
+  exact unconstrained shortcut (the level's QP is convex, so a feasible
+  unconstrained minimiser is its solution) and the trivial-level skip -- and
+  stops at the first level whose minimiser violates a constraint;
+* :func:`keep_bounds` turns a level's own inequality rows into the kept bounds
+  of the levels below (higher priority's optimal slack kept, paper eq. 4);
+* :func:`project_out` removes a level's row space from the null-space projector.
+
+The Python side (:class:`~app.hqp.solver.HierarchicalQP`) calls proxsuite for a
+level :func:`run_levels` stopped at, then continues with these kernels, so the
+cascade has one implementation whichever path a level takes.
+
+Layout: all levels' weighted objective rows are stacked in ``A`` (row ``i`` is
+``sqrt(w_i) J_i``, target ``r_i = sqrt(w_i) b_i``); level ``p`` owns rows
+``obj_off[p]:obj_off[p + 1]``.  Inequality rows ``C x <= d`` are stacked the same
+way with ``in_off``; ``u`` holds the kept bounds of levels already solved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+INACTIVE_HALF = 0.5e20
+"""Bounds at or beyond this are infinite (half of ``INACTIVE_BOUND``)."""
+
+STATUS_SKIPPED = 0
+STATUS_UNCONSTRAINED = 1
+STATUS_NEEDS_QP = 2
+
+
+@njit(cache=True)
+def cholesky_solve(G: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> bool:
+    """Solve ``G x = rhs`` for symmetric positive definite ``G`` (overwritten by its factor).
+
+    Returns False (``out`` undefined) if a pivot is not positive or not finite.
+    """
+    n = G.shape[0]
+    for j in range(n):
+        s = G[j, j]
+        for k in range(j):
+            s -= G[j, k] * G[j, k]
+        if not s > 0.0 or not math.isfinite(s):
+            return False
+        ljj = math.sqrt(s)
+        G[j, j] = ljj
+        for i in range(j + 1, n):
+            t = G[i, j]
+            for k in range(j):
+                t -= G[i, k] * G[j, k]
+            G[i, j] = t / ljj
+    for i in range(n):  # L y = rhs
+        t = rhs[i]
+        for k in range(i):
+            t -= G[i, k] * out[k]
+        out[i] = t / G[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        t = out[i]
+        for k in range(i + 1, n):
+            t -= G[k, i] * out[k]
+        out[i] = t / G[i, i]
+    return True
+
+
+@njit(cache=True)
+def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: int) -> float:
+    """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` (NaN propagates as +inf)."""
+    worst = -np.inf
+    n = x.shape[0]
+    for i in range(r0, r1):
+        s = -bound[i]
+        for j in range(n):
+            s += C[i, j] * x[j]
+        if not s <= worst:  # also catches NaN
+            worst = s if s == s else np.inf
+    return worst
+
+
+@njit(cache=True)
+def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
+             d: np.ndarray, u: np.ndarray, own0: int, own1: int, tol: float) -> bool:
+    """Does ``x`` satisfy the box, own rows ``own0:own1`` (``<= d``, zero slack) and
+    the kept rows ``0:own0`` (``<= u``), each to ``tol``?  NaN is infeasible."""
+    for j in range(x.shape[0]):
+        if not (x[j] - upper[j] <= tol and lower[j] - x[j] <= tol):
+            return False
+    if own1 > own0 and not _max_excess(C, d, x, own0, own1) <= tol:
+        return False
+    return not (own0 > 0 and not _max_excess(C, u, x, 0, own0) <= tol)
+
+
+@njit(cache=True)
+def keep_bounds(C: np.ndarray, d: np.ndarray, dq: np.ndarray, u: np.ndarray, r0: int,
+                r1: int, keep_tol: float, inactive: float) -> None:
+    """Kept bounds of rows ``r0:r1`` after their level: ``max(d, C dq) + keep_tol``.
+
+    The kept slack is the violation the level actually left, ``max(0, C dq - d)``;
+    inactive rows stay inactive.
+    """
+    n = dq.shape[0]
+    for i in range(r0, r1):
+        if d[i] < INACTIVE_HALF:
+            s = 0.0
+            for j in range(n):
+                s += C[i, j] * dq[j]
+            u[i] = max(d[i], s) + keep_tol
+        else:
+            u[i] = inactive
+
+
+@njit(cache=True)
+def project_out(N: np.ndarray, AN: np.ndarray, rows: np.ndarray, pivot_tol: float) -> int:
+    """``N <- N - X^T X`` with ``X`` an orthonormal basis of the span of ``AN[rows]``.
+
+    Pivoted Gram-Schmidt (the row-space form of a pivoted Cholesky of the Gram
+    matrix ``AN AN^T``, LAPACK ``dpstrf``): at each step the remaining row with the
+    largest residual norm is normalised and projected out of the others (twice,
+    for orthogonality to round-off).  It stops when the largest squared residual
+    falls to ``pivot_tol`` times ``max(largest squared row norm, 1)``, i.e. rows
+    within ~1e-5 (relative) of the span already taken count as dependent: letting
+    them through would amplify round-off until ``N`` is no longer a projector.
+    Returns the rank.
+    """
+    m = rows.shape[0]
+    n = AN.shape[1]
+    if m == 0:
+        return 0
+    R = np.empty((m, n))
+    norms = np.empty(m)
+    scale = 1.0
+    for a in range(m):
+        s = 0.0
+        for j in range(n):
+            v = AN[rows[a], j]
+            R[a, j] = v
+            s += v * v
+        norms[a] = s
+        scale = max(scale, s)
+    tol = pivot_tol * scale
+    X = np.empty((min(m, n), n))
+    used = np.zeros(m, np.bool_)
+    rank = 0
+    while rank < min(m, n):
+        best, best_norm = -1, tol
+        for a in range(m):
+            if not used[a] and norms[a] > best_norm:
+                best, best_norm = a, norms[a]
+        if best < 0:
+            break
+        used[best] = True
+        # Re-orthogonalise the pivot against the basis so far, then normalise.
+        for _ in range(2):
+            for b in range(rank):
+                c = 0.0
+                for j in range(n):
+                    c += X[b, j] * R[best, j]
+                for j in range(n):
+                    R[best, j] -= c * X[b, j]
+        s = 0.0
+        for j in range(n):
+            s += R[best, j] * R[best, j]
+        if not s > tol:
+            continue
+        inv = 1.0 / math.sqrt(s)
+        for j in range(n):
+            X[rank, j] = R[best, j] * inv
+        # Remove the new direction from the remaining rows; update their norms.
+        for a in range(m):
+            if used[a]:
+                continue
+            c = 0.0
+            for j in range(n):
+                c += X[rank, j] * R[a, j]
+            s = 0.0
+            for j in range(n):
+                R[a, j] -= c * X[rank, j]
+                s += R[a, j] * R[a, j]
+            norms[a] = s
+        rank += 1
+    for i in range(n):
+        for k in range(i, n):
+            s = 0.0
+            for b in range(rank):
+                s += X[b, i] * X[b, k]
+            N[i, k] -= s
+            if k != i:
+                N[k, i] -= s
+    return rank
+
+
+@njit(cache=True)
+def _weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int,
+                   AN: np.ndarray) -> None:
+    """``AN[:r1-r0] = A[r0:r1] @ N`` (or a copy when ``N`` is the identity)."""
+    n = N.shape[0]
+    for i in range(r0, r1):
+        if identity:
+            for j in range(n):
+                AN[i - r0, j] = A[i, j]
+        else:
+            for j in range(n):
+                s = 0.0
+                for k in range(n):
+                    s += A[i, k] * N[k, j]
+                AN[i - r0, j] = s
+
+
+@njit(cache=True)
+def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
+               obj_off: np.ndarray, C: np.ndarray, d: np.ndarray, in_off: np.ndarray,
+               u: np.ndarray, damping: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+               dq: np.ndarray, N: np.ndarray, identity: bool, skip_trivial: bool,
+               unconstrained_first: bool, keep_tol: float, feas_tol: float, pivot_tol: float,
+               inactive: float, status: np.ndarray) -> tuple[int, bool]:
+    """Run levels ``p0, p0+1, ...`` while none needs an iterative QP.
+
+    For each level: skip it if it has no objective and ``dq`` satisfies its rows
+    (``z = 0, w = 0`` is then optimal); otherwise solve the unconstrained
+    minimiser ``(AN^T AN + K_d I) z = AN^T r0`` and accept it if ``dq + N z`` is
+    feasible.  Then keep its rows' bounds and project its active objective rows
+    (``active_row``: weight > 0) out of ``N`` (not after the last level).
+
+    ``dq``, ``N``, ``u`` and ``status`` are updated in place.  Returns the index
+    of the first level that needs a QP (``status`` 2; the caller solves it and
+    finishes it with :func:`keep_bounds` and :func:`project_out`) or the number
+    of levels, and whether ``N`` is still the identity.
+    """
+    n_levels = obj_off.shape[0] - 1
+    n = dq.shape[0]
+    m_max = 0
+    for p in range(n_levels):
+        m_max = max(m_max, obj_off[p + 1] - obj_off[p])
+    AN = np.empty((max(m_max, 1), n))
+    G = np.empty((n, n))
+    rhs = np.empty(n)
+    z = np.empty(n)
+    x = np.empty(n)
+    for p in range(p0, n_levels):
+        a0, a1 = obj_off[p], obj_off[p + 1]
+        i0, i1 = in_off[p], in_off[p + 1]
+        m = a1 - a0
+        has_objective = False
+        for i in range(a0, a1):
+            if active_row[i]:
+                has_objective = True
+        own_active = False
+        for i in range(i0, i1):
+            if d[i] < INACTIVE_HALF:
+                own_active = True
+        if skip_trivial and not has_objective and (
+                not own_active or feasible(dq, lower, upper, C, d, u, i0, i1, feas_tol)):
+            status[p] = STATUS_SKIPPED
+        else:
+            if not unconstrained_first:
+                status[p] = STATUS_NEEDS_QP
+                return p, identity
+            _weighted_rows(A, N, identity, a0, a1, AN)
+            # r0 = r - A dq (residual of this level's rows at the current dq).
+            for j in range(n):
+                rhs[j] = 0.0
+            for i in range(m):
+                s = r[a0 + i]
+                for k in range(n):
+                    s -= A[a0 + i, k] * dq[k]
+                for j in range(n):
+                    rhs[j] += AN[i, j] * s
+            for j in range(n):
+                for k in range(j, n):
+                    s = 0.0
+                    for i in range(m):
+                        s += AN[i, j] * AN[i, k]
+                    G[j, k] = s
+                    G[k, j] = s
+                G[j, j] += damping[p]
+            if not cholesky_solve(G, rhs, z):
+                status[p] = STATUS_NEEDS_QP
+                return p, identity
+            for j in range(n):
+                s = dq[j]
+                for k in range(n):
+                    s += N[j, k] * z[k]
+                x[j] = s
+            if not feasible(x, lower, upper, C, d, u, i0, i1, feas_tol):
+                status[p] = STATUS_NEEDS_QP
+                return p, identity
+            status[p] = STATUS_UNCONSTRAINED
+            for j in range(n):
+                dq[j] = x[j]
+        keep_bounds(C, d, dq, u, i0, i1, keep_tol, inactive)
+        if p < n_levels - 1 and m > 0:
+            rows = np.empty(m, np.int64)
+            k = 0
+            for i in range(a0, a1):
+                if active_row[i]:
+                    rows[k] = i - a0
+                    k += 1
+            if k > 0:  # only levels that were solved have active rows: AN is current
+                project_out(N, AN, rows[:k], pivot_tol)
+                identity = False
+    return n_levels, identity

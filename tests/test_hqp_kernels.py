@@ -1,0 +1,90 @@
+"""The compiled HQP building blocks against straightforward numpy references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.hqp import kernels
+
+
+def _spd(rng: np.random.Generator, n: int, damping: float) -> np.ndarray:
+    A = rng.normal(size=(n // 2, n))  # rank deficient before the damping
+    return A.T @ A + damping * np.eye(n)
+
+
+@pytest.mark.parametrize("damping", [1e-6, 1e-2, 1.0])
+def test_cholesky_solve_matches_numpy(damping: float) -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        G = _spd(rng, 18, damping)
+        b = rng.normal(size=18)
+        x = np.empty(18)
+        assert kernels.cholesky_solve(G.copy(), b, x)
+        ref = np.linalg.solve(G, b)
+        assert np.allclose(x, ref, rtol=1e-6, atol=1e-9 / damping)
+        assert np.allclose(G @ x, b, atol=1e-8)
+
+
+@pytest.mark.parametrize("G", [np.diag([1.0, -1.0]), np.zeros((2, 2)),
+                               np.array([[np.nan, 0.0], [0.0, 1.0]])])
+def test_cholesky_solve_refuses_indefinite_or_nan(G: np.ndarray) -> None:
+    assert not kernels.cholesky_solve(G.copy(), np.ones(2), np.empty(2))
+
+
+def _rank_deficient_rows(rng: np.random.Generator, m: int, n: int, rank: int) -> np.ndarray:
+    return rng.normal(size=(m, rank)) @ rng.normal(size=(rank, n))
+
+
+@pytest.mark.parametrize(("m", "rank"), [(4, 4), (6, 3), (27, 9), (27, 18), (30, 18), (5, 0)])
+def test_project_out_leaves_an_orthogonal_projector(m: int, rank: int) -> None:
+    """From a projector ``N``, removing the rows' span leaves a projector that
+    annihilates the rows, and the rank found is the true rank."""
+    n = 18
+    rng = np.random.default_rng(m * 100 + rank)
+    # Start from a non-trivial projector: remove 3 random directions.
+    N = np.eye(n)
+    kernels.project_out(N, rng.normal(size=(3, n)), np.arange(3), 1e-10)
+    AN = _rank_deficient_rows(rng, m, n, rank) @ N if rank else np.zeros((m, n))
+    found = kernels.project_out(N, AN, np.arange(m), 1e-10)
+    assert found == min(rank, n - 3)
+    assert np.allclose(N, N.T, atol=1e-12)
+    assert np.allclose(N @ N, N, atol=1e-10)
+    assert np.allclose(AN @ N, 0.0, atol=1e-9 * max(1.0, np.abs(AN).max()))
+    assert round(float(np.trace(N))) == n - 3 - found
+
+
+def test_project_out_only_uses_the_listed_rows() -> None:
+    rng = np.random.default_rng(3)
+    AN = rng.normal(size=(5, 18))
+    N = np.eye(18)
+    kernels.project_out(N, AN, np.array([0, 2]), 1e-10)
+    assert np.allclose(AN[[0, 2]] @ N, 0.0, atol=1e-12)
+    assert np.abs(AN[[1, 3, 4]] @ N).max() > 0.1
+
+
+def test_feasible_box_rows_kept_rows_and_nan() -> None:
+    lower, upper = -np.ones(3), np.ones(3)
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    d = np.array([0.5, 0.2])
+    u = np.array([0.5, 0.2])
+    x = np.array([0.4, 0.1, 0.0])
+    assert kernels.feasible(x, lower, upper, C, d, u, 0, 2, 1e-8)  # own rows
+    assert kernels.feasible(x, lower, upper, C, d, u, 2, 2, 1e-8)  # kept rows
+    assert not kernels.feasible(np.array([0.6, 0.0, 0.0]), lower, upper, C, d, u, 0, 2, 1e-8)
+    assert not kernels.feasible(np.array([0.0, 0.3, 0.0]), lower, upper, C, d, u, 2, 2, 1e-8)
+    assert not kernels.feasible(np.array([0.0, 0.0, 1.1]), lower, upper, C, d, u, 0, 0, 1e-8)
+    assert not kernels.feasible(np.array([np.nan, 0.0, 0.0]), lower, upper, C, d, u, 0, 0, 1e-8)
+    assert not kernels.feasible(np.array([0.0, np.nan, 0.0]), -np.full(3, np.inf),
+                                np.full(3, np.inf), C, d, u, 0, 2, 1e-8)
+
+
+def test_keep_bounds_keeps_the_violation_left_and_inactive_rows() -> None:
+    C = np.eye(3)
+    d = np.array([0.5, -0.1, 1e20])
+    dq = np.array([0.2, 0.3, 5.0])
+    u = np.zeros(3)
+    kernels.keep_bounds(C, d, dq, u, 0, 3, 1e-7, 1e20)
+    assert u[0] == pytest.approx(0.5 + 1e-7)  # satisfied: its own bound
+    assert u[1] == pytest.approx(0.3 + 1e-7)  # violated by 0.4: the violation is kept
+    assert u[2] == 1e20
