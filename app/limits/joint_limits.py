@@ -21,12 +21,19 @@ the higher level's optimal slack kept, as eq. 4 asks.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+
+_ULP_MARGIN = 4.0 * float(np.finfo(np.float64).eps)
+"""Relative rounding margin of the position bounds (a few ulps, see below)."""
 
 
 def joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                           v_max: np.ndarray, dt_s: float, gain: float = 1.0
                           ) -> tuple[np.ndarray, np.ndarray]:
     """Relaxed (slack-optimal) joint velocity bounds [rad/s].
+
+    The arrays broadcast against each other like numpy operands (e.g. ``q`` of
+    shape (m, n) against limits of shape (n,)); the result has the broadcast shape.
 
     Args:
         q: joint positions [rad].
@@ -35,19 +42,70 @@ def joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarra
         dt_s: control period [s].
         gain: fraction of the remaining range usable per step, in (0, 1].
     """
-    # A few ulps of margin so that q + dq dt, rounded, cannot land beyond a limit
-    # even with gain = 1; never past zero, so a joint inside its limits keeps
-    # lower <= 0 <= upper (zero velocity is always allowed).
-    ulp = 4.0 * np.finfo(float).eps * (np.abs(q) + np.maximum(np.abs(q_lower), np.abs(q_upper)))
-    to_lower = gain * (q_lower - q) / dt_s
-    to_upper = gain * (q_upper - q) / dt_s
-    to_lower = np.where(to_lower < 0.0, np.minimum(to_lower + ulp / dt_s, 0.0), to_lower)
-    to_upper = np.where(to_upper > 0.0, np.maximum(to_upper - ulp / dt_s, 0.0), to_upper)
-    lower = np.maximum(to_lower, -v_max)
-    upper = np.minimum(to_upper, v_max)
-    bad = lower > upper
-    if np.any(bad):
-        mid = 0.5 * (lower + upper)
-        lower = np.where(bad, mid, lower)
-        upper = np.where(bad, mid, upper)
+    if same_1d(q, q_lower, q_upper, v_max):  # the controller's case: no copies
+        return _joint_velocity_bounds(q, q_lower, q_upper, v_max, float(dt_s), float(gain))
+    (q, q_lower, q_upper, v_max), shape = broadcast_flat(q, q_lower, q_upper, v_max)
+    lower, upper = _joint_velocity_bounds(q, q_lower, q_upper, v_max, float(dt_s), float(gain))
+    return lower.reshape(shape), upper.reshape(shape)
+
+
+def same_1d(*operands: object) -> bool:
+    """True if the operands are 1-D arrays of one shape (passed to a kernel as they are)."""
+    first = operands[0]
+    if type(first) is not np.ndarray or first.ndim != 1:
+        return False
+    for a in operands:  # noqa: SIM110 (a plain loop: half the cost of all() on a generator)
+        if type(a) is not np.ndarray or a.shape != first.shape:
+            return False
+    return True
+
+
+def broadcast_flat(*operands: object) -> tuple[list[np.ndarray], tuple[int, ...]]:
+    """Operands broadcast (numpy rules) into C-contiguous float64 1-D copies, and the shape.
+
+    The general path into an element-wise kernel over 1-D arrays (scalars, lists,
+    (m, n) against (n,), ...); the result is reshaped to the broadcast shape.
+    """
+    arrays = [np.asarray(a, dtype=np.float64) for a in operands]
+    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    return [np.broadcast_to(a, shape).flatten() for a in arrays], shape
+
+
+@njit(cache=True, error_model="numpy")
+def _max(a: float, b: float) -> float:
+    """``np.maximum`` of two floats (a NaN operand gives NaN)."""
+    return a if a >= b or a != a else b
+
+
+@njit(cache=True, error_model="numpy")
+def _min(a: float, b: float) -> float:
+    """``np.minimum`` of two floats (a NaN operand gives NaN)."""
+    return a if a <= b or a != a else b
+
+
+@njit(cache=True, error_model="numpy")
+def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
+                           v_max: np.ndarray, dt_s: float, gain: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Kernel of :func:`joint_velocity_bounds` over equal-length 1-D arrays."""
+    n = q.shape[0]
+    lower = np.empty(n)
+    upper = np.empty(n)
+    for i in range(n):
+        # A few ulps of margin so that q + dq dt, rounded, cannot land beyond a limit
+        # even with gain = 1; never past zero, so a joint inside its limits keeps
+        # lower <= 0 <= upper (zero velocity is always allowed).
+        ulp = _ULP_MARGIN * (abs(q[i]) + _max(abs(q_lower[i]), abs(q_upper[i])))
+        to_lower = gain * (q_lower[i] - q[i]) / dt_s
+        to_upper = gain * (q_upper[i] - q[i]) / dt_s
+        if to_lower < 0.0:
+            to_lower = _min(to_lower + ulp / dt_s, 0.0)
+        if to_upper > 0.0:
+            to_upper = _max(to_upper - ulp / dt_s, 0.0)
+        lo = _max(to_lower, -v_max[i])
+        up = _min(to_upper, v_max[i])
+        if lo > up:  # the slack-optimal relaxation: both bounds at the midpoint
+            lo = up = 0.5 * (lo + up)
+        lower[i] = lo
+        upper[i] = up
     return lower, upper

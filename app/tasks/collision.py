@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery, SphereShape
 from app.model.state import ArmState
@@ -176,43 +177,57 @@ _LINK_INDEX = {"shaft": 0, "wrist": 1, "jaw": 2}
 
 
 class PairIndex:
-    """Index arrays of a fixed list of pairs, so a cycle's rows are built in bulk.
+    """Index table of a fixed list of pairs, so a cycle's rows are built in one kernel call.
 
     Links are numbered ``3 * arm + {shaft: 0, wrist: 1, jaw: 2}``.
+
+    Attributes:
+        rows: (P, 5) int64, per pair ``(link_a, arm_a, link_b, arm_b, obstacle)``; ``link_b``
+            and ``arm_b`` are -1 unless it is a tool-tool pair, ``obstacle`` is -1 unless it
+            is an arm-obstacle pair (then the index of its obstacle velocity).
+        n_arms, n_obstacles: arms and obstacle velocities the pairs refer to (at least).
     """
 
     def __init__(self, pairs: list[CollisionPair]) -> None:
         self.pairs = pairs
-        self.link_a = np.array([3 * p.arm_a + _LINK_INDEX[p.capsule_a.spec.frame]
-                                for p in pairs], dtype=int)
-        self.arm_a = np.array([p.arm_a for p in pairs], dtype=int)
-        self.tt = np.array([k for k, p in enumerate(pairs) if p.capsule_b is not None], dtype=int)
-        self.link_b = np.array([3 * p.arm_b + _LINK_INDEX[p.capsule_b.spec.frame]
-                                for p in pairs if p.capsule_b is not None and p.arm_b is not None],
-                               dtype=int)
-        self.arm_b = np.array([p.arm_b for p in pairs if p.capsule_b is not None], dtype=int)
-        self.obs = np.array([k for k, p in enumerate(pairs) if p.obstacle_index is not None],
-                            dtype=int)
-        self.obs_index = np.array([p.obstacle_index for p in pairs
-                                   if p.obstacle_index is not None], dtype=int)
+        rows = np.full((len(pairs), 5), -1, dtype=np.int64)
+        for k, p in enumerate(pairs):
+            rows[k, 0] = 3 * p.arm_a + _LINK_INDEX[p.capsule_a.spec.frame]
+            rows[k, 1] = p.arm_a
+            if p.capsule_b is not None:
+                if p.arm_b is None:
+                    raise ValueError(f"tool-tool pair {p.label} has no arm_b")
+                rows[k, 2] = 3 * p.arm_b + _LINK_INDEX[p.capsule_b.spec.frame]
+                rows[k, 3] = p.arm_b
+            if p.obstacle_index is not None:
+                rows[k, 4] = p.obstacle_index
+        self.rows = rows
+        self.n_arms = int(max(rows[:, 1].max(initial=-1), rows[:, 3].max(initial=-1))) + 1
+        self.n_obstacles = int(rows[:, 4].max(initial=-1)) + 1
 
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                    obstacle_velocities: list[np.ndarray], n_total: int,
                    index: PairIndex | None = None) -> PairBatch:
-    """All pairs at once: one coal query each, then the Jacobian rows in bulk.
+    """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
-    the per-pair numpy work (``n^T J_p`` for each witness point) batched into a
-    few array operations over all links (``index`` caches the pair layout).
+    the per-pair work (``n^T J_p`` for each witness point, ``n . v_obstacle``)
+    done by :func:`_pair_rows` over the stacked link Jacobians (``index`` caches
+    the pair layout).
+
+    Args:
+        obstacle_velocities: one velocity [m/s] per obstacle, indexed by ``obstacle_index``.
+        n_total: columns of ``J``, ``N_DRIVEN * len(states)``.
     """
     P = len(pairs)
     distance = np.empty(P)
     normal = np.empty((P, 3))
     p_a = np.empty((P, 3))
     p_b = np.empty((P, 3))
-    for k, pair in enumerate(pairs):
-        distance[k] = pair.query_into(p_a[k], p_b[k], normal[k])
+    # Iterating the arrays hands out the row views more cheaply than indexing them.
+    for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
+        distance[k] = pair.query_into(pa, pb, nk)
     n_arms = len(states)
     J = np.zeros((P, n_arms, N_DRIVEN))
     d_dot_ext = np.zeros(P)
@@ -220,29 +235,50 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
         return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
     ix = index if index is not None else PairIndex(pairs)
     # All link Jacobians (world-aligned) and origins: link 3 * arm + {shaft, wrist, jaw}.
+    # (np.array over the list is cheaper than filling a preallocated array slice by slice.)
     J_links = np.array([Jl for st in states
                         for Jl in (st.J_shaft_lwa, st.J_wrist_lwa, st.J_jaw_lwa)])
     o_links = np.array([T.translation for st in states
                         for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)])
-    # Side A (every pair): -n^T J_pa, with n^T J_p = [n, r x n] . J_link.
-    U_a = np.concatenate([normal, _cross_rows(p_a - o_links[ix.link_a], normal)], axis=1)
-    J[np.arange(P), ix.arm_a] = -np.einsum("pk,pkj->pj", U_a, J_links[ix.link_a])
-    # Side B (tool-tool pairs): +n^T J_pb.
-    if ix.tt.size:
-        n_tt = normal[ix.tt]
-        U_b = np.concatenate([n_tt, _cross_rows(p_b[ix.tt] - o_links[ix.link_b], n_tt)], axis=1)
-        J[ix.tt, ix.arm_b] += np.einsum("pk,pkj->pj", U_b, J_links[ix.link_b])
-    # Obstacle motion: d_dot_ext = n . v_obstacle.
-    if ix.obs.size:
-        V = np.asarray(obstacle_velocities, dtype=float).reshape(-1, 3)
-        d_dot_ext[ix.obs] = np.einsum("pk,pk->p", normal[ix.obs], V[ix.obs_index])
+    V = np.asarray(obstacle_velocities, dtype=np.float64).reshape(-1, 3)
+    # The kernel does not check bounds: the index table must fit the arrays.
+    if ix.n_arms > n_arms or ix.n_obstacles > len(V) or J_links.shape[1:] != (6, N_DRIVEN):
+        raise IndexError(f"pairs refer to {ix.n_arms} arms and {ix.n_obstacles} obstacles; "
+                         f"got {n_arms} arm states, {len(V)} obstacle velocities")
+    _pair_rows(J_links, o_links, p_a, p_b, normal, ix.rows, V, J, d_dot_ext)
     return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two (P, 3) arrays (``np.cross`` costs ~15 us here)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
+@njit(cache=True, error_model="numpy")
+def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: np.ndarray,
+               normal: np.ndarray, rows: np.ndarray, v_obstacles: np.ndarray, J: np.ndarray,
+               d_dot_ext: np.ndarray) -> None:
+    """Fill ``J`` (P, n_arms, 9, zeros on entry) and ``d_dot_ext`` (P,) for every pair.
+
+    Side A: ``J[k, arm_a] -= n^T J_pa``; side B (tool-tool): ``J[k, arm_b] += n^T J_pb``,
+    with ``n^T J_p = n^T J_v + (r x n)^T J_w`` (see :func:`_normal_row`, ``r`` from the
+    link origin [m]); obstacle pairs: ``d_dot_ext[k] = n . v_obstacle`` [m/s].
+    """
+    for k in range(rows.shape[0]):
+        n0, n1, n2 = normal[k, 0], normal[k, 1], normal[k, 2]
+        for side in range(2):
+            link = rows[k, 2 * side]
+            if link < 0:
+                continue
+            arm = rows[k, 2 * side + 1]
+            p = p_a if side == 0 else p_b
+            sign = -1.0 if side == 0 else 1.0
+            r0 = p[k, 0] - o_links[link, 0]
+            r1 = p[k, 1] - o_links[link, 1]
+            r2 = p[k, 2] - o_links[link, 2]
+            c0 = r1 * n2 - r2 * n1
+            c1 = r2 * n0 - r0 * n2
+            c2 = r0 * n1 - r1 * n0
+            Jl = J_links[link]
+            for j in range(Jl.shape[1]):
+                J[k, arm, j] += sign * (n0 * Jl[0, j] + n1 * Jl[1, j] + n2 * Jl[2, j]
+                                        + c0 * Jl[3, j] + c1 * Jl[4, j] + c2 * Jl[5, j])
+        ob = rows[k, 4]
+        if ob >= 0:
+            d_dot_ext[k] = (n0 * v_obstacles[ob, 0] + n1 * v_obstacles[ob, 1]
+                            + n2 * v_obstacles[ob, 2])

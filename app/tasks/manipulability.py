@@ -11,6 +11,12 @@ and ``dm/dq_i = m tr(J^+ dJ/dq_i)`` (Yoshikawa).  This costs a few 3xn
 products instead of 2n forward kinematics; ``tests/test_jacobians.py`` checks it
 against central finite differences.
 
+Numerics: ``J J^T`` is symmetric positive semi-definite, and positive definite
+exactly when ``J`` has full row rank.  Its Cholesky factor ``L`` (``L L^T = J J^T``)
+gives both ``det(J J^T) = prod(diag L)^2`` and ``(J J^T)^-1 J`` by two triangular
+solves; a non-positive pivot means a singularity (``m = 0``).  The loops are
+compiled with numba (``@njit``, machine code cached in ``__pycache__``).
+
 Paper note: eq. (14) as printed, ``dt^2/2 q^T g g^T q + m dt g^T q``, *decreases*
 ``m`` (the linear term's sign is wrong); its eq. (15), ``||dt g^T q - m||^2``,
 expands with the right sign and is what we implement, with the target rate
@@ -19,13 +25,19 @@ expands with the right sign and is what we implement, with the target rate
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 
 def manipulability(J: np.ndarray) -> float:
-    """Yoshikawa manipulability ``sqrt(det(J J^T))`` (0 at a singularity)."""
-    det = float(np.linalg.det(J @ J.T))
-    return float(np.sqrt(det)) if det > 0.0 else 0.0
+    """Yoshikawa manipulability ``sqrt(det(J J^T))`` (0 at a singularity).
+
+    Args:
+        J: (r, n) Jacobian (usually 6x9; any frame, any layout).
+    """
+    return float(_manipulability(np.ascontiguousarray(J, dtype=np.float64)))
 
 
 def manipulability_gradient(S: np.ndarray) -> tuple[float, np.ndarray]:
@@ -48,33 +60,98 @@ def manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``tr(J^+ dJ/dq_i) = sum_{j>i} p_j . [S_i, S_j]``; by the cyclic triple
     product this is ``w_i . sum_{j>i} A_j + v_i . sum_{j>i} B_j`` with
     ``A_j = v_j x p_vj + w_j x p_wj`` and ``B_j = w_j x p_vj``, so the whole
-    gradient costs two suffix sums (O(n), no n x n x 6 tensor), batched over arms.
+    gradient costs two suffix sums (O(n), no n x n x 6 tensor), accumulated
+    from the last joint backwards, per arm.
+
+    ``S`` is passed to the compiled kernel as a C-contiguous float64 array
+    (copied only if it is not one already, e.g. a slice of a pinocchio Jacobian).
 
     Returns:
         ``(m, grad)`` of shapes (k,) and (k, n); an arm at a singularity gets 0, 0.
     """
+    S = np.ascontiguousarray(S, dtype=np.float64)
+    if S.ndim != 3 or S.shape[1] != 6:
+        raise ValueError(f"S must have shape (k, 6, n), got {S.shape}")
+    return _manipulability_gradients(S)
+
+
+@njit(cache=True, error_model="numpy")
+def _gram_cholesky(J: np.ndarray, L: np.ndarray) -> float:
+    """Cholesky factor ``L`` of ``J J^T`` (written into the lower triangle of ``L``).
+
+    Returns ``det(J J^T) = prod(diag L)^2``, or 0.0 as soon as a pivot is not
+    positive (``J J^T`` not positive definite: ``J`` is rank deficient).  A NaN
+    in ``J`` gives a NaN determinant, which callers treat like 0.
+    """
+    r, n = J.shape
+    diag_prod = 1.0
+    for i in range(r):
+        for j in range(i + 1):
+            s = 0.0
+            for c in range(n):
+                s += J[i, c] * J[j, c]
+            for c in range(j):
+                s -= L[i, c] * L[j, c]
+            if i == j:
+                if s <= 0.0:
+                    return 0.0
+                L[i, i] = math.sqrt(s)
+                diag_prod *= L[i, i]
+            else:
+                L[i, j] = s / L[j, j]
+    return diag_prod * diag_prod
+
+
+@njit(cache=True, error_model="numpy")
+def _manipulability(J: np.ndarray) -> float:
+    """``sqrt(det(J J^T))`` of one (r, n) Jacobian, 0 when not positive."""
+    r = J.shape[0]
+    det = _gram_cholesky(J, np.empty((r, r)))
+    return math.sqrt(det) if det > 0.0 else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kernel of :func:`manipulability_gradients` (``S``: C-contiguous (k, 6, n))."""
     k, _, n = S.shape
-    JJt = S @ S.transpose(0, 2, 1)
-    det = np.linalg.det(JJt)
-    ok = det > 0.0
-    m = np.sqrt(np.where(ok, det, 0.0))
-    if not ok.all():
-        JJt = np.where(ok[:, None, None], JJt, np.eye(6))
-    P = np.linalg.solve(JJt, S)  # (J J^T)^-1 J = (J^+)^T, k x 6 x n
-    v, w = S[:, :3], S[:, 3:]
-    pv, pw = P[:, :3], P[:, 3:]
-    c = _cross(np.concatenate([v, w, w]), np.concatenate([pv, pw, pv]))  # one call, 3k rows
-    A = c[:k] + c[k:2 * k]
-    B = c[2 * k:]
-    # Suffix sums over j > i: total minus inclusive prefix sums.
-    SA = A.sum(axis=2, keepdims=True) - np.cumsum(A, axis=2)
-    SB = B.sum(axis=2, keepdims=True) - np.cumsum(B, axis=2)
-    grad = m[:, None] * ((w * SA).sum(axis=1) + (v * SB).sum(axis=1))
-    return m, np.where(ok[:, None], grad, 0.0)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product along axis 1 of two (k, 3, n) arrays."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+    m = np.zeros(k)
+    grad = np.zeros((k, n))
+    L = np.empty((6, 6))
+    P = np.empty((6, n))  # (J J^T)^-1 J = (J^+)^T
+    y = np.empty(6)
+    for a in range(k):
+        Sa = S[a]
+        det = _gram_cholesky(Sa, L)
+        if not det > 0.0:
+            continue  # singular (or NaN): m = 0, grad = 0
+        ma = math.sqrt(det)
+        m[a] = ma
+        # P[:, c] = (L L^T)^-1 S[:, c]: forward then backward substitution.
+        for c in range(n):
+            for i in range(6):
+                s = Sa[i, c]
+                for t in range(i):
+                    s -= L[i, t] * y[t]
+                y[i] = s / L[i, i]
+            for i in range(5, -1, -1):
+                s = y[i]
+                for t in range(i + 1, 6):
+                    s -= L[t, i] * P[t, c]
+                P[i, c] = s / L[i, i]
+        # Suffix sums SA = sum_{j>i} A_j, SB = sum_{j>i} B_j, from the last joint back.
+        sa0 = sa1 = sa2 = 0.0
+        sb0 = sb1 = sb2 = 0.0
+        for i in range(n - 1, -1, -1):
+            v0, v1, v2 = Sa[0, i], Sa[1, i], Sa[2, i]
+            w0, w1, w2 = Sa[3, i], Sa[4, i], Sa[5, i]
+            grad[a, i] = ma * (w0 * sa0 + w1 * sa1 + w2 * sa2 + v0 * sb0 + v1 * sb1 + v2 * sb2)
+            pv0, pv1, pv2 = P[0, i], P[1, i], P[2, i]
+            pw0, pw1, pw2 = P[3, i], P[4, i], P[5, i]
+            # A_i = v_i x pv_i + w_i x pw_i,  B_i = w_i x pv_i
+            sa0 += (v1 * pv2 - v2 * pv1) + (w1 * pw2 - w2 * pw1)
+            sa1 += (v2 * pv0 - v0 * pv2) + (w2 * pw0 - w0 * pw2)
+            sa2 += (v0 * pv1 - v1 * pv0) + (w0 * pw1 - w1 * pw0)
+            sb0 += w1 * pv2 - w2 * pv1
+            sb1 += w2 * pv0 - w0 * pv2
+            sb2 += w0 * pv1 - w1 * pv0
+    return m, grad

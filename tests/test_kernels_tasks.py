@@ -1,0 +1,207 @@
+"""The numba kernels of the manipulability gradient, the batched pair rows and the
+limit bounds against straightforward references computed here with numpy.
+
+What the other tests do not pin down:
+
+- manipulability: the suffix-sum / triple-product form and the Cholesky solve
+  against ``pinv(J)`` and the explicit Lie-bracket tensor, on random (not only
+  robot) Jacobians, exactly singular ones, NaN, and stacks mixing both;
+- pair rows: :func:`evaluate_pairs` (one kernel over an index table) against the
+  per-pair :meth:`CollisionPair.evaluate` at random configurations with two
+  obstacles, i.e. every pair's arm, link and obstacle index;
+- bounds: the element-wise kernels against the documented formulas written with
+  numpy ufuncs, bit for bit, including NaN, division by zero and broadcasting.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
+from app.model.collision import CapsuleShape, SphereShape, tool_capsules
+from app.model.robot import N_CONTROLLED, ArmModel
+from app.model.state import ArmState
+from app.tasks.base import INACTIVE_BOUND
+from app.tasks.collision import CollisionPair, PairIndex, evaluate_pairs, place_capsules
+from app.tasks.manipulability import (
+    manipulability,
+    manipulability_gradient,
+    manipulability_gradients,
+)
+from tests.support import random_configuration
+
+SEED = 20240612
+
+
+# ------------------------------------------------------------------ manipulability
+def _reference_gradient(S: np.ndarray) -> tuple[float, np.ndarray]:
+    """``m = sqrt(det(S S^T))`` and ``dm/dq_i = m tr(S^+ dS/dq_i)`` with the full bracket
+    tensor ``dS_j/dq_i = [S_i, S_j]`` (j > i), no algebraic shortcut."""
+    n = S.shape[1]
+    m = float(np.sqrt(np.linalg.det(S @ S.T)))
+    S_pinv = np.linalg.pinv(S)
+    v, w = S[:3], S[3:]
+    grad = np.zeros(n)
+    for i in range(n):
+        dS = np.zeros_like(S)
+        for j in range(i + 1, n):
+            dS[:3, j] = np.cross(w[:, i], v[:, j]) + np.cross(v[:, i], w[:, j])
+            dS[3:, j] = np.cross(w[:, i], w[:, j])
+        grad[i] = m * np.trace(S_pinv @ dS)
+    return m, grad
+
+
+def test_manipulability_gradient_matches_reference() -> None:
+    """Random 6x9 Jacobians (scaled over six decades): value to 1e-12, gradient to
+    1e-10 of its largest entry (the references' own rounding grows with cond(S))."""
+    rng = np.random.default_rng(SEED)
+    S = rng.normal(size=(60, 6, N_CONTROLLED)) * 10.0 ** rng.uniform(-3, 3, size=(60, 1, 1))
+    m, grad = manipulability_gradients(S)
+    assert m.shape == (60,) and grad.shape == (60, N_CONTROLLED)
+    for k in range(len(S)):
+        m_ref, g_ref = _reference_gradient(S[k])
+        assert m[k] == pytest.approx(m_ref, rel=1e-12)
+        np.testing.assert_allclose(grad[k], g_ref, rtol=0, atol=1e-10 * np.abs(g_ref).max())
+        assert manipulability(S[k]) == pytest.approx(m_ref, rel=1e-12)
+
+
+def test_manipulability_singular_and_mixed_stack() -> None:
+    """Exactly rank-deficient (a zero row, all zero) or NaN arms get ``m = 0`` and a
+    zero gradient; the regular arms of the same stack are unaffected (bit for bit the
+    single-arm result).  (A generic rank-deficient ``S`` gives a rounding-level
+    ``m ~ sqrt(eps)``, with any determinant formula.)"""
+    rng = np.random.default_rng(SEED + 1)
+    S = rng.normal(size=(5, 6, N_CONTROLLED))
+    S[1, 4] = 0.0  # no angular velocity about y
+    S[2] = 0.0
+    S[3, 0, 2] = np.nan
+    m, grad = manipulability_gradients(S)
+    for k in (1, 2, 3):
+        assert m[k] == 0.0 and np.all(grad[k] == 0.0), k
+        assert manipulability(S[k]) == 0.0
+    for k in (0, 4):
+        m1, g1 = manipulability_gradient(S[k])
+        assert m[k] == m1 > 0.0
+        np.testing.assert_array_equal(grad[k], g1)
+
+
+def test_manipulability_any_layout() -> None:
+    """Non-contiguous inputs (a 6x9 slice of a 6x10 Jacobian, Fortran order) give the
+    same results as their contiguous copies."""
+    rng = np.random.default_rng(SEED + 2)
+    J10 = rng.normal(size=(6, 10))
+    view = J10[:, :N_CONTROLLED]
+    assert not view.flags.c_contiguous
+    m, g = manipulability_gradient(view)
+    m_c, g_c = manipulability_gradient(np.ascontiguousarray(view))
+    assert m == m_c and manipulability(view) == manipulability(np.asfortranarray(view))
+    np.testing.assert_array_equal(g, g_c)
+    stack = np.asfortranarray(rng.normal(size=(2, 6, N_CONTROLLED)))
+    for a, b in zip(manipulability_gradients(stack),
+                    manipulability_gradients(np.ascontiguousarray(stack)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="shape"):
+        manipulability_gradients(rng.normal(size=(2, 3, N_CONTROLLED)))
+
+
+# -------------------------------------------------------------------- pair rows
+def test_evaluate_pairs_matches_per_pair(arms: list[ArmModel]) -> None:
+    """Two arms, two moving spheres near the tools and all nine tool-tool pairs:
+    the batched rows equal :meth:`CollisionPair.evaluate` pair by pair (1e-12)."""
+    rng = np.random.default_rng(SEED + 3)
+    states = [ArmState(a) for a in arms]
+    capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
+    spheres = [SphereShape(0.004), SphereShape(0.01)]
+    pairs = [CollisionPair(f"{i}.{c.spec.name}|{o}", i, c, sphere=sph, obstacle_index=o)
+             for i in range(2) for c in capsules[i] for o, sph in enumerate(spheres)]
+    pairs += [CollisionPair(f"0.{ca.spec.name}|1.{cb.spec.name}", 0, ca, arm_b=1, capsule_b=cb)
+              for ca in capsules[0] for cb in capsules[1]]
+    index = PairIndex(pairs)
+    n_total = 2 * N_CONTROLLED
+    for _ in range(8):
+        for st, caps, arm in zip(states, capsules, arms, strict=True):
+            st.update(random_configuration(arm, rng))
+            place_capsules(st, caps)
+        for o, sph in enumerate(spheres):
+            sph.place(states[o].T_world_tip.translation + rng.uniform(-0.03, 0.03, 3))
+        velocities = [rng.normal(size=3) * 0.02 for _ in spheres]
+        batch = evaluate_pairs(pairs, states, velocities, n_total, index)
+        assert batch.J.shape == (len(pairs), n_total)
+        for k, pair in enumerate(pairs):
+            ob = pair.obstacle_index
+            ref = pair.evaluate(states, None if ob is None else velocities[ob], n_total)
+            assert batch.distance_m[k] == ref.distance_m, pair.label
+            np.testing.assert_array_equal(batch.p_a[k], ref.p_a)
+            np.testing.assert_array_equal(batch.p_b[k], ref.p_b)
+            np.testing.assert_allclose(batch.J[k], ref.J, rtol=0,
+                                       atol=1e-12 * max(np.abs(ref.J).max(), 1.0),
+                                       err_msg=pair.label)
+            assert batch.d_dot_ext[k] == pytest.approx(ref.d_dot_ext, rel=1e-12, abs=1e-15)
+    # Without the cached index, and with too few obstacle velocities (no silent overrun).
+    again = evaluate_pairs(pairs, states, velocities, n_total)
+    np.testing.assert_array_equal(again.J, batch.J)
+    with pytest.raises(IndexError, match="obstacle"):
+        evaluate_pairs(pairs, states, velocities[:1], n_total, index)
+
+
+# ----------------------------------------------------------------- limit bounds
+def _reference_joint_bounds(q, q_lower, q_upper, v_max, dt_s, gain):  # type: ignore[no-untyped-def]
+    """The module docstring's bounds with numpy ufuncs (margin, clamp, midpoint rule)."""
+    ulp = 4.0 * np.finfo(float).eps * (np.abs(q) + np.maximum(np.abs(q_lower), np.abs(q_upper)))
+    to_lower = gain * (np.subtract(q_lower, q)) / dt_s
+    to_upper = gain * (np.subtract(q_upper, q)) / dt_s
+    to_lower = np.where(to_lower < 0.0, np.minimum(to_lower + ulp / dt_s, 0.0), to_lower)
+    to_upper = np.where(to_upper > 0.0, np.maximum(to_upper - ulp / dt_s, 0.0), to_upper)
+    lower = np.maximum(to_lower, np.negative(v_max))
+    upper = np.minimum(to_upper, v_max)
+    mid = 0.5 * (lower + upper)
+    bad = lower > upper
+    return np.where(bad, mid, lower), np.where(bad, mid, upper)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_joint_velocity_bounds_match_formula() -> None:
+    """Inside, near and beyond the limits, with NaN/inf entries, ``dt = 0`` and
+    broadcasting ((m, n) against (n,), scalars, lists): identical to the formula."""
+    rng = np.random.default_rng(SEED + 4)
+    lo = rng.uniform(-3.0, 0.0, N_CONTROLLED)
+    hi = lo + rng.uniform(0.01, 4.0, N_CONTROLLED)
+    v_max = rng.uniform(1.0, 3.0, N_CONTROLLED)
+    q = rng.uniform(lo - 0.5, hi + 0.5, size=(300, N_CONTROLLED))
+    near = rng.integers(0, 3, size=q.shape)
+    gap = rng.choice([0.0, 1e-15, 1e-9, -1e-6, 1e-4], size=q.shape)
+    q = np.where(near == 1, lo + gap, np.where(near == 2, hi - gap, q))
+    q[rng.random(q.shape) < 0.02] = np.nan
+    q[rng.random(q.shape) < 0.01] = np.inf
+    cases = [(q, lo, hi, v_max), (q[7], lo, hi, v_max), (q[:, 3], lo[3], hi[3], 2.0),
+             (list(q[5]), lo, hi, 1e6 * v_max), (q[0, 0], lo[0], hi[0], v_max[0])]
+    for dt_s, gain in [(1e-3, 1.0), (4e-3, 0.3), (0.0, 0.5)]:
+        for args in cases:
+            got = joint_velocity_bounds(*args, dt_s, gain)
+            ref = _reference_joint_bounds(*args, dt_s, gain)
+            for g, r in zip(got, ref, strict=True):
+                assert g.shape == np.shape(r)
+                np.testing.assert_array_equal(g, r)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_damper_bounds_match_formula() -> None:
+    """The array kernel equals ``np.where(d < d_i, xi (d - d_s) / (d_i - d_s) + ext,
+    INACTIVE_BOUND)`` (NaN distances inactive, ``d_i = d_s`` without an exception,
+    broadcasting), and :func:`damper_bound` element by element for finite distances."""
+    rng = np.random.default_rng(SEED + 5)
+    d = rng.uniform(-0.01, 0.05, 200)
+    ext = rng.normal(size=200) * 0.02
+    d[:3] = [np.nan, np.inf, -np.inf]
+    for safety, influence, xi in [(0.005, 0.02, 0.01), (0.005, 0.005, 0.01), (0.0, 0.03, 0.5)]:
+        for dist, rate in [(d, ext), (d, 0.0), (d.reshape(20, 10), ext[:10])]:
+            active = xi * (dist - safety) / (influence - safety) + rate
+            ref = np.where(dist < influence, active, INACTIVE_BOUND)
+            got = damper_bounds(dist, rate, safety, influence, xi)
+            assert got.shape == ref.shape
+            np.testing.assert_array_equal(got, ref)
+        got = damper_bounds(d, ext, safety, influence, xi)
+        for k in range(3, len(d)):
+            assert damper_bound(d[k], ext[k], safety, influence, xi) == got[k] or (
+                np.isnan(got[k]) and np.isnan(damper_bound(d[k], ext[k], safety, influence, xi)))
