@@ -26,12 +26,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
+from app.assembly import assemble_levels
 from app.errors import SolverError
 from app.hqp import HierarchicalQP, LevelProblem, LevelReport, LevelSpec
-from app.limits import damper_bounds, joint_velocity_bounds
-from app.limits.insertion import insertion_rows
+from app.limits import joint_velocity_bounds
+from app.limits.insertion import INFLUENCE_M as INSERTION_INFLUENCE_M
 from app.model.collision import CAPSULES, CapsuleShape, SphereShape, tool_capsules
 from app.model.robot import N_CONTROLLED, ArmModel
 from app.model.state import ArmState
@@ -168,6 +168,9 @@ class HqpController:
         self._q_upper = np.concatenate([a.q_upper[:N] for a in arms])
         self._v_max = np.concatenate([a.v_max[:N] for a in arms])
         self.capsule_names = CAPSULES
+        self._trocars = np.array([task.trocar_m for task in self.rcm], dtype=float).reshape(-1, 3)
+        self._ones_rcm = np.ones(self.rcm_rows * self.n_arms)
+        self._no_rows = TaskRows(np.zeros((0, self.n)), np.zeros(0), np.zeros(0))
 
     def configure(self, tasks: TaskSpec | None = None,
                   collision: CollisionSpec | None = None) -> None:
@@ -224,76 +227,38 @@ class HqpController:
         dist = batch.distance_m
         t2 = time.perf_counter()
 
-        # Transition gains (fixed paper formula, see beta_transition), per pair and per arm.
-        avoid = cfg.collision_avoidance
-        if avoid:
-            betas = np.clip((col.activation_distance_m - dist)
-                            / (col.activation_distance_m - col.safety_distance_m), 0.0, 1.0)
-        else:
-            betas = np.zeros(self.n_pairs)
-        beta_arm = (np.where(self._pair_member, betas, 0.0).max(axis=1) if self.n_pairs
-                    else np.zeros(self.n_arms))
-
-        # Level 1: RCM.
-        n, r = self.n, self.rcm_rows
-        J1 = np.zeros((r * self.n_arms, n))
-        b1 = np.zeros(r * self.n_arms)
-        for i, (task, st) in enumerate(zip(self.rcm, self.states, strict=True)):
-            J, tgt = task.rows_for(st)
-            J1[r * i:r * (i + 1), self._block(i)] = J
-            b1[r * i:r * (i + 1)] = tgt
-        problems = [LevelProblem(TaskRows(J1, b1, np.ones(r * self.n_arms)))]
-
-        # Level 2: velocity dampers (hard safety, relaxed by kept slack).
-        C = np.zeros((self.n_safety, n))
-        d = np.full(self.n_safety, INACTIVE_BOUND)
-        P = self.n_pairs
-        if cfg.collision_damper and avoid and P:
-            d[:P] = damper_bounds(dist, batch.d_dot_ext, col.safety_distance_m,
-                                  col.damper_influence_distance_m, col.damper_xi_m_s)
-            C[:P] = -batch.J
-        if cfg.insertion_limits:
-            for i, (task, st) in enumerate(zip(self.rcm, self.states, strict=True)):
-                rows = insertion_rows(st, task.trocar_m, cfg.shaft_trocar_min_m,
-                                      cfg.shaft_trocar_max_m, cfg.insertion_gain_per_s)
-                if rows is not None:
-                    C[P + 2 * i:P + 2 * i + 2, self._block(i)] = rows[0]
-                    d[P + 2 * i:P + 2 * i + 2] = rows[1]
-        problems.append(LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
-                                     InequalityRows(C, d)))
-
-        # Level 3: tracking blended with collision avoidance.
-        m3 = 6 * self.n_arms + self.n_pairs
-        J3 = np.zeros((m3, n))
-        b3 = np.zeros(m3)
-        w3 = np.zeros(m3)
+        # Pose rows and the manipulability gradient need pinocchio / batched algebra;
+        # everything else is placed by one compiled call (app.assembly).
+        k = self.n_arms
+        J_pose = np.empty((k, 6, N))
+        rate_pose = np.empty((k, 6))
         ee_pos, ee_rot = [], []
         for i, (st, tg) in enumerate(zip(self.states, targets, strict=True)):
-            J, tgt = self.pose.rows_for(st, tg.T_world_target, tg.twist_body)
-            J3[6 * i:6 * i + 6, self._block(i)] = J
-            b3[6 * i:6 * i + 6] = tgt
-            w3[6 * i:6 * i + 6] = 1.0 - beta_arm[i]
+            J_pose[i], rate_pose[i], e = self.pose.rows_and_error(st, tg.T_world_target,
+                                                                  tg.twist_body)
             ee_pos.append(vec_norm(tg.T_world_target.translation - st.T_world_tip.translation))
-            ee_rot.append(vec_norm(pin.log3(st.T_world_tip.rotation.T
-                                            @ tg.T_world_target.rotation)))
-        base = 6 * self.n_arms
-        J3[base:] = batch.J
-        b3[base:] = (cfg.collision_gain_per_s * (col.activation_distance_m - dist)
-                     - batch.d_dot_ext)
-        w3[base:] = cfg.collision_weight * betas
-        problems.append(LevelProblem(TaskRows(J3, b3, w3)))
-
-        # Level 4: manipulability.
-        J4 = np.zeros((self.n_arms, n))
-        b4 = np.zeros(self.n_arms)
-        w4 = np.zeros(self.n_arms)
+            ee_rot.append(vec_norm(e[3:]))
         manip, grads = manipulability_gradients(np.array([st.J_tip_world for st in self.states]))
-        if cfg.manipulability:
-            for i in range(self.n_arms):
-                J4[i, self._block(i)] = grads[i]
-            b4[:] = cfg.manipulability_gain_per_s * manip
-            w4[:] = cfg.manipulability_weight
-        problems.append(LevelProblem(TaskRows(J4, b4, w4)))
+        shafts = [st.T_world_shaft for st in self.states]
+        (J1, b1, C, d, J3, b3, w3, J4, b4, w4, betas, beta_arm, min_dist,
+         rcm_error) = assemble_levels(
+            np.array([T.rotation for T in shafts]), np.array([T.translation for T in shafts]),
+            np.array([st.J_shaft_lwa for st in self.states]), self._trocars,
+            cfg.rcm_gain_per_s, cfg.tracking_max_linear_m_s, self.rcm_rows,
+            cfg.insertion_limits, cfg.shaft_trocar_min_m, cfg.shaft_trocar_max_m,
+            cfg.insertion_gain_per_s, INSERTION_INFLUENCE_M, J_pose, rate_pose, grads, manip,
+            cfg.manipulability, cfg.manipulability_gain_per_s, cfg.manipulability_weight,
+            dist, batch.d_dot_ext, batch.J, self._pair_member, cfg.collision_avoidance,
+            cfg.collision_damper, col.activation_distance_m, col.safety_distance_m,
+            col.damper_influence_distance_m, col.damper_xi_m_s, cfg.collision_gain_per_s,
+            cfg.collision_weight, INACTIVE_BOUND)
+        n = self.n
+        problems = [
+            LevelProblem(TaskRows(J1, b1, self._ones_rcm)),
+            LevelProblem(self._no_rows, InequalityRows(C, d)),
+            LevelProblem(TaskRows(J3, b3, w3)),
+            LevelProblem(TaskRows(J4, b4, w4)),
+        ]
         t3 = time.perf_counter()
 
         q_all = np.concatenate([qi[:N] for qi in q])
@@ -312,10 +277,8 @@ class HqpController:
             dq_all = np.zeros(n)
         t4 = time.perf_counter()
 
-        min_dist = (np.where(self._pair_member, dist, np.inf).min(axis=1) if self.n_pairs
-                    else np.full(self.n_arms, np.inf))
         reports = [
-            ArmReport(ee_pos[i], ee_rot[i], self.rcm[i].distance(self.states[i]), float(manip[i]),
+            ArmReport(ee_pos[i], ee_rot[i], float(rcm_error[i]), float(manip[i]),
                       float(beta_arm[i]), float(min_dist[i]))
             for i in range(self.n_arms)
         ]
@@ -325,7 +288,8 @@ class HqpController:
             "assembly": (t3 - t2) * 1e6,
             "qp": (t4 - t3) * 1e6,
         }
-        contacts = [self.pairs[k].label for k in np.flatnonzero(dist < col.safety_distance_m)]
+        contacts = ([self.pairs[j].label for j in np.flatnonzero(dist < col.safety_distance_m)]
+                    if self.n_pairs and dist.min() < col.safety_distance_m else [])
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
                           batch, betas, ok, message, levels, phases, contacts)
 

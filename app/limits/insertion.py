@@ -24,9 +24,41 @@ They join the ``safety`` level, with slack, below the RCM.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from app.model.state import ArmState
 from app.tasks.base import INACTIVE_BOUND
+
+INFLUENCE_M = 0.02
+"""The rows switch on within this distance of a bound [m]."""
+
+
+@njit(cache=True)
+def insertion_rows_into(s: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar: np.ndarray,
+                        sigma_min_m: float, sigma_max_m: float, gain_per_s: float,
+                        influence_m: float, inactive: float, C_out: np.ndarray,
+                        d_out: np.ndarray) -> float:
+    """Both rows into ``C_out`` (2 x n: ``-J_sigma``, ``+J_sigma``) and ``d_out`` (2,).
+
+    ``s``, ``p``: unit shaft axis and shaft origin; ``J_lwa``: 6 x n world-aligned
+    shaft Jacobian.  A bound farther than ``influence_m`` gets ``d = inactive``.
+    Returns ``sigma`` [m].
+    """
+    r0, r1, r2 = trocar[0] - p[0], trocar[1] - p[1], trocar[2] - p[2]
+    sigma = s[0] * r0 + s[1] * r1 + s[2] * r2
+    c0, c1, c2 = s[1] * r2 - s[2] * r1, s[2] * r0 - s[0] * r2, s[0] * r1 - s[1] * r0
+    for j in range(J_lwa.shape[1]):
+        Js = (-(s[0] * J_lwa[0, j] + s[1] * J_lwa[1, j] + s[2] * J_lwa[2, j])
+              + c0 * J_lwa[3, j] + c1 * J_lwa[4, j] + c2 * J_lwa[5, j])
+        C_out[0, j] = -Js
+        C_out[1, j] = Js
+    d_out[0] = gain_per_s * (sigma - sigma_min_m) if sigma - sigma_min_m < influence_m \
+        else inactive
+    d_out[1] = gain_per_s * (sigma_max_m - sigma) if sigma_max_m - sigma < influence_m \
+        else inactive
+    return sigma
+
+
 
 
 def trocar_arc_length(state: ArmState, trocar_m: np.ndarray) -> float:
@@ -36,29 +68,29 @@ def trocar_arc_length(state: ArmState, trocar_m: np.ndarray) -> float:
 
 def trocar_arc_jacobian(state: ArmState, trocar_m: np.ndarray) -> np.ndarray:
     """``d sigma / dq`` over the arm's driven joints (9,)."""
-    s = state.shaft_axis
-    r = trocar_m - state.shaft_origin
-    J = state.J_shaft_lwa
-    return -s @ J[:3] + np.cross(s, r) @ J[3:]
+    C, _ = _rows(state, trocar_m, 0.0, 0.0, 0.0, 0.0)
+    return C[1]
+
+
+def _rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float, sigma_max_m: float,
+          gain_per_s: float, influence_m: float) -> tuple[np.ndarray, np.ndarray]:
+    n = state.J_shaft_lwa.shape[1]
+    C, d = np.empty((2, n)), np.empty(2)
+    insertion_rows_into(state.shaft_axis, state.shaft_origin, state.J_shaft_lwa,
+                        np.asarray(trocar_m, dtype=float), sigma_min_m, sigma_max_m, gain_per_s,
+                        influence_m, INACTIVE_BOUND, C, d)
+    return C, d
 
 
 def insertion_rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float,
-                   sigma_max_m: float, gain_per_s: float, influence_m: float = 0.02
+                   sigma_max_m: float, gain_per_s: float, influence_m: float = INFLUENCE_M
                    ) -> tuple[np.ndarray, np.ndarray] | None:
     """Two inequality rows ``C dq <= d`` (lower bound first) over the arm's 9 joints.
 
     Returns ``None`` when the trocar is farther than ``influence_m`` from both
-    bounds (both rows inactive), without computing the Jacobian.
+    bounds (both rows inactive).
     """
-    sigma = trocar_arc_length(state, trocar_m)
-    near_min = sigma - sigma_min_m < influence_m
-    near_max = sigma_max_m - sigma < influence_m
-    if not (near_min or near_max):
+    C, d = _rows(state, trocar_m, sigma_min_m, sigma_max_m, gain_per_s, influence_m)
+    if d[0] >= INACTIVE_BOUND and d[1] >= INACTIVE_BOUND:
         return None
-    J = trocar_arc_jacobian(state, trocar_m)
-    C = np.empty((2, J.size))
-    C[0] = -J
-    C[1] = J
-    d = np.array([gain_per_s * (sigma - sigma_min_m) if near_min else INACTIVE_BOUND,
-                  gain_per_s * (sigma_max_m - sigma) if near_max else INACTIVE_BOUND])
     return C, d

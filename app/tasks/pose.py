@@ -55,10 +55,18 @@ class PoseTask:
     def rows_for(self, state: ArmState, T_world_target: pin.SE3,
                  twist_target_body: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Jacobian and target rate ``K e`` (capped) ``+ Jlog6(M) nu_des``."""
+        J, corr, _ = self.rows_and_error(state, T_world_target, twist_target_body)
+        return J, corr
+
+    def rows_and_error(self, state: ArmState, T_world_target: pin.SE3,
+                       twist_target_body: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`rows_for` and the error ``e`` (its angular part is the rotation
+        error ``log3(R_act^T R_des)`` [rad])."""
         M = state.T_world_tip.actInv(T_world_target)
         e = pin.log6(M).vector
         Jlog = pin.Jlog6(M)
-        J = Jlog @ M.inverse().action @ state.J_tip_local
+        J = Jlog @ (M.inverse().action @ state.J_tip_local)
         corr = self.gain_per_s * e
         lin = vec_norm(corr[:3])
         if lin > self.max_linear_m_s:
@@ -68,4 +76,4 @@ class PoseTask:
             corr[3:] *= self.max_angular_rad_s / ang
         if twist_target_body is not None:
             corr = corr + Jlog @ twist_target_body
-        return J, corr
+        return J, corr, e

@@ -32,10 +32,72 @@ kept, tested and selectable with ``tasks.rcm_rows = 1``.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from app.model.state import ArmState, skew
+import numpy as np
+from numba import njit
+
+from app.model.state import ArmState
 from app.tasks.base import TaskRows, vec_norm
+
+
+@njit(cache=True)
+def rcm_rows_into(R: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar: np.ndarray,
+                  gain_per_s: float, max_rate_m_s: float, rows: int, J_out: np.ndarray,
+                  rate_out: np.ndarray) -> float:
+    """RCM rows of one arm, written into ``J_out`` (rows x n) and ``rate_out`` (rows,).
+
+    Args:
+        R, p: shaft frame rotation and origin in the world.
+        J_lwa: 6 x n world-aligned Jacobian of the shaft frame.
+        trocar: trocar point [m].
+        gain_per_s, max_rate_m_s, rows: as :class:`RcmTask`.
+
+    Returns:
+        The RCM error ``delta`` [m] (trocar to shaft line).
+    """
+    n = J_lwa.shape[1]
+    r0, r1, r2 = trocar[0] - p[0], trocar[1] - p[1], trocar[2] - p[2]
+    # Trocar in the shaft frame; (x, y) is the error, z the arc length along the shaft.
+    x = R[0, 0] * r0 + R[1, 0] * r1 + R[2, 0] * r2
+    y = R[0, 1] * r0 + R[1, 1] * r1 + R[2, 1] * r2
+    z = R[0, 2] * r0 + R[1, 2] * r1 + R[2, 2] * r2
+    delta = math.hypot(x, y)
+    if rows == 2:
+        # J = (-J_v + [p_loc]x J_w)[:2] with the body Jacobian (R^T J_lwa).
+        for j in range(n):
+            bv0 = R[0, 0] * J_lwa[0, j] + R[1, 0] * J_lwa[1, j] + R[2, 0] * J_lwa[2, j]
+            bv1 = R[0, 1] * J_lwa[0, j] + R[1, 1] * J_lwa[1, j] + R[2, 1] * J_lwa[2, j]
+            bw0 = R[0, 0] * J_lwa[3, j] + R[1, 0] * J_lwa[4, j] + R[2, 0] * J_lwa[5, j]
+            bw1 = R[0, 1] * J_lwa[3, j] + R[1, 1] * J_lwa[4, j] + R[2, 1] * J_lwa[5, j]
+            bw2 = R[0, 2] * J_lwa[3, j] + R[1, 2] * J_lwa[4, j] + R[2, 2] * J_lwa[5, j]
+            J_out[0, j] = -bv0 - z * bw1 + y * bw2
+            J_out[1, j] = -bv1 + z * bw0 - x * bw2
+        rate_out[0] = -gain_per_s * x
+        rate_out[1] = -gain_per_s * y
+        norm = math.hypot(rate_out[0], rate_out[1])
+        if norm > max_rate_m_s:
+            rate_out[0] *= max_rate_m_s / norm
+            rate_out[1] *= max_rate_m_s / norm
+        return delta
+    # Distance form: J = -e_hat^T J_p(p_rcm) = -e_hat^T J_v + (e_hat x o)^T J_w with
+    # e = p_t - p_rcm (world) and o = p_rcm - p the lever arm from the frame origin.
+    s0, s1, s2 = R[0, 2], R[1, 2], R[2, 2]
+    e0, e1, e2 = r0 - s0 * z, r1 - s1 * z, r2 - s2 * z
+    if delta < 1e-12:
+        for j in range(n):
+            J_out[0, j] = 0.0
+    else:
+        h0, h1, h2 = e0 / delta, e1 / delta, e2 / delta
+        o0, o1, o2 = r0 - e0, r1 - e1, r2 - e2
+        c0, c1, c2 = h1 * o2 - h2 * o1, h2 * o0 - h0 * o2, h0 * o1 - h1 * o0
+        for j in range(n):
+            J_out[0, j] = (-(h0 * J_lwa[0, j] + h1 * J_lwa[1, j] + h2 * J_lwa[2, j])
+                           + c0 * J_lwa[3, j] + c1 * J_lwa[4, j] + c2 * J_lwa[5, j])
+    rate_out[0] = -gain_per_s * delta
+    if abs(rate_out[0]) > max_rate_m_s:
+        rate_out[0] = -max_rate_m_s
+    return delta
 
 
 class RcmTask:
@@ -81,29 +143,16 @@ class RcmTask:
 
     def jacobian(self, state: ArmState) -> np.ndarray:
         """``d error / dq`` over the arm's driven joints, (rows x 9)."""
-        T = state.T_world_shaft
-        if self.rows == 1:
-            e = self.error_vector(state)
-            norm = vec_norm(e)
-            if norm < 1e-12:
-                return np.zeros((1, state.J_shaft_lwa.shape[1]))
-            p_rcm = self.trocar_m - e
-            J_p = state.point_jacobian(state.J_shaft_lwa, T.translation, p_rcm)
-            return -(e / norm)[None, :] @ J_p
-        # Body-frame Jacobian of the shaft frame from the world-aligned one.
-        R = T.rotation
-        J_v = R.T @ state.J_shaft_lwa[:3]
-        J_w = R.T @ state.J_shaft_lwa[3:]
-        p_loc = R.T @ (self.trocar_m - T.translation)
-        return (-J_v + skew(p_loc) @ J_w)[:2]
+        return self.rows_for(state)[0]
 
     def rows_for(self, state: ArmState) -> tuple[np.ndarray, np.ndarray]:
-        """Jacobian and target rate ``-gain * error`` (capped) [m/s]."""
-        rate = -self.gain_per_s * self.error(state)
-        norm = vec_norm(rate)
-        if norm > self.max_rate_m_s:
-            rate *= self.max_rate_m_s / norm
-        return self.jacobian(state), rate
+        """Jacobian and target rate ``-gain * error`` (capped) [m/s] (:func:`rcm_rows_into`)."""
+        J = np.empty((self.rows, state.J_shaft_lwa.shape[1]))
+        rate = np.empty(self.rows)
+        T = state.T_world_shaft
+        rcm_rows_into(T.rotation, T.translation, state.J_shaft_lwa, self.trocar_m,
+                      self.gain_per_s, self.max_rate_m_s, self.rows, J, rate)
+        return J, rate
 
 
 def rcm_rows(task: RcmTask, state: ArmState, weight: float) -> TaskRows:
