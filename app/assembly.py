@@ -21,6 +21,7 @@ from numba import njit
 
 from app.limits.insertion import insertion_rows_into
 from app.limits.velocity_damper import _damper_bounds
+from app.tasks.collision import beta_transition
 from app.tasks.rcm import rcm_rows_into
 
 N_DRIVEN = 9
@@ -60,12 +61,11 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
     nd = N_DRIVEN
     n = nd * k
     r = rcm_rows
-    # Transition gains (the paper's smooth priority, fixed ramp; see beta_transition).
+    # Transition gains (the paper's smooth priority with a fixed ramp), per pair and arm.
     betas = np.zeros(P)
     if avoid:
-        span = activation_m - safety_m
         for p in range(P):
-            betas[p] = min(max((activation_m - dist_m[p]) / span, 0.0), 1.0)
+            betas[p] = beta_transition(dist_m[p], safety_m, activation_m)
     beta_arm = np.zeros(k)
     min_dist = np.full(k, np.inf)
     for i in range(k):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -151,6 +152,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
+    if cache.name and not cache.exists() and sys.stderr.isatty():
+        print(f"first start of this version: compiling the numba kernels (~15-20 s, once; "
+              f"cached in {cache})", file=sys.stderr)
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
                 None: cmd_serve}
     try:

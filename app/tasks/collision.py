@@ -24,6 +24,7 @@ from app.model.state import ArmState
 N_DRIVEN = 9
 
 
+@njit(cache=True)
 def beta_transition(distance_m: float, safety_m: float, activation_m: float) -> float:
     """Smooth-priority transition gain beta in [0, 1].
 
@@ -35,9 +36,10 @@ def beta_transition(distance_m: float, safety_m: float, activation_m: float) -> 
         beta = clip((d_eps - d) / (d_eps - eps_c), 0, 1)
 
     which is continuous in ``d`` (and Lipschitz with constant ``1/alpha_c``).
+    Compiled: :func:`app.assembly.assemble_levels` calls it for every pair.
     """
     span = activation_m - safety_m
-    return float(np.clip((activation_m - distance_m) / span, 0.0, 1.0))
+    return min(max((activation_m - distance_m) / span, 0.0), 1.0)
 
 
 @dataclass
