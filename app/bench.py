@@ -6,7 +6,9 @@ What is measured, per cycle of the closed loop (one process, one run):
    the QP cascade) plus :meth:`HqpController.integrate`, timed as a whole and per
    phase.  The controller's ``hqp.solve`` is wrapped to capture the
    ``(lower, upper, problems)`` it is given and to time the cascade alone.
-2. **Baselines**, on exactly those captured problems, after our cycle:
+2. **Baselines**, on exactly those captured problems, replayed in order after our
+   timed loop (so each side is timed in its own steady state; interleaving the
+   baselines between our cycles made ours ~2x slower through cache pollution):
 
    - ``casadi_osqp``: the paper's set-up (:class:`CasadiOsqpCascade`), every level
      solved by OSQP through CasADi, warm-started;
@@ -341,6 +343,7 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
     ours_dq: list[np.ndarray] = []
     history: deque[tuple[np.ndarray, np.ndarray, list[LevelProblem]]] = deque(
         maxlen=BASELINE_WARMUP_CYCLES)
+    replay: list[tuple[tuple[np.ndarray, np.ndarray, list[LevelProblem]], float]] = []
     t_wall0 = time.perf_counter()
     try:
         with _c_stdout_silenced():
@@ -381,20 +384,25 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
                     ours_dq.append(np.zeros(0))
                 else:
                     ours_dq.append(capture.result.dq.copy())
-                if capture.args is not None:
-                    non_qp_us = cycle_us - capture.solve_us
-                    for c in contenders:
-                        qp_us, result = _solve_contender(c, *capture.args)
-                        c.qp_us.append(qp_us)
-                        c.cycle_us.append(non_qp_us + qp_us)
-                        c.dq.append(result.dq.copy() if result is not None else np.zeros(0))
-                        if result is not None:
-                            for rep in result.levels:
-                                c.level_us.setdefault(rep.name, []).append(rep.solve_time_us)
+                if capture.args is not None and contenders:
+                    replay.append((capture.args, cycle_us - capture.solve_us))
                 q = q_next
                 if progress and j % 500 == 0:
                     sys.stderr.write(f"\rbench {j}/{cycles} cycles")
                     sys.stderr.flush()
+            # The baselines run after our timed loop, on the problems it captured, so
+            # neither side's timings include the other's cache and branch-predictor
+            # footprint (interleaved, our cycle measured ~2x slower).
+            for args, non_qp_us in replay:
+                for c in contenders:
+                    qp_us, result = _solve_contender(c, *args)
+                    c.qp_us.append(qp_us)
+                    c.cycle_us.append(non_qp_us + qp_us)
+                    c.dq.append(result.dq.copy() if result is not None else np.zeros(0))
+                    if result is not None:
+                        for rep in result.levels:
+                            c.level_us.setdefault(rep.name, []).append(rep.solve_time_us)
+            replay.clear()
     finally:
         delattr(ctl.hqp, "solve")
     if progress:
