@@ -171,6 +171,17 @@ class HqpController:
         self._trocars = np.array([task.trocar_m for task in self.rcm], dtype=float).reshape(-1, 3)
         self._ones_rcm = np.ones(self.rcm_rows * self.n_arms)
         self._no_rows = TaskRows(np.zeros((0, self.n)), np.zeros(0), np.zeros(0))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One throw-away cycle at the neutral configuration: every compiled kernel of
+        the cycle is compiled (or loaded from numba's cache) here, never mid-control."""
+        q = [a.neutral() for a in self.arms]
+        self.update_kinematics(q)
+        targets = [TargetSample(st.T_world_tip.copy(), np.zeros(6)) for st in self.states]
+        far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.spheres]
+        self.step(q, targets, far)
+        self.hqp.reset()
 
     def configure(self, tasks: TaskSpec | None = None,
                   collision: CollisionSpec | None = None) -> None:

@@ -88,3 +88,46 @@ def test_keep_bounds_keeps_the_violation_left_and_inactive_rows() -> None:
     assert u[0] == pytest.approx(0.5 + 1e-7)  # satisfied: its own bound
     assert u[1] == pytest.approx(0.3 + 1e-7)  # violated by 0.4: the violation is kept
     assert u[2] == 1e20
+
+
+def _dispatchers() -> dict[str, object]:
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    import app
+
+    found: dict[str, object] = {}
+    for info in pkgutil.walk_packages(app.__path__, "app."):
+        if info.name.startswith("app.web") or info.name in ("app.__main__",):
+            continue
+        mod = importlib.import_module(info.name)
+        for name, obj in vars(mod).items():
+            if isinstance(obj, CPUDispatcher):
+                found[f"{obj.py_func.__module__}.{name}"] = obj
+    return found
+
+
+def test_no_kernel_compiles_after_the_controller_is_built() -> None:
+    """Compiling mid-control stalls the loop for seconds: the controller's
+    constructor must have compiled every signature a cycle uses, including the
+    iterative-QP path (the bench scene's meeting tools make levels need proxsuite)."""
+    from app.scenario import load_scenario
+    from app.sim.setup import build_scene
+    from tests.support import scenario_path
+
+    dispatchers = _dispatchers()
+    scene = build_scene(load_scenario(scenario_path("bench_worst_case")))
+    ctl, sc = scene.controller, scene.scenario
+    before = {k: len(d.signatures) for k, d in dispatchers.items()}  # type: ignore[attr-defined]
+    q = [qi.copy() for qi in scene.q0]
+    qp_levels = 0
+    for k in range(min(sc.steps, 4000)):
+        t = k * sc.dt_s
+        res = ctl.step(q, [tr.sample(t) for tr in scene.trajectories], scene.obstacle_samples(t))
+        qp_levels += sum(rep.qp and not rep.skipped for rep in res.levels)
+        q = ctl.integrate(q, res.dq)
+    after = {k: len(d.signatures) for k, d in dispatchers.items()}  # type: ignore[attr-defined]
+    assert qp_levels > 0
+    assert after == before, {k: (before[k], after[k]) for k in after if after[k] != before[k]}

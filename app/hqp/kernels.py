@@ -72,6 +72,20 @@ def cholesky_solve(G: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> bool:
 
 
 @njit(cache=True)
+def pack_objective(J: np.ndarray, target: np.ndarray, weight: np.ndarray, A: np.ndarray,
+                   r: np.ndarray, active: np.ndarray, r0: int) -> None:
+    """Rows ``r0:`` of the stacked layout: ``A = sqrt(w) J``, ``r = sqrt(w) b``,
+    ``active = w > 0`` (negative weights count as zero)."""
+    for i in range(J.shape[0]):
+        w = weight[i]
+        sw = math.sqrt(w) if w > 0.0 else 0.0
+        active[r0 + i] = sw > 0.0
+        r[r0 + i] = sw * target[i]
+        for j in range(J.shape[1]):
+            A[r0 + i, j] = sw * J[i, j]
+
+
+@njit(cache=True)
 def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: int) -> float:
     """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` (NaN propagates as +inf)."""
     worst = -np.inf
@@ -307,3 +321,17 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                 project_out(N, AN, rows[:k], pivot_tol)
                 identity = False
     return n_levels, identity
+
+
+def warm_up(n: int) -> None:
+    """Compile (or load from the cache) the kernels the Python side calls directly,
+    with the argument types it uses, so no compilation ever happens mid-control."""
+    N = np.eye(n)
+    AN = np.ones((2, n))
+    project_out(N, AN, np.flatnonzero(np.ones(2, dtype=np.bool_)), 1e-10)
+    C = np.ones((1, n))
+    d = np.zeros(1)
+    u = np.zeros(1)
+    off = np.zeros(2, dtype=np.int64)
+    keep_bounds(C, d, np.zeros(n), u, off[0], off[1], 1e-7, 1e20)
+    keep_bounds(C, d, np.zeros(n), u, 0, 1, 1e-7, 1e20)

@@ -156,6 +156,7 @@ class HierarchicalQP:
         self._status = np.zeros(len(self.specs), dtype=np.int64)
         self._eye = np.eye(n)
         self._N = np.eye(n)
+        kernels.warm_up(n)
 
     def reset(self) -> None:
         """Forget warm starts (after a jump of the state, e.g. a scenario reset)."""
@@ -174,10 +175,7 @@ class HierarchicalQP:
                 raise ValueError(f"level {spec.name!r}: objective rows of shape {obj.J.shape}, "
                                  f"expected {(a1 - a0, n)}")
             if a1 > a0:
-                sw = np.sqrt(np.maximum(obj.weight, 0.0))
-                np.multiply(sw[:, None], obj.J, out=A[a0:a1])
-                np.multiply(sw, obj.target, out=r[a0:a1])
-                np.greater(sw, 0.0, out=act[a0:a1])
+                kernels.pack_objective(obj.J, obj.target, obj.weight, A, r, act, a0)
             i0, i1 = self._in_off[p], self._in_off[p + 1]
             ineq = prob.inequality
             rows = 0 if ineq is None else ineq.d.size

@@ -169,6 +169,14 @@ class PairBatch:
     J: np.ndarray
     d_dot_ext: np.ndarray
 
+    def __len__(self) -> int:
+        return len(self.distance_m)
+
+    def __getitem__(self, k: int) -> PairResult:
+        """Pair ``k`` as a :class:`PairResult` (views, no copies)."""
+        return PairResult(float(self.distance_m[k]), self.p_a[k], self.p_b[k], self.J[k],
+                          float(self.d_dot_ext[k]))
+
     def results(self) -> list[PairResult]:
         """The batch as one :class:`PairResult` per pair (views, no copies)."""
         return [PairResult(float(self.distance_m[k]), self.p_a[k], self.p_b[k], self.J[k],

@@ -474,7 +474,7 @@ class ControlLoop:
         return Snapshot(self._epoch, self._resets, self._scene, t, self._cycle_index, playing,
                         arms, tuple(o.centre_m for o in obstacles),
                         tuple(k in goal for k in range(len(obstacles))),
-                        tuple(res.pairs), res.betas, res.ok, res.message, self._settings,
+                        res.batch, res.betas, res.ok, res.message, self._settings,
                         self._stats, self._notice, False)
 
     def _publish_idle(self) -> None:

@@ -245,14 +245,26 @@ def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...]) -> None
     period = 1.0 / SNAPSHOT_HZ
     next_history = 0.0
     last_sent: Snapshot | None = None
+    next_snapshot = 0.0
+    stop = False
     try:
-        while loop.running:
-            if conn.poll(period):
+        while loop.running and not stop:
+            # Wait for input only until the next snapshot is due: inputs are applied
+            # as they come, snapshots go out at SNAPSHOT_HZ however fast inputs arrive
+            # (sending one per input took ~80 % of a core and the loop's GIL).
+            while True:
+                timeout = next_snapshot - time.monotonic()
+                if timeout <= 0.0 or not conn.poll(timeout):
+                    break
                 kind, payload = conn.recv()
                 if kind == "stop":
+                    stop = True
                     break
                 if kind == "inputs":
                     slot.replace(payload)
+            if stop:
+                break
+            next_snapshot = time.monotonic() + period
             snap = loop.snapshot
             if snap is not last_sent:
                 last_sent = snap

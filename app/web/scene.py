@@ -406,7 +406,7 @@ class SceneView:
                 self._pair_state = (0, b"")
                 return 1
             return 0
-        pts = np.array([[snap.pairs[k].p_a, snap.pairs[k].p_b] for k in active], np.float32)
+        pts = np.stack([snap.pairs.p_a[active], snap.pairs.p_b[active]], axis=1).astype(np.float32)
         key = (len(active), pts.tobytes())
         if key == self._pair_state:
             return 0

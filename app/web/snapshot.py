@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.sim.setup import Scene
-from app.tasks.collision import PairResult
+from app.tasks.collision import PairBatch
 from app.web.inputs import LiveSettings
 from app.web.invariants import EMPTY_SUMMARY, InvariantSummary
 
@@ -98,7 +98,8 @@ class Snapshot(NamedTuple):
         arms: per-arm state.
         obstacle_centres_m: centre of each obstacle sphere [m].
         obstacle_user: per obstacle, whether the user moved it (gizmo leads).
-        pairs: distances and witness points of every collision pair.
+        pairs: distances and witness points of every collision pair (arrays;
+            ``pairs[k]`` is pair ``k`` as a :class:`~app.tasks.collision.PairResult`).
         betas: transition gain per pair.
         ok: the last solve succeeded.
         message: why it failed (empty when ``ok``).
@@ -117,7 +118,7 @@ class Snapshot(NamedTuple):
     arms: tuple[ArmSnapshot, ...]
     obstacle_centres_m: tuple[np.ndarray, ...]
     obstacle_user: tuple[bool, ...]
-    pairs: tuple[PairResult, ...]
+    pairs: PairBatch
     betas: np.ndarray
     ok: bool
     message: str
