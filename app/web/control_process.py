@@ -176,10 +176,16 @@ class ControlProcess:
                 return
 
     def _receive(self) -> None:
-        """Child -> parent: snapshots, plot windows, errors."""
+        """Child -> parent: snapshots, plot windows, errors.
+
+        Runs until the child closes its end (EOF), also while :meth:`stop` waits:
+        if the parent stopped reading first, a child blocked sending a snapshot
+        into the full socket would never read "stop" (a deadlock seen in the
+        soak test).
+        """
         assert self._conn is not None
         conn = self._conn
-        while not self._stop.is_set():
+        while True:
             try:
                 kind, payload = conn.recv()
             except (EOFError, OSError):
