@@ -249,3 +249,22 @@ def test_signal_stops_the_cli_server_and_frees_the_port(sig: signal.Signals) -> 
     assert proc.returncode == 0, out
     assert "stopped" in out
     assert port_refuses(port) and port_bindable(port)
+
+
+def test_a_control_process_that_dies_before_its_first_snapshot_fails_start_at_once(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A child that exits without a word (killed, crashed) must not leave start()
+    waiting for the 60 s start timeout: it raises at once and says how it ended."""
+    from app.errors import HqpError
+    from app.web import control_process
+    from app.web.control_loop import load_scene
+    from app.web.inputs import InputSlot
+
+    path = scenario_path("teleop")
+    proc = control_process.ControlProcess(path, load_scene(path, ()), InputSlot())
+    monkeypatch.setattr(control_process.sys, "executable", "/bin/false")
+    t0 = time.monotonic()
+    with pytest.raises(HqpError, match="exited with code 1"):
+        proc.start()
+    assert time.monotonic() - t0 < 0.5 * control_process.START_TIMEOUT_S
+    assert not proc.running

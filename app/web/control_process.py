@@ -136,8 +136,10 @@ class ControlProcess:
         for t in self._threads:
             t.start()
         if not self._first.wait(START_TIMEOUT_S) or self._snapshot is None:
+            code = self._proc.poll()
+            reason = self.error or ("timeout" if code is None else f"it exited with code {code}")
             self.stop()
-            raise HqpError(f"control process did not start: {self.error or 'timeout'}")
+            raise HqpError(f"control process did not start: {reason}")
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Ask the child to stop, wait for it (kill it if it hangs) [s]."""
@@ -200,6 +202,8 @@ class ControlProcess:
             elif kind == "error":
                 self.error = str(payload)
                 self._first.set()
+        # The child is gone: wake a start() still waiting for its first snapshot.
+        self._first.set()
 
     def _scene_for(self, epoch: int, source: tuple[str, tuple[str, ...]] | None) -> Scene:
         scene = self._scenes.get(epoch)
