@@ -78,6 +78,29 @@ def test_persistent_overrun_runs_back_to_back_never_faster() -> None:
     assert pacer.overruns == 100
 
 
+def test_bounded_catch_up_keeps_every_slot_of_a_short_hiccup() -> None:
+    """With max_lag_periods=5 a 3.5 ms cycle is made up by back-to-back cycles:
+    no slot is dropped and the loop is back on its 1 ms schedule."""
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep, max_lag_periods=5)
+    run(pacer, clock, [0.0035] + [0.0004] * 10)
+    assert pacer.dropped == 0
+    # 11 cycles take 11 ms: the hiccup's 2.5 ms of lag were absorbed by the short cycles.
+    assert clock.t == pytest.approx(100.011)
+    # Catching up never runs ahead of the schedule: 4 back-to-back cycles, then sleeps.
+    assert pacer.overruns == 5
+    assert clock.sleeps[-1] == pytest.approx(0.0006)
+
+
+def test_bounded_catch_up_drops_slots_beyond_its_bound() -> None:
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep, max_lag_periods=5)
+    run(pacer, clock, [0.0085])
+    assert pacer.overruns == 1 and pacer.dropped == 7
+    run(pacer, clock, [0.0004])
+    assert clock.sleeps[-1] == pytest.approx(0.0006)
+
+
 def test_rate_meter_over_window() -> None:
     clock = FakeClock()
     meter = RateMeter(10, clock)
@@ -94,5 +117,7 @@ def test_rate_meter_over_window() -> None:
 def test_invalid_arguments() -> None:
     with pytest.raises(ValueError):
         Pacer(0.0)
+    with pytest.raises(ValueError):
+        Pacer(0.001, max_lag_periods=0.5)
     with pytest.raises(ValueError):
         RateMeter(1)

@@ -54,6 +54,12 @@ PLOT_PERIOD_S = 0.02
 PLOT_WINDOW_S = 10.0
 """Simulated time shown by the live plots [s]."""
 SPIN_S = 0.0
+CATCH_UP_PERIODS = 5.0
+"""Lag behind the 1 kHz schedule [periods] that the loop catches up by running
+cycles back to back (a cycle takes ~0.25-0.5 ms, so 5 missed slots are made up
+within ~10 ms); beyond it the slots are dropped and counted.  On our shared
+2-core machines single cycles of 1-3 ms (preemption, GC) otherwise cost ~2 % of
+the rate."""
 """Final part of each wait spent yielding instead of sleeping [s] (see :class:`Pacer`)."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
@@ -402,7 +408,7 @@ class ControlLoop:
         self._max_step_m = OBSTACLE_FOLLOW_SPEED_M_S * self._dt
         self._decimation = max(1, round(PLOT_PERIOD_S / self._dt))
         capacity = max(2, round(1.0 / self._dt))
-        self._pacer = Pacer(self._dt, spin_s=SPIN_S)
+        self._pacer = Pacer(self._dt, spin_s=SPIN_S, max_lag_periods=CATCH_UP_PERIODS)
         self._meter = RateMeter(capacity)
         self._step_ring = [0.0] * capacity
         self._work_ring = [0.0] * capacity

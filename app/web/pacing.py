@@ -2,10 +2,13 @@
 
 :class:`Pacer` keeps an absolute schedule (``deadline_k = start + k * period``)
 so wake-up jitter does not accumulate.  A cycle that ends past its deadline is
-an *overrun*; the next cycle then starts at once but the schedule is kept only
-while the lag is under one period.  A larger lag resets the schedule to "now"
-and the skipped slots are counted as *dropped*: the loop never bursts to catch
-up, and the caller advances simulated time by one period per cycle regardless.
+an *overrun*; the next cycle then starts at once and the schedule is kept while
+the lag is at most ``max_lag_periods`` periods (default 1): with a larger bound
+the loop runs back to back until it is on schedule again (a burst of at most
+that many cycles), so a short hiccup of the machine (preemption on a shared
+core, a garbage collection) costs no cycles.  A larger lag resets the schedule
+to "now" and the skipped slots are counted as *dropped*.  The caller advances
+simulated time by one period per cycle regardless.
 """
 
 from __future__ import annotations
@@ -40,12 +43,18 @@ class Pacer:
         sleep: sleep function [s] (``time.sleep``; it releases the GIL).
         spin_s: the last part of a wait [s] is spent yielding (``sleep(0)``, which
             releases the GIL) instead of sleeping, so the core does not go idle.
+        max_lag_periods: largest lag behind the schedule, in periods, that is
+            caught up by running cycles back to back (>= 1).
     """
 
     def __init__(self, period_s: float, clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0) -> None:
+                 sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0,
+                 max_lag_periods: float = 1.0) -> None:
         if not period_s > 0.0:
             raise ValueError(f"period must be positive, got {period_s}")
+        if not max_lag_periods >= 1.0:
+            raise ValueError(f"max_lag_periods must be >= 1, got {max_lag_periods}")
+        self.max_lag_periods = float(max_lag_periods)
         self.period_s = float(period_s)
         self.spin_s = max(0.0, float(spin_s))
         self._clock = clock
@@ -79,7 +88,7 @@ class Pacer:
             return
         self.overruns += 1
         lag = now - deadline
-        if lag > self.period_s:
+        if lag > self.period_s * self.max_lag_periods:
             self.dropped += int(lag / self.period_s)
             self._slot_start = now
         else:
