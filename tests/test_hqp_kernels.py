@@ -131,3 +131,26 @@ def test_no_kernel_compiles_after_the_controller_is_built() -> None:
     after = {k: len(d.signatures) for k, d in dispatchers.items()}  # type: ignore[attr-defined]
     assert qp_levels > 0
     assert after == before, {k: (before[k], after[k]) for k in after if after[k] != before[k]}
+
+
+def test_degenerate_level_recorded_live_is_solved_within_the_relaxed_margin() -> None:
+    """A tracking-level QP recorded in live drags (obstacle pushed onto a tool):
+    z = 0 is strictly feasible, yet proxsuite and DAQP at the 1e-8 margin both
+    reported it infeasible (the cycle was lost).  It must now come back finite,
+    within the relaxed margin of every row, and not worse than z = 0."""
+    from pathlib import Path
+
+    from app.hqp import HierarchicalQP, LevelSpec
+    from app.hqp.solver import _RELAXED_TOL
+
+    data = np.load(Path(__file__).parent / "data" / "degenerate_tracking_qp.npz")
+    H, g, C, lo, up = (data[k] for k in ("H", "g", "C", "lo", "up"))
+    assert np.all(lo <= 0.0) and np.all(up >= 0.0)  # z = 0 is feasible
+    n, m_kept = H.shape[0], C.shape[0] - H.shape[0]
+    specs = [LevelSpec("safety", 0, m_kept), LevelSpec("tracking", 27)]
+    hqp = HierarchicalQP(n, specs)
+    x, status, _ = hqp._solve_qp(1, H, g, C, lo, up)
+    assert np.all(np.isfinite(x)), status
+    Cx = C @ x
+    assert np.all(Cx <= up + _RELAXED_TOL + 1e-9) and np.all(Cx >= lo - _RELAXED_TOL - 1e-9)
+    assert 0.5 * x @ H @ x + g @ x <= 0.0  # at least as good as keeping z = 0

@@ -45,6 +45,7 @@ _PROX = proxsuite.proxqp
 _SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
 _INF_HALF = 0.5 * INACTIVE_BOUND
 _FEAS_TOL = 1e-8
+_RELAXED_TOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -346,9 +347,21 @@ class HierarchicalQP:
             # them exactly.  Only if both fail is the cycle lost.
             self._initialised[p] = False  # start the next cycle cold
             x, ok = _daqp_fallback(H, g, C, lo, up)
-            if not ok:
-                raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
-            name = f"{name}->DAQP_SOLVED"
+            if ok:
+                name = f"{name}->DAQP_SOLVED"
+            else:
+                # Both misreport infeasibility when several nearly parallel rows (e.g.
+                # dampers of two capsules of one tool against one sphere, plus joint
+                # boxes) are active within _FEAS_TOL of z = 0: the feasible set is a
+                # sliver.  Seen ~1 cycle in 500 in live drags of obstacles onto tools.
+                # Widening the margin to _RELAXED_TOL makes it solvable (checked on
+                # the recorded cases); the result may exceed a kept row or the box by
+                # at most that much [rad/s, m/s], the box is clipped after the cascade.
+                x, ok = _daqp_fallback(H, g, C, np.minimum(lo, -_RELAXED_TOL),
+                                       np.maximum(up, _RELAXED_TOL))
+                if not ok:
+                    raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
+                name = f"{name}->DAQP_RELAXED"
         return x, name, iterations
 
 
