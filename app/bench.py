@@ -12,8 +12,10 @@ What is measured, per cycle of the closed loop (one process, one run):
 
    - ``casadi_osqp``: the paper's set-up (:class:`CasadiOsqpCascade`), every level
      solved by OSQP through CasADi, warm-started;
-   - ``proxsuite_only``: our :class:`HierarchicalQP` without the unconstrained
-     shortcut (proxsuite on every non-trivial level), to show what the shortcut buys;
+   - ``proxsuite_only``: our :class:`HierarchicalQP` with the proxsuite backend and
+     without the unconstrained shortcut (proxsuite on every non-trivial level), to
+     show what the shortcut buys; ``proxsuite_shortcut``: with the shortcut (the
+     default before DAQP became the level solver);
    - ``daqp`` (if importable): the same cascade (:class:`DaqpCascade`, a subclass of
      :class:`HierarchicalQP` that only swaps the level-QP backend) with DAQP as the
      level solver, with the shortcut (a drop-in for proxsuite) and on every level.
@@ -81,6 +83,7 @@ BASELINE_WARMUP_CYCLES = 50
 
 _OSQP = "casadi_osqp"
 _PROX = "proxsuite_only"
+_PROX_SC = "proxsuite_shortcut"
 _DAQP_SC = "daqp_shortcut"
 _DAQP_ALL = "daqp_every_level"
 
@@ -238,8 +241,10 @@ def _make_contenders(ctl: HqpController) -> tuple[list[_Contender], dict[str, st
         missing[_OSQP] = f"casadi not importable ({exc}); pip install '.[bench]'"
     except RuntimeError as exc:  # casadi present but without its OSQP plugin
         missing[_OSQP] = f"casadi OSQP plugin unavailable ({exc})"
-    contenders.append(_Contender(_PROX, HierarchicalQP(ctl.n, ctl.specs,
+    contenders.append(_Contender(_PROX, HierarchicalQP(ctl.n, ctl.specs, backend="proxsuite",
                                                        unconstrained_first=False)))
+    contenders.append(_Contender(_PROX_SC, HierarchicalQP(ctl.n, ctl.specs,
+                                                          backend="proxsuite")))
     try:
         from app.hqp.casadi_baseline import DaqpCascade
 

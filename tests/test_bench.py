@@ -130,8 +130,12 @@ def test_reference_cascades_match_hierarchical_qp(seed: int) -> None:
     """
     n, specs, sequence, lower, upper = _random_hierarchy(seed)
     ours = HierarchicalQP(n, specs, eps_abs=1e-12)
-    others: dict[str, Any] = {"proxsuite_only": HierarchicalQP(n, specs, eps_abs=1e-12,
-                                                               unconstrained_first=False)}
+    others: dict[str, Any] = {
+        "proxsuite_only": HierarchicalQP(n, specs, eps_abs=1e-12, backend="proxsuite",
+                                         unconstrained_first=False),
+        "proxsuite_shortcut": HierarchicalQP(n, specs, eps_abs=1e-12, backend="proxsuite"),
+        "daqp_backend_every_level": HierarchicalQP(n, specs, unconstrained_first=False),
+    }
     if HAS_CASADI:
         from app.hqp.casadi_baseline import CasadiOsqpCascade
 

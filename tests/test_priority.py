@@ -130,7 +130,8 @@ def _record(name: str) -> ControllerRecord:
 
     ctl.hqp.solve = spy  # type: ignore[method-assign]
     trunc_qps = {k: HierarchicalQP(ctl.n, specs[:k]) for k in range(1, len(specs))}
-    forced = (HierarchicalQP(ctl.n, specs, unconstrained_first=False)  # type: ignore[call-arg]
+    forced = (HierarchicalQP(ctl.n, specs, unconstrained_first=False,  # type: ignore[call-arg]
+                             backend="proxsuite")
               if _has_unconstrained_first() else None)
     q = [qi.copy() for qi in scene.q0]
     dt = scenario.dt_s

@@ -1,4 +1,4 @@
-"""Prioritised cascade of QPs, one proxsuite dense solver per level (paper eq. 4-7).
+"""Prioritised cascade of QPs, one QP per level (paper eq. 4-7).
 
 Level ``p`` solves, over ``x = [z, w]`` (``z`` in joint-velocity space, ``w``
 slack of the level's own inequalities)::
@@ -15,14 +15,16 @@ move only where this level's task rows do not, so they can never change a
 higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 
 Sizes are fixed per level (inactive rows have zero weight or an infinite
-bound), so each proxsuite object is initialised once and warm-started.
+bound).  A level that needs an iterative solve goes to DAQP (dual active set,
+exact) by default, or to a warm-started proxsuite dense solver
+(``backend="proxsuite"``); each falls back to the other.
 
 Shortcut (exact): a level's QP is convex, so if the minimiser of its objective
 without constraints (one 9n x 9n linear solve, ``w = 0``) satisfies every
 constraint, it *is* the QP's solution.  Most cycles no limit or damper row is
-active and the cascade then needs no iterative solve at all; proxsuite runs
+active and the cascade then needs no iterative solve at all; the QP solver runs
 only when a constraint would be violated (``unconstrained_first=False`` always
-calls proxsuite, e.g. to benchmark it).  The shortcut, the trivial-level skip,
+calls it, e.g. to benchmark it).  The shortcut, the trivial-level skip,
 the kept bounds and the projector are compiled with numba
 (:mod:`app.hqp.kernels`): numpy's per-call overhead on these 18 x 18 problems
 cost ~5x the arithmetic.
@@ -97,7 +99,7 @@ class HqpResult:
 
 
 class HierarchicalQP:
-    """A cascade of proxsuite dense QPs with fixed sizes, kept across cycles.
+    """A cascade of level QPs with fixed sizes (the solver objects are kept across cycles).
 
     Args:
         n: number of joint velocities (all arms stacked).
@@ -107,11 +109,23 @@ class HierarchicalQP:
             error of ~``eps / 1e-6`` in the flat directions: 1e-12 keeps joint
             velocities within ~1e-6 rad/s of an exact active-set solution (DAQP).
         max_iter: iteration budget of one level; exceeding it is a failure.
+        backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
+            (default): DAQP, a dual active-set method (exact; ~15 us per level QP
+            here), then proxsuite if DAQP refuses.  ``"proxsuite"``: proxsuite dense,
+            warm-started, then DAQP.  Measured in live drags (teleop scene, 360
+            recorded level QPs): proxsuite 0.11 ms median cold and 1.4-4 ms per level
+            in the loop (warm starts from a very different previous problem), DAQP
+            0.014 ms, same solutions (median difference 6e-7 rad/s; the two
+            outliers were proxsuite misreporting infeasibility).
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-12,
                  max_iter: int = 1000,
-                 unconstrained_first: bool = True, skip_trivial: bool = True) -> None:
+                 unconstrained_first: bool = True, skip_trivial: bool = True,
+                 backend: str = "daqp") -> None:
+        if backend not in ("daqp", "proxsuite"):
+            raise ValueError(f"backend must be 'daqp' or 'proxsuite', got {backend!r}")
+        self.qp_backend = backend
         self.n = n
         self.unconstrained_first = unconstrained_first
         self.skip_trivial = skip_trivial
@@ -317,8 +331,22 @@ class HierarchicalQP:
         Raises:
             SolverError: no usable (converged, finite) solution.
         """
+        if self.qp_backend == "daqp":
+            x, ok = _daqp_fallback(H, g, C, lo, up)
+            if ok:
+                return x, "DAQP_SOLVED", 0
+            # DAQP refused (a degenerate level, see below): proxsuite, then the relaxed margin.
+            return self._solve_qp_proxsuite(p, H, g, C, lo, up, cold=True)
+        return self._solve_qp_proxsuite(p, H, g, C, lo, up, cold=False)
+
+    def _solve_qp_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
+                            lo: np.ndarray, up: np.ndarray, cold: bool
+                            ) -> tuple[np.ndarray, str, int]:
+        """proxsuite (warm-started unless ``cold``), then DAQP, then DAQP with a wider margin."""
         spec = self.specs[p]
         qp = self._qps[p]
+        if cold:
+            self._initialised[p] = False
         if not self._initialised[p]:
             # proxsuite 0.8.0 trap: no warm start from a previous result before the
             # first solve; initialise and solve cold, then switch to warm starts.
