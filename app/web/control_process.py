@@ -136,7 +136,9 @@ class ControlProcess:
         for t in self._threads:
             t.start()
         if not self._first.wait(START_TIMEOUT_S) or self._snapshot is None:
-            code = self._proc.poll()
+            code = None
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                code = self._proc.wait(1.0)  # EOF can arrive just before the exit status
             reason = self.error or ("timeout" if code is None else f"it exited with code {code}")
             self.stop()
             raise HqpError(f"control process did not start: {reason}")
