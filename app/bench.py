@@ -16,9 +16,9 @@ What is measured, per cycle of the closed loop (one process, one run):
      without the unconstrained shortcut (proxsuite on every non-trivial level), to
      show what the shortcut buys; ``proxsuite_shortcut``: with the shortcut (the
      default before DAQP became the level solver);
-   - ``daqp`` (if importable): the same cascade (:class:`DaqpCascade`, a subclass of
-     :class:`HierarchicalQP` that only swaps the level-QP backend) with DAQP as the
-     level solver, with the shortcut (a drop-in for proxsuite) and on every level.
+   - ``daqp_shortcut`` / ``daqp_every_level``: :class:`DaqpCascade`, a subclass of
+     :class:`HierarchicalQP` that keeps one warm-started ``daqp.Model`` per level
+     (ours calls the stateless ``daqp.solve``), with and without the shortcut.
 
    A baseline's *cycle* is our cycle with our cascade time replaced by its cascade
    time (the non-QP phases are shared, measured once).  Joint velocities are compared
