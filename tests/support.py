@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from app.model.robot import ArmModel
+
+if TYPE_CHECKING:
+    from app.web import LiveApp
+    from app.web.wire_client import WireClient
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -27,3 +35,42 @@ def random_configuration(arm: ArmModel, rng: np.random.Generator,
     The grasp (``q[9]``) is drawn inside its own range too; it moves no tracked frame.
     """
     return rng.uniform(arm.q_lower + margin, arm.q_upper - margin)
+
+
+# ------------------------------------------------------------ live-app helpers
+def poll(predicate: Callable[[], bool], timeout_s: float,
+         every: Callable[[], None] | None = None) -> bool:
+    """Wait until ``predicate()`` holds (checked every 10 ms, ``every()`` before each
+    check) or ``timeout_s`` passes; the last check's result."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if every is not None:
+            every()
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+@contextmanager
+def running_app(scenario: str = "teleop", **kwargs: Any) -> Iterator[LiveApp]:
+    """A started :class:`~app.web.LiveApp` on a free port, stopped on exit."""
+    from app.web import LiveApp
+
+    app = LiveApp(scenario_path(scenario), **{"port": 0, **kwargs}).start()
+    try:
+        yield app
+    finally:
+        app.stop()
+
+
+def connect_client(app: LiveApp, names: Sequence[str], timeout_s: float,
+                   ready: Callable[[WireClient], bool] | None = None) -> WireClient:
+    """A protocol client that has received the scene nodes ``names`` (and ``ready``)."""
+    from app.web.wire_client import WireClient
+
+    client = WireClient(app.url).connect()
+    assert client.wait_for(lambda c: all(n in c.positions for n in names)
+                           and (ready is None or ready(c)), timeout_s), \
+        "a client did not receive the scene"
+    return client

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from app.web import LiveApp
-from tests.support import scenario_path
+from tests.support import running_app
 
 CHROMIUM = Path("/usr/bin/chromium")
 TIMEOUT_MS = 90_000  # bail-out for a software-rendered first frame on a busy machine
@@ -35,11 +35,8 @@ def require_chromium() -> None:
 
 @pytest.fixture
 def live_app() -> Iterator[LiveApp]:
-    app = LiveApp(scenario_path("teleop"), port=0).start()
-    try:
+    with running_app() as app:
         yield app
-    finally:
-        app.stop()
 
 
 def test_page_shows_canvas_and_panel(live_app: LiveApp) -> None:

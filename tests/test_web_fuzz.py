@@ -10,10 +10,11 @@ only.  Timeouts are bail-outs for a broken app, never performance assertions.
 
 from __future__ import annotations
 
+import functools
 import http.client
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import msgspec.msgpack
@@ -29,7 +30,8 @@ from app.web.inputs import (
     validate_pose,
 )
 from app.web.wire_client import WireClient
-from tests.support import scenario_path
+from tests.support import connect_client, running_app, scenario_path
+from tests.support import poll as poll_until
 
 BAIL_OUT_S = 30.0
 BURST_UPDATES = 3000
@@ -38,31 +40,19 @@ LEFT, RIGHT, BALL = "/left/target", "/right/target", "/obstacles/ball"
 NAMES = (LEFT, RIGHT, "/left/tool_tip", "/right/tool_tip", BALL)
 
 
-def poll(predicate: Callable[[], bool], timeout_s: float = BAIL_OUT_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+poll = functools.partial(poll_until, timeout_s=BAIL_OUT_S)
 
 
 @pytest.fixture(scope="module")
 def app() -> Iterator[LiveApp]:
     """One app for the module (control loop in its child process, the default)."""
-    live = LiveApp(scenario_path("teleop"), port=0).start()
-    try:
+    with running_app() as live:
         yield live
-    finally:
-        live.stop()
 
 
 def connect(app: LiveApp) -> WireClient:
-    client = WireClient(app.url).connect()
-    assert client.wait_for(lambda c: all(n in c.positions for n in NAMES)
-                           and any("hqp-status" in _content(m) for m in c.gui.values()),
-                           BAIL_OUT_S), "a client did not receive the scene"
-    return client
+    return connect_client(app, NAMES, BAIL_OUT_S,
+                          lambda c: any("hqp-status" in _content(m) for m in c.gui.values()))
 
 
 @pytest.fixture(scope="module")

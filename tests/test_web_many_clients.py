@@ -18,7 +18,7 @@ import pytest
 from app.web import LiveApp
 from app.web.invariants import RCM_LIMIT_M
 from app.web.wire_client import WireClient
-from tests.support import scenario_path
+from tests.support import connect_client, running_app
 
 BAIL_OUT_S = 60.0
 N_CLIENTS = 10
@@ -31,17 +31,12 @@ NAMES = ("/left/target", "/right/target", "/left/tool_tip", "/right/tool_tip")
 
 @pytest.fixture
 def app() -> Iterator[LiveApp]:
-    live = LiveApp(scenario_path("teleop"), port=0).start()
-    try:
+    with running_app() as live:
         yield live
-    finally:
-        live.stop()
 
 
 def connect(app: LiveApp) -> WireClient:
-    client = WireClient(app.url).connect()
-    assert client.wait_for(lambda c: all(n in c.positions for n in NAMES), BAIL_OUT_S)
-    return client
+    return connect_client(app, NAMES, BAIL_OUT_S)
 
 
 def loop_rate(app: LiveApp, seconds: float) -> tuple[float, int]:

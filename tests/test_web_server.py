@@ -5,6 +5,7 @@ Timeouts here are bail-outs for a broken app, never performance assertions.
 
 from __future__ import annotations
 
+import functools
 import http.client
 import signal
 import socket
@@ -12,14 +13,15 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from app.web import LiveApp
 from app.web.wire_client import WireClient
-from tests.support import ROOT, scenario_path
+from tests.support import ROOT, connect_client, running_app, scenario_path
+from tests.support import poll as poll_until
 
 BAIL_OUT_S = 60.0
 RCM_TOL_M = 1e-4
@@ -51,34 +53,19 @@ def port_bindable(port: int) -> bool:
     return True
 
 
-def poll(predicate: Callable[[], bool], timeout_s: float = BAIL_OUT_S,
-         every: Callable[[], None] | None = None) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if every is not None:
-            every()
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+poll = functools.partial(poll_until, timeout_s=BAIL_OUT_S)
 
 
 @pytest.fixture(params=["process", "thread"])
 def live_app(request: pytest.FixtureRequest) -> Iterator[LiveApp]:
     """The app with its control loop in a child process (default) or in a thread."""
-    app = LiveApp(scenario_path("teleop"), port=0, control=request.param).start()
-    try:
+    with running_app(control=request.param) as app:
         yield app
-    finally:
-        app.stop()
 
 
 def connected(app: LiveApp) -> WireClient:
-    client = WireClient(app.url).connect()
-    names = ("/left/target", "/right/target", "/left/tool_tip", "/right/tool_tip",
-             "/obstacles/ball")
-    assert client.wait_for(lambda c: all(n in c.positions for n in names), BAIL_OUT_S)
-    return client
+    return connect_client(app, ("/left/target", "/right/target", "/left/tool_tip",
+                                "/right/tool_tip", "/obstacles/ball"), BAIL_OUT_S)
 
 
 def rcm_ok(app: LiveApp) -> None:
