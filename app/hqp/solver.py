@@ -332,20 +332,21 @@ class HierarchicalQP:
             SolverError: no usable (converged, finite) solution.
         """
         if self.qp_backend == "daqp":
-            x, ok = _daqp_fallback(H, g, C, lo, up)
+            x, ok = _daqp_solve(H, g, C, lo, up)
             if ok:
                 return x, "DAQP_SOLVED", 0
             # DAQP refused (a degenerate level, see below): proxsuite, then the relaxed margin.
-            return self._solve_qp_proxsuite(p, H, g, C, lo, up, cold=True)
-        return self._solve_qp_proxsuite(p, H, g, C, lo, up, cold=False)
+            return self._solve_qp_proxsuite(p, H, g, C, lo, up, daqp_refused=True)
+        return self._solve_qp_proxsuite(p, H, g, C, lo, up, daqp_refused=False)
 
     def _solve_qp_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
-                            lo: np.ndarray, up: np.ndarray, cold: bool
+                            lo: np.ndarray, up: np.ndarray, daqp_refused: bool
                             ) -> tuple[np.ndarray, str, int]:
-        """proxsuite (warm-started unless ``cold``), then DAQP, then DAQP with a wider margin."""
+        """proxsuite, then DAQP (unless it already refused this problem, in which case
+        proxsuite also starts cold), then DAQP with a wider margin."""
         spec = self.specs[p]
         qp = self._qps[p]
-        if cold:
+        if daqp_refused:
             self._initialised[p] = False
         if not self._initialised[p]:
             # proxsuite 0.8.0 trap: no warm start from a previous result before the
@@ -374,7 +375,7 @@ class HierarchicalQP:
             # N) but feasible-by-construction levels; DAQP, a dual active-set method, solves
             # them exactly.  Only if both fail is the cycle lost.
             self._initialised[p] = False  # start the next cycle cold
-            x, ok = _daqp_fallback(H, g, C, lo, up)
+            x, ok = (np.zeros(0), False) if daqp_refused else _daqp_solve(H, g, C, lo, up)
             if ok:
                 name = f"{name}->DAQP_SOLVED"
             else:
@@ -385,7 +386,7 @@ class HierarchicalQP:
                 # Widening the margin to _RELAXED_TOL makes it solvable (checked on
                 # the recorded cases); the result may exceed a kept row or the box by
                 # at most that much [rad/s, m/s], the box is clipped after the cascade.
-                x, ok = _daqp_fallback(H, g, C, np.minimum(lo, -_RELAXED_TOL),
+                x, ok = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
                                        np.maximum(up, _RELAXED_TOL))
                 if not ok:
                     raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
@@ -393,7 +394,7 @@ class HierarchicalQP:
         return x, name, iterations
 
 
-def _daqp_fallback(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                    up: np.ndarray) -> tuple[np.ndarray, bool]:
     """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP; ``(x, success)``."""
     big = _INF_HALF
