@@ -44,9 +44,11 @@ def test_project_out_leaves_an_orthogonal_projector(m: int, rank: int) -> None:
     rng = np.random.default_rng(m * 100 + rank)
     # Start from a non-trivial projector: remove 3 random directions.
     N = np.eye(n)
-    kernels.project_out(N, rng.normal(size=(3, n)), np.arange(3), 1e-10)
-    AN = _rank_deficient_rows(rng, m, n, rank) @ N if rank else np.zeros((m, n))
-    found = kernels.project_out(N, AN, np.arange(m), 1e-10)
+    rows3 = rng.normal(size=(3, n))
+    kernels.project_out(N, rows3, rows3, np.arange(3), 1e-10)
+    A = _rank_deficient_rows(rng, m, n, rank) if rank else np.zeros((m, n))
+    AN = A @ N
+    found = kernels.project_out(N, AN, A, np.arange(m), 1e-10)
     assert found == min(rank, n - 3)
     assert np.allclose(N, N.T, atol=1e-12)
     assert np.allclose(N @ N, N, atol=1e-10)
@@ -54,11 +56,37 @@ def test_project_out_leaves_an_orthogonal_projector(m: int, rank: int) -> None:
     assert round(float(np.trace(N))) == n - 3 - found
 
 
+@pytest.mark.parametrize("scale", [1.0, 1e-3, 1e-6])
+def test_project_out_takes_a_weak_independent_row(scale: float) -> None:
+    """Independence is judged per row, not against the level's largest row: a row
+    scaled by a small weight, nearly but not exactly parallel to a strong one, is
+    still projected out (a lower level must not move along it)."""
+    rng = np.random.default_rng(7)
+    strong = rng.normal(size=18)
+    weak = strong + 1e-3 * rng.normal(size=18)  # 1e-3 relative: independent
+    A = np.vstack([strong, scale * weak])
+    N = np.eye(18)
+    assert kernels.project_out(N, A, A, np.arange(2), 1e-10) == 2
+    assert np.abs(A @ N).max() <= 1e-12
+
+
+def test_project_out_drops_what_a_higher_level_took() -> None:
+    """A row already in the span removed by a higher level (its projection is
+    round-off) adds no direction, however small its weight."""
+    rng = np.random.default_rng(8)
+    row = rng.normal(size=18)
+    N = np.eye(18)
+    kernels.project_out(N, row[None, :], row[None, :], np.arange(1), 1e-10)
+    for scale in (1.0, 1e-4):
+        A = scale * (row + 1e-9 * rng.normal(size=18))[None, :]
+        assert kernels.project_out(N.copy(), A @ N, A, np.arange(1), 1e-10) == 0
+
+
 def test_project_out_only_uses_the_listed_rows() -> None:
     rng = np.random.default_rng(3)
     AN = rng.normal(size=(5, 18))
     N = np.eye(18)
-    kernels.project_out(N, AN, np.array([0, 2]), 1e-10)
+    kernels.project_out(N, AN, AN, np.array([0, 2]), 1e-10)
     assert np.allclose(AN[[0, 2]] @ N, 0.0, atol=1e-12)
     assert np.abs(AN[[1, 3, 4]] @ N).max() > 0.1
 

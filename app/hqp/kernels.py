@@ -132,16 +132,24 @@ def keep_bounds(C: np.ndarray, d: np.ndarray, dq: np.ndarray, u: np.ndarray, r0:
 
 
 @njit(cache=True)
-def project_out(N: np.ndarray, AN: np.ndarray, rows: np.ndarray, pivot_tol: float) -> int:
+def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarray,
+                pivot_tol: float) -> int:
     """``N <- N - X^T X`` with ``X`` an orthonormal basis of the span of ``AN[rows]``.
 
     Pivoted Gram-Schmidt (the row-space form of a pivoted Cholesky of the Gram
     matrix ``AN AN^T``, LAPACK ``dpstrf``): at each step the remaining row with the
-    largest residual norm is normalised and projected out of the others (twice,
-    for orthogonality to round-off).  It stops when the largest squared residual
-    falls to ``pivot_tol`` times ``max(largest squared row norm, 1)``, i.e. rows
-    within ~1e-5 (relative) of the span already taken count as dependent: letting
-    them through would amplify round-off until ``N`` is no longer a projector.
+    largest residual, relative to its own norm before any projection (``A_ref``,
+    the level's rows before ``N`` was applied; ``AN`` itself on the first level),
+    is normalised and projected out of the others (twice, for orthogonality to
+    round-off).  A row whose squared residual is at most ``pivot_tol`` times its
+    own squared norm counts as dependent (already in the span taken, by this or
+    a higher level): letting it through would amplify round-off until ``N`` is no
+    longer a projector.
+
+    The test is per row, so a row's weight (its scale) never decides whether it
+    is independent.  With a test against the level's largest row, a collision row
+    of weight 4e-5 beside tracking rows of weight 0.1 counted as dependent and a
+    lower level moved along it (a level-3 residual changed by 2.5e-6).
     Returns the rank.
     """
     m = rows.shape[0]
@@ -150,24 +158,26 @@ def project_out(N: np.ndarray, AN: np.ndarray, rows: np.ndarray, pivot_tol: floa
         return 0
     R = np.empty((m, n))
     norms = np.empty(m)
-    scale = 1.0
+    tol = np.empty(m)
     for a in range(m):
         s = 0.0
+        ref = 0.0
         for j in range(n):
             v = AN[rows[a], j]
             R[a, j] = v
             s += v * v
+            w = A_ref[rows[a], j]
+            ref += w * w
         norms[a] = s
-        scale = max(scale, s)
-    tol = pivot_tol * scale
+        tol[a] = pivot_tol * ref
     X = np.empty((min(m, n), n))
     used = np.zeros(m, np.bool_)
     rank = 0
     while rank < min(m, n):
-        best, best_norm = -1, tol
+        best, best_ratio = -1, 1.0
         for a in range(m):
-            if not used[a] and norms[a] > best_norm:
-                best, best_norm = a, norms[a]
+            if not used[a] and norms[a] > tol[a] and norms[a] > best_ratio * tol[a]:
+                best, best_ratio = a, norms[a] / tol[a]
         if best < 0:
             break
         used[best] = True
@@ -182,7 +192,7 @@ def project_out(N: np.ndarray, AN: np.ndarray, rows: np.ndarray, pivot_tol: floa
         s = 0.0
         for j in range(n):
             s += R[best, j] * R[best, j]
-        if not s > tol:
+        if not s > tol[best]:
             continue
         inv = 1.0 / math.sqrt(s)
         for j in range(n):
@@ -318,7 +328,7 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                     rows[k] = i - a0
                     k += 1
             if k > 0:  # only levels that were solved have active rows: AN is current
-                project_out(N, AN, rows[:k], pivot_tol)
+                project_out(N, AN, A[a0:a1], rows[:k], pivot_tol)
                 identity = False
     return n_levels, identity
 
@@ -328,7 +338,8 @@ def warm_up(n: int) -> None:
     with the argument types it uses, so no compilation ever happens mid-control."""
     N = np.eye(n)
     AN = np.ones((2, n))
-    project_out(N, AN, np.flatnonzero(np.ones(2, dtype=np.bool_)), 1e-10)
+    project_out(N, AN, AN, np.flatnonzero(np.ones(2, dtype=np.bool_)), 1e-10)
+    project_out(N, AN, np.ones((4, n))[1:3], np.flatnonzero(np.ones(2, dtype=np.bool_)), 1e-10)
     C = np.ones((1, n))
     d = np.zeros(1)
     u = np.zeros(1)

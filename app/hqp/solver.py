@@ -96,6 +96,9 @@ class HqpResult:
 
     dq: np.ndarray
     levels: list[LevelReport] = field(default_factory=list)
+    failure: str = ""
+    """Why the cascade stopped early (a level below the hard ones failed or the time
+    budget ran out): ``dq`` is then the solution of the levels above it."""
 
 
 class HierarchicalQP:
@@ -109,6 +112,13 @@ class HierarchicalQP:
             error of ~``eps / 1e-6`` in the flat directions: 1e-12 keeps joint
             velocities within ~1e-6 rad/s of an exact active-set solution (DAQP).
         max_iter: iteration budget of one level; exceeding it is a failure.
+        max_iter_in: proxsuite's inner iterations per outer one.
+        hard_levels: the first ``hard_levels`` levels must be solved: their failure
+            raises :class:`SolverError` (the caller holds still).  A later level's
+            failure, or a time budget exhausted before it, ends the cascade with the
+            solution of the levels above it and ``HqpResult.failure`` set.
+        time_budget_s: wall time [s] after which no further iterative level QP is
+            started in a cycle (a QP call itself is bounded by its iterations).
         backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
             (default): DAQP, a dual active-set method (exact; ~15 us per level QP
             here), then proxsuite if DAQP refuses.  ``"proxsuite"``: proxsuite dense,
@@ -120,11 +130,14 @@ class HierarchicalQP:
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-12,
-                 max_iter: int = 1000,
+                 max_iter: int = 200, max_iter_in: int = 20,
                  unconstrained_first: bool = True, skip_trivial: bool = True,
-                 backend: str = "daqp") -> None:
+                 backend: str = "daqp", hard_levels: int | None = None,
+                 time_budget_s: float = 0.05) -> None:
         if backend not in ("daqp", "proxsuite"):
             raise ValueError(f"backend must be 'daqp' or 'proxsuite', got {backend!r}")
+        self.hard_levels = len(specs) if hard_levels is None else int(hard_levels)
+        self.time_budget_s = float(time_budget_s)
         self.qp_backend = backend
         self.n = n
         self.unconstrained_first = unconstrained_first
@@ -132,7 +145,8 @@ class HierarchicalQP:
         # Kept inequality rows are relaxed by this much [units of the row, m/s for
         # the damper] so the solver tolerance cannot make them infeasible below.
         self.keep_tol = 1e-7
-        # Squared residual row norms below this (relative) count as zero in the projector.
+        # Squared residual row norms below this times the row's own squared norm count
+        # as dependent in the projector (kernels.project_out).
         self.pivot_tol = 1e-10
         self.specs = list(specs)
         self._qps: list[proxsuite.proxqp.dense.QP] = []
@@ -146,6 +160,9 @@ class HierarchicalQP:
             qp.settings.eps_abs = eps_abs
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = max_iter
+            # proxsuite also iterates inside each outer iteration (default 1500): a
+            # level DAQP refused with a 1e100 weight spun for 20-30 s per call.
+            qp.settings.max_iter_in = max_iter_in
             qp.settings.verbose = False
             # The default infeasibility thresholds (1e-4) mistake a small damping
             # for an unbounded direction; our levels are feasible by construction.
@@ -222,6 +239,7 @@ class HierarchicalQP:
             SolverError: a level did not converge or returned non-finite values.
             ValueError: a level's rows do not have the sizes of its spec.
         """
+        t_start = time.perf_counter()
         self._pack(problems)
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
@@ -254,7 +272,17 @@ class HierarchicalQP:
                                                share_us, qp=False))
             if stop >= n_levels:
                 break
-            z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
+            try:
+                if time.perf_counter() - t_start > self.time_budget_s:
+                    raise SolverError(self.specs[stop].name, f"cycle time budget of "
+                                      f"{self.time_budget_s * 1e3:g} ms exhausted before it")
+                z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
+            except SolverError as exc:
+                if stop < self.hard_levels:
+                    raise
+                reports.append(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
+                np.clip(dq, lower, upper, out=dq)
+                return HqpResult(dq, reports, f"{exc}; kept the levels above it")
             reports.append(report)
             dq += N @ z
             kernels.keep_bounds(self._C, self._d, dq, self._u, self._in_off[stop],
@@ -262,7 +290,8 @@ class HierarchicalQP:
             if stop < n_levels - 1:
                 rows = np.flatnonzero(self._active[self._obj_off[stop]:self._obj_off[stop + 1]])
                 if rows.size:
-                    kernels.project_out(N, AN, rows, self.pivot_tol)
+                    kernels.project_out(N, AN, self._A[self._obj_off[stop]:self._obj_off[stop + 1]],
+                                        rows, self.pivot_tol)
                     identity = False
             p = stop + 1
         # Solver tolerances may leave dq a hair outside the box: never let it through.
