@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from app.errors import HqpError, ScenarioError
+from app.scenario import Scenario, scenario_warnings
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "teleop.toml"
@@ -95,6 +96,11 @@ def _summary(metrics: dict) -> str:
     return "\n".join(lines)
 
 
+def _print_warnings(scenario: Scenario) -> None:
+    for line in scenario_warnings(scenario):
+        print(f"warning: {line}", file=sys.stderr)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from app.scenario import load_scenario
     from app.sim.metrics import compute_metrics
@@ -102,6 +108,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from app.sim.runner import run_scenario
 
     scenario = load_scenario(args.scenario_file, args.overrides)
+    _print_warnings(scenario)
     log = run_scenario(scenario, progress=not args.quiet)
     metrics = compute_metrics(log)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -145,8 +152,10 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from app.scenario import load_scenario
     from app.web.server import serve
 
+    _print_warnings(load_scenario(args.scenario, args.overrides))
     return serve(args.scenario, args.host, args.port, args.overrides)
 
 

@@ -186,7 +186,7 @@ def test_unknown_table(tmp_path: Path) -> None:
 def test_negative_radius(tmp_path: Path) -> None:
     path = tmp_path / "x.toml"
     message = _error(path, FULL.replace("radius_m = 0.03", "radius_m = -0.01"))
-    assert message == f"{path}: arms.left.target.radius_m: must be > 0, got -0.01"
+    assert message == f"{path}: arms.left.target.radius_m: must be > 0 and <= 0.5 [m], got -0.01"
 
 
 def test_string_where_number_belongs(tmp_path: Path) -> None:
@@ -210,7 +210,7 @@ def test_unreadable_and_non_utf8(tmp_path: Path) -> None:
 
 # (override applied to FULL, dotted field, repr of the offending value)
 BAD_VALUES = [
-    ("scenario.dt_s=0", "scenario.dt_s", "must be > 0 and <= 0.1, got 0"),
+    ("scenario.dt_s=0", "scenario.dt_s", "must be >= 0.0001 and <= 0.02 [s], got 0"),
     ("scenario.dt_s=0.2", "scenario.dt_s", "0.2"),
     ("scenario.dt_s=true", "scenario.dt_s", "True"),
     ("scenario.dt_s=nan", "scenario.dt_s", "must be finite, got nan"),
@@ -228,21 +228,22 @@ BAD_VALUES = [
     ("tasks.rcm_rows=3", "tasks.rcm_rows", "must be one of 1, 2, got 3"),
     ("tasks.rcm_rows=2.0", "tasks.rcm_rows", "2.0"),
     ("tasks.rcm_rows=true", "tasks.rcm_rows", "True"),
-    ("tasks.rcm_gain_per_s=-1", "tasks.rcm_gain_per_s", "must be >= 0, got -1"),
+    ("tasks.rcm_gain_per_s=-1", "tasks.rcm_gain_per_s", "must be > 0 and <= 10000.0 [1/s], got -1"),
     ("tasks.tracking_gain_per_s=false", "tasks.tracking_gain_per_s", "False"),
     ("tasks.collision_weight=-0.5", "tasks.collision_weight", "-0.5"),
     ("tasks.manipulability_weight=-1e-3", "tasks.manipulability_weight", "-0.001"),
-    ("tasks.tracking_max_linear_m_s=0", "tasks.tracking_max_linear_m_s", "must be > 0, got 0"),
-    ("tasks.damping=0", "tasks.damping", "must be > 0, got 0"),
+    ("tasks.tracking_max_linear_m_s=0", "tasks.tracking_max_linear_m_s",
+     "must be > 0 and <= 1.0 [m/s], got 0"),
+    ("tasks.damping=0", "tasks.damping", "must be >= 1e-09 and <= 1.0, got 0"),
     ("tasks.joint_limit_gain=0", "tasks.joint_limit_gain", "must be > 0 and <= 1, got 0"),
     ("tasks.joint_limit_gain=1.5", "tasks.joint_limit_gain", "1.5"),
     ("collision.activation_distance_m=-0.01", "collision.activation_distance_m", "-0.01"),
-    ("collision.damper_xi_m_s=0", "collision.damper_xi_m_s", "must be > 0, got 0"),
+    ("collision.damper_xi_m_s=0", "collision.damper_xi_m_s", "must be > 0 and <= 1.0 [m/s], got 0"),
     ("collision.tool_tool=0", "collision.tool_tool", "got 0"),
     ("collision.safety_distance_m=0.04", "collision.safety_distance_m",
-     "must be < activation_distance_m (0.04), got 0.04"),
+     "must be at least 1 mm below activation_distance_m (0.04 m), got 0.04"),
     ("collision.safety_distance_m=0.025", "collision.safety_distance_m",
-     "must be < damper_influence_distance_m (0.02), got 0.025"),
+     "must be at least 1 mm below damper_influence_distance_m (0.02 m), got 0.025"),
     ("arms={}", "arms", "must define 1 or 2 arms, got []"),
     ("arms.third={base_position_m=[0,0,0], trocar_m=[0,0,0.3], "
      "target={kind='fixed', position_m=[0,0,0.2]}}", "arms", "['left', 'right', 'third']"),
@@ -265,7 +266,8 @@ BAD_VALUES = [
     ("arms.left.target.kind='line'", "arms.left.target.kind",
      "must be one of 'fixed', 'teleop', 'circle', got 'line'"),
     ("arms.left.target.kind=1", "arms.left.target.kind", "got 1"),
-    ("arms.left.target.radius_m=0", "arms.left.target.radius_m", "must be > 0, got 0"),
+    ("arms.left.target.radius_m=0", "arms.left.target.radius_m",
+     "must be > 0 and <= 0.5 [m], got 0"),
     ("arms.left.target.period_s=-8", "arms.left.target.period_s", "-8"),
     ("arms.left.target.normal=[0,0,0]", "arms.left.target.normal",
      "must have a nonzero norm, got [0, 0, 0]"),
@@ -288,12 +290,14 @@ BAD_VALUES = [
     ("obstacles=[]", "obstacles", "must be a table, got []"),
     ("obstacles.ball=3", "obstacles.ball", "must be a table, got 3"),
     ("obstacles.9ball={centre_m=[0,0,0], radius_m=0.01}", "obstacles.9ball", "'9ball'"),
-    ("obstacles.ball.radius_m=0", "obstacles.ball.radius_m", "must be > 0, got 0"),
+    ("obstacles.ball.radius_m=0", "obstacles.ball.radius_m", "must be > 0 and <= 0.5 [m], got 0"),
     ("obstacles.ball.centre_m=[0,0]", "obstacles.ball.centre_m", "[0, 0]"),
     ("obstacles.ball.motion='teleport'", "obstacles.ball.motion",
      "must be one of 'static', 'linear', 'waypoints', got 'teleport'"),
-    ("obstacles.ball.speed_m_s=0", "obstacles.ball.speed_m_s", "must be > 0, got 0"),
-    ("obstacles.ball.start_time_s=-1", "obstacles.ball.start_time_s", "must be >= 0, got -1"),
+    ("obstacles.ball.speed_m_s=0", "obstacles.ball.speed_m_s",
+     "must be > 0 and <= 1.0 [m/s], got 0"),
+    ("obstacles.ball.start_time_s=-1", "obstacles.ball.start_time_s",
+     "must be >= 0 and <= 3600.0 [s], got -1"),
     ("obstacles.ball.loop=1", "obstacles.ball.loop", "got 1"),
     ("obstacles.ball.waypoints_m=[[0,0,0]]", "obstacles.ball.waypoints_m",
      "unknown key for motion 'linear'"),
@@ -307,6 +311,35 @@ BAD_VALUES = [
     ("obstacles.still.speed_m_s=0.1", "obstacles.still.speed_m_s",
      "unknown key for motion 'static'"),
     ("extra.key=1", "extra", "unknown table, got {'key': 1}"),
+    # Physical ranges: values that are numbers but not physics.
+    ("scenario.dt_s=0.1", "scenario.dt_s", "must be >= 0.0001 and <= 0.02 [s], got 0.1"),
+    ("scenario.dt_s=5e-5", "scenario.dt_s", "got 5e-05"),
+    ("tasks.manipulability_weight=1e100", "tasks.manipulability_weight", "<= 1.0, got 1e+100"),
+    ("tasks.rcm_gain_per_s=1e300", "tasks.rcm_gain_per_s", "got 1e+300"),
+    ("tasks.collision_weight=1e9", "tasks.collision_weight", "<= 100.0, got 1000000000.0"),
+    ("tasks.damping=1e-300", "tasks.damping", "got 1e-300"),
+    ("tasks.tracking='pose'", "tasks.tracking", "must be one of 'position_first', '6d'"),
+    ("collision.activation_distance_m=1000", "collision.activation_distance_m",
+     "must be > 0 and <= 0.2 [m], got 1000"),
+    ("collision.activation_distance_m=1e100", "collision.activation_distance_m", "1e+100"),
+    ("collision.damper_influence_distance_m=0.0045", "collision.safety_distance_m",
+     "at least 1 mm below damper_influence_distance_m"),
+    ("collision={activation_distance_m=0.04, safety_distance_m=0.004, "
+     "damper_influence_distance_m=0.0055, damper_xi_m_s=0.9}", "collision.damper_xi_m_s",
+     "must be <= (damper_influence_distance_m - safety_distance_m) / dt_s"),
+    ("obstacles.ball.radius_m=1e100", "obstacles.ball.radius_m", "got 1e+100"),
+    ("obstacles.ball.centre_m=[1e300,0,0]", "obstacles.ball.centre_m",
+     "must have every component within [-3, 3] [m]"),
+    ("obstacles.ball.speed_m_s=50", "obstacles.ball.speed_m_s", "got 50"),
+    ("arms.left.trocar_m=[1e300,0,0]", "arms.left.trocar_m", "within [-3, 3] [m]"),
+    ("arms.left.base_position_m=[0,4,0]", "arms.left.base_position_m", "got [0, 4, 0]"),
+    ("arms.left.base_rpy_rad=[0,0,100]", "arms.left.base_rpy_rad", "[rad]"),
+    ("arms.left.initial_joints_rad=[0,0,0,0,0,0,1e9]", "arms.left.initial_joints_rad[6]",
+     "got 1000000000.0"),
+    ("arms.left.target.period_s=0.001", "arms.left.target.period_s",
+     "tip speed <= 1 m/s"),
+    ("arms.left.target.normal=[1e300,0,0]", "arms.left.target.normal", "1e+300"),
+    ("arms.left.target.phase_rad=1e300", "arms.left.target.phase_rad", "1e+300"),
 ]
 
 

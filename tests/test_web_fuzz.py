@@ -267,10 +267,10 @@ def test_scenario_picker_never_names_a_file(app: LiveApp, watcher: WireClient,
 @pytest.mark.parametrize(("label", "value", "notice"), [
     ("left grasp [rad]", NAN, "grasp rejected"),
     ("right grasp [rad]", 1e308, "grasp rejected"),
-    ("Activation [mm]", 1e308, "gains rejected"),
-    ("Activation [mm]", -INF, "gains rejected"),
-    ("Safety [mm]", NAN, "gains rejected"),
-    ("Activation [mm]", 5.0, "gains rejected"),  # in range, but not above the 5 mm safety
+    ("Activation [mm]", 1e308, "settings rejected"),
+    ("Activation [mm]", -INF, "settings rejected"),
+    ("Safety [mm]", NAN, "settings rejected"),
+    ("Activation [mm]", 5.0, "settings rejected"),  # in range, but not above the 5 mm safety
 ])
 def test_bad_slider_values_are_rejected_and_reverted(
         app: LiveApp, watcher: WireClient, fuzzer: WireClient, label: str, value: float,

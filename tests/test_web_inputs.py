@@ -49,10 +49,14 @@ def test_points_and_settings() -> None:
         validate_point((0.0, np.nan, 0.0))
     ok = LiveSettings(True, True, 0.03, 0.005)
     assert validate_settings(ok) is ok
-    with pytest.raises(InvalidInput, match="below the activation"):
+    with pytest.raises(InvalidInput, match="at least 1 mm below activation_distance_m"):
         validate_settings(LiveSettings(True, True, 0.01, 0.01))
-    with pytest.raises(InvalidInput, match="negative"):
+    with pytest.raises(InvalidInput, match="safety_distance_m: must be >= 0"):
         validate_settings(LiveSettings(True, True, 0.01, -0.001))
+    with pytest.raises(InvalidInput, match=r"activation_distance_m: must be > 0 and <= 0.2"):
+        validate_settings(LiveSettings(True, True, 1000.0, 0.005))
+    with pytest.raises(InvalidInput, match="within"):
+        validate_point((1e300, 0.0, 0.0))
 
 
 def test_slot_keeps_newest_value_and_consumes_commands() -> None:

@@ -6,6 +6,7 @@ from app.scenario.loader import (
     parse_overrides,
     parse_scenario,
     scenario_to_dict,
+    scenario_warnings,
 )
 from app.scenario.spec import (
     ArmSpec,
@@ -36,4 +37,5 @@ __all__ = [
     "parse_overrides",
     "parse_scenario",
     "scenario_to_dict",
+    "scenario_warnings",
 ]

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from app.errors import ScenarioError
+from app.scenario import ranges
 from app.scenario.spec import (
     ArmSpec,
     CircleTarget,
@@ -47,6 +48,7 @@ __all__ = [
     "parse_overrides",
     "parse_scenario",
     "scenario_to_dict",
+    "scenario_warnings",
 ]
 
 Rule = Callable[[object, str], Any]
@@ -149,8 +151,12 @@ def _float(
     ge: float | None = None,
     lt: float | None = None,
     le: float | None = None,
+    unit: str = "",
 ) -> Rule:
-    """Rule for a finite number (int or float, not bool) within optional bounds."""
+    """Rule for a finite number (int or float, not bool) within optional bounds.
+
+    ``unit`` (e.g. ``"m"``) is named in the message of an out-of-range value.
+    """
     checks = [
         (test, f"{symbol} {bound!r}", bound)
         for test, symbol, bound in (
@@ -172,7 +178,9 @@ def _float(
         if not math.isfinite(number):
             _fail(where, "must be finite", value)
         if not all(test(number, bound) for test, _, bound in checks):
-            _fail(where, "must be " + " and ".join(text for _, text, _ in checks), value)
+            suffix = f" [{unit}]" if unit else ""
+            _fail(where, "must be " + " and ".join(text for _, text, _ in checks) + suffix,
+                  value)
         return number
 
     return read
@@ -216,12 +224,16 @@ def _numbers(value: object, where: str, lengths: Collection[int]) -> tuple[float
     return tuple(_number(item, f"{where}[{i}]") for i, item in enumerate(value))
 
 
-def _vec3(*, nonzero: bool = False) -> Rule:
-    """Rule for ``[x, y, z]``; ``nonzero`` rejects the zero vector."""
+def _vec3(*, nonzero: bool = False, bound: float = ranges.WORKSPACE_M, unit: str = "m") -> Rule:
+    """Rule for ``[x, y, z]`` with every component within ``+-bound``; ``nonzero``
+    rejects vectors of norm below 1e-6 (directions)."""
 
     def read(value: object, where: str) -> Vec3:
         x, y, z = _numbers(value, where, (3,))
-        if nonzero and x == y == z == 0.0:
+        if max(abs(x), abs(y), abs(z)) > bound:
+            _fail(where, f"must have every component within [{-bound:g}, {bound:g}] [{unit}]",
+                  value)
+        if nonzero and math.sqrt(x * x + y * y + z * z) < 1e-6:
             _fail(where, "must have a nonzero norm", value)
         return (x, y, z)
 
@@ -229,11 +241,17 @@ def _vec3(*, nonzero: bool = False) -> Rule:
 
 
 _point = _vec3()
+_angles = _vec3(bound=ranges.ANGLE_RAD, unit="rad")
+_direction = _vec3(nonzero=True, bound=1e3, unit="")
 
 
 def _joints(value: object, where: str) -> tuple[float, ...]:
     """Rule for start joints: 7 arm joints (tool joints set to 0) or all 10."""
     q = _numbers(value, where, (N_ARM_JOINTS, N_JOINTS))
+    for i, angle in enumerate(q):
+        if abs(angle) > ranges.ANGLE_RAD:
+            _fail(f"{where}[{i}]", f"must be within [{-ranges.ANGLE_RAD:.4g}, "
+                  f"{ranges.ANGLE_RAD:.4g}] [rad]", angle)
     return q + (0.0,) * (N_JOINTS - len(q))
 
 
@@ -269,41 +287,50 @@ def _named(value: object, where: str, read: Callable[[str, object, str], Any]) -
 _SCENARIO: dict[str, Rule] = {
     "name": _str,
     "description": _str,
-    "dt_s": _float(gt=0, le=0.1),
-    "duration_s": _float(gt=0, le=3600),
+    "dt_s": _float(ge=ranges.DT_S[0], le=ranges.DT_S[1], unit="s"),
+    "duration_s": _float(gt=0, le=ranges.DURATION_S, unit="s"),
 }
 
+_rate = _float(ge=0, le=ranges.RATE_PER_S, unit="1/s")
 _TASKS: dict[str, Rule] = {
-    **{f.name: _bool if isinstance(f.default, bool) else _float(ge=0) for f in fields(TaskSpec)},
+    **{f.name: _bool for f in fields(TaskSpec) if isinstance(f.default, bool)},
     "rcm_rows": _one_of(1, 2),
-    "tracking_max_linear_m_s": _float(gt=0),
-    "tracking_max_angular_rad_s": _float(gt=0),
-    "damping": _float(gt=0),
+    "tracking": _one_of("position_first", "6d"),
+    "rcm_gain_per_s": _float(gt=0, le=ranges.RATE_PER_S, unit="1/s"),
+    "tracking_gain_per_s": _rate,
+    "insertion_gain_per_s": _rate,
+    "tracking_max_linear_m_s": _float(gt=0, le=ranges.LINEAR_SPEED_M_S, unit="m/s"),
+    "tracking_max_angular_rad_s": _float(gt=0, le=ranges.ANGULAR_SPEED_RAD_S, unit="rad/s"),
+    "collision_gain_per_s": _float(ge=0, le=ranges.COLLISION_GAIN_PER_S, unit="1/s"),
+    "collision_weight": _float(ge=0, le=ranges.WEIGHT_MAX),
+    "manipulability_gain_per_s": _float(ge=0, le=ranges.MANIPULABILITY_GAIN_PER_S, unit="1/s"),
+    "manipulability_weight": _float(ge=0, le=ranges.MANIPULABILITY_WEIGHT_MAX),
+    "damping": _float(ge=ranges.DAMPING[0], le=ranges.DAMPING[1]),
     "joint_limit_gain": _float(gt=0, le=1),
-    "shaft_trocar_min_m": _float(ge=0, le=0.28),
-    "shaft_trocar_max_m": _float(ge=0, le=0.28),
+    "shaft_trocar_min_m": _float(ge=0, le=0.28, unit="m"),
+    "shaft_trocar_max_m": _float(ge=0, le=0.28, unit="m"),
 }
 
 _COLLISION: dict[str, Rule] = {
-    "activation_distance_m": _float(ge=0),
-    "safety_distance_m": _float(ge=0),
-    "damper_influence_distance_m": _float(ge=0),
-    "damper_xi_m_s": _float(gt=0),
+    "activation_distance_m": _float(gt=0, le=ranges.ACTIVATION_M, unit="m"),
+    "safety_distance_m": _float(ge=0, le=ranges.SAFETY_M, unit="m"),
+    "damper_influence_distance_m": _float(gt=0, le=ranges.INFLUENCE_M, unit="m"),
+    "damper_xi_m_s": _float(gt=0, le=ranges.LINEAR_SPEED_M_S, unit="m/s"),
     "tool_tool": _bool,
 }
 
-_POSE: dict[str, Rule] = {"kind": _str, "position_m": _point, "rpy_rad": _point}
+_POSE: dict[str, Rule] = {"kind": _str, "position_m": _point, "rpy_rad": _angles}
 _CIRCLE: dict[str, Rule] = {
     "kind": _str,
     "centre_m": _point,
-    "radius_m": _float(gt=0),
-    "period_s": _float(gt=0),
-    "normal": _vec3(nonzero=True),
-    "phase_rad": _number,
+    "radius_m": _float(gt=0, le=ranges.RADIUS_M, unit="m"),
+    "period_s": _float(gt=0, le=ranges.PERIOD_S, unit="s"),
+    "normal": _direction,
+    "phase_rad": _float(ge=-ranges.ANGLE_RAD, le=ranges.ANGLE_RAD, unit="rad"),
     "direction": _one_of(1, -1),
-    "rpy_rad": _point,
-    "orientation_amplitude_rad": _float(ge=0, lt=math.pi / 2),
-    "orientation_axis": _vec3(nonzero=True),
+    "rpy_rad": _angles,
+    "orientation_amplitude_rad": _float(ge=0, lt=math.pi / 2, unit="rad"),
+    "orientation_axis": _direction,
 }
 _TARGETS: dict[str, tuple[type, dict[str, Rule], tuple[str, ...]]] = {
     "fixed": (FixedTarget, _POSE, ("position_m",)),
@@ -313,10 +340,14 @@ _TARGETS: dict[str, tuple[type, dict[str, Rule], tuple[str, ...]]] = {
 
 _STATIC: dict[str, Rule] = {
     "centre_m": _point,
-    "radius_m": _float(gt=0),
+    "radius_m": _float(gt=0, le=ranges.RADIUS_M, unit="m"),
     "motion": _str,
 }
-_MOVING: dict[str, Rule] = {"speed_m_s": _float(gt=0), "start_time_s": _float(ge=0), "loop": _bool}
+_MOVING: dict[str, Rule] = {
+    "speed_m_s": _float(gt=0, le=ranges.LINEAR_SPEED_M_S, unit="m/s"),
+    "start_time_s": _float(ge=0, le=ranges.DURATION_S, unit="s"),
+    "loop": _bool,
+}
 _MOTIONS: dict[str, tuple[dict[str, Rule], tuple[str, ...]]] = {
     "static": (_STATIC, ()),
     "linear": ({**_STATIC, "end_m": _point, **_MOVING}, ("end_m", "speed_m_s")),
@@ -329,12 +360,29 @@ def _target(value: object, where: str) -> Any:
     table = _table(value, where)
     kind = _choose(table, where, "kind", _TARGETS)
     cls, rules, required = _TARGETS[kind]
-    return cls(**_read(table, where, rules, required, f" for kind {kind!r}"))
+    target = cls(**_read(table, where, rules, required, f" for kind {kind!r}"))
+    if isinstance(target, CircleTarget):
+        _check_circle_speed(target, where)
+    return target
+
+
+def _check_circle_speed(target: CircleTarget, where: str) -> None:
+    """A scripted path no faster than :data:`ranges.LINEAR_SPEED_M_S` (tip) and
+    :data:`ranges.ANGULAR_SPEED_RAD_S` (orientation oscillation)."""
+    omega = 2.0 * math.pi / target.period_s  # [rad/s]
+    shortest = 2.0 * math.pi * max(target.radius_m / ranges.LINEAR_SPEED_M_S,
+                                   target.orientation_amplitude_rad / ranges.ANGULAR_SPEED_RAD_S)
+    if target.radius_m * omega > ranges.LINEAR_SPEED_M_S or (
+            target.orientation_amplitude_rad * omega > ranges.ANGULAR_SPEED_RAD_S):
+        _fail(_join(where, "period_s"),
+              f"must be >= {shortest:.4g} s for this radius_m and orientation_amplitude_rad "
+              f"(tip speed <= {ranges.LINEAR_SPEED_M_S:g} m/s, angular speed <= "
+              f"{ranges.ANGULAR_SPEED_RAD_S:g} rad/s)", target.period_s)
 
 
 _ARM: dict[str, Rule] = {
     "base_position_m": _point,
-    "base_rpy_rad": _point,
+    "base_rpy_rad": _angles,
     "trocar_m": _point,
     "initial_joints_rad": _joints,
     "grasp_rad": _float(ge=0, le=0.6),
@@ -359,14 +407,15 @@ def _obstacle(name: str, value: object, where: str) -> ObstacleSpec:
     return ObstacleSpec(name=name, **spec)
 
 
-def _collision(value: object) -> CollisionSpec:
-    """Read ``[collision]`` and check that the safety distance is the smallest."""
+def _collision(value: object, dt_s: float) -> CollisionSpec:
+    """Read ``[collision]`` and check the cross-field rules (:func:`ranges.collision_problem`)."""
     spec = CollisionSpec(**_read(value, "collision", _COLLISION))
-    for other in ("activation_distance_m", "damper_influence_distance_m"):
-        bound = getattr(spec, other)
-        if not spec.safety_distance_m < bound:
-            _fail("collision.safety_distance_m", f"must be < {other} ({bound!r})",
-                  spec.safety_distance_m)
+    problem = ranges.collision_problem(spec.activation_distance_m, spec.safety_distance_m,
+                                       spec.damper_influence_distance_m, spec.damper_xi_m_s,
+                                       dt_s)
+    if problem is not None:
+        key, requirement, got = problem
+        _fail(f"collision.{key}", requirement, got)
     return spec
 
 
@@ -383,7 +432,7 @@ def _scenario(raw: object, source: Path | None) -> Scenario:
     if not tasks.shaft_trocar_min_m < tasks.shaft_trocar_max_m:
         _fail("tasks.shaft_trocar_min_m", f"must be < shaft_trocar_max_m "
               f"({tasks.shaft_trocar_max_m!r})", tasks.shaft_trocar_min_m)
-    collision = _collision(top.get("collision", {}))
+    collision = _collision(top.get("collision", {}), head["dt_s"])
     arms = _named(top["arms"], "arms", _arm)
     if not 1 <= len(arms) <= 2:
         _fail("arms", "must define 1 or 2 arms", [arm.name for arm in arms])
@@ -504,6 +553,24 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scena
     except ScenarioError as exc:
         raise _error(f"{label}: {exc}") from None
     return parse_scenario(document, path)
+
+
+def scenario_warnings(scenario: Scenario) -> list[str]:
+    """Valid but risky choices, one line each (the CLI prints them to stderr).
+
+    The paper's 1-row RCM (``tasks.rcm_rows = 1``) leaves the direction normal to
+    the error and the shaft free: under fast avoidance (a sphere at 0.5 m/s
+    through both tools) its error reached 0.5 mm, against 7 um for the 2-row form.
+    """
+    label = scenario.source or scenario.name
+    out = []
+    if scenario.tasks.rcm_rows == 1:
+        out.append(f"{label}: tasks.rcm_rows = 1 (the paper's distance form) does not hold the "
+                   f"RCM within 0.1 mm under fast avoidance (0.5 mm measured); 2 does")
+    if not scenario.tasks.collision_damper:
+        out.append(f"{label}: tasks.collision_damper = false: no hard safety layer, "
+                   f"the safety distance is not enforced")
+    return out
 
 
 def _plain(obj: object) -> Any:

@@ -19,6 +19,8 @@ from typing import Literal
 
 import numpy as np
 
+from app.scenario import ranges
+
 MAX_TARGET_DISTANCE_M = 0.5
 """A tool target farther than this from the arm's trocar is rejected [m]."""
 NOTICE_LIFETIME_S = 6.0
@@ -43,15 +45,18 @@ class LiveSettings:
 
     Attributes:
         manipulability: manipulability level on.
-        collision_avoidance: collision rows and velocity dampers on.
+        collision_avoidance: the soft collision rows (the priority transition) on.
         activation_distance_m: distance where beta starts to rise [m].
         safety_distance_m: distance where beta reaches 1 [m].
+        collision_damper: the velocity dampers (hard safety layer) on; independent of
+            ``collision_avoidance``.
     """
 
     manipulability: bool
     collision_avoidance: bool
     activation_distance_m: float
     safety_distance_m: float
+    collision_damper: bool = True
 
 
 @dataclass(frozen=True)
@@ -149,31 +154,36 @@ def validate_orientation(wxyz: object) -> np.ndarray:
 
 
 def validate_point(position: object) -> np.ndarray:
-    """Check an obstacle centre [m]: 3 finite numbers.
+    """Check an obstacle centre [m]: 3 finite numbers within the workspace
+    (:data:`app.scenario.ranges.WORKSPACE_M` per coordinate).
 
     Raises:
-        InvalidInput: wrong size or not finite.
+        InvalidInput: wrong size, not finite or outside the workspace.
     """
     p = _vector(position, "obstacle position")
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise InvalidInput("obstacle position must be 3 finite numbers")
+    bound = ranges.WORKSPACE_M
+    if float(np.abs(p).max()) > bound:
+        raise InvalidInput(f"obstacle position must have every component within "
+                           f"[{-bound:g}, {bound:g}] m, got {np.round(p, 3).tolist()}")
     return p
 
 
 def validate_settings(settings: LiveSettings) -> LiveSettings:
-    """Check the live distances: ``0 <= safety < activation`` [m], all finite.
+    """Check the live distances against the scenario files' ranges and gap rule
+    (:func:`app.scenario.ranges.distance_problem`), all finite.
 
     Raises:
-        InvalidInput: with the reason.
+        InvalidInput: ``collision.<key>: <requirement>, got <value>``.
     """
     act, safe = settings.activation_distance_m, settings.safety_distance_m
     if not (math.isfinite(act) and math.isfinite(safe)):
         raise InvalidInput("distances must be finite")
-    if safe < 0.0:
-        raise InvalidInput("safety distance must not be negative")
-    if safe >= act:
-        raise InvalidInput(f"safety distance ({safe * 1e3:.1f} mm) must be below the "
-                           f"activation distance ({act * 1e3:.1f} mm)")
+    problem = ranges.distance_problem(act, safe)
+    if problem is not None:
+        key, requirement, value = problem
+        raise InvalidInput(f"collision.{key}: {requirement}, got {value * 1e3:.4g} mm")
     return settings
 
 
