@@ -11,7 +11,9 @@ formulas live with their tasks (:func:`app.tasks.rcm.rcm_rows_into`,
 Levels (see :mod:`app.controller`): ``J1 dq = b1`` (RCM), ``C dq <= d`` (dampers,
 then two insertion rows per arm), ``W3 (J3 dq - b3)`` (tracking with weight
 ``1 - beta_arm``, then one collision row per pair with weight ``w_c beta``),
-``W4 (J4 dq - b4)`` (manipulability).
+``Wh (Jh dq - bh)`` (the same tracking rows at weight 1 where level 3 gave them
+weight 0, i.e. ``beta_arm = 1``: the hold), ``Jo dq = bo``
+(orientation, position-first tracking only), ``W4 (J4 dq - b4)`` (manipulability).
 """
 
 from __future__ import annotations
@@ -32,10 +34,12 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
                     trocars: np.ndarray, rcm_gain_per_s: float, rcm_max_rate_m_s: float,
                     rcm_rows: int, insertion_on: bool, sigma_min_m: float, sigma_max_m: float,
                     insertion_gain_per_s: float, insertion_influence_m: float,
-                    J_pose: np.ndarray, rate_pose: np.ndarray, manip_grad: np.ndarray,
+                    J_pose: np.ndarray, rate_pose: np.ndarray, track_rows: int, split: bool,
+                    manip_grad: np.ndarray,
                     manip: np.ndarray, manip_on: bool, manip_gain_per_s: float,
                     manip_weight: float, dist_m: np.ndarray, d_dot_ext: np.ndarray,
-                    J_pairs: np.ndarray, member: np.ndarray, avoid: bool, damper_on: bool,
+                    J_pairs: np.ndarray, member: np.ndarray, pair_on: np.ndarray, avoid: bool,
+                    damper_on: bool,
                     activation_m: float, safety_m: float, damper_influence_m: float,
                     damper_xi_m_s: float, collision_gain_per_s: float, collision_weight: float,
                     inactive: float):  # type: ignore[no-untyped-def]
@@ -45,16 +49,21 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
         R_shaft, p_shaft, J_shaft: shaft frame rotation (k,3,3), origin (k,3) [m],
             world-aligned Jacobian (k,6,9).
         trocars: (k,3) [m].
-        J_pose, rate_pose: pose task rows (k,6,9) and target rates (k,6).
+        J_pose, rate_pose: pose task rows (k,6,9) and target rates (k,6): the 6D
+            logarithm rows, or (``split``) world position rows then orientation rows.
+        track_rows: how many of each arm's pose rows the tracking level takes (6 or 3).
+        split: the remaining rows ``3:6`` form the orientation level.
         manip_grad, manip: manipulability gradient (k,9) and value (k,).
         dist_m, d_dot_ext, J_pairs: per pair distance [m], rate from obstacle
             motion [m/s], Jacobian row (P, 9k).
         member: (k,P) pair ``p`` involves arm ``i``.
+        pair_on: (P,) pair ``p`` gets collision rows (a pair switched off, e.g. a
+            tool-tool pair with ``tool_tool = false``, is still measured).
         Gains, switches and distances as in :mod:`app.scenario.spec`.
 
     Returns:
-        ``(J1, b1, C, d, J3, b3, w3, J4, b4, w4, betas, beta_arm, min_dist_m,
-        rcm_error_m)``.
+        ``(J1, b1, C, d, J3, b3, w3, Jh, bh, wh, Jo, bo, J4, b4, w4, betas, beta_arm,
+        min_dist_m, rcm_error_m)``.
     """
     k = trocars.shape[0]
     P = dist_m.shape[0]
@@ -65,7 +74,8 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
     betas = np.zeros(P)
     if avoid:
         for p in range(P):
-            betas[p] = beta_transition(dist_m[p], safety_m, activation_m)
+            if pair_on[p]:
+                betas[p] = beta_transition(dist_m[p], safety_m, activation_m)
     beta_arm = np.zeros(k)
     min_dist = np.full(k, np.inf)
     for i in range(k):
@@ -82,12 +92,17 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
                                      rcm_gain_per_s, rcm_max_rate_m_s, r,
                                      J1[r * i:r * (i + 1), nd * i:nd * (i + 1)],
                                      b1[r * i:r * (i + 1)])
-    # Level 2: velocity dampers (-J dq <= bound), then the insertion limits.
+    # Level 2: velocity dampers (-J dq <= bound), then the insertion limits.  The
+    # dampers are the hard safety layer: on whenever collision_damper is, whatever
+    # the soft avoidance switch says.
     C = np.zeros((P + 2 * k, n))
     d = np.full(P + 2 * k, inactive)
-    if damper_on and avoid and P:
+    if damper_on and P:
         d[:P] = _damper_bounds(dist_m, d_dot_ext, safety_m, damper_influence_m, damper_xi_m_s)
         C[:P] = -J_pairs
+        for p in range(P):
+            if not pair_on[p]:
+                d[p] = inactive
     if insertion_on:
         for i in range(k):
             insertion_rows_into(R_shaft[i, :, 2], p_shaft[i], J_shaft[i], trocars[i],
@@ -96,19 +111,33 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
                                 C[P + 2 * i:P + 2 * i + 2, nd * i:nd * (i + 1)],
                                 d[P + 2 * i:P + 2 * i + 2])
     # Level 3: tracking (weight 1 - beta_arm) blended with collision avoidance (beta).
-    m3 = 6 * k + P
+    t = track_rows
+    m3 = t * k + P
     J3 = np.zeros((m3, n))
     b3 = np.zeros(m3)
     w3 = np.zeros(m3)
+    Jh = np.zeros((t * k, n))
+    bh = np.zeros(t * k)
+    wh = np.zeros(t * k)
     for i in range(k):
-        J3[6 * i:6 * i + 6, nd * i:nd * (i + 1)] = J_pose[i]
-        b3[6 * i:6 * i + 6] = rate_pose[i]
-        w3[6 * i:6 * i + 6] = 1.0 - beta_arm[i]
-    base = 6 * k
+        J3[t * i:t * i + t, nd * i:nd * (i + 1)] = J_pose[i, :t]
+        b3[t * i:t * i + t] = rate_pose[i, :t]
+        w3[t * i:t * i + t] = 1.0 - beta_arm[i]
+        Jh[t * i:t * i + t, nd * i:nd * (i + 1)] = J_pose[i, :t]
+        bh[t * i:t * i + t] = rate_pose[i, :t]
+        wh[t * i:t * i + t] = 1.0 if beta_arm[i] >= 1.0 else 0.0
+    base = t * k
     for p in range(P):
         J3[base + p] = J_pairs[p]
         b3[base + p] = collision_gain_per_s * (activation_m - dist_m[p]) - d_dot_ext[p]
         w3[base + p] = collision_weight * betas[p]
+    # Orientation rows (position-first tracking), below the hold.
+    o = 3 if split else 0
+    Jo = np.zeros((o * k, n))
+    bo = np.zeros(o * k)
+    for i in range(k):
+        Jo[o * i:o * i + o, nd * i:nd * (i + 1)] = J_pose[i, 3:3 + o]
+        bo[o * i:o * i + o] = rate_pose[i, 3:3 + o]
     # Level 4: manipulability.
     J4 = np.zeros((k, n))
     b4 = np.zeros(k)
@@ -118,4 +147,5 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
             J4[i, nd * i:nd * (i + 1)] = manip_grad[i]
             b4[i] = manip_gain_per_s * manip[i]
             w4[i] = manip_weight
-    return J1, b1, C, d, J3, b3, w3, J4, b4, w4, betas, beta_arm, min_dist, rcm_error
+    return (J1, b1, C, d, J3, b3, w3, Jh, bh, wh, Jo, bo, J4, b4, w4, betas, beta_arm,
+            min_dist, rcm_error)

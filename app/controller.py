@@ -6,18 +6,37 @@ Priority levels (highest first), over the stacked driven joints of all arms:
    :mod:`app.limits.joint_limits`) and imposed as hard bounds on every level;
 1. ``rcm``: the RCM task of every arm;
 2. ``safety``: one velocity-damper inequality per collision pair (if
-   ``tasks.collision_damper``) and two insertion limits per arm (the trocar stays
+   ``tasks.collision_damper``, independently of the soft avoidance switch: it is
+   the hard safety layer) and two insertion limits per arm (the trocar stays
    on the shaft, :mod:`app.limits.insertion`), relaxed with slack; the optimal
    slack is kept below;
-3. ``tracking``: 6D pose tracking of every arm, weight ``1 - beta_arm``, blended
+3. ``tracking``: tip tracking of every arm, weight ``1 - beta_arm``, blended
    with one collision-avoidance row per pair, weight ``beta_pair`` (the paper's
-   smooth priority transition);
-4. ``manipulability``: one manipulability-gradient row per arm; this level's
+   smooth priority transition).  The tracked rows are the tip *position*
+   (``tasks.tracking = "position_first"``, default) or the paper's 6D pose
+   (``"6d"``);
+4. ``hold``: the same tracking rows again, at weight 1 for an arm that an
+   obstacle holds (``beta_arm = 1``, where the paper's weight ``1 - beta`` is 0)
+   and 0 otherwise: it keeps that tip on its target in whatever freedom the
+   avoidance leaves.  Without it the levels below moved a tool trapped in a
+   sphere freely: the manipulability gradient drove it 18 cm deeper, to its
+   insertion limit;
+5. ``orientation`` (position-first only): the tip orientation, below its position;
+6. ``manipulability``: one manipulability-gradient row per arm; this level's
    damping is the final regularisation.
+
+Every rate (RCM, tracking, insertion, collision, damper) is capped at half the
+error per control period (:func:`app.tasks.base.discrete_rate_per_s`), so the
+loops stay stable at any control period.
 
 :class:`HqpController` owns the kinematic states, the collision shapes and the
 QP objects; :meth:`HqpController.step` is one control cycle.  It never returns a
-non-finite velocity: a failed level yields ``dq = 0`` (hold still) and the reason.
+non-finite velocity.  When a level fails (or the cycle's solver time budget runs
+out) below ``safety``, the solution of the levels above it is kept: it already
+satisfies the RCM, the joint limits, the dampers and the insertion limits, and
+the lower levels only add objectives.  When ``rcm`` or ``safety`` itself fails
+the arms hold still (``dq = 0``).  Either way ``ok`` is False and the message
+names the level.
 """
 
 from __future__ import annotations
@@ -37,7 +56,13 @@ from app.model.robot import N_CONTROLLED, ArmModel
 from app.model.state import ArmState
 from app.scenario.spec import CollisionSpec, TaskSpec
 from app.scenario.trajectory import TargetSample
-from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows, vec_norm
+from app.tasks.base import (
+    INACTIVE_BOUND,
+    InequalityRows,
+    TaskRows,
+    discrete_rate_per_s,
+    vec_norm,
+)
 from app.tasks.collision import (
     CollisionPair,
     PairBatch,
@@ -138,13 +163,17 @@ class HqpController:
                 for k, sph in enumerate(self.spheres):
                     self.pairs.append(CollisionPair(f"{arm.name}.{c.spec.name}|{names[k]}", i, c,
                                                     sphere=sph, obstacle_index=k))
-        if self.n_arms == 2 and collision.tool_tool:
-            for ca in self.capsules[0]:
-                for cb in self.capsules[1]:
-                    self.pairs.append(CollisionPair(
-                        f"{arms[0].name}.{ca.spec.name}|{arms[1].name}.{cb.spec.name}",
-                        0, ca, arm_b=1, capsule_b=cb))
+        # Tool-tool pairs always exist and are always measured (a contact is reported
+        # whatever is switched on); ``collision.tool_tool`` only switches their rows.
+        for a in range(self.n_arms):
+            for b in range(a + 1, self.n_arms):
+                for ca in self.capsules[a]:
+                    for cb in self.capsules[b]:
+                        self.pairs.append(CollisionPair(
+                            f"{arms[a].name}.{ca.spec.name}|{arms[b].name}.{cb.spec.name}",
+                            a, ca, arm_b=b, capsule_b=cb))
         self.n_pairs = len(self.pairs)
+        self._tool_tool = np.array([p.is_tool_tool for p in self.pairs], dtype=bool)
         self._pair_index = PairIndex(self.pairs)
         # _pair_member[i, k]: pair k involves arm i.
         self._pair_member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
@@ -153,25 +182,56 @@ class HqpController:
             if p.arm_b is not None:
                 self._pair_member[p.arm_b, k] = True
         self.rcm_rows = tasks.rcm_rows
-        specs = [LevelSpec("rcm", self.rcm_rows * self.n_arms, damping=tasks.damping)]
+        self.tracking_mode = tasks.tracking
+        split = tasks.tracking == "position_first"
+        self._track_rows = 3 if split else 6
+        k = self.n_arms
+        specs = [LevelSpec("rcm", self.rcm_rows * k, damping=tasks.damping)]
         # The safety level exists whenever there are pairs, so that switching the
         # damper on or off live (``configure``) never changes the QP sizes.
         # Safety rows: one damper per pair, then two insertion limits per arm.
-        self.n_safety = self.n_pairs + 2 * self.n_arms
+        self.n_safety = self.n_pairs + 2 * k
         specs.append(LevelSpec("safety", 0, self.n_safety, damping=tasks.damping,
                                slack_weight=1.0))
-        specs.append(LevelSpec("tracking", 6 * self.n_arms + self.n_pairs, damping=tasks.damping))
-        specs.append(LevelSpec("manipulability", self.n_arms, damping=max(tasks.damping, 1e-4)))
+        specs.append(LevelSpec("tracking", self._track_rows * k + self.n_pairs,
+                               damping=tasks.damping))
+        specs.append(LevelSpec("hold", self._track_rows * k, damping=tasks.damping))
+        if split:
+            specs.append(LevelSpec("orientation", 3 * k, damping=tasks.damping))
+        specs.append(LevelSpec("manipulability", k, damping=max(tasks.damping, 1e-4)))
         self.specs = specs
-        self.hqp = HierarchicalQP(self.n, specs)
+        # rcm and safety must be solved (else hold still); below them a failure keeps
+        # the levels above (RCM, limits and dampers hold; see the module docstring).
+        self.hqp = HierarchicalQP(self.n, specs, hard_levels=2)
         self._q_lower = np.concatenate([a.q_lower[:N] for a in arms])
         self._q_upper = np.concatenate([a.q_upper[:N] for a in arms])
         self._v_max = np.concatenate([a.v_max[:N] for a in arms])
         self.capsule_names = CAPSULES
         self._trocars = np.array([task.trocar_m for task in self.rcm], dtype=float).reshape(-1, 3)
         self._ones_rcm = np.ones(self.rcm_rows * self.n_arms)
+        self._ones_orientation = np.ones(3 * self.n_arms if split else 0)
         self._no_rows = TaskRows(np.zeros((0, self.n)), np.zeros(0), np.zeros(0))
+        self._apply_settings()
         self._warm_up()
+
+    def _apply_settings(self) -> None:
+        """Derive what the cycle reads from ``tasks`` and ``collision``: the discrete
+        rates (:func:`discrete_rate_per_s`) and which pairs have rows."""
+        cfg, col, dt = self.tasks, self.collision, self.dt_s
+        self._rcm_rate = discrete_rate_per_s(cfg.rcm_gain_per_s, dt)
+        self._insertion_rate = discrete_rate_per_s(cfg.insertion_gain_per_s, dt)
+        self._collision_rate = discrete_rate_per_s(cfg.collision_gain_per_s, dt)
+        # The damper bound xi (d - d_s) / (d_i - d_s) is a rate xi / (d_i - d_s) times
+        # the margin; discretise that rate and express it as xi again.
+        gap = col.damper_influence_distance_m - col.safety_distance_m
+        self._damper_xi = (discrete_rate_per_s(col.damper_xi_m_s / gap, dt) * gap
+                           if gap > 0.0 else col.damper_xi_m_s)
+        self.pose = PoseTask(discrete_rate_per_s(cfg.tracking_gain_per_s, dt),
+                             cfg.tracking_max_linear_m_s, cfg.tracking_max_angular_rad_s)
+        for task in self.rcm:
+            task.gain_per_s = self._rcm_rate
+            task.max_rate_m_s = cfg.tracking_max_linear_m_s
+        self._pair_on = ~self._tool_tool | col.tool_tool
 
     def _warm_up(self) -> None:
         """One throw-away cycle at the neutral configuration: every compiled kernel of
@@ -187,19 +247,16 @@ class HqpController:
                   collision: CollisionSpec | None = None) -> None:
         """Change switches, gains and distances between cycles (sizes stay fixed).
 
-        ``rcm_rows`` cannot change after construction (it sets the QP sizes).
+        ``rcm_rows`` and ``tracking`` cannot change after construction (they set the
+        QP sizes).
         """
         if tasks is not None:
-            if tasks.rcm_rows != self.rcm_rows:
-                raise ValueError("rcm_rows is fixed when the controller is built")
+            if tasks.rcm_rows != self.rcm_rows or tasks.tracking != self.tracking_mode:
+                raise ValueError("rcm_rows and tracking are fixed when the controller is built")
             self.tasks = tasks
-            self.pose = PoseTask(tasks.tracking_gain_per_s, tasks.tracking_max_linear_m_s,
-                                 tasks.tracking_max_angular_rad_s)
-            for task in self.rcm:
-                task.gain_per_s = tasks.rcm_gain_per_s
-                task.max_rate_m_s = tasks.tracking_max_linear_m_s
         if collision is not None:
             self.collision = collision
+        self._apply_settings()
 
     # ------------------------------------------------------------------ helpers
     def _block(self, i: int) -> slice:
@@ -244,32 +301,37 @@ class HqpController:
         J_pose = np.empty((k, 6, N))
         rate_pose = np.empty((k, 6))
         ee_pos, ee_rot = [], []
+        pose_rows = (self.pose.split_rows_and_error if self._track_rows == 3
+                     else self.pose.rows_and_error)
         for i, (st, tg) in enumerate(zip(self.states, targets, strict=True)):
-            J_pose[i], rate_pose[i], e = self.pose.rows_and_error(st, tg.T_world_target,
-                                                                  tg.twist_body)
+            J_pose[i], rate_pose[i], e = pose_rows(st, tg.T_world_target, tg.twist_body)
             ee_pos.append(vec_norm(tg.T_world_target.translation - st.T_world_tip.translation))
             ee_rot.append(vec_norm(e[3:]))
         manip, grads = manipulability_gradients(np.array([st.J_tip_world for st in self.states]))
         shafts = [st.T_world_shaft for st in self.states]
-        (J1, b1, C, d, J3, b3, w3, J4, b4, w4, betas, beta_arm, min_dist,
+        (J1, b1, C, d, J3, b3, w3, Jh, bh, wh, Jo, bo, J4, b4, w4, betas, beta_arm, min_dist,
          rcm_error) = assemble_levels(
             np.array([T.rotation for T in shafts]), np.array([T.translation for T in shafts]),
             np.array([st.J_shaft_lwa for st in self.states]), self._trocars,
-            cfg.rcm_gain_per_s, cfg.tracking_max_linear_m_s, self.rcm_rows,
+            self._rcm_rate, cfg.tracking_max_linear_m_s, self.rcm_rows,
             cfg.insertion_limits, cfg.shaft_trocar_min_m, cfg.shaft_trocar_max_m,
-            cfg.insertion_gain_per_s, INSERTION_INFLUENCE_M, J_pose, rate_pose, grads, manip,
+            self._insertion_rate, INSERTION_INFLUENCE_M, J_pose, rate_pose, self._track_rows,
+            self._track_rows == 3, grads, manip,
             cfg.manipulability, cfg.manipulability_gain_per_s, cfg.manipulability_weight,
-            dist, batch.d_dot_ext, batch.J, self._pair_member, cfg.collision_avoidance,
-            cfg.collision_damper, col.activation_distance_m, col.safety_distance_m,
-            col.damper_influence_distance_m, col.damper_xi_m_s, cfg.collision_gain_per_s,
-            cfg.collision_weight, INACTIVE_BOUND)
+            dist, batch.d_dot_ext, batch.J, self._pair_member, self._pair_on,
+            cfg.collision_avoidance, cfg.collision_damper, col.activation_distance_m,
+            col.safety_distance_m, col.damper_influence_distance_m, self._damper_xi,
+            self._collision_rate, cfg.collision_weight, INACTIVE_BOUND)
         n = self.n
         problems = [
             LevelProblem(TaskRows(J1, b1, self._ones_rcm)),
             LevelProblem(self._no_rows, InequalityRows(C, d)),
             LevelProblem(TaskRows(J3, b3, w3)),
-            LevelProblem(TaskRows(J4, b4, w4)),
+            LevelProblem(TaskRows(Jh, bh, wh)),
         ]
+        if self._track_rows == 3:
+            problems.append(LevelProblem(TaskRows(Jo, bo, self._ones_orientation)))
+        problems.append(LevelProblem(TaskRows(J4, b4, w4)))
         t3 = time.perf_counter()
 
         q_all = np.concatenate([qi[:N] for qi in q])
@@ -283,6 +345,8 @@ class HqpController:
             levels = result.levels
             if not np.all(np.isfinite(dq_all)):
                 raise SolverError("cascade", "non-finite joint velocity")
+            if result.failure:
+                ok, message = False, result.failure
         except SolverError as exc:
             ok, message = False, str(exc)
             dq_all = np.zeros(n)

@@ -49,7 +49,8 @@ def test_short_bench_reports_required_keys(short_bench: dict[str, Any]) -> None:
     _finite_stats(r["cycle_ms"])
     for phase in ("kinematics", "distances", "assembly", "qp", "integration"):
         assert math.isfinite(r["phases_ms"][phase]) and r["phases_ms"][phase] >= 0.0
-    assert set(r["phases_ms"]["qp_levels"]) == {"rcm", "safety", "tracking", "manipulability"}
+    assert set(r["phases_ms"]["qp_levels"]) == {"rcm", "safety", "tracking", "hold",
+                                               "manipulability"}  # 6D tracking: no orientation
     assert all(math.isfinite(v) for v in r["phases_ms"]["qp_levels"].values())
     assert r["failed_solves"] == 0
     # The worst case: timing starts once the tools are within the activation distance.

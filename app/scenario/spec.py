@@ -118,6 +118,12 @@ class TaskSpec:
     shaft_trocar_max_m: float = 0.27
     """... and at most this far (the wrist is at 0.28 m): the shallowest insertion [m]."""
     insertion_gain_per_s: float = 20.0
+    tracking: Literal["position_first", "6d"] = "position_first"
+    """How the tip target is tracked.  ``"position_first"`` (default, teleoperation):
+    the tip position at the blended tracking level and the orientation one level
+    below it, so a tip position reachable under the RCM and the limits is reached
+    whatever orientation is asked.  ``"6d"``: the paper's single 6D task with the
+    SE(3) logarithm (the paper cases use it)."""
 
 
 @dataclass(frozen=True)

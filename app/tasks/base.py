@@ -7,6 +7,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MAX_RATE_PER_STEP = 0.5
+"""Largest fraction of an error a task may remove in one control period."""
+
+
+def discrete_rate_per_s(gain_per_s: float, dt_s: float) -> float:
+    """A task rate that the explicit Euler loop can follow at period ``dt_s``.
+
+    A task row asks its error ``e`` to change at ``-k e``; one step then gives
+    ``e+ = (1 - k dt) e``, which overshoots for ``k dt > 1`` and diverges for
+    ``k dt > 2`` (the RCM at 200/s went unstable at a 10 ms period: 0.27 mm, and
+    5.5 mm at 100 ms).  The rate is therefore capped at :data:`MAX_RATE_PER_STEP`
+    ``/ dt``: ``e+ >= e / 2``, monotone and stable at any period.  Below the cap
+    the gain is used as given, so at the paper's 1 ms period (cap 500/s) every
+    default gain is unchanged.  (The exact discretisation ``(1 - exp(-k dt)) / dt``
+    would also be stable, but changes every gain at every period, 9 % at 1 ms for
+    200/s.)
+
+    Args:
+        gain_per_s: continuous-time rate ``k`` [1/s] (>= 0).
+        dt_s: control period [s] (> 0).
+
+    Returns:
+        The rate used in the rows [1/s].
+    """
+    return min(gain_per_s, MAX_RATE_PER_STEP / dt_s)
+
 
 def vec_norm(v: np.ndarray) -> float:
     """Euclidean norm of a short vector (``np.linalg.norm`` costs ~4 us a call)."""

@@ -13,6 +13,18 @@ and for a target moving with body twist ``nu_des``, ``de/dt = Jlog6(M) nu_des - 
 The rows ask ``J_e dq = K e + Jlog6(M) nu_des``: exponential convergence at rate
 ``K`` [1/s] plus a feed-forward of the target motion, so a moving target is
 followed with an error of second order in the control period.
+
+*Position first* (:meth:`PoseTask.split_rows_and_error`, the default for
+teleoperation).  In one 6D task a target orientation beyond the wrist's range
+costs tip position (the least-squares compromise pivots the shaft: 240 mm of tip
+error for a 146 deg twist), whereas a surgeon expects the tip to stay where the
+hand is.  So position and orientation become two tasks at two levels.  Position
+in the world: ``e_p = p_des - p``, ``p_dot = R J_v dq`` (``J_v`` the linear rows of
+the LOCAL Jacobian), rows ``R J_v dq = K e_p + R_des v_des``.  Orientation:
+``e_r = log3(M_r)``, ``M_r = R^T R_des``; the tip turning by its body rate ``w``
+perturbs ``M_r <- M_r exp(-M_r^T w dt)`` and the target by ``w_des`` gives
+``M_r <- M_r exp(w_des dt)``, hence ``de_r/dt = Jlog3(M_r) (w_des - M_r^T w)`` and
+the rows ``Jlog3 M_r^T J_w dq = K e_r + Jlog3 w_des``.
 """
 
 from __future__ import annotations
@@ -76,4 +88,36 @@ class PoseTask:
             corr[3:] *= self.max_angular_rad_s / ang
         if twist_target_body is not None:
             corr = corr + Jlog @ twist_target_body
+        return J, corr, e
+
+    def split_rows_and_error(self, state: ArmState, T_world_target: pin.SE3,
+                             twist_target_body: np.ndarray | None = None
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position rows (world, 3) then orientation rows (3), their rates and the error.
+
+        Returns:
+            ``J`` (6 x 9), rates (6,) [m/s, rad/s] and ``e = (p_des - p, log3(R^T R_des))``
+            [m, rad] (module docstring); the corrective parts are capped as in
+            :meth:`rows_and_error`.
+        """
+        R = state.T_world_tip.rotation
+        R_des = T_world_target.rotation
+        M = R.T @ R_des
+        e = np.empty(6)
+        e[:3] = T_world_target.translation - state.T_world_tip.translation
+        e[3:] = pin.log3(M)
+        Jlog = pin.Jlog3(M)
+        J = np.empty((6, state.J_tip_local.shape[1]))
+        J[:3] = R @ state.J_tip_local[:3]
+        J[3:] = Jlog @ (M.T @ state.J_tip_local[3:])
+        corr = self.gain_per_s * e
+        lin = vec_norm(corr[:3])
+        if lin > self.max_linear_m_s:
+            corr[:3] *= self.max_linear_m_s / lin
+        ang = vec_norm(corr[3:])
+        if ang > self.max_angular_rad_s:
+            corr[3:] *= self.max_angular_rad_s / ang
+        if twist_target_body is not None:
+            corr[:3] += R_des @ twist_target_body[:3]
+            corr[3:] += Jlog @ twist_target_body[3:]
         return J, corr, e
