@@ -15,6 +15,7 @@ import pinocchio as pin
 
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
+from app.limits.insertion import trocar_arc_length
 from app.model.robot import GRASP_INDEX, N_ARM, ArmModel, build_arm_model
 from app.scenario.spec import Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
@@ -98,9 +99,11 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
             break
         if all(a.rcm_error_m < tol_m and a.ee_pos_error_m < tol_m and a.ee_rot_error_rad < 1e-8
                for a in res.arms):
+            _check_insertion(ik, q, trocars, scenario)
             return q
         q = ik.integrate(q, res.dq)
     assert res is not None
+    _check_insertion(ik, q, trocars, scenario)
     worst = max(res.arms, key=lambda a: a.rcm_error_m + a.ee_pos_error_m)
     i = res.arms.index(worst)
     raise ScenarioError(
@@ -109,6 +112,41 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
         f"(RCM error {worst.rcm_error_m:.3g} m, tip error {worst.ee_pos_error_m:.3g} m"
         f"{'; ' + res.message if not res.ok else ''}); move the base, trocar or target closer, "
         f"got trocar_m={tuple(round(float(x), 4) for x in trocars[i])}")
+
+
+INSERTION_TOL_M = 1e-4
+"""Slack of the insertion check at the start [m] (the IK's residual is far below)."""
+
+
+def _check_insertion(ik: HqpController, q: list[np.ndarray], trocars: list[np.ndarray],
+                     scenario: Scenario) -> None:
+    """The start configuration must respect the insertion limits (the IK ignores them).
+
+    The arc length ``sigma`` of the trocar along the shaft must lie within
+    ``[tasks.shaft_trocar_min_m, tasks.shaft_trocar_max_m]``; a target above the skin
+    (the wrist outside the body) or deeper than the shaft reaches is bad input.
+
+    Raises:
+        ScenarioError: one line naming the arm, the depth needed and the range.
+    """
+    tasks = scenario.tasks
+    if not tasks.insertion_limits:
+        return
+    ik.update_kinematics(q)
+    lo, hi = tasks.shaft_trocar_min_m, tasks.shaft_trocar_max_m
+    for state, trocar in zip(ik.states, trocars, strict=True):
+        sigma = trocar_arc_length(state, trocar)
+        if lo - INSERTION_TOL_M <= sigma <= hi + INSERTION_TOL_M:
+            continue
+        how = (f"{(sigma - hi) * 1e3:.0f} mm too shallow (the wrist would be outside the body)"
+               if sigma > hi else
+               f"{(lo - sigma) * 1e3:.0f} mm too deep (the flange would be "
+               + (f"{-sigma * 1e3:.0f} mm inside the body)" if sigma < 0.0 else
+                  f"{sigma * 1e3:.0f} mm from the trocar)"))
+        raise ScenarioError(
+            f"{scenario.source or scenario.name}: arms.{state.arm.name}.target: the start "
+            f"target needs the trocar {sigma:.3f} m along the shaft, outside the insertion "
+            f"range [{lo:g}, {hi:g}] m (tasks.shaft_trocar_min_m, shaft_trocar_max_m): {how}")
 
 
 __all__ = ["N_ARM", "Scene", "build_arms", "build_scene", "find_initial_configuration"]
