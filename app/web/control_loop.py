@@ -90,7 +90,8 @@ def scenario_settings(scenario: Scenario) -> LiveSettings:
     """The live settings a scenario starts with."""
     return LiveSettings(scenario.tasks.manipulability, scenario.tasks.collision_avoidance,
                         scenario.collision.activation_distance_m,
-                        scenario.collision.safety_distance_m)
+                        scenario.collision.safety_distance_m,
+                        scenario.tasks.collision_damper)
 
 
 def build_controller(scene: Scene, settings: LiveSettings) -> HqpController:
@@ -101,7 +102,8 @@ def build_controller(scene: Scene, settings: LiveSettings) -> HqpController:
     """
     sc = scene.scenario
     tasks = replace(sc.tasks, manipulability=settings.manipulability,
-                    collision_avoidance=settings.collision_avoidance)
+                    collision_avoidance=settings.collision_avoidance,
+                    collision_damper=settings.collision_damper)
     margin = sc.collision.damper_influence_distance_m - sc.collision.safety_distance_m
     collision = replace(sc.collision, activation_distance_m=settings.activation_distance_m,
                         safety_distance_m=settings.safety_distance_m,

@@ -115,11 +115,15 @@ class Panel:
             self._transport.on_click(self._transport_click)
         with gui.add_folder("Tasks and gains"):
             self._manip = gui.add_checkbox("Manipulability", True)
-            self._avoid = gui.add_checkbox("Collision avoidance", True)
+            self._avoid = gui.add_checkbox("Collision avoidance", True,
+                                           hint="the soft priority transition (beta)")
+            self._damper = gui.add_checkbox("Velocity damper (hard safety)", True,
+                                            hint="keeps every pair beyond the safety "
+                                                 "distance, whatever avoidance says")
             self._activation = gui.add_slider("Activation [mm]", 5.0, 60.0, 0.5, 30.0)
             self._safety = gui.add_slider("Safety [mm]", 0.0, 20.0, 0.5, 5.0)
             self._capsules = gui.add_checkbox("Show capsules", False)
-            for h in (self._manip, self._avoid, self._activation, self._safety):
+            for h in (self._manip, self._avoid, self._damper, self._activation, self._safety):
                 h.on_update(self._settings_changed)
             self._capsules.on_update(self._capsules_changed)
         self._grasp_folder = gui.add_folder("Grasp")
@@ -209,11 +213,12 @@ class Panel:
                 _check_slider(h)
             settings = LiveSettings(bool(self._manip.value), bool(self._avoid.value),
                                     float(self._activation.value) * 1e-3,
-                                    float(self._safety.value) * 1e-3)
+                                    float(self._safety.value) * 1e-3,
+                                    bool(self._damper.value))
             self.slot.set_settings(validate_settings(settings))
             self._valid_settings = settings
         except InvalidInput as exc:
-            self.slot.notify(f"gains rejected: {exc}")
+            self.slot.notify(f"settings rejected: {exc}")
             self._show_settings(self._valid_settings)
 
     def _show_settings(self, s: LiveSettings | None) -> None:
@@ -222,6 +227,7 @@ class Panel:
             return
         _assign(self._manip, s.manipulability)
         _assign(self._avoid, s.collision_avoidance)
+        _assign(self._damper, s.collision_damper)
         _assign(self._activation, round(s.activation_distance_m * 1e3, 1))
         _assign(self._safety, round(s.safety_distance_m * 1e3, 1))
 

@@ -66,14 +66,24 @@ class ReachMonitor:
 def compose_status(snap: Snapshot, unreachable: list[bool], notice: str) -> Status:
     """The single most important message for ``snap``.
 
-    Order: loading, failed solve, notices (rejected inputs, load errors),
-    unreachable targets, active collision avoidance, paused, all well.
+    Order: loading, failed solve, contact below the safety distance (whatever is
+    switched on), notices (rejected inputs, load errors), unreachable targets,
+    active collision avoidance, paused, all well.
     """
     names = [a.name for a in snap.scene.arms]
     if snap.loading:
         return Status("info", "Loading scenario ...")
     if not snap.ok:
-        return Status("error", f"Solve failed: {snap.message}. Arms hold still.")
+        held = ("Higher levels kept" if "kept the levels above" in snap.message
+                else "Arms hold still")
+        return Status("error", f"Solve failed: {snap.message}. {held}.")
+    safety_m = snap.settings.safety_distance_m
+    contacts = [f"{name} at {a.min_distance_m * 1e3:.1f} mm" for name, a
+                in zip(names, snap.arms, strict=True) if a.min_distance_m < safety_m]
+    if contacts:
+        damper = "" if snap.settings.collision_damper else " (velocity damper off)"
+        return Status("error", f"CONTACT below the {safety_m * 1e3:.1f} mm safety distance: "
+                      + "; ".join(contacts) + damper)
     if snap.notice:
         return Status("warning", snap.notice)
     if notice:
