@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.hqp import kernels
 
@@ -182,3 +184,70 @@ def test_degenerate_level_recorded_live_is_solved_within_the_relaxed_margin() ->
     Cx = C @ x
     assert np.all(Cx <= up + _RELAXED_TOL + 1e-9) and np.all(Cx >= lo - _RELAXED_TOL - 1e-9)
     assert 0.5 * x @ H @ x + g @ x <= 0.0  # at least as good as keeping z = 0
+
+
+def _kkt_optimal(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray, up: np.ndarray,
+                 x: np.ndarray, tol: float = 1e-7) -> bool:
+    """A certificate of optimality: ``x`` is feasible and ``H x + g`` is a nonnegative
+    combination of the rows active at ``x`` (upper active: ``-C_i``, lower: ``+C_i``)."""
+    Cx = C @ x
+    if np.any(Cx > up + tol) or np.any(Cx < lo - tol):
+        return False
+    # Active: at its bound to round-off (the active set lands on bounds exactly).
+    upper = np.flatnonzero((up < 5e19) & (Cx >= up - 1e-11))
+    lower = np.flatnonzero((lo > -5e19) & (Cx <= lo + 1e-11))
+    A = np.vstack([C[upper], -C[lower]])
+    grad = H @ x + g
+    if A.shape[0] == 0:
+        return float(np.abs(grad).max()) <= tol
+    lam = np.linalg.lstsq(A.T, -grad, rcond=None)[0]
+    return bool(np.abs(A.T @ lam + grad).max() <= tol and lam.min() >= -tol)
+
+
+def test_degenerate_deep_levels_recorded_in_a_soak_are_solved_exactly() -> None:
+    """Orientation-level QPs recorded in a 3-minute soak (joints pinned at limits,
+    a rank-6 projector, flat directions of curvature 1e-6): DAQP, DAQP with
+    proximal regularisation, the relaxed margin and proxsuite all refused them.
+    The primal active-set fallback must return a KKT-optimal point."""
+    from pathlib import Path
+
+    from app.hqp import HierarchicalQP, LevelSpec
+
+    data = np.load(Path(__file__).parent / "data" / "degenerate_orientation_qps.npz")
+    k = 0
+    while f"H{k}" in data:
+        H, g, C, lo, up = (data[f"{key}{k}"] for key in ("H", "g", "C", "lo", "up"))
+        n, kept = H.shape[0], C.shape[0] - H.shape[0]
+        specs = [LevelSpec("safety", 0, kept), LevelSpec("orientation", 6)]
+        x, status, _ = HierarchicalQP(n, specs)._solve_qp(1, H, g, C, lo, up)
+        assert status.endswith("SOLVED"), status
+        assert _kkt_optimal(H, g, C, lo, up, x), status
+        k += 1
+    assert k == 4
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10**6), rank=st.integers(1, 12), pinned=st.integers(0, 8))
+def test_primal_active_set_is_optimal_on_projected_boxes(seed: int, rank: int,
+                                                         pinned: int) -> None:
+    """Random levels of the cascade's shape: box rows through a rank-``rank``
+    projector, ``pinned`` joints at a limit (bound 1e-8 on one side), damping 1e-6.
+    From ``z = 0`` the primal active set returns a KKT point."""
+    from app.hqp.solver import _primal_active_set
+
+    rng = np.random.default_rng(seed)
+    n = 18
+    V = np.linalg.qr(rng.normal(size=(n, rank)))[0]
+    N = V @ V.T
+    AN = rng.normal(size=(6, n)) @ N
+    H = AN.T @ AN + 1e-6 * np.eye(n)
+    g = -(AN.T @ rng.normal(size=6))
+    lo, up = -rng.uniform(0.1, 3.0, n), rng.uniform(0.1, 3.0, n)
+    for j in rng.choice(n, size=pinned, replace=False):
+        if rng.random() < 0.5:
+            up[j] = 1e-8
+        else:
+            lo[j] = -1e-8
+    x, converged, _ = _primal_active_set(H, g, N, lo, up, np.zeros(n))
+    assert converged
+    assert _kkt_optimal(H, g, N, lo, up, x)

@@ -333,6 +333,157 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
     return n_levels, identity
 
 
+@njit(cache=True)
+def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, identity: bool,
+             dq: np.ndarray, lower: np.ndarray, upper: np.ndarray, C_all: np.ndarray,
+             d_all: np.ndarray, u_all: np.ndarray, i0: int, i1: int, damping: float,
+             slack_weight: float, feas_tol: float, inactive: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Level ``p``'s QP over ``x = [z, w]`` (see :mod:`app.hqp.solver`) as dense arrays.
+
+    ``min 1/2 x'Hx + g'x s.t. lo <= C x <= up`` with rows: the joint box on
+    ``N z`` (relaxed by ``feas_tol`` around ``z = 0``), the level's own rows
+    ``C_p N z - w <= d_p - C_p dq`` and the higher levels' kept rows
+    ``C_k N z <= max(u_k - C_k dq, feas_tol)``.  Infinite bounds are ``+-inactive``.
+
+    Returns:
+        ``(H, g, C, lo, up, AN)``.
+    """
+    n = dq.shape[0]
+    m = i1 - i0
+    mo = a1 - a0
+    n_var = n + m
+    n_in = n + m + i0
+    AN = np.empty((mo, n))
+    _weighted_rows(A, N, identity, a0, a1, AN)
+    H = np.zeros((n_var, n_var))
+    g = np.zeros(n_var)
+    for i in range(mo):
+        s = r[a0 + i]
+        for k in range(n):
+            s -= A[a0 + i, k] * dq[k]
+        for j in range(n):
+            g[j] -= AN[i, j] * s
+    for j in range(n):
+        for k in range(j, n):
+            s = 0.0
+            for i in range(mo):
+                s += AN[i, j] * AN[i, k]
+            H[j, k] = s
+            H[k, j] = s
+        H[j, j] += damping
+    for j in range(n, n_var):
+        H[j, j] = slack_weight
+    C = np.zeros((n_in, n_var))
+    lo = np.full(n_in, -inactive)
+    up = np.full(n_in, inactive)
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = N[i, j]
+        lo[i] = min(lower[i] - dq[i], -feas_tol)
+        up[i] = max(upper[i] - dq[i], feas_tol)
+    for q in range(m + i0):
+        src = i0 + q if q < m else q - m  # own rows first, then the kept rows
+        row = n + q
+        cdq = 0.0
+        for k in range(n):
+            cdq += C_all[src, k] * dq[k]
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += C_all[src, k] * N[k, j]
+            C[row, j] = s
+        if q < m:
+            C[row, n + q] = -1.0
+            up[row] = d_all[src] - cdq if d_all[src] < INACTIVE_HALF else inactive
+        else:
+            up[row] = max(u_all[src] - cdq, feas_tol) if u_all[src] < INACTIVE_HALF else inactive
+    return H, g, C, lo, up, AN
+
+
+@njit(cache=True)
+def primal_active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray,
+                      x0: np.ndarray, max_iter: int) -> tuple[np.ndarray, bool, int]:
+    """``min 1/2 x'Hx + g'x s.t. A x <= b`` by a primal active-set method from the
+    feasible point ``x0`` (Nocedal and Wright, Algorithm 16.3).
+
+    Every iterate stays feasible and the objective never increases, so the method
+    cannot report infeasibility (see :func:`app.hqp.solver._primal_active_set`).
+    The equality-constrained step of the working set is solved in its null space
+    (SVD), because the KKT matrix is ill-conditioned against flat directions of
+    curvature ~1e-6.  A step below 1e-9 [rad/s] counts as zero (round-off of
+    those flat directions is ~1e-10).
+
+    Returns:
+        ``(x, converged, iterations)``.
+    """
+    n = H.shape[0]
+    rows = A.shape[0]
+    x = x0.copy()
+    work = np.empty(n, np.int64)
+    k = 0
+    in_work = np.zeros(rows, np.bool_)
+    for it in range(1, max_iter + 1):
+        grad = H @ x + g
+        if k > 0:
+            Aw = A[work[:k]]
+            _, sv, Vt = np.linalg.svd(Aw)
+            rank = 0
+            for v in sv:
+                if v > 1e-12 * max(1.0, sv[0]):
+                    rank += 1
+            Z = Vt[rank:].T.copy()
+        else:
+            Aw = A[:0]
+            Z = np.eye(n)
+        nz = Z.shape[1]
+        step = np.zeros(n)
+        if nz > 0:
+            Hz = Z.T @ H @ Z
+            step = -(Z @ np.linalg.solve(Hz, Z.T @ grad))
+        largest = 0.0
+        for j in range(n):
+            if not math.isfinite(step[j]):
+                return x, False, it
+            largest = max(largest, abs(step[j]))
+        if largest <= 1e-9:
+            if k == 0:
+                return x, True, it
+            lam = np.linalg.lstsq(Aw.T.copy(), -grad)[0]
+            worst, scale = 0, 1.0
+            for j in range(k):
+                scale = max(scale, abs(lam[j]))
+                if lam[j] < lam[worst]:
+                    worst = j
+            if lam[worst] >= -1e-9 * scale:
+                return x, True, it
+            in_work[work[worst]] = False
+            for j in range(worst, k - 1):
+                work[j] = work[j + 1]
+            k -= 1
+            continue
+        alpha, block = 1.0, -1
+        for i in range(rows):
+            if in_work[i]:
+                continue
+            ap = 0.0
+            ax = 0.0
+            for j in range(n):
+                ap += A[i, j] * step[j]
+                ax += A[i, j] * x[j]
+            if ap > 1e-12:
+                ratio = max(b[i] - ax, 0.0) / ap
+                if ratio < alpha:
+                    alpha, block = ratio, i
+        for j in range(n):
+            x[j] += alpha * step[j]
+        if block >= 0 and k < n:
+            work[k] = block
+            in_work[block] = True
+            k += 1
+    return x, False, max_iter
+
+
 def warm_up(n: int) -> None:
     """Compile (or load from the cache) the kernels the Python side calls directly,
     with the argument types it uses, so no compilation ever happens mid-control."""
@@ -346,3 +497,12 @@ def warm_up(n: int) -> None:
     off = np.zeros(2, dtype=np.int64)
     keep_bounds(C, d, np.zeros(n), u, off[0], off[1], 1e-7, 1e20)
     keep_bounds(C, d, np.zeros(n), u, 0, 1, 1e-7, 1e20)
+    level_qp(np.ones((2, n)), np.ones(2), 0, 2, N, False, np.zeros(n), -np.ones(n),
+             np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 1, 2, 1e-6, 1.0, 1e-8, 1e20)
+    level_qp(np.ones((2, n)), np.ones(2), 0, 2, N, True, np.zeros(n), -np.ones(n),
+             np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 0, 0, 1e-6, 1.0, 1e-8, 1e20)
+    # The fallback solver: a box in one coordinate, so the working set is used too.
+    H = np.eye(n)
+    A = np.zeros((2, n))
+    A[0, 0], A[1, 0] = 1.0, -1.0
+    primal_active_set(H, -np.ones(n), A, np.full(2, 0.5), np.zeros(n), 20)

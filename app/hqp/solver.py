@@ -48,6 +48,17 @@ _SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
 _INF_HALF = 0.5 * INACTIVE_BOUND
 _FEAS_TOL = 1e-8
 _RELAXED_TOL = 1e-5
+_PROX_EPS = 1e-4
+"""DAQP's proximal regularisation for its second attempt.  Levels deep in the
+cascade (a low-rank projector ``N`` as 18 box rows, several joints pinned at a
+limit so their rows are tight within +-_FEAS_TOL of z = 0) were declared
+infeasible by plain DAQP although z = 0 is feasible; with this regularisation it
+solved all 65 such levels recorded in a 3-minute soak (~50 us each), where
+proxsuite hit its iteration cap and the relaxed margin failed too."""
+_DAQP_ITER_LIMIT = 1000
+"""DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
+_ACTIVE_SET_ITER = 200
+"""Iteration cap of the primal active-set fallback (one KKT solve each)."""
 
 
 @dataclass(frozen=True)
@@ -303,48 +314,18 @@ class HierarchicalQP:
                      ) -> tuple[np.ndarray, np.ndarray, LevelReport]:
         """Level ``p`` by an iterative QP; returns ``z``, ``A N`` and the report."""
         spec = self.specs[p]
-        n, m = self.n, spec.n_inequality
-        n_var, n_in = n + m, self._n_in[p]
+        n = self.n
         a0, a1 = self._obj_off[p], self._obj_off[p + 1]
         i0, i1 = self._in_off[p], self._in_off[p + 1]
         t0 = time.perf_counter()
-        A = self._A[a0:a1]
-        AN = A.copy() if identity else A @ N
-        r0 = self._r[a0:a1] - A @ dq
-        G = AN.T @ AN
-        G.flat[::n + 1] += spec.damping
-        g_z = -(AN.T @ r0)
-        # Constraint rows over x = [z, w].
-        C = np.zeros((n_in, n_var))
-        lo = np.full(n_in, -INACTIVE_BOUND)
-        up = np.full(n_in, INACTIVE_BOUND)
-        C[:n, :n] = N
         # z = 0 (keep the higher levels' solution) must stay feasible: dq is in the box
-        # up to the solver tolerance, which this relaxation absorbs.  A margin of
+        # up to the solver tolerance, which the box's relaxation absorbs.  A margin of
         # _FEAS_TOL keeps the feasible set full-dimensional around z = 0: with rows of
         # a rank-deficient N tight at exactly 0, both proxsuite and DAQP have been seen
         # to declare such feasible levels infeasible.  The final clip removes it.
-        lo[:n] = np.minimum(lower - dq, -_FEAS_TOL)
-        up[:n] = np.maximum(upper - dq, _FEAS_TOL)
-        row = n
-        if m:
-            Cp, dp = self._C[i0:i1], self._d[i0:i1]
-            C[row:row + m, :n] = Cp @ N
-            C[row:row + m, n:] = -np.eye(m)
-            up[row:row + m] = np.where(dp < _INF_HALF, dp - Cp @ dq, INACTIVE_BOUND)
-            row += m
-        if i0:
-            Ck, uk = self._C[:i0], self._u[:i0]
-            C[row:row + i0, :n] = Ck @ N
-            up[row:row + i0] = np.where(uk < _INF_HALF, np.maximum(uk - Ck @ dq, _FEAS_TOL),
-                                        INACTIVE_BOUND)
-            row += i0
-        H = np.zeros((n_var, n_var))
-        H[:n, :n] = G
-        if m:
-            H.flat[n * (n_var + 1)::n_var + 1] = spec.slack_weight
-        g = np.zeros(n_var)
-        g[:n] = g_z
+        H, g, C, lo, up, AN = kernels.level_qp(
+            self._A, self._r, a0, a1, N, identity, dq, lower, upper, self._C, self._d,
+            self._u, i0, i1, spec.damping, spec.slack_weight, _FEAS_TOL, INACTIVE_BOUND)
         x, name, iterations = self._solve_qp(p, H, g, C, lo, up)
         elapsed_us = (time.perf_counter() - t0) * 1e6
         report = LevelReport(spec.name, name, iterations, elapsed_us)
@@ -357,78 +338,141 @@ class HierarchicalQP:
         The backend hook (the benchmark's baselines override it).  Bounds beyond
         ``+-INACTIVE_BOUND/2`` are infinite.  Returns ``(x, status, iterations)``.
 
-        Raises:
-            SolverError: no usable (converged, finite) solution.
-        """
-        if self.qp_backend == "daqp":
-            x, ok = _daqp_solve(H, g, C, lo, up)
-            if ok:
-                return x, "DAQP_SOLVED", 0
-            # DAQP refused (a degenerate level, see below): proxsuite, then the relaxed margin.
-            return self._solve_qp_proxsuite(p, H, g, C, lo, up, daqp_refused=True)
-        return self._solve_qp_proxsuite(p, H, g, C, lo, up, daqp_refused=False)
+        The attempts, in order (``backend`` puts proxsuite first instead):
 
-    def _solve_qp_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
-                            lo: np.ndarray, up: np.ndarray, daqp_refused: bool
-                            ) -> tuple[np.ndarray, str, int]:
-        """proxsuite, then DAQP (unless it already refused this problem, in which case
-        proxsuite also starts cold), then DAQP with a wider margin."""
-        spec = self.specs[p]
+        1. DAQP; 2. a primal active-set method from the level's known feasible point
+        (:func:`_primal_active_set`, exact, ~0.1-0.3 ms); only if it hits its
+        iteration cap: 3. DAQP with proximal regularisation (:data:`_PROX_EPS`);
+        4. DAQP with the relaxed margin (:data:`_RELAXED_TOL`); 5. proxsuite, cold
+        start; 6. the active-set method's last (feasible) iterate.
+
+        Every level is feasible by construction (``z = 0`` with the optimal slack of
+        its own rows keeps the higher levels' solution), but its feasible set can be a
+        sliver: a low-rank projector as box rows, joints pinned at a limit, nearly
+        parallel damper rows, all active within 1e-8 of ``z = 0``.  Each solver has
+        been seen to call such a level infeasible; the primal method, which starts
+        feasible, cannot.  Only a non-finite problem raises.
+        """
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g)) and np.all(np.isfinite(C))
+                and not np.any(np.isnan(lo)) and not np.any(np.isnan(up))):
+            raise SolverError(self.specs[p].name, "non-finite level problem")
+        x0 = _feasible_point(up, self.n, self.specs[p].n_inequality)
+        capped: list[np.ndarray] = []
+
+        def active_set(p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                       up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
+            x, converged, iterations = _primal_active_set(H, g, C, lo, up, x0)
+            if converged:
+                return x, "ACTIVE_SET_SOLVED", iterations
+            capped.append(x)
+            return None, "ACTIVE_SET_CAPPED", iterations
+
+        attempts = [self._try_daqp, active_set, self._try_daqp_proximal, self._try_daqp_relaxed,
+                    self._try_proxsuite]
+        if self.qp_backend == "proxsuite":
+            attempts.insert(0, attempts.pop())
+        names = []
+        for attempt in attempts:
+            x, name, iterations = attempt(p, H, g, C, lo, up)
+            names.append(name)
+            if x is not None:
+                return x, "->".join(names), iterations
+        # Every solver refused: the active set's last iterate is feasible and no worse
+        # than keeping the higher levels' solution.
+        names.append("ACTIVE_SET_ITERATE")
+        return capped[0], "->".join(names), _ACTIVE_SET_ITER
+
+    def _try_daqp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                  up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
+        x, ok = _daqp_solve(H, g, C, lo, up)
+        return (x if ok else None), ("DAQP_SOLVED" if ok else "DAQP_REFUSED"), 0
+
+    def _try_daqp_proximal(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
+                           lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
+        x, ok = _daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
+        return (x if ok else None), ("DAQP_PROXIMAL_SOLVED" if ok else "DAQP_PROXIMAL_REFUSED"), 0
+
+    def _try_daqp_relaxed(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
+                          lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
+        """The margin around ``z = 0`` widened to :data:`_RELAXED_TOL`: the result may
+        exceed a kept row or the box by at most that much [rad/s, m/s]; the box is
+        clipped after the cascade."""
+        x, ok = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL), np.maximum(up, _RELAXED_TOL))
+        return (x if ok else None), ("DAQP_RELAXED" if ok else "DAQP_RELAXED_REFUSED"), 0
+
+    def _try_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
+                       lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
+        """proxsuite dense, warm-started from the previous cycle when it is the first
+        attempt (``backend="proxsuite"``), otherwise cold."""
         qp = self._qps[p]
-        if daqp_refused:
-            self._initialised[p] = False
-        if not self._initialised[p]:
-            # proxsuite 0.8.0 trap: no warm start from a previous result before the
-            # first solve; initialise and solve cold, then switch to warm starts.
+        warm = self.qp_backend == "proxsuite" and self._initialised[p]
+        if warm:
+            qp.update(H, g, None, None, C, lo, up)
+            qp.solve()
+        if not warm or qp.results.info.status != _SOLVED:
+            # A stale warm start can mislead the infeasibility detection when the active
+            # set changes abruptly: solve cold.  (proxsuite 0.8.0 trap: no warm start
+            # from a previous result before the first solve.)
             qp.settings.initial_guess = _PROX.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             qp.init(H, g, None, None, C, lo, up)
             qp.solve()
-            self._initialised[p] = True
             qp.settings.initial_guess = _PROX.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        else:
-            qp.update(H, g, None, None, C, lo, up)
-            qp.solve()
-            if qp.results.info.status != _SOLVED:
-                # A stale warm start can mislead the infeasibility detection when
-                # the active set changes abruptly: retry once from a cold start.
-                qp.settings.initial_guess = _PROX.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-                qp.init(H, g, None, None, C, lo, up)
-                qp.solve()
-                qp.settings.initial_guess = _PROX.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         info = qp.results.info
-        status = info.status
         x = qp.results.x
-        name, iterations = status.name, int(info.iter)
-        if status != _SOLVED or not np.all(np.isfinite(x)):
-            # proxsuite's infeasibility test can misfire on these degenerate (rank-deficient
-            # N) but feasible-by-construction levels; DAQP, a dual active-set method, solves
-            # them exactly.  Only if both fail is the cycle lost.
-            self._initialised[p] = False  # start the next cycle cold
-            x, ok = (np.zeros(0), False) if daqp_refused else _daqp_solve(H, g, C, lo, up)
-            if ok:
-                name = f"{name}->DAQP_SOLVED"
-            else:
-                # Both misreport infeasibility when several nearly parallel rows (e.g.
-                # dampers of two capsules of one tool against one sphere, plus joint
-                # boxes) are active within _FEAS_TOL of z = 0: the feasible set is a
-                # sliver.  Seen ~1 cycle in 500 in live drags of obstacles onto tools.
-                # Widening the margin to _RELAXED_TOL makes it solvable (checked on
-                # the recorded cases); the result may exceed a kept row or the box by
-                # at most that much [rad/s, m/s], the box is clipped after the cascade.
-                x, ok = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
-                                       np.maximum(up, _RELAXED_TOL))
-                if not ok:
-                    raise SolverError(spec.name, f"{name}; DAQP fallback failed too")
-                name = f"{name}->DAQP_RELAXED"
-        return x, name, iterations
+        ok = info.status == _SOLVED and bool(np.all(np.isfinite(x)))
+        self._initialised[p] = ok
+        return (x.copy() if ok else None), info.status.name, int(info.iter)
+
+
+def _feasible_point(up: np.ndarray, n: int, m: int) -> np.ndarray:
+    """The level's known feasible point ``x0 = [z = 0, w = max(0, C_own dq - d_own)]``:
+    it keeps the higher levels' solution (own rows ``n:n+m`` read
+    ``C_own N z - w <= up``, so ``w >= -up`` at ``z = 0``)."""
+    x0 = np.zeros(n + m)
+    if m:
+        x0[n:n + m] = np.maximum(0.0, -np.minimum(up[n:n + m], _INF_HALF))
+    return x0
+
+
+def _primal_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                       up: np.ndarray, x0: np.ndarray, max_iter: int = _ACTIVE_SET_ITER
+                       ) -> tuple[np.ndarray, bool, int]:
+    """``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` by a primal active-set method from
+    the feasible point ``x0`` (Nocedal and Wright, Algorithm 16.3).
+
+    Dual methods (DAQP) and proxsuite have to find feasibility themselves and have
+    called such levels infeasible (two upper bounds of 1e-8 on nearly opposite
+    rows, with flat directions of the objective where only the damping acts).  A
+    primal method starts from a point known to be feasible and every iterate stays
+    feasible, so it cannot report infeasibility; the objective decreases at every
+    step.  Compiled: :func:`app.hqp.kernels.primal_active_set`.
+
+    Returns:
+        ``(x, converged, iterations)``; ``x`` is feasible and no worse than ``x0``
+        even when the iteration cap is hit.
+    """
+    fin_up, fin_lo = up < _INF_HALF, lo > -_INF_HALF
+    A = np.ascontiguousarray(np.vstack([C[fin_up], -C[fin_lo]]))  # one-sided: A x <= b
+    b = np.concatenate([up[fin_up], -lo[fin_lo]])
+    try:
+        return kernels.primal_active_set(np.ascontiguousarray(H), np.ascontiguousarray(g), A, b,
+                                         x0, max_iter)
+    except np.linalg.LinAlgError:  # a singular reduced Hessian (absurd weights)
+        return x0, False, 0
 
 
 def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                   up: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP; ``(x, success)``."""
+                up: np.ndarray, eps_prox: float = -1e-6) -> tuple[np.ndarray, bool]:
+    """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP; ``(x, success)``.
+
+    ``eps_prox > 0`` runs DAQP's proximal-point iterations (they converge to the
+    same minimiser); the default is DAQP's own automatic choice.  Iterations are
+    capped at :data:`_DAQP_ITER_LIMIT`.
+    """
     big = _INF_HALF
     lo_d = np.where(lo < -big, -1e30, lo)
     up_d = np.where(up > big, 1e30, up)
-    x, _, exitflag, _ = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9)
+    x, _, exitflag, _ = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9, eps_prox=eps_prox,
+                                   iter_limit=_DAQP_ITER_LIMIT)
     x = np.asarray(x, dtype=float)
     return x, bool(exitflag >= 1 and np.all(np.isfinite(x)))
