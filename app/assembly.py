@@ -27,6 +27,10 @@ from app.tasks.collision import beta_transition
 from app.tasks.rcm import rcm_rows_into
 
 N_DRIVEN = 9
+MAX_SEPARATION_M_S = 2.0
+"""No collision row asks a pair to separate faster than this [m/s] (twice the fastest
+accepted obstacle speed): a deep penetration must not turn into an astronomically
+large rate (a 1e100 m sphere gave bounds of -1e101 and round-off broke the RCM)."""
 
 
 @njit(cache=True)
@@ -103,6 +107,8 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
         for p in range(P):
             if not pair_on[p]:
                 d[p] = inactive
+            elif d[p] < -MAX_SEPARATION_M_S:
+                d[p] = -MAX_SEPARATION_M_S
     if insertion_on:
         for i in range(k):
             insertion_rows_into(R_shaft[i, :, 2], p_shaft[i], J_shaft[i], trocars[i],
@@ -129,7 +135,8 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
     base = t * k
     for p in range(P):
         J3[base + p] = J_pairs[p]
-        b3[base + p] = collision_gain_per_s * (activation_m - dist_m[p]) - d_dot_ext[p]
+        b3[base + p] = min(max(collision_gain_per_s * (activation_m - dist_m[p]) - d_dot_ext[p],
+                               -MAX_SEPARATION_M_S), MAX_SEPARATION_M_S)
         w3[base + p] = collision_weight * betas[p]
     # Orientation rows (position-first tracking), below the hold.
     o = 3 if split else 0
