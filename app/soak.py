@@ -125,6 +125,13 @@ class SoakReport:
     rate_min_hz: float = math.nan
     rate_max_hz: float = math.nan
     windows: int = 0
+    slowest_windows: list[dict[str, float]] = field(default_factory=list)
+    """The loaded phase's slowest rate windows, slowest first: their rate [Hz], the
+    largest controller step [ms] and the worst wake-up lateness [ms] the loop saw
+    in them, and when they ended [s since start] -- to tell a slow solve from a
+    late wake-up (the machine) when a stall is traced."""
+    step_ms_max: float = math.nan
+    """Largest controller step time seen in any loaded window [ms]."""
     invariants: InvariantSummary | None = None
     drags: dict[str, int] = field(default_factory=dict)
     updates_sent: int = 0
@@ -166,7 +173,9 @@ class SoakReport:
             "rate_hz": {"mean": self.rate_mean_hz, "min": self.rate_min_hz,
                         "max": self.rate_max_hz, "windows": self.windows,
                         "baseline_one_idle_client": self.baseline_hz,
-                        "loaded_over_baseline": self.rate_ratio},
+                        "loaded_over_baseline": self.rate_ratio,
+                        "slowest_windows": list(self.slowest_windows)},
+            "step_ms_max": self.step_ms_max,
             "invariants": None if inv is None else {
                 k: v for k, v in inv._asdict().items() if k != "wall_s"},
             "rcm_limit_m": RCM_LIMIT_M,
@@ -197,6 +206,12 @@ class SoakReport:
                        f"{self.rate_max_hz:.1f} Hz of {self.target_hz:.0f} Hz "
                        f"({self.windows} windows); one idle client {self.baseline_hz:.1f} Hz, "
                        f"loaded/idle {self.rate_ratio:.3f}")
+            if self.slowest_windows:
+                w = self.slowest_windows[0]
+                out.append(f"slowest window at {w['t_s']:.0f} s: {w['rate_hz']:.1f} Hz, max step "
+                           f"{w['step_ms_max']:.3f} ms, max wake-up lateness "
+                           f"{w['wake_late_ms_max']:.3f} ms; max step overall "
+                           f"{self.step_ms_max:.3f} ms")
             dmin = inv.min_distance_m
             out.append(f"max RCM error {inv.max_rcm_error_m * 1e3:.5f} mm "
                        f"(limit {RCM_LIMIT_M * 1e3:.1f} mm); min distance "
@@ -408,6 +423,25 @@ def _rates(samples: Sequence[tuple[float, int]]) -> list[float]:
     return out
 
 
+def _slowest(report: SoakReport, rates: list[float],
+             window_stats: list[tuple[float, float, float]], keep: int = 5) -> None:
+    """Fill ``report.slowest_windows`` and ``step_ms_max`` from the loaded phase.
+
+    ``window_stats[k]`` was sampled at the end of rate window ``k - 1``; the loop's
+    own step maximum covers about the last second, i.e. that window.  (Samples
+    that repeated a clock stamp were dropped from the rates, so the pairing is
+    approximate by a window at most.)
+    """
+    ends = window_stats[1:len(rates) + 1]
+    if not ends:
+        return
+    report.step_ms_max = float(max(step for _, step, _ in ends))
+    order = np.argsort(rates[:len(ends)])[:keep]
+    report.slowest_windows = [
+        {"t_s": ends[k][0], "rate_hz": float(rates[k]), "step_ms_max": ends[k][1],
+         "wake_late_ms_max": ends[k][2]} for k in order]
+
+
 def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport:
     """Run one soak and return its report (see the module docstring).
 
@@ -440,8 +474,13 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.target_hz = 1.0 / float(scene.scenario.dt_s)
         clients.append(_connect(app.url, layout.arms))
 
+        window_stats: list[tuple[float, float, float]] = []  # per sample: t, step, wake
+
         def sample() -> tuple[float, int]:
-            inv = loop.snapshot.stats.invariants
+            stats = loop.snapshot.stats
+            window_stats.append((time.monotonic() - t_start, stats.step_ms_max,
+                                 stats.wake_late_ms_max))
+            inv = stats.invariants
             return inv.wall_s, inv.cycles
 
         def run_phase(until: float, samples: list[tuple[float, int]]) -> None:
@@ -486,6 +525,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.rss_server_kb = (rss_start_server, 0)
         report.rss_control_kb = (rss_kb(report.control_pid), 0)
         loaded: list[tuple[float, int]] = []
+        first_loaded = len(window_stats)
         say(f"phase 2: {config.clients} client(s), {config.draggers} dragging, for "
             f"{config.duration_s - baseline_s:.0f} s")
         run_phase(t_start + config.duration_s, loaded)
@@ -495,6 +535,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             report.rate_min_hz = float(np.min(rates))
             report.rate_max_hz = float(np.max(rates))
         report.windows = len(rates)
+        _slowest(report, rates, window_stats[first_loaded:])
 
         # Wind down: stop dragging, let the counters catch up, check the app still serves.
         stop.set()
