@@ -77,7 +77,7 @@ class ControlProcess:
 
     def __init__(self, scenario_path: Path, scene: Scene, slot: InputSlot,
                  overrides: Sequence[str] = ()) -> None:
-        self.scenario_path = Path(scenario_path)
+        self.scenario_path = Path(scenario_path).resolve()  # the child runs in another cwd
         self.slot = slot
         self.overrides = tuple(overrides)
         self._scenes: dict[int, Scene] = {0: scene}
