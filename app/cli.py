@@ -13,9 +13,11 @@ import sys
 from pathlib import Path
 
 from app.errors import HqpError, ScenarioError
+from app.resources import resolve_scenario, scenario_dir
 
-SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-DEFAULT_SCENARIO = SCENARIO_DIR / "teleop.toml"
+DEFAULT_SCENARIO = "teleop"
+"""The built-in scenario of the live demo and of ``soak``."""
+SCENARIO_HELP = "a scenario file, or the name of a built-in scenario"
 
 
 def _add_set(p: argparse.ArgumentParser) -> None:
@@ -32,13 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to bind the web server (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8080, help="web server port (default 8080)")
-    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
-                        help="scenario file of the live demo (default scenarios/teleop.toml)")
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                        help=f"scenario of the live demo: {SCENARIO_HELP} (default teleop)")
     _add_set(parser)
     sub = parser.add_subparsers(dest="command")
 
     run = sub.add_parser("run", help="run a scenario headless; write metrics.json and plots")
-    run.add_argument("scenario_file", type=Path)
+    run.add_argument("scenario_file", metavar="SCENARIO", help=SCENARIO_HELP)
     run.add_argument("--out", type=Path, required=True, help="output directory")
     run.add_argument("--no-plots", action="store_true", help="only write metrics.json")
     run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -51,9 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="time the two-arm control cycle")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--cycles", type=int, default=5000, help="timed cycles (default 5000)")
-    bench.add_argument("--scenario", dest="bench_scenario", type=Path,
-                       default=SCENARIO_DIR / "bench_worst_case.toml",
-                       help="scenario to time (default scenarios/bench_worst_case.toml)")
+    bench.add_argument("--scenario", dest="bench_scenario", default="bench_worst_case",
+                       help=f"scenario to time: {SCENARIO_HELP} (default bench_worst_case)")
     bench.add_argument("--memory-cycles", type=int, default=0, metavar="N",
                        help="also run N untimed cycles and report the resident memory "
                             "after 1000 and after N (default 0: off; 100000 takes ~2 min)")
@@ -70,8 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--draggers", type=int, default=2,
                       help="how many of the clients drag (default 2)")
     soak.add_argument("--seed", type=int, default=0, help="seed of the drags (default 0)")
-    soak.add_argument("--scenario", dest="soak_scenario", type=Path, default=DEFAULT_SCENARIO,
-                      help="scenario served (default scenarios/teleop.toml)")
+    soak.add_argument("--scenario", dest="soak_scenario", default=DEFAULT_SCENARIO,
+                      help=f"scenario served: {SCENARIO_HELP} (default teleop)")
     soak.add_argument("--control", choices=("process", "thread"), default="process",
                       help="run the control loop in a child process (default) or a thread")
     soak.add_argument("--json", action="store_true", help="print one JSON object")
@@ -101,7 +102,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from app.sim.plots import write_plots
     from app.sim.runner import run_scenario
 
-    scenario = load_scenario(args.scenario_file, args.overrides)
+    scenario = load_scenario(resolve_scenario(args.scenario_file), args.overrides)
     log = run_scenario(scenario, progress=not args.quiet)
     metrics = compute_metrics(log)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -117,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from app.sim.report import write_report
 
-    path = write_report(args.out, SCENARIO_DIR, args.overrides)
+    path = write_report(args.out, scenario_dir(), args.overrides)
     print(f"wrote {path}")
     return 0
 
@@ -125,8 +126,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app.bench import run_bench
 
-    result = run_bench(args.bench_scenario, args.cycles, args.overrides, quiet=args.json,
-                       memory_cycles=args.memory_cycles, baselines=args.baselines)
+    result = run_bench(resolve_scenario(args.bench_scenario), args.cycles, args.overrides,
+                       quiet=args.json, memory_cycles=args.memory_cycles, baselines=args.baselines)
     if args.json:
         print(json.dumps(result))
     return 0
@@ -140,14 +141,15 @@ def cmd_soak(args: argparse.Namespace) -> int:
         print("error: soak needs --minutes > 0, --clients >= 1 and "
               "0 <= --draggers <= --clients", file=sys.stderr)
         return 2
-    return soak_main(args.minutes, args.clients, args.draggers, args.seed, args.soak_scenario,
+    return soak_main(args.minutes, args.clients, args.draggers, args.seed,
+                     resolve_scenario(args.soak_scenario),
                      args.overrides, args.json, args.control)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.web.server import serve
 
-    return serve(args.scenario, args.host, args.port, args.overrides)
+    return serve(resolve_scenario(args.scenario), args.host, args.port, args.overrides)
 
 
 def main(argv: list[str] | None = None) -> int:

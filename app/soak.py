@@ -42,11 +42,12 @@ from typing import Any, Literal
 import numpy as np
 import pinocchio as pin
 
+from app.resources import builtin_scenario
 from app.web.invariants import RCM_LIMIT_M, InvariantSummary
 from app.web.server import LiveApp
 from app.web.wire_client import WireClient
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "teleop.toml"
+DEFAULT_SCENARIO = builtin_scenario("teleop")
 DEFAULT_CLIENTS = 3
 DEFAULT_DRAGGERS = 2
 DRAG_RATE_HZ = (10.0, 60.0)

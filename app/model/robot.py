@@ -18,9 +18,10 @@ import numpy as np
 import pinocchio as pin
 
 from app.errors import ModelError
+from app.resources import assets_dir
 
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
-TOOL_URDF = ASSETS_DIR / "surgical_tool.urdf"
+TOOL_URDF_NAME = "surgical_tool.urdf"
+"""The tool's URDF, a package data file (:func:`app.resources.assets_dir`)."""
 
 N_ARM = 7
 """Panda joints."""
@@ -109,9 +110,10 @@ def _arm_tool_model() -> pin.Model:
     panda = pin.buildModelFromUrdf(str(panda_description_dir() / "urdf" / "panda.urdf"))
     fingers = [panda.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
     panda = pin.buildReducedModel(panda, fingers, pin.neutral(panda))
-    if not TOOL_URDF.is_file():
-        raise ModelError(f"tool URDF not found: {TOOL_URDF}")
-    tool = pin.buildModelFromUrdf(str(TOOL_URDF))
+    tool_urdf = assets_dir() / TOOL_URDF_NAME
+    if not tool_urdf.is_file():
+        raise ModelError(f"tool URDF not found: {tool_urdf}")
+    tool = pin.buildModelFromUrdf(str(tool_urdf))
     flange = panda.getFrameId("panda_link8")
     model = pin.appendModel(panda, tool, flange, pin.SE3.Identity())
     if model.nq != N_CONTROLLED + 1:

@@ -34,6 +34,7 @@ from typing import Literal
 
 import viser
 
+from app.resources import scenario_dir
 from app.web import meshes
 from app.web.control_loop import ControlLoop, ControlSource, load_scene
 from app.web.control_process import ControlProcess
@@ -42,7 +43,6 @@ from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
 REPORT_PERIOD_S = 10.0
@@ -51,9 +51,10 @@ CAMERA_POSITION_M = (0.26, -1.12, 0.30)
 CAMERA_LOOK_AT_M = (0.0, 0.0, -0.12)
 
 
-def scenario_files(current: Path, directory: Path = SCENARIO_DIR) -> list[Path]:
-    """Every ``*.toml`` in ``directory`` (sorted), plus ``current`` if it lives elsewhere."""
-    files = sorted(directory.glob("*.toml"))
+def scenario_files(current: Path, directory: Path | None = None) -> list[Path]:
+    """Every ``*.toml`` in ``directory`` (default: the built-in scenarios; sorted), plus
+    ``current`` if it lives elsewhere."""
+    files = sorted((scenario_dir() if directory is None else directory).glob("*.toml"))
     current = current.resolve()
     if current not in [f.resolve() for f in files]:
         files.insert(0, current)

@@ -1,0 +1,1 @@
+"""Data package: the URDF of the surgical tool (installed as ``app.assets``)."""

@@ -1,0 +1,1 @@
+"""Data package: the built-in scenario files (installed as ``app.scenarios``)."""
