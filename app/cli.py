@@ -1,4 +1,5 @@
-"""Command line: the live demo (default), headless runs, the report, the benchmark.
+"""Command line: the live demo (default), headless runs, the report, the benchmark,
+the soak test and ``compile`` (fill the numba kernel cache, e.g. when building an image).
 
 Exit codes: 0 success, 1 a run failed its own checks or crashed, 2 bad input
 (a scenario file or ``--set`` override), with one line on stderr.
@@ -10,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from app.errors import HqpError, ScenarioError
@@ -62,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
     _add_set(bench)
 
+    sub.add_parser("compile", help="compile every numba kernel into the cache and exit "
+                                   "(once per version; later starts load them)")
+
     soak = sub.add_parser("soak", help="drag targets and obstacles from simulated clients "
                                        "against the live app; check the invariants every cycle")
     soak.add_argument("--minutes", type=float, default=1.0,
@@ -78,6 +83,15 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--json", action="store_true", help="print one JSON object")
     _add_set(soak)
     return parser
+
+
+def _compile_notice() -> None:
+    """One line on stderr (terminal or not: nohup, ``docker logs``) when the kernels are
+    about to be compiled, i.e. the cache directory of this version does not exist yet."""
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
+    if cache.name and not cache.exists():
+        print(f"first start of this version: compiling the numba kernels (~10-20 s of CPU, "
+              f"once; cached in {cache})", file=sys.stderr, flush=True)
 
 
 def _summary(metrics: dict) -> str:
@@ -103,6 +117,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from app.sim.runner import run_scenario
 
     scenario = load_scenario(resolve_scenario(args.scenario_file), args.overrides)
+    _compile_notice()
     log = run_scenario(scenario, progress=not args.quiet)
     metrics = compute_metrics(log)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -118,6 +133,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from app.sim.report import write_report
 
+    _compile_notice()
     path = write_report(args.out, scenario_dir(), args.overrides)
     print(f"wrote {path}")
     return 0
@@ -126,7 +142,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app.bench import run_bench
 
-    result = run_bench(resolve_scenario(args.bench_scenario), args.cycles, args.overrides,
+    scenario = resolve_scenario(args.bench_scenario)
+    _compile_notice()
+    result = run_bench(scenario, args.cycles, args.overrides,
                        quiet=args.json, memory_cycles=args.memory_cycles, baselines=args.baselines)
     if args.json:
         print(json.dumps(result))
@@ -141,25 +159,39 @@ def cmd_soak(args: argparse.Namespace) -> int:
         print("error: soak needs --minutes > 0, --clients >= 1 and "
               "0 <= --draggers <= --clients", file=sys.stderr)
         return 2
-    return soak_main(args.minutes, args.clients, args.draggers, args.seed,
-                     resolve_scenario(args.soak_scenario),
+    scenario = resolve_scenario(args.soak_scenario)
+    _compile_notice()
+    return soak_main(args.minutes, args.clients, args.draggers, args.seed, scenario,
                      args.overrides, args.json, args.control)
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    from app.resources import builtin_scenario
+    from app.scenario import load_scenario
+    from app.sim.setup import build_scene
+
+    _compile_notice()
+    wall, cpu = time.perf_counter(), time.process_time()
+    # Building a controller compiles (or loads) every kernel its cycle uses; the
+    # benchmark scene has two arms, obstacles and every task on.
+    build_scene(load_scenario(builtin_scenario("bench_worst_case")))
+    print(f"numba kernels ready in {time.perf_counter() - wall:.1f} s "
+          f"({time.process_time() - cpu:.1f} s CPU); cache: {os.environ.get('NUMBA_CACHE_DIR')}")
+    return 0
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.web.server import serve
 
-    return serve(resolve_scenario(args.scenario), args.host, args.port, args.overrides)
+    scenario = resolve_scenario(args.scenario)
+    _compile_notice()
+    return serve(scenario, args.host, args.port, args.overrides)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
-    if cache.name and not cache.exists() and sys.stderr.isatty():
-        print(f"first start of this version: compiling the numba kernels (~15-20 s, once; "
-              f"cached in {cache})", file=sys.stderr)
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
-                None: cmd_serve}
+                "compile": cmd_compile, None: cmd_serve}
     try:
         return commands[args.command](args)
     except ScenarioError as exc:

@@ -1,0 +1,74 @@
+"""The numba cache key: it follows the kernel sources and what they import, nothing else.
+
+``app/__init__.py`` keys ``NUMBA_CACHE_DIR`` by the files that define kernels and
+the ``app`` modules they import (transitively), so an edit in the web front end,
+the runner or a docstring of the CLI never recompiles, while an edit of a module a
+kernel depends on always does.  The compile notice (printed without a terminal
+too) is checked on a fresh install in ``test_wheel.py``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import app
+
+APP = Path(app.__file__).resolve().parent
+
+
+def _copy(tmp_path: Path) -> Path:
+    root = tmp_path / "app"
+    shutil.copytree(APP, root, ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+def _relative(paths: list[Path], root: Path) -> set[str]:
+    return {p.relative_to(root).as_posix() for p in paths}
+
+
+def test_kernel_sources_are_the_kernel_modules_and_their_imports() -> None:
+    sources = _relative(app._kernel_sources(APP), APP)
+    kernels = {p.relative_to(APP).as_posix() for p in APP.rglob("*.py")
+               if "from numba import njit" in p.read_text()}
+    assert kernels and kernels <= sources
+    # what the kernels import, directly or not
+    assert {"tasks/base.py", "model/state.py", "model/robot.py"} <= sources
+    assert not any(s.startswith(("web/", "sim/", "scenario/")) for s in sources), sources
+    assert not {"__init__.py", "cli.py", "controller.py", "bench.py"} & sources
+
+
+def test_relative_and_function_level_imports_are_followed(tmp_path: Path) -> None:
+    root = _copy(tmp_path)
+    (root / "extra.py").write_text("X = 1\n")
+    (root / "more.py").write_text("Y = 2\n")
+    kernels = root / "hqp" / "kernels.py"
+    kernels.write_text(kernels.read_text() + "\n\ndef _late():\n    from ..extra import X\n"
+                       "    from app import more\n    return X, more\n")
+    sources = _relative(app._kernel_sources(root), root)
+    assert {"extra.py", "more.py"} <= sources
+
+
+def test_editing_web_or_sim_code_keeps_the_key(tmp_path: Path) -> None:
+    root = _copy(tmp_path)
+    key = app._cache_key(root)
+    for rel in ("web/panel.py", "sim/runner.py", "cli.py", "controller.py", "__init__.py"):
+        path = root / rel
+        path.write_text(path.read_text() + "\n# an edit\n")
+        assert app._cache_key(root) == key, rel
+
+
+def test_editing_a_kernel_dependency_changes_the_key(tmp_path: Path) -> None:
+    root = _copy(tmp_path)
+    keys = {app._cache_key(root)}
+    for rel in ("tasks/base.py", "hqp/kernels.py", "model/state.py", "assembly.py"):
+        path = root / rel
+        path.write_text(path.read_text() + "\n# an edit\n")
+        keys.add(app._cache_key(root))
+    assert len(keys) == 5
+
+
+def test_the_key_depends_on_the_location(tmp_path: Path) -> None:
+    a = _copy(tmp_path / "a")
+    b = _copy(tmp_path / "b")
+    assert app._cache_key(a) != app._cache_key(b)
