@@ -1,4 +1,4 @@
-"""Headless runs: the metrics contract of DESIGN.md and the ``run`` command line.
+"""Headless runs: the metrics contract of docs/design.md and the ``run`` command line.
 
 ``metrics.json`` must hold, per arm (keyed by arm name), ``ee_pos_error_m
 {mean,std,max,final}``, ``ee_rot_error_rad {mean,max}``, ``rcm_error_m
@@ -178,7 +178,7 @@ BAD_FILES: dict[str, str | None] = {
 }
 FIELD_NAMED = {"unknown-table": "bogus", "negative-radius": "obstacles.ball.radius_m",
                "string-for-number": "obstacles.ball.radius_m"}
-"""For field errors the line must also name the dotted field (DESIGN.md)."""
+"""For field errors the line must also name the dotted field (docs/design.md)."""
 
 
 def test_good_template_runs(tmp_path: Path) -> None:

@@ -13,8 +13,9 @@ levels:
   of the levels below (higher priority's optimal slack kept, paper eq. 4);
 * :func:`project_out` removes a level's row space from the null-space projector.
 
-The Python side (:class:`~app.hqp.solver.HierarchicalQP`) calls proxsuite for a
-level :func:`run_levels` stopped at, then continues with these kernels, so the
+The Python side (:class:`~app.hqp.solver.HierarchicalQP`) calls the level QP
+solver (DAQP by default, proxsuite as its fallback) for a level :func:`run_levels`
+stopped at, then continues with these kernels, so the
 cascade has one implementation whichever path a level takes.
 
 Layout: all levels' weighted objective rows are stacked in ``A`` (row ``i`` is

@@ -16,8 +16,9 @@ higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 
 Sizes are fixed per level (inactive rows have zero weight or an infinite
 bound).  A level that needs an iterative solve goes to DAQP (dual active set,
-exact) by default, or to a warm-started proxsuite dense solver
-(``backend="proxsuite"``); each falls back to the other.
+exact) by default, then to proxsuite if DAQP refuses it, or to a warm-started
+proxsuite dense solver first (``backend="proxsuite"``); why DAQP comes first is in
+docs/design.md.
 
 Shortcut (exact): a level's QP is convex, so if the minimiser of its objective
 without constraints (one 9n x 9n linear solve, ``w = 0``) satisfies every
@@ -79,7 +80,7 @@ class LevelProblem:
 
 @dataclass
 class LevelReport:
-    """Outcome of one level: proxsuite status, iterations, solve time [us]."""
+    """Outcome of one level: the QP solver's status, iterations, solve time [us]."""
 
     name: str
     status: str
@@ -87,7 +88,7 @@ class LevelReport:
     solve_time_us: float
     skipped: bool = False
     qp: bool = True
-    """False when the unconstrained minimiser was feasible (no proxsuite call)."""
+    """False when the unconstrained minimiser was feasible (no QP solver call)."""
 
 
 @dataclass
@@ -104,19 +105,15 @@ class HierarchicalQP:
     Args:
         n: number of joint velocities (all arms stacked).
         specs: levels from the highest priority to the lowest.
-        eps_abs: proxsuite absolute tolerance.  The levels' Hessians have
+        eps_abs: proxsuite's absolute tolerance (DAQP is exact).  The levels' Hessians have
             eigenvalues down to the damping (1e-6), so a residual ``eps`` leaves an
             error of ~``eps / 1e-6`` in the flat directions: 1e-12 keeps joint
             velocities within ~1e-6 rad/s of an exact active-set solution (DAQP).
         max_iter: iteration budget of one level; exceeding it is a failure.
         backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
-            (default): DAQP, a dual active-set method (exact; ~15 us per level QP
-            here), then proxsuite if DAQP refuses.  ``"proxsuite"``: proxsuite dense,
-            warm-started, then DAQP.  Measured in live drags (teleop scene, 360
-            recorded level QPs): proxsuite 0.11 ms median cold and 1.4-4 ms per level
-            in the loop (warm starts from a very different previous problem), DAQP
-            0.014 ms, same solutions (median difference 6e-7 rad/s; the two
-            outliers were proxsuite misreporting infeasibility).
+            (default): DAQP, a dual active-set method (exact), then proxsuite if
+            DAQP refuses.  ``"proxsuite"``: proxsuite dense, warm-started, then
+            DAQP.  The measurements behind the default are in docs/design.md.
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-12,
@@ -210,7 +207,7 @@ class HierarchicalQP:
 
         Consecutive levels that need no iterative QP run in one compiled call
         (:func:`app.hqp.kernels.run_levels`); a level whose unconstrained
-        minimiser violates a constraint is solved by proxsuite and the cascade
+        minimiser violates a constraint is solved by the QP solver and the cascade
         continues after it.  The time of a compiled run is shared equally by
         the levels it covered (their individual times are not measured).
 

@@ -1,4 +1,4 @@
-"""Metrics of a run, with the names fixed in DESIGN.md (``metrics.json``)."""
+"""Metrics of a run, with the names fixed in docs/design.md (``metrics.json``)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _stats(x: np.ndarray, keys: tuple[str, ...]) -> dict[str, float]:
 
 
 def compute_metrics(log: RunLog) -> dict[str, Any]:
-    """Per-arm and global metrics of a run (SI units; see DESIGN.md)."""
+    """Per-arm and global metrics of a run (SI units; see docs/design.md)."""
     sc = log.scenario
     safety = sc.collision.safety_distance_m
     arms: dict[str, Any] = {}

@@ -40,4 +40,5 @@ class InequalityRows:
 
 
 INACTIVE_BOUND = 1e20
-"""Upper bound that proxsuite treats as infinite (an inactive inequality row)."""
+"""Upper bound of an inactive inequality row: proxsuite treats it as infinite, and the
+DAQP path maps bounds beyond half of it to DAQP's infinity (:mod:`app.hqp.solver`)."""

@@ -1,10 +1,9 @@
 """The control loop in a process of its own, so it shares no GIL with the web server.
 
-Measured on the 2-core target (see :mod:`app.web.server`): with the control
-loop as a thread next to viser's event loop and the scene publisher, three
-connected clients take 15-20 % of the interpreter and the loop falls 10-20 %
-short of 1 kHz even with a 0.44 ms step; the same loop in its own process
-holds 990-996 Hz under the same load.
+With the control loop as a thread next to viser's event loop and the scene
+publisher, connected clients take a share of the interpreter and the loop falls
+short of 1 kHz; in its own process it holds its rate under the same load
+(measurements and the command: docs/design.md, see also :mod:`app.web.server`).
 
 The child (``python -m app.web.control_process FD SCENARIO [OVERRIDE ...]``)
 builds the scene and runs an ordinary :class:`~app.web.control_loop.ControlLoop`;

@@ -1,6 +1,6 @@
 """The 3D scene: node creation and the per-frame publish of one snapshot.
 
-Scene names (contract in DESIGN.md):
+Scene names (contract in docs/design.md):
 
 - ``/<arm>/...``: every node of an arm.  The kinematic chain is nested
   (``/<arm>/panda_link0/panda_link1/.../tool_jaw/tool_jaw_a``), each node at

@@ -12,12 +12,11 @@ Jobs, one each:
   and widget callbacks, which only store the newest input in the
   :class:`~app.web.inputs.InputSlot`.
 
-GIL, measured on the 2-core machine with three clients dragging: as a thread,
-the control loop shares the interpreter with viser's event loop (7-13 % of a
-core) and the publisher (3-9 %); every time it wakes while one of them holds
-the GIL it waits, and its step time rises by 30-60 %.  A 0.44 ms step
-(one-arm scene) then held only 81-95 % of 1 kHz; in a child process the same
-loop holds 98.4-99.3 %.  Hence the process is the default.  In thread mode
+GIL: as a thread, the control loop shares the interpreter with viser's event
+loop and the publisher, and waits for the GIL whenever it wakes while one of
+them holds it; with clients dragging it then falls short of 1 kHz, in a child
+process it does not (measurements and the command: docs/design.md).  Hence the
+process is the default.  In thread mode
 :class:`LiveApp` lowers the switch interval to :data:`SWITCH_INTERVAL_S` (CPython
 waits up to 5 ms by default before handing the GIL to a waiting thread).
 """
