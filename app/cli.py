@@ -33,9 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m app",
         description="Hierarchical QP collision avoidance for two surgical manipulators. "
                     "Without a command, serves the live teleoperation demo.")
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="address to bind the web server (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8080, help="web server port (default 8080)")
+    parser.add_argument("--host", default=os.environ.get("HQP_HOST", "127.0.0.1"),
+                        help="address to bind the web server (default $HQP_HOST or 127.0.0.1)")
+    # argparse converts a string default with ``type``: a bad HQP_PORT is a usage error
+    parser.add_argument("--port", type=int, default=os.environ.get("HQP_PORT", "8080"),
+                        help="web server port (default $HQP_PORT or 8080)")
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
                         help=f"scenario of the live demo: {SCENARIO_HELP} (default teleop)")
     _add_set(parser)
@@ -85,13 +87,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _cache_is_empty() -> bool:
+    """Whether the kernel cache of this version holds no compiled kernel yet (numba
+    creates the directory as soon as a kernel module is imported, so look inside)."""
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
+    return bool(cache.name) and not (cache.is_dir() and any(cache.rglob("*.nbi")))
+
+
+_COLD_CACHE = False
+"""Set by :func:`main` before any kernel module is imported."""
+
+
 def _compile_notice() -> None:
     """One line on stderr (terminal or not: nohup, ``docker logs``) when the kernels are
-    about to be compiled, i.e. the cache directory of this version does not exist yet."""
-    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
-    if cache.name and not cache.exists():
+    about to be compiled; called once the arguments are known to be good."""
+    if _COLD_CACHE:
         print(f"first start of this version: compiling the numba kernels (~10-20 s of CPU, "
-              f"once; cached in {cache})", file=sys.stderr, flush=True)
+              f"once; cached in {os.environ.get('NUMBA_CACHE_DIR')})", file=sys.stderr,
+              flush=True)
 
 
 def _summary(metrics: dict) -> str:
@@ -189,7 +202,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global _COLD_CACHE
     args = build_parser().parse_args(argv)
+    _COLD_CACHE = _cache_is_empty()
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
                 "compile": cmd_compile, None: cmd_serve}
     try:
