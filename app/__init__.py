@@ -43,10 +43,10 @@ def _module_file(root: _Path, module: str) -> _Path | None:
 def _import_statements(source: str) -> list[_ast.stmt]:
     """The import statements of a module, at any indentation.
 
-    Parsing whole modules costs ~1 ms each at every start, so only the lines that
-    begin an import (with their bracketed continuation lines) are parsed; a line
-    of prose in a docstring that happens to start with ``from`` does not parse and
-    is skipped.
+    Parsing whole modules at every start would dominate the import of ``app``, so
+    only the lines that begin an import (with their bracketed continuation lines)
+    are parsed; a line of prose in a docstring that happens to start with ``from``
+    does not parse and is skipped.
     """
     lines = source.splitlines()
     found: list[_ast.stmt] = []
