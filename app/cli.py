@@ -1,4 +1,5 @@
-"""Command line: the live demo (default), headless runs, the report, the benchmark.
+"""Command line: the live demo (default), headless runs, the report, the benchmark,
+the soak test and ``compile`` (fill the numba kernel cache, e.g. when building an image).
 
 Exit codes: 0 success, 1 a run failed its own checks or crashed, 2 bad input
 (a scenario file or ``--set`` override), with one line on stderr.
@@ -10,13 +11,16 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from app.errors import HqpError, ScenarioError
+from app.resources import resolve_scenario, scenario_dir
 from app.scenario import Scenario, scenario_warnings
 
-SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-DEFAULT_SCENARIO = SCENARIO_DIR / "teleop.toml"
+DEFAULT_SCENARIO = "teleop"
+"""The built-in scenario of the live demo and of ``soak``."""
+SCENARIO_HELP = "a scenario file, or the name of a built-in scenario"
 
 
 def _add_set(p: argparse.ArgumentParser) -> None:
@@ -30,16 +34,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m app",
         description="Hierarchical QP collision avoidance for two surgical manipulators. "
                     "Without a command, serves the live teleoperation demo.")
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="address to bind the web server (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8080, help="web server port (default 8080)")
-    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
-                        help="scenario file of the live demo (default scenarios/teleop.toml)")
+    parser.add_argument("--host", default=os.environ.get("HQP_HOST", "127.0.0.1"),
+                        help="address to bind the web server (default $HQP_HOST or 127.0.0.1)")
+    # argparse converts a string default with ``type``: a bad HQP_PORT is a usage error
+    parser.add_argument("--port", type=int, default=os.environ.get("HQP_PORT", "8080"),
+                        help="web server port (default $HQP_PORT or 8080)")
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                        help=f"scenario of the live demo: {SCENARIO_HELP} (default teleop)")
     _add_set(parser)
     sub = parser.add_subparsers(dest="command")
 
     run = sub.add_parser("run", help="run a scenario headless; write metrics.json and plots")
-    run.add_argument("scenario_file", type=Path)
+    run.add_argument("scenario_file", metavar="SCENARIO", help=SCENARIO_HELP)
     run.add_argument("--out", type=Path, required=True, help="output directory")
     run.add_argument("--no-plots", action="store_true", help="only write metrics.json")
     run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -52,15 +58,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="time the two-arm control cycle")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--cycles", type=int, default=5000, help="timed cycles (default 5000)")
-    bench.add_argument("--scenario", dest="bench_scenario", type=Path,
-                       default=SCENARIO_DIR / "bench_worst_case.toml",
-                       help="scenario to time (default scenarios/bench_worst_case.toml)")
+    bench.add_argument("--scenario", dest="bench_scenario", default="bench_worst_case",
+                       help=f"scenario to time: {SCENARIO_HELP} (default bench_worst_case)")
     bench.add_argument("--memory-cycles", type=int, default=0, metavar="N",
                        help="also run N untimed cycles and report the resident memory "
                             "after 1000 and after N (default 0: off; 100000 takes ~2 min)")
     bench.add_argument("--no-baselines", dest="baselines", action="store_false",
                        help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
     _add_set(bench)
+
+    sub.add_parser("compile", help="compile every numba kernel into the cache and exit "
+                                   "(once per version; later starts load them)")
 
     soak = sub.add_parser("soak", help="drag targets and obstacles from simulated clients "
                                        "against the live app; check the invariants every cycle")
@@ -71,13 +79,33 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--draggers", type=int, default=2,
                       help="how many of the clients drag (default 2)")
     soak.add_argument("--seed", type=int, default=0, help="seed of the drags (default 0)")
-    soak.add_argument("--scenario", dest="soak_scenario", type=Path, default=DEFAULT_SCENARIO,
-                      help="scenario served (default scenarios/teleop.toml)")
+    soak.add_argument("--scenario", dest="soak_scenario", default=DEFAULT_SCENARIO,
+                      help=f"scenario served: {SCENARIO_HELP} (default teleop)")
     soak.add_argument("--control", choices=("process", "thread"), default="process",
                       help="run the control loop in a child process (default) or a thread")
     soak.add_argument("--json", action="store_true", help="print one JSON object")
     _add_set(soak)
     return parser
+
+
+def _cache_is_empty() -> bool:
+    """Whether the kernel cache of this version holds no compiled kernel yet (numba
+    creates the directory as soon as a kernel module is imported, so look inside)."""
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
+    return bool(cache.name) and not (cache.is_dir() and any(cache.rglob("*.nbi")))
+
+
+_COLD_CACHE = False
+"""Set by :func:`main` before any kernel module is imported."""
+
+
+def _compile_notice() -> None:
+    """One line on stderr (terminal or not: nohup, ``docker logs``) when the kernels are
+    about to be compiled; called once the arguments are known to be good."""
+    if _COLD_CACHE:
+        print(f"first start of this version: compiling the numba kernels (~10-20 s of CPU, "
+              f"once; cached in {os.environ.get('NUMBA_CACHE_DIR')})", file=sys.stderr,
+              flush=True)
 
 
 def _summary(metrics: dict) -> str:
@@ -107,8 +135,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from app.sim.plots import write_plots
     from app.sim.runner import run_scenario
 
-    scenario = load_scenario(args.scenario_file, args.overrides)
+    scenario = load_scenario(resolve_scenario(args.scenario_file), args.overrides)
     _print_warnings(scenario)
+    _compile_notice()
     log = run_scenario(scenario, progress=not args.quiet)
     metrics = compute_metrics(log)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -124,7 +153,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from app.sim.report import write_report
 
-    path = write_report(args.out, SCENARIO_DIR, args.overrides)
+    _compile_notice()
+    path = write_report(args.out, scenario_dir(), args.overrides)
     print(f"wrote {path}")
     return 0
 
@@ -132,8 +162,10 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app.bench import run_bench
 
-    result = run_bench(args.bench_scenario, args.cycles, args.overrides, quiet=args.json,
-                       memory_cycles=args.memory_cycles, baselines=args.baselines)
+    scenario = resolve_scenario(args.bench_scenario)
+    _compile_notice()
+    result = run_bench(scenario, args.cycles, args.overrides,
+                       quiet=args.json, memory_cycles=args.memory_cycles, baselines=args.baselines)
     if args.json:
         print(json.dumps(result))
     return 0
@@ -147,26 +179,43 @@ def cmd_soak(args: argparse.Namespace) -> int:
         print("error: soak needs --minutes > 0, --clients >= 1 and "
               "0 <= --draggers <= --clients", file=sys.stderr)
         return 2
-    return soak_main(args.minutes, args.clients, args.draggers, args.seed, args.soak_scenario,
+    scenario = resolve_scenario(args.soak_scenario)
+    _compile_notice()
+    return soak_main(args.minutes, args.clients, args.draggers, args.seed, scenario,
                      args.overrides, args.json, args.control)
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    from app.resources import builtin_scenario
+    from app.scenario import load_scenario
+    from app.sim.setup import build_scene
+
+    _compile_notice()
+    wall, cpu = time.perf_counter(), time.process_time()
+    # Building a controller compiles (or loads) every kernel its cycle uses; the
+    # benchmark scene has two arms, obstacles and every task on.
+    build_scene(load_scenario(builtin_scenario("bench_worst_case")))
+    print(f"numba kernels ready in {time.perf_counter() - wall:.1f} s "
+          f"({time.process_time() - cpu:.1f} s CPU); cache: {os.environ.get('NUMBA_CACHE_DIR')}")
+    return 0
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.scenario import load_scenario
     from app.web.server import serve
 
-    _print_warnings(load_scenario(args.scenario, args.overrides))
-    return serve(args.scenario, args.host, args.port, args.overrides)
+    scenario = resolve_scenario(args.scenario)
+    _print_warnings(load_scenario(scenario, args.overrides))
+    _compile_notice()
+    return serve(scenario, args.host, args.port, args.overrides)
 
 
 def main(argv: list[str] | None = None) -> int:
+    global _COLD_CACHE
     args = build_parser().parse_args(argv)
-    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
-    if cache.name and not cache.exists() and sys.stderr.isatty():
-        print(f"first start of this version: compiling the numba kernels (~15-20 s, once; "
-              f"cached in {cache})", file=sys.stderr)
+    _COLD_CACHE = _cache_is_empty()
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
-                None: cmd_serve}
+                "compile": cmd_compile, None: cmd_serve}
     try:
         return commands[args.command](args)
     except ScenarioError as exc:

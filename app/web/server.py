@@ -12,12 +12,11 @@ Jobs, one each:
   and widget callbacks, which only store the newest input in the
   :class:`~app.web.inputs.InputSlot`.
 
-GIL, measured on the 2-core machine with three clients dragging: as a thread,
-the control loop shares the interpreter with viser's event loop (7-13 % of a
-core) and the publisher (3-9 %); every time it wakes while one of them holds
-the GIL it waits, and its step time rises by 30-60 %.  A 0.44 ms step
-(one-arm scene) then held only 81-95 % of 1 kHz; in a child process the same
-loop holds 98.4-99.3 %.  Hence the process is the default.  In thread mode
+GIL: as a thread, the control loop shares the interpreter with viser's event
+loop and the publisher, and waits for the GIL whenever it wakes while one of
+them holds it; with clients dragging it then falls short of 1 kHz, in a child
+process it does not (measurements and the command: docs/design.md).  Hence the
+process is the default.  In thread mode
 :class:`LiveApp` lowers the switch interval to :data:`SWITCH_INTERVAL_S` (CPython
 waits up to 5 ms by default before handing the GIL to a waiting thread).
 """
@@ -34,6 +33,7 @@ from typing import Literal
 
 import viser
 
+from app.resources import scenario_dir
 from app.web import meshes
 from app.web.control_loop import ControlLoop, ControlSource, load_scene
 from app.web.control_process import ControlProcess
@@ -42,7 +42,6 @@ from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
 REPORT_PERIOD_S = 10.0
@@ -51,9 +50,10 @@ CAMERA_POSITION_M = (0.26, -1.12, 0.30)
 CAMERA_LOOK_AT_M = (0.0, 0.0, -0.12)
 
 
-def scenario_files(current: Path, directory: Path = SCENARIO_DIR) -> list[Path]:
-    """Every ``*.toml`` in ``directory`` (sorted), plus ``current`` if it lives elsewhere."""
-    files = sorted(directory.glob("*.toml"))
+def scenario_files(current: Path, directory: Path | None = None) -> list[Path]:
+    """Every ``*.toml`` in ``directory`` (default: the built-in scenarios; sorted), plus
+    ``current`` if it lives elsewhere."""
+    files = sorted((scenario_dir() if directory is None else directory).glob("*.toml"))
     current = current.resolve()
     if current not in [f.resolve() for f in files]:
         files.insert(0, current)
