@@ -20,7 +20,23 @@ CASES = (
     ("case2", "case2_static_obstacle.toml"),
     ("case3", "case3_dynamic_obstacle.toml"),
     ("case4", "case4_two_tools.toml"),
+    ("case2_comparable", "case2_comparable.toml"),
+    ("case3_comparable", "case3_comparable.toml"),
 )
+"""Run by the report.  The ``_comparable`` variants put the obstacle where the
+desired path (or pose) stays outside the safety distance, as in the paper's
+figures; their scenario files say how the placement was derived."""
+
+DIFFERS = {
+    "case2": "our sphere is placed so that the desired path passes 0.84 mm from it, inside "
+             "the 5 mm safety distance: the tool must leave the path",
+    "case3": "our sphere's line runs through the tool's held pose: the tool must dodge it",
+    "case2_comparable": "the path stays 5.5 mm from the sphere (beta peaks at 0.98) and "
+                        "collision_weight is 0.01 (the paper gives none; 0.1 gives 1.78 mm)",
+    "case3_comparable": "the sphere passes 5.5 mm from the held pose (beta peaks at 0.98) and "
+                        "collision_weight is 0.01 (0.1 gives 0.77 mm)",
+}
+"""What differs from the paper's setting, one line per variant (the report prints it)."""
 
 # The paper's Tables I-III (micrometres for Table I, millimetres for II-III).
 PAPER = {
@@ -68,6 +84,44 @@ def _mm(x: float) -> str:
     return f"{x * 1e3:.4f}"
 
 
+def _obstacle_case(r: dict[str, dict[str, Any]], key: str, title: str) -> list[str]:
+    """Cases II / III: the paper's table beside our two geometries."""
+    p = PAPER[key]
+    variants = [k for k in (key, f"{key}_comparable") if k in r]
+    arms = [r[k]["left"] for k in variants]
+
+    def row(label: str, paper: object, cell: Any) -> str:
+        return f"| {label} | {paper} | " + " | ".join(cell(a, r[k]) for a, k
+                                                     in zip(arms, variants, strict=True)) + " |"
+
+    heads = {key: "ours, path inside the safety distance", f"{key}_comparable":
+             "ours, comparable geometry"}
+    lines = [
+        f"## {title}", "",
+        "| metric (arm `left`) | paper | " + " | ".join(heads[k] for k in variants) + " |",
+        "|---|---|" + "---|" * len(variants),
+        row("max. EE position error [mm]", p["ee_max_mm"],
+            lambda a, m: _mm(a["ee_pos_error_m"]["max"])),
+        row("final EE position error [um]", "-", lambda a, m: _um(a["ee_pos_error_m"]["final"])),
+        row("max. RCM error [mm]", p["rcm_max_mm"], lambda a, m: _mm(a["rcm_error_m"]["max"])),
+        row("avg. RCM error [mm]", p["rcm_mean_mm"], lambda a, m: _mm(a["rcm_error_m"]["mean"])),
+        row("avg. manipulability", p["manip"], lambda a, m: f"{a['manipulability']['mean']:.3f}"),
+        row("max. beta", "1 (Fig.)", lambda a, m: f"{a['beta_max']:.3f}"),
+        row("min. distance [mm] (safety 5.0)", "-", lambda a, m: _mm(a["min_distance_m"])),
+        row("steps below the safety distance", "-", lambda a, m: str(m["collisions"])),
+        row("failed solves", "-", lambda a, m: str(m["failed_solves"])),
+        "",
+        *[f"- {heads[k]}: {DIFFERS[k]}." for k in variants],
+        "",
+        "The EE error is the deviation from the desired path while avoiding. Our beta is",
+        "1 only at the safety distance itself, which a path outside it never reaches.",
+        "",
+    ]
+    for k in variants:
+        lines += [f"![transition]({k}/transition.png)", f"![path]({k}/path.png)"]
+    return lines + [""]
+
+
 def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list[str]) -> str:
     left = r["case1"]["left"]
     m_on, m_off = left["manipulability"]["mean"], off["left"]["manipulability"]["mean"]
@@ -106,28 +160,7 @@ def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list
     ]
     for key, title in (("case2", "Case II: static obstacle (paper Table II)"),
                        ("case3", "Case III: dynamic obstacle (paper Table III)")):
-        m, a, p = r[key], r[key]["left"], PAPER[key]
-        lines += [
-            f"## {title}", "",
-            "| metric (arm `left`) | paper | ours |", "|---|---|---|",
-            f"| max. EE position error [mm] | {p['ee_max_mm']} | "
-            f"{_mm(a['ee_pos_error_m']['max'])} |",
-            f"| final EE position error [um] | - | {_um(a['ee_pos_error_m']['final'])} |",
-            f"| max. RCM error [mm] | {p['rcm_max_mm']} | {_mm(a['rcm_error_m']['max'])} |",
-            f"| avg. RCM error [mm] | {p['rcm_mean_mm']} | {_mm(a['rcm_error_m']['mean'])} |",
-            f"| avg. manipulability | {p['manip']} | {a['manipulability']['mean']:.3f} |",
-            f"| min. distance [mm] (safety {m['safety_distance_m'] * 1e3:.1f}) | - | "
-            f"{_mm(a['min_distance_m'])} |",
-            f"| steps below the safety distance | - | {m['collisions']} |",
-            f"| failed solves | - | {m['failed_solves']} |",
-            "",
-            "The EE error here is the deliberate deviation from the desired path while",
-            "avoiding; the path itself comes closer to the obstacle than the safety distance.",
-            "",
-            f"![transition]({key}/transition.png)",
-            f"![path]({key}/path.png)",
-            "",
-        ]
+        lines += _obstacle_case(r, key, title)
     m4 = r["case4"]
     lines += [
         "## Case IV: two tools on intersecting circles", "",
