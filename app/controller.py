@@ -76,6 +76,8 @@ from app.tasks.pose import PoseTask
 from app.tasks.rcm import RcmTask
 
 N = N_CONTROLLED
+MAX_STEP_RAD = 0.005
+"""Largest joint motion in one control period [rad] (a velocity cap of 0.01/dt)."""
 
 
 @dataclass
@@ -137,11 +139,13 @@ class HqpController:
         obstacle_radii_m: radius of each obstacle sphere [m].
         tasks, collision: gains and switches (see :mod:`app.scenario.spec`).
         dt_s: control period [s].
+        max_step_rad: largest joint motion per period [rad] (:data:`MAX_STEP_RAD`).
     """
 
     def __init__(self, arms: list[ArmModel], trocars_m: list[np.ndarray],
                  obstacle_radii_m: list[float], tasks: TaskSpec, collision: CollisionSpec,
-                 dt_s: float, obstacle_names: list[str] | None = None) -> None:
+                 dt_s: float, obstacle_names: list[str] | None = None,
+                 max_step_rad: float = MAX_STEP_RAD) -> None:
         self.arms = arms
         self.dt_s = float(dt_s)
         self.tasks = tasks
@@ -205,7 +209,13 @@ class HqpController:
         self.hqp = HierarchicalQP(self.n, specs, hard_levels=2)
         self._q_lower = np.concatenate([a.q_lower[:N] for a in arms])
         self._q_upper = np.concatenate([a.q_upper[:N] for a in arms])
-        self._v_max = np.concatenate([a.v_max[:N] for a in arms])
+        # A joint moves at most MAX_STEP_RAD per period: the Euler step's second-order
+        # error (the shaft turning about the trocar by w dt leaves the RCM by about
+        # (w dt)^2 r / 2) then stays far below 0.1 mm at long periods.  At 1 ms the cap
+        # (5 rad/s) is above every joint's own limit (at most 3 rad/s); at 20 ms it is
+        # 0.25 rad/s.  Figures in README ("How it works").
+        self._v_max = np.minimum(np.concatenate([a.v_max[:N] for a in arms]),
+                                 max_step_rad / self.dt_s)
         self.capsule_names = CAPSULES
         self._trocars = np.array([task.trocar_m for task in self.rcm], dtype=float).reshape(-1, 3)
         self._ones_rcm = np.ones(self.rcm_rows * self.n_arms)

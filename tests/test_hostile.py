@@ -71,6 +71,27 @@ def test_case1_path_holds_rcm_at_any_period(dt_s: float) -> None:
         assert m[arm]["joint_limit_violations"] == 0
 
 
+@pytest.mark.parametrize("dt_s", [0.0002, 0.002, 0.01, 0.02])
+def test_fast_sphere_through_both_tools_at_any_period(tmp_path: Path, dt_s: float) -> None:
+    """A 0.5 m/s sphere sweeping through both tools, looped, at periods from 0.2 to
+    20 ms: the RCM within 0.1 mm (the per-step joint cap bounds the Euler step's
+    second-order error), no step below the safety distance, no failed solve."""
+    text = scenario_path("teleop").read_text().replace("duration_s = 3600.0", "duration_s = 2.0")
+    text = text.replace('kind = "teleop"', 'kind = "fixed"')
+    text = text.replace("dt_s = 0.001", f"dt_s = {dt_s}")
+    text = text.replace('centre_m = [0.0, 0.04, -0.09]\nradius_m = 0.01\nmotion = "static"',
+                        'centre_m = [0.0, 0.1, -0.085]\nradius_m = 0.01\nmotion = "linear"\n'
+                        'end_m = [0.0, -0.1, -0.085]\nspeed_m_s = 0.5\nloop = true')
+    path = tmp_path / "fast.toml"
+    path.write_text(text)
+    m = _metrics(path)
+    assert m["collisions"] == 0 and m["failed_solves"] == 0
+    assert m["min_distance_m"] < 0.03  # the sphere really came through
+    for arm in m["arm_names"]:
+        assert m[arm]["rcm_error_m"]["max"] <= RCM_TOL_M
+        assert m[arm]["joint_limit_violations"] == 0
+
+
 # ------------------------------------------------------------ hard safety layer
 def test_damper_keeps_safety_distance_with_avoidance_off() -> None:
     """The velocity damper is the hard layer: with the soft avoidance off, the

@@ -8,6 +8,7 @@ shaft passes through the trocar and the tip sits on the target's start pose.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -87,7 +88,9 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
                     collision_damper=False, rcm_gain_per_s=gain, tracking_gain_per_s=gain,
                     tracking_max_linear_m_s=0.5, tracking_max_angular_rad_s=5.0,
                     joint_limit_gain=0.5)
-    ik = HqpController(arms, trocars, [], tasks, scenario.collision, dt_s)
+    # The IK's pseudo-step is no control period: no per-step joint cap.
+    ik = HqpController(arms, trocars, [], tasks, scenario.collision, dt_s,
+                       max_step_rad=math.inf)
     from app.scenario.trajectory import TargetSample
 
     targets = [TargetSample(T, np.zeros(6)) for T in T_world_targets]
