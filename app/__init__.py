@@ -5,8 +5,8 @@ The package is laid out by responsibility:
 - :mod:`app.model`     pinocchio arm+tool models, coal collision geometry, kinematic state;
 - :mod:`app.tasks`     task residuals and Jacobians (RCM, pose, collision, manipulability);
 - :mod:`app.limits`    joint limits and the velocity damper (inequalities);
-- :mod:`app.hqp`       the prioritised cascade of level QPs (DAQP, proxsuite as the
-                        fallback; numba kernels);
+- :mod:`app.hqp`       the prioritised cascade of level QPs (DAQP first, a primal
+                        active set and proxsuite as fallbacks; numba kernels);
 - :mod:`app.assembly`  every level's rows in one compiled call;
 - :mod:`app.controller` the two-arm hierarchy wired from tasks and limits;
 - :mod:`app.scenario`  TOML scenario files, trajectories and obstacle motion;

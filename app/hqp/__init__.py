@@ -1,5 +1,5 @@
 """Hierarchical QP (Kanoun-style cascade with null-space projection): level QPs by DAQP,
-proxsuite as the fallback (see docs/design.md)."""
+a primal active-set method and proxsuite as fallbacks (see docs/design.md)."""
 
 from app.hqp.solver import HierarchicalQP, HqpResult, LevelProblem, LevelReport, LevelSpec
 

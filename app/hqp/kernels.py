@@ -14,7 +14,7 @@ levels:
 * :func:`project_out` removes a level's row space from the null-space projector.
 
 The Python side (:class:`~app.hqp.solver.HierarchicalQP`) calls the level QP
-solver (DAQP by default, proxsuite as its fallback) for a level :func:`run_levels`
+solver (DAQP by default, then :func:`primal_active_set`) for a level :func:`run_levels`
 stopped at, then continues with these kernels, so the
 cascade has one implementation whichever path a level takes.
 

@@ -16,9 +16,10 @@ higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 
 Sizes are fixed per level (inactive rows have zero weight or an infinite
 bound).  A level that needs an iterative solve goes to DAQP (dual active set,
-exact) by default, then to proxsuite if DAQP refuses it, or to a warm-started
-proxsuite dense solver first (``backend="proxsuite"``); why DAQP comes first is in
-docs/design.md.
+exact) by default, then to a primal active-set method from the level's known
+feasible point if DAQP refuses it (:meth:`HierarchicalQP._solve_qp` lists the
+whole chain), or to a warm-started proxsuite dense solver first
+(``backend="proxsuite"``); why in this order is in docs/design.md.
 
 Shortcut (exact): a level's QP is convex, so if the minimiser of its objective
 without constraints (one 9n x 9n linear solve, ``w = 0``) satisfies every
@@ -50,16 +51,12 @@ _INF_HALF = 0.5 * INACTIVE_BOUND
 _FEAS_TOL = 1e-8
 _RELAXED_TOL = 1e-5
 _PROX_EPS = 1e-4
-"""DAQP's proximal regularisation for its second attempt.  Levels deep in the
-cascade (a low-rank projector ``N`` as 18 box rows, several joints pinned at a
-limit so their rows are tight within +-_FEAS_TOL of z = 0) were declared
-infeasible by plain DAQP although z = 0 is feasible; with this regularisation it
-solved all 65 such levels recorded in a 3-minute soak (~50 us each), where
-proxsuite hit its iteration cap and the relaxed margin failed too."""
+"""DAQP's proximal regularisation for a later attempt (after the active set): it
+solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
 _DAQP_ITER_LIMIT = 1000
 """DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
 _ACTIVE_SET_ITER = 200
-"""Iteration cap of the primal active-set fallback (one KKT solve each)."""
+"""Iteration cap of the primal active-set fallback (one null-space solve each)."""
 
 
 @dataclass(frozen=True)
@@ -132,9 +129,9 @@ class HierarchicalQP:
         time_budget_s: wall time [s] after which no further iterative level QP is
             started in a cycle (a QP call itself is bounded by its iterations).
         backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
-            (default): DAQP, a dual active-set method (exact), then proxsuite if
-            DAQP refuses.  ``"proxsuite"``: proxsuite dense, warm-started, then
-            DAQP.  The measurements behind the default are in docs/design.md.
+            (default): DAQP, a dual active-set method (exact), then the fallbacks of
+            :meth:`_solve_qp`.  ``"proxsuite"``: proxsuite dense, warm-started, first.
+            The measurements behind the default are in docs/design.md.
     """
 
     def __init__(self, n: int, specs: list[LevelSpec], eps_abs: float = 1e-12,
