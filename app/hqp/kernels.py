@@ -289,23 +289,7 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                 status[p] = STATUS_NEEDS_QP
                 return p, identity
             _weighted_rows(A, N, identity, a0, a1, AN)
-            # r0 = r - A dq (residual of this level's rows at the current dq).
-            for j in range(n):
-                rhs[j] = 0.0
-            for i in range(m):
-                s = r[a0 + i]
-                for k in range(n):
-                    s -= A[a0 + i, k] * dq[k]
-                for j in range(n):
-                    rhs[j] += AN[i, j] * s
-            for j in range(n):
-                for k in range(j, n):
-                    s = 0.0
-                    for i in range(m):
-                        s += AN[i, j] * AN[i, k]
-                    G[j, k] = s
-                    G[k, j] = s
-                G[j, j] += damping[p]
+            normal_equations(A, r, a0, a1, AN, dq, damping[p], G, rhs)
             if not cholesky_solve(G, rhs, z):
                 status[p] = STATUS_NEEDS_QP
                 return p, identity
@@ -335,6 +319,32 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
 
 
 @njit(cache=True)
+def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndarray,
+                     dq: np.ndarray, damping: float, G: np.ndarray, rhs: np.ndarray) -> None:
+    """A level's normal equations in ``z``: ``G = AN^T AN + K_d I`` and
+    ``rhs = AN^T (r - A dq)`` (the residual of its rows ``a0:a1`` at the current ``dq``),
+    written into ``G`` (n x n, may be a view) and ``rhs`` (n,)."""
+    n = dq.shape[0]
+    m = a1 - a0
+    for j in range(n):
+        rhs[j] = 0.0
+    for i in range(m):
+        s = r[a0 + i]
+        for k in range(n):
+            s -= A[a0 + i, k] * dq[k]
+        for j in range(n):
+            rhs[j] += AN[i, j] * s
+    for j in range(n):
+        for k in range(j, n):
+            s = 0.0
+            for i in range(m):
+                s += AN[i, j] * AN[i, k]
+            G[j, k] = s
+            G[k, j] = s
+        G[j, j] += damping
+
+
+@njit(cache=True)
 def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, identity: bool,
              dq: np.ndarray, lower: np.ndarray, upper: np.ndarray, C_all: np.ndarray,
              d_all: np.ndarray, u_all: np.ndarray, i0: int, i1: int, damping: float,
@@ -359,20 +369,10 @@ def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, iden
     _weighted_rows(A, N, identity, a0, a1, AN)
     H = np.zeros((n_var, n_var))
     g = np.zeros(n_var)
-    for i in range(mo):
-        s = r[a0 + i]
-        for k in range(n):
-            s -= A[a0 + i, k] * dq[k]
-        for j in range(n):
-            g[j] -= AN[i, j] * s
+    rhs = np.empty(n)
+    normal_equations(A, r, a0, a1, AN, dq, damping, H[:n, :n], rhs)
     for j in range(n):
-        for k in range(j, n):
-            s = 0.0
-            for i in range(mo):
-                s += AN[i, j] * AN[i, k]
-            H[j, k] = s
-            H[k, j] = s
-        H[j, j] += damping
+        g[j] = -rhs[j]
     for j in range(n, n_var):
         H[j, j] = slack_weight
     C = np.zeros((n_in, n_var))

@@ -64,6 +64,18 @@ class PoseTask:
         M = state.T_world_tip.actInv(T_world_target)
         return pin.Jlog6(M) @ M.inverse().action @ state.J_tip_local
 
+    def correction(self, e: np.ndarray) -> np.ndarray:
+        """The corrective rate ``K e`` [m/s, rad/s], its linear and angular parts each
+        capped at ``max_linear_m_s`` / ``max_angular_rad_s`` (a new array)."""
+        corr = self.gain_per_s * e
+        lin = vec_norm(corr[:3])
+        if lin > self.max_linear_m_s:
+            corr[:3] *= self.max_linear_m_s / lin
+        ang = vec_norm(corr[3:])
+        if ang > self.max_angular_rad_s:
+            corr[3:] *= self.max_angular_rad_s / ang
+        return corr
+
     def rows_for(self, state: ArmState, T_world_target: pin.SE3,
                  twist_target_body: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Jacobian and target rate ``K e`` (capped) ``+ Jlog6(M) nu_des``."""
@@ -79,13 +91,7 @@ class PoseTask:
         e = pin.log6(M).vector
         Jlog = pin.Jlog6(M)
         J = Jlog @ (M.inverse().action @ state.J_tip_local)
-        corr = self.gain_per_s * e
-        lin = vec_norm(corr[:3])
-        if lin > self.max_linear_m_s:
-            corr[:3] *= self.max_linear_m_s / lin
-        ang = vec_norm(corr[3:])
-        if ang > self.max_angular_rad_s:
-            corr[3:] *= self.max_angular_rad_s / ang
+        corr = self.correction(e)
         if twist_target_body is not None:
             corr = corr + Jlog @ twist_target_body
         return J, corr, e
@@ -110,13 +116,7 @@ class PoseTask:
         J = np.empty((6, state.J_tip_local.shape[1]))
         J[:3] = R @ state.J_tip_local[:3]
         J[3:] = Jlog @ (M.T @ state.J_tip_local[3:])
-        corr = self.gain_per_s * e
-        lin = vec_norm(corr[:3])
-        if lin > self.max_linear_m_s:
-            corr[:3] *= self.max_linear_m_s / lin
-        ang = vec_norm(corr[3:])
-        if ang > self.max_angular_rad_s:
-            corr[3:] *= self.max_angular_rad_s / ang
+        corr = self.correction(e)
         if twist_target_body is not None:
             corr[:3] += R_des @ twist_target_body[:3]
             corr[3:] += Jlog @ twist_target_body[3:]
