@@ -11,7 +11,9 @@ What is measured, per cycle of the closed loop (one process, one run):
    baselines between our cycles made ours ~2x slower through cache pollution):
 
    - ``casadi_osqp``: the paper's set-up (:class:`CasadiOsqpCascade`), every level
-     solved by OSQP through CasADi, warm-started;
+     solved by OSQP through CasADi, warm-started, at tolerances tight enough to
+     match our exact solutions (matched accuracy); ``casadi_osqp_defaults``: the
+     same at OSQP's own defaults (eps 1e-3, no polishing), faster and less exact;
    - ``proxsuite_only``: our :class:`HierarchicalQP` with the proxsuite backend and
      without the unconstrained shortcut (proxsuite on every non-trivial level), to
      show what the shortcut buys; ``proxsuite_shortcut``: with the shortcut (the
@@ -21,7 +23,9 @@ What is measured, per cycle of the closed loop (one process, one run):
      (ours calls the stateless ``daqp.solve``), with and without the shortcut.
 
    A baseline's *cycle* is our cycle with our cascade time replaced by its cascade
-   time (the non-QP phases are shared, measured once).  Joint velocities are compared
+   time (the non-QP phases are shared, measured once), in wall time and in CPU time
+   (``time.thread_time``): on a shared machine load inflates wall times and so the
+   speedups, CPU times much less.  Joint velocities are compared
    before times: ``max_dq_difference`` is ``max |dq_ours - dq_osqp|`` over the timed
    cycles [rad/s].
 
@@ -82,6 +86,7 @@ BASELINE_WARMUP_CYCLES = 50
 """Untimed cycles the baselines solve before timing starts (fills their warm starts)."""
 
 _OSQP = "casadi_osqp"
+_OSQP_DEF = "casadi_osqp_defaults"
 _PROX = "proxsuite_only"
 _PROX_SC = "proxsuite_shortcut"
 _DAQP_SC = "daqp_shortcut"
@@ -99,16 +104,19 @@ class _CaptureSolve:
         self.args: tuple[np.ndarray, np.ndarray, list[LevelProblem]] | None = None
         self.result: HqpResult | None = None
         self.solve_us = 0.0
+        self.solve_cpu_us = 0.0
 
     def __call__(self, lower: np.ndarray, upper: np.ndarray,
                  problems: list[LevelProblem]) -> HqpResult:
         self.args = (lower, upper, problems)
         self.result = None
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         try:
             result = self._solve(lower, upper, problems)
         finally:
             self.solve_us = (time.perf_counter() - t0) * 1e6
+            self.solve_cpu_us = (time.thread_time() - c0) * 1e6
         self.result = result
         return result
 
@@ -121,6 +129,8 @@ class _Contender:
     solver: Any
     qp_us: list[float] = field(default_factory=list)
     cycle_us: list[float] = field(default_factory=list)
+    cycle_cpu_us: list[float] = field(default_factory=list)
+    """Our cycle's CPU time outside the QP cascade plus this contender's QP CPU time."""
     level_us: dict[str, list[float]] = field(default_factory=dict)
     dq: list[np.ndarray] = field(default_factory=list)
     failures: int = 0
@@ -237,6 +247,11 @@ def _make_contenders(ctl: HqpController) -> tuple[list[_Contender], dict[str, st
         from app.hqp.casadi_baseline import CasadiOsqpCascade
 
         contenders.append(_Contender(_OSQP, CasadiOsqpCascade(ctl.n, ctl.specs)))
+        # OSQP at its own defaults (eps 1e-3, no polishing, 4000 iterations): faster,
+        # but its joint velocities are ~1e-3 off (reported beside the times).
+        contenders.append(_Contender(_OSQP_DEF, CasadiOsqpCascade(
+            ctl.n, ctl.specs, eps_abs=1e-3, eps_rel=1e-3, max_iter=4000,
+            osqp_options={"polishing": False, "eps_prim_inf": 1e-4, "eps_dual_inf": 1e-4})))
     except ImportError as exc:
         missing[_OSQP] = f"casadi not importable ({exc}); pip install '.[bench]'"
     except RuntimeError as exc:  # casadi present but without its OSQP plugin
@@ -258,7 +273,9 @@ def _make_contenders(ctl: HqpController) -> tuple[list[_Contender], dict[str, st
 
 
 def _solve_contender(c: _Contender, lower: np.ndarray, upper: np.ndarray,
-                     problems: list[LevelProblem]) -> tuple[float, HqpResult | None]:
+                     problems: list[LevelProblem]) -> tuple[float, float, HqpResult | None]:
+    """One cascade: its wall and CPU time [us] and result (``None`` if it failed)."""
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     try:
         result = c.solver.solve(lower, upper, problems)
@@ -266,13 +283,14 @@ def _solve_contender(c: _Contender, lower: np.ndarray, upper: np.ndarray,
         if not c.first_failure:
             c.first_failure = str(exc)
         c.failures += 1
-        return float("nan"), None
+        return float("nan"), float("nan"), None
     elapsed = (time.perf_counter() - t0) * 1e6
+    cpu = (time.thread_time() - c0) * 1e6
     if not np.all(np.isfinite(result.dq)):
         c.failures += 1
         c.first_failure = c.first_failure or "non-finite joint velocity"
-        return float("nan"), None
-    return elapsed, result
+        return float("nan"), float("nan"), None
+    return elapsed, cpu, result
 
 
 def _warm_up(scene: Scene, q: list[np.ndarray], max_cycles: int, capture: _CaptureSolve,
@@ -348,7 +366,7 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
     ours_dq: list[np.ndarray] = []
     history: deque[tuple[np.ndarray, np.ndarray, list[LevelProblem]]] = deque(
         maxlen=BASELINE_WARMUP_CYCLES)
-    replay: list[tuple[tuple[np.ndarray, np.ndarray, list[LevelProblem]], float]] = []
+    replay: list[tuple[tuple[np.ndarray, np.ndarray, list[LevelProblem]], float, float]] = []
     t_wall0 = time.perf_counter()
     try:
         with _c_stdout_silenced():
@@ -390,7 +408,8 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
                 else:
                     ours_dq.append(capture.result.dq.copy())
                 if capture.args is not None and contenders:
-                    replay.append((capture.args, cycle_us - capture.solve_us))
+                    replay.append((capture.args, cycle_us - capture.solve_us,
+                                   cpu_us[j] - capture.solve_cpu_us))
                 q = q_next
                 if progress and j % 500 == 0:
                     sys.stderr.write(f"\rbench {j}/{cycles} cycles")
@@ -398,11 +417,12 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
             # The baselines run after our timed loop, on the problems it captured, so
             # neither side's timings include the other's cache and branch-predictor
             # footprint (interleaved, our cycle measured ~2x slower).
-            for args, non_qp_us in replay:
+            for args, non_qp_us, non_qp_cpu_us in replay:
                 for c in contenders:
-                    qp_us, result = _solve_contender(c, *args)
+                    qp_us, qp_cpu_us, result = _solve_contender(c, *args)
                     c.qp_us.append(qp_us)
                     c.cycle_us.append(non_qp_us + qp_us)
+                    c.cycle_cpu_us.append(non_qp_cpu_us + qp_cpu_us)
                     c.dq.append(result.dq.copy() if result is not None else np.zeros(0))
                     if result is not None:
                         for rep in result.levels:
@@ -467,6 +487,9 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
                                          if base is not None else None)
         out["speedup_vs_casadi_osqp_p99"] = (base["p99"] / ours_cycle["p99"]
                                              if base is not None else None)
+        out["baseline_casadi_osqp_cycle_cpu_ms"] = _stats_ms(osqp.cycle_cpu_us)
+        out["speedup_vs_casadi_osqp_cpu"] = _ratio(_stats_ms(osqp.cycle_cpu_us),
+                                                   out["cycle_cpu_ms"])
         diff = _diff_stats(ours_dq, osqp.dq)
         out["max_dq_difference"] = diff["max"] if diff is not None else None
         out["baseline_casadi_osqp_failures"] = osqp.failures
@@ -494,11 +517,17 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
             continue
         comparisons[c.name] = {
             "cycle_ms": _stats_ms(c.cycle_us), "qp_ms": _stats_ms(c.qp_us),
+            "cycle_cpu_ms": _stats_ms(c.cycle_cpu_us),
+            "speedup_of_ours_cpu": _ratio(_stats_ms(c.cycle_cpu_us), out["cycle_cpu_ms"]),
             "qp_ms_on_qp_cycles": _stats_ms(np.asarray(c.qp_us)[qp_cycles]),
             "failures": c.failures, "first_failure": c.first_failure or None,
             "speedup_of_ours": (_ratio(_stats_ms(c.cycle_us), ours_cycle)),
         }
     out["alternatives"] = comparisons
+    osqp_def = comparisons.get(_OSQP_DEF)
+    out["speedup_vs_casadi_osqp_defaults"] = osqp_def["speedup_of_ours"] if osqp_def else None
+    out["speedup_vs_casadi_osqp_defaults_cpu"] = (osqp_def["speedup_of_ours_cpu"]
+                                                  if osqp_def else None)
     if "daqp" in missing:
         out["alternatives"]["daqp"] = {"reason": missing["daqp"]}
     dq_diff: dict[str, Any] = {}
@@ -575,8 +604,16 @@ def _summary(r: dict[str, Any]) -> str:
         for n, v in r["qp_levels"].items()))
     if r["baseline_casadi_osqp_cycle_ms"] is not None:
         lines.append(f"  casadi+OSQP baseline cycle     {_fmt(r['baseline_casadi_osqp_cycle_ms'])}")
-        lines.append(f"  speedup (median)               {r['speedup_vs_casadi_osqp']:.2f} x; "
+        lines.append(f"  speedup (median)               {r['speedup_vs_casadi_osqp']:.2f} x wall, "
+                     f"{r['speedup_vs_casadi_osqp_cpu']:.2f} x CPU at matched accuracy; "
                      f"max |dq_ours - dq_osqp| = {r['max_dq_difference']:.3g} rad/s")
+        if r.get("speedup_vs_casadi_osqp_defaults") is not None:
+            diff = r["dq_difference_rad_s"].get(f"ours_vs_{_OSQP_DEF}") or {}
+            lines.append(f"  speedup vs OSQP at its defaults "
+                         f"{r['speedup_vs_casadi_osqp_defaults']:.2f} x wall, "
+                         f"{r['speedup_vs_casadi_osqp_defaults_cpu']:.2f} x CPU; "
+                         f"max |dq_ours - dq_osqp_defaults| = {diff.get('max', float('nan')):.3g}"
+                         " rad/s")
     else:
         lines.append(f"  casadi+OSQP baseline: n/a ({r.get('baseline_casadi_osqp_reason')})")
     for name, a in r["alternatives"].items():

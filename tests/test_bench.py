@@ -68,6 +68,18 @@ def test_short_bench_baseline_agrees(short_bench: dict[str, Any]) -> None:
     assert math.isfinite(r["speedup_vs_casadi_osqp"]) and r["speedup_vs_casadi_osqp"] > 0.0
     assert 0.0 <= r["max_dq_difference"] < DQ_TOL
     assert r["versions"]["casadi"]
+    # CPU time beside wall time for every contender, and OSQP at its own defaults.
+    _finite_stats(r["cycle_cpu_ms"])
+    _finite_stats(r["baseline_casadi_osqp_cycle_cpu_ms"])
+    assert r["speedup_vs_casadi_osqp_cpu"] > 0.0
+    assert r["speedup_vs_casadi_osqp_defaults"] > 0.0
+    assert r["speedup_vs_casadi_osqp_defaults_cpu"] > 0.0
+    for alt in r["alternatives"].values():
+        if "cycle_ms" in alt:
+            _finite_stats(alt["cycle_cpu_ms"])
+    # At its defaults OSQP is visibly less exact than at matched tolerances.
+    loose = r["dq_difference_rad_s"]["ours_vs_casadi_osqp_defaults"]["max"]
+    assert loose > r["max_dq_difference"]
 
 
 def test_bench_without_casadi(monkeypatch: pytest.MonkeyPatch) -> None:
