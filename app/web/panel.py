@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import math
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -20,6 +21,7 @@ import numpy as np
 import viser
 import viser.uplot
 
+from app.access import OperatorRoles
 from app.model.robot import GRASP_INDEX
 from app.web.control_loop import scenario_settings
 from app.web.inputs import (
@@ -88,9 +90,10 @@ class Panel:
 
     def __init__(self, server: viser.ViserServer, slot: InputSlot,
                  scenario_files: Sequence[Path], on_capsules: Callable[[bool], None],
-                 current: Path | None = None) -> None:
+                 current: Path | None = None, roles: OperatorRoles | None = None) -> None:
         self.server = server
         self.slot = slot
+        self.roles = roles if roles is not None else OperatorRoles([])
         self._files = {p.name: p for p in scenario_files}
         self._on_capsules = on_capsules
         self._shown: dict[str, str] = {}
@@ -186,6 +189,9 @@ class Panel:
     async def _pick(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None:
             return
+        if not self.roles.may_move_shared(event.client_id):
+            _assign(self._picker, self._current)
+            return
         # Only a file the picker offers is loaded: a client's value never names a path.
         path = self._files.get(str(self._picker.value))
         if path is None:
@@ -197,6 +203,8 @@ class Panel:
         self.slot.command(LoadScenario(path), clear_inputs=True)
 
     async def _transport_click(self, event: viser.GuiEvent[Any]) -> None:
+        if not self.roles.may_move_shared(event.client_id):
+            return
         value = str(self._transport.value)
         if value == "Play":
             self.slot.command("play")
@@ -207,6 +215,9 @@ class Panel:
 
     async def _settings_changed(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None:
+            return
+        if not self.roles.may_move_shared(event.client_id):
+            self._show_settings(self._valid_settings)
             return
         try:
             for h in (self._activation, self._safety):
@@ -239,6 +250,10 @@ class Panel:
             if event.client_id is None:
                 return
             handle = event.target
+            if not self.roles.may_move_tool(arm, event.client_id):
+                if arm < len(self._valid_grasp):
+                    _assign(handle, self._valid_grasp[arm])
+                return
             try:
                 value = _check_slider(handle)
             except InvalidInput as exc:
@@ -250,6 +265,48 @@ class Panel:
                 self._valid_grasp[arm] = value
             self.slot.set_grasp(arm, value)
         return on_grasp
+
+    def add_client_controls(self, client: viser.ClientHandle) -> None:
+        """This client's own controls: who it is, the access code (when one is set),
+        and per tool "Take over" / "Release" (:mod:`app.access`)."""
+        roles, cid = self.roles, client.client_id
+        with client.gui.add_folder("Your control", order=1.5):
+            who = client.gui.add_markdown(f"You are **client {cid}**" + (
+                "; enter the access code to take control." if not roles.authorized(cid)
+                else "."))
+            if roles.access_code is not None:
+                code = client.gui.add_text("Access code", "")
+                enter = client.gui.add_button("Enter code")
+
+                @enter.on_click
+                async def _(event: viser.GuiEvent[Any]) -> None:
+                    ok, message = roles.enter_code(cid, str(code.value))
+                    _assign(code, "")
+                    who.content = f"You are **client {cid}**: {message}."
+                    if not ok:
+                        print(f"access: client {cid}: {message}", file=sys.stderr, flush=True)
+
+            for tool, name in enumerate(roles.tools):
+                take = client.gui.add_button(f"Take over {name}")
+                free = client.gui.add_button(f"Release {name}")
+                take.on_click(self._make_take(tool, cid, who))
+                free.on_click(self._make_release(tool, cid, who))
+
+    def _make_take(self, tool: int, cid: int, who: Any) -> Callable[[Any], Any]:
+        async def on_click(event: viser.GuiEvent[Any]) -> None:
+            _, message = self.roles.take_over(tool, cid)
+            who.content = f"You are **client {cid}**: {message}."
+            while self.roles.notices:
+                self.slot.notify(self.roles.notices.popleft())
+        return on_click
+
+    def _make_release(self, tool: int, cid: int, who: Any) -> Callable[[Any], Any]:
+        async def on_click(event: viser.GuiEvent[Any]) -> None:
+            name = self.roles.tools[tool] if tool < len(self.roles.tools) else "?"
+            done = self.roles.release(tool, cid)
+            who.content = (f"You are **client {cid}**: "
+                           + (f"released {name}." if done else f"you do not hold {name}."))
+        return on_click
 
     # ------------------------------------------------------------- showing
     @staticmethod
@@ -286,6 +343,9 @@ class Panel:
         row("min distance", lambda a: "-" if not math.isfinite(a.min_distance_m)
             else f"{a.min_distance_m * 1e3:.1f} mm")
         row("target", lambda a: "gizmo" if a.user_target else "scenario")
+        holders = self.roles.holders()
+        rows.append("| operator | " + " | ".join(
+            "free" if c is None else f"client {c}" for c in holders) + " |")
         self._set("arms", self._arms_md, "\n".join(rows))
         st = snap.stats
         pct = 100.0 * st.achieved_hz / st.target_hz if st.target_hz else 0.0

@@ -26,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 import viser
 
+from app.access import OperatorRoles
 from app.model.collision import tool_capsules
 from app.model.robot import GRASP_INDEX, ArmModel
 from app.scenario.spec import CircleTarget
@@ -93,9 +94,12 @@ class SceneView:
         slot: where gizmo callbacks store the user's targets and obstacle moves.
     """
 
-    def __init__(self, server: viser.ViserServer, slot: InputSlot) -> None:
+    def __init__(self, server: viser.ViserServer, slot: InputSlot,
+                 roles: OperatorRoles | None = None) -> None:
         self.server = server
         self.slot = slot
+        self.roles = roles if roles is not None else OperatorRoles([])
+        """Who may move what (:mod:`app.access`); every client may by default."""
         self.epoch = -1
         self._resets = -1
         self._handles: list[viser.SceneNodeHandle] = []
@@ -122,6 +126,7 @@ class SceneView:
         self._sphere_last, self._pairs, self._pair_state = [], None, (-1, b"")
         self._valid = {}
         scene = snap.scene
+        self.roles.reset([a.name for a in scene.arms])
         sc = self.server.scene
         trocars = [np.asarray(a.trocar_m, float) for a in scene.scenario.arms]
         base_z = min(float(a.T_world_base.translation[2]) for a in scene.arms)
@@ -250,6 +255,9 @@ class SceneView:
 
         @gizmo.on_update
         async def _(event: viser.TransformControlsEvent) -> None:
+            if not self.roles.may_move_tool(i, event.client_id):
+                self._restore(gizmo)  # another client holds this tool, or no code yet
+                return
             try:
                 pose = validate_pose(event.target.position, event.target.wxyz, trocar_m)
             except InvalidInput as exc:
@@ -314,6 +322,9 @@ class SceneView:
 
         async def on_update(event: viser.TransformControlsEvent) -> None:
             gizmo = event.target
+            if not self.roles.may_move_shared(event.client_id):
+                self._restore(gizmo)
+                return
             try:
                 centre = validate_point(gizmo.position)
                 validate_orientation(gizmo.wxyz)

@@ -23,6 +23,7 @@ waits up to 5 ms by default before handing the GIL to a waiting thread).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -33,6 +34,7 @@ from typing import Literal
 
 import viser
 
+from app.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
 from app.resources import scenario_dir
 from app.web import meshes
 from app.web.control_loop import ControlLoop, ControlSource, load_scene
@@ -74,13 +76,15 @@ class LiveApp:
         switch_interval_s: GIL switch interval while running in thread mode [s];
             ``None`` keeps the interpreter's.
         verbose: let viser print its banner and connection log.
+        access_code: the code a client must enter before it may move anything
+            (:mod:`app.access`); ``None``: no code (the loopback default).
     """
 
     def __init__(self, scenario_path: Path | str, host: str = "127.0.0.1", port: int = 8080,
                  overrides: Sequence[str] = (), *, publish_hz: float = DEFAULT_RATE_HZ,
                  control: Literal["process", "thread"] = "process",
                  switch_interval_s: float | None = SWITCH_INTERVAL_S,
-                 verbose: bool = False) -> None:
+                 verbose: bool = False, access_code: str | None = None) -> None:
         self.scenario_path = Path(scenario_path)
         self.host = host
         self.requested_port = int(port)
@@ -89,6 +93,8 @@ class LiveApp:
         self.control = control
         self.switch_interval_s = switch_interval_s
         self.verbose = verbose
+        self.roles = OperatorRoles([], access_code=access_code)
+        """One operator per tool and the access code (:mod:`app.access`)."""
         self._old_switch_interval: float | None = None
         self.server: viser.ViserServer | None = None
         self.slot = InputSlot()
@@ -118,9 +124,12 @@ class LiveApp:
                 self.loop.start()
             else:
                 self.loop = ControlLoop(scene, self.slot, self.overrides)
-            self.view = SceneView(server, self.slot)
+            self.view = SceneView(server, self.slot, self.roles)
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
-                               self.view.set_capsules_visible, self.scenario_path)
+                               self.view.set_capsules_visible, self.scenario_path, self.roles)
+            panel, roles = self.panel, self.roles
+            server.on_client_connect(panel.add_client_controls)
+            server.on_client_disconnect(lambda client: roles.disconnect(client.client_id))
             snap = self.loop.snapshot
             self.view.build(snap)
             self.panel.configure(snap)
@@ -196,12 +205,16 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str]) -
         stop.set()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    app = LiveApp(scenario_path, host, port, overrides, verbose=True)
+    code = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
+    app = LiveApp(scenario_path, host, port, overrides, verbose=True, access_code=code)
     try:
         app.start()
         if port and app.port != port:
             print(f"port {port} is taken; serving on {app.port} instead", flush=True)
         print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
+        if code is not None:
+            print(f"access code: {code} (enter it in the panel to take control; viewers "
+                  f"need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
         while not stop.wait(REPORT_PERIOD_S):
             print(app.report(), flush=True)
     finally:
