@@ -270,7 +270,10 @@ class Panel:
         """This client's own controls: who it is, the access code (when one is set),
         and per tool "Take over" / "Release" (:mod:`app.access`)."""
         roles, cid = self.roles, client.client_id
-        with client.gui.add_folder("Your control", order=1.5):
+        # Below the shared panel, folded unless a code is needed: the status line and
+        # the scene controls stay where a newcomer looks first.
+        with client.gui.add_folder("Your control", order=1000.0,
+                                   expand_by_default=roles.access_code is not None):
             who = client.gui.add_markdown(f"You are **client {cid}**" + (
                 "; enter the access code to take control." if not roles.authorized(cid)
                 else "."))
