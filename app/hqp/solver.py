@@ -337,8 +337,9 @@ class HierarchicalQP:
         1. DAQP; 2. a primal active-set method from the level's known feasible point
         (:func:`_primal_active_set`, exact, ~0.1-0.3 ms); only if it hits its
         iteration cap: 3. DAQP with proximal regularisation (:data:`_PROX_EPS`);
-        4. DAQP with the relaxed margin (:data:`_RELAXED_TOL`); 5. proxsuite, cold
-        start; 6. the active-set method's last (feasible) iterate.
+        4. DAQP with the relaxed margin (:data:`_RELAXED_TOL`); 5. the active-set
+        method's last (feasible) iterate.  ``backend="proxsuite"`` tries proxsuite
+        (warm-started) before all of them.
 
         Every level is feasible by construction (``z = 0`` with the optimal slack of
         its own rows keeps the higher levels' solution), but its feasible set can be a
@@ -361,10 +362,12 @@ class HierarchicalQP:
             capped.append(x)
             return None, "ACTIVE_SET_CAPPED", iterations
 
-        attempts = [self._try_daqp, active_set, self._try_daqp_proximal, self._try_daqp_relaxed,
-                    self._try_proxsuite]
+        attempts = [self._try_daqp, active_set, self._try_daqp_proximal, self._try_daqp_relaxed]
         if self.qp_backend == "proxsuite":
-            attempts.insert(0, attempts.pop())
+            # proxsuite first, warm-started.  It is not in the DAQP chain: on the levels
+            # that reach this far it only hit its iteration cap, ~50 ms each, enough to
+            # spend a cycle's time budget (a 3-minute soak lost a cycle to it).
+            attempts.insert(0, self._try_proxsuite)
         names = []
         for attempt in attempts:
             x, name, iterations = attempt(p, H, g, C, lo, up)
