@@ -38,7 +38,7 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
                     trocars: np.ndarray, rcm_gain_per_s: float, rcm_max_rate_m_s: float,
                     rcm_rows: int, insertion_on: bool, sigma_min_m: float, sigma_max_m: float,
                     insertion_gain_per_s: float, insertion_influence_m: float,
-                    J_pose: np.ndarray, rate_pose: np.ndarray, track_rows: int, split: bool,
+                    J_pose: np.ndarray, rate_pose: np.ndarray, track_rows: int,
                     manip_grad: np.ndarray,
                     manip: np.ndarray, manip_on: bool, manip_gain_per_s: float,
                     manip_weight: float, dist_m: np.ndarray, d_dot_ext: np.ndarray,
@@ -54,9 +54,10 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
             world-aligned Jacobian (k,6,9).
         trocars: (k,3) [m].
         J_pose, rate_pose: pose task rows (k,6,9) and target rates (k,6): the 6D
-            logarithm rows, or (``split``) world position rows then orientation rows.
-        track_rows: how many of each arm's pose rows the tracking level takes (6 or 3).
-        split: the remaining rows ``3:6`` form the orientation level.
+            logarithm rows, or world position rows then orientation rows.
+        track_rows: how many of each arm's pose rows the tracking level takes: 6 (the
+            6D task), or 3 (position first; the remaining rows ``3:6`` form the
+            orientation level).
         manip_grad, manip: manipulability gradient (k,9) and value (k,).
         dist_m, d_dot_ext, J_pairs: per pair distance [m], rate from obstacle
             motion [m/s], Jacobian row (P, 9k).
@@ -139,7 +140,7 @@ def assemble_levels(R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarra
                                -MAX_SEPARATION_M_S), MAX_SEPARATION_M_S)
         w3[base + p] = collision_weight * betas[p]
     # Orientation rows (position-first tracking), below the hold.
-    o = 3 if split else 0
+    o = 6 - t
     Jo = np.zeros((o * k, n))
     bo = np.zeros(o * k)
     for i in range(k):

@@ -77,7 +77,7 @@ from app.tasks.rcm import RcmTask
 
 N = N_CONTROLLED
 MAX_STEP_RAD = 0.005
-"""Largest joint motion in one control period [rad] (a velocity cap of 0.01/dt)."""
+"""Largest joint motion in one control period [rad] (a velocity cap of 0.005/dt)."""
 
 
 @dataclass
@@ -326,7 +326,7 @@ class HqpController:
             self._rcm_rate, cfg.tracking_max_linear_m_s, self.rcm_rows,
             cfg.insertion_limits, cfg.shaft_trocar_min_m, cfg.shaft_trocar_max_m,
             self._insertion_rate, INSERTION_INFLUENCE_M, J_pose, rate_pose, self._track_rows,
-            self._track_rows == 3, grads, manip,
+            grads, manip,
             cfg.manipulability, cfg.manipulability_gain_per_s, cfg.manipulability_weight,
             dist, batch.d_dot_ext, batch.J, self._pair_member, self._pair_on,
             cfg.collision_avoidance, cfg.collision_damper, col.activation_distance_m,
