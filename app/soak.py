@@ -126,11 +126,12 @@ class SoakReport:
     rate_min_hz: float = math.nan
     rate_max_hz: float = math.nan
     windows: int = 0
-    slowest_windows: list[dict[str, float]] = field(default_factory=list)
+    slowest_windows: list[dict[str, float | str]] = field(default_factory=list)
     """The loaded phase's slowest rate windows, slowest first: their rate [Hz], the
     largest controller step [ms] and the worst wake-up lateness [ms] the loop saw
-    in them, and when they ended [s since start] -- to tell a slow solve from a
-    late wake-up (the machine) when a stall is traced."""
+    in them, when they ended [s since start] and the slowest step's trace
+    (:attr:`app.web.snapshot.LoopStats.slowest_step`: wall against CPU time, phases,
+    QP solves) -- to tell a slow solve from a preempted thread or a late wake-up."""
     step_ms_max: float = math.nan
     """Largest controller step time seen in any loaded window [ms]."""
     invariants: InvariantSummary | None = None
@@ -213,6 +214,8 @@ class SoakReport:
                            f"{w['step_ms_max']:.3f} ms, max wake-up lateness "
                            f"{w['wake_late_ms_max']:.3f} ms; max step overall "
                            f"{self.step_ms_max:.3f} ms")
+                if w.get("slowest_step"):
+                    out.append(f"  its slowest step: {w['slowest_step']}")
             dmin = inv.min_distance_m
             out.append(f"max RCM error {inv.max_rcm_error_m * 1e3:.5f} mm "
                        f"(limit {RCM_LIMIT_M * 1e3:.1f} mm); min distance "
@@ -425,7 +428,7 @@ def _rates(samples: Sequence[tuple[float, int]]) -> list[float]:
 
 
 def _slowest(report: SoakReport, rates: list[float],
-             window_stats: list[tuple[float, float, float]], keep: int = 5) -> None:
+             window_stats: list[tuple[float, float, float, str]], keep: int = 5) -> None:
     """Fill ``report.slowest_windows`` and ``step_ms_max`` from the loaded phase.
 
     ``window_stats[k]`` was sampled at the end of rate window ``k - 1``; the loop's
@@ -436,11 +439,11 @@ def _slowest(report: SoakReport, rates: list[float],
     ends = window_stats[1:len(rates) + 1]
     if not ends:
         return
-    report.step_ms_max = float(max(step for _, step, _ in ends))
+    report.step_ms_max = float(max(end[1] for end in ends))
     order = np.argsort(rates[:len(ends)])[:keep]
     report.slowest_windows = [
         {"t_s": ends[k][0], "rate_hz": float(rates[k]), "step_ms_max": ends[k][1],
-         "wake_late_ms_max": ends[k][2]} for k in order]
+         "wake_late_ms_max": ends[k][2], "slowest_step": ends[k][3]} for k in order]
 
 
 def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport:
@@ -475,12 +478,12 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.target_hz = 1.0 / float(scene.scenario.dt_s)
         clients.append(_connect(app.url, layout.arms))
 
-        window_stats: list[tuple[float, float, float]] = []  # per sample: t, step, wake
+        window_stats: list[tuple[float, float, float, str]] = []  # t, step, wake, trace
 
         def sample() -> tuple[float, int]:
             stats = loop.snapshot.stats
             window_stats.append((time.monotonic() - t_start, stats.step_ms_max,
-                                 stats.wake_late_ms_max))
+                                 stats.wake_late_ms_max, stats.slowest_step))
             inv = stats.invariants
             return inv.wall_s, inv.cycles
 

@@ -187,3 +187,14 @@ def test_unreachable_target_is_followed_within_rcm_and_limits(loop: ControlLoop)
     status = compose_status(snap, monitor.update(snap), "")
     assert status.level == "warning" and "left target unreachable" in status.text
     assert np.allclose(snap.arms[0].T_world_target.translation, goal.position_m)
+
+
+def test_slowest_step_is_traced(loop: ControlLoop) -> None:
+    """The statistics name the window's slowest step with its CPU time and solves, and
+    that step is the one behind ``step_ms_max``."""
+    loop.run_cycles(200)
+    stats = loop._compute_stats()
+    trace = stats.slowest_step
+    assert trace.startswith("cycle ") and "ms CPU" in trace and "QP solves" in trace
+    wall_ms = float(trace.split(": ")[1].split(" ms wall")[0])
+    assert wall_ms == pytest.approx(stats.step_ms_max, abs=1e-3)

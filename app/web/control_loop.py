@@ -64,6 +64,7 @@ the rate."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
 STATS_PERIOD_S = 0.1
+_NO_SLOW_STEP: tuple = (0.0, 0.0, -1, None)
 """Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
 MAX_PLOT_ARMS = 2
 PLOT_COLUMNS: tuple[str, ...] = ("t_s", "step_ms", "qp_ms") + tuple(
@@ -198,6 +199,7 @@ class ControlLoop:
         self._wake_ring: list[float] = [0.0]
         self._overrun_ring: list[float] = [0.0]
         self._block_step_max = 0.0
+        self._slow_now = self._slow_prev = _NO_SLOW_STEP
         self._block_qp_max = 0.0
         self._dirty = True
         self.history = PlotHistory(PLOT_COLUMNS, 2)
@@ -295,12 +297,17 @@ class ControlLoop:
         targets = self._targets(t)
         obstacles = self._obstacle_samples()
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         res = self._controller.step(q, targets, obstacles)
         self._q = self._controller.integrate(q, res.dq)
         step_s = time.perf_counter() - t0
+        if step_s > self._slow_now[0]:
+            self._slow_now = (step_s, time.thread_time() - c0, self._cycle_index, res)
         self._monitor.observe(q, res)
         k = self._cycle_index % len(self._step_ring)
         self._step_ring[k] = step_s
+        if k == len(self._step_ring) - 1:
+            self._slow_prev, self._slow_now = self._slow_now, _NO_SLOW_STEP
         self._cycle_index += 1
         if not res.ok:
             self._failed += 1
@@ -533,4 +540,19 @@ class ControlLoop:
             realtime_factor=achieved * self._dt,
             failed_solves=self._failed,
             invariants=self._monitor.summary(),
+            slowest_step=_describe_step(max(self._slow_now, self._slow_prev,
+                                            key=lambda s: s[0])),
         )
+
+
+def _describe_step(slow: tuple) -> str:
+    """One line on a traced step ``(wall_s, cpu_s, cycle, StepResult)`` (see
+    :attr:`~app.web.snapshot.LoopStats.slowest_step`)."""
+    wall_s, cpu_s, cycle, res = slow
+    if res is None:
+        return ""
+    phases = ", ".join(f"{k} {v / 1e3:.3f}" for k, v in res.phases_us.items())
+    solves = "; ".join(f"{lv.name} {lv.status} {lv.iterations} it {lv.solve_time_us / 1e3:.3f} ms"
+                       for lv in res.levels if lv.qp and not lv.skipped)
+    return (f"cycle {cycle}: {wall_s * 1e3:.3f} ms wall, {cpu_s * 1e3:.3f} ms CPU; phases [ms] "
+            f"{phases}; QP solves: {solves or 'none'}" + ("" if res.ok else f"; {res.message}"))

@@ -65,6 +65,9 @@ class LoopStats(NamedTuple):
         realtime_factor: simulated seconds per wall-clock second.
         failed_solves: cycles whose QP failed (arms held still).
         invariants: the per-cycle invariant counters (:mod:`app.web.invariants`).
+        slowest_step: the window's slowest controller step, traced: wall and CPU
+            time (CPU far below wall means the thread was preempted), the phases and
+            every level that called a QP solver (status, iterations, time).
     """
 
     target_hz: float
@@ -80,6 +83,7 @@ class LoopStats(NamedTuple):
     realtime_factor: float
     failed_solves: int
     invariants: InvariantSummary = EMPTY_SUMMARY
+    slowest_step: str = ""
 
 
 EMPTY_STATS = LoopStats(0.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
