@@ -1,8 +1,14 @@
-"""Pinocchio model of one surgical manipulator: Franka Panda (no hand) + 3-DOF tool.
+"""Pinocchio model of one surgical manipulator: an arm from example-robot-data + 3-DOF tool.
 
-Joint order in ``q`` (10 entries, radians): the seven Panda joints, then the tool
-``pitch``, ``yaw`` and ``grasp``.  The controller drives the first nine
-(:data:`N_CONTROLLED`); grasp is set by the user and never moves the tool-tip frame.
+The arm model is chosen by name (:data:`ROBOTS`: ``"panda"``, the Franka Panda
+7-DOF without its hand, or ``"ur5"``, the Universal Robots UR5 6-DOF); the
+surgical tool (``assets/surgical_tool.urdf``) is appended at the arm's flange.
+
+Joint order in ``q`` (``nq = n_arm + 3`` entries, radians): the arm joints, then
+the tool ``pitch``, ``yaw`` and ``grasp``.  The controller drives the first
+``n_driven = n_arm + 2`` (:attr:`ArmModel.n_driven`); grasp
+(:attr:`ArmModel.grasp_index`) is set by the user and never moves the tool-tip
+frame.  Joint counts, limits, frames and meshes all come from the model.
 
 Frames are expressed in the world: the arm base placement ``T_world_base`` is
 folded into the model's first joint placement, so ``data.oMf`` is ``T_world_frame``.
@@ -23,15 +29,49 @@ from app.resources import assets_dir
 TOOL_URDF_NAME = "surgical_tool.urdf"
 """The tool's URDF, a package data file (:func:`app.resources.assets_dir`)."""
 
-N_ARM = 7
-"""Panda joints."""
-N_CONTROLLED = 9
-"""Joints the HQP drives: 7 arm joints + tool pitch + tool yaw."""
-GRASP_INDEX = 9
-"""Index of the grasp (jaw half-opening) in ``q``."""
+TOOL_JOINTS = 3
+"""Tool joints appended after the arm's: pitch, yaw (driven) and grasp (set by the user)."""
 
-# Franka's "ready" posture, a sensible nominal start for the initial IK [rad].
-PANDA_READY_RAD = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+@dataclass(frozen=True)
+class RobotKind:
+    """An arm model of example-robot-data that can carry the surgical tool.
+
+    Attributes:
+        name: the scenario's ``arms.<name>.robot`` value.
+        urdf: URDF path below example-robot-data's ``robots`` folder.
+        flange_frame: frame the tool is mounted on (its z axis points out of the flange).
+        ready_rad: nominal posture with the flange pointing down, the seed of the
+            initial IK [rad].
+        drop_joints: joints removed from the URDF model (e.g. the Panda's fingers).
+        drop_links: links whose visuals are not drawn (the Panda's hand: the tool
+            replaces it).
+    """
+
+    name: str
+    urdf: str
+    flange_frame: str
+    ready_rad: tuple[float, ...]
+    drop_joints: tuple[str, ...] = ()
+    drop_links: tuple[str, ...] = ()
+
+
+ROBOTS: dict[str, RobotKind] = {
+    # Franka's "ready" posture.
+    "panda": RobotKind("panda", "panda_description/urdf/panda.urdf", "panda_link8",
+                       (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
+                       ("panda_finger_joint1", "panda_finger_joint2"),
+                       ("panda_hand", "panda_leftfinger", "panda_rightfinger")),
+    # Elbow up, wrist down: the flange 0.43 m above the base, pointing at the floor.
+    "ur5": RobotKind("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0",
+                     (0.0, -1.571, 1.571, -1.571, -1.571, 0.0)),
+}
+"""The arm models a scenario may name (``arms.<name>.robot``)."""
+DEFAULT_ROBOT = "panda"
+N_ARM = 7
+N_CONTROLLED = 9
+GRASP_INDEX = 9
+# TEMPORARY (being removed): the Panda's counts, for code not yet reading them from ArmModel.
 
 
 @dataclass(frozen=True)
@@ -51,18 +91,21 @@ class ArmModel:
 
     Attributes:
         name: arm name (``left`` / ``right``), used for scene paths and metrics.
+        robot: the arm model's kind (:data:`ROBOTS`).
         model: pinocchio model, base placement included (world frame).
-        T_world_base: placement of the Panda base in the world.
+        T_world_base: placement of the arm base in the world.
         tip_frame: frame id of the jaw tip (tracked pose).
         shaft_frame: frame id of the tool base (shaft starts here, axis = local z).
         wrist_frame: frame id of the pitch-joint link (shaft end).
         jaw_frame: frame id of the jaw link (yaw axis origin, jaw along local z).
+        link_frames: frame ids of the arm's links that carry visual meshes.
         q_lower, q_upper: joint position limits [rad], length ``model.nq``.
         v_max: joint velocity limits [rad/s], length ``model.nv``.
         geometry: tool capsule dimensions.
     """
 
     name: str
+    robot: RobotKind
     model: pin.Model
     T_world_base: pin.SE3
     tip_frame: int
@@ -77,54 +120,119 @@ class ArmModel:
 
     @property
     def nq(self) -> int:
+        """Joints in ``q``: the arm's, then pitch, yaw and grasp."""
         return int(self.model.nq)
 
+    @property
+    def n_arm(self) -> int:
+        """Joints of the arm itself (7 for the Panda, 6 for the UR5)."""
+        return self.nq - TOOL_JOINTS
+
+    @property
+    def n_driven(self) -> int:
+        """Joints the controller drives: the arm's, then tool pitch and yaw."""
+        return self.nq - 1
+
+    @property
+    def grasp_index(self) -> int:
+        """Index of the grasp (jaw half-opening) in ``q``."""
+        return self.nq - 1
+
     def neutral(self) -> np.ndarray:
-        """Nominal configuration: Panda ready posture, tool straight, jaws closed [rad]."""
+        """Nominal configuration: the robot's ready posture, tool straight, jaws closed [rad]."""
         q = np.zeros(self.nq)
-        q[:N_ARM] = PANDA_READY_RAD
+        q[:self.n_arm] = self.robot.ready_rad
         return q
 
 
-def panda_description_dir() -> Path:
-    """Folder of the Panda description installed by the ``example-robot-data`` wheel."""
+def robots_dir() -> Path:
+    """The ``robots`` folder installed by the ``example-robot-data`` wheel."""
     try:
         dist = metadata.distribution("example-robot-data")
     except metadata.PackageNotFoundError as exc:  # pragma: no cover - install problem
         raise ModelError(
             "example-robot-data is not installed (pip install example-robot-data)") from exc
-    rel = "cmeel.prefix/share/example-robot-data/robots/panda_description"
-    path = Path(str(dist.locate_file(rel)))
-    if not (path / "urdf" / "panda.urdf").is_file():  # pragma: no cover - install problem
-        raise ModelError(f"Panda URDF not found under {path}")
+    return Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+
+
+def robot_urdf(kind: RobotKind) -> Path:
+    """The URDF of an arm model.
+
+    Raises:
+        ModelError: the file is not installed.
+    """
+    path = robots_dir() / kind.urdf
+    if not path.is_file():  # pragma: no cover - install problem
+        raise ModelError(f"{kind.name} URDF not found: {path}")
     return path
+
+
+def panda_description_dir() -> Path:
+    """Folder of the Panda description installed by the ``example-robot-data`` wheel."""
+    return robot_urdf(ROBOTS["panda"]).parent.parent
 
 
 _BASE_MODEL_CACHE: dict[str, pin.Model] = {}
 
 
-def _arm_tool_model() -> pin.Model:
-    """Panda without fingers with the tool appended at the flange (base at origin)."""
-    if "arm_tool" in _BASE_MODEL_CACHE:
-        return _BASE_MODEL_CACHE["arm_tool"]
-    panda = pin.buildModelFromUrdf(str(panda_description_dir() / "urdf" / "panda.urdf"))
-    fingers = [panda.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
-    panda = pin.buildReducedModel(panda, fingers, pin.neutral(panda))
+def robot_kind(name: str) -> RobotKind:
+    """The :class:`RobotKind` called ``name``.
+
+    Raises:
+        ModelError: no such arm model (the message lists the known ones).
+    """
+    try:
+        return ROBOTS[name]
+    except KeyError:
+        raise ModelError(f"unknown robot {name!r}; known: {', '.join(sorted(ROBOTS))}") from None
+
+
+def _arm_tool_model(kind: RobotKind) -> pin.Model:
+    """The arm without its hand, the tool appended at the flange (base at origin)."""
+    if kind.name in _BASE_MODEL_CACHE:
+        return _BASE_MODEL_CACHE[kind.name]
+    arm = pin.buildModelFromUrdf(str(robot_urdf(kind)))
+    if kind.drop_joints:
+        drop = [arm.getJointId(n) for n in kind.drop_joints]
+        arm = pin.buildReducedModel(arm, drop, pin.neutral(arm))
+    if len(kind.ready_rad) != arm.nq:
+        raise ModelError(f"{kind.name}: ready posture has {len(kind.ready_rad)} joints, "
+                         f"the model {arm.nq}")
     tool_urdf = assets_dir() / TOOL_URDF_NAME
     if not tool_urdf.is_file():
         raise ModelError(f"tool URDF not found: {tool_urdf}")
     tool = pin.buildModelFromUrdf(str(tool_urdf))
-    flange = panda.getFrameId("panda_link8")
-    model = pin.appendModel(panda, tool, flange, pin.SE3.Identity())
-    if model.nq != N_CONTROLLED + 1:
-        raise ModelError(f"expected 10 joints in arm+tool model, got {model.nq}")
-    _BASE_MODEL_CACHE["arm_tool"] = model
+    flange = arm.getFrameId(kind.flange_frame)
+    model = pin.appendModel(arm, tool, flange, pin.SE3.Identity())
+    if model.nq != arm.nq + TOOL_JOINTS or model.nv != model.nq:
+        raise ModelError(f"{kind.name}: expected {arm.nq + TOOL_JOINTS} revolute joints in "
+                         f"the arm+tool model, got nq={model.nq}, nv={model.nv}")
+    _BASE_MODEL_CACHE[kind.name] = model
     return model
 
 
-def build_arm_model(name: str, T_world_base: pin.SE3) -> ArmModel:
-    """Build the arm+tool model of arm ``name`` with its base at ``T_world_base``."""
-    model = _arm_tool_model().copy()
+def link_frame_names(kind: RobotKind) -> list[str]:
+    """Names of the arm's frames that carry visual meshes in its URDF (base first)."""
+    model = _arm_tool_model(kind)
+    visual = pin.buildGeomFromUrdf(pin.buildModelFromUrdf(str(robot_urdf(kind))),
+                                   str(robot_urdf(kind)), pin.VISUAL,
+                                   package_dirs=[str(robots_dir().parent.parent)])
+    names: list[str] = []
+    for g in visual.geometryObjects:
+        parent = g.name.rsplit("_", 1)[0]
+        if model.existFrame(parent) and parent not in names and parent not in kind.drop_links:
+            names.append(parent)
+    return names
+
+
+def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT) -> ArmModel:
+    """Build the arm+tool model of arm ``name`` with its base at ``T_world_base``.
+
+    Args:
+        robot: the arm model (:data:`ROBOTS`).
+    """
+    kind = robot_kind(robot)
+    model = _arm_tool_model(kind).copy()
     model.name = name
     # Fold the base placement into every placement attached to the universe.
     for j in range(1, model.njoints):
@@ -133,9 +241,10 @@ def build_arm_model(name: str, T_world_base: pin.SE3) -> ArmModel:
     for f in model.frames:
         if f.parentJoint == 0:
             f.placement = T_world_base * f.placement
-    link_frames = [model.getFrameId(f"panda_link{i}") for i in range(8)]
+    link_frames = [model.getFrameId(n) for n in _link_names(kind)]
     return ArmModel(
         name=name,
+        robot=kind,
         model=model,
         T_world_base=T_world_base,
         tip_frame=model.getFrameId("tool_tip"),
@@ -148,3 +257,12 @@ def build_arm_model(name: str, T_world_base: pin.SE3) -> ArmModel:
         v_max=model.velocityLimit.copy(),
         geometry=ToolGeometry(),
     )
+
+
+_LINK_NAMES: dict[str, list[str]] = {}
+
+
+def _link_names(kind: RobotKind) -> list[str]:
+    if kind.name not in _LINK_NAMES:
+        _LINK_NAMES[kind.name] = link_frame_names(kind)
+    return _LINK_NAMES[kind.name]
