@@ -126,7 +126,7 @@ def test_evaluate_pairs_matches_per_pair(arms: list[ArmModel]) -> None:
         for o, sph in enumerate(spheres):
             sph.place(states[o].T_world_tip.translation + rng.uniform(-0.03, 0.03, 3))
         velocities = [rng.normal(size=3) * 0.02 for _ in spheres]
-        batch = evaluate_pairs(pairs, states, velocities, n_total, index)
+        batch = evaluate_pairs(pairs, states, velocities, None, index)
         assert batch.J.shape == (len(pairs), n_total)
         for k, pair in enumerate(pairs):
             ob = pair.obstacle_index
@@ -139,10 +139,10 @@ def test_evaluate_pairs_matches_per_pair(arms: list[ArmModel]) -> None:
                                        err_msg=pair.label)
             assert batch.d_dot_ext[k] == pytest.approx(ref.d_dot_ext, rel=1e-12, abs=1e-15)
     # Without the cached index, and with too few obstacle velocities (no silent overrun).
-    again = evaluate_pairs(pairs, states, velocities, n_total)
+    again = evaluate_pairs(pairs, states, velocities)
     np.testing.assert_array_equal(again.J, batch.J)
     with pytest.raises(IndexError, match="obstacle"):
-        evaluate_pairs(pairs, states, velocities[:1], n_total, index)
+        evaluate_pairs(pairs, states, velocities[:1], None, index)
 
 
 # ----------------------------------------------------------------- limit bounds

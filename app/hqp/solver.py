@@ -55,6 +55,9 @@ _PROX_EPS = 1e-4
 solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
 _DAQP_ITER_LIMIT = 1000
 """DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
+_ACCEPT_TOL = 1e-6
+"""How far a level's answer may miss the box, the kept inequalities and the hard
+levels' rows before it is refused (:meth:`HierarchicalQP._breaks_higher_levels`)."""
 _ACTIVE_SET_ITER = 200
 """Iteration cap of the primal active-set fallback (one null-space solve each)."""
 
@@ -288,8 +291,21 @@ class HierarchicalQP:
                 reports.append(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
                 np.clip(dq, lower, upper, out=dq)
                 return HqpResult(dq, reports, f"{exc}; kept the levels above it")
+            step = N @ z
+            why = self._breaks_higher_levels(stop, dq, step, lower, upper)
+            if why:
+                # A fallback's answer on an ill-conditioned level (absurd weights) that
+                # leaves the box or moves a higher level's rows: clipping it would break
+                # the RCM, so it is refused like a failed solve.
+                report.status += "->REFUSED"
+                reports.append(report)
+                if stop < self.hard_levels:
+                    raise SolverError(self.specs[stop].name, why)
+                np.clip(dq, lower, upper, out=dq)
+                return HqpResult(dq, reports, f"{self.specs[stop].name}: {why}; kept the "
+                                              f"levels above it")
             reports.append(report)
-            dq += N @ z
+            dq += step
             kernels.keep_bounds(self._C, self._d, dq, self._u, self._in_off[stop],
                                 self._in_off[stop + 1], self.keep_tol, INACTIVE_BOUND)
             if stop < n_levels - 1:
@@ -302,6 +318,25 @@ class HierarchicalQP:
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         np.clip(dq, lower, upper, out=dq)
         return HqpResult(dq, reports)
+
+    def _breaks_higher_levels(self, p: int, dq: np.ndarray, step: np.ndarray,
+                              lower: np.ndarray, upper: np.ndarray) -> str:
+        """Why level ``p``'s step must not be taken ("" if it may): the new joint
+        velocity leaves the box, or a higher level's kept inequality, or changes a hard
+        level's task rows, by more than :data:`_ACCEPT_TOL` (1e-6, in rad/s or the rows'
+        units, scaled by ``1 + |step|``).  An exact solution never does; the checks
+        cost a few small products and run only after an iterative solve."""
+        new = dq + step
+        tol = _ACCEPT_TOL * (1.0 + float(np.abs(step).max(initial=0.0)))
+        if np.any(new < lower - tol) or np.any(new > upper + tol):
+            return "its solution leaves the joint-velocity box"
+        i0 = self._in_off[p]
+        if i0 and np.any(self._C[:i0] @ new > self._u[:i0] + tol):
+            return "its solution breaks a higher level's inequality"
+        a_hard = self._obj_off[min(p, self.hard_levels)]
+        if a_hard and np.abs(self._A[:a_hard] @ step).max() > tol:
+            return "its solution moves a hard level's task"
+        return ""
 
     def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
                      lower: np.ndarray, upper: np.ndarray

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from app.model.state import ArmState
-from app.tasks.base import INACTIVE_BOUND
+from app.tasks.base import INACTIVE_BOUND, Limit
 
 INFLUENCE_M = 0.02
 """The rows switch on within this distance of a bound [m]."""
@@ -94,3 +94,45 @@ def insertion_rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float,
     if d[0] >= INACTIVE_BOUND and d[1] >= INACTIVE_BOUND:
         return None
     return C, d
+
+
+@njit(cache=True)
+def _insertion_level(R: np.ndarray, p: np.ndarray, J_shaft: np.ndarray, trocars: np.ndarray,
+                     col0: np.ndarray, ncol: np.ndarray, on: bool, sigma_min_m: float,
+                     sigma_max_m: float, gain_per_s: float, influence_m: float,
+                     inactive: float, C: np.ndarray, d: np.ndarray) -> None:
+    for i in range(trocars.shape[0]):
+        c0, nc = col0[i], ncol[i]
+        insertion_rows_into(R[i, :, 2], p[i], J_shaft[i, :, :nc], trocars[i], sigma_min_m,
+                            sigma_max_m, gain_per_s, influence_m, inactive,
+                            C[2 * i:2 * i + 2, c0:c0 + nc], d[2 * i:2 * i + 2])
+        if not on:
+            d[2 * i] = inactive
+            d[2 * i + 1] = inactive
+
+
+class InsertionLimits(Limit):
+    """Two rows per arm: the trocar's arc length along the shaft stays within
+    ``[tasks.shaft_trocar_min_m, tasks.shaft_trocar_max_m]`` (inactive when
+    ``tasks.insertion_limits`` is off)."""
+
+    name = "insertion"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        return 2 * cfg.n_arms
+
+    def fill(self, cfg, settings, C: np.ndarray,  # type: ignore[no-untyped-def]
+             d: np.ndarray) -> None:
+        t = settings.tasks
+        _insertion_level(cfg.R_shaft, cfg.p_shaft_m, cfg.J_shaft, cfg.trocars_m,
+                         cfg.columns.col0, cfg.columns.ncol, t.insertion_limits,
+                         t.shaft_trocar_min_m, t.shaft_trocar_max_m,
+                         settings.insertion_rate_per_s, INFLUENCE_M, INACTIVE_BOUND, C, d)
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Per arm ``(-sigma, sigma)`` [m] (the rows are ``-J_sigma``, ``J_sigma``)."""
+        out = []
+        for st, trocar in zip(cfg.states, cfg.trocars_m, strict=True):
+            sigma = trocar_arc_length(st, trocar)
+            out += [-sigma, sigma]
+        return np.array(out)

@@ -109,3 +109,27 @@ def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarr
         lower[i] = lo
         upper[i] = up
     return lower, upper
+
+
+class JointLimits:
+    """Position and velocity limits of every arm's driven joints, as the box every level
+    of the cascade keeps (level 0, closed form: module docstring).
+
+    Args:
+        arms: the arm models (limits from the model).
+        max_step_rad: largest joint motion in one control period [rad]: the velocity
+            limit is also capped at ``max_step_rad / dt``.
+        dt_s: control period [s].
+    """
+
+    def __init__(self, arms: list, dt_s: float, max_step_rad: float) -> None:
+        self.q_lower = np.concatenate([a.q_lower[:a.n_driven] for a in arms])
+        self.q_upper = np.concatenate([a.q_upper[:a.n_driven] for a in arms])
+        self.v_max = np.minimum(np.concatenate([a.v_max[:a.n_driven] for a in arms]),
+                                max_step_rad / dt_s)
+        self.dt_s = float(dt_s)
+
+    def bounds(self, q_driven: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on the stacked driven-joint velocity at ``q_driven`` [rad/s]."""
+        return _joint_velocity_bounds(q_driven, self.q_lower, self.q_upper, self.v_max,
+                                      self.dt_s, float(gain))

@@ -19,7 +19,8 @@ import numpy as np
 from numba import njit
 
 from app.limits.joint_limits import broadcast_flat, same_1d
-from app.tasks.base import INACTIVE_BOUND
+from app.tasks.avoidance import MAX_SEPARATION_M_S
+from app.tasks.base import INACTIVE_BOUND, Limit
 
 
 def damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: float,
@@ -64,3 +65,45 @@ def _damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: floa
         else:
             out[k] = INACTIVE_BOUND
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _damper_rows(J_pairs: np.ndarray, dist_m: np.ndarray, d_dot_ext: np.ndarray,
+                 pair_on: np.ndarray, on: bool, safety_m: float, influence_m: float,
+                 xi_m_s: float, max_separation_m_s: float, C: np.ndarray,
+                 d: np.ndarray) -> None:
+    for p in range(dist_m.shape[0]):
+        C[p] = -J_pairs[p]
+        if not (on and pair_on[p]) or not dist_m[p] < influence_m:
+            d[p] = INACTIVE_BOUND
+        else:
+            d[p] = max(_active_bound(dist_m[p], d_dot_ext[p], safety_m, influence_m, xi_m_s),
+                       -max_separation_m_s)
+
+
+class VelocityDamper(Limit):
+    """One damper row per collision pair, ``-J dq <= bound`` (module docstring).
+
+    The hard safety layer: on whenever ``tasks.collision_damper`` is, whatever the
+    soft avoidance switch says.  The bound never asks a pair to separate faster
+    than :data:`app.tasks.avoidance.MAX_SEPARATION_M_S`.
+    """
+
+    name = "velocity_damper"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        return cfg.n_pairs
+
+    def fill(self, cfg, settings, C: np.ndarray,  # type: ignore[no-untyped-def]
+             d: np.ndarray) -> None:
+        if not cfg.n_pairs:
+            return
+        batch, col = cfg.batch, settings.collision
+        _damper_rows(batch.J, batch.distance_m, batch.d_dot_ext, settings.pair_on,
+                     settings.tasks.collision_damper, col.safety_distance_m,
+                     col.damper_influence_distance_m, settings.damper_xi_m_s,
+                     MAX_SEPARATION_M_S, C, d)
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Minus every pair's distance [m] (the rows are ``-J``)."""
+        return -cfg.batch.distance_m

@@ -96,7 +96,8 @@ class SphereShape:
         self.geometry = coal.Sphere(radius_m)
         self.transform = coal.Transform3s()
 
-    def place(self, centre_m: np.ndarray) -> None:
+    def place(self, centre_m: np.ndarray, rotation: np.ndarray | None = None) -> None:
+        """Move the sphere to ``centre_m`` [m] (a sphere's rotation changes nothing)."""
         self.transform.setTranslation(np.asarray(centre_m, dtype=float))
 
 

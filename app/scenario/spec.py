@@ -13,6 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from app.config import CollisionConfig, TaskConfig
+
+TaskSpec = TaskConfig
+"""The ``[tasks]`` table is the controller's own task configuration (:mod:`app.config`)."""
+CollisionSpec = CollisionConfig
+"""The ``[collision]`` table is the controller's collision configuration."""
+
 Vec3 = tuple[float, float, float]
 
 
@@ -91,50 +98,6 @@ class ObstacleSpec:
     speed_m_s: float = 0.0
     start_time_s: float = 0.0
     loop: bool = False
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """Which tasks are on, and their gains."""
-
-    manipulability: bool = True
-    collision_avoidance: bool = True
-    collision_damper: bool = True
-    rcm_rows: int = 2
-    rcm_gain_per_s: float = 200.0
-    tracking_gain_per_s: float = 200.0
-    tracking_max_linear_m_s: float = 0.05
-    tracking_max_angular_rad_s: float = 1.0
-    collision_gain_per_s: float = 1.0
-    collision_weight: float = 0.1
-    manipulability_gain_per_s: float = 1.0
-    manipulability_weight: float = 1e-3
-    damping: float = 1e-6
-    joint_limit_gain: float = 0.5
-    insertion_limits: bool = True
-    shaft_trocar_min_m: float = 0.03
-    """The trocar stays at least this far along the shaft from the tool base, i.e. the
-    flange stays outside the body: the deepest insertion [m]."""
-    shaft_trocar_max_m: float = 0.27
-    """... and at most this far (the wrist is at 0.28 m): the shallowest insertion [m]."""
-    insertion_gain_per_s: float = 20.0
-    tracking: Literal["position_first", "6d"] = "position_first"
-    """How the tip target is tracked.  ``"position_first"`` (default, teleoperation):
-    the tip position at the blended tracking level and the orientation one level
-    below it, so a tip position reachable under the RCM and the limits is reached
-    whatever orientation is asked.  ``"6d"``: the paper's single 6D task with the
-    SE(3) logarithm (the paper cases use it)."""
-
-
-@dataclass(frozen=True)
-class CollisionSpec:
-    """Distances of the smooth priority transition and of the velocity damper [m]."""
-
-    activation_distance_m: float = 0.03
-    safety_distance_m: float = 0.005
-    damper_influence_distance_m: float = 0.02
-    damper_xi_m_s: float = 0.05
-    tool_tool: bool = True
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from app.config import TargetSample
 from app.scenario.spec import CircleTarget, ObstacleSpec, Target, Vec3
 
 
@@ -39,14 +40,6 @@ def auto_rotation(trocar_m: np.ndarray, point_m: np.ndarray,
 def rotation_from_rpy(rpy_rad: Vec3) -> np.ndarray:
     """Rotation matrix from roll-pitch-yaw (fixed axes X, Y, Z) [rad]."""
     return pin.rpy.rpyToMatrix(*[float(a) for a in rpy_rad])
-
-
-@dataclass
-class TargetSample:
-    """Desired tip pose at one instant and its body twist (feed-forward)."""
-
-    T_world_target: pin.SE3
-    twist_body: np.ndarray
 
 
 class Trajectory:

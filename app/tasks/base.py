@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 MAX_RATE_PER_STEP = 0.5
 """Largest fraction of an error a task may remove in one control period."""
@@ -68,3 +69,67 @@ class InequalityRows:
 INACTIVE_BOUND = 1e20
 """Upper bound of an inactive inequality row: proxsuite treats it as infinite, and the
 DAQP path maps bounds beyond half of it to DAQP's infinity (:mod:`app.hqp.solver`)."""
+
+
+class Task:
+    """An objective of the hierarchy: weighted least-squares rows ``w_i (J_i dq - b_i)^2``.
+
+    A task declares how many rows it has (:meth:`n_rows`, from the arms and pairs
+    of the :class:`~app.configuration.Configuration`; fixed for the controller's
+    life) and fills them each cycle (:meth:`fill`) from the configuration and the
+    controller's settings.  Its rows are views into its level's matrices, which the
+    level zeroes once: a task writes every entry it may ever write, each cycle.
+    :meth:`value` is the task quantity ``s(q)`` whose Jacobian the rows carry
+    (``J = ds/dq``); ``tests/test_task_jacobians.py`` checks every task's rows
+    against finite differences of it.
+    """
+
+    name = "task"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        """Rows of this task for the configuration's arms and pairs."""
+        raise NotImplementedError
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        """Write this cycle's rows: ``J`` (m, n), target rates ``b`` (m,), weights ``w`` (m,)."""
+        raise NotImplementedError
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """The task quantity ``s`` at the configuration's state (``J = ds/dq``)."""
+        raise NotImplementedError
+
+
+class Limit:
+    """An inequality of the hierarchy: rows ``C dq <= d`` (relaxed with slack in its level).
+
+    Same contract as :class:`Task`; :meth:`value` is ``s(q)`` with ``C = ds/dq``.
+    Inactive rows carry ``d =`` :data:`INACTIVE_BOUND`.
+    """
+
+    name = "limit"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        raise NotImplementedError
+
+    def fill(self, cfg, settings, C: np.ndarray,  # type: ignore[no-untyped-def]
+             d: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        raise NotImplementedError
+
+
+@njit(cache=True)
+def place_arm_rows(src: np.ndarray, rate: np.ndarray, first: int, rows: int,
+                   col0: np.ndarray, ncol: np.ndarray, J: np.ndarray, b: np.ndarray) -> None:
+    """Rows ``first : first + rows`` of every arm's block ``src[i]`` (k, m, W) and of its
+    rates ``rate[i]`` (k, m) into ``J`` (k rows, n) and ``b``: arm ``i``'s rows at
+    ``rows * i``, in its own columns ``col0[i] : col0[i] + ncol[i]`` (the other
+    columns of those rows are left as they are, zero)."""
+    for i in range(src.shape[0]):
+        c0 = col0[i]
+        for r in range(rows):
+            for j in range(ncol[i]):
+                J[rows * i + r, c0 + j] = src[i, first + r, j]
+            b[rows * i + r] = rate[i, first + r]

@@ -21,7 +21,6 @@ from numba import njit
 from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery, SphereShape
 from app.model.state import ArmState
 
-N_DRIVEN = 9
 
 
 @njit(cache=True)
@@ -36,7 +35,7 @@ def beta_transition(distance_m: float, safety_m: float, activation_m: float) -> 
         beta = clip((d_eps - d) / (d_eps - eps_c), 0, 1)
 
     which is continuous in ``d`` (and Lipschitz with constant ``1/alpha_c``).
-    Compiled: :func:`app.assembly.assemble_levels` calls it for every pair.
+    Compiled: :func:`app.configuration.transition_gains` calls it for every pair.
     """
     span = activation_m - safety_m
     return min(max((activation_m - distance_m) / span, 0.0), 1.0)
@@ -103,19 +102,22 @@ class CollisionPair:
 
     def evaluate(self, states: list[ArmState], obstacle_velocity: np.ndarray | None = None,
                  n_total: int | None = None) -> PairResult:
-        """Distance, witness points and Jacobian row over all arms' driven joints."""
-        n_total = n_total if n_total is not None else N_DRIVEN * len(states)
+        """Distance, witness points and Jacobian row over all arms' driven joints
+        (arm ``i``'s columns follow those of arms ``0 .. i-1``)."""
+        widths = [st.J_shaft_lwa.shape[1] for st in states]
+        starts = np.concatenate([[0], np.cumsum(widths)]).astype(int)
+        n_total = n_total if n_total is not None else int(starts[-1])
         res = self.query()
         J = np.zeros(n_total)
-        sa = self.arm_a * N_DRIVEN
-        J[sa:sa + N_DRIVEN] -= _normal_row(states[self.arm_a], self.capsule_a, res.p_a,
-                                           res.normal)
+        sa = starts[self.arm_a]
+        J[sa:sa + widths[self.arm_a]] -= _normal_row(states[self.arm_a], self.capsule_a,
+                                                     res.p_a, res.normal)
         d_dot_ext = 0.0
         if self.capsule_b is not None:
             assert self.arm_b is not None
-            sb = self.arm_b * N_DRIVEN
-            J[sb:sb + N_DRIVEN] += _normal_row(states[self.arm_b], self.capsule_b, res.p_b,
-                                               res.normal)
+            sb = starts[self.arm_b]
+            J[sb:sb + widths[self.arm_b]] += _normal_row(states[self.arm_b], self.capsule_b,
+                                                         res.p_b, res.normal)
         elif obstacle_velocity is not None:
             d_dot_ext = float(res.normal @ obstacle_velocity)
         return PairResult(res.distance_m, res.p_a, res.p_b, J, d_dot_ext)
@@ -217,18 +219,21 @@ class PairIndex:
 
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
-                   obstacle_velocities: list[np.ndarray], n_total: int,
+                   obstacles: list, columns: object | None = None,
                    index: PairIndex | None = None) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
-    the per-pair work (``n^T J_p`` for each witness point, ``n . v_obstacle``)
-    done by :func:`_pair_rows` over the stacked link Jacobians (``index`` caches
-    the pair layout).
+    the per-pair work (``n^T J_p`` for each witness point, the obstacle's motion
+    ``n . (v + w x (p_b - c))``) done by :func:`_pair_rows` over the stacked link
+    Jacobians (``index`` caches the pair layout).
 
     Args:
-        obstacle_velocities: one velocity [m/s] per obstacle, indexed by ``obstacle_index``.
-        n_total: columns of ``J``, ``N_DRIVEN * len(states)``.
+        obstacles: per obstacle (indexed by ``obstacle_index``) an
+            :class:`~app.config.ObstacleSample` (velocity [m/s], angular velocity
+            [rad/s], centre [m]) or just its velocity (a 3-vector) [m/s].
+        columns: the :class:`~app.configuration.ArmColumns` of the stacked ``dq``
+            (default: every arm's driven joints in order).
     """
     P = len(pairs)
     distance = np.empty(P)
@@ -239,35 +244,66 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
         distance[k] = pair.query_into(pa, pb, nk)
     n_arms = len(states)
-    J = np.zeros((P, n_arms, N_DRIVEN))
+    if columns is None:
+        ncol = np.array([st.J_shaft_lwa.shape[1] for st in states], dtype=np.int64)
+        col0 = np.concatenate([[0], np.cumsum(ncol)[:-1]]).astype(np.int64)
+    else:
+        col0, ncol = columns.col0, columns.ncol  # type: ignore[attr-defined]
+    n_total = int(ncol.sum()) if n_arms else 0
+    J = np.zeros((P, n_total))
     d_dot_ext = np.zeros(P)
     if P == 0:
-        return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
+        return PairBatch(distance, p_a, p_b, J, d_dot_ext)
     ix = index if index is not None else PairIndex(pairs)
-    # All link Jacobians (world-aligned) and origins: link 3 * arm + {shaft, wrist, jaw}.
-    # (np.array over the list is cheaper than filling a preallocated array slice by slice.)
-    J_links = np.array([Jl for st in states
-                        for Jl in (st.J_shaft_lwa, st.J_wrist_lwa, st.J_jaw_lwa)])
-    o_links = np.array([T.translation for st in states
-                        for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)])
-    V = np.asarray(obstacle_velocities, dtype=np.float64).reshape(-1, 3)
+    W = int(ncol.max())
+    # All link Jacobians (world-aligned, zero-padded to W columns) and origins:
+    # link 3 * arm + {shaft, wrist, jaw}.
+    J_links = np.zeros((3 * n_arms, 6, W))
+    o_links = np.empty((3 * n_arms, 3))
+    for i, st in enumerate(states):
+        nc = int(ncol[i])
+        J_links[3 * i, :, :nc] = st.J_shaft_lwa
+        J_links[3 * i + 1, :, :nc] = st.J_wrist_lwa
+        J_links[3 * i + 2, :, :nc] = st.J_jaw_lwa
+        o_links[3 * i] = st.T_world_shaft.translation
+        o_links[3 * i + 1] = st.T_world_wrist.translation
+        o_links[3 * i + 2] = st.T_world_jaw.translation
+    motion = obstacle_motion(obstacles)
     # The kernel does not check bounds: the index table must fit the arrays.
-    if ix.n_arms > n_arms or ix.n_obstacles > len(V) or J_links.shape[1:] != (6, N_DRIVEN):
+    if ix.n_arms > n_arms or ix.n_obstacles > len(motion):
         raise IndexError(f"pairs refer to {ix.n_arms} arms and {ix.n_obstacles} obstacles; "
-                         f"got {n_arms} arm states, {len(V)} obstacle velocities")
-    _pair_rows(J_links, o_links, p_a, p_b, normal, ix.rows, V, J, d_dot_ext)
-    return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
+                         f"got {n_arms} arm states, {len(motion)} obstacle motions")
+    _pair_rows(J_links, o_links, p_a, p_b, normal, ix.rows, motion, col0, ncol, J, d_dot_ext)
+    return PairBatch(distance, p_a, p_b, J, d_dot_ext)
+
+
+def obstacle_motion(obstacles: list) -> np.ndarray:
+    """(m, 9) per obstacle: velocity [m/s], angular velocity [rad/s], centre [m].
+
+    An entry is an :class:`~app.config.ObstacleSample` or a bare velocity 3-vector
+    (no rotation)."""
+    out = np.zeros((len(obstacles), 9))
+    for k, ob in enumerate(obstacles):
+        if hasattr(ob, "velocity_m_s"):
+            out[k, 0:3] = ob.velocity_m_s
+            if ob.angular_velocity_rad_s is not None:
+                out[k, 3:6] = ob.angular_velocity_rad_s
+            out[k, 6:9] = ob.centre_m
+        else:
+            out[k, 0:3] = ob
+    return out
 
 
 @njit(cache=True, error_model="numpy")
 def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: np.ndarray,
-               normal: np.ndarray, rows: np.ndarray, v_obstacles: np.ndarray, J: np.ndarray,
-               d_dot_ext: np.ndarray) -> None:
-    """Fill ``J`` (P, n_arms, 9, zeros on entry) and ``d_dot_ext`` (P,) for every pair.
+               normal: np.ndarray, rows: np.ndarray, motion: np.ndarray, col0: np.ndarray,
+               ncol: np.ndarray, J: np.ndarray, d_dot_ext: np.ndarray) -> None:
+    """Fill ``J`` (P, n, zeros on entry) and ``d_dot_ext`` (P,) for every pair.
 
-    Side A: ``J[k, arm_a] -= n^T J_pa``; side B (tool-tool): ``J[k, arm_b] += n^T J_pb``,
+    Side A: ``J[k, arm_a columns] -= n^T J_pa``; side B (tool-tool): ``+= n^T J_pb``,
     with ``n^T J_p = n^T J_v + (r x n)^T J_w`` (see :func:`_normal_row`, ``r`` from the
-    link origin [m]); obstacle pairs: ``d_dot_ext[k] = n . v_obstacle`` [m/s].
+    link origin [m]); obstacle pairs: ``d_dot_ext[k] = n . (v + w x (p_b - c))`` [m/s],
+    the velocity of the obstacle's witness point (``motion`` rows: v, w, c).
     """
     for k in range(rows.shape[0]):
         n0, n1, n2 = normal[k, 0], normal[k, 1], normal[k, 2]
@@ -285,10 +321,17 @@ def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: n
             c1 = r2 * n0 - r0 * n2
             c2 = r0 * n1 - r1 * n0
             Jl = J_links[link]
-            for j in range(Jl.shape[1]):
-                J[k, arm, j] += sign * (n0 * Jl[0, j] + n1 * Jl[1, j] + n2 * Jl[2, j]
-                                        + c0 * Jl[3, j] + c1 * Jl[4, j] + c2 * Jl[5, j])
+            base = col0[arm]
+            for j in range(ncol[arm]):
+                J[k, base + j] += sign * (n0 * Jl[0, j] + n1 * Jl[1, j] + n2 * Jl[2, j]
+                                          + c0 * Jl[3, j] + c1 * Jl[4, j] + c2 * Jl[5, j])
         ob = rows[k, 4]
         if ob >= 0:
-            d_dot_ext[k] = (n0 * v_obstacles[ob, 0] + n1 * v_obstacles[ob, 1]
-                            + n2 * v_obstacles[ob, 2])
+            m = motion[ob]
+            r0 = p_b[k, 0] - m[6]
+            r1 = p_b[k, 1] - m[7]
+            r2 = p_b[k, 2] - m[8]
+            v0 = m[0] + m[4] * r2 - m[5] * r1
+            v1 = m[1] + m[5] * r0 - m[3] * r2
+            v2 = m[2] + m[3] * r1 - m[4] * r0
+            d_dot_ext[k] = n0 * v0 + n1 * v1 + n2 * v2

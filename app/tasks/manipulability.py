@@ -30,6 +30,8 @@ import math
 import numpy as np
 from numba import njit
 
+from app.tasks.base import Task, place_arm_rows
+
 
 def manipulability(J: np.ndarray) -> float:
     """Yoshikawa manipulability ``sqrt(det(J J^T))`` (0 at a singularity).
@@ -155,3 +157,31 @@ def _manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             sb1 += w2 * pv0 - w0 * pv2
             sb2 += w0 * pv1 - w1 * pv0
     return m, grad
+
+
+class Manipulability(Task):
+    """One row per arm: ``grad m . dq = gain * m`` at weight ``tasks.manipulability_weight``
+    (all zero when ``tasks.manipulability`` is off)."""
+
+    name = "manipulability"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        return cfg.n_arms
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        tasks = settings.tasks
+        on = tasks.manipulability
+        place_arm_rows(cfg.manip_grad[:, None, :], cfg.manipulability[:, None], 0, 1,
+                       cfg.columns.col0, cfg.columns.ncol, J, b)
+        if on:
+            b *= tasks.manipulability_gain_per_s
+            w[:] = tasks.manipulability_weight
+        else:
+            J[:] = 0.0
+            b[:] = 0.0
+            w[:] = 0.0
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Every arm's manipulability (unitless)."""
+        return cfg.manipulability.copy()

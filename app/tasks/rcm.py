@@ -38,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from app.model.state import ArmState
-from app.tasks.base import TaskRows, vec_norm
+from app.tasks.base import Task, TaskRows, vec_norm
 
 
 @njit(cache=True)
@@ -159,3 +159,51 @@ def rcm_rows(task: RcmTask, state: ArmState, weight: float) -> TaskRows:
     """The RCM task as weighted rows over the arm's own columns."""
     J, target = task.rows_for(state)
     return TaskRows(J, target, np.full(len(target), weight))
+
+
+@njit(cache=True)
+def _rcm_level(R: np.ndarray, p: np.ndarray, J_shaft: np.ndarray, trocars: np.ndarray,
+               col0: np.ndarray, ncol: np.ndarray, gain_per_s: float, max_rate_m_s: float,
+               rows: int, J: np.ndarray, b: np.ndarray, error_m: np.ndarray) -> None:
+    """:func:`rcm_rows_into` for every arm, in its rows and columns of ``J`` and ``b``."""
+    for i in range(trocars.shape[0]):
+        c0, nc = col0[i], ncol[i]
+        error_m[i] = rcm_rows_into(R[i], p[i], J_shaft[i, :, :nc], trocars[i], gain_per_s,
+                                   max_rate_m_s, rows, J[rows * i:rows * (i + 1), c0:c0 + nc],
+                                   b[rows * i:rows * (i + 1)])
+
+
+class Rcm(Task):
+    """The RCM of every arm: ``rows`` (1 or 2) rows per arm at unit weight.
+
+    :attr:`error_m` holds each arm's RCM error [m] after :meth:`fill`.
+    """
+
+    name = "rcm"
+
+    def __init__(self, rows: int = 2) -> None:
+        if rows not in (1, 2):
+            raise ValueError("rows must be 1 or 2")
+        self.rows = rows
+        self.error_m = np.zeros(0)
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        return self.rows * cfg.n_arms
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        if self.error_m.shape != (cfg.n_arms,):
+            self.error_m = np.zeros(cfg.n_arms)
+        _rcm_level(cfg.R_shaft, cfg.p_shaft_m, cfg.J_shaft, cfg.trocars_m, cfg.columns.col0,
+                   cfg.columns.ncol, settings.rcm_rate_per_s,
+                   settings.tasks.tracking_max_linear_m_s, self.rows, J, b, self.error_m)
+        w[:] = 1.0
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Per arm the trocar's (x, y) in the shaft frame (2 rows) or its distance to
+        the shaft line (1 row) [m]."""
+        out = []
+        for st, trocar in zip(cfg.states, cfg.trocars_m, strict=True):
+            task = RcmTask(trocar, 1.0, self.rows)
+            out.append(task.error(st))
+        return np.concatenate(out)

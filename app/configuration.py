@@ -1,0 +1,228 @@
+"""One cycle's kinematic and collision state of all arms: what every task reads.
+
+:class:`Configuration` owns the arms' pinocchio data, the collision shapes and
+pairs, and the column layout (:class:`ArmColumns`).  :meth:`Configuration.update`
+refreshes, once per cycle and in this order, everything the tasks and limits of
+the hierarchy read: forward kinematics and frame Jacobians, the shaft frames,
+the tip-pose rows, the manipulability and its gradient, every collision pair's
+distance, witness points and Jacobian row, and the transition gains ``beta``.
+Tasks (:mod:`app.tasks`, :mod:`app.limits`) only turn these into rows.
+
+Stacked per-arm arrays have a fixed width ``W`` = the largest number of driven
+joints of any arm; an arm with fewer driven joints has zero columns at the end
+(:class:`ArmColumns` says which columns of the stacked ``dq`` are whose).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from app.config import CollisionConfig, ObstacleSample, TargetSample, TaskConfig
+from app.model.collision import CapsuleShape, tool_capsules
+from app.model.robot import ArmModel
+from app.model.state import ArmState
+from app.tasks.base import vec_norm
+from app.tasks.collision import (
+    CollisionPair,
+    PairBatch,
+    PairIndex,
+    beta_transition,
+    evaluate_pairs,
+    place_capsules,
+)
+from app.tasks.manipulability import manipulability_gradients
+from app.tasks.pose import PoseTask
+
+
+@dataclass(frozen=True)
+class ArmColumns:
+    """Which columns of the stacked joint velocity ``dq`` belong to which arm.
+
+    Attributes:
+        col0: (k,) first column of each arm.
+        ncol: (k,) driven joints of each arm (arm joints + tool pitch and yaw).
+        n: total columns, ``sum(ncol)``.
+        width: ``max(ncol)``, the width of the stacked per-arm arrays.
+    """
+
+    col0: np.ndarray
+    ncol: np.ndarray
+    n: int
+    width: int
+
+    @staticmethod
+    def of(arms: list[ArmModel]) -> ArmColumns:
+        ncol = np.array([a.n_driven for a in arms], dtype=np.int64)
+        col0 = np.concatenate([[0], np.cumsum(ncol)[:-1]]).astype(np.int64) if len(arms) \
+            else np.zeros(0, np.int64)
+        return ArmColumns(col0, ncol, int(ncol.sum()), int(ncol.max(initial=0)))
+
+    @property
+    def n_arms(self) -> int:
+        return len(self.ncol)
+
+    def block(self, i: int) -> slice:
+        """Columns of arm ``i``."""
+        c0 = int(self.col0[i])
+        return slice(c0, c0 + int(self.ncol[i]))
+
+
+@njit(cache=True)
+def transition_gains(dist_m: np.ndarray, pair_on: np.ndarray, member: np.ndarray, avoid: bool,
+                     safety_m: float, activation_m: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair ``beta`` (:func:`~app.tasks.collision.beta_transition`, 0 for a pair
+    without rows or with avoidance off) and per arm the largest ``beta`` and the
+    smallest distance [m] of its pairs (``member[i, p]``: pair ``p`` involves arm ``i``)."""
+    k, P = member.shape
+    betas = np.zeros(P)
+    if avoid:
+        for p in range(P):
+            if pair_on[p]:
+                betas[p] = beta_transition(dist_m[p], safety_m, activation_m)
+    beta_arm = np.zeros(k)
+    min_dist = np.full(k, np.inf)
+    for i in range(k):
+        for p in range(P):
+            if member[i, p]:
+                beta_arm[i] = max(beta_arm[i], betas[p])
+                min_dist[i] = min(min_dist[i], dist_m[p])
+    return betas, beta_arm, min_dist
+
+
+class Configuration:
+    """Kinematics, tip-pose rows, manipulability and collision pairs of all arms.
+
+    Args:
+        arms: arm models (their order fixes the column blocks of ``dq``).
+        trocars_m: trocar point of each arm [m].
+        obstacles: collision shapes of the obstacles (``geometry``, ``transform``,
+            ``place(position_m, rotation)``), one per obstacle.
+        obstacle_names: labels of the obstacles (pair labels ``arm.capsule|name``).
+        tracking: ``"position_first"`` (position rows, then orientation rows) or
+            ``"6d"`` (the SE(3) logarithm): the layout of the pose rows.
+    """
+
+    def __init__(self, arms: list[ArmModel], trocars_m: list[np.ndarray], obstacles: list,
+                 obstacle_names: list[str], tracking: str) -> None:
+        self.arms = arms
+        self.columns = ArmColumns.of(arms)
+        self.n_arms = len(arms)
+        self.n = self.columns.n
+        self.states = [ArmState(a) for a in arms]
+        self.trocars_m = np.array(trocars_m, dtype=float).reshape(-1, 3)
+        self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
+        self.obstacles = list(obstacles)
+        self.position_first = tracking == "position_first"
+        pairs: list[CollisionPair] = []
+        for i, arm in enumerate(arms):
+            for c in self.capsules[i]:
+                for k, shape in enumerate(self.obstacles):
+                    pairs.append(CollisionPair(f"{arm.name}.{c.spec.name}|{obstacle_names[k]}",
+                                               i, c, sphere=shape, obstacle_index=k))
+        # Tool-tool pairs for every pair of arms, always measured (a contact is
+        # reported whatever is switched on).
+        for a in range(self.n_arms):
+            for b in range(a + 1, self.n_arms):
+                for ca in self.capsules[a]:
+                    for cb in self.capsules[b]:
+                        pairs.append(CollisionPair(
+                            f"{arms[a].name}.{ca.spec.name}|{arms[b].name}.{cb.spec.name}",
+                            a, ca, arm_b=b, capsule_b=cb))
+        self.pairs = pairs
+        self.n_pairs = len(pairs)
+        self.is_tool_tool = np.array([p.is_tool_tool for p in pairs], dtype=bool)
+        self._pair_index = PairIndex(pairs)
+        self.member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
+        """``member[i, p]``: pair ``p`` involves arm ``i``."""
+        for k, p in enumerate(pairs):
+            self.member[p.arm_a, k] = True
+            if p.arm_b is not None:
+                self.member[p.arm_b, k] = True
+        W = self.columns.width
+        k = self.n_arms
+        self.R_shaft = np.zeros((k, 3, 3))
+        self.p_shaft_m = np.zeros((k, 3))
+        self.J_shaft = np.zeros((k, 6, W))
+        """World-aligned shaft-frame Jacobians, zero-padded to width ``W``."""
+        self.J_pose = np.zeros((k, 6, W))
+        """Tip-pose rows per arm: position then orientation rows (position first), or
+        the 6D logarithm rows (:class:`~app.tasks.pose.PoseTask`)."""
+        self.rate_pose = np.zeros((k, 6))
+        self.ee_pos_error_m = np.zeros(k)
+        self.ee_rot_error_rad = np.zeros(k)
+        self.manipulability = np.zeros(k)
+        self.manip_grad = np.zeros((k, W))
+        self._S = np.zeros((k, 6, W))
+        self.q_m = [a.neutral() for a in arms]
+        self.q_driven = np.zeros(self.n)
+        self.batch: PairBatch | None = None
+        self.betas = np.zeros(self.n_pairs)
+        self.beta_arm = np.zeros(k)
+        self.min_distance_m = np.full(k, np.inf)
+        self.targets: list[TargetSample] = []
+
+    # ------------------------------------------------------------------ update
+    def update_kinematics(self, q: list[np.ndarray]) -> None:
+        """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""
+        cols = self.columns
+        for i, (st, qi, caps) in enumerate(zip(self.states, q, self.capsules, strict=True)):
+            st.update(qi)
+            place_capsules(st, caps)
+            nc = int(cols.ncol[i])
+            self.q_driven[cols.block(i)] = st.q[:nc]
+            T = st.T_world_shaft
+            self.R_shaft[i] = T.rotation
+            self.p_shaft_m[i] = T.translation
+            self.J_shaft[i, :, :nc] = st.J_shaft_lwa
+        self.q_m = q
+
+    def update_pairs(self, obstacles: list[ObstacleSample]) -> PairBatch:
+        """Distances and Jacobian rows of every pair (kinematics must be current)."""
+        for shape, ob in zip(self.obstacles, obstacles, strict=True):
+            shape.place(ob.centre_m, ob.rotation)
+        self.batch = evaluate_pairs(self.pairs, self.states, obstacles, self.columns,
+                                    self._pair_index)
+        return self.batch
+
+    def update_pose(self, targets: list[TargetSample], pose: PoseTask) -> None:
+        """Tip-pose rows and errors of every arm with the gains of ``pose``."""
+        rows = pose.split_rows_and_error if self.position_first else pose.rows_and_error
+        self.targets = targets
+        for i, (st, tg) in enumerate(zip(self.states, targets, strict=True)):
+            nc = int(self.columns.ncol[i])
+            self.J_pose[i, :, :nc], self.rate_pose[i], e = rows(st, tg.T_world_target,
+                                                                tg.twist_body)
+            self.ee_pos_error_m[i] = vec_norm(tg.T_world_target.translation
+                                              - st.T_world_tip.translation)
+            self.ee_rot_error_rad[i] = vec_norm(e[3:])
+
+    def update_manipulability(self) -> None:
+        """Manipulability of every arm's tip and its gradient over the driven joints."""
+        for i, st in enumerate(self.states):
+            self._S[i, :, :int(self.columns.ncol[i])] = st.J_tip_world
+        # Zero columns at the end are joints without a screw: they add nothing to
+        # J J^T and get a zero gradient.
+        self.manipulability, self.manip_grad = manipulability_gradients(self._S)
+
+    def update_gains(self, tasks: TaskConfig, collision: CollisionConfig,
+                     pair_on: np.ndarray) -> None:
+        """The transition gains ``beta`` per pair and per arm, and the arms' smallest
+        distances (the pairs must be current)."""
+        assert self.batch is not None
+        self.betas, self.beta_arm, self.min_distance_m = transition_gains(
+            self.batch.distance_m, pair_on, self.member, tasks.collision_avoidance,
+            collision.safety_distance_m, collision.activation_distance_m)
+
+    def update(self, q: list[np.ndarray], targets: list[TargetSample],
+               obstacles: list[ObstacleSample], pose: PoseTask, tasks: TaskConfig,
+               collision: CollisionConfig, pair_on: np.ndarray) -> None:
+        """Everything above at joint positions ``q`` (one vector per arm) [rad]."""
+        self.update_kinematics(q)
+        self.update_pairs(obstacles)
+        self.update_pose(targets, pose)
+        self.update_manipulability()
+        self.update_gains(tasks, collision, pair_on)

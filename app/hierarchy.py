@@ -1,0 +1,114 @@
+"""The hierarchy as data: a list of levels, each a list of tasks and limits.
+
+A :class:`Level` names its tasks (objectives, :class:`app.tasks.base.Task`) and
+limits (inequalities, :class:`app.tasks.base.Limit`); :class:`Hierarchy` asks
+each for its row count on the given :class:`~app.configuration.Configuration`,
+derives every level's QP sizes from them (they are never written by hand),
+allocates the level matrices once, and each cycle lets every task fill its own
+rows (:meth:`Hierarchy.assemble`).  Building the rows is separate from solving
+them (:class:`app.hqp.HierarchicalQP`), so a test can inspect the matrices.
+
+Adding a task is one module with a :class:`~app.tasks.base.Task` subclass and one
+entry in the level list (:func:`app.controller.default_levels`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.hqp import LevelProblem, LevelSpec
+from app.tasks.base import INACTIVE_BOUND, InequalityRows, Limit, Task, TaskRows
+
+
+@dataclass
+class Level:
+    """One priority level.
+
+    Attributes:
+        name: label in reports and errors.
+        tasks: objectives, their rows stacked in this order.
+        limits: inequalities relaxed with slack in this level (kept, with their
+            optimal slack, by every level below).
+        damping: regularisation ``K_d`` of the level's joint-velocity step.
+        slack_weight: weight of the slack norm.
+    """
+
+    name: str
+    tasks: list[Task] = field(default_factory=list)
+    limits: list[Limit] = field(default_factory=list)
+    damping: float = 1e-6
+    slack_weight: float = 1.0
+
+
+@dataclass
+class _Rows:
+    """Where one task's (or limit's) rows sit in its level's matrices."""
+
+    item: Task | Limit
+    rows: slice
+    views: tuple[np.ndarray, ...]
+
+
+class Hierarchy:
+    """The levels' row buffers and QP sizes for a fixed configuration.
+
+    Args:
+        levels: from the highest priority to the lowest.
+        cfg: the configuration whose arms and pairs fix every row count.
+    """
+
+    def __init__(self, levels: list[Level], cfg) -> None:  # type: ignore[no-untyped-def]
+        self.levels = levels
+        n = cfg.n
+        self.specs: list[LevelSpec] = []
+        self.problems: list[LevelProblem] = []
+        self._fills: list[_Rows] = []
+        self._limit_fills: list[_Rows] = []
+        self.slices: dict[str, slice] = {}
+        """Rows of each task and limit in its level, by name."""
+        for level in levels:
+            m = [t.n_rows(cfg) for t in level.tasks]
+            mi = [lim.n_rows(cfg) for lim in level.limits]
+            J, b, w = np.zeros((sum(m), n)), np.zeros(sum(m)), np.zeros(sum(m))
+            C, d = np.zeros((sum(mi), n)), np.full(sum(mi), INACTIVE_BOUND)
+            r = 0
+            for task, rows in zip(level.tasks, m, strict=True):
+                s = slice(r, r + rows)
+                self._fills.append(_Rows(task, s, (J[s], b[s], w[s])))
+                self.slices[task.name] = s
+                r += rows
+            r = 0
+            for lim, rows in zip(level.limits, mi, strict=True):
+                s = slice(r, r + rows)
+                self._limit_fills.append(_Rows(lim, s, (C[s], d[s])))
+                self.slices[lim.name] = s
+                r += rows
+            self.specs.append(LevelSpec(level.name, sum(m), sum(mi), damping=level.damping,
+                                        slack_weight=level.slack_weight))
+            self.problems.append(LevelProblem(TaskRows(J, b, w),
+                                              InequalityRows(C, d) if sum(mi) else None))
+
+    @property
+    def names(self) -> list[str]:
+        return [lv.name for lv in self.levels]
+
+    def tasks(self) -> list[Task | Limit]:
+        """Every task and limit, level by level."""
+        return [f.item for f in self._fills] + [f.item for f in self._limit_fills]
+
+    def assemble(self, cfg, settings) -> list[LevelProblem]:  # type: ignore[no-untyped-def]
+        """Every task's and limit's rows for this cycle (the configuration must be current)."""
+        for f in self._fills:
+            f.item.fill(cfg, settings, *f.views)  # type: ignore[arg-type]
+        for f in self._limit_fills:
+            f.item.fill(cfg, settings, *f.views)  # type: ignore[arg-type]
+        return self.problems
+
+    def rows_of(self, name: str) -> tuple[np.ndarray, ...]:
+        """The current rows (views) of the task or limit called ``name``."""
+        for f in self._fills + self._limit_fills:
+            if f.item.name == name:
+                return f.views
+        raise KeyError(name)

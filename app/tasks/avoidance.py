@@ -1,0 +1,54 @@
+"""Collision avoidance rows, blended with tracking at the same level (paper eq. 13).
+
+One row per collision pair: the distance rate ``d_dot = J dq + d_dot_ext``
+(:mod:`app.tasks.collision`) asked to be ``k (d_a - d)`` -- push the pair out
+to the activation distance ``d_a`` at the rate ``k`` [1/s] -- with weight
+``w_c beta`` (``beta`` the pair's transition gain, 0 beyond ``d_a``, 1 at the
+safety distance).  The requested separation rate is clipped to
+:data:`MAX_SEPARATION_M_S` either way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from app.tasks.base import Task
+
+MAX_SEPARATION_M_S = 2.0
+"""No collision row asks a pair to separate faster than this [m/s] (twice the fastest
+accepted obstacle speed): a deep penetration must not turn into an astronomically
+large rate (a 1e100 m sphere gave bounds of -1e101 and round-off broke the RCM)."""
+
+
+@njit(cache=True)
+def _avoidance_rows(J_pairs: np.ndarray, dist_m: np.ndarray, d_dot_ext: np.ndarray,
+                    betas: np.ndarray, activation_m: float, gain_per_s: float, weight: float,
+                    J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
+    for p in range(dist_m.shape[0]):
+        J[p] = J_pairs[p]
+        b[p] = min(max(gain_per_s * (activation_m - dist_m[p]) - d_dot_ext[p],
+                       -MAX_SEPARATION_M_S), MAX_SEPARATION_M_S)
+        w[p] = weight * betas[p]
+
+
+class CollisionAvoidance(Task):
+    """One row per collision pair (arm-obstacle and tool-tool), weight ``w_c beta``."""
+
+    name = "collision"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        return cfg.n_pairs
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        batch = cfg.batch
+        if cfg.n_pairs:
+            _avoidance_rows(batch.J, batch.distance_m, batch.d_dot_ext, cfg.betas,
+                            settings.collision.activation_distance_m,
+                            settings.collision_rate_per_s, settings.tasks.collision_weight,
+                            J, b, w)
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Every pair's distance [m]."""
+        return cfg.batch.distance_m.copy()

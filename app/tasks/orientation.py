@@ -1,0 +1,32 @@
+"""Tip orientation below its position (``tasks.tracking = "position_first"`` only).
+
+In one 6D task an orientation beyond the wrist's range costs tip position (240 mm
+for a 146 deg twist); as its own level below the position the orientation error
+is minimised in whatever freedom the position leaves (:mod:`app.tasks.pose`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.tasks.base import Task, place_arm_rows
+from app.tasks.tracking import pose_value
+
+
+class Orientation(Task):
+    """Every arm's three orientation rows (rows 3-5 of the position-first pose rows)."""
+
+    name = "orientation"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        if not cfg.position_first:
+            raise ValueError("the orientation task needs position-first tracking")
+        return 3 * cfg.n_arms
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        place_arm_rows(cfg.J_pose, cfg.rate_pose, 3, 3, cfg.columns.col0, cfg.columns.ncol, J, b)
+        w[:] = 1.0
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        return pose_value(cfg, 3, 3)

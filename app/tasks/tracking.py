@@ -1,0 +1,55 @@
+"""Tip tracking at the blended level: weight ``1 - beta_arm`` per arm.
+
+The rows are each arm's tip-pose rows (:class:`app.tasks.pose.PoseTask`, built
+by :meth:`app.configuration.Configuration.update_pose`): the tip *position* (3
+rows, ``tasks.tracking = "position_first"``) or the paper's 6D pose (6 rows,
+``"6d"``).  Their weight ``1 - beta_arm`` (``beta_arm`` the largest transition
+gain of the arm's collision pairs) hands the arm over to collision avoidance as
+an obstacle approaches: the paper's smooth priority transition.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from app.tasks.base import Task, place_arm_rows
+
+
+def pose_rows_per_arm(cfg) -> int:  # type: ignore[no-untyped-def]
+    """Tracked rows per arm: 3 (position first) or 6 (6D)."""
+    return 3 if cfg.position_first else 6
+
+
+def pose_value(cfg, first: int, rows: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The quantity whose Jacobian the pose rows ``first : first + rows`` carry, per arm:
+    the tip position in the world [m] (position-first rows 0-2), ``-log3(R^T R_des)``
+    (position-first rows 3-5) or ``-log6(X^-1 X_des)`` (6D) [m, rad]
+    (:mod:`app.tasks.pose`: ``de/dq = -J``)."""
+    out = []
+    for st, tg in zip(cfg.states, cfg.targets, strict=True):
+        if cfg.position_first:
+            s = np.concatenate([st.T_world_tip.translation,
+                                -pin.log3(st.T_world_tip.rotation.T @ tg.T_world_target.rotation)])
+        else:
+            s = -pin.log6(st.T_world_tip.actInv(tg.T_world_target)).vector
+        out.append(s[first:first + rows])
+    return np.concatenate(out)
+
+
+class Tracking(Task):
+    """Every arm's tracked tip rows, weight ``1 - beta_arm``."""
+
+    name = "tracking"
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        return pose_rows_per_arm(cfg) * cfg.n_arms
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        t = pose_rows_per_arm(cfg)
+        place_arm_rows(cfg.J_pose, cfg.rate_pose, 0, t, cfg.columns.col0, cfg.columns.ncol, J, b)
+        w[:] = np.repeat(1.0 - cfg.beta_arm, t)
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        return pose_value(cfg, 0, pose_rows_per_arm(cfg))
