@@ -3,7 +3,7 @@
 Everything a task needs is computed here, once: frame placements ``T_world_*``,
 the tool-tip Jacobian in the tip frame (``LOCAL``), and world-aligned Jacobians
 of the tool links for point Jacobians (witness points, RCM point).
-All Jacobians are restricted to the :data:`~app.model.robot.N_CONTROLLED` driven joints.
+All Jacobians are restricted to the arm's driven joints (:attr:`~app.model.robot.ArmModel.n_driven`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from app.model.robot import N_CONTROLLED, ArmModel
+from app.model.robot import ArmModel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -27,11 +27,11 @@ class ArmState:
     """Kinematics of one arm at configuration ``q`` (world frame, SI units).
 
     Attributes set by :meth:`update`:
-        q: joint positions [rad] (10 entries, a copy).
+        q: joint positions [rad] (``nq`` entries, a copy).
         T_world_tip, T_world_shaft, T_world_wrist, T_world_jaw: frame placements.
-        J_tip_local: 6x9 tip Jacobian in the tip frame, rows (v, omega) [m/s, rad/s per rad/s].
-        J_tip_world: 6x9 spatial (``WORLD``) Jacobian: its columns are the joint screw axes.
-        J_shaft_lwa, J_wrist_lwa, J_jaw_lwa: 6x9 world-aligned Jacobians at those frame origins.
+        J_tip_local: 6 x n_driven tip Jacobian in the tip frame, rows (v, omega) [m/s, rad/s per rad/s].
+        J_tip_world: 6 x n_driven spatial (``WORLD``) Jacobian: its columns are the joint screw axes.
+        J_shaft_lwa, J_wrist_lwa, J_jaw_lwa: 6 x n_driven world-aligned Jacobians at those frame origins.
     """
 
     def __init__(self, arm: ArmModel) -> None:
@@ -50,7 +50,7 @@ class ArmState:
         self.T_world_shaft = data.oMf[arm.shaft_frame]
         self.T_world_wrist = data.oMf[arm.wrist_frame]
         self.T_world_jaw = data.oMf[arm.jaw_frame]
-        n = N_CONTROLLED
+        n = arm.n_driven
         self.J_tip_local = pin.getFrameJacobian(model, data, arm.tip_frame, _LOCAL)[:, :n]
         self.J_tip_world = pin.getFrameJacobian(model, data, arm.tip_frame, _WORLD)[:, :n]
         self.J_shaft_lwa = pin.getFrameJacobian(model, data, arm.shaft_frame, _LWA)[:, :n]
@@ -59,10 +59,10 @@ class ArmState:
 
     def point_jacobian(self, J_frame_lwa: np.ndarray, origin: np.ndarray,
                        point: np.ndarray) -> np.ndarray:
-        """3x9 Jacobian of a point rigidly attached to a frame.
+        """3 x n_driven Jacobian of a point rigidly attached to a frame.
 
         Args:
-            J_frame_lwa: 6x9 world-aligned Jacobian of the frame (origin ``origin``).
+            J_frame_lwa: 6 x n_driven world-aligned Jacobian of the frame (origin ``origin``).
             origin: frame origin in the world [m].
             point: the body-fixed point, in the world [m].
 
