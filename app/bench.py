@@ -74,7 +74,7 @@ from app.errors import SolverError
 from app.hqp import HierarchicalQP, HqpResult, LevelProblem
 from app.scenario import load_scenario
 from app.sim.setup import Scene, build_scene
-from app.tasks.base import INACTIVE_BOUND
+from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
 MEMORY_EARLY_CYCLES = 1000
 """Cycle after which the reference resident memory is read."""
@@ -96,6 +96,13 @@ _PHASES = ("kinematics", "distances", "assembly", "qp", "integration")
 
 
 # --------------------------------------------------------------------- helpers
+def _copy_problem(p: LevelProblem) -> LevelProblem:
+    ineq = p.inequality
+    return LevelProblem(TaskRows(p.objective.J.copy(), p.objective.target.copy(),
+                                 p.objective.weight.copy()),
+                        None if ineq is None else InequalityRows(ineq.C.copy(), ineq.d.copy()))
+
+
 class _CaptureSolve:
     """Stands in for ``controller.hqp.solve``: records its inputs, result and time."""
 
@@ -105,10 +112,11 @@ class _CaptureSolve:
         self.result: HqpResult | None = None
         self.solve_us = 0.0
         self.solve_cpu_us = 0.0
+        self.copy_us = 0.0
+        self.copy_cpu_us = 0.0
 
     def __call__(self, lower: np.ndarray, upper: np.ndarray,
                  problems: list[LevelProblem]) -> HqpResult:
-        self.args = (lower, upper, problems)
         self.result = None
         c0 = time.thread_time()
         t0 = time.perf_counter()
@@ -117,6 +125,13 @@ class _CaptureSolve:
         finally:
             self.solve_us = (time.perf_counter() - t0) * 1e6
             self.solve_cpu_us = (time.thread_time() - c0) * 1e6
+            # The controller refills its row buffers every cycle: keep copies (their
+            # time is taken out of the cycle's, :attr:`copy_us`).
+            t1 = time.perf_counter()
+            c1 = time.thread_time()
+            self.args = (lower.copy(), upper.copy(), [_copy_problem(p) for p in problems])
+            self.copy_us = (time.perf_counter() - t1) * 1e6
+            self.copy_cpu_us = (time.thread_time() - c1) * 1e6
         self.result = result
         return result
 
@@ -387,9 +402,9 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
                 t1 = time.perf_counter()
                 q_next = ctl.integrate(q, res.dq)
                 t2 = time.perf_counter()
-                cpu_us[j] = (time.thread_time() - c0) * 1e6
+                cpu_us[j] = (time.thread_time() - c0) * 1e6 - capture.copy_cpu_us
                 ph = res.phases_us
-                cycle_us = (t2 - t0) * 1e6
+                cycle_us = (t2 - t0) * 1e6 - capture.copy_us
                 samples[j] = (cycle_us, capture.solve_us, ph.get("kinematics", np.nan),
                               ph.get("distances", np.nan), ph.get("assembly", np.nan),
                               ph.get("qp", np.nan), (t2 - t1) * 1e6)

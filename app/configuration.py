@@ -64,6 +64,11 @@ class ArmColumns:
     def n_arms(self) -> int:
         return len(self.ncol)
 
+    @property
+    def uniform(self) -> bool:
+        """Every arm has ``width`` driven joints (stacked arrays need no padding)."""
+        return self.n == self.width * len(self.ncol)
+
     def block(self, i: int) -> slice:
         """Columns of arm ``i``."""
         c0 = int(self.col0[i])
@@ -144,6 +149,9 @@ class Configuration:
                 self.member[p.arm_b, k] = True
         W = self.columns.width
         k = self.n_arms
+        self._uniform = bool(k) and self.columns.uniform
+        self._nc0 = W
+        self._motion = np.zeros((len(self.obstacles), 9))
         self.R_shaft = np.zeros((k, 3, 3))
         self.p_shaft_m = np.zeros((k, 3))
         self.J_shaft = np.zeros((k, 6, W))
@@ -168,23 +176,33 @@ class Configuration:
     # ------------------------------------------------------------------ update
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""
-        cols = self.columns
-        for i, (st, qi, caps) in enumerate(zip(self.states, q, self.capsules, strict=True)):
+        states = self.states
+        for st, qi, caps in zip(states, q, self.capsules, strict=True):
             st.update(qi)
             place_capsules(st, caps)
-            nc = int(cols.ncol[i])
-            self.q_driven[cols.block(i)] = st.q[:nc]
-            T = st.T_world_shaft
-            self.R_shaft[i] = T.rotation
-            self.p_shaft_m[i] = T.translation
-            self.J_shaft[i, :, :nc] = st.J_shaft_lwa
+        shafts = [st.T_world_shaft for st in states]
+        # Stacking by np.array costs a few us for all arms; slice by slice it is per arm.
+        self.R_shaft = np.array([T.rotation for T in shafts])
+        self.p_shaft_m = np.array([T.translation for T in shafts])
+        if self._uniform:
+            self.J_shaft = np.array([st.J_shaft_lwa for st in states])
+            self.q_driven = np.concatenate([st.q[:self._nc0] for st in states])
+        else:
+            for i, st in enumerate(states):
+                self.J_shaft[i, :, :st.J_shaft_lwa.shape[1]] = st.J_shaft_lwa
+            self.q_driven = np.concatenate([st.q[:st.arm.n_driven] for st in states])
         self.q_m = q
 
     def update_pairs(self, obstacles: list[ObstacleSample]) -> PairBatch:
         """Distances and Jacobian rows of every pair (kinematics must be current)."""
-        for shape, ob in zip(self.obstacles, obstacles, strict=True):
+        motion = self._motion
+        for k, (shape, ob) in enumerate(zip(self.obstacles, obstacles, strict=True)):
             shape.place(ob.centre_m, ob.rotation)
-        self.batch = evaluate_pairs(self.pairs, self.states, obstacles, self.columns,
+            row = motion[k]
+            row[0:3] = ob.velocity_m_s
+            row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
+            row[6:9] = ob.centre_m
+        self.batch = evaluate_pairs(self.pairs, self.states, motion, self.columns,
                                     self._pair_index)
         return self.batch
 

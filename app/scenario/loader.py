@@ -305,6 +305,8 @@ _TASKS: dict[str, Rule] = {
     "collision_weight": _float(ge=0, le=ranges.WEIGHT_MAX),
     "manipulability_gain_per_s": _float(ge=0, le=ranges.MANIPULABILITY_GAIN_PER_S, unit="1/s"),
     "manipulability_weight": _float(ge=0, le=ranges.MANIPULABILITY_WEIGHT_MAX),
+    "joint_centering_gain_per_s": _float(ge=0, le=ranges.MANIPULABILITY_GAIN_PER_S, unit="1/s"),
+    "joint_centering_weight": _float(ge=0, le=ranges.MANIPULABILITY_WEIGHT_MAX),
     "damping": _float(ge=ranges.DAMPING[0], le=ranges.DAMPING[1]),
     "joint_limit_gain": _float(gt=0, le=1),
     "shaft_trocar_min_m": _float(ge=0, le=0.28, unit="m"),

@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 MAX_RATE_PER_STEP = 0.5
 """Largest fraction of an error a task may remove in one control period."""
@@ -118,18 +117,3 @@ class Limit:
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         raise NotImplementedError
-
-
-@njit(cache=True)
-def place_arm_rows(src: np.ndarray, rate: np.ndarray, first: int, rows: int,
-                   col0: np.ndarray, ncol: np.ndarray, J: np.ndarray, b: np.ndarray) -> None:
-    """Rows ``first : first + rows`` of every arm's block ``src[i]`` (k, m, W) and of its
-    rates ``rate[i]`` (k, m) into ``J`` (k rows, n) and ``b``: arm ``i``'s rows at
-    ``rows * i``, in its own columns ``col0[i] : col0[i] + ncol[i]`` (the other
-    columns of those rows are left as they are, zero)."""
-    for i in range(src.shape[0]):
-        c0 = col0[i]
-        for r in range(rows):
-            for j in range(ncol[i]):
-                J[rows * i + r, c0 + j] = src[i, first + r, j]
-            b[rows * i + r] = rate[i, first + r]

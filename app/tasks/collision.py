@@ -231,7 +231,8 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     Args:
         obstacles: per obstacle (indexed by ``obstacle_index``) an
             :class:`~app.config.ObstacleSample` (velocity [m/s], angular velocity
-            [rad/s], centre [m]) or just its velocity (a 3-vector) [m/s].
+            [rad/s], centre [m]) or just its velocity (a 3-vector) [m/s]; or
+            their :func:`obstacle_motion` array.
         columns: the :class:`~app.configuration.ArmColumns` of the stacked ``dq``
             (default: every arm's driven joints in order).
     """
@@ -247,28 +248,33 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     if columns is None:
         ncol = np.array([st.J_shaft_lwa.shape[1] for st in states], dtype=np.int64)
         col0 = np.concatenate([[0], np.cumsum(ncol)[:-1]]).astype(np.int64)
-    else:
+        n_total, W = int(ncol.sum()), int(ncol.max(initial=0))
+        uniform = bool(np.all(ncol == W))
+    else:  # the controller's case: no reductions over tiny arrays (~1 us each)
         col0, ncol = columns.col0, columns.ncol  # type: ignore[attr-defined]
-    n_total = int(ncol.sum()) if n_arms else 0
+        n_total, W = columns.n, columns.width  # type: ignore[attr-defined]
+        uniform = columns.uniform  # type: ignore[attr-defined]
     J = np.zeros((P, n_total))
     d_dot_ext = np.zeros(P)
     if P == 0:
         return PairBatch(distance, p_a, p_b, J, d_dot_ext)
     ix = index if index is not None else PairIndex(pairs)
-    W = int(ncol.max())
     # All link Jacobians (world-aligned, zero-padded to W columns) and origins:
     # link 3 * arm + {shaft, wrist, jaw}.
-    J_links = np.zeros((3 * n_arms, 6, W))
-    o_links = np.empty((3 * n_arms, 3))
-    for i, st in enumerate(states):
-        nc = int(ncol[i])
-        J_links[3 * i, :, :nc] = st.J_shaft_lwa
-        J_links[3 * i + 1, :, :nc] = st.J_wrist_lwa
-        J_links[3 * i + 2, :, :nc] = st.J_jaw_lwa
-        o_links[3 * i] = st.T_world_shaft.translation
-        o_links[3 * i + 1] = st.T_world_wrist.translation
-        o_links[3 * i + 2] = st.T_world_jaw.translation
-    motion = obstacle_motion(obstacles)
+    # (np.array over the list is cheaper than filling a preallocated array slice by slice.)
+    if uniform:
+        J_links = np.array([Jl for st in states
+                            for Jl in (st.J_shaft_lwa, st.J_wrist_lwa, st.J_jaw_lwa)])
+    else:
+        J_links = np.zeros((3 * n_arms, 6, W))
+        for i, st in enumerate(states):
+            nc = int(ncol[i])
+            J_links[3 * i, :, :nc] = st.J_shaft_lwa
+            J_links[3 * i + 1, :, :nc] = st.J_wrist_lwa
+            J_links[3 * i + 2, :, :nc] = st.J_jaw_lwa
+    o_links = np.array([T.translation for st in states
+                        for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)])
+    motion = obstacles if isinstance(obstacles, np.ndarray) else obstacle_motion(obstacles)
     # The kernel does not check bounds: the index table must fit the arrays.
     if ix.n_arms > n_arms or ix.n_obstacles > len(motion):
         raise IndexError(f"pairs refer to {ix.n_arms} arms and {ix.n_obstacles} obstacles; "

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.tasks.base import Task, place_arm_rows
-from app.tasks.tracking import pose_rows_per_arm, pose_value
+from app.tasks.base import Task
+from app.tasks.tracking import pose_rows_per_arm, pose_value, tracked_rows
 
 
 class Hold(Task):
@@ -26,9 +26,8 @@ class Hold(Task):
 
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
-        t = pose_rows_per_arm(cfg)
-        place_arm_rows(cfg.J_pose, cfg.rate_pose, 0, t, cfg.columns.col0, cfg.columns.ncol, J, b)
-        w[:] = np.repeat((cfg.beta_arm >= 1.0).astype(np.float64), t)
+        tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
+                     cfg.columns.ncol, cfg.beta_arm, 1, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 0, pose_rows_per_arm(cfg))

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from app.tasks.base import Task, place_arm_rows
+from app.tasks.base import Task
 
 
 def manipulability(J: np.ndarray) -> float:
@@ -159,6 +159,19 @@ def _manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return m, grad
 
 
+@njit(cache=True)
+def _manipulability_rows(grad: np.ndarray, m: np.ndarray, col0: np.ndarray, ncol: np.ndarray,
+                         on: bool, gain_per_s: float, weight: float, J: np.ndarray,
+                         b: np.ndarray, w: np.ndarray) -> None:
+    """Row ``i``: arm ``i``'s gradient in its columns, target ``gain m``, weight (0 when off)."""
+    for i in range(m.shape[0]):
+        c0 = col0[i]
+        for j in range(ncol[i]):
+            J[i, c0 + j] = grad[i, j] if on else 0.0
+        b[i] = gain_per_s * m[i] if on else 0.0
+        w[i] = weight if on else 0.0
+
+
 class Manipulability(Task):
     """One row per arm: ``grad m . dq = gain * m`` at weight ``tasks.manipulability_weight``
     (all zero when ``tasks.manipulability`` is off)."""
@@ -171,16 +184,10 @@ class Manipulability(Task):
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
         tasks = settings.tasks
-        on = tasks.manipulability
-        place_arm_rows(cfg.manip_grad[:, None, :], cfg.manipulability[:, None], 0, 1,
-                       cfg.columns.col0, cfg.columns.ncol, J, b)
-        if on:
-            b *= tasks.manipulability_gain_per_s
-            w[:] = tasks.manipulability_weight
-        else:
-            J[:] = 0.0
-            b[:] = 0.0
-            w[:] = 0.0
+        _manipulability_rows(cfg.manip_grad, cfg.manipulability, cfg.columns.col0,
+                             cfg.columns.ncol, tasks.manipulability,
+                             tasks.manipulability_gain_per_s, tasks.manipulability_weight,
+                             J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         """Every arm's manipulability (unitless)."""

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.tasks.base import Task, place_arm_rows
-from app.tasks.tracking import pose_value
+from app.tasks.base import Task
+from app.tasks.tracking import pose_value, tracked_rows
 
 
 class Orientation(Task):
@@ -25,8 +25,8 @@ class Orientation(Task):
 
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
-        place_arm_rows(cfg.J_pose, cfg.rate_pose, 3, 3, cfg.columns.col0, cfg.columns.ncol, J, b)
-        w[:] = 1.0
+        tracked_rows(cfg.J_pose, cfg.rate_pose, 3, 3, cfg.columns.col0, cfg.columns.ncol,
+                     cfg.beta_arm, 2, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 3, 3)

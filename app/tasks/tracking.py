@@ -13,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from app.tasks.base import Task, place_arm_rows
+from numba import njit
+
+from app.tasks.base import Task
 
 
 def pose_rows_per_arm(cfg) -> int:  # type: ignore[no-untyped-def]
@@ -37,6 +39,28 @@ def pose_value(cfg, first: int, rows: int) -> np.ndarray:  # type: ignore[no-unt
     return np.concatenate(out)
 
 
+@njit(cache=True)
+def tracked_rows(J_pose: np.ndarray, rate_pose: np.ndarray, first: int, rows: int,
+                 col0: np.ndarray, ncol: np.ndarray, beta_arm: np.ndarray, weighting: int,
+                 J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
+    """Pose rows ``first : first + rows`` of every arm into its rows and columns, with
+    weight ``1 - beta_arm`` (``weighting`` 0: tracking), 1 where ``beta_arm >= 1``
+    else 0 (1: hold), or 1 (2: orientation)."""
+    for i in range(J_pose.shape[0]):
+        c0 = col0[i]
+        if weighting == 0:
+            wi = 1.0 - beta_arm[i]
+        elif weighting == 1:
+            wi = 1.0 if beta_arm[i] >= 1.0 else 0.0
+        else:
+            wi = 1.0
+        for r in range(rows):
+            for j in range(ncol[i]):
+                J[rows * i + r, c0 + j] = J_pose[i, first + r, j]
+            b[rows * i + r] = rate_pose[i, first + r]
+            w[rows * i + r] = wi
+
+
 class Tracking(Task):
     """Every arm's tracked tip rows, weight ``1 - beta_arm``."""
 
@@ -47,9 +71,8 @@ class Tracking(Task):
 
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
-        t = pose_rows_per_arm(cfg)
-        place_arm_rows(cfg.J_pose, cfg.rate_pose, 0, t, cfg.columns.col0, cfg.columns.ncol, J, b)
-        w[:] = np.repeat(1.0 - cfg.beta_arm, t)
+        tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
+                     cfg.columns.ncol, cfg.beta_arm, 0, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 0, pose_rows_per_arm(cfg))
