@@ -244,10 +244,12 @@ BAD_VALUES = [
      "must be at least 1 mm below activation_distance_m (0.04 m), got 0.04"),
     ("collision.safety_distance_m=0.025", "collision.safety_distance_m",
      "must be at least 1 mm below damper_influence_distance_m (0.02 m), got 0.025"),
-    ("arms={}", "arms", "must define 1 or 2 arms, got []"),
-    ("arms.third={base_position_m=[0,0,0], trocar_m=[0,0,0.3], "
-     "target={kind='fixed', position_m=[0,0,0.2]}}", "arms", "['left', 'right', 'third']"),
-    ("arms.1st={}", "arms.1st", "name must match [A-Za-z][A-Za-z0-9_-]*, got '1st'"),
+    ("arms={}", "arms", "must define 1 to 4 arms, got []"),
+    ("arms.1st={}", "arms.1st", "arm name must be a letter followed by at most 31 letters, "
+     "digits, '_' or '-' (it is the arm's scene path /<name>/), got '1st'"),
+    ("arms.robot=1", "arms.robot", "must be a table, got 1"),
+    ("arms.left.robot='kuka'", "arms.left.robot", "must be one of 'panda', 'ur5', got 'kuka'"),
+    ("arms.left.robot=5", "arms.left.robot", "must be one of 'panda', 'ur5', got 5"),
     ("arms.left=1", "arms.left", "must be a table, got 1"),
     ("arms.left.colour='red'", "arms.left.colour", "unknown key, got 'red'"),
     ("arms.left.base_position_m=[0,0]", "arms.left.base_position_m",
@@ -260,7 +262,8 @@ BAD_VALUES = [
     ("arms.left.initial_joints_rad=[0,0,0]", "arms.left.initial_joints_rad",
      "must have 7 or 10 numbers, not 3, got [0, 0, 0]"),
     ("arms.left.initial_joints_rad=[0,0,0,0,0,0,'x']", "arms.left.initial_joints_rad[6]", "'x'"),
-    ("arms.left.grasp_rad=0.7", "arms.left.grasp_rad", "must be >= 0 and <= 0.6, got 0.7"),
+    ("arms.left.grasp_rad=0.7", "arms.left.grasp_rad",
+     "must be >= 0.0 and <= 0.6 [rad], got 0.7"),
     ("arms.left.grasp_rad=-0.1", "arms.left.grasp_rad", "-0.1"),
     ("arms.left.target='fixed'", "arms.left.target", "must be a table, got 'fixed'"),
     ("arms.left.target.kind='line'", "arms.left.target.kind",
@@ -384,7 +387,7 @@ def test_missing_required(tmp_path: Path, text: str, removed: str, field: str) -
 
 def test_multi_line_key_still_gives_one_line(tmp_path: Path) -> None:
     message = _error(tmp_path / "x.toml", MINIMAL.replace("[arms.left]", '[arms."a\\nb"]', 1))
-    assert "name must match" in message
+    assert "arm name must be a letter" in message
 
 
 # --------------------------------------------------------------------------- overrides
@@ -509,3 +512,113 @@ def test_parse_scenario_without_source() -> None:
     with pytest.raises(ScenarioError) as info:
         parse_scenario({"scenario": 1, "arms": {}})
     assert str(info.value) == "<scenario>: scenario: must be a table, got 1"
+
+
+# --------------------------------------------------------------------------- arm models and counts
+
+
+def _arm_table(x_m: float, robot: str | None = None) -> dict[str, object]:
+    """An ``[arms.<name>]`` table with its base and trocar at ``x_m``."""
+    table: dict[str, object] = {"base_position_m": [x_m, -0.4, 0.0],
+                                "trocar_m": [x_m, 0.0, 0.3],
+                                "target": {"kind": "fixed", "position_m": [x_m, 0.0, 0.2]}}
+    if robot is not None:
+        table["robot"] = robot
+    return table
+
+
+def _with_arms(tmp_path: Path, arms: dict[str, dict[str, object]]) -> Path:
+    """A minimal scenario file with these arms."""
+    raw = {"scenario": {"name": "arms", "dt_s": 0.001, "duration_s": 1.0}, "arms": arms}
+    return _write(tmp_path, _toml(raw))
+
+
+def test_robot_key_defaults_to_panda_and_accepts_ur5(tmp_path: Path) -> None:
+    path = _with_arms(tmp_path, {"p": _arm_table(0.0), "u": _arm_table(0.2, "ur5"),
+                                 "q": _arm_table(-0.2, "panda")})
+    p, u, q = load_scenario(path).arms
+    assert (p.robot, u.robot, q.robot) == ("panda", "ur5", "panda")
+    # The robot survives the round trip through the file layout.
+    again = parse_scenario(scenario_to_dict(load_scenario(path)), path)
+    assert [a.robot for a in again.arms] == ["panda", "ur5", "panda"]
+
+
+def test_unknown_robot_lists_the_known_ones(tmp_path: Path) -> None:
+    path = _with_arms(tmp_path, {"left": _arm_table(0.0, "kuka")})
+    message = _error(path, None)
+    assert message == (f"{path}: arms.left.robot: must be one of 'panda', 'ur5', got 'kuka'")
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_one_to_four_arms(tmp_path: Path, n: int) -> None:
+    names = ["left", "right", "front", "back"][:n]
+    path = _with_arms(tmp_path, {name: _arm_table(0.1 * i) for i, name in enumerate(names)})
+    s = load_scenario(path)
+    assert [a.name for a in s.arms] == names
+    assert [a.base_position_m[0] for a in s.arms] == pytest.approx([0.1 * i for i in range(n)])
+
+
+@pytest.mark.parametrize("n", [0, 5])
+def test_zero_or_five_arms_fail(tmp_path: Path, n: int) -> None:
+    names = [f"a{i}" for i in range(n)]
+    path = _with_arms(tmp_path, {name: _arm_table(0.1 * i) for i, name in enumerate(names)})
+    message = _error(path, None)
+    assert message == f"{path}: arms: must define 1 to 4 arms, got {names!r}"
+
+
+@pytest.mark.parametrize("name, problem", [
+    ("1st", "arm name must be a letter followed by at most 31 letters, digits, '_' or '-'"),
+    ("a/b", "arm name must be a letter"),
+    ("a.b", "arm name must be a letter"),
+    ("with space", "arm name must be a letter"),
+    ("", "arm name must be a letter"),
+    ("x" * 33, "arm name must be a letter followed by at most 31 letters"),
+    ("obstacles", "arm name must not be one of the scene's own nodes (body, collision, floor, "
+     "obstacle_spheres, obstacles)"),
+    ("collision", "arm name must not be one of the scene's own nodes"),
+    ("floor", "arm name must not be one of the scene's own nodes"),
+])
+def test_arm_names_are_scene_path_components(tmp_path: Path, name: str, problem: str) -> None:
+    text = MINIMAL.replace("[arms.left]", f"[arms.{json.dumps(name)}]").replace(
+        "[arms.left.target]", f"[arms.{json.dumps(name)}.target]")
+    message = _error(tmp_path / "x.toml", text)
+    assert f"arms.{name}: {problem}" in message and message.endswith(f"got {name!r}")
+
+
+def test_valid_arm_names(tmp_path: Path) -> None:
+    name = "Front_2-b" + "x" * 23  # 32 characters
+    text = MINIMAL.replace("[arms.left]", f"[arms.{name}]").replace(
+        "[arms.left.target]", f"[arms.{name}.target]")
+    assert load_scenario(_write(tmp_path, text)).arms[0].name == name
+
+
+@pytest.mark.parametrize("robot, good, bad", [
+    ("panda", (7, 10), (6, 8, 9, 11)),
+    ("ur5", (6, 9), (5, 7, 8, 10)),
+])
+def test_initial_joints_length_per_robot(tmp_path: Path, robot: str, good: tuple[int, ...],
+                                         bad: tuple[int, ...]) -> None:
+    path = _with_arms(tmp_path, {"left": _arm_table(0.0, robot)})
+    n_all = good[1]
+    for n in good:
+        q = [0.01 * (k + 1) for k in range(n)]
+        s = load_scenario(path, [f"arms.left.initial_joints_rad={q}"])
+        # Arm joints only: the tool joints (pitch, yaw, grasp) are padded with 0.
+        assert s.arms[0].initial_joints_rad == pytest.approx(q + [0.0] * (n_all - n))
+    for n in bad:
+        message = _error(path, None, [f"arms.left.initial_joints_rad={[0.0] * n}"])
+        assert (f"arms.left.initial_joints_rad: must have {good[0]} or {good[1]} numbers, "
+                f"not {n}") in message
+
+
+def test_grasp_range_comes_from_the_model(tmp_path: Path) -> None:
+    import pinocchio as pin
+
+    from app.model.robot import build_arm_model
+
+    arm = build_arm_model("x", pin.SE3.Identity(), "ur5")
+    hi = float(arm.q_upper[arm.grasp_index])
+    path = _with_arms(tmp_path, {"left": _arm_table(0.0, "ur5")})
+    assert load_scenario(path, [f"arms.left.grasp_rad={hi}"]).arms[0].grasp_rad == hi
+    message = _error(path, None, [f"arms.left.grasp_rad={hi + 0.01}"])
+    assert f"arms.left.grasp_rad: must be >= 0.0 and <= {hi!r} [rad]" in message

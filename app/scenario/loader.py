@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import math
 import operator
 import re
@@ -23,7 +24,7 @@ from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
-from app.errors import ScenarioError
+from app.errors import ModelError, ScenarioError
 from app.scenario import ranges
 from app.scenario.spec import (
     ArmSpec,
@@ -57,9 +58,14 @@ Rule = Callable[[object, str], Any]
 Override = tuple[list[str], object]
 """A parsed ``--set``: the key path and the value."""
 
-N_ARM_JOINTS = 7
-N_JOINTS = 10  # 7 arm joints, then tool pitch, yaw and grasp (see app.model.robot)
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
+ARM_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")
+"""An arm's name is a path component of the live scene (``/<name>/...``): a letter,
+then up to 31 letters, digits, ``_`` or ``-``."""
+RESERVED_ARM_NAMES = frozenset({"floor", "body", "obstacles", "obstacle_spheres", "collision"})
+"""Top-level scene nodes that are not arms (the scene-name contract, docs/design.md)."""
+MAX_ARMS = 4
+"""Arms a scenario may define (at least 1)."""
 _NOTHING = object()
 
 
@@ -245,14 +251,32 @@ _angles = _vec3(bound=ranges.ANGLE_RAD, unit="rad")
 _direction = _vec3(nonzero=True, bound=1e3, unit="")
 
 
-def _joints(value: object, where: str) -> tuple[float, ...]:
-    """Rule for start joints: 7 arm joints (tool joints set to 0) or all 10."""
-    q = _numbers(value, where, (N_ARM_JOINTS, N_JOINTS))
-    for i, angle in enumerate(q):
-        if abs(angle) > ranges.ANGLE_RAD:
-            _fail(f"{where}[{i}]", f"must be within [{-ranges.ANGLE_RAD:.4g}, "
-                  f"{ranges.ANGLE_RAD:.4g}] [rad]", angle)
-    return q + (0.0,) * (N_JOINTS - len(q))
+@functools.cache
+def _robot_joints(robot: str) -> tuple[int, int, float, float]:
+    """``(arm joints, all joints, grasp lower [rad], grasp upper [rad])`` of an arm model."""
+    import pinocchio as pin
+
+    from app.model.robot import build_arm_model
+
+    arm = build_arm_model("probe", pin.SE3.Identity(), robot)
+    g = arm.grasp_index
+    return arm.n_arm, arm.nq, float(arm.q_lower[g]), float(arm.q_upper[g])
+
+
+def _joints(robot: str) -> Rule:
+    """Rule for the start joints of ``robot``: its arm joints (the tool joints set to
+    0) or all its joints (arm, tool pitch, yaw and grasp), e.g. 7 or 10 for the Panda."""
+    n_arm, n_all, _, _ = _robot_joints(robot)
+
+    def read(value: object, where: str) -> tuple[float, ...]:
+        q = _numbers(value, where, (n_arm, n_all))
+        for i, angle in enumerate(q):
+            if abs(angle) > ranges.ANGLE_RAD:
+                _fail(f"{where}[{i}]", f"must be within [{-ranges.ANGLE_RAD:.4g}, "
+                      f"{ranges.ANGLE_RAD:.4g}] [rad]", angle)
+        return q + (0.0,) * (n_all - len(q))
+
+    return read
 
 
 def _waypoints(value: object, where: str) -> tuple[Vec3, ...]:
@@ -271,15 +295,29 @@ def _choose(
     return _one_of(*options)(table.get(key, default), _join(where, key))
 
 
-def _named(value: object, where: str, read: Callable[[str, object, str], Any]) -> tuple[Any, ...]:
-    """Read a table of named sub-tables (arms, obstacles) with ``read(name, raw, path)``."""
+def _named(value: object, where: str, read: Callable[[str, object, str], Any],
+           check: Callable[[str, str], None] | None = None) -> tuple[Any, ...]:
+    """Read a table of named sub-tables (arms, obstacles) with ``read(name, raw, path)``;
+    ``check(name, path)`` replaces the default name rule (:data:`NAME`)."""
     items = []
     for name, raw in _table(value, where).items():
         path = _join(where, name)
-        if not NAME.fullmatch(name):
+        if check is not None:
+            check(name, path)
+        elif not NAME.fullmatch(name):
             _fail(path, f"name must match {NAME.pattern}", name)
         items.append(read(name, raw, path))
     return tuple(items)
+
+
+def _arm_name(name: str, where: str) -> None:
+    """An arm name is a scene path component (:data:`ARM_NAME`) and no reserved node."""
+    if not ARM_NAME.fullmatch(name):
+        _fail(where, "arm name must be a letter followed by at most 31 letters, digits, "
+              "'_' or '-' (it is the arm's scene path /<name>/)", name)
+    if name in RESERVED_ARM_NAMES:
+        _fail(where, "arm name must not be one of the scene's own nodes ("
+              + ", ".join(sorted(RESERVED_ARM_NAMES)) + ")", name)
 
 
 # --------------------------------------------------------------------------- rules
@@ -381,19 +419,39 @@ def _check_circle_speed(target: CircleTarget, where: str) -> None:
 
 
 _ARM: dict[str, Rule] = {
+    "robot": _str,
     "base_position_m": _point,
     "base_rpy_rad": _angles,
     "trocar_m": _point,
-    "initial_joints_rad": _joints,
-    "grasp_rad": _float(ge=0, le=0.6),
+    "initial_joints_rad": _number,  # replaced per robot (_joints)
+    "grasp_rad": _number,  # replaced per robot: the model's grasp range
     "target": _target,
 }
 
 
+def _robot(table: dict[str, Any], where: str) -> str:
+    """The arm model an ``[arms.<name>]`` table names (default ``"panda"``), checked
+    against :data:`app.model.robot.ROBOTS`."""
+    from app.model.robot import DEFAULT_ROBOT, ROBOTS
+
+    robot = _one_of(*sorted(ROBOTS))(table.get("robot", DEFAULT_ROBOT), _join(where, "robot"))
+    return str(robot)
+
+
 def _arm(name: str, value: object, where: str) -> ArmSpec:
-    """Read one ``[arms.<name>]`` table."""
-    spec = _read(value, where, _ARM, ("base_position_m", "trocar_m", "target"))
+    """Read one ``[arms.<name>]`` table; its ``robot`` sets the joint counts and the
+    grasp range."""
+    table = _table(value, where, _ARM)
+    robot = _robot(table, where)
+    try:
+        _, _, grasp_lo, grasp_hi = _robot_joints(robot)
+    except ModelError as exc:  # pragma: no cover - install problem
+        _fail(_join(where, "robot"), f"cannot build the model: {exc}", robot)
+    rules = {**_ARM, "robot": lambda value, where: robot, "initial_joints_rad": _joints(robot),
+             "grasp_rad": _float(ge=grasp_lo, le=grasp_hi, unit="rad")}
+    spec = _read(table, where, rules, ("base_position_m", "trocar_m", "target"))
     spec.setdefault("base_rpy_rad", (0.0, 0.0, 0.0))
+    spec.setdefault("robot", robot)
     return ArmSpec(name=name, **spec)
 
 
@@ -433,9 +491,10 @@ def _scenario(raw: object, source: Path | None) -> Scenario:
         _fail("tasks.shaft_trocar_min_m", f"must be < shaft_trocar_max_m "
               f"({tasks.shaft_trocar_max_m!r})", tasks.shaft_trocar_min_m)
     collision = _collision(top.get("collision", {}), head["dt_s"])
-    arms = _named(top["arms"], "arms", _arm)
-    if not 1 <= len(arms) <= 2:
-        _fail("arms", "must define 1 or 2 arms", [arm.name for arm in arms])
+    names = list(_table(top["arms"], "arms"))
+    if not 1 <= len(names) <= MAX_ARMS:
+        _fail("arms", f"must define 1 to {MAX_ARMS} arms", names)
+    arms = _named(top["arms"], "arms", _arm, _arm_name)
     obstacles = _named(top.get("obstacles", {}), "obstacles", _obstacle)
     return Scenario(arms=arms, obstacles=obstacles, tasks=tasks, collision=collision,
                     source=source, **head)

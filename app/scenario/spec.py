@@ -62,7 +62,12 @@ Target = FixedTarget | TeleopTarget | CircleTarget
 
 @dataclass(frozen=True)
 class ArmSpec:
-    """One manipulator: base placement, trocar, target, optional start joints."""
+    """One manipulator: arm model, base placement, trocar, target, optional start joints.
+
+    ``robot`` names the arm model (``app.model.robot.ROBOTS``: ``"panda"``, ``"ur5"``);
+    ``initial_joints_rad`` then holds all of that model's joints (arm, tool pitch,
+    yaw and grasp) [rad].
+    """
 
     name: str
     base_position_m: Vec3
@@ -71,6 +76,7 @@ class ArmSpec:
     target: Target
     initial_joints_rad: tuple[float, ...] | None = None
     grasp_rad: float = 0.0
+    robot: str = "panda"
 
 
 @dataclass(frozen=True)

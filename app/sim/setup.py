@@ -1,7 +1,8 @@
 """Build a controller, trajectories and obstacle motions from a :class:`Scenario`.
 
-The initial configuration of each arm is found by the controller itself: from
-the Panda ready posture (or the scenario's ``initial_joints_rad`` as a seed) the
+Each arm is built from its ``robot`` model (``app.model.robot.ROBOTS``).  The
+initial configuration of each arm is found by the controller itself: from
+the robot's ready posture (or the scenario's ``initial_joints_rad`` as a seed) the
 same hierarchy (RCM over tracking) is iterated with a coarse step until the
 shaft passes through the trocar and the tip sits on the target's start pose.
 """
@@ -17,7 +18,7 @@ import pinocchio as pin
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
-from app.model.robot import GRASP_INDEX, N_ARM, ArmModel, build_arm_model
+from app.model.robot import ArmModel, build_arm_model
 from app.scenario.spec import Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
 
@@ -39,9 +40,9 @@ class Scene:
 
 
 def build_arms(scenario: Scenario) -> list[ArmModel]:
-    """Arm models placed at the scenario's base poses."""
+    """Arm models (each of its ``robot`` kind) placed at the scenario's base poses."""
     return [build_arm_model(a.name, pin.SE3(rotation_from_rpy(a.base_rpy_rad),
-                                            np.asarray(a.base_position_m, float)))
+                                            np.asarray(a.base_position_m, float)), a.robot)
             for a in scenario.arms]
 
 
@@ -61,7 +62,7 @@ def build_scene(scenario: Scenario) -> Scene:
         if spec.initial_joints_rad is not None:
             given = np.asarray(spec.initial_joints_rad, float)
             q[:len(given)] = given
-        q[GRASP_INDEX] = spec.grasp_rad
+        q[arm.grasp_index] = spec.grasp_rad
         seeds.append(q)
     q0 = find_initial_configuration(arms, trocars, [tr.sample(0.0).T_world_target
                                                     for tr in trajectories], seeds, scenario)
@@ -152,4 +153,4 @@ def _check_insertion(ik: HqpController, q: list[np.ndarray], trocars: list[np.nd
             f"range [{lo:g}, {hi:g}] m (tasks.shaft_trocar_min_m, shaft_trocar_max_m): {how}")
 
 
-__all__ = ["N_ARM", "Scene", "build_arms", "build_scene", "find_initial_configuration"]
+__all__ = ["Scene", "build_arms", "build_scene", "find_initial_configuration"]
