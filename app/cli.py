@@ -32,7 +32,7 @@ def _add_set(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m app",
-        description="Hierarchical QP collision avoidance for two surgical manipulators. "
+        description="Hierarchical QP collision avoidance for 1-4 surgical manipulators. "
                     "Without a command, serves the live teleoperation demo.")
     parser.add_argument("--host", default=os.environ.get("HQP_HOST", "127.0.0.1"),
                         help="address to bind the web server (default $HQP_HOST or 127.0.0.1)")
@@ -112,11 +112,12 @@ def _summary(metrics: dict) -> str:
     lines = [f"{metrics['scenario']}: {metrics['steps']} steps, "
              f"collisions {metrics['collisions']}, failed solves {metrics['failed_solves']}, "
              f"cycle median {metrics['solve_time_ms']['median']:.3f} ms"]
+    width = max([5, *map(len, metrics["arm_names"])])
     for name in metrics["arm_names"]:
         a = metrics[name]
         md = a["min_distance_m"]
         lines.append(
-            f"  {name:5s} EE err mean {a['ee_pos_error_m']['mean'] * 1e6:8.3f} um "
+            f"  {name:{width}s} EE err mean {a['ee_pos_error_m']['mean'] * 1e6:8.3f} um "
             f"max {a['ee_pos_error_m']['max'] * 1e6:8.3f} um final "
             f"{a['ee_pos_error_m']['final'] * 1e6:7.3f} um | RCM max "
             f"{a['rcm_error_m']['max'] * 1e6:7.3f} um | manip {a['manipulability']['mean']:.3f}"

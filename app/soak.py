@@ -342,7 +342,9 @@ class _Dragger:
                 p = lay.trocars_m[i] + direction * rng.uniform(*UNREACHABLE_RANGE_M)
                 q = rng.normal(size=4)
                 return name, "target_unreachable", p, q / np.linalg.norm(q)
-            other = lay.arms[(i + 1) % n_arms]
+            # Any other tool (with two arms: the other one, no random draw).
+            step = 1 + (int(rng.integers(n_arms - 1)) if n_arms > 2 else 0)
+            other = lay.arms[(i + step) % n_arms]
             p = c.world_pose(f"/{other}/tool_tip").translation + rng.normal(0.0, 0.002, 3)
             return name, "target_into_other_tool", p, wxyz_of(T.rotation)
         k = int(rng.integers(len(lay.obstacles)))

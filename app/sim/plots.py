@@ -10,9 +10,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from app.colours import arm_colour  # noqa: E402
 from app.sim.runner import RunLog  # noqa: E402
 
-_COLOURS = ["tab:blue", "tab:orange"]
+
+def _colour(i: int) -> str:
+    """Arm ``i``'s colour, the same as in the live scene and panel (:mod:`app.colours`)."""
+    return arm_colour(i).hex
 
 
 def _floor(x: np.ndarray) -> np.ndarray:
@@ -23,9 +27,9 @@ def plot_errors(log: RunLog, path: Path) -> Path:
     """EE position and RCM errors over time, log scale (Fig. 6)."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for i, name in enumerate(log.arm_names):
-        axes[0].semilogy(log.t_s, _floor(log.ee_pos_error_m[:, i]) * 1e6, color=_COLOURS[i],
+        axes[0].semilogy(log.t_s, _floor(log.ee_pos_error_m[:, i]) * 1e6, color=_colour(i),
                          lw=0.9, label=name)
-        axes[1].semilogy(log.t_s, _floor(log.rcm_error_m[:, i]) * 1e6, color=_COLOURS[i],
+        axes[1].semilogy(log.t_s, _floor(log.rcm_error_m[:, i]) * 1e6, color=_colour(i),
                          lw=0.9, label=name)
     axes[0].set_ylabel("EE position error [um]")
     axes[1].set_ylabel("RCM error [um]")
@@ -45,7 +49,7 @@ def plot_manipulability(log: RunLog, path: Path, baseline: RunLog | None = None,
     """Manipulability over time, with the run without the task if given (Fig. 7)."""
     fig, ax = plt.subplots(figsize=(8, 3.5))
     name = log.arm_names[arm]
-    ax.plot(log.t_s, log.manipulability[:, arm], color="tab:green", lw=1.2,
+    ax.plot(log.t_s, log.manipulability[:, arm], color=_colour(arm), lw=1.2,
             label=f"{name}: with maximisation (mean {log.manipulability[:, arm].mean():.3f})")
     if baseline is not None:
         ax.plot(baseline.t_s, baseline.manipulability[:, arm], color="tab:gray", lw=1.2, ls="--",
@@ -66,7 +70,7 @@ def plot_transition(log: RunLog, path: Path) -> Path:
     fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
     sc = log.scenario
     for i, name in enumerate(log.arm_names):
-        c = _COLOURS[i]
+        c = _colour(i)
         axes[0].plot(log.t_s, log.beta[:, i], color=c, lw=1.0, label=name)
         axes[1].semilogy(log.t_s, _floor(log.ee_pos_error_m[:, i]) * 1e3, color=c, lw=0.9,
                          label=name)
@@ -102,7 +106,7 @@ def plot_path(log: RunLog, path: Path) -> Path:
     views = ((0, 1, "x [mm]", "y [mm]"), (0, 2, "x [mm]", "z [mm]"))
     for ax, (a, b, la, lb) in zip(axes, views, strict=True):
         for i, name in enumerate(log.arm_names):
-            c = _COLOURS[i]
+            c = _colour(i)
             ax.plot(log.tip_desired_m[:, i, a] * 1e3, log.tip_desired_m[:, i, b] * 1e3,
                     color=c, ls="--", lw=1.0, alpha=0.7, label=f"{name} desired")
             ax.plot(log.tip_m[:, i, a] * 1e3, log.tip_m[:, i, b] * 1e3, color=c, lw=1.4,

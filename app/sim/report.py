@@ -88,7 +88,8 @@ def _obstacle_case(r: dict[str, dict[str, Any]], key: str, title: str) -> list[s
     """Cases II / III: the paper's table beside our two geometries."""
     p = PAPER[key]
     variants = [k for k in (key, f"{key}_comparable") if k in r]
-    arms = [r[k]["left"] for k in variants]
+    first = r[key]["arm_names"][0] if key in r else "left"
+    arms = [r[k][r[k]["arm_names"][0]] for k in variants]
 
     def row(label: str, paper: object, cell: Any) -> str:
         return f"| {label} | {paper} | " + " | ".join(cell(a, r[k]) for a, k
@@ -98,7 +99,7 @@ def _obstacle_case(r: dict[str, dict[str, Any]], key: str, title: str) -> list[s
              "ours, comparable geometry"}
     lines = [
         f"## {title}", "",
-        "| metric (arm `left`) | paper | " + " | ".join(heads[k] for k in variants) + " |",
+        f"| metric (arm `{first}`) | paper | " + " | ".join(heads[k] for k in variants) + " |",
         "|---|---|" + "---|" * len(variants),
         row("max. EE position error [mm]", p["ee_max_mm"],
             lambda a, m: _mm(a["ee_pos_error_m"]["max"])),
@@ -125,8 +126,9 @@ def _obstacle_case(r: dict[str, dict[str, Any]], key: str, title: str) -> list[s
 
 
 def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list[str]) -> str:
-    left = r["case1"]["left"]
-    m_on, m_off = left["manipulability"]["mean"], off["left"]["manipulability"]["mean"]
+    moving = r["case1"]["arm_names"][0]
+    left = r["case1"][moving]
+    m_on, m_off = left["manipulability"]["mean"], off[moving]["manipulability"]["mean"]
     p1 = PAPER["case1"]
     lines = [
         "# HQP collision avoidance: the paper's four cases, reproduced",
@@ -137,7 +139,7 @@ def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list
         "",
         "## Case I: 6D circular path tracking (paper Table I)",
         "",
-        "| metric (moving arm `left`) | paper | ours |",
+        f"| metric (moving arm `{moving}`) | paper | ours |",
         "|---|---|---|",
         f"| avg. EE position error [um] | {p1['ee_mean_um']} +- {p1['ee_std_um']} | "
         f"{_um(left['ee_pos_error_m']['mean'])} +- {_um(left['ee_pos_error_m']['std'])} |",
@@ -147,7 +149,7 @@ def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list
         f"{_um(left['rcm_error_m']['mean'])} +- {_um(left['rcm_error_m']['std'])} |",
         f"| max. RCM error [um] | {p1['rcm_max_um']} | {_um(left['rcm_error_m']['max'])} |",
         f"| avg. manipulability, no max. task | {p1['manip_off']} +- 0.08 | "
-        f"{m_off:.3f} +- {off['left']['manipulability']['std']:.3f} |",
+        f"{m_off:.3f} +- {off[moving]['manipulability']['std']:.3f} |",
         f"| avg. manipulability, with max. task | {p1['manip_on']} +- 0.08 | "
         f"{m_on:.3f} +- {left['manipulability']['std']:.3f} |",
         f"| manipulability gain | +{100 * (p1['manip_on'] / p1['manip_off'] - 1):.1f} % | "
@@ -164,10 +166,11 @@ def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list
                        ("case3", "Case III: dynamic obstacle (paper Table III)")):
         lines += _obstacle_case(r, key, title)
     m4 = r["case4"]
+    tools = m4["arm_names"]
     lines += [
         "## Case IV: two tools on intersecting circles", "",
-        "| metric | left | right |", "|---|---|---|",
-        *[f"| {label} | {fmt(m4['left'])} | {fmt(m4['right'])} |" for label, fmt in (
+        "| metric | " + " | ".join(tools) + " |", "|---|" + "---|" * len(tools),
+        *["| " + label + " | " + " | ".join(fmt(m4[t]) for t in tools) + " |" for label, fmt in (
             ("max. EE position error [mm]", lambda a: _mm(a["ee_pos_error_m"]["max"])),
             ("final EE position error [um]", lambda a: _um(a["ee_pos_error_m"]["final"])),
             ("max. RCM error [um]", lambda a: _um(a["rcm_error_m"]["max"])),
@@ -176,12 +179,12 @@ def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list
         "",
         f"Steps below the safety distance: {m4['collisions']}; failed solves: "
         f"{m4['failed_solves']}; joint-limit violations: "
-        f"{m4['left']['joint_limit_violations'] + m4['right']['joint_limit_violations']}.",
+        f"{sum(m4[t]['joint_limit_violations'] for t in tools)}.",
         "",
         "![transition](case4/transition.png)",
         "![path](case4/path.png)",
         "",
-        "## Control cycle (this run, both arms, Python)", "",
+        "## Control cycle (this run, every arm, Python)", "",
         "| case | median [ms] | p99 [ms] | max [ms] |", "|---|---|---|---|",
         *[f"| {k} | {r[k]['solve_time_ms']['median']:.3f} | {r[k]['solve_time_ms']['p99']:.3f} | "
           f"{r[k]['solve_time_ms']['max']:.3f} |" for k in r],

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.model.robot import N_CONTROLLED
 from app.scenario.spec import Scenario
 from app.sim.setup import Scene, build_scene
 
@@ -91,8 +90,9 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
     phases: dict[str, list[float]] = {}
     bar = _Progress(steps, sc.name, progress)
     q = [qi.copy() for qi in scene.q0]
-    lower = [a.q_lower[:N_CONTROLLED] for a in scene.arms]
-    upper = [a.q_upper[:N_CONTROLLED] for a in scene.arms]
+    driven = [a.n_driven for a in scene.arms]  # arm joints + tool pitch and yaw, per arm
+    lower = [a.q_lower[:n] for a, n in zip(scene.arms, driven, strict=True)]
+    upper = [a.q_upper[:n] for a, n in zip(scene.arms, driven, strict=True)]
     for k in range(steps + 1):
         t = k * sc.dt_s
         targets = [tr.sample(t) for tr in scene.trajectories]
@@ -112,7 +112,7 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
                 log.min_distance_m[j, i] = rep.min_distance_m
                 log.tip_m[j, i] = ctl.states[i].T_world_tip.translation
                 log.tip_desired_m[j, i] = targets[i].T_world_target.translation
-                qi = q[i][:N_CONTROLLED]
+                qi = q[i][:driven[i]]
                 log.limit_violations[j, i] = int(np.any(qi < lower[i] - 1e-12)
                                                  or np.any(qi > upper[i] + 1e-12))
             for o, ob in enumerate(obstacles):

@@ -33,8 +33,8 @@ import pinocchio as pin
 
 from app.controller import HqpController, ObstacleSample, StepResult
 from app.errors import HqpError
-from app.model.robot import GRASP_INDEX
 from app.scenario import load_scenario
+from app.scenario.loader import MAX_ARMS
 from app.scenario.spec import CircleTarget, Scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.setup import Scene, build_scene
@@ -66,11 +66,14 @@ STATS_EVERY = 50
 STATS_PERIOD_S = 0.1
 _NO_SLOW_STEP: tuple = (0.0, 0.0, -1, None)
 """Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
-MAX_PLOT_ARMS = 2
+MAX_PLOT_ARMS = MAX_ARMS
+"""Arms the plot history has columns for: as many as a scenario may define."""
+ARM_PLOT_COLUMNS: tuple[str, ...] = ("ee_mm", "rcm_um", "beta", "dmin_mm")
+"""Per-arm plot columns: EE position error [mm], RCM error [um], beta, min distance [mm]."""
 PLOT_COLUMNS: tuple[str, ...] = ("t_s", "step_ms", "qp_ms") + tuple(
-    f"{name}_{i}" for i in range(MAX_PLOT_ARMS)
-    for name in ("ee_mm", "rcm_um", "beta", "dmin_mm"))
-"""Columns of :attr:`ControlLoop.history`; per-arm columns end in the arm index."""
+    f"{name}_{i}" for i in range(MAX_PLOT_ARMS) for name in ARM_PLOT_COLUMNS)
+"""Columns of :attr:`ControlLoop.history`; per-arm columns end in the arm index (scenario
+order); the columns of arms a scene does not have hold NaN."""
 
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
@@ -347,11 +350,12 @@ class ControlLoop:
         for i, g in state.grasp_rad.items():
             if 0 <= i < n_arms:
                 arm = self._scene.arms[i]
-                lo, hi = float(arm.q_lower[GRASP_INDEX]), float(arm.q_upper[GRASP_INDEX])
+                k = arm.grasp_index
+                lo, hi = float(arm.q_lower[k]), float(arm.q_upper[k])
                 value = min(max(g, lo), hi)
-                if q[i][GRASP_INDEX] != value:
+                if q[i][k] != value:
                     q[i] = q[i].copy()
-                    q[i][GRASP_INDEX] = value
+                    q[i][k] = value
         self._q = q
         settings = state.settings or scenario_settings(self._scene.scenario)
         if settings != self._settings:
@@ -513,7 +517,7 @@ class ControlLoop:
                 dmin = a.min_distance_m * 1e3 if math.isfinite(a.min_distance_m) else math.nan
                 row += [a.ee_pos_error_m * 1e3, a.rcm_error_m * 1e6, a.beta, dmin]
             else:
-                row += [math.nan] * 4
+                row += [math.nan] * len(ARM_PLOT_COLUMNS)
         self.history.append(row)
         self._block_step_max = 0.0
         self._block_qp_max = 0.0

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from app.controller import StepResult
-from app.model.robot import N_CONTROLLED, ArmModel
+from app.model.robot import ArmModel
 
 RCM_LIMIT_M = 1e-4
 """Largest allowed RCM error (trocar to shaft line) [m]: 0.1 mm."""
@@ -123,6 +123,7 @@ class InvariantMonitor:
         self._half = np.zeros(0)
         self._buf = np.zeros(0)
         self._nq = 0
+        self._driven: tuple[int, ...] = ()
         self._safety = 0.0
         self._labels: tuple[str, ...] = ()
         self.configure(arms, safety_distance_m, pair_labels)
@@ -130,9 +131,10 @@ class InvariantMonitor:
     def configure(self, arms: Sequence[ArmModel], safety_distance_m: float,
                   pair_labels: Sequence[str]) -> None:
         """Adopt new limits, safety distance [m] and pairs; the counters are kept."""
-        lower = np.concatenate([a.q_lower[:N_CONTROLLED] for a in arms])
-        upper = np.concatenate([a.q_upper[:N_CONTROLLED] for a in arms])
-        n_dq = N_CONTROLLED * len(arms)
+        lower = np.concatenate([a.q_lower[:a.n_driven] for a in arms])
+        upper = np.concatenate([a.q_upper[:a.n_driven] for a in arms])
+        n_dq = lower.size  # one velocity per driven joint
+        self._driven = tuple(a.n_driven for a in arms)
         self._mid = np.concatenate([0.5 * (lower + upper), np.zeros(n_dq)])
         self._half = np.concatenate([0.5 * (upper - lower) + LIMIT_TOL_RAD,
                                      np.full(n_dq, _NO_BOUND)])
@@ -150,7 +152,8 @@ class InvariantMonitor:
         # One buffer holds the driven joints and the velocities of all arms:
         # |x - mid| - half is > 0 beyond a joint limit or for an infinite
         # velocity (half = 1e300 there), NaN for a NaN; the max propagates NaN.
-        np.concatenate((*[qi[:N_CONTROLLED] for qi in q], *res.dq), out=buf)
+        np.concatenate((*[qi[:n] for qi, n in zip(q, self._driven, strict=True)], *res.dq),
+                       out=buf)
         np.subtract(buf, mid, out=buf)
         np.abs(buf, out=buf)
         np.subtract(buf, half, out=buf)

@@ -1,25 +1,30 @@
-"""Meshes of the live scene: the Panda links, the surgical tool, trocars, abdominal wall.
+"""Meshes of the live scene: the arm links, the surgical tool, trocars, abdominal wall.
 
-Panda links come from the visual COLLADA files of ``example-robot-data``
-(loaded by trimesh, which needs ``pycollada``), merged per colour and sent as
-GLB.  The tool, the trocars and the wall are generated here with trimesh.  All
-meshes are in metres, in the frame of the link that carries them; every tool
-part extends along that frame's +z axis like the kinematic model
-(``assets/surgical_tool.urdf``).  Everything is built once and cached.
+Arm links come from the VISUAL geometry of the arm's URDF in ``example-robot-data``
+(pinocchio's geometry model; the COLLADA files are loaded by trimesh, which needs
+``pycollada``), merged per link and colour and sent as GLB, whatever the robot
+(cached per robot kind).  The tool, the trocars and the wall are generated here
+with trimesh.  All meshes are in metres, in the frame of the link that carries
+them; every tool part extends along that frame's +z axis like the kinematic
+model (``assets/surgical_tool.urdf``).  Everything is built once and cached.
 """
 
 from __future__ import annotations
 
 import functools
 import io
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
+import coal
 import numpy as np
+import pinocchio as pin
 import trimesh
 
 from app.errors import ModelError
 from app.model.collision import CapsuleSpec
-from app.model.robot import ToolGeometry, panda_description_dir
+from app.model.robot import ArmModel, RobotKind, ToolGeometry, robot_urdf, robots_dir
 
 Rgb = tuple[int, int, int]
 
@@ -58,56 +63,132 @@ def _concat(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     return mesh
 
 
-# --------------------------------------------------------------------- Panda
+# ----------------------------------------------------------------- arm links
+
+
+@dataclass(frozen=True)
+class LinkMesh:
+    """The visual mesh of one arm link, as GLB, in the frame of that link.
+
+    Attributes:
+        frame: the link's frame name (one of :attr:`ArmModel.link_frames`).
+        glb: the binary glTF, metres, merged per colour.
+        vertices: vertex count.
+    """
+
+    frame: str
+    glb: bytes
+    vertices: int
+
+
+def arm_link_meshes(arm: ArmModel) -> tuple[LinkMesh, ...]:
+    """The visual meshes of every link of ``arm`` that carries one (cached per robot kind)."""
+    frames = tuple(arm.model.frames[f].name for f in arm.link_frames)
+    return _robot_link_meshes(arm.robot, frames)
 
 
 @functools.cache
-def panda_link_glb(link: int) -> bytes:
-    """GLB of the visual mesh of ``panda_link<link>`` (0..7), in the link frame.
+def _robot_link_meshes(kind: RobotKind, frames: tuple[str, ...]) -> tuple[LinkMesh, ...]:
+    """Build pinocchio's VISUAL geometry model of ``kind``'s URDF and merge, per link
+    frame in ``frames``, the geometry objects attached to it.
 
-    Sub-meshes are merged per colour and their texture coordinates dropped
-    (the files carry none that are used), which keeps the scene small.
+    Each object's mesh file is loaded with trimesh, scaled by ``meshScale`` and
+    placed by its ``placement`` relative to the frame (pinocchio stores it
+    relative to the parent joint, like the frame's own placement).
 
     Raises:
-        ModelError: the COLLADA file is missing or cannot be read.
+        ModelError: a mesh file is missing or cannot be read.
     """
-    path = panda_description_dir() / "meshes" / "visual" / f"link{link}.dae"
+    urdf = str(robot_urdf(kind))
+    model = pin.buildModelFromUrdf(urdf)
+    visual = pin.buildGeomFromUrdf(model, urdf, pin.VISUAL,
+                                   package_dirs=[str(robots_dir().parent.parent)])
+    groups: dict[str, dict[Rgb, list[trimesh.Trimesh]]] = {name: {} for name in frames}
+    for g in visual.geometryObjects:
+        frame = model.frames[g.parentFrame]
+        if frame.name not in groups:
+            continue
+        if frame.parentJoint != g.parentJoint:  # pragma: no cover - pinocchio contract
+            raise ModelError(f"{kind.name}: visual {g.name} is not on its frame's joint")
+        T = (frame.placement.inverse() * g.placement).homogeneous
+        for part, rgb in _geometry_parts(g, kind.name):
+            part.apply_transform(T)
+            groups[frame.name].setdefault(rgb, []).append(part)
+    out = []
+    for name in frames:
+        if not groups[name]:
+            raise ModelError(f"{kind.name}: link {name} has no visual mesh in its URDF")
+        out.append(_link_glb(name, groups[name]))
+    return tuple(out)
+
+
+def _geometry_parts(g: pin.GeometryObject, robot: str
+                    ) -> list[tuple[trimesh.Trimesh, Rgb]]:
+    """Triangle meshes of one visual geometry object, scaled, in the object's frame."""
+    shape = g.geometry
+    fallback = _rgb_of(g.meshColor)
+    if isinstance(shape, coal.Box):
+        return [(trimesh.creation.box(extents=2.0 * np.asarray(shape.halfSide)), fallback)]
+    if isinstance(shape, coal.Cylinder):
+        return [(trimesh.creation.cylinder(radius=shape.radius, height=2.0 * shape.halfLength),
+                 fallback)]
+    if isinstance(shape, coal.Sphere):
+        return [(trimesh.creation.icosphere(radius=shape.radius), fallback)]
+    path = Path(g.meshPath)
     if not path.is_file():
-        raise ModelError(f"Panda visual mesh not found: {path}")
+        raise ModelError(f"{robot} visual mesh not found: {path}")
     try:
         loaded = trimesh.load(path, force="scene")
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ModelError(f"reading {path.name} needs pycollada (pip install pycollada): "
                          f"{exc}") from exc
-    groups: dict[Rgb, list[trimesh.Trimesh]] = {}
     if not isinstance(loaded, trimesh.Scene):  # pragma: no cover - force="scene"
         raise ModelError(f"{path.name} did not load as a scene")
+    scale = np.asarray(g.meshScale, float)
+    parts = []
     for part in loaded.dump(concatenate=False):
-        if not isinstance(part, trimesh.Trimesh):
+        if not isinstance(part, trimesh.Trimesh) or len(part.faces) == 0:
             continue  # points or paths: nothing to draw
-        colour = _material_rgb(part)
-        groups.setdefault(colour, []).append(
-            trimesh.Trimesh(part.vertices, part.faces, process=False))
+        mesh = trimesh.Trimesh(np.asarray(part.vertices) * scale, part.faces, process=False)
+        parts.append((mesh, _material_rgb(part, fallback)))
+    if not parts:
+        raise ModelError(f"{path.name} holds no triangles")
+    return parts
+
+
+def _link_glb(frame: str, groups: dict[Rgb, list[trimesh.Trimesh]]) -> LinkMesh:
+    """One GLB of a link's parts, merged per colour (texture coordinates dropped)."""
     scene = trimesh.Scene()
+    count = 0
     for k, (colour, parts) in enumerate(sorted(groups.items())):
         mesh = _concat(parts)
+        count += len(mesh.vertices)
         material = trimesh.visual.material.PBRMaterial(
             baseColorFactor=(*colour, 255), metallicFactor=0.05, roughnessFactor=0.55)
         mesh.visual = trimesh.visual.TextureVisuals(material=material)
-        scene.add_geometry(mesh, geom_name=f"link{link}_{k}")
+        scene.add_geometry(mesh, geom_name=f"{frame}_{k}")
     with io.BytesIO() as buffer:
         scene.export(buffer, file_type="glb")
-        return buffer.getvalue()
+        return LinkMesh(frame, buffer.getvalue(), count)
 
 
-def _material_rgb(mesh: trimesh.Trimesh) -> Rgb:
-    """Base colour of a loaded sub-mesh (white when it has none)."""
+def _rgb_of(colour: object) -> Rgb:
+    """8-bit RGB of a colour given as floats in [0, 1] or as 0-255 numbers."""
+    c = np.asarray(colour, float).reshape(-1)[:3]
+    if c.max() <= 1.0:
+        c = c * 255.0
+    r, g, b = (int(round(v)) for v in np.clip(c, 0, 255))
+    return (r, g, b)
+
+
+def _material_rgb(mesh: trimesh.Trimesh, fallback: Rgb) -> Rgb:
+    """Base colour of a loaded sub-mesh (``fallback``, the URDF's, when it has none)."""
     material = getattr(mesh.visual, "material", None)
     colour = getattr(material, "baseColorFactor", None)
     if colour is None:
         colour = getattr(material, "main_color", None)
     if colour is None:
-        return (235, 235, 235)
+        return fallback
     c = np.asarray(colour).reshape(-1)[:3]
     if c.dtype.kind == "f" and c.max() <= 1.0:
         c = c * 255.0
@@ -131,12 +212,13 @@ def _rotated(mesh: trimesh.Trimesh, axis: tuple[float, float, float],
     return mesh
 
 
-def housing_mesh() -> MeshData:
-    """Drive housing at the flange (tool_base frame): a cylinder tapering to the shaft."""
+def housing_mesh(rgb: Rgb = HOUSING_RGB) -> MeshData:
+    """Drive housing at the flange (tool_base frame): a cylinder tapering to the shaft,
+    coloured ``rgb`` (the live scene uses the arm's colour)."""
     body = _cylinder_z(HOUSING_RADIUS_M, 0.0, HOUSING_LENGTH_M, sections=40)
     cone = trimesh.creation.cone(radius=0.6 * HOUSING_RADIUS_M, height=0.025, sections=40)
     cone.apply_translation((0.0, 0.0, HOUSING_LENGTH_M))
-    return MeshData.of(_concat([body, cone]), HOUSING_RGB)
+    return MeshData.of(_concat([body, cone]), rgb)
 
 
 def shaft_mesh(g: ToolGeometry) -> MeshData:
@@ -233,11 +315,11 @@ def abdominal_wall_mesh(trocars_m: list[np.ndarray], half_x_m: float = 0.22,
     return MeshData(np.array(verts, np.float32), np.array(faces, np.uint32), WALL_RGB)
 
 
-def check_meshes_available() -> None:
-    """Load every Panda link mesh once (at start, so errors surface early).
+def check_meshes_available(arms: Sequence[ArmModel]) -> None:
+    """Load the link meshes of every arm once (at start, so errors surface early).
 
     Raises:
         ModelError: a mesh cannot be read.
     """
-    for link in range(8):
-        panda_link_glb(link)
+    for arm in arms:
+        arm_link_meshes(arm)

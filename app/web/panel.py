@@ -13,6 +13,7 @@ from __future__ import annotations
 import html
 import math
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -22,8 +23,8 @@ import viser
 import viser.uplot
 
 from app.access import OperatorRoles
-from app.model.robot import GRASP_INDEX
-from app.web.control_loop import scenario_settings
+from app.colours import arm_colour
+from app.web.control_loop import MAX_PLOT_ARMS, scenario_settings
 from app.web.inputs import (
     InputSlot,
     InvalidInput,
@@ -35,7 +36,15 @@ from app.web.snapshot import Snapshot
 from app.web.status import Status
 
 STATUS_COLOURS = {"ok": "#1f7a3a", "info": "#1d5fa8", "warning": "#a86100", "error": "#b3261e"}
-SERIES_COLOURS = ("#2882e6", "#eb781e", "#5a9e3c", "#8e44ad")
+TIME_SERIES_COLOURS = ("#000000", "#56b4e9")
+"""Step time and QP time (the per-arm plots use each arm's colour, :mod:`app.colours`)."""
+ARM_PLOTS = {
+    "ee": ("EE position error [mm]", "ee_mm"),
+    "rcm": ("RCM error [um]", "rcm_um"),
+    "beta": ("beta", "beta"),
+    "dmin": ("Min distance [mm]", "dmin_mm"),
+}
+"""Per-arm plots: title and the plot-history column (one series per arm)."""
 
 
 class PublisherStats(NamedTuple):
@@ -135,31 +144,37 @@ class Panel:
             self._arms_md = gui.add_markdown("")
         with gui.add_folder("Rates"):
             self._rates_md = gui.add_markdown("")
-        with gui.add_folder("Plots"):
-            self._plots = self._add_plots(gui)
+        self._plots_folder = gui.add_folder("Plots")
+        self._plots: dict[str, viser.GuiUplotHandle] = {}
+        self._plot_arms: tuple[str, ...] | None = None
+        """Arm names the per-arm plots have series for (rebuilt when they change)."""
+        self._clients_lock = threading.Lock()
+        self._clients: dict[int, tuple[viser.ClientHandle, Any, Any, list[Any]]] = {}
+        """Per connected client: its handle, its "Your control" folder, its status line
+        and its per-tool buttons (rebuilt when the scene's tools change)."""
 
     # ----------------------------------------------------------- building
-    def _add_plots(self, gui: viser.GuiApi) -> dict[str, viser.GuiUplotHandle]:
-        specs = {
-            "ee": "EE position error [mm]",
-            "rcm": "RCM error [um]",
-            "beta": "beta",
-            "dmin": "Min distance [mm]",
-            "time": "Step time [ms]",
-        }
-        plots = {}
+    def _build_plots(self, arm_names: Sequence[str]) -> None:
+        """(Re)create the uPlot charts: one series per arm, in the arm's colour."""
+        for h in self._plots.values():
+            h.remove()
+        self._plots = {}
         x = np.zeros(1)
-        for key, title in specs.items():
-            labels = ("step", "qp") if key == "time" else ("left", "right")
-            series = (viser.uplot.Series(label="t [s]"),) + tuple(
-                viser.uplot.Series(label=lab, stroke=SERIES_COLOURS[k], width=1.5)
-                for k, lab in enumerate(labels))
-            plots[key] = gui.add_uplot(
-                (x,) + tuple(np.zeros(1) for _ in labels), series, title=title,
-                scales={"x": viser.uplot.Scale(time=False, auto=True),
-                        "y": viser.uplot.Scale(auto=True)},
-                legend=viser.uplot.Legend(show=True), aspect=2.2)
-        return plots
+        specs = {key: (title, [(n, arm_colour(i).hex) for i, n in enumerate(arm_names)])
+                 for key, (title, _) in ARM_PLOTS.items()}
+        specs["time"] = ("Step time [ms]", list(zip(("step", "qp"), TIME_SERIES_COLOURS,
+                                                    strict=True)))
+        with self._plots_folder:
+            for key, (title, lines) in specs.items():
+                series = (viser.uplot.Series(label="t [s]"),) + tuple(
+                    viser.uplot.Series(label=label, stroke=colour, width=1.5)
+                    for label, colour in lines)
+                self._plots[key] = self.server.gui.add_uplot(
+                    (x,) + tuple(np.zeros(1) for _ in lines), series, title=title,
+                    scales={"x": viser.uplot.Scale(time=False, auto=True),
+                            "y": viser.uplot.Scale(auto=True)},
+                    legend=viser.uplot.Legend(show=True), aspect=2.2)
+        self._plot_arms = tuple(arm_names)
 
     def configure(self, snap: Snapshot) -> None:
         """Align the widgets with a freshly (re)built scene."""
@@ -170,20 +185,25 @@ class Panel:
         s = scenario_settings(scene.scenario)
         self._valid_settings = s
         self._show_settings(s)
+        names = tuple(a.name for a in scene.arms)
+        if names != self._plot_arms:
+            self._build_plots(names[:MAX_PLOT_ARMS])
         for h in self._grasp:
             h.remove()
         self._grasp = []
         self._valid_grasp = []
         with self._grasp_folder:
             for i, arm in enumerate(scene.arms):
-                lo, hi = float(arm.q_lower[GRASP_INDEX]), float(arm.q_upper[GRASP_INDEX])
-                value = float(snap.arms[i].q[GRASP_INDEX])
+                k = arm.grasp_index
+                lo, hi = float(arm.q_lower[k]), float(arm.q_upper[k])
+                value = float(snap.arms[i].q[k])
                 h = self.server.gui.add_slider(f"{arm.name} grasp [rad]", lo, hi, 0.01,
                                                round(value, 2))
                 h.on_update(self._make_grasp_cb(i))
                 self._grasp.append(h)
                 self._valid_grasp.append(float(h.value))
         self._epoch = snap.epoch
+        self._rebuild_tool_buttons()
 
     # ----------------------------------------------------------- callbacks
     async def _pick(self, event: viser.GuiEvent[Any]) -> None:
@@ -273,7 +293,7 @@ class Panel:
         # Below the shared panel, folded unless a code is needed: the status line and
         # the scene controls stay where a newcomer looks first.
         with client.gui.add_folder("Your control", order=1000.0,
-                                   expand_by_default=roles.access_code is not None):
+                                   expand_by_default=roles.access_code is not None) as folder:
             who = client.gui.add_markdown(f"You are **client {cid}**" + (
                 "; enter the access code to take control." if not roles.authorized(cid)
                 else "."))
@@ -289,11 +309,39 @@ class Panel:
                     if not ok:
                         print(f"access: client {cid}: {message}", file=sys.stderr, flush=True)
 
-            for tool, name in enumerate(roles.tools):
+        with self._clients_lock:
+            self._clients[cid] = (client, folder, who, [])
+            self._build_tool_buttons(cid)
+
+    def remove_client(self, client: viser.ClientHandle) -> None:
+        """Forget a disconnected client's controls."""
+        with self._clients_lock:
+            self._clients.pop(client.client_id, None)
+
+    def _rebuild_tool_buttons(self) -> None:
+        """Every client's tool buttons, for the tools of the running scene."""
+        with self._clients_lock:
+            for cid in list(self._clients):
+                self._build_tool_buttons(cid)
+
+    def _build_tool_buttons(self, cid: int) -> None:
+        """A client's "Take over <tool>" / "Release <tool>" buttons, one pair per tool of
+        the running scene (rebuilt on a scenario switch, whatever its number of arms).
+        The caller holds ``_clients_lock``."""
+        entry = self._clients.get(cid)
+        if entry is None:
+            return
+        client, folder, who, buttons = entry
+        for b in buttons:
+            b.remove()
+        buttons.clear()
+        with folder:
+            for tool, name in enumerate(self.roles.tools):
                 take = client.gui.add_button(f"Take over {name}")
                 free = client.gui.add_button(f"Release {name}")
                 take.on_click(self._make_take(tool, cid, who))
                 free.on_click(self._make_release(tool, cid, who))
+                buttons += [take, free]
 
     def _make_take(self, tool: int, cid: int, who: Any) -> Callable[[Any], Any]:
         async def on_click(event: viser.GuiEvent[Any]) -> None:
@@ -332,7 +380,7 @@ class Panel:
         """Per-arm numbers and the loop and publisher rates."""
         if snap.epoch != self._epoch:
             self.configure(snap)
-        names = [a.name for a in snap.scene.arms]
+        names = [f"{a.name} ({arm_colour(i).name})" for i, a in enumerate(snap.scene.arms)]
         rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
 
         def row(label: str, fmt: Callable[[Any], str]) -> None:
@@ -374,12 +422,10 @@ class Panel:
         t = history["t_s"]
         if t.size < 2:
             return
+        if self._plot_arms is None or len(self._plot_arms) != min(n_arms, MAX_PLOT_ARMS):
+            return  # the plots of a new scene are not built yet (configure)
         t = _finite(t)
-        arms = range(min(n_arms, 2))
-        cols = {"ee": "ee_mm", "rcm": "rcm_um", "beta": "beta", "dmin": "dmin_mm"}
-        for key, col in cols.items():
-            ys = [_finite(history[f"{col}_{i}"]) for i in arms]
-            while len(ys) < 2:
-                ys.append(np.zeros_like(t))
+        for key, (_, col) in ARM_PLOTS.items():
+            ys = [_finite(history[f"{col}_{i}"]) for i in range(len(self._plot_arms))]
             self._plots[key].data = (t, *ys)
         self._plots["time"].data = (t, _finite(history["step_ms"]), _finite(history["qp_ms"]))

@@ -2,12 +2,18 @@
 
 Scene names (contract in docs/design.md):
 
-- ``/<arm>/...``: every node of an arm.  The kinematic chain is nested
-  (``/<arm>/panda_link0/panda_link1/.../tool_jaw/tool_jaw_a``), each node at
-  its joint's placement relative to its parent, so a frame costs one property
-  write (``wxyz``; the offsets of revolute joints never change).
+- ``/<arm>/...``: every node of an arm.  The kinematic chain is nested, one
+  node per joint named after its link (Panda:
+  ``/<arm>/panda_link1/.../panda_link7/tool_wrist/tool_jaw/tool_jaw_a``; UR5:
+  ``/<arm>/shoulder_link/upper_arm_link/...``), each node at its joint's
+  placement relative to its parent, so a frame costs one property write
+  (``wxyz``; the offsets of revolute joints never change).  Each link's visual
+  mesh (from the URDF) is ``<link node>/visual``; a link that is not its joint's
+  body (the Panda's ``panda_link0``) gets a fixed node of its own first.
 - ``/<arm>/tool_tip``: the tool-tip frame, world pose (``/<arm>`` is the identity).
 - ``/<arm>/target``: the target gizmo (6D); ``/<arm>/path``: the desired path.
+  ``/<arm>/tool_tip/accent``, ``/<arm>/target/accent`` and the tool's housing are
+  drawn in the arm's colour (:mod:`app.colours`).
 - ``/obstacles/<name>``: obstacle gizmos (translation only); the spheres
   themselves are ``/obstacle_spheres/<name>`` at the controller's centre.
 - ``/collision/pairs``: one segment between the witness points of each active
@@ -27,8 +33,9 @@ import pinocchio as pin
 import viser
 
 from app.access import OperatorRoles
+from app.colours import arm_colour
 from app.model.collision import tool_capsules
-from app.model.robot import GRASP_INDEX, ArmModel
+from app.model.robot import ArmModel
 from app.scenario.spec import CircleTarget
 from app.sim.setup import Scene
 from app.web import meshes
@@ -46,7 +53,10 @@ JOINT_EPS_RAD = 1e-6
 TIP_EPS_M = 1e-7
 """Tip motion below this is not redrawn [m]."""
 PATH_SAMPLES = 240
-ARM_RGB: tuple[tuple[int, int, int], ...] = ((40, 130, 230), (235, 120, 30))
+TIP_ACCENT_RADIUS_M = 0.0012
+"""Sphere in the arm's colour (:mod:`app.colours`) at each tool tip [m]."""
+TARGET_ACCENT_RADIUS_M = 0.0025
+"""Sphere in the arm's colour at the centre of each target gizmo [m]."""
 OBSTACLE_RGB = (225, 70, 60)
 IDENTITY_WXYZ = np.array([1.0, 0.0, 0.0, 0.0])
 UNIT_TOL = 1e-6
@@ -160,14 +170,10 @@ class SceneView:
         pin.forwardKinematics(model, data, q)
         pin.updateFramePlacements(model, data)
         root = f"/{arm.name}"
+        colour = arm_colour(i)
         self._keep(sc.add_frame(root, show_axes=False))
-        link0 = model.frames[model.getFrameId("panda_link0")].placement
-        path = {0: f"{root}/panda_link0"}
-        self._keep(sc.add_frame(path[0], show_axes=False, wxyz=wxyz_of(link0.rotation),
-                                position=link0.translation))
-        self._keep(sc.add_glb(f"{path[0]}/visual", meshes.panda_link_glb(0)))
-        # Joint 1 is placed relative to the universe, i.e. relative to /<arm>.
-        path[0] = root
+        # Joints attached to the universe are placed relative to /<arm> (the identity).
+        path = {0: root}
         joints: list[tuple[int, int, viser.FrameHandle]] = []
         body = {f.parentJoint: f.name for f in reversed(list(model.frames))
                 if f.type == pin.FrameType.BODY and f.placement.isIdentity()}
@@ -180,20 +186,19 @@ class SceneView:
                                 position=M.translation)
             self._keep(node)
             joints.append((j, int(model.joints[j].idx_q), node))
-            if name.startswith("panda_link"):
-                self._keep(sc.add_glb(f"{node_path}/visual",
-                                      meshes.panda_link_glb(int(name[len('panda_link'):]))))
+        self._add_link_meshes(arm, path, body)
         g = arm.geometry
         shaft = model.frames[arm.shaft_frame]
         base_path = f"{path[shaft.parentJoint]}/tool_base"
         self._keep(sc.add_frame(base_path, show_axes=False,
                                 wxyz=wxyz_of(shaft.placement.rotation),
                                 position=shaft.placement.translation))
-        for part, mesh in (("housing", meshes.housing_mesh()), ("shaft", meshes.shaft_mesh(g))):
+        for part, mesh in (("housing", meshes.housing_mesh(colour.rgb)),
+                           ("shaft", meshes.shaft_mesh(g))):
             self._add_mesh(f"{base_path}/{part}", mesh)
         wrist_path = path[model.frames[arm.wrist_frame].parentJoint]
         jaw_path = path[model.frames[arm.jaw_frame].parentJoint]
-        grasp_joint = next(j for j, iq, _ in joints if iq == GRASP_INDEX)
+        grasp_joint = next(j for j, iq, _ in joints if iq == arm.grasp_index)
         self._add_mesh(f"{wrist_path}/wrist", meshes.wrist_mesh(g))
         self._add_mesh(f"{path[grasp_joint]}/jaw", meshes.jaw_mesh(g, +1))
         jaw_b = sc.add_frame(f"{jaw_path}/tool_jaw_b", show_axes=False,
@@ -215,6 +220,8 @@ class SceneView:
         tip = sc.add_frame(f"{root}/tool_tip", axes_length=0.012, axes_radius=0.0007,
                            wxyz=wxyz_of(T_tip.rotation), position=T_tip.translation)
         self._keep(tip)
+        self._keep(sc.add_icosphere(f"{root}/tool_tip/accent", radius=TIP_ACCENT_RADIUS_M,
+                                    color=colour.rgb, subdivisions=2, cast_shadow=False))
         # Trocar, oriented along the shaft at the start.
         axis = data.oMf[arm.shaft_frame].rotation[:, 2]
         self._add_mesh(f"{root}/trocar", meshes.trocar_mesh(axis), position=trocar_m)
@@ -226,10 +233,28 @@ class SceneView:
             ts = np.linspace(0.0, traj.spec.period_s, PATH_SAMPLES + 1)
             pts = np.array([traj.sample(float(t)).T_world_target.translation for t in ts])
             segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-            self._keep(sc.add_line_segments(f"{root}/path", segs, ARM_RGB[i % len(ARM_RGB)],
+            self._keep(sc.add_line_segments(f"{root}/path", segs, colour.rgb,
                                             thickness=2.0, thickness_units="screen"))
         return _ArmNodes(arm, data, joints, grasp_joint, jaw_b, tip, target, capsules, moving,
                          q.copy())
+
+    def _add_link_meshes(self, arm: ArmModel, path: dict[int, str], body: dict[int, str]) -> None:
+        """The visual mesh of each of the arm's links (:attr:`ArmModel.link_frames`),
+        attached to that link's frame: the joint node when the link is the joint's
+        body, otherwise a fixed frame below the joint node at the link's placement."""
+        model = self.server.scene
+        frames = {arm.model.frames[f].name: arm.model.frames[f] for f in arm.link_frames}
+        for link in meshes.arm_link_meshes(arm):
+            f = frames[link.frame]
+            j = int(f.parentJoint)
+            if j and body.get(j) == link.frame:
+                parent = path[j]
+            else:
+                parent = f"{path[j]}/{link.frame}"
+                self._keep(model.add_frame(parent, show_axes=False,
+                                           wxyz=wxyz_of(f.placement.rotation),
+                                           position=f.placement.translation))
+            self._keep(model.add_glb(f"{parent}/visual", link.glb))
 
     def _add_mesh(self, name: str, mesh: meshes.MeshData,
                   position: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
@@ -250,6 +275,10 @@ class SceneView:
             f"/{arm.name}/target", scale=0.03, line_width=2.5, depth_test=False,
             opacity=0.9, wxyz=wxyz_of(T.rotation), position=T.translation)
         self._keep(gizmo)
+        # The arm's colour at the gizmo's centre, like the accent at its tool tip.
+        self._keep(self.server.scene.add_icosphere(
+            f"/{arm.name}/target/accent", radius=TARGET_ACCENT_RADIUS_M,
+            color=arm_colour(i).rgb, opacity=0.8, subdivisions=2, cast_shadow=False))
         self._remember(gizmo, T.translation, wxyz_of(T.rotation))
         slot, name = self.slot, arm.name
 
@@ -387,7 +416,7 @@ class SceneView:
                 if moved[iq]:
                     node.wxyz = wxyz_of(data.liMi[j].rotation)
                     writes += 1
-            if moved[GRASP_INDEX]:
+            if moved[nodes.arm.grasp_index]:
                 nodes.jaw_b.wxyz = self._mirror_wxyz(model, data, nodes.grasp_joint)
                 writes += 1
             nodes.last_q = q.copy()

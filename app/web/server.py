@@ -111,7 +111,7 @@ class LiveApp:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
         scene = load_scene(self.scenario_path, self.overrides)
-        meshes.check_meshes_available()
+        meshes.check_meshes_available(scene.arms)
         server = viser.ViserServer(host=self.host, port=self.requested_port,
                                    label="HQP teleoperation", verbose=self.verbose)
         self.server = server
@@ -129,7 +129,12 @@ class LiveApp:
                                self.view.set_capsules_visible, self.scenario_path, self.roles)
             panel, roles = self.panel, self.roles
             server.on_client_connect(panel.add_client_controls)
-            server.on_client_disconnect(lambda client: roles.disconnect(client.client_id))
+
+            def _gone(client: viser.ClientHandle) -> None:
+                roles.disconnect(client.client_id)
+                panel.remove_client(client)
+
+            server.on_client_disconnect(_gone)
             snap = self.loop.snapshot
             self.view.build(snap)
             self.panel.configure(snap)
