@@ -161,6 +161,8 @@ class WireClient:
             self.nodes[name] = msg
         elif kind == "SceneNodeUpdateMessage" and name in self.nodes:
             self.nodes[name].setdefault("props", {}).update(msg.get("updates", {}))
+        elif kind == "GuiRemoveMessage":
+            self.gui.pop(str(msg.get("uuid", "")), None)
         elif kind == "GuiUpdateMessage":
             self.gui.setdefault(msg["uuid"], {}).setdefault("props", {}).update(msg["updates"])
         elif "uuid" in msg and "props" in msg:
