@@ -573,8 +573,9 @@ def test_zero_or_five_arms_fail(tmp_path: Path, n: int) -> None:
     ("with space", "arm name must be a letter"),
     ("", "arm name must be a letter"),
     ("x" * 33, "arm name must be a letter followed by at most 31 letters"),
-    ("obstacles", "arm name must not be one of the scene's own nodes (body, collision, floor, "
-     "obstacle_spheres, obstacles)"),
+    ("obstacles", "arm name must not be one of the scene's own nodes (WorldAxes, body, "
+     "collision, floor, obstacle_spheres, obstacles)"),
+    ("WorldAxes", "arm name must not be one of the scene's own nodes"),
     ("collision", "arm name must not be one of the scene's own nodes"),
     ("floor", "arm name must not be one of the scene's own nodes"),
 ])

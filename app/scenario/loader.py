@@ -62,8 +62,10 @@ NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
 ARM_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")
 """An arm's name is a path component of the live scene (``/<name>/...``): a letter,
 then up to 31 letters, digits, ``_`` or ``-``."""
-RESERVED_ARM_NAMES = frozenset({"floor", "body", "obstacles", "obstacle_spheres", "collision"})
-"""Top-level scene nodes that are not arms (the scene-name contract, docs/design.md)."""
+RESERVED_ARM_NAMES = frozenset({"floor", "body", "obstacles", "obstacle_spheres", "collision",
+                                "WorldAxes"})
+"""Top-level scene nodes that are not arms (the scene-name contract, docs/design.md;
+``WorldAxes`` is viser's own)."""
 MAX_ARMS = 4
 """Arms a scenario may define (at least 1)."""
 _NOTHING = object()

@@ -154,9 +154,10 @@ class WireClient:
             self.positions[name] = np.array(msg["position"], float)
         elif kind == "SetOrientationMessage":
             self.orientations[name] = np.array(msg["wxyz"], float)
-        elif kind == "RemoveSceneNodeMessage":
+        elif kind == "RemoveSceneNodeMessage":  # a node goes with its subtree, as in viser
             for store in (self.nodes, self.positions, self.orientations):
-                store.pop(name, None)
+                for key in [k for k in store if k == name or k.startswith(name + "/")]:
+                    del store[key]
         elif kind.endswith("Message") and "name" in msg and "props" in msg:
             self.nodes[name] = msg
         elif kind == "SceneNodeUpdateMessage" and name in self.nodes:
