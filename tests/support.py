@@ -19,6 +19,12 @@ if TYPE_CHECKING:
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 
+PANDA_DRIVEN = 9
+"""Driven joints of a Panda arm with the tool (7 + pitch + yaw); the product reads it
+from the model (``ArmModel.n_driven``), and ``tests/test_narms.py`` checks the two agree."""
+PANDA_GRASP = 9
+"""Index of a Panda arm's grasp in ``q`` (``ArmModel.grasp_index``)."""
+
 JOINT_MARGIN_RAD = 0.05
 """Random configurations stay this far inside the joint limits [rad]."""
 

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.limits.insertion import insertion_rows, trocar_arc_jacobian, trocar_arc_length
-from app.model.robot import N_CONTROLLED
+from tests.support import PANDA_DRIVEN
 from app.model.state import ArmState
 from app.scenario import load_scenario
 from app.scenario.trajectory import TargetSample
@@ -26,8 +26,8 @@ def test_arc_length_jacobian_matches_finite_differences() -> None:
         q = random_configuration(arm, rng)
         state.update(q)
         J = trocar_arc_jacobian(state, trocar)
-        fd = np.zeros(N_CONTROLLED)
-        for j in range(N_CONTROLLED):
+        fd = np.zeros(PANDA_DRIVEN)
+        for j in range(PANDA_DRIVEN):
             dq = np.zeros(arm.nq)
             dq[j] = h
             state.update(q + dq)

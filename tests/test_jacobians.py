@@ -22,7 +22,8 @@ import pinocchio as pin
 import pytest
 
 from app.model.collision import CapsuleShape, SphereShape, tool_capsules
-from app.model.robot import N_CONTROLLED, ArmModel, build_arm_model
+from app.model.robot import ArmModel, build_arm_model
+from tests.support import PANDA_DRIVEN
 from app.model.state import ArmState
 from app.scenario import load_scenario
 from app.sim.setup import Scene, build_scene
@@ -44,7 +45,7 @@ def fd_jacobian(state: ArmState, q: np.ndarray, f: Callable[[], np.ndarray]) -> 
     ``state`` is left updated at ``q`` on return.
     """
     cols = []
-    for i in range(N_CONTROLLED):
+    for i in range(PANDA_DRIVEN):
         qp, qm = q.copy(), q.copy()
         qp[i] += H
         qm[i] -= H
@@ -108,7 +109,7 @@ def test_rcm_jacobian(state: ArmState, configs: list[np.ndarray], k: int, rows: 
     task = RcmTask(trocar, gain_per_s=10.0, rows=rows)
     assert task.distance(state) == pytest.approx(offset_m, rel=1e-9)
     J = task.jacobian(state)
-    assert J.shape == (rows, N_CONTROLLED)
+    assert J.shape == (rows, PANDA_DRIVEN)
     J_fd = fd_jacobian(state, q, lambda: task.error(state))
     assert_jacobian_close(J, J_fd, f"RCM rows={rows} offset={offset_m}")
 
@@ -146,7 +147,7 @@ def test_pose_jacobian(state: ArmState, configs: list[np.ndarray], k: int, lin_m
     # The residual is exactly the body twist that was applied.
     np.testing.assert_allclose(PoseTask.error(state, T_target), xi, atol=1e-12)
     J = PoseTask.jacobian(state, T_target)
-    assert J.shape == (6, N_CONTROLLED)
+    assert J.shape == (6, PANDA_DRIVEN)
     J_fd = fd_jacobian(state, q, lambda: PoseTask.error(state, T_target))
     assert_jacobian_close(-J, J_fd, f"pose lin={lin_m} ang={ang_rad}")
 
@@ -181,7 +182,7 @@ def test_manipulability_frame_invariant(state: ArmState, configs: list[np.ndarra
 
 def test_manipulability_zero_at_rank_deficiency() -> None:
     """A rank-deficient Jacobian has m = 0 and a zero gradient (no NaN)."""
-    S = np.zeros((6, N_CONTROLLED))
+    S = np.zeros((6, PANDA_DRIVEN))
     S[3, :] = 1.0  # every joint about the same axis: rank 1
     assert manipulability(S) == 0.0
     m, g = manipulability_gradient(S)
@@ -209,7 +210,7 @@ def test_point_jacobian(state: ArmState, configs: list[np.ndarray], k: int, fram
     state.update(q)
     T = placement()
     J = state.point_jacobian(jacobian_lwa(), T.translation, T.act(p_local))
-    assert J.shape == (3, N_CONTROLLED)
+    assert J.shape == (3, PANDA_DRIVEN)
     J_fd = fd_jacobian(state, q, lambda: placement().act(p_local))
     assert_jacobian_close(J, J_fd, f"point on {frame}")
 
@@ -255,7 +256,7 @@ def test_capsule_sphere_jacobian(state: ArmState, configs: list[np.ndarray], lef
     v_obstacle = rng.normal(size=3)
     res = pair.evaluate([state], obstacle_velocity=v_obstacle)
     assert res.distance_m == pytest.approx(gap, abs=1e-9)
-    assert res.J.shape == (N_CONTROLLED,)
+    assert res.J.shape == (PANDA_DRIVEN,)
     J_fd = fd_jacobian(state, q, partial(_distance_after_placing, state, capsules, pair))
     assert_jacobian_close(res.J[None, :], J_fd, f"{capsule}|sphere ({where})")
     # Obstacle motion: move the sphere along v_obstacle, joints fixed.
@@ -294,8 +295,8 @@ def _tool_tool_cases(scene: Scene) -> list[tuple[ArmModel, np.ndarray, np.ndarra
     for _ in range(6):
         qa = scene.q0[0].copy()
         qb = scene.q0[1].copy()
-        qa[:N_CONTROLLED] += rng.uniform(-0.01, 0.01, N_CONTROLLED)
-        qb[:N_CONTROLLED] += rng.uniform(-0.01, 0.01, N_CONTROLLED)
+        qa[:PANDA_DRIVEN] += rng.uniform(-0.01, 0.01, PANDA_DRIVEN)
+        qb[:PANDA_DRIVEN] += rng.uniform(-0.01, 0.01, PANDA_DRIVEN)
         out.append((closer, qa, qb))
     for _ in range(6):
         out.append((right, random_configuration(left, rng), random_configuration(right, rng)))
@@ -334,8 +335,8 @@ def test_tool_tool_jacobian(arms: list[ArmModel],
             res = pair.evaluate([st_a, st_b])
             if res.distance_m < 1e-3 or _segments_angle_cos(ca, cb) > 0.98:
                 continue
-            assert res.J.shape == (2 * N_CONTROLLED,)
-            J_a, J_b = res.J[:N_CONTROLLED], res.J[N_CONTROLLED:]
+            assert res.J.shape == (2 * PANDA_DRIVEN,)
+            J_a, J_b = res.J[:PANDA_DRIVEN], res.J[PANDA_DRIVEN:]
             assert np.linalg.norm(J_a) > 1e-6 and np.linalg.norm(J_b) > 1e-6, pair.label
             # Witness points on the surfaces, |p_b - p_a| = distance.
             assert float(np.linalg.norm(res.p_b - res.p_a)) == pytest.approx(res.distance_m,
@@ -371,7 +372,7 @@ def test_controller_pair_rows(case2_controller_scene: Scene, k: int) -> None:
     rng = np.random.default_rng(SEED + 5000 + k)
     q = [qi.copy() for qi in scene.q0]
     for qi in q:
-        qi[:N_CONTROLLED] += rng.uniform(-0.02, 0.02, N_CONTROLLED)
+        qi[:PANDA_DRIVEN] += rng.uniform(-0.02, 0.02, PANDA_DRIVEN)
     obstacles = scene.obstacle_samples(0.0)
     obstacles[0].velocity_m_s = rng.normal(size=3) * 0.02
     ctl.update_kinematics(q)
@@ -386,12 +387,12 @@ def test_controller_pair_rows(case2_controller_scene: Scene, k: int) -> None:
 
     J_fd = np.zeros((len(pairs), ctl.n))
     for arm in range(len(q)):
-        for j in range(N_CONTROLLED):
+        for j in range(PANDA_DRIVEN):
             qp = [qi.copy() for qi in q]
             qm = [qi.copy() for qi in q]
             qp[arm][j] += H
             qm[arm][j] -= H
-            J_fd[:, arm * N_CONTROLLED + j] = (distances(qp) - distances(qm)) / (2.0 * H)
+            J_fd[:, arm * PANDA_DRIVEN + j] = (distances(qp) - distances(qm)) / (2.0 * H)
     # Obstacle motion at fixed joints: distance rate along the ball's velocity.
     ctl.update_kinematics(q)
     v = obstacles[0].velocity_m_s

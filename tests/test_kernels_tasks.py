@@ -20,7 +20,8 @@ import pytest
 
 from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
 from app.model.collision import CapsuleShape, SphereShape, tool_capsules
-from app.model.robot import N_CONTROLLED, ArmModel
+from app.model.robot import ArmModel
+from tests.support import PANDA_DRIVEN
 from app.model.state import ArmState
 from app.tasks.base import INACTIVE_BOUND
 from app.tasks.collision import CollisionPair, PairIndex, evaluate_pairs, place_capsules
@@ -56,9 +57,9 @@ def test_manipulability_gradient_matches_reference() -> None:
     """Random 6x9 Jacobians (scaled over six decades): value to 1e-12, gradient to
     1e-10 of its largest entry (the references' own rounding grows with cond(S))."""
     rng = np.random.default_rng(SEED)
-    S = rng.normal(size=(60, 6, N_CONTROLLED)) * 10.0 ** rng.uniform(-3, 3, size=(60, 1, 1))
+    S = rng.normal(size=(60, 6, PANDA_DRIVEN)) * 10.0 ** rng.uniform(-3, 3, size=(60, 1, 1))
     m, grad = manipulability_gradients(S)
-    assert m.shape == (60,) and grad.shape == (60, N_CONTROLLED)
+    assert m.shape == (60,) and grad.shape == (60, PANDA_DRIVEN)
     for k in range(len(S)):
         m_ref, g_ref = _reference_gradient(S[k])
         assert m[k] == pytest.approx(m_ref, rel=1e-12)
@@ -72,7 +73,7 @@ def test_manipulability_singular_and_mixed_stack() -> None:
     single-arm result).  (A generic rank-deficient ``S`` gives a rounding-level
     ``m ~ sqrt(eps)``, with any determinant formula.)"""
     rng = np.random.default_rng(SEED + 1)
-    S = rng.normal(size=(5, 6, N_CONTROLLED))
+    S = rng.normal(size=(5, 6, PANDA_DRIVEN))
     S[1, 4] = 0.0  # no angular velocity about y
     S[2] = 0.0
     S[3, 0, 2] = np.nan
@@ -91,18 +92,18 @@ def test_manipulability_any_layout() -> None:
     same results as their contiguous copies."""
     rng = np.random.default_rng(SEED + 2)
     J10 = rng.normal(size=(6, 10))
-    view = J10[:, :N_CONTROLLED]
+    view = J10[:, :PANDA_DRIVEN]
     assert not view.flags.c_contiguous
     m, g = manipulability_gradient(view)
     m_c, g_c = manipulability_gradient(np.ascontiguousarray(view))
     assert m == m_c and manipulability(view) == manipulability(np.asfortranarray(view))
     np.testing.assert_array_equal(g, g_c)
-    stack = np.asfortranarray(rng.normal(size=(2, 6, N_CONTROLLED)))
+    stack = np.asfortranarray(rng.normal(size=(2, 6, PANDA_DRIVEN)))
     for a, b in zip(manipulability_gradients(stack),
                     manipulability_gradients(np.ascontiguousarray(stack)), strict=True):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="shape"):
-        manipulability_gradients(rng.normal(size=(2, 3, N_CONTROLLED)))
+        manipulability_gradients(rng.normal(size=(2, 3, PANDA_DRIVEN)))
 
 
 # -------------------------------------------------------------------- pair rows
@@ -118,7 +119,7 @@ def test_evaluate_pairs_matches_per_pair(arms: list[ArmModel]) -> None:
     pairs += [CollisionPair(f"0.{ca.spec.name}|1.{cb.spec.name}", 0, ca, arm_b=1, capsule_b=cb)
               for ca in capsules[0] for cb in capsules[1]]
     index = PairIndex(pairs)
-    n_total = 2 * N_CONTROLLED
+    n_total = 2 * PANDA_DRIVEN
     for _ in range(8):
         for st, caps, arm in zip(states, capsules, arms, strict=True):
             st.update(random_configuration(arm, rng))
@@ -165,10 +166,10 @@ def test_joint_velocity_bounds_match_formula() -> None:
     """Inside, near and beyond the limits, with NaN/inf entries, ``dt = 0`` and
     broadcasting ((m, n) against (n,), scalars, lists): identical to the formula."""
     rng = np.random.default_rng(SEED + 4)
-    lo = rng.uniform(-3.0, 0.0, N_CONTROLLED)
-    hi = lo + rng.uniform(0.01, 4.0, N_CONTROLLED)
-    v_max = rng.uniform(1.0, 3.0, N_CONTROLLED)
-    q = rng.uniform(lo - 0.5, hi + 0.5, size=(300, N_CONTROLLED))
+    lo = rng.uniform(-3.0, 0.0, PANDA_DRIVEN)
+    hi = lo + rng.uniform(0.01, 4.0, PANDA_DRIVEN)
+    v_max = rng.uniform(1.0, 3.0, PANDA_DRIVEN)
+    q = rng.uniform(lo - 0.5, hi + 0.5, size=(300, PANDA_DRIVEN))
     near = rng.integers(0, 3, size=q.shape)
     gap = rng.choice([0.0, 1e-15, 1e-9, -1e-6, 1e-4], size=q.shape)
     q = np.where(near == 1, lo + gap, np.where(near == 2, hi - gap, q))

@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 
 from app.limits import joint_velocity_bounds
-from app.model.robot import N_CONTROLLED
+from tests.support import PANDA_DRIVEN
 from app.scenario import load_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.setup import build_scene
@@ -56,8 +56,8 @@ def _run_closed_loop(n_cycles: int, **task_overrides: float) -> ClosedLoop:
     ctl = scene.controller
     targets = _far_targets([tr.sample(0.0).T_world_target for tr in scene.trajectories])
     obstacles = scene.obstacle_samples(0.0)
-    rec = ClosedLoop([a.q_lower[:N_CONTROLLED].copy() for a in scene.arms],
-                     [a.q_upper[:N_CONTROLLED].copy() for a in scene.arms])
+    rec = ClosedLoop([a.q_lower[:PANDA_DRIVEN].copy() for a in scene.arms],
+                     [a.q_upper[:PANDA_DRIVEN].copy() for a in scene.arms])
     q = [qi.copy() for qi in scene.q0]
     for _ in range(n_cycles):
         res = ctl.step(q, targets, obstacles)
@@ -97,7 +97,7 @@ def test_closed_loop_joints_within_limits(any_loop: ClosedLoop) -> None:
     """After every step every driven joint lies in ``[q_lower, q_upper]`` (exactly)."""
     for k, q in enumerate(any_loop.q):
         for i, qi in enumerate(q):
-            d = qi[:N_CONTROLLED]
+            d = qi[:PANDA_DRIVEN]
             below = np.flatnonzero(d < any_loop.q_lower[i])
             above = np.flatnonzero(d > any_loop.q_upper[i])
             assert below.size == 0 and above.size == 0, (
@@ -119,8 +119,8 @@ def test_closed_loop_rcm_held(any_loop: ClosedLoop) -> None:
 def test_closed_loop_reaches_limits(closed_loop: ClosedLoop) -> None:
     """The run does exercise the limits: some driven joint gets within 1 mrad of one."""
     margin = min(
-        float(np.min(np.minimum(qi[:N_CONTROLLED] - closed_loop.q_lower[i],
-                                closed_loop.q_upper[i] - qi[:N_CONTROLLED])))
+        float(np.min(np.minimum(qi[:PANDA_DRIVEN] - closed_loop.q_lower[i],
+                                closed_loop.q_upper[i] - qi[:PANDA_DRIVEN])))
         for q in closed_loop.q for i, qi in enumerate(q))
     assert margin < 1e-3
 

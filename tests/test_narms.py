@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from app.scenario import load_scenario, parse_scenario, scenario_to_dict
@@ -20,7 +21,8 @@ from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
 from app.sim.setup import build_arms, build_scene
 from app.web import meshes
-from tests.support import ROOT, scenario_path
+from app.model.robot import build_arm_model
+from tests.support import PANDA_DRIVEN, PANDA_GRASP, ROOT, scenario_path
 
 STEPS = 300
 RCM_MAX_M = 10e-6
@@ -97,6 +99,8 @@ def test_ur5_arm_loads_and_builds_its_model_and_meshes() -> None:
     assert [a.robot.name for a in arms] == ["panda", "panda", "panda", "ur5"]
     ur = arms[-1]
     assert (ur.n_arm, ur.n_driven, ur.grasp_index, ur.nq) == (6, 8, 8, 9)
+    panda = build_arm_model("p", pin.SE3.Identity())
+    assert (panda.n_driven, panda.grasp_index) == (PANDA_DRIVEN, PANDA_GRASP)
     np.testing.assert_allclose(ur.T_world_base.translation, UR5_FRONT["base_position_m"])
     links = meshes.arm_link_meshes(ur)
     assert [m.frame for m in links] == ["base_link", "shoulder_link", "upper_arm_link",
@@ -110,9 +114,6 @@ def test_ur5_arm_loads_and_builds_its_model_and_meshes() -> None:
     assert q == (0.0, -1.5, 1.5, -1.5, -1.5, 0.0, 0.0, 0.0, 0.0)
 
 
-@pytest.mark.xfail(strict=False, reason="the controller still drives the Panda's 9 joints "
-                   "per arm (app.model.robot.N_CONTROLLED): for a UR5 arm (8 driven joints) "
-                   "that includes the grasp; passes once the N-arm controller lands")
 def test_ur5_arm_runs_beside_pandas_end_to_end() -> None:
     document = scenario_to_dict(load_scenario(scenario_path("three_arms")))
     del document["arms"]["front"]

@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app.controller import ObstacleSample
-from app.model.robot import N_CONTROLLED
+from tests.support import PANDA_DRIVEN
 from app.scenario import load_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.setup import Scene, build_scene
@@ -74,8 +74,8 @@ def test_invariants_hold_for_any_input(teleop_scene: Scene, plan: list[dict]) ->
     q = [qi.copy() for qi in scene.q0]
     T0 = [tr.sample(0.0).T_world_target for tr in scene.trajectories]
     centre = np.array(scene.scenario.obstacles[0].centre_m)
-    lower = [a.q_lower[:N_CONTROLLED] for a in scene.arms]
-    upper = [a.q_upper[:N_CONTROLLED] for a in scene.arms]
+    lower = [a.q_lower[:PANDA_DRIVEN] for a in scene.arms]
+    upper = [a.q_upper[:PANDA_DRIVEN] for a in scene.arms]
     dt = scene.scenario.dt_s
     try:
         for seg in plan:
@@ -102,8 +102,8 @@ def test_invariants_hold_for_any_input(teleop_scene: Scene, plan: list[dict]) ->
                 q = ctl.integrate(q, res.dq)
                 for i, qi in enumerate(q):
                     assert np.all(np.isfinite(qi))
-                    assert np.all(qi[:N_CONTROLLED] >= lower[i] - 1e-12)
-                    assert np.all(qi[:N_CONTROLLED] <= upper[i] + 1e-12)
+                    assert np.all(qi[:PANDA_DRIVEN] >= lower[i] - 1e-12)
+                    assert np.all(qi[:PANDA_DRIVEN] <= upper[i] + 1e-12)
                 for rep in res.arms:
                     assert rep.rcm_error_m < RCM_LIMIT_M
                 for pair, pr in zip(ctl.pairs, res.pairs, strict=True):

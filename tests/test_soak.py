@@ -18,7 +18,7 @@ import pinocchio as pin
 import pytest
 
 from app.controller import StepResult
-from app.model.robot import N_CONTROLLED
+from tests.support import PANDA_DRIVEN
 from app.soak import SoakConfig, rss_kb, run_soak
 from app.web.control_loop import ControlLoop, load_scene
 from app.web.control_process import _from_wire, _to_wire
@@ -75,7 +75,7 @@ def test_each_violation_is_counted(
     assert not m.observe(bad_q, res)
     assert m.summary().non_finite == 1 and "non-finite q" in m.summary().first_violation
 
-    bad_dq = replace(res, dq=[res.dq[0], np.full(N_CONTROLLED, np.inf)])
+    bad_dq = replace(res, dq=[res.dq[0], np.full(PANDA_DRIVEN, np.inf)])
     assert not m.observe(q, bad_dq)
     assert m.summary().non_finite == 2
 

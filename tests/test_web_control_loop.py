@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.model.robot import GRASP_INDEX, N_CONTROLLED
+from tests.support import PANDA_DRIVEN, PANDA_GRASP
 from app.web.control_loop import OBSTACLE_FOLLOW_SPEED_M_S, ControlLoop, load_scene
 from app.web.inputs import InputSlot, LiveSettings, LoadScenario, PoseInput
 from app.web.snapshot import Snapshot
@@ -76,12 +76,12 @@ def test_grasp_opens_jaws_without_moving_the_tip(loop: ControlLoop) -> None:
     tip0 = loop.snapshot.arms[1].T_world_tip.translation.copy()
     loop.slot.set_grasp(1, 0.4)
     snap = loop.run_cycles(2)
-    assert snap.arms[1].q[GRASP_INDEX] == pytest.approx(0.4)
+    assert snap.arms[1].q[PANDA_GRASP] == pytest.approx(0.4)
     assert np.allclose(snap.arms[1].T_world_tip.translation, tip0, atol=1e-6)
     loop.slot.set_grasp(1, 5.0)
     snap = loop.run_cycles(1)
     arm = snap.scene.arms[1]
-    assert snap.arms[1].q[GRASP_INDEX] == pytest.approx(arm.q_upper[GRASP_INDEX])
+    assert snap.arms[1].q[PANDA_GRASP] == pytest.approx(arm.q_upper[PANDA_GRASP])
 
 
 def test_obstacle_drag_changes_collision_rows(loop: ControlLoop) -> None:
@@ -173,9 +173,9 @@ def test_unreachable_target_is_followed_within_rcm_and_limits(loop: ControlLoop)
 
     def limits_ok(s: Snapshot) -> None:
         rcm_ok(s)
-        q = s.arms[0].q[:N_CONTROLLED]
-        assert np.all(q >= arm.q_lower[:N_CONTROLLED] - 1e-6)
-        assert np.all(q <= arm.q_upper[:N_CONTROLLED] + 1e-6)
+        q = s.arms[0].q[:PANDA_DRIVEN]
+        assert np.all(q >= arm.q_lower[:PANDA_DRIVEN] - 1e-6)
+        assert np.all(q <= arm.q_upper[:PANDA_DRIVEN] + 1e-6)
 
     def flagged(s: Snapshot) -> bool:
         return monitor.update(s)[0]

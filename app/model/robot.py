@@ -68,10 +68,6 @@ ROBOTS: dict[str, RobotKind] = {
 }
 """The arm models a scenario may name (``arms.<name>.robot``)."""
 DEFAULT_ROBOT = "panda"
-N_ARM = 7
-N_CONTROLLED = 9
-GRASP_INDEX = 9
-# TEMPORARY (being removed): the Panda's counts, for code not yet reading them from ArmModel.
 
 
 @dataclass(frozen=True)
