@@ -1,14 +1,17 @@
-"""Hierarchical QP collision avoidance for two surgical manipulators.
+"""Hierarchical QP collision avoidance for surgical manipulators (1 to 4 arms).
 
 The package is laid out by responsibility:
 
 - :mod:`app.model`     pinocchio arm+tool models, coal collision geometry, kinematic state;
-- :mod:`app.tasks`     task residuals and Jacobians (RCM, pose, collision, manipulability);
-- :mod:`app.limits`    joint limits and the velocity damper (inequalities);
+- :mod:`app.config`    the controller's configuration records and per-cycle inputs;
+- :mod:`app.configuration` one cycle's kinematics, pose rows and collision pairs;
+- :mod:`app.tasks`     task objects, one per module (RCM, tracking, hold, orientation,
+                        avoidance, manipulability, joint centering);
+- :mod:`app.limits`    joint limits, velocity damper, insertion limits (inequalities);
+- :mod:`app.hierarchy` levels as lists of tasks and limits, QP sizes derived from them;
 - :mod:`app.hqp`       the prioritised cascade of level QPs (DAQP first, a primal
                         active set and proxsuite as fallbacks; numba kernels);
-- :mod:`app.assembly`  every level's rows in one compiled call;
-- :mod:`app.controller` the two-arm hierarchy wired from tasks and limits;
+- :mod:`app.controller` the default hierarchy and the control cycle;
 - :mod:`app.scenario`  TOML scenario files, trajectories and obstacle motion;
 - :mod:`app.sim`       headless runs, metrics, plots and the report;
 - :mod:`app.web`       the viser teleoperation front end (the only UI code);
@@ -112,7 +115,7 @@ def _cache_key(root: _Path) -> str:
     """Hash of the package location and of the sources its kernels depend on.
 
     numba's own cache only checks the file that defines a kernel: a kernel that
-    calls kernels from other modules (``app.assembly``) would keep running stale
+    calls kernels from other modules (``app.tasks.rcm``) would keep running stale
     machine code after those change.  The key hashes the kernel modules and every
     ``app`` module they import, transitively (:func:`_kernel_sources`), so an edit
     there recompiles everything once, and an edit anywhere else (the web front

@@ -61,7 +61,7 @@ def test_editing_web_or_sim_code_keeps_the_key(tmp_path: Path) -> None:
 def test_editing_a_kernel_dependency_changes_the_key(tmp_path: Path) -> None:
     root = _copy(tmp_path)
     keys = {app._cache_key(root)}
-    for rel in ("tasks/base.py", "hqp/kernels.py", "model/state.py", "assembly.py"):
+    for rel in ("tasks/base.py", "hqp/kernels.py", "model/state.py", "configuration.py"):
         path = root / rel
         path.write_text(path.read_text() + "\n# an edit\n")
         keys.add(app._cache_key(root))
