@@ -369,7 +369,7 @@ MISSING = [
     (FULL, "speed_m_s = 0.02\n", "obstacles.ball.speed_m_s"),
     (FULL, "waypoints_m = [[0.0, -0.05, 0.2], [0.02, 0.0, 0.25]]\n", "obstacles.path.waypoints_m"),
     (FULL, "speed_m_s = 0.01\n", "obstacles.path.speed_m_s"),
-    (FULL, "centre_m = [0.0, 0.0, 0.3]\n", "obstacles.still.centre_m"),
+    (FULL, "centre_m = [0.0, 0.0, 0.3]\n", "obstacles.still.position_m"),
     (FULL, "radius_m = 0.005\n", "obstacles.still.radius_m"),
 ]
 
@@ -499,8 +499,9 @@ def test_to_dict_layout(tmp_path: Path) -> None:
     assert document["scenario"]["dt_s"] == 0.002
     assert document["arms"]["left"]["target"]["normal"] == [0.0, 1.0, 1.0]
     assert "rpy_rad" not in document["arms"]["left"]["target"]  # None omitted
-    assert document["obstacles"]["still"] == {
-        "centre_m": [0.0, 0.0, 0.3], "radius_m": 0.005, "motion": "static"}
+    assert document["obstacles"]["still"] == {  # centre_m is written as position_m
+        "shape": "sphere", "position_m": [0.0, 0.0, 0.3], "rpy_rad": [0.0, 0.0, 0.0],
+        "radius_m": 0.005, "motion": "static"}
     assert "end_m" not in document["obstacles"]["path"]
     assert "obstacles" not in scenario_to_dict(load_scenario(_write(tmp_path, MINIMAL)))
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from app.errors import ScenarioError
-from app.scenario import ranges
+from app.scenario import meshfile, ranges
 from app.scenario.spec import (
     ArmSpec,
     CircleTarget,
@@ -338,9 +338,30 @@ _TARGETS: dict[str, tuple[type, dict[str, Rule], tuple[str, ...]]] = {
     "circle": (CircleTarget, _CIRCLE, ("centre_m", "radius_m", "period_s")),
 }
 
+_radius = _float(gt=0, le=ranges.RADIUS_M, unit="m")
+
+
+def _size(value: object, where: str) -> Vec3:
+    """Rule for a box's full edge lengths ``[x, y, z]``, each in (0, SIZE_M]."""
+    size = _numbers(value, where, (3,))
+    if not all(0.0 < s <= ranges.SIZE_M for s in size):
+        _fail(where, f"must have every edge > 0 and <= {ranges.SIZE_M:g} [m]", value)
+    return (size[0], size[1], size[2])
+
+
+_SHAPES: dict[str, tuple[dict[str, Rule], tuple[str, ...]]] = {
+    "sphere": ({"radius_m": _radius}, ("radius_m",)),
+    "capsule": ({"radius_m": _radius,
+                 "length_m": _float(gt=0, le=ranges.SIZE_M, unit="m")}, ("radius_m", "length_m")),
+    "box": ({"size_m": _size}, ("size_m",)),
+    "mesh": ({"file": _str, "scale": _float(gt=0, le=ranges.MESH_SCALE)}, ("file",)),
+}
+_SHAPE_KEYS = {key for rules, _ in _SHAPES.values() for key in rules}
 _STATIC: dict[str, Rule] = {
+    "shape": _str,
+    "position_m": _point,
     "centre_m": _point,
-    "radius_m": _float(gt=0, le=ranges.RADIUS_M, unit="m"),
+    "rpy_rad": _angles,
     "motion": _str,
 }
 _MOVING: dict[str, Rule] = {
@@ -397,14 +418,48 @@ def _arm(name: str, value: object, where: str) -> ArmSpec:
     return ArmSpec(name=name, **spec)
 
 
-def _obstacle(name: str, value: object, where: str) -> ObstacleSpec:
-    """Read one ``[obstacles.<name>]`` table; its ``motion`` selects the permitted keys."""
+def _obstacle(name: str, value: object, where: str, scenario_dir: Path | None = None
+              ) -> ObstacleSpec:
+    """Read one ``[obstacles.<name>]`` table; its ``shape`` and ``motion`` select the
+    permitted keys.  A mesh ``file`` is found and checked here (:mod:`app.scenario.meshfile`)."""
     table = _table(value, where)
+    shape = _choose(table, where, "shape", _SHAPES, default="sphere")
     motion = _choose(table, where, "motion", _MOTIONS, default="static")
+    shape_rules, shape_required = _SHAPES[shape]
+    for key, item in table.items():
+        if key in _SHAPE_KEYS and key not in shape_rules:
+            _fail(_join(where, key), f"unknown key for shape {shape!r}", item)
+    if "position_m" in table and "centre_m" in table:
+        _fail(_join(where, "centre_m"), "give position_m or its synonym centre_m, not both",
+              table["centre_m"])
+    if "position_m" not in table and "centre_m" not in table:
+        _fail(_join(where, "position_m"), "required key is missing (centre_m is accepted as "
+              "its synonym)")
     rules, required = _MOTIONS[motion]
-    spec = _read(table, where, rules, ("centre_m", "radius_m", *required),
+    spec = _read(table, where, {**rules, **shape_rules}, (*shape_required, *required),
                  f" for motion {motion!r}")
+    if "centre_m" in spec:
+        spec["position_m"] = spec.pop("centre_m")
+    if shape == "mesh":
+        spec["mesh_path"] = _mesh_path(spec["file"], spec.get("scale", 1.0), where, scenario_dir)
     return ObstacleSpec(name=name, **spec)
+
+
+def _mesh_path(file: str, scale: float, where: str, scenario_dir: Path | None) -> Path:
+    """Where a mesh obstacle's ``file`` is, after checking that the mesh is usable."""
+    from app.resources import assets_dir
+
+    path = meshfile.resolve_mesh_path(file, scenario_dir)
+    if path is None:
+        folders = ([str(scenario_dir)] if scenario_dir is not None else []) + [str(assets_dir())]
+        _fail(_join(where, "file"), "no such file (relative paths are looked up in "
+              + " then ".join(folders) + ")", file)
+    try:
+        meshfile.read_mesh(path, scale)
+    except meshfile.MeshFileError as exc:
+        key = exc.key
+        _fail(_join(where, key), f"{path}: {exc}", file if key == "file" else scale)
+    return path
 
 
 def _collision(value: object, dt_s: float) -> CollisionSpec:
@@ -436,7 +491,9 @@ def _scenario(raw: object, source: Path | None) -> Scenario:
     arms = _named(top["arms"], "arms", _arm)
     if not 1 <= len(arms) <= 2:
         _fail("arms", "must define 1 or 2 arms", [arm.name for arm in arms])
-    obstacles = _named(top.get("obstacles", {}), "obstacles", _obstacle)
+    scenario_dir = None if source is None else source.parent
+    obstacles = _named(top.get("obstacles", {}), "obstacles",
+                       lambda name, raw, where: _obstacle(name, raw, where, scenario_dir))
     return Scenario(arms=arms, obstacles=obstacles, tasks=tasks, collision=collision,
                     source=source, **head)
 
@@ -585,7 +642,7 @@ def _plain(obj: object) -> Any:
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     """Return a TOML-ready dict in the scenario file layout (inverse of :func:`parse_scenario`).
 
-    ``None`` fields are omitted and each obstacle only carries the keys of its motion, so
+    ``None`` fields are omitted and each obstacle only carries the keys of its shape and motion, so
     ``parse_scenario(scenario_to_dict(s), s.source) == s``.
 
     Args:
@@ -612,12 +669,14 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "arms": arms,
     }
     if scenario.obstacles:
-        document["obstacles"] = {
-            obstacle.name: {
-                key: value
-                for key, value in _plain(obstacle).items()
-                if key in _MOTIONS[obstacle.motion][0]
-            }
-            for obstacle in scenario.obstacles
-        }
+        document["obstacles"] = {obstacle.name: _obstacle_dict(obstacle)
+                                 for obstacle in scenario.obstacles}
     return document
+
+
+def _obstacle_dict(obstacle: ObstacleSpec) -> dict[str, Any]:
+    """An obstacle's table: the keys of its shape and motion (``position_m``, not the
+    synonym; ``mesh_path`` is found again from ``file``)."""
+    allowed = {**_MOTIONS[obstacle.motion][0], **_SHAPES[obstacle.shape][0]}
+    return {key: value for key, value in _plain(obstacle).items()
+            if key in allowed and key != "centre_m"}

@@ -59,7 +59,20 @@ least this [m]: a narrower ramp makes beta (Lipschitz ``1/gap``) or the damper
 (rate ``xi/gap``) switch within one step."""
 
 RADIUS_M = 0.5
-"""Largest obstacle radius and path radius [m]."""
+"""Largest obstacle radius (sphere, capsule) and path radius [m]."""
+SIZE_M = 1.0
+"""Largest obstacle edge (box ``size_m``) and capsule ``length_m`` [m]."""
+MESH_EXTENT_M = 1.0
+"""Every vertex of a scaled obstacle mesh lies within this of the mesh's own origin,
+per coordinate [m] (a mesh in millimetres read as metres is 1000 times too big)."""
+MESH_SCALE = 1e3
+"""Largest mesh ``scale`` (dimensionless; it must also be > 0)."""
+MESH_FILE_BYTES_MAX = 20_000_000
+"""Largest obstacle mesh file [bytes]: refused before trimesh parses it (an ASCII STL of
+:data:`MESH_FACES_MAX` triangles is ~5 MB)."""
+MESH_FACES_MAX = 20_000
+"""Most triangles of an obstacle mesh after loading (its convex hull is what the
+distance queries use, :mod:`app.model.obstacles`; a larger file is a mistake)."""
 PERIOD_S = 3600.0
 """Longest path period [s]."""
 

@@ -9,6 +9,7 @@ that trocar.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -73,24 +74,69 @@ class ArmSpec:
     grasp_rad: float = 0.0
 
 
+ObstacleKind = Literal["sphere", "capsule", "box", "mesh"]
+
+
 @dataclass(frozen=True)
 class ObstacleSpec:
-    """A spherical obstacle, static or moving at constant speed along a polyline.
+    """An obstacle of any shape, static or moving at constant speed along a polyline.
 
-    ``motion = "linear"`` goes from ``centre_m`` to ``end_m``; ``"waypoints"``
-    visits ``centre_m`` then each of ``waypoints_m``.  Motion starts at
-    ``start_time_s``; ``loop`` returns to the start and repeats.
+    Shape (``shape``), in the obstacle's own frame:
+
+    - ``"sphere"``: ``radius_m``;
+    - ``"capsule"``: ``radius_m`` and ``length_m`` (the segment between the two
+      hemisphere centres), axis along the local z;
+    - ``"box"``: ``size_m`` = full edge lengths along the local x, y, z;
+    - ``"mesh"``: the triangle mesh ``file`` (as written in the scenario; ``mesh_path``
+      is where the loader found it) scaled by ``scale``; the distance queries use its
+      convex hull (:mod:`app.model.obstacles`).
+
+    Pose: the frame's origin is at ``position_m`` (the scenario key ``centre_m`` is
+    its synonym) and it is turned by ``rpy_rad`` (roll-pitch-yaw, fixed axes X, Y, Z,
+    as :func:`app.scenario.trajectory.rotation_from_rpy`).  Motion moves the origin
+    only, the orientation stays: ``motion = "linear"`` goes from ``position_m`` to
+    ``end_m``; ``"waypoints"`` visits ``position_m`` then each of ``waypoints_m``.
+    Motion starts at ``start_time_s``; ``loop`` returns to the start and repeats.
     """
 
     name: str
-    centre_m: Vec3
-    radius_m: float
+    position_m: Vec3
+    radius_m: float = 0.0
+    """Radius of a sphere or capsule [m]; 0 for the other shapes."""
+    shape: ObstacleKind = "sphere"
+    length_m: float = 0.0
+    """Capsule length between the hemisphere centres [m]; 0 for the other shapes."""
+    size_m: Vec3 | None = None
+    file: str | None = None
+    scale: float = 1.0
+    mesh_path: Path | None = None
+    rpy_rad: Vec3 = (0.0, 0.0, 0.0)
     motion: Literal["static", "linear", "waypoints"] = "static"
     end_m: Vec3 | None = None
     waypoints_m: tuple[Vec3, ...] = ()
     speed_m_s: float = 0.0
     start_time_s: float = 0.0
     loop: bool = False
+
+    @property
+    def centre_m(self) -> Vec3:
+        """The origin of the obstacle's frame [m] (the old name of ``position_m``)."""
+        return self.position_m
+
+    @property
+    def bounding_radius_m(self) -> float:
+        """Radius of the smallest sphere about ``position_m`` that holds the shape [m]."""
+        if self.shape == "sphere":
+            return self.radius_m
+        if self.shape == "capsule":
+            return self.radius_m + 0.5 * self.length_m
+        if self.shape == "box":
+            assert self.size_m is not None
+            return 0.5 * math.sqrt(sum(s * s for s in self.size_m))
+        from app.scenario.meshfile import read_mesh
+
+        assert self.mesh_path is not None
+        return read_mesh(self.mesh_path, self.scale).bounding_radius_m
 
 
 @dataclass(frozen=True)

@@ -94,11 +94,11 @@ class Trajectory:
 
 
 class ObstacleMotion:
-    """Position [m] and velocity [m/s] of a spherical obstacle over time."""
+    """Position [m] and velocity [m/s] of an obstacle's origin over time (orientation fixed)."""
 
     def __init__(self, spec: ObstacleSpec) -> None:
         self.spec = spec
-        start = np.asarray(spec.centre_m, float)
+        start = np.asarray(spec.position_m, float)
         if spec.motion == "linear":
             assert spec.end_m is not None
             pts = [start, np.asarray(spec.end_m, float)]
