@@ -51,7 +51,8 @@ from app.errors import SolverError
 from app.hqp import HierarchicalQP, LevelProblem, LevelReport, LevelSpec
 from app.limits import joint_velocity_bounds
 from app.limits.insertion import INFLUENCE_M as INSERTION_INFLUENCE_M
-from app.model.collision import CAPSULES, CapsuleShape, SphereShape, tool_capsules
+from app.model.collision import CAPSULES, CapsuleShape, tool_capsules
+from app.model.obstacles import ObstacleShape
 from app.model.robot import N_CONTROLLED, ArmModel
 from app.model.state import ArmState
 from app.scenario.spec import CollisionSpec, TaskSpec
@@ -82,10 +83,14 @@ MAX_STEP_RAD = 0.005
 
 @dataclass
 class ObstacleSample:
-    """An obstacle sphere at one instant: centre [m], velocity [m/s], radius [m]."""
+    """An obstacle at one instant: its origin [m] and that point's velocity [m/s];
+    optionally its orientation (3x3, world from obstacle; ``None``: the spec's
+    ``rpy_rad``) and angular velocity [rad/s] (``None``: not turning)."""
 
     centre_m: np.ndarray
     velocity_m_s: np.ndarray
+    rotation: np.ndarray | None = None
+    angular_velocity_rad_s: np.ndarray | None = None
 
 
 @dataclass
@@ -136,14 +141,14 @@ class HqpController:
     Args:
         arms: arm models (their order fixes the column blocks of ``dq``).
         trocars_m: trocar point of each arm [m].
-        obstacle_radii_m: radius of each obstacle sphere [m].
+        obstacles: the obstacles' shapes (:class:`~app.model.obstacles.ObstacleShape`).
         tasks, collision: gains and switches (see :mod:`app.scenario.spec`).
         dt_s: control period [s].
         max_step_rad: largest joint motion per period [rad] (:data:`MAX_STEP_RAD`).
     """
 
     def __init__(self, arms: list[ArmModel], trocars_m: list[np.ndarray],
-                 obstacle_radii_m: list[float], tasks: TaskSpec, collision: CollisionSpec,
+                 obstacles: list[ObstacleShape], tasks: TaskSpec, collision: CollisionSpec,
                  dt_s: float, obstacle_names: list[str] | None = None,
                  max_step_rad: float = MAX_STEP_RAD) -> None:
         self.arms = arms
@@ -159,14 +164,14 @@ class HqpController:
         self.pose = PoseTask(tasks.tracking_gain_per_s, tasks.tracking_max_linear_m_s,
                              tasks.tracking_max_angular_rad_s)
         self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
-        self.spheres = [SphereShape(r) for r in obstacle_radii_m]
-        names = obstacle_names or [f"obstacle{i}" for i in range(len(self.spheres))]
+        self.obstacles = list(obstacles)
+        names = obstacle_names or [f"obstacle{i}" for i in range(len(self.obstacles))]
         self.pairs: list[CollisionPair] = []
         for i, arm in enumerate(arms):
             for c in self.capsules[i]:
-                for k, sph in enumerate(self.spheres):
+                for k, shape in enumerate(self.obstacles):
                     self.pairs.append(CollisionPair(f"{arm.name}.{c.spec.name}|{names[k]}", i, c,
-                                                    sphere=sph, obstacle_index=k))
+                                                    obstacle=shape, obstacle_index=k))
         # Tool-tool pairs always exist and are always measured (a contact is reported
         # whatever is switched on); ``collision.tool_tool`` only switches their rows.
         for a in range(self.n_arms):
@@ -249,7 +254,7 @@ class HqpController:
         q = [a.neutral() for a in self.arms]
         self.update_kinematics(q)
         targets = [TargetSample(st.T_world_tip.copy(), np.zeros(6)) for st in self.states]
-        far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.spheres]
+        far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.obstacles]
         self.step(q, targets, far)
         self.hqp.reset()
 
@@ -280,10 +285,12 @@ class HqpController:
 
     def evaluate_pair_batch(self, obstacles: list[ObstacleSample]) -> PairBatch:
         """Distances and Jacobian rows of every pair as arrays (kinematics must be current)."""
-        for sph, ob in zip(self.spheres, obstacles, strict=True):
-            sph.place(ob.centre_m)
+        for shape, ob in zip(self.obstacles, obstacles, strict=True):
+            shape.place(ob.centre_m, ob.rotation)
         return evaluate_pairs(self.pairs, self.states, [ob.velocity_m_s for ob in obstacles],
-                              self.n, self._pair_index)
+                              self.n, self._pair_index,
+                              [ob.angular_velocity_rad_s for ob in obstacles],
+                              [ob.centre_m for ob in obstacles])
 
     def evaluate_pairs(self, obstacles: list[ObstacleSample]) -> list[PairResult]:
         """Distances and Jacobian rows of every pair, one result each."""

@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
+from app.model.collision import SphereShape
 from app.scenario import load_scenario, parse_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.metrics import compute_metrics
@@ -196,8 +197,8 @@ def _direct_controller(**changes: object) -> tuple[HqpController, list[np.ndarra
     col = dataclasses.replace(sc.collision, **{k: v for k, v in changes.items()
                                                if hasattr(sc.collision, k)})
     radius = float(changes.get("radius_m", sc.obstacles[0].radius_m))  # type: ignore[arg-type]
-    ctl = HqpController(scene.arms, [np.asarray(a.trocar_m) for a in sc.arms], [radius],
-                        tasks, col, sc.dt_s, ["ball"])
+    ctl = HqpController(scene.arms, [np.asarray(a.trocar_m) for a in sc.arms],
+                        [SphereShape(radius)], tasks, col, sc.dt_s, ["ball"])
     return ctl, scene.q0, scene.trajectories
 
 

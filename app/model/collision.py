@@ -1,4 +1,6 @@
-"""Coal collision geometry: tool capsules and obstacle spheres, pairwise distances.
+"""Coal collision geometry: tool capsules, obstacle spheres, pairwise distances.
+
+Obstacles of other shapes (capsule, box, mesh) are :mod:`app.model.obstacles`.
 
 Each tool carries three capsules (paper Fig. 4C splits shaft and jaw; we add the
 11.5 mm wrist link between them so no part of the tool is uncovered):
@@ -19,7 +21,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from app.model.obstacles import ObstacleShape
 from app.model.robot import ToolGeometry
+from app.scenario.spec import ObstacleSpec
 
 CapsuleName = str  # "shaft" | "wrist" | "jaw"
 CAPSULES: tuple[CapsuleName, ...] = ("shaft", "wrist", "jaw")
@@ -88,16 +92,15 @@ class CapsuleShape:
         return c - h, c + h
 
 
-class SphereShape:
-    """A coal sphere of radius ``radius_m`` at ``centre_m`` (world)."""
+class SphereShape(ObstacleShape):
+    """A coal sphere of radius ``radius_m`` [m]; :meth:`place` puts its centre (world).
+
+    The sphere case of :class:`~app.model.obstacles.ObstacleShape`, built from a radius.
+    """
 
     def __init__(self, radius_m: float) -> None:
-        self.radius_m = radius_m
-        self.geometry = coal.Sphere(radius_m)
-        self.transform = coal.Transform3s()
-
-    def place(self, centre_m: np.ndarray) -> None:
-        self.transform.setTranslation(np.asarray(centre_m, dtype=float))
+        super().__init__(ObstacleSpec(name="sphere", position_m=(0.0, 0.0, 0.0),
+                                      radius_m=float(radius_m)))
 
 
 _REQUEST = coal.DistanceRequest()

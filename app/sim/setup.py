@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -17,6 +18,7 @@ import pinocchio as pin
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
+from app.model.obstacles import ObstacleShape
 from app.model.robot import GRASP_INDEX, N_ARM, ArmModel, build_arm_model
 from app.scenario.spec import Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
@@ -34,7 +36,7 @@ class Scene:
     q0: list[np.ndarray]
 
     def obstacle_samples(self, t_s: float) -> list[ObstacleSample]:
-        """Obstacle centres and velocities at ``t_s``."""
+        """Obstacle origins and velocities at ``t_s`` (orientations fixed: the spec's)."""
         return [ObstacleSample(*m.sample(t_s)) for m in self.obstacles]
 
 
@@ -45,6 +47,12 @@ def build_arms(scenario: Scenario) -> list[ArmModel]:
             for a in scenario.arms]
 
 
+def obstacle_shapes(scenario: Scenario) -> list[ObstacleShape]:
+    """The coal shapes of the scenario's obstacles, at their start poses."""
+    folder = None if scenario.source is None else Path(scenario.source).parent
+    return [ObstacleShape(o, folder) for o in scenario.obstacles]
+
+
 def build_scene(scenario: Scenario) -> Scene:
     """Models, controller, trajectories, obstacle motions and the initial joints."""
     arms = build_arms(scenario)
@@ -52,8 +60,8 @@ def build_scene(scenario: Scenario) -> Scene:
     trajectories = [Trajectory(spec.target, t, arm.T_world_base.rotation)
                     for spec, t, arm in zip(scenario.arms, trocars, arms, strict=True)]
     obstacles = [ObstacleMotion(o) for o in scenario.obstacles]
-    controller = HqpController(arms, trocars, [o.radius_m for o in scenario.obstacles],
-                               scenario.tasks, scenario.collision, scenario.dt_s,
+    controller = HqpController(arms, trocars, obstacle_shapes(scenario), scenario.tasks,
+                               scenario.collision, scenario.dt_s,
                                [o.name for o in scenario.obstacles])
     seeds = []
     for arm, spec in zip(arms, scenario.arms, strict=True):
@@ -152,4 +160,5 @@ def _check_insertion(ik: HqpController, q: list[np.ndarray], trocars: list[np.nd
             f"range [{lo:g}, {hi:g}] m (tasks.shaft_trocar_min_m, shaft_trocar_max_m): {how}")
 
 
-__all__ = ["N_ARM", "Scene", "build_arms", "build_scene", "find_initial_configuration"]
+__all__ = ["N_ARM", "Scene", "build_arms", "build_scene", "find_initial_configuration",
+           "obstacle_shapes"]

@@ -8,6 +8,10 @@ the distance).  This replaces the paper's eq. (11)-(12), which differentiates th
 point-to-segment distance by hand, with the same derivative for any pair of convex
 shapes coal supports.  A tool-tool pair puts ``-n^T J_a`` in the columns of
 arm a and ``+n^T J_b`` in those of arm b, so both tools move to avoid each other.
+
+An obstacle moving with velocity ``v`` [m/s] and angular velocity ``omega`` [rad/s]
+about its origin ``c`` moves its witness point at ``v + omega x (p_b - c)``, so the
+distance changes by ``d_dot_ext = n^T (v + omega x (p_b - c))`` at fixed joints.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery, SphereShape
+from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery
+from app.model.obstacles import ObstacleShape
 from app.model.state import ArmState
 
 N_DRIVEN = 9
@@ -59,7 +64,7 @@ class PairResult:
 
 
 class CollisionPair:
-    """A capsule of arm ``arm_a`` against an obstacle sphere or another arm's capsule.
+    """A capsule of arm ``arm_a`` against an obstacle (any shape) or another arm's capsule.
 
     Args:
         label: human-readable name (``left.jaw|ball``).
@@ -67,23 +72,28 @@ class CollisionPair:
         capsule_a: the capsule shape of arm a.
         arm_b: index of the other arm, or ``None`` for an obstacle.
         capsule_b: the other arm's capsule (tool-tool pair).
-        sphere: the obstacle (arm-obstacle pair).
+        obstacle: the obstacle (arm-obstacle pair); ``sphere`` is its older name.
         obstacle_index: index of that obstacle in the scene.
     """
 
     def __init__(self, label: str, arm_a: int, capsule_a: CapsuleShape, *,
                  arm_b: int | None = None, capsule_b: CapsuleShape | None = None,
-                 sphere: SphereShape | None = None, obstacle_index: int | None = None) -> None:
-        if (capsule_b is None) == (sphere is None):
-            raise ValueError("a pair needs exactly one of capsule_b and sphere")
+                 obstacle: ObstacleShape | None = None, obstacle_index: int | None = None,
+                 sphere: ObstacleShape | None = None) -> None:
+        if obstacle is not None and sphere is not None:
+            raise ValueError("give obstacle or its older name sphere, not both")
+        obstacle = obstacle if obstacle is not None else sphere
+        if (capsule_b is None) == (obstacle is None):
+            raise ValueError("a pair needs exactly one of capsule_b and obstacle")
         self.label = label
         self.arm_a = arm_a
         self.capsule_a = capsule_a
         self.arm_b = arm_b
         self.capsule_b = capsule_b
-        self.sphere = sphere
+        self.obstacle = obstacle
+        self.sphere = obstacle  # the older name
         self.obstacle_index = obstacle_index
-        shape_b = capsule_b if capsule_b is not None else sphere
+        shape_b = capsule_b if capsule_b is not None else obstacle
         assert shape_b is not None
         self._shape_b = shape_b
         self._distance = DistanceFunctor(capsule_a.geometry, shape_b.geometry)
@@ -102,8 +112,13 @@ class CollisionPair:
                                    normal)
 
     def evaluate(self, states: list[ArmState], obstacle_velocity: np.ndarray | None = None,
-                 n_total: int | None = None) -> PairResult:
-        """Distance, witness points and Jacobian row over all arms' driven joints."""
+                 n_total: int | None = None,
+                 obstacle_angular_velocity: np.ndarray | None = None) -> PairResult:
+        """Distance, witness points and Jacobian row over all arms' driven joints.
+
+        ``obstacle_velocity`` [m/s] is that of the obstacle's origin (where it is
+        placed) and ``obstacle_angular_velocity`` [rad/s] its rotation about it.
+        """
         n_total = n_total if n_total is not None else N_DRIVEN * len(states)
         res = self.query()
         J = np.zeros(n_total)
@@ -116,8 +131,13 @@ class CollisionPair:
             sb = self.arm_b * N_DRIVEN
             J[sb:sb + N_DRIVEN] += _normal_row(states[self.arm_b], self.capsule_b, res.p_b,
                                                res.normal)
-        elif obstacle_velocity is not None:
-            d_dot_ext = float(res.normal @ obstacle_velocity)
+        elif obstacle_velocity is not None or obstacle_angular_velocity is not None:
+            assert self.obstacle is not None
+            v = np.zeros(3) if obstacle_velocity is None else np.asarray(obstacle_velocity, float)
+            if obstacle_angular_velocity is not None:
+                r = res.p_b - self.obstacle.transform.getTranslation()
+                v = v + np.cross(np.asarray(obstacle_angular_velocity, float), r)
+            d_dot_ext = float(res.normal @ v)
         return PairResult(res.distance_m, res.p_a, res.p_b, J, d_dot_ext)
 
 
@@ -218,17 +238,24 @@ class PairIndex:
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                    obstacle_velocities: list[np.ndarray], n_total: int,
-                   index: PairIndex | None = None) -> PairBatch:
+                   index: PairIndex | None = None,
+                   obstacle_angular_velocities: list[np.ndarray | None] | None = None,
+                   obstacle_centres: list[np.ndarray] | None = None) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
-    the per-pair work (``n^T J_p`` for each witness point, ``n . v_obstacle``)
+    the per-pair work (``n^T J_p`` for each witness point, ``n . (v + omega x (p_b - c))``)
     done by :func:`_pair_rows` over the stacked link Jacobians (``index`` caches
     the pair layout).
 
     Args:
-        obstacle_velocities: one velocity [m/s] per obstacle, indexed by ``obstacle_index``.
+        obstacle_velocities: one velocity [m/s] per obstacle (of its origin), indexed by
+            ``obstacle_index``.
         n_total: columns of ``J``, ``N_DRIVEN * len(states)``.
+        obstacle_angular_velocities: one angular velocity [rad/s] per obstacle (``None``
+            entries, or no list, mean 0).
+        obstacle_centres: the obstacles' origins [m] (where they are placed), needed
+            with a nonzero angular velocity.
     """
     P = len(pairs)
     distance = np.empty(P)
@@ -255,19 +282,38 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     if ix.n_arms > n_arms or ix.n_obstacles > len(V) or J_links.shape[1:] != (6, N_DRIVEN):
         raise IndexError(f"pairs refer to {ix.n_arms} arms and {ix.n_obstacles} obstacles; "
                          f"got {n_arms} arm states, {len(V)} obstacle velocities")
-    _pair_rows(J_links, o_links, p_a, p_b, normal, ix.rows, V, J, d_dot_ext)
+    W, C = _rotation_arrays(obstacle_angular_velocities, obstacle_centres, len(V))
+    _pair_rows(J_links, o_links, p_a, p_b, normal, ix.rows, V, W, C, J, d_dot_ext)
     return PairBatch(distance, p_a, p_b, J.reshape(P, n_total), d_dot_ext)
+
+
+def _rotation_arrays(angular: list[np.ndarray | None] | None,
+                     centres: list[np.ndarray] | None, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Angular velocities and origins (n, 3) of the obstacles for :func:`_pair_rows`
+    (zeros when no obstacle turns)."""
+    if angular is None or all(w is None for w in angular):
+        return np.zeros((n, 3)), np.zeros((n, 3))
+    if centres is None:
+        raise ValueError("obstacle_centres are needed with obstacle_angular_velocities")
+    W = np.array([np.zeros(3) if w is None else np.asarray(w, dtype=np.float64).reshape(3)
+                  for w in angular]).reshape(-1, 3)
+    C = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    if len(W) < n or len(C) < n:
+        raise IndexError(f"{len(W)} angular velocities and {len(C)} centres for {n} obstacles")
+    return W, C
 
 
 @njit(cache=True, error_model="numpy")
 def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: np.ndarray,
-               normal: np.ndarray, rows: np.ndarray, v_obstacles: np.ndarray, J: np.ndarray,
+               normal: np.ndarray, rows: np.ndarray, v_obstacles: np.ndarray,
+               w_obstacles: np.ndarray, c_obstacles: np.ndarray, J: np.ndarray,
                d_dot_ext: np.ndarray) -> None:
     """Fill ``J`` (P, n_arms, 9, zeros on entry) and ``d_dot_ext`` (P,) for every pair.
 
     Side A: ``J[k, arm_a] -= n^T J_pa``; side B (tool-tool): ``J[k, arm_b] += n^T J_pb``,
     with ``n^T J_p = n^T J_v + (r x n)^T J_w`` (see :func:`_normal_row`, ``r`` from the
-    link origin [m]); obstacle pairs: ``d_dot_ext[k] = n . v_obstacle`` [m/s].
+    link origin [m]); obstacle pairs: ``d_dot_ext[k] = n . (v + omega x (p_b - c))`` [m/s]
+    with the obstacle's velocity ``v``, angular velocity ``omega`` and origin ``c``.
     """
     for k in range(rows.shape[0]):
         n0, n1, n2 = normal[k, 0], normal[k, 1], normal[k, 2]
@@ -290,5 +336,10 @@ def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: n
                                         + c0 * Jl[3, j] + c1 * Jl[4, j] + c2 * Jl[5, j])
         ob = rows[k, 4]
         if ob >= 0:
-            d_dot_ext[k] = (n0 * v_obstacles[ob, 0] + n1 * v_obstacles[ob, 1]
-                            + n2 * v_obstacles[ob, 2])
+            w0, w1, w2 = w_obstacles[ob, 0], w_obstacles[ob, 1], w_obstacles[ob, 2]
+            r0 = p_b[k, 0] - c_obstacles[ob, 0]
+            r1 = p_b[k, 1] - c_obstacles[ob, 1]
+            r2 = p_b[k, 2] - c_obstacles[ob, 2]
+            d_dot_ext[k] = (n0 * (v_obstacles[ob, 0] + w1 * r2 - w2 * r1)
+                            + n1 * (v_obstacles[ob, 1] + w2 * r0 - w0 * r2)
+                            + n2 * (v_obstacles[ob, 2] + w0 * r1 - w1 * r0))

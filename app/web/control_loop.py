@@ -37,7 +37,7 @@ from app.model.robot import GRASP_INDEX
 from app.scenario import load_scenario
 from app.scenario.spec import CircleTarget, Scenario
 from app.scenario.trajectory import TargetSample
-from app.sim.setup import Scene, build_scene
+from app.sim.setup import Scene, build_scene, obstacle_shapes
 from app.web.history import PlotHistory
 from app.web.inputs import InputSlot, InputState, LiveSettings, LoadScenario, PoseInput
 from app.web.invariants import InvariantMonitor, InvariantSummary
@@ -110,7 +110,7 @@ def build_controller(scene: Scene, settings: LiveSettings) -> HqpController:
                         safety_distance_m=settings.safety_distance_m,
                         damper_influence_distance_m=settings.safety_distance_m + margin)
     return HqpController(scene.arms, [np.asarray(a.trocar_m, float) for a in sc.arms],
-                         [o.radius_m for o in sc.obstacles], tasks, collision, sc.dt_s,
+                         obstacle_shapes(sc), tasks, collision, sc.dt_s,
                          [o.name for o in sc.obstacles])
 
 
