@@ -115,6 +115,9 @@ class DistanceFunctor:
     """
 
     def __init__(self, geom_a: coal.CollisionGeometry, geom_b: coal.CollisionGeometry) -> None:
+        # coal's functor keeps raw pointers to the geometries: hold them, or a temporary
+        # geometry is freed under it (a segmentation fault at the first call).
+        self._geometries = (geom_a, geom_b)
         self._compute = coal.ComputeDistance(geom_a, geom_b)
         self._result = coal.DistanceResult()
 

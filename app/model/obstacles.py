@@ -154,6 +154,12 @@ def _measure() -> None:  # pragma: no cover - a measurement, run by hand
             convex_of(*hull),
         f"mesh, BVHModelOBBRSS ({len(torus.faces)} triangles)": bvh,
     }
+    from app.resources import assets_dir
+
+    blob = read_mesh(assets_dir() / "organ_blob.stl")
+    shapes[f"mesh organ_blob.stl, convex hull ({len(blob.faces)} triangles, "
+           f"{len(blob.hull_vertices_m)} hull points)"] = convex_of(blob.hull_vertices_m,
+                                                                   blob.hull_faces)
     tf_tool = coal.Transform3s(np.eye(3), np.array([0.07, 0.01, 0.005]))
     tf_shape = coal.Transform3s()
     p_a, p_b, n = np.empty(3), np.empty(3), np.empty(3)

@@ -1,0 +1,46 @@
+"""Generate the obstacle meshes shipped in ``assets/`` (run from the repository root).
+
+``python assets/make_meshes.py`` rewrites:
+
+- ``organ_blob.stl``: a bumpy ellipsoid (semi-axes 16 x 11 x 9 mm before the bumps),
+  5120 triangles, in metres, origin at its centre; slightly non-convex, so the
+  controller avoids its convex hull (:mod:`app.model.obstacles`).  Used by
+  ``scenarios/shapes_demo.toml``.
+
+The output is deterministic (no random numbers); commit it with this script.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+HERE = Path(__file__).resolve().parent
+SEMI_AXES_M = np.array([0.016, 0.011, 0.009])
+BUMP = 0.08
+"""Relative height of the bumps."""
+
+
+def organ_blob() -> trimesh.Trimesh:
+    """The bumpy ellipsoid: an icosphere (4 subdivisions) scaled per axis, each vertex
+    pushed along its direction by ``1 + BUMP sin(3 theta) cos(2 phi)``."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    v = np.asarray(sphere.vertices, dtype=np.float64)
+    theta = np.arccos(np.clip(v[:, 2], -1.0, 1.0))
+    phi = np.arctan2(v[:, 1], v[:, 0])
+    radial = 1.0 + BUMP * np.sin(3.0 * theta) * np.cos(2.0 * phi)
+    vertices = v * radial[:, None] * SEMI_AXES_M
+    return trimesh.Trimesh(vertices, np.asarray(sphere.faces), process=False)
+
+
+def main() -> None:
+    mesh = organ_blob()
+    path = HERE / "organ_blob.stl"
+    mesh.export(path)
+    print(f"{path.name}: {len(mesh.faces)} triangles, extents {np.round(mesh.extents, 4)} m")
+
+
+if __name__ == "__main__":
+    main()
