@@ -1,1 +1,2 @@
-"""Data package: the URDF of the surgical tool (installed as ``app.assets``)."""
+"""Data package: the URDF of the surgical tool and the obstacle meshes (installed as
+``app.assets``; ``make_meshes.py`` generates the meshes)."""

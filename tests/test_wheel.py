@@ -105,6 +105,8 @@ def test_wheel_carries_every_module_and_the_data(wheel: Path) -> None:
     modules = {p.relative_to(ROOT).as_posix() for p in (ROOT / "app").rglob("*.py")}
     assert modules <= names, sorted(modules - names)
     assert "app/assets/surgical_tool.urdf" in names
+    meshes = {f"app/assets/{p.name}" for p in (ROOT / "assets").glob("*.stl")}
+    assert meshes and meshes <= names, sorted(meshes - names)
     scenarios = {f"app/scenarios/{p.name}" for p in (ROOT / "scenarios").glob("*.toml")}
     assert scenarios and scenarios <= names
     packages = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
