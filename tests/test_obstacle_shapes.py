@@ -532,3 +532,107 @@ def test_read_mesh_is_cached_and_read_only(mesh_files: dict[str, Path]) -> None:
     assert read_mesh(mesh_files["torus"], 1.0) is a
     assert not a.hull_vertices_m.flags.writeable
     assert len(a.faces) == 1920 and len(a.hull_vertices_m) < len(a.vertices_m)
+
+
+# ------------------------------------------------------------ the demo and the live loop
+
+
+def test_shapes_demo_runs_clean(tmp_path: Path) -> None:
+    """``python -m app run scenarios/shapes_demo.toml``: no failed solve, RCM within
+    10 um, no step below the safety distance, and the obstacles come near (beta > 0)."""
+    import json
+
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "app", "run", "scenarios/shapes_demo.toml",
+                          "--out", str(out), "--quiet", "--no-plots"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["failed_solves"] == 0 and m["collisions"] == 0
+    assert max(m[a]["rcm_error_m"]["max"] for a in m["arm_names"]) <= 10e-6
+    assert max(m[a]["beta_max"] for a in m["arm_names"]) > 0.1
+
+
+def test_slot_carries_an_obstacle_orientation() -> None:
+    from app.web.inputs import InputSlot
+
+    slot = InputSlot()
+    q = np.array([0.0, 1.0, 0.0, 0.0])
+    slot.set_obstacle(1, np.zeros(3), q)
+    slot.set_obstacle(1, np.ones(3))  # a move without an orientation keeps it
+    _, state = slot.take()
+    assert np.array_equal(state.obstacles[1], np.ones(3))
+    assert np.array_equal(state.obstacle_wxyz[1], q)
+    other = InputSlot()
+    other.replace(state)
+    assert np.array_equal(other.take()[1].obstacle_wxyz[1], q)
+    slot.command("reset", clear_inputs=True)
+    assert slot.take()[1].obstacle_wxyz == {}
+
+
+def test_live_loop_turns_a_dragged_box_at_bounded_rate() -> None:
+    """A gizmo orientation for the box reaches the controller: the box turns towards it
+    at most OBSTACLE_FOLLOW_RATE_RAD_S, the snapshot carries its orientation and the
+    controller places the box with it."""
+    from app.web.control_loop import OBSTACLE_FOLLOW_RATE_RAD_S, ControlLoop, load_scene
+    from app.web.inputs import InputSlot
+
+    loop = ControlLoop(load_scene(ROOT / "scenarios" / "shapes_demo.toml", ()), InputSlot())
+    names = [o.name for o in loop.snapshot.scene.scenario.obstacles]
+    k = names.index("plate")
+    R0 = loop.snapshot.obstacle_rotations[k]
+    assert np.allclose(R0, rotation_from_rpy((0.0, 0.0, 0.3)))
+    goal = pin.exp3(np.array([0.0, 0.0, 0.3])) @ pin.exp3(np.array([0.5, 0.0, 0.0]))
+    quat = pin.Quaternion(goal)
+    centre = loop.snapshot.obstacle_centres_m[k].copy()
+    loop.slot.set_obstacle(k, centre, np.array([quat.w, quat.x, quat.y, quat.z]))
+    prev = R0
+    dt = loop.snapshot.scene.scenario.dt_s
+    for _ in range(300):
+        snap = loop.run_cycles(1)
+        R = snap.obstacle_rotations[k]
+        assert np.linalg.norm(pin.log3(prev.T @ R)) <= OBSTACLE_FOLLOW_RATE_RAD_S * dt + 1e-9
+        prev = R
+        assert snap.ok
+    assert np.allclose(prev, goal, atol=1e-9)
+    ctl_R = loop._controller.obstacles[k].transform.getRotation()
+    assert np.allclose(ctl_R, goal, atol=1e-9)
+
+
+def test_live_loop_sphere_ignores_an_orientation() -> None:
+    from app.web.control_loop import ControlLoop, load_scene
+    from app.web.inputs import InputSlot
+    from tests.support import scenario_path
+
+    loop = ControlLoop(load_scene(scenario_path("teleop"), ()), InputSlot())
+    centre = loop.snapshot.obstacle_centres_m[0].copy()
+    loop.slot.set_obstacle(0, centre, np.array([0.0, 1.0, 0.0, 0.0]))
+    snap = loop.run_cycles(20)
+    assert np.allclose(snap.obstacle_rotations[0], np.eye(3))
+
+
+def test_scene_view_draws_every_shape() -> None:
+    """The live scene builds the demo: a gizmo per obstacle (rotations only for the
+    non-spheres), each shape under /obstacle_spheres/<name>, the blob's hull beside it."""
+    import viser
+
+    from app.web.control_loop import ControlLoop, load_scene
+    from app.web.inputs import InputSlot
+    from app.web.scene import SceneView
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        loop = ControlLoop(load_scene(ROOT / "scenarios" / "shapes_demo.toml", ()), InputSlot())
+        view = SceneView(server, loop.slot)
+        view.build(loop.snapshot)
+        names = {h.name for h in view._handles}
+        for part in ("plate/shape", "rod/shape", "blob/shape", "blob/hull"):
+            assert f"/obstacle_spheres/{part}" in names
+        assert "/obstacle_spheres/plate/hull" not in names  # a box is its own hull
+        gizmos = {g.name: g for g in view._gizmos}
+        assert set(gizmos) == {"/obstacles/plate", "/obstacles/rod", "/obstacles/blob"}
+        xyzw = pin.Quaternion(rotation_from_rpy((0.0, 0.0, 0.3))).coeffs()
+        assert np.allclose(gizmos["/obstacles/plate"].wxyz, xyzw[[3, 0, 1, 2]])
+        assert all(not g._impl.props.disable_rotations for g in gizmos.values())
+    finally:
+        server.stop()

@@ -36,7 +36,7 @@ from app.errors import HqpError
 from app.model.robot import GRASP_INDEX
 from app.scenario import load_scenario
 from app.scenario.spec import CircleTarget, Scenario
-from app.scenario.trajectory import TargetSample
+from app.scenario.trajectory import TargetSample, rotation_from_rpy
 from app.sim.setup import Scene, build_scene, obstacle_shapes
 from app.web.history import PlotHistory
 from app.web.inputs import InputSlot, InputState, LiveSettings, LoadScenario, PoseInput
@@ -49,6 +49,9 @@ SceneLoader = Callable[[Path, Sequence[str]], Scene]
 OBSTACLE_FOLLOW_SPEED_M_S = 0.25
 """A dragged obstacle moves towards its gizmo at most this fast [m/s]: its motion
 stays continuous and its velocity (the controller's feed-forward) is known."""
+OBSTACLE_FOLLOW_RATE_RAD_S = 2.0
+"""... and turns towards the gizmo's orientation at most this fast [rad/s] (shapes
+other than spheres), its angular velocity passed to the controller the same way."""
 PLOT_PERIOD_S = 0.02
 """Simulated time between two plot samples [s]."""
 PLOT_WINDOW_S = 10.0
@@ -112,6 +115,13 @@ def build_controller(scene: Scene, settings: LiveSettings) -> HqpController:
     return HqpController(scene.arms, [np.asarray(a.trocar_m, float) for a in sc.arms],
                          obstacle_shapes(sc), tasks, collision, sc.dt_s,
                          [o.name for o in sc.obstacles])
+
+
+def _rotation_of(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z) (rebuilt from Python floats,
+    see :func:`target_from_pose`)."""
+    w, x, y, z = (float(v) for v in wxyz)
+    return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
 
 
 def target_from_pose(pose: PoseInput) -> TargetSample:
@@ -189,8 +199,11 @@ class ControlLoop:
         self._user_targets: dict[int, TargetSample] = {}
         self._obstacle_goal: dict[int, np.ndarray] = {}
         self._obstacle_pos: list[np.ndarray] = []
+        self._obstacle_turn_goal: dict[int, np.ndarray] = {}
+        self._obstacle_rot: list[np.ndarray | None] = []
         self._static_targets: list[TargetSample | None] = []
         self._max_step_m = 0.0
+        self._max_turn_rad = 0.0
         self._decimation = 1
         self._pacer = Pacer(self._dt)
         self._meter = RateMeter(2)
@@ -343,6 +356,9 @@ class ControlLoop:
         n_obs = len(self._scene.obstacles)
         self._obstacle_goal = {k: np.array(c, dtype=float) for k, c in state.obstacles.items()
                                if 0 <= k < n_obs}
+        specs = self._scene.scenario.obstacles
+        self._obstacle_turn_goal = {k: _rotation_of(w) for k, w in state.obstacle_wxyz.items()
+                                    if 0 <= k < n_obs and specs[k].shape != "sphere"}
         q = list(self._q)
         for i, g in state.grasp_rad.items():
             if 0 <= i < n_arms:
@@ -365,6 +381,7 @@ class ControlLoop:
         self._sim_t = 0.0
         self._cycle_index = 0
         self._obstacle_pos = [m.sample(0.0)[0] for m in scene.obstacles]
+        self._obstacle_rot = [None] * len(scene.obstacles)
         self._resets += 1
         self._notice = ""
         self._dirty = True
@@ -412,9 +429,12 @@ class ControlLoop:
         self._user_targets = {}
         self._obstacle_goal = {}
         self._obstacle_pos = [m.sample(0.0)[0] for m in scene.obstacles]
+        self._obstacle_turn_goal = {}
+        self._obstacle_rot = [None] * len(scene.obstacles)
         self._static_targets = [None if isinstance(tr.spec, CircleTarget) else tr.sample(0.0)
                                 for tr in scene.trajectories]
         self._max_step_m = OBSTACLE_FOLLOW_SPEED_M_S * self._dt
+        self._max_turn_rad = OBSTACLE_FOLLOW_RATE_RAD_S * self._dt
         self._decimation = max(1, round(PLOT_PERIOD_S / self._dt))
         capacity = max(2, round(1.0 / self._dt))
         self._pacer = Pacer(self._dt, spin_s=SPIN_S, max_lag_periods=CATCH_UP_PERIODS)
@@ -452,7 +472,9 @@ class ControlLoop:
 
     def _obstacle_samples(self, advance: bool = True) -> list[ObstacleSample]:
         """Obstacles at the simulated time; dragged ones step towards their gizmo
-        (``advance``) at most :data:`OBSTACLE_FOLLOW_SPEED_M_S`."""
+        (``advance``) at most :data:`OBSTACLE_FOLLOW_SPEED_M_S` and turn towards its
+        orientation at most :data:`OBSTACLE_FOLLOW_RATE_RAD_S` (an orientation of
+        ``None``: the scenario's ``rpy_rad``, never turned)."""
         out = []
         t = self._sim_t
         for k, motion in enumerate(self._scene.obstacles):
@@ -472,8 +494,28 @@ class ControlLoop:
                     centre = pos + s * delta
                     velocity = (s / self._dt) * delta
             self._obstacle_pos[k] = centre
-            out.append(ObstacleSample(centre, velocity))
+            rotation, omega = self._turn(k, motion.spec.rpy_rad, advance)
+            out.append(ObstacleSample(centre, velocity, rotation, omega))
         return out
+
+    def _turn(self, k: int, rpy_rad: tuple[float, float, float], advance: bool
+              ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Orientation and angular velocity [rad/s] (world) of obstacle ``k`` this cycle."""
+        goal = self._obstacle_turn_goal.get(k)
+        R = self._obstacle_rot[k]
+        if goal is None or not advance:
+            return R, None
+        if R is None:
+            R = rotation_from_rpy(rpy_rad)
+        phi = pin.log3(R.T @ goal)  # body frame [rad]
+        angle = math.sqrt(float(phi @ phi))
+        if angle <= 1e-12:
+            self._obstacle_rot[k] = goal
+            return goal, None
+        step = phi * min(1.0, self._max_turn_rad / angle)
+        R_next = R @ pin.exp3(step)
+        self._obstacle_rot[k] = R_next
+        return R_next, (R @ step) / self._dt
 
     def _make_snapshot(self, t: float, q: list[np.ndarray], targets: list[TargetSample],
                        obstacles: list[ObstacleSample], res: StepResult,
@@ -490,7 +532,10 @@ class ControlLoop:
                         arms, tuple(o.centre_m for o in obstacles),
                         tuple(k in goal for k in range(len(obstacles))),
                         res.batch, res.betas, res.ok, res.message, self._settings,
-                        self._stats, self._notice, False)
+                        self._stats, self._notice, False,
+                        tuple(ob.rotation if ob.rotation is not None else shape.rotation0
+                              for ob, shape in zip(obstacles, self._controller.obstacles,
+                                                   strict=True)))
 
     def _publish_idle(self) -> None:
         """While paused: re-evaluate (no integration) after any change, so the

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -76,10 +76,12 @@ class InputState:
 
     Attributes:
         targets: user target per arm index (absent: the scenario's trajectory).
-        obstacles: user centre [m] per obstacle index (absent: scripted motion).
+        obstacles: user position [m] per obstacle index (absent: scripted motion).
         grasp_rad: jaw half-opening per arm index [rad].
         settings: live task settings, or ``None`` for the scenario's own.
         commands: discrete commands in arrival order (consumed by ``take``).
+        obstacle_wxyz: user orientation (unit quaternion w, x, y, z) per obstacle index
+            (absent: the scenario's ``rpy_rad``); only obstacles that are not spheres.
     """
 
     targets: dict[int, PoseInput]
@@ -87,6 +89,7 @@ class InputState:
     grasp_rad: dict[int, float]
     settings: LiveSettings | None
     commands: tuple[Command, ...]
+    obstacle_wxyz: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 def _vector(value: object, what: str) -> np.ndarray:
@@ -199,6 +202,7 @@ class InputSlot:
         self.version = 0
         self._targets: dict[int, PoseInput] = {}
         self._obstacles: dict[int, np.ndarray] = {}
+        self._obstacle_wxyz: dict[int, np.ndarray] = {}
         self._grasp: dict[int, float] = {}
         self._settings: LiveSettings | None = None
         self._commands: list[Command] = []
@@ -214,10 +218,14 @@ class InputSlot:
             self.version += 1
         self.changed.set()
 
-    def set_obstacle(self, index: int, centre_m: np.ndarray) -> None:
-        """Newest user centre of obstacle ``index`` [m]."""
+    def set_obstacle(self, index: int, centre_m: np.ndarray,
+                     wxyz: np.ndarray | None = None) -> None:
+        """Newest user position of obstacle ``index`` [m] and, for a shape that turns,
+        its orientation (unit quaternion w, x, y, z; ``None`` keeps the previous one)."""
         with self._lock:
             self._obstacles[index] = centre_m
+            if wxyz is not None:
+                self._obstacle_wxyz[index] = wxyz
             self.version += 1
         self.changed.set()
 
@@ -242,6 +250,7 @@ class InputSlot:
             if clear_inputs:
                 self._targets.clear()
                 self._obstacles.clear()
+                self._obstacle_wxyz.clear()
             if isinstance(command, LoadScenario):
                 self._grasp.clear()
                 self._settings = None
@@ -276,6 +285,7 @@ class InputSlot:
         with self._lock:
             self._targets = dict(state.targets)
             self._obstacles = dict(state.obstacles)
+            self._obstacle_wxyz = dict(state.obstacle_wxyz)
             self._grasp = dict(state.grasp_rad)
             self._settings = state.settings
             self._commands.extend(state.commands)
@@ -286,6 +296,6 @@ class InputSlot:
         """The version read and a copy of every latest input; commands are consumed."""
         with self._lock:
             state = InputState(dict(self._targets), dict(self._obstacles), dict(self._grasp),
-                               self._settings, tuple(self._commands))
+                               self._settings, tuple(self._commands), dict(self._obstacle_wxyz))
             self._commands.clear()
             return self.version, state

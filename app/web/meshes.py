@@ -1,4 +1,5 @@
-"""Meshes of the live scene: the Panda links, the surgical tool, trocars, abdominal wall.
+"""Meshes of the live scene: the Panda links, the surgical tool, trocars, abdominal wall,
+obstacles.
 
 Panda links come from the visual COLLADA files of ``example-robot-data``
 (loaded by trimesh, which needs ``pycollada``), merged per colour and sent as
@@ -19,7 +20,10 @@ import trimesh
 
 from app.errors import ModelError
 from app.model.collision import CapsuleSpec
+from app.model.obstacles import mesh_path
 from app.model.robot import ToolGeometry, panda_description_dir
+from app.scenario.meshfile import read_mesh
+from app.scenario.spec import ObstacleSpec
 
 Rgb = tuple[int, int, int]
 
@@ -30,6 +34,9 @@ JAW_RGB: Rgb = (214, 190, 120)
 CAPSULE_RGB: Rgb = (255, 214, 64)
 TROCAR_RGB: Rgb = (62, 110, 170)
 WALL_RGB: Rgb = (236, 172, 150)
+OBSTACLE_RGB: Rgb = (225, 70, 60)
+OBSTACLE_OPACITY = 0.6
+HULL_OPACITY = 0.18
 
 HOUSING_RADIUS_M = 0.026
 HOUSING_LENGTH_M = 0.06
@@ -241,3 +248,34 @@ def check_meshes_available() -> None:
     """
     for link in range(8):
         panda_link_glb(link)
+
+
+# ------------------------------------------------------------- obstacles
+
+
+def obstacle_meshes(spec: ObstacleSpec) -> list[tuple[str, MeshData, float]]:
+    """What the live scene draws for an obstacle that is not a sphere, in its own frame:
+    ``(part, mesh, opacity)`` items.  A capsule (axis z) or box as is; a mesh as loaded,
+    plus its convex hull, fainter, when that differs (the hull is what the controller
+    avoids, :mod:`app.model.obstacles`)."""
+    if spec.shape == "capsule":
+        shape = trimesh.creation.capsule(height=spec.length_m, radius=spec.radius_m,
+                                         count=(24, 24))
+        return [("shape", MeshData.of(shape, OBSTACLE_RGB), OBSTACLE_OPACITY)]
+    if spec.shape == "box":
+        assert spec.size_m is not None
+        shape = trimesh.creation.box(extents=spec.size_m)
+        return [("shape", MeshData.of(shape, OBSTACLE_RGB), OBSTACLE_OPACITY)]
+    if spec.shape != "mesh":
+        raise ValueError(f"obstacle {spec.name}: no mesh for shape {spec.shape!r}")
+    mesh = read_mesh(mesh_path(spec), spec.scale)
+    parts = [("shape", MeshData(np.asarray(mesh.vertices_m, np.float32),
+                                np.asarray(mesh.faces, np.uint32), OBSTACLE_RGB),
+              OBSTACLE_OPACITY)]
+    hull = trimesh.Trimesh(mesh.hull_vertices_m, mesh.hull_faces, process=False)
+    solid = trimesh.Trimesh(mesh.vertices_m, mesh.faces, process=True)
+    if not (solid.is_volume and abs(solid.volume - hull.volume) <= 1e-3 * hull.volume):
+        parts.append(("hull", MeshData(np.asarray(mesh.hull_vertices_m, np.float32),
+                                       np.asarray(mesh.hull_faces, np.uint32), OBSTACLE_RGB),
+                      HULL_OPACITY))
+    return parts

@@ -8,8 +8,12 @@ Scene names (contract in docs/design.md):
   write (``wxyz``; the offsets of revolute joints never change).
 - ``/<arm>/tool_tip``: the tool-tip frame, world pose (``/<arm>`` is the identity).
 - ``/<arm>/target``: the target gizmo (6D); ``/<arm>/path``: the desired path.
-- ``/obstacles/<name>``: obstacle gizmos (translation only); the spheres
-  themselves are ``/obstacle_spheres/<name>`` at the controller's centre.
+- ``/obstacles/<name>``: obstacle gizmos (translation only for a sphere, translation
+  and rotation for the other shapes); the obstacles themselves are
+  ``/obstacle_spheres/<name>`` at the controller's pose (the name predates the other
+  shapes and is kept: clients and tests find obstacles by it), a capsule, box or mesh
+  as ``.../shape`` under it, and a non-convex mesh's hull (what the controller
+  avoids) as ``.../hull``.
 - ``/collision/pairs``: one segment between the witness points of each active
   pair, coloured by beta (green 0 -> red 1).
 
@@ -30,6 +34,7 @@ from app.access import OperatorRoles
 from app.model.collision import tool_capsules
 from app.model.robot import GRASP_INDEX, ArmModel
 from app.scenario.spec import CircleTarget
+from app.scenario.trajectory import rotation_from_rpy
 from app.sim.setup import Scene
 from app.web import meshes
 from app.web.inputs import (
@@ -47,7 +52,7 @@ TIP_EPS_M = 1e-7
 """Tip motion below this is not redrawn [m]."""
 PATH_SAMPLES = 240
 ARM_RGB: tuple[tuple[int, int, int], ...] = ((40, 130, 230), (235, 120, 30))
-OBSTACLE_RGB = (225, 70, 60)
+OBSTACLE_RGB = meshes.OBSTACLE_RGB
 IDENTITY_WXYZ = np.array([1.0, 0.0, 0.0, 0.0])
 UNIT_TOL = 1e-6
 """A gizmo quaternion farther than this from unit is written back normalised."""
@@ -106,8 +111,11 @@ class SceneView:
         self._arms: list[_ArmNodes] = []
         self._gizmos: list[viser.TransformControlsHandle] = []
         self._valid: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._spheres: list[viser.IcosphereHandle] = []
+        self._spheres: list[viser.SceneNodeHandle] = []
+        """Per obstacle, the node drawn at its pose (``/obstacle_spheres/<name>``)."""
         self._moving_obstacles: list[bool] = []
+        self._obstacle_turns: list[bool] = []
+        """Per obstacle: not a sphere, so its gizmo and node turn."""
         self._pairs: viser.LineSegmentsHandle | None = None
         self._pair_state: tuple[int, bytes] = (-1, b"")
         self._sphere_last: list[np.ndarray] = []
@@ -299,25 +307,43 @@ class SceneView:
 
     def _build_obstacles(self, scene: Scene, snap: Snapshot) -> None:
         sc = self.server.scene
-        self._moving_obstacles = []
+        self._moving_obstacles, self._obstacle_turns = [], []
         for k, spec in enumerate(scene.scenario.obstacles):
             centre = snap.obstacle_centres_m[k]
+            R = (snap.obstacle_rotations[k] if k < len(snap.obstacle_rotations)
+                 else rotation_from_rpy(spec.rpy_rad))
+            wxyz = wxyz_of(R)
+            sphere = spec.shape == "sphere"
             gizmo = sc.add_transform_controls(
-                f"/obstacles/{spec.name}", scale=0.025, line_width=2.0, disable_rotations=True,
-                depth_test=False, opacity=0.85, position=centre)
+                f"/obstacles/{spec.name}", scale=0.025, line_width=2.0, disable_rotations=sphere,
+                depth_test=False, opacity=0.85, position=centre,
+                wxyz=IDENTITY_WXYZ if sphere else wxyz)
             self._keep(gizmo)
             self._gizmos.append(gizmo)
-            self._remember(gizmo, centre, IDENTITY_WXYZ)
-            sphere = sc.add_icosphere(f"/obstacle_spheres/{spec.name}", radius=spec.radius_m,
-                                      color=OBSTACLE_RGB, subdivisions=3, position=centre)
-            self._keep(sphere)
-            self._spheres.append(sphere)
-            self._sphere_last.append(np.array(centre, float))
+            self._remember(gizmo, centre, IDENTITY_WXYZ if sphere else wxyz)
+            name = f"/obstacle_spheres/{spec.name}"
+            node: viser.SceneNodeHandle
+            if sphere:
+                node = sc.add_icosphere(name, radius=spec.radius_m, color=OBSTACLE_RGB,
+                                        subdivisions=3, position=centre)
+            else:
+                node = sc.add_frame(name, show_axes=False, position=centre, wxyz=wxyz)
+                for part, mesh, opacity in meshes.obstacle_meshes(spec):
+                    self._keep(sc.add_mesh_simple(f"{name}/{part}", mesh.vertices, mesh.faces,
+                                                  color=mesh.rgb, opacity=opacity,
+                                                  side="double", cast_shadow=False,
+                                                  receive_shadow=False))
+            self._keep(node)
+            self._spheres.append(node)
+            self._sphere_last.append(np.concatenate([centre, wxyz]))
             self._moving_obstacles.append(spec.motion != "static")
-            gizmo.on_update(self._obstacle_callback(k, spec.name))
+            self._obstacle_turns.append(not sphere)
+            gizmo.on_update(self._obstacle_callback(k, spec.name, sphere))
 
-    def _obstacle_callback(self, index: int, label: str
+    def _obstacle_callback(self, index: int, label: str, sphere: bool
                            ) -> Callable[[viser.TransformControlsEvent], Coroutine[Any, Any, None]]:
+        """The gizmo callback of obstacle ``index``: a sphere only moves (its gizmo is put
+        back to the identity orientation), any other shape moves and turns."""
         slot = self.slot
 
         async def on_update(event: viser.TransformControlsEvent) -> None:
@@ -327,16 +353,21 @@ class SceneView:
                 return
             try:
                 centre = validate_point(gizmo.position)
-                validate_orientation(gizmo.wxyz)
+                wxyz = validate_orientation(gizmo.wxyz)
             except InvalidInput as exc:
                 slot.notify(f"obstacle {label} rejected: {exc}")
                 self._restore(gizmo)
                 return
-            slot.set_obstacle(index, centre)
-            if not np.allclose(gizmo.wxyz, IDENTITY_WXYZ, rtol=0.0, atol=UNIT_TOL):
-                self._restore(gizmo, centre, IDENTITY_WXYZ)  # it does not rotate
+            if sphere:
+                slot.set_obstacle(index, centre)
+                shown = IDENTITY_WXYZ  # it does not rotate
             else:
-                self._remember(gizmo, centre, IDENTITY_WXYZ)
+                slot.set_obstacle(index, centre, wxyz)
+                shown = wxyz
+            if not np.allclose(gizmo.wxyz, shown, rtol=0.0, atol=UNIT_TOL):
+                self._restore(gizmo, centre, shown)  # identity, or shown unit
+            else:
+                self._remember(gizmo, centre, shown)
 
         return on_update
 
@@ -360,17 +391,27 @@ class SceneView:
         self._resets = snap.resets
         for i, nodes in enumerate(self._arms):
             writes += self._update_arm(i, nodes, snap, reset)
-        for k, sphere in enumerate(self._spheres):
+        for k, node in enumerate(self._spheres):
             c = snap.obstacle_centres_m[k]
-            if not np.array_equal(c, self._sphere_last[k]):
-                sphere.position = c
-                self._sphere_last[k] = np.array(c, float)
+            last = self._sphere_last[k]
+            if not np.array_equal(c, last[:3]):
+                node.position = c
+                last[:3] = c
+                writes += 1
+            turns = self._obstacle_turns[k] and k < len(snap.obstacle_rotations)
+            wxyz = wxyz_of(snap.obstacle_rotations[k]) if turns else IDENTITY_WXYZ
+            if turns and not np.array_equal(wxyz, last[3:]):
+                node.wxyz = wxyz
+                last[3:] = wxyz
                 writes += 1
             follows = self._moving_obstacles[k] and not snap.obstacle_user[k]
             if reset or (follows and not self.slot.has_obstacle(k)):
                 self._gizmos[k].position = c
-                self._remember(self._gizmos[k], c, IDENTITY_WXYZ)
                 writes += 1
+                if turns:
+                    self._gizmos[k].wxyz = wxyz
+                    writes += 1
+                self._remember(self._gizmos[k], c, wxyz)
         writes += self._update_pairs(snap)
         self.writes += writes
         return writes

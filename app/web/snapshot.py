@@ -100,7 +100,7 @@ class Snapshot(NamedTuple):
         cycle: cycles since the scenario started.
         playing: the loop is stepping (not paused).
         arms: per-arm state.
-        obstacle_centres_m: centre of each obstacle sphere [m].
+        obstacle_centres_m: position (frame origin, a sphere's centre) of each obstacle [m].
         obstacle_user: per obstacle, whether the user moved it (gizmo leads).
         pairs: distances and witness points of every collision pair (arrays;
             ``pairs[k]`` is pair ``k`` as a :class:`~app.tasks.collision.PairResult`).
@@ -111,6 +111,7 @@ class Snapshot(NamedTuple):
         stats: rates and deadline accounting.
         notice: a one-off message from the loop (scenario load error, ...).
         loading: a scenario is being built.
+        obstacle_rotations: orientation of each obstacle (3x3, world from obstacle).
     """
 
     epoch: int
@@ -130,3 +131,4 @@ class Snapshot(NamedTuple):
     stats: LoopStats
     notice: str
     loading: bool
+    obstacle_rotations: tuple[np.ndarray, ...] = ()
