@@ -6,12 +6,11 @@ import numpy as np
 import pinocchio as pin
 
 from app.limits.insertion import insertion_rows, trocar_arc_jacobian, trocar_arc_length
-from tests.support import PANDA_DRIVEN
 from app.model.state import ArmState
 from app.scenario import load_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.setup import build_scene
-from tests.support import random_configuration, scenario_path
+from tests.support import PANDA_DRIVEN, random_configuration, scenario_path
 
 
 def test_arc_length_jacobian_matches_finite_differences() -> None:

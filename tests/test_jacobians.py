@@ -23,13 +23,12 @@ import pytest
 
 from app.model.collision import CapsuleShape, SphereShape, tool_capsules
 from app.model.robot import ArmModel, build_arm_model
-from tests.support import PANDA_DRIVEN
 from app.model.state import ArmState
 from app.scenario import load_scenario
 from app.sim.setup import Scene, build_scene
 from app.tasks import CollisionPair, PoseTask, RcmTask, manipulability, manipulability_gradient
 from app.tasks.collision import place_capsules
-from tests.support import random_configuration, scenario_path
+from tests.support import PANDA_DRIVEN, random_configuration, scenario_path
 
 H = 1e-6
 """Finite-difference step [rad]."""

@@ -21,7 +21,6 @@ import pytest
 from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
 from app.model.collision import CapsuleShape, SphereShape, tool_capsules
 from app.model.robot import ArmModel
-from tests.support import PANDA_DRIVEN
 from app.model.state import ArmState
 from app.tasks.base import INACTIVE_BOUND
 from app.tasks.collision import CollisionPair, PairIndex, evaluate_pairs, place_capsules
@@ -30,7 +29,7 @@ from app.tasks.manipulability import (
     manipulability_gradient,
     manipulability_gradients,
 )
-from tests.support import random_configuration
+from tests.support import PANDA_DRIVEN, random_configuration
 
 SEED = 20240612
 

@@ -14,11 +14,10 @@ import pinocchio as pin
 import pytest
 
 from app.limits import joint_velocity_bounds
-from tests.support import PANDA_DRIVEN
 from app.scenario import load_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.setup import build_scene
-from tests.support import scenario_path
+from tests.support import PANDA_DRIVEN, scenario_path
 
 N_CYCLES = 2000
 RCM_TOL_M = 1e-4

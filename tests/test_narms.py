@@ -13,15 +13,14 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-import pytest
 
+from app.model.robot import build_arm_model
 from app.scenario import load_scenario, parse_scenario, scenario_to_dict
 from app.scenario.spec import Scenario
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
 from app.sim.setup import build_arms, build_scene
 from app.web import meshes
-from app.model.robot import build_arm_model
 from tests.support import PANDA_DRIVEN, PANDA_GRASP, ROOT, scenario_path
 
 STEPS = 300

@@ -21,11 +21,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app.controller import ObstacleSample
-from tests.support import PANDA_DRIVEN
 from app.scenario import load_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.setup import Scene, build_scene
-from tests.support import scenario_path
+from tests.support import PANDA_DRIVEN, scenario_path
 
 RCM_LIMIT_M = 1e-4
 STEPS_PER_SEGMENT = 120

@@ -18,13 +18,12 @@ import pinocchio as pin
 import pytest
 
 from app.controller import StepResult
-from tests.support import PANDA_DRIVEN
 from app.soak import SoakConfig, rss_kb, run_soak
 from app.web.control_loop import ControlLoop, load_scene
 from app.web.control_process import _from_wire, _to_wire
 from app.web.inputs import InputSlot
 from app.web.invariants import LIMIT_TOL_RAD, RCM_LIMIT_M, InvariantMonitor
-from tests.support import ROOT, scenario_path
+from tests.support import PANDA_DRIVEN, ROOT, scenario_path
 
 SOAK_S = 12.0
 """Length of the in-suite soak [s] (the 20-minute one is run by hand)."""

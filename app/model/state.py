@@ -3,7 +3,8 @@
 Everything a task needs is computed here, once: frame placements ``T_world_*``,
 the tool-tip Jacobian in the tip frame (``LOCAL``), and world-aligned Jacobians
 of the tool links for point Jacobians (witness points, RCM point).
-All Jacobians are restricted to the arm's driven joints (:attr:`~app.model.robot.ArmModel.n_driven`).
+All Jacobians are restricted to the arm's driven joints
+(:attr:`~app.model.robot.ArmModel.n_driven`).
 """
 
 from __future__ import annotations
@@ -29,9 +30,12 @@ class ArmState:
     Attributes set by :meth:`update`:
         q: joint positions [rad] (``nq`` entries, a copy).
         T_world_tip, T_world_shaft, T_world_wrist, T_world_jaw: frame placements.
-        J_tip_local: 6 x n_driven tip Jacobian in the tip frame, rows (v, omega) [m/s, rad/s per rad/s].
-        J_tip_world: 6 x n_driven spatial (``WORLD``) Jacobian: its columns are the joint screw axes.
-        J_shaft_lwa, J_wrist_lwa, J_jaw_lwa: 6 x n_driven world-aligned Jacobians at those frame origins.
+        J_tip_local: 6 x n_driven tip Jacobian in the tip frame, rows (v, omega)
+            [m/s, rad/s per rad/s].
+        J_tip_world: 6 x n_driven spatial (``WORLD``) Jacobian: its columns are the
+            joint screw axes.
+        J_shaft_lwa, J_wrist_lwa, J_jaw_lwa: 6 x n_driven world-aligned Jacobians at
+            those frame origins.
     """
 
     def __init__(self, arm: ArmModel) -> None:

@@ -18,9 +18,9 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery, SphereShape
+from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery
+from app.model.obstacles import ObstacleShape
 from app.model.state import ArmState
-
 
 
 @njit(cache=True)
@@ -58,7 +58,7 @@ class PairResult:
 
 
 class CollisionPair:
-    """A capsule of arm ``arm_a`` against an obstacle sphere or another arm's capsule.
+    """A capsule of arm ``arm_a`` against an obstacle (any shape) or another arm's capsule.
 
     Args:
         label: human-readable name (``left.jaw|ball``).
@@ -66,23 +66,28 @@ class CollisionPair:
         capsule_a: the capsule shape of arm a.
         arm_b: index of the other arm, or ``None`` for an obstacle.
         capsule_b: the other arm's capsule (tool-tool pair).
-        sphere: the obstacle (arm-obstacle pair).
+        obstacle: the obstacle (arm-obstacle pair); ``sphere`` is its older name.
         obstacle_index: index of that obstacle in the scene.
     """
 
     def __init__(self, label: str, arm_a: int, capsule_a: CapsuleShape, *,
                  arm_b: int | None = None, capsule_b: CapsuleShape | None = None,
-                 sphere: SphereShape | None = None, obstacle_index: int | None = None) -> None:
-        if (capsule_b is None) == (sphere is None):
-            raise ValueError("a pair needs exactly one of capsule_b and sphere")
+                 obstacle: ObstacleShape | None = None, obstacle_index: int | None = None,
+                 sphere: ObstacleShape | None = None) -> None:
+        if obstacle is not None and sphere is not None:
+            raise ValueError("give obstacle or its older name sphere, not both")
+        obstacle = obstacle if obstacle is not None else sphere
+        if (capsule_b is None) == (obstacle is None):
+            raise ValueError("a pair needs exactly one of capsule_b and obstacle")
         self.label = label
         self.arm_a = arm_a
         self.capsule_a = capsule_a
         self.arm_b = arm_b
         self.capsule_b = capsule_b
-        self.sphere = sphere
+        self.obstacle = obstacle
+        self.sphere = obstacle  # the older name
         self.obstacle_index = obstacle_index
-        shape_b = capsule_b if capsule_b is not None else sphere
+        shape_b = capsule_b if capsule_b is not None else obstacle
         assert shape_b is not None
         self._shape_b = shape_b
         self._distance = DistanceFunctor(capsule_a.geometry, shape_b.geometry)
@@ -101,9 +106,14 @@ class CollisionPair:
                                    normal)
 
     def evaluate(self, states: list[ArmState], obstacle_velocity: np.ndarray | None = None,
-                 n_total: int | None = None) -> PairResult:
+                 n_total: int | None = None,
+                 obstacle_angular_velocity: np.ndarray | None = None) -> PairResult:
         """Distance, witness points and Jacobian row over all arms' driven joints
-        (arm ``i``'s columns follow those of arms ``0 .. i-1``)."""
+        (arm ``i``'s columns follow those of arms ``0 .. i-1``).
+
+        ``obstacle_velocity`` [m/s] is that of the obstacle's origin (where it is
+        placed) and ``obstacle_angular_velocity`` [rad/s] its rotation about it.
+        """
         widths = [st.J_shaft_lwa.shape[1] for st in states]
         starts = np.concatenate([[0], np.cumsum(widths)]).astype(int)
         n_total = n_total if n_total is not None else int(starts[-1])
@@ -118,8 +128,13 @@ class CollisionPair:
             sb = starts[self.arm_b]
             J[sb:sb + widths[self.arm_b]] += _normal_row(states[self.arm_b], self.capsule_b,
                                                          res.p_b, res.normal)
-        elif obstacle_velocity is not None:
-            d_dot_ext = float(res.normal @ obstacle_velocity)
+        elif obstacle_velocity is not None or obstacle_angular_velocity is not None:
+            assert self.obstacle is not None
+            v = np.zeros(3) if obstacle_velocity is None else np.asarray(obstacle_velocity, float)
+            if obstacle_angular_velocity is not None:
+                r = res.p_b - self.obstacle.transform.getTranslation()
+                v = v + np.cross(np.asarray(obstacle_angular_velocity, float), r)
+            d_dot_ext = float(res.normal @ v)
         return PairResult(res.distance_m, res.p_a, res.p_b, J, d_dot_ext)
 
 
@@ -219,7 +234,7 @@ class PairIndex:
 
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
-                   obstacles: list, columns: object | None = None,
+                   obstacles: list | np.ndarray, columns: object | None = None,
                    index: PairIndex | None = None) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
 

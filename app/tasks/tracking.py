@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-
 from numba import njit
 
 from app.tasks.base import Task
