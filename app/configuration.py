@@ -127,7 +127,7 @@ class Configuration:
             for c in self.capsules[i]:
                 for k, shape in enumerate(self.obstacles):
                     pairs.append(CollisionPair(f"{arm.name}.{c.spec.name}|{obstacle_names[k]}",
-                                               i, c, sphere=shape, obstacle_index=k))
+                                               i, c, obstacle=shape, obstacle_index=k))
         # Tool-tool pairs for every pair of arms, always measured (a contact is
         # reported whatever is switched on).
         for a in range(self.n_arms):

@@ -59,7 +59,8 @@ from app.hqp import HierarchicalQP, LevelReport
 from app.limits.insertion import InsertionLimits
 from app.limits.joint_limits import JointLimits
 from app.limits.velocity_damper import VelocityDamper
-from app.model.collision import CAPSULES, SphereShape
+from app.model.collision import CAPSULES
+from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel
 from app.tasks.avoidance import CollisionAvoidance
 from app.tasks.collision import PairBatch, PairResult

@@ -7,6 +7,10 @@
   controller avoids its convex hull (:mod:`app.model.obstacles`).  Used by
   ``scenarios/shapes_demo.toml``.
 
+- ``lobe.stl``: a smooth lobe (a UV sphere of 22 x 24 segments, semi-axes
+  14 x 9 x 6 mm, flattened underneath), 1920 triangles: the mesh of the
+  two-mesh benchmark scene ``scenarios/bench_meshes.toml``.
+
 The output is deterministic (no random numbers); commit it with this script.
 """
 
@@ -35,11 +39,23 @@ def organ_blob() -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices, np.asarray(sphere.faces), process=False)
 
 
+LOBE_SEMI_AXES_M = np.array([0.014, 0.009, 0.006])
+
+
+def lobe() -> trimesh.Trimesh:
+    """The lobe: a UV sphere scaled per axis, its lower half flattened to 60 %."""
+    sphere = trimesh.creation.uv_sphere(radius=1.0, count=[22, 24])
+    v = np.asarray(sphere.vertices, dtype=np.float64) * LOBE_SEMI_AXES_M
+    v[v[:, 2] < 0.0, 2] *= 0.6
+    return trimesh.Trimesh(v, np.asarray(sphere.faces), process=True)
+
+
 def main() -> None:
-    mesh = organ_blob()
-    path = HERE / "organ_blob.stl"
-    mesh.export(path)
-    print(f"{path.name}: {len(mesh.faces)} triangles, extents {np.round(mesh.extents, 4)} m")
+    for name, mesh in (("organ_blob.stl", organ_blob()), ("lobe.stl", lobe())):
+        path = HERE / name
+        mesh.export(path)
+        print(f"{path.name}: {len(mesh.faces)} triangles, extents "
+              f"{np.round(mesh.extents, 4)} m")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
-from app.model.collision import SphereShape
+from app.model.obstacles import SphereShape
 from app.scenario import load_scenario, parse_scenario
 from app.scenario.trajectory import TargetSample
 from app.sim.metrics import compute_metrics

@@ -21,7 +21,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.model.collision import CapsuleShape, SphereShape, tool_capsules
+from app.model.collision import CapsuleShape, tool_capsules
+from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel, build_arm_model
 from app.model.state import ArmState
 from app.scenario import load_scenario

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
-from app.model.collision import CapsuleShape, SphereShape, tool_capsules
+from app.model.collision import CapsuleShape, tool_capsules
+from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel
 from app.model.state import ArmState
 from app.tasks.base import INACTIVE_BOUND

@@ -21,8 +21,8 @@ import trimesh
 
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
-from app.model.collision import CapsuleShape, DistanceFunctor, SphereShape, tool_capsules
-from app.model.obstacles import ObstacleShape
+from app.model.collision import CapsuleShape, DistanceFunctor, tool_capsules
+from app.model.obstacles import ObstacleShape, SphereShape
 from app.model.robot import ToolGeometry
 from app.scenario import ObstacleSpec, load_scenario, parse_scenario, scenario_to_dict
 from app.scenario.meshfile import read_mesh

@@ -19,7 +19,7 @@ import pytest
 
 from app.config import CollisionConfig, ObstacleSample, TargetSample, TaskConfig
 from app.controller import HqpController
-from app.model.collision import SphereShape
+from app.model.obstacles import SphereShape
 from app.model.robot import build_arm_model
 from app.scenario.trajectory import rotation_from_rpy
 

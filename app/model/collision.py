@@ -21,9 +21,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from app.model.obstacles import ObstacleShape
 from app.model.robot import ToolGeometry
-from app.scenario.spec import ObstacleSpec
 
 CapsuleName = str  # "shaft" | "wrist" | "jaw"
 CAPSULES: tuple[CapsuleName, ...] = ("shaft", "wrist", "jaw")
@@ -90,17 +88,6 @@ class CapsuleShape:
         c = self.transform.getTranslation()
         h = 0.5 * self.spec.length_m * R[:, 2]
         return c - h, c + h
-
-
-class SphereShape(ObstacleShape):
-    """A coal sphere of radius ``radius_m`` [m]; :meth:`place` puts its centre (world).
-
-    The sphere case of :class:`~app.model.obstacles.ObstacleShape`, built from a radius.
-    """
-
-    def __init__(self, radius_m: float) -> None:
-        super().__init__(ObstacleSpec(name="sphere", position_m=(0.0, 0.0, 0.0),
-                                      radius_m=float(radius_m)))
 
 
 _REQUEST = coal.DistanceRequest()

@@ -111,6 +111,18 @@ class ObstacleShape:
             self._turned = False
 
 
+class SphereShape(ObstacleShape):
+    """A coal sphere of radius ``radius_m`` [m]; :meth:`place` puts its centre (world).
+
+    The sphere case of :class:`~app.model.obstacles.ObstacleShape`, built from a radius.
+    """
+
+    def __init__(self, radius_m: float) -> None:
+        super().__init__(ObstacleSpec(name="sphere", position_m=(0.0, 0.0, 0.0),
+                                      radius_m=float(radius_m)))
+
+
+
 def mesh_path(spec: ObstacleSpec, scenario_dir: Path | None = None) -> Path:
     """The file of a mesh obstacle: ``spec.mesh_path``, else ``spec.file`` resolved
     against ``scenario_dir`` and the assets folder.

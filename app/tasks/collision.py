@@ -13,13 +13,13 @@ arm a and ``+n^T J_b`` in those of arm b, so both tools move to avoid each other
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 from numba import njit
 
 from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery
-from app.model.obstacles import ObstacleShape
 from app.model.state import ArmState
 
 
@@ -66,14 +66,16 @@ class CollisionPair:
         capsule_a: the capsule shape of arm a.
         arm_b: index of the other arm, or ``None`` for an obstacle.
         capsule_b: the other arm's capsule (tool-tool pair).
-        obstacle: the obstacle (arm-obstacle pair); ``sphere`` is its older name.
+        obstacle: the obstacle (arm-obstacle pair): an
+            :class:`app.model.obstacles.ObstacleShape` (not imported here: the kernel
+            modules stay apart from the scenario layer); ``sphere`` is its older name.
         obstacle_index: index of that obstacle in the scene.
     """
 
     def __init__(self, label: str, arm_a: int, capsule_a: CapsuleShape, *,
                  arm_b: int | None = None, capsule_b: CapsuleShape | None = None,
-                 obstacle: ObstacleShape | None = None, obstacle_index: int | None = None,
-                 sphere: ObstacleShape | None = None) -> None:
+                 obstacle: Any = None, obstacle_index: int | None = None,
+                 sphere: Any = None) -> None:
         if obstacle is not None and sphere is not None:
             raise ValueError("give obstacle or its older name sphere, not both")
         obstacle = obstacle if obstacle is not None else sphere
