@@ -1,5 +1,6 @@
-"""Command line: the live demo (default), headless runs, the report, the benchmark,
-the soak test and ``compile`` (fill the numba kernel cache, e.g. when building an image).
+"""Command line: the live demo (default, ``--record DIR`` records it), headless runs and
+replays of recorded sessions, sweeps, the report, the benchmark, the soak test and
+``compile`` (fill the numba kernel cache, e.g. when building an image).
 
 Exit codes: 0 success, 1 a run failed its own checks or crashed, 2 bad input
 (a scenario file or ``--set`` override), with one line on stderr.
@@ -41,15 +42,36 @@ def build_parser() -> argparse.ArgumentParser:
                         help="web server port (default $HQP_PORT or 8080)")
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
                         help=f"scenario of the live demo: {SCENARIO_HELP} (default teleop)")
+    parser.add_argument("--record", type=Path, metavar="DIR", default=None,
+                        help="record the live session into a session file in DIR "
+                             "(replay it with: run SESSION --out OUT)")
     _add_set(parser)
     sub = parser.add_subparsers(dest="command")
 
-    run = sub.add_parser("run", help="run a scenario headless; write metrics.json and plots")
-    run.add_argument("scenario_file", metavar="SCENARIO", help=SCENARIO_HELP)
+    run = sub.add_parser("run", help="run a scenario (or replay a recorded session) headless; "
+                                     "write metrics.json and plots")
+    run.add_argument("scenario_file", metavar="SCENARIO",
+                     help=SCENARIO_HELP + ", or a session file recorded with --record")
+    run.add_argument("--export", type=Path, metavar="FILE", default=None,
+                     help="also write every step (joints, tip poses, errors, distances, "
+                          "beta) to FILE.csv or FILE.parquet")
     run.add_argument("--out", type=Path, required=True, help="output directory")
     run.add_argument("--no-plots", action="store_true", help="only write metrics.json")
     run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     _add_set(run)
+
+    sweep = sub.add_parser("sweep", help="run a grid or random scenes of a spec file in "
+                                         "parallel (Dask); one table and a summary")
+    sweep.add_argument("spec", type=Path, metavar="SPEC", help="the sweep spec (TOML)")
+    sweep.add_argument("--out", type=Path, required=True, help="output directory")
+    sweep.add_argument("--address", default=None,
+                       help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 "
+                            "(default: a local cluster, one worker per core)")
+    sweep.add_argument("--workers", type=int, default=None,
+                       help="workers of the local cluster (default: the cores)")
+    sweep.add_argument("--seed", dest="only_seed", type=int, default=None, metavar="SEED",
+                       help="run only the run of this seed (reproduces its row)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
 
     rep = sub.add_parser("report", help="run the four paper cases; write a Markdown report")
     rep.add_argument("--out", type=Path, required=True, help="output directory")
@@ -130,12 +152,77 @@ def _print_warnings(scenario: Scenario) -> None:
         print(f"warning: {line}", file=sys.stderr)
 
 
+def cmd_replay(args: argparse.Namespace, path: Path) -> int:
+    """``run SESSION``: replay a recorded session headless, check it against the
+    recording, write metrics.json, plots and report.md of each scene it went through."""
+    from app.sim.metrics import compute_metrics
+    from app.sim.plots import write_plots
+    from app.sim.session import read_session, replay_session, segment_log
+
+    if args.overrides:
+        raise ScenarioError(f"{path}: --set does not apply to a recorded session "
+                            f"(it replays the recorded scenario)")
+    session = read_session(path)
+    _compile_notice()
+    result = replay_session(session)
+    args.out.mkdir(parents=True, exist_ok=True)
+    replay = {"session": str(path), "cycles": result.cycles,
+              "samples_compared": result.samples_compared,
+              "max_sample_error_rad": result.max_sample_error_rad,
+              "final_error_rad": result.final_error_rad}
+    final = ("not recorded (no clean stop)" if result.final_error_rad is None
+             else f"differ by {result.final_error_rad:.3g} rad")
+    lines = [f"# Replay of {path.name}", "",
+             f"{result.cycles} cycles; {result.samples_compared} recorded joint samples "
+             f"compared, largest difference {result.max_sample_error_rad:.3g} rad; final "
+             f"joints {final}.",
+             ""]
+    for k, seg in enumerate(result.segments):
+        out = args.out if k == 0 else args.out / f"segment-{k + 1}"
+        out.mkdir(parents=True, exist_ok=True)
+        log = segment_log(seg)
+        if len(log.t_s) == 0:
+            continue
+        metrics = compute_metrics(log)
+        metrics["replay"] = replay
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        if not args.no_plots:
+            write_plots(log, out)
+        if args.export is not None and k == 0:
+            from app.sim.export import export_log
+
+            export_log(log, args.export)
+        lines += [f"## Scene {k + 1}: {seg.scenario.name} ({out})", "", "```",
+                  _summary(metrics), "```", ""]
+        if not args.quiet:
+            print(_summary(metrics))
+    (args.out / "report.md").write_text("\n".join(lines))
+    if not args.quiet:
+        print(lines[2])
+        print(f"wrote {args.out / 'metrics.json'}")
+    bad = [e for e in (result.max_sample_error_rad, result.final_error_rad)
+           if e is not None and not e <= 1e-9]
+    if bad:
+        print(f"error: the replay differs from the recording by {max(bad):.3g} rad",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from app.scenario import load_scenario
     from app.sim.metrics import compute_metrics
     from app.sim.plots import write_plots
     from app.sim.runner import run_scenario
+    from app.sim.session import is_session_file
 
+    given = Path(args.scenario_file)
+    if args.export is not None:
+        from app.sim.export import check_export_path
+
+        check_export_path(args.export)
+    if given.is_file() and (given.suffix == ".jsonl" or is_session_file(given)):
+        return cmd_replay(args, given)
     scenario = load_scenario(resolve_scenario(args.scenario_file), args.overrides)
     _print_warnings(scenario)
     _compile_notice()
@@ -145,10 +232,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if not args.no_plots:
         write_plots(log, args.out)
+    if args.export is not None:
+        from app.sim.export import export_log
+
+        export_log(log, args.export)
     if not args.quiet:
         print(_summary(metrics))
         print(f"wrote {args.out / 'metrics.json'}")
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from app.sim.sweep import load_spec, run_sweep
+
+    spec = load_spec(args.spec)
+    _compile_notice()
+    return run_sweep(spec, args.out, address=args.address, workers=args.workers,
+                     only_seed=args.only_seed, progress=not args.quiet)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -208,7 +308,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     scenario = resolve_scenario(args.scenario)
     _print_warnings(load_scenario(scenario, args.overrides))
     _compile_notice()
-    return serve(scenario, args.host, args.port, args.overrides)
+    return serve(scenario, args.host, args.port, args.overrides, record_dir=args.record)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -216,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _COLD_CACHE = _cache_is_empty()
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
-                "compile": cmd_compile, None: cmd_serve}
+                "compile": cmd_compile, "sweep": cmd_sweep, None: cmd_serve}
     try:
         return commands[args.command](args)
     except ScenarioError as exc:

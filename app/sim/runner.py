@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from app.scenario.spec import Scenario
 from app.sim.setup import Scene, build_scene
@@ -40,6 +41,11 @@ class RunLog:
     limit_violations: np.ndarray
     phases_us: dict[str, np.ndarray] = field(default_factory=dict)
     messages: list[str] = field(default_factory=list)
+    q_rad: list[np.ndarray] = field(default_factory=list)
+    """Joint positions per arm, each ``(steps, n_joints)`` [rad] (the state each step's
+    errors are measured at)."""
+    tip_wxyz: np.ndarray | None = None
+    """Tool-tip orientation per step and arm, unit quaternion (w, x, y, z)."""
 
 
 class _Progress:
@@ -87,6 +93,8 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
         cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
         limit_violations=np.zeros(shape, int),
     )
+    log.q_rad = [np.zeros((steps, len(q0))) for q0 in scene.q0]
+    log.tip_wxyz = np.zeros((steps, n_arms, 4))
     phases: dict[str, list[float]] = {}
     bar = _Progress(steps, sc.name, progress)
     q = [qi.copy() for qi in scene.q0]
@@ -110,7 +118,11 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
                 log.manipulability[j, i] = rep.manipulability
                 log.beta[j, i] = rep.beta
                 log.min_distance_m[j, i] = rep.min_distance_m
-                log.tip_m[j, i] = ctl.states[i].T_world_tip.translation
+                T_tip = ctl.states[i].T_world_tip
+                log.tip_m[j, i] = T_tip.translation
+                quat = pin.Quaternion(T_tip.rotation)
+                log.tip_wxyz[j, i] = (quat.w, quat.x, quat.y, quat.z)
+                log.q_rad[i][j] = q[i]
                 log.tip_desired_m[j, i] = targets[i].T_world_target.translation
                 qi = q[i][:driven[i]]
                 log.limit_violations[j, i] = int(np.any(qi < lower[i] - 1e-12)

@@ -26,7 +26,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -39,10 +39,20 @@ from app.scenario.spec import CircleTarget, Scenario
 from app.scenario.trajectory import TargetSample, rotation_from_rpy
 from app.sim.setup import Scene, build_scene, obstacle_shapes
 from app.web.history import PlotHistory
-from app.web.inputs import InputSlot, InputState, LiveSettings, LoadScenario, PoseInput
+from app.web.inputs import (
+    InputSlot,
+    InputState,
+    LiveSettings,
+    LoadScenario,
+    PoseInput,
+    StartRecording,
+)
 from app.web.invariants import InvariantMonitor, InvariantSummary
 from app.web.pacing import Pacer, RateMeter
 from app.web.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
+
+if TYPE_CHECKING:
+    from app.sim.session import SessionWriter
 
 SceneLoader = Callable[[Path, Sequence[str]], Scene]
 
@@ -191,6 +201,14 @@ class ControlLoop:
         self._stats_t = 0.0
         self.scene_overrides = self._overrides
         """The overrides the running scene was built with."""
+        self.cycles_run = 0
+        """Cycles run since the loop was built or a recording started (never reset
+        otherwise): the cycle index of a session file."""
+        self.on_cycle: Callable[..., None] | None = None
+        """Called after every cycle with ``(t_s, q, targets, obstacles, StepResult)``
+        (the replay's log)."""
+        self.recorder: SessionWriter | None = None
+        """The session being recorded, if any."""
         # Per-scene state, (re)set by _install.
         self._scene: Scene = scene
         self._controller: HqpController = scene.controller
@@ -238,10 +256,31 @@ class ControlLoop:
         self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the control thread and wait for it [s]."""
+        """Stop the control thread and wait for it [s]; a recording gets its end line."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
+        self._stop_recording()
+
+    @property
+    def playing(self) -> bool:
+        """Whether cycles run (not paused)."""
+        return self._playing
+
+    @property
+    def joints(self) -> list[np.ndarray]:
+        """The joint positions now, per arm [rad] (do not modify)."""
+        return self._q
+
+    @property
+    def scene(self) -> Scene:
+        """The running scene."""
+        return self._scene
+
+    @property
+    def controller(self) -> HqpController:
+        """The running controller."""
+        return self._controller
 
     @property
     def invariants(self) -> InvariantSummary:
@@ -325,6 +364,10 @@ class ControlLoop:
         if k == len(self._step_ring) - 1:
             self._slow_prev, self._slow_now = self._slow_now, _NO_SLOW_STEP
         self._cycle_index += 1
+        self.cycles_run += 1
+        rec = self.recorder
+        if rec is not None and self.cycles_run % rec.sample_every == 0:
+            rec.sample(self.cycles_run, self._cycle_index, self._q)
         if not res.ok:
             self._failed += 1
         self._block_step_max = max(self._block_step_max, step_s)
@@ -334,13 +377,30 @@ class ControlLoop:
         self._snapshot = self._make_snapshot(t, q, targets, obstacles, res, True)
         if self._cycle_index % self._decimation == 0:
             self._append_plot_row(t, res)
+        if self.on_cycle is not None:
+            self.on_cycle(t, q, targets, obstacles, res)
 
     # ---------------------------------------------------------------- inputs
     def _apply_inputs(self) -> None:
         version, state = self.slot.take()
         self._seen_version = version
         self._dirty = True
-        for cmd in state.commands:
+        commands = state.commands
+        starts = [i for i, c in enumerate(commands) if isinstance(c, StartRecording)]
+        if starts:
+            self._run_commands(commands[:starts[-1]])
+            start = commands[starts[-1]]
+            assert isinstance(start, StartRecording)
+            self._start_recording(start.directory)
+            commands = commands[starts[-1] + 1:]
+        if self.recorder is not None:
+            self.recorder.inputs(self.cycles_run, self._cycle_index,
+                                 replace(state, commands=commands))
+        self._run_commands(commands)
+        self._apply_state(state)
+
+    def _run_commands(self, commands: Sequence[object]) -> None:
+        for cmd in commands:
             if cmd == "play":
                 self._playing = True
                 self._notice = ""
@@ -350,7 +410,39 @@ class ControlLoop:
                 self._reset()
             elif isinstance(cmd, LoadScenario):
                 self._load(cmd.path)
-        self._apply_state(state)
+            elif cmd == "stop_recording":
+                self._stop_recording()
+
+    def _start_recording(self, directory: Path) -> None:
+        """Close a recording in progress, rebuild the running scenario's scene (a fresh
+        controller: what a replay starts from), play, and open a session file."""
+        from app.sim.session import SESSION_SUFFIX, SessionWriter
+
+        self._stop_recording()
+        scenario = self._scene.scenario
+        try:
+            scene = build_scene(scenario)
+            stem = "".join(c if c.isalnum() else "-" for c in
+                           (Path(scenario.source).stem if scenario.source else scenario.name))
+            path = Path(directory) / f"session-{time.strftime('%Y%m%d-%H%M%S')}-{stem}"
+            target, k = path.with_suffix(SESSION_SUFFIX), 2
+            while target.exists():
+                target, k = Path(f"{path}-{k}{SESSION_SUFFIX}"), k + 1
+            writer = SessionWriter(target, scenario)
+        except (HqpError, OSError) as exc:
+            self._notice = f"cannot record: {exc}"
+            return
+        self._install(scene, scene.controller)
+        self._resets += 1
+        self._playing = True
+        self.cycles_run = 0
+        self.recorder = writer
+        self._notice = f"recording to {target}"
+
+    def _stop_recording(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close(self.cycles_run, self._q)
+            self.recorder = None
 
     def _apply_state(self, state: InputState) -> None:
         n_arms = len(self._scene.arms)
@@ -411,11 +503,15 @@ class ControlLoop:
                 used = ()
                 notice = f"{path.name}: --set overrides do not apply, ignored ({exc})"
         except HqpError as exc:
+            if self.recorder is not None:
+                self.recorder.scene(self.cycles_run, None)
             self._notice = f"cannot load {path.name}: {exc}"
             self._snapshot = self._snapshot._replace(loading=False, notice=self._notice)
             return
         self._epoch += 1
         self.scene_overrides = used
+        if self.recorder is not None:
+            self.recorder.scene(self.cycles_run, scene.scenario)
         self._install(scene, scene.controller)
         self._notice = notice
         self._playing = True

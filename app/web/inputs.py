@@ -66,8 +66,16 @@ class LoadScenario:
     path: Path
 
 
-SimpleCommand = Literal["play", "pause", "reset"]
-Command = SimpleCommand | LoadScenario
+@dataclass(frozen=True)
+class StartRecording:
+    """Command: restart the running scene from its start and record a session file
+    into ``directory`` (:mod:`app.sim.session`); a recording in progress is closed."""
+
+    directory: Path
+
+
+SimpleCommand = Literal["play", "pause", "reset", "stop_recording"]
+Command = SimpleCommand | LoadScenario | StartRecording
 
 
 @dataclass(frozen=True)

@@ -39,10 +39,11 @@ from app.resources import scenario_dir
 from app.web import meshes
 from app.web.control_loop import ControlLoop, ControlSource, load_scene
 from app.web.control_process import ControlProcess
-from app.web.inputs import InputSlot
+from app.web.inputs import InputSlot, StartRecording
 from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
+from app.web.session_controls import SessionControls
 
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
@@ -78,14 +79,20 @@ class LiveApp:
         verbose: let viser print its banner and connection log.
         access_code: the code a client must enter before it may move anything
             (:mod:`app.access`); ``None``: no code (the loopback default).
+        record_dir: record a session file into this folder from the start
+            (:mod:`app.sim.session`); the panel's Record button writes there too.
     """
 
     def __init__(self, scenario_path: Path | str, host: str = "127.0.0.1", port: int = 8080,
                  overrides: Sequence[str] = (), *, publish_hz: float = DEFAULT_RATE_HZ,
                  control: Literal["process", "thread"] = "process",
                  switch_interval_s: float | None = SWITCH_INTERVAL_S,
-                 verbose: bool = False, access_code: str | None = None) -> None:
+                 verbose: bool = False, access_code: str | None = None,
+                 record_dir: Path | str | None = None) -> None:
         self.scenario_path = Path(scenario_path)
+        self.record_dir = None if record_dir is None else Path(record_dir).resolve()
+        """Where sessions are recorded: from the start when given (``--record DIR``),
+        and by the panel's Record button (default ``sessions``)."""
         self.host = host
         self.requested_port = int(port)
         self.overrides = tuple(overrides)
@@ -102,6 +109,7 @@ class LiveApp:
         self.view: SceneView | None = None
         self.panel: Panel | None = None
         self.publisher: ScenePublisher | None = None
+        self.sessions: SessionControls | None = None
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -112,6 +120,8 @@ class LiveApp:
         """
         scene = load_scene(self.scenario_path, self.overrides)
         meshes.check_meshes_available(scene.arms)
+        if self.record_dir is not None:
+            self.slot.command(StartRecording(self.record_dir))
         server = viser.ViserServer(host=self.host, port=self.requested_port,
                                    label="HQP teleoperation", verbose=self.verbose)
         self.server = server
@@ -140,6 +150,9 @@ class LiveApp:
             self.panel.configure(snap)
             self.publisher = ScenePublisher(server, self.loop, self.view, self.panel,
                                             self.slot, self.publish_hz)
+            self.sessions = SessionControls(server, self.slot, self.publisher, self.loop,
+                                            (self.record_dir or Path("sessions")).resolve(),
+                                            self.roles)
             if self.control == "thread":
                 if self.switch_interval_s is not None:
                     self._old_switch_interval = sys.getswitchinterval()
@@ -153,6 +166,9 @@ class LiveApp:
 
     def stop(self) -> None:
         """Stop the publisher, the control loop and the server; frees the port."""
+        if self.sessions is not None:
+            self.sessions.close()
+            self.sessions = None
         if self.publisher is not None:
             self.publisher.stop()
         if self.loop is not None:
@@ -198,7 +214,8 @@ class LiveApp:
                 f"{pub.clients} client(s)")
 
 
-def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str]) -> int:
+def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
+          record_dir: Path | None = None) -> int:
     """Serve the live app until Ctrl-C or SIGTERM; returns the exit code (0).
 
     Raises:
@@ -211,7 +228,8 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str]) -
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     code = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
-    app = LiveApp(scenario_path, host, port, overrides, verbose=True, access_code=code)
+    app = LiveApp(scenario_path, host, port, overrides, verbose=True, access_code=code,
+                  record_dir=record_dir)
     try:
         app.start()
         if port and app.port != port:

@@ -1,0 +1,525 @@
+"""Session files: a live run recorded where its inputs are applied, and its exact replay.
+
+A session is line-delimited JSON (``.jsonl``), one object per line, append-only:
+
+- line 1, the header: ``{"format": "hqp-session", "version": 1, "scenario": {...},
+  "dt_s", "sample_every", "created"}`` -- the scenario's full validated content
+  (:func:`app.scenario.scenario_to_dict`), so the session replays without its file;
+- ``{"e": "in", "n": N, "k": K, ...}``: the inputs the control loop took before its
+  ``N``-th cycle since the recording began (``K``: the scene's own cycle index), only
+  the fields that changed since the previous ``in`` line: ``targets`` (arm index ->
+  position [m] + unit wxyz), ``obstacles`` (index -> centre [m]), ``obstacle_wxyz``,
+  ``grasp_rad``, ``settings`` (the live switches and distances, or ``null``) and
+  ``commands`` (``"play"``, ``"pause"``, ``"reset"``, ``{"load": NAME}``);
+- ``{"e": "scene", "n": N, "ok": true, "scenario": {...}}``: the outcome of a
+  scenario switch (the loaded content, or ``"ok": false`` when the load failed);
+- ``{"e": "q", "n": N, "k": K, "q_rad": [[...], ...]}``: the joint positions after
+  cycle ``N``, every ``sample_every`` cycles;
+- ``{"e": "end", "n": N, "q_rad": [...]}``: the last joint positions, at a clean stop.
+
+Floats are written with ``repr``, which round-trips every float64 exactly.  A writer
+thread flushes and ``fsync``s every :data:`FLUSH_PERIOD_S`, so a killed server loses
+at most that much; the loop itself only appends to a queue.
+
+Replay (:func:`replay_session`) drives an ordinary :class:`~app.web.control_loop.ControlLoop`
+with the recorded inputs at the recorded cycles (same code path, no pacing), so the
+joint trajectory is the recorded one: the test asks 1e-9 rad, it is bit for bit.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from app.errors import HqpError, ScenarioError
+from app.scenario import Scenario, parse_scenario, scenario_to_dict
+
+FORMAT = "hqp-session"
+VERSION = 1
+"""Format version written; a reader refuses any other."""
+FLUSH_PERIOD_S = 0.5
+"""Longest time a written line waits in memory before flush + fsync [s]."""
+SAMPLE_PERIOD_S = 0.1
+"""Simulated time between two recorded joint samples [s] (every cycle is replayed)."""
+SESSION_SUFFIX = ".jsonl"
+
+
+class SessionError(ScenarioError):
+    """A session file is unreadable, truncated, corrupted or of another version; the
+    message is one line naming the file and the line."""
+
+
+def is_session_file(path: Path) -> bool:
+    """Whether ``path`` starts like a session file (its first bytes are a JSON object
+    with ``"format": "hqp-session"``), whatever its suffix."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(64)
+    except OSError:
+        return False
+    return head.lstrip().startswith(b"{") and b'"format"' in head and FORMAT.encode() in head
+
+
+# ---------------------------------------------------------------- encoding
+
+
+def _floats(a: Any) -> list[float]:
+    return [float(v) for v in np.asarray(a, float).reshape(-1)]
+
+
+def _command(cmd: Any) -> Any:
+    from app.web.inputs import LoadScenario
+
+    if isinstance(cmd, LoadScenario):
+        return {"load": Path(cmd.path).name}
+    return cmd if isinstance(cmd, str) else None
+
+
+def _encode_state(state: Any, previous: dict[str, Any]) -> dict[str, Any]:
+    """The fields of an :class:`~app.web.inputs.InputState` that differ from ``previous``
+    (updated in place), as JSON values."""
+    fields: dict[str, Any] = {
+        "targets": {str(i): _floats(p.position_m) + _floats(p.wxyz)
+                    for i, p in sorted(state.targets.items())},
+        "obstacles": {str(i): _floats(c) for i, c in sorted(state.obstacles.items())},
+        "obstacle_wxyz": {str(i): _floats(w) for i, w in sorted(state.obstacle_wxyz.items())},
+        "grasp_rad": {str(i): float(g) for i, g in sorted(state.grasp_rad.items())},
+        "settings": None if state.settings is None else [
+            bool(state.settings.manipulability), bool(state.settings.collision_avoidance),
+            float(state.settings.activation_distance_m),
+            float(state.settings.safety_distance_m), bool(state.settings.collision_damper)],
+    }
+    out = {k: v for k, v in fields.items() if previous.get(k, _UNSET) != v}
+    previous.update(fields)
+    commands = [c for c in map(_command, state.commands) if c is not None]
+    if commands:
+        out["commands"] = commands
+    return out
+
+
+_UNSET = object()
+
+
+class SessionWriter:
+    """Appends one session to ``path``; the control loop calls :meth:`inputs`,
+    :meth:`scene`, :meth:`sample` and :meth:`close` (cheap: a queue append each).
+
+    Args:
+        path: the file to create (its folder is created).
+        scenario: the scene's validated scenario (the header carries its content).
+    """
+
+    def __init__(self, path: Path, scenario: Scenario) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.sample_every = max(1, round(SAMPLE_PERIOD_S / scenario.dt_s))
+        self._queue: collections.deque[tuple[str, Any]] = collections.deque()
+        self._previous: dict[str, Any] = {}
+        self._wake = threading.Event()
+        self._closed = False
+        self._file: IO[str] = open(self.path, "x", encoding="utf-8")  # noqa: SIM115
+        self._queue.append(("header", {
+            "format": FORMAT, "version": VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "dt_s": scenario.dt_s, "sample_every": self.sample_every,
+            "scenario": scenario_to_dict(scenario)}))
+        self._thread = threading.Thread(target=self._run, name="hqp-session-writer",
+                                        daemon=True)
+        self._thread.start()
+
+    # -------------------------------------------------- called by the loop
+    def inputs(self, n: int, k: int, state: Any) -> None:
+        """The inputs taken before cycle ``n`` (scene cycle ``k``)."""
+        self._queue.append(("in", (n, k, state)))
+
+    def scene(self, n: int, scenario: Scenario | None) -> None:
+        """A scenario switch's outcome (``None``: the load failed)."""
+        self._queue.append(("scene", (n, scenario)))
+
+    def sample(self, n: int, k: int, q: list[np.ndarray]) -> None:
+        """The joint positions after cycle ``n`` [rad]."""
+        self._queue.append(("q", (n, k, [qi.tolist() for qi in q])))
+
+    def close(self, n: int, q: list[np.ndarray]) -> None:
+        """Write the end line with the final joint positions [rad] and close the file."""
+        if self._closed:
+            return
+        self._queue.append(("end", (n, [qi.tolist() for qi in q])))
+        self._closed = True
+        self._wake.set()
+        self._thread.join(10.0)
+
+    # ------------------------------------------------------ writer thread
+    def _line(self, kind: str, payload: Any) -> dict[str, Any]:
+        if kind == "header":
+            return payload
+        if kind == "in":
+            n, k, state = payload
+            return {"e": "in", "n": n, "k": k, **_encode_state(state, self._previous)}
+        if kind == "scene":
+            n, sc = payload
+            return ({"e": "scene", "n": n, "ok": False} if sc is None else
+                    {"e": "scene", "n": n, "ok": True, "scenario": scenario_to_dict(sc)})
+        if kind == "q":
+            n, k, q = payload
+            return {"e": "q", "n": n, "k": k, "q_rad": q}
+        n, q = payload
+        return {"e": "end", "n": n, "q_rad": q}
+
+    def _drain(self) -> None:
+        while self._queue:
+            kind, payload = self._queue.popleft()
+            self._file.write(json.dumps(self._line(kind, payload), separators=(",", ":")))
+            self._file.write("\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def _run(self) -> None:
+        try:
+            while not self._closed:
+                self._wake.wait(FLUSH_PERIOD_S)
+                self._drain()
+            self._drain()
+        finally:
+            self._file.close()
+
+
+# ---------------------------------------------------------------- reading
+
+
+@dataclass
+class Session:
+    """A session file read back.
+
+    Attributes:
+        path: the file.
+        scenario: the scenario recorded in the header.
+        events: the ``in`` and ``scene`` lines in order (dicts as written).
+        samples: ``(n, q_rad)`` joint samples after cycle ``n``.
+        cycles: cycles recorded (the end line's, else the last line's ``n``).
+        final_q_rad: the end line's joint positions (``None``: no clean stop, the
+            last sample stands in).
+    """
+
+    path: Path
+    scenario: Scenario
+    dt_s: float
+    events: list[dict[str, Any]] = field(default_factory=list)
+    samples: list[tuple[int, list[np.ndarray]]] = field(default_factory=list)
+    cycles: int = 0
+    final_q_rad: list[np.ndarray] | None = None
+
+
+def _parse_scenario_dict(doc: object, where: str) -> Scenario:
+    if not isinstance(doc, dict):
+        raise SessionError(f"{where}: 'scenario' is not a table")
+    try:
+        return parse_scenario(doc, None)
+    except ScenarioError as exc:
+        raise SessionError(f"{where}: recorded scenario is invalid: {exc}") from None
+
+
+def read_session(path: str | Path) -> Session:
+    """Read and check a session file.
+
+    A last line cut short (the server killed mid-write) is tolerated as the end;
+    any other broken line is an error.
+
+    Raises:
+        SessionError: ``FILE:LINE: what`` (not JSON, not an object, unknown format
+            or version, a field of the wrong type, cycles going backwards).
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise SessionError(f"{path}: cannot read file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SessionError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    if complete:
+        lines.pop()
+    if not lines or not lines[0].strip():
+        raise SessionError(f"{path}:1: empty file, not a session")
+    session: Session | None = None
+    last_n = 0
+    for number, line in enumerate(lines, start=1):
+        where = f"{path}:{number}"
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if number == len(lines) and not complete and number > 1:
+                break  # a line cut short by a kill: the session ends before it
+            raise SessionError(f"{where}: not JSON ({exc.msg} at column {exc.colno})") from None
+        if not isinstance(obj, dict):
+            raise SessionError(f"{where}: not a JSON object")
+        if session is None:
+            if obj.get("format") != FORMAT:
+                raise SessionError(f"{where}: not a session file (format "
+                                   f"{obj.get('format')!r}, expected {FORMAT!r})")
+            if obj.get("version") != VERSION:
+                raise SessionError(f"{where}: session format version {obj.get('version')!r} "
+                                   f"is not supported (this version reads {VERSION})")
+            scenario = _parse_scenario_dict(obj.get("scenario"), where)
+            session = Session(path, scenario, float(scenario.dt_s))
+            continue
+        kind = obj.get("e")
+        n = obj.get("n")
+        if not isinstance(n, int) or isinstance(n, bool) or n < last_n:
+            raise SessionError(f"{where}: 'n' must be a cycle count >= {last_n}, got {n!r}")
+        last_n = n
+        try:
+            if kind == "in":
+                _check_inputs(obj)
+                session.events.append(obj)
+            elif kind == "scene":
+                if obj.get("ok") is True:
+                    obj["parsed"] = _parse_scenario_dict(obj.get("scenario"), where)
+                elif obj.get("ok") is not False:
+                    raise ValueError("'ok' must be true or false")
+                session.events.append(obj)
+            elif kind == "q":
+                session.samples.append((n, _joints(obj.get("q_rad"))))
+            elif kind == "end":
+                session.final_q_rad = _joints(obj.get("q_rad"))
+            else:
+                raise ValueError(f"unknown line kind {kind!r}")
+        except (ValueError, TypeError) as exc:
+            raise SessionError(f"{where}: {exc}") from None
+        session.cycles = n
+    if session is None:  # pragma: no cover - the first line is handled above
+        raise SessionError(f"{path}:1: not a session")
+    return session
+
+
+def _joints(value: object) -> list[np.ndarray]:
+    if not isinstance(value, list) or not all(isinstance(q, list) for q in value):
+        raise ValueError("'q_rad' must be a list of joint lists")
+    out = [np.array(q, dtype=float) for q in value]
+    if not all(np.all(np.isfinite(q)) for q in out):
+        raise ValueError("'q_rad' holds a value that is not finite")
+    return out
+
+
+def _check_inputs(obj: dict[str, Any]) -> None:
+    sizes = {"targets": 7, "obstacles": 3, "obstacle_wxyz": 4}
+    for key, size in sizes.items():
+        if key in obj:
+            table = obj[key]
+            if not isinstance(table, dict) or not all(
+                    k.isdigit() and isinstance(v, list) and len(v) == size
+                    and all(isinstance(x, int | float) and math.isfinite(x) for x in v)
+                    for k, v in table.items()):
+                raise ValueError(f"'{key}' must map indices to {size} finite numbers")
+    if "grasp_rad" in obj and not (isinstance(obj["grasp_rad"], dict) and all(
+            isinstance(v, int | float) for v in obj["grasp_rad"].values())):
+        raise ValueError("'grasp_rad' must map indices to numbers")
+    s = obj.get("settings")
+    if s is not None and not (isinstance(s, list) and len(s) == 5):
+        raise ValueError("'settings' must be null or 5 values")
+    for c in obj.get("commands", []):
+        if c not in ("play", "pause", "reset") and not (isinstance(c, dict) and "load" in c):
+            raise ValueError(f"unknown command {c!r}")
+
+
+def _decode_state(acc: dict[str, Any], obj: dict[str, Any]) -> Any:
+    """The :class:`~app.web.inputs.InputState` of an ``in`` line, given the fields so far
+    (``acc``, updated in place)."""
+    from app.web.inputs import InputState, LiveSettings, LoadScenario, PoseInput
+
+    for key in ("targets", "obstacles", "obstacle_wxyz", "grasp_rad", "settings"):
+        if key in obj:
+            acc[key] = obj[key]
+    targets = {int(i): PoseInput(np.array(v[:3], float), np.array(v[3:], float))
+               for i, v in acc.get("targets", {}).items()}
+    s = acc.get("settings")
+    settings = None if s is None else LiveSettings(bool(s[0]), bool(s[1]), float(s[2]),
+                                                   float(s[3]), bool(s[4]))
+    commands = tuple(LoadScenario(Path(c["load"])) if isinstance(c, dict) else c
+                     for c in obj.get("commands", []))
+    return InputState(targets,
+                      {int(i): np.array(v, float) for i, v in acc.get("obstacles", {}).items()},
+                      {int(i): float(v) for i, v in acc.get("grasp_rad", {}).items()},
+                      settings, commands,
+                      {int(i): np.array(v, float)
+                       for i, v in acc.get("obstacle_wxyz", {}).items()})
+
+
+# ----------------------------------------------------------------- replay
+
+
+@dataclass
+class Segment:
+    """The cycles of one scene of a replay (a scenario switch starts a new one)."""
+
+    scenario: Scenario
+    arm_names: list[str]
+    t_s: list[float] = field(default_factory=list)
+    q_rad: list[list[np.ndarray]] = field(default_factory=list)
+    rows: list[Any] = field(default_factory=list)
+    """Per cycle ``(t_s, q, tips, targets, obstacles, StepResult)``."""
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced and how far it is from the recording.
+
+    Attributes:
+        segments: the cycles, per scene.
+        final_q_rad: the joint positions after the last cycle [rad].
+        max_sample_error_rad: largest difference to a recorded joint sample [rad].
+        final_error_rad: difference to the recorded final positions [rad] (``None``
+            without an end line).
+        cycles: cycles replayed.
+        samples_compared: recorded samples checked.
+    """
+
+    segments: list[Segment]
+    final_q_rad: list[np.ndarray]
+    max_sample_error_rad: float
+    final_error_rad: float | None
+    cycles: int
+    samples_compared: int
+    frames: list[Any] = field(default_factory=list)
+
+
+def _q_error(a: list[np.ndarray], b: list[np.ndarray]) -> float:
+    if len(a) != len(b) or any(x.shape != y.shape for x, y in zip(a, b, strict=True)):
+        return math.inf
+    return max((float(np.max(np.abs(x - y))) for x, y in zip(a, b, strict=True)),
+               default=0.0)
+
+
+def replay_session(session: Session, keep_rows: bool = True, frame_every: int = 0
+                   ) -> ReplayResult:
+    """Re-run a session headless: the recorded inputs at their cycles, unpaced.
+
+    Args:
+        keep_rows: keep every cycle's report (for metrics, plots and the export).
+        frame_every: also keep the loop's snapshot every this many cycles (0: none),
+            for the browser's replay (:mod:`app.web.session_controls`).
+
+    Raises:
+        SessionError: the session asks for cycles while the recorded loop was paused
+            (an inconsistent file).
+    """
+    from app.sim.setup import build_scene
+    from app.web.control_loop import ControlLoop
+    from app.web.inputs import InputSlot
+
+    scenes = iter([e for e in session.events if e["e"] == "scene"])
+
+    def loader(path: Path, overrides: object) -> Any:
+        event = next(scenes, None)
+        if event is None or not event["ok"]:
+            raise HqpError(f"{path.name}: the recorded load failed")
+        return build_scene(event["parsed"])
+
+    scene = build_scene(session.scenario)
+    slot = InputSlot()
+    loop = ControlLoop(scene, slot, loader=loader)
+    segments: list[Segment] = []
+
+    frames: list[Any] = []
+
+    def on_cycle(t: float, q: list[np.ndarray], targets: Any, obstacles: Any, res: Any
+                 ) -> None:
+        if frame_every and loop.cycles_run % frame_every == 0:
+            frames.append(loop.snapshot)
+        sc = loop.scene.scenario
+        if not segments or segments[-1].scenario is not sc:
+            segments.append(Segment(sc, [a.name for a in sc.arms]))
+        seg = segments[-1]
+        if keep_rows:
+            tips = [st.T_world_tip.copy() for st in loop.controller.states]
+            seg.rows.append((t, q, tips, [tg.T_world_target for tg in targets],
+                             [(o.centre_m.copy(), None if o.rotation is None
+                               else np.array(o.rotation)) for o in obstacles], res))
+
+    loop.on_cycle = on_cycle
+    samples = collections.deque(session.samples)
+    worst = 0.0
+    compared = 0
+
+    def run_to(n: int) -> None:
+        nonlocal worst, compared
+        while loop.cycles_run < n:
+            if not loop.playing:
+                raise SessionError(f"{session.path}: the recording asks for cycle {n} while "
+                                   f"its loop was paused at cycle {loop.cycles_run}")
+            loop.run_cycles(1)
+            while samples and samples[0][0] == loop.cycles_run:
+                worst = max(worst, _q_error(samples.popleft()[1], loop.joints))
+                compared += 1
+
+    acc: dict[str, Any] = {}
+    for event in session.events:
+        run_to(event["n"])
+        if event["e"] == "in":
+            slot.replace(_decode_state(acc, event))
+            before = loop.cycles_run
+            loop.run_cycles(1)
+            while samples and samples[0][0] == loop.cycles_run and loop.cycles_run > before:
+                worst = max(worst, _q_error(samples.popleft()[1], loop.joints))
+                compared += 1
+    run_to(session.cycles)
+    final = [q.copy() for q in loop.joints]
+    err = None if session.final_q_rad is None else _q_error(session.final_q_rad, final)
+    return ReplayResult(segments, final, worst, err, loop.cycles_run, compared, frames)
+
+
+def segment_log(segment: Segment) -> Any:
+    """A :class:`~app.sim.runner.RunLog` of a replayed segment (metrics, plots, export)."""
+    from app.sim.runner import RunLog
+
+    rows = segment.rows
+    steps, n_arms = len(rows), len(segment.arm_names)
+    n_obs = len(rows[0][4]) if rows else 0
+    shape = (steps, n_arms)
+    log = RunLog(
+        scenario=segment.scenario, arm_names=list(segment.arm_names),
+        t_s=np.array([r[0] for r in rows]),
+        ee_pos_error_m=np.zeros(shape), ee_rot_error_rad=np.zeros(shape),
+        rcm_error_m=np.zeros(shape), manipulability=np.zeros(shape), beta=np.zeros(shape),
+        min_distance_m=np.full(shape, np.inf), tip_m=np.zeros((steps, n_arms, 3)),
+        tip_desired_m=np.zeros((steps, n_arms, 3)), obstacle_m=np.zeros((steps, n_obs, 3)),
+        cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
+        limit_violations=np.zeros(shape, int))
+    log.q_rad = [np.zeros((steps, len(rows[0][1][i]))) for i in range(n_arms)] if rows else []
+    log.tip_wxyz = np.zeros((steps, n_arms, 4))
+    import pinocchio as pin
+
+    for j, (_t, q, tips, targets, obstacles, res) in enumerate(rows):
+        for i, rep in enumerate(res.arms):
+            log.ee_pos_error_m[j, i] = rep.ee_pos_error_m
+            log.ee_rot_error_rad[j, i] = rep.ee_rot_error_rad
+            log.rcm_error_m[j, i] = rep.rcm_error_m
+            log.manipulability[j, i] = rep.manipulability
+            log.beta[j, i] = rep.beta
+            log.min_distance_m[j, i] = rep.min_distance_m
+            log.tip_m[j, i] = tips[i].translation
+            quat = pin.Quaternion(tips[i].rotation)
+            log.tip_wxyz[j, i] = (quat.w, quat.x, quat.y, quat.z)
+            log.tip_desired_m[j, i] = targets[i].translation
+            log.q_rad[i][j] = q[i]
+        for o, (centre, _rot) in enumerate(obstacles):
+            log.obstacle_m[j, o] = centre
+        log.cycle_ms[j] = res.phases_us.get("total", sum(res.phases_us.values())) * 1e-3
+        log.ok[j] = res.ok
+        if not res.ok and len(log.messages) < 20:
+            log.messages.append(f"t={_t:.3f} s: {res.message}")
+    return log
+
+
+__all__ = ["FLUSH_PERIOD_S", "FORMAT", "VERSION", "ReplayResult", "Segment", "Session",
+           "SessionError", "SessionWriter", "is_session_file", "read_session",
+           "replay_session", "segment_log"]
