@@ -28,10 +28,12 @@ joint trajectory is the recorded one: the test asks 1e-9 rad, it is bit for bit.
 
 from __future__ import annotations
 
+import base64
 import collections
 import json
 import math
 import os
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -130,7 +132,7 @@ class SessionWriter:
         self._queue.append(("header", {
             "format": FORMAT, "version": VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "dt_s": scenario.dt_s, "sample_every": self.sample_every,
-            "scenario": scenario_to_dict(scenario)}))
+            "scenario": scenario_to_dict(scenario), "files": mesh_files(scenario)}))
         self._thread = threading.Thread(target=self._run, name="hqp-session-writer",
                                         daemon=True)
         self._thread.start()
@@ -167,7 +169,8 @@ class SessionWriter:
         if kind == "scene":
             n, sc = payload
             return ({"e": "scene", "n": n, "ok": False} if sc is None else
-                    {"e": "scene", "n": n, "ok": True, "scenario": scenario_to_dict(sc)})
+                    {"e": "scene", "n": n, "ok": True, "scenario": scenario_to_dict(sc),
+                     "files": mesh_files(sc)})
         if kind == "q":
             n, k, q = payload
             return {"e": "q", "n": n, "k": k, "q_rad": q}
@@ -175,10 +178,11 @@ class SessionWriter:
         return {"e": "end", "n": n, "q_rad": q}
 
     def _drain(self) -> None:
+        lines = []
         while self._queue:
             kind, payload = self._queue.popleft()
-            self._file.write(json.dumps(self._line(kind, payload), separators=(",", ":")))
-            self._file.write("\n")
+            lines.append(json.dumps(self._line(kind, payload), separators=(",", ":")) + "\n")
+        self._file.write("".join(lines))  # whole lines in one write
         self._file.flush()
         os.fsync(self._file.fileno())
 
@@ -190,6 +194,14 @@ class SessionWriter:
             self._drain()
         finally:
             self._file.close()
+
+
+def mesh_files(scenario: Scenario) -> dict[str, str]:
+    """The bytes of every mesh obstacle's file, base64, by its ``file`` as written (a
+    session replays without them)."""
+    return {o.file: base64.b64encode(Path(o.mesh_path).read_bytes()).decode("ascii")
+            for o in scenario.obstacles
+            if o.shape == "mesh" and o.file is not None and o.mesh_path is not None}
 
 
 # ---------------------------------------------------------------- reading
@@ -218,11 +230,30 @@ class Session:
     final_q_rad: list[np.ndarray] | None = None
 
 
-def _parse_scenario_dict(doc: object, where: str) -> Scenario:
+def _parse_scenario_dict(doc: object, where: str, files: object = None) -> Scenario:
+    """The recorded scenario; its mesh files (``files``) are written to a temporary
+    folder, which becomes the scenario's folder."""
     if not isinstance(doc, dict):
         raise SessionError(f"{where}: 'scenario' is not a table")
+    source = None
+    if files:
+        if not isinstance(files, dict):
+            raise SessionError(f"{where}: 'files' is not a table")
+        folder = Path(tempfile.mkdtemp(prefix="hqp-session-"))
+        names: dict[str, str] = {}
+        for k, (name, data) in enumerate(files.items()):
+            local = f"mesh{k}{Path(str(name)).suffix}"
+            try:
+                (folder / local).write_bytes(base64.b64decode(str(data), validate=True))
+            except ValueError:
+                raise SessionError(f"{where}: files.{name}: not base64") from None
+            names[str(name)] = local
+        for ob in (doc.get("obstacles") or {}).values():
+            if isinstance(ob, dict) and ob.get("file") in names:
+                ob["file"] = names[ob["file"]]
+        source = folder / "session.toml"
     try:
-        return parse_scenario(doc, None)
+        return parse_scenario(doc, source)
     except ScenarioError as exc:
         raise SessionError(f"{where}: recorded scenario is invalid: {exc}") from None
 
@@ -230,8 +261,8 @@ def _parse_scenario_dict(doc: object, where: str) -> Scenario:
 def read_session(path: str | Path) -> Session:
     """Read and check a session file.
 
-    A last line cut short (the server killed mid-write) is tolerated as the end;
-    any other broken line is an error.
+    A session without its end line (the server was killed) replays up to its last
+    line; a line cut short or otherwise broken is an error.
 
     Raises:
         SessionError: ``FILE:LINE: what`` (not JSON, not an object, unknown format
@@ -257,9 +288,9 @@ def read_session(path: str | Path) -> Session:
         try:
             obj = json.loads(line)
         except json.JSONDecodeError as exc:
-            if number == len(lines) and not complete and number > 1:
-                break  # a line cut short by a kill: the session ends before it
-            raise SessionError(f"{where}: not JSON ({exc.msg} at column {exc.colno})") from None
+            cut = " (the file is truncated)" if number == len(lines) and not complete else ""
+            raise SessionError(f"{where}: not JSON{cut} ({exc.msg} at column {exc.colno})"
+                               ) from None
         if not isinstance(obj, dict):
             raise SessionError(f"{where}: not a JSON object")
         if session is None:
@@ -269,7 +300,7 @@ def read_session(path: str | Path) -> Session:
             if obj.get("version") != VERSION:
                 raise SessionError(f"{where}: session format version {obj.get('version')!r} "
                                    f"is not supported (this version reads {VERSION})")
-            scenario = _parse_scenario_dict(obj.get("scenario"), where)
+            scenario = _parse_scenario_dict(obj.get("scenario"), where, obj.get("files"))
             session = Session(path, scenario, float(scenario.dt_s))
             continue
         kind = obj.get("e")
@@ -283,7 +314,8 @@ def read_session(path: str | Path) -> Session:
                 session.events.append(obj)
             elif kind == "scene":
                 if obj.get("ok") is True:
-                    obj["parsed"] = _parse_scenario_dict(obj.get("scenario"), where)
+                    obj["parsed"] = _parse_scenario_dict(obj.get("scenario"), where,
+                                                         obj.get("files"))
                 elif obj.get("ok") is not False:
                     raise ValueError("'ok' must be true or false")
                 session.events.append(obj)
