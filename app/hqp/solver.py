@@ -113,6 +113,11 @@ class HqpResult:
     budget ran out): ``dq`` is then the solution of the levels above it."""
 
 
+CYCLE_TIME_BUDGET_S = 0.05
+"""Default wall-time budget of one cycle's iterative QPs [s].  A wall-clock limit makes
+a result depend on the machine's load; ``python -m app sweep`` sets it to infinity in
+its workers so that a seed reproduces its row (:mod:`app.sim.sweep`)."""
+
 class HierarchicalQP:
     """A cascade of level QPs with fixed sizes (the solver objects are kept across cycles).
 
@@ -130,7 +135,8 @@ class HierarchicalQP:
             failure, or a time budget exhausted before it, ends the cascade with the
             solution of the levels above it and ``HqpResult.failure`` set.
         time_budget_s: wall time [s] after which no further iterative level QP is
-            started in a cycle (a QP call itself is bounded by its iterations).
+            started in a cycle (a QP call itself is bounded by its iterations);
+            ``None``: :data:`CYCLE_TIME_BUDGET_S` at construction.
         backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
             (default): DAQP, a dual active-set method (exact), then the fallbacks of
             :meth:`_solve_qp`.  ``"proxsuite"``: proxsuite dense, warm-started, first.
@@ -141,11 +147,12 @@ class HierarchicalQP:
                  max_iter: int = 200, max_iter_in: int = 20,
                  unconstrained_first: bool = True, skip_trivial: bool = True,
                  backend: str = "daqp", hard_levels: int | None = None,
-                 time_budget_s: float = 0.05) -> None:
+                 time_budget_s: float | None = None) -> None:
         if backend not in ("daqp", "proxsuite"):
             raise ValueError(f"backend must be 'daqp' or 'proxsuite', got {backend!r}")
         self.hard_levels = len(specs) if hard_levels is None else int(hard_levels)
-        self.time_budget_s = float(time_budget_s)
+        self.time_budget_s = float(CYCLE_TIME_BUDGET_S if time_budget_s is None
+                                   else time_budget_s)
         self.qp_backend = backend
         self.n = n
         self.unconstrained_first = unconstrained_first

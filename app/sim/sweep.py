@@ -25,9 +25,11 @@ before anything runs).
 
 Each run is one :func:`app.sim.runner.run_scenario` in a Dask worker process (a local
 cluster of one single-threaded worker per core unless ``--address`` names a running
-scheduler).  A run *fails* when it has a failed solve, a step below the safety
-distance, a joint-limit violation, an RCM error above :data:`RCM_FAIL_M`, or when its
-scene cannot be built (an unreachable random target).
+scheduler), with no wall-clock budget on a cycle's QPs (a load-dependent limit would
+make a seed's outcome depend on the machine's load).  A run *fails* when it has a
+failed solve, a step below the safety distance, a joint-limit violation, an RCM error
+above :data:`RCM_FAIL_M`, or when its scene cannot be built (an unreachable random
+target).
 """
 
 from __future__ import annotations
@@ -50,7 +52,8 @@ from app.errors import HqpError, ScenarioError
 
 RCM_FAIL_M = 1e-4
 """A run whose RCM error exceeds this fails [m] (the live invariant's bound)."""
-SPEC_KEYS = {"sweep": {"base", "runs", "seed", "set"}, "grid": None, "random": None}
+SPEC_TABLES = ("sweep", "grid", "random")
+SWEEP_KEYS = ("base", "runs", "seed", "set")
 MAX_RUNS = 1_000_000
 
 
@@ -135,14 +138,14 @@ def load_spec(path: Path) -> SweepSpec:
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(f"{label}: not a TOML file: {exc}") from None
     for key in raw:
-        if key not in SPEC_KEYS:
+        if key not in SPEC_TABLES:
             raise ScenarioError(f"{label}: unknown table [{key}] (expected [sweep], [grid], "
                                 f"[random])")
     sweep = raw.get("sweep")
     if not isinstance(sweep, dict):
         raise ScenarioError(f"{label}: needs a [sweep] table with base = SCENARIO")
     for key in sweep:
-        if key not in SPEC_KEYS["sweep"]:
+        if key not in SWEEP_KEYS:
             raise ScenarioError(f"{label}: sweep.{key}: unknown key (expected base, runs, "
                                 f"seed, set)")
     base_name = sweep.get("base")
@@ -225,10 +228,14 @@ def _flatten(prefix: str, obj: Any, out: dict[str, Any]) -> None:
 def run_one(base: str, overrides: list[str]) -> dict[str, Any]:
     """One run in the calling process: metrics flattened (``left.rcm_error_m.max``),
     ``ok``, ``failure``, ``cpu_s`` (this process's CPU time of the run) and ``wall_s``."""
+    from app.hqp import solver
     from app.scenario import load_scenario
     from app.sim.metrics import compute_metrics
     from app.sim.runner import run_scenario
 
+    # No wall-clock limit on a cycle here: under load it would decide the outcome, and a
+    # seed must give its row again (solver.CYCLE_TIME_BUDGET_S).
+    solver.CYCLE_TIME_BUDGET_S = math.inf
     wall, cpu = time.perf_counter(), time.process_time()
     row: dict[str, Any] = {}
     try:
@@ -256,9 +263,9 @@ def run_one(base: str, overrides: list[str]) -> dict[str, Any]:
 def _warm() -> float:
     """Load the kernels in a worker (numba's disk cache) before the timed runs [s]."""
     t0 = time.perf_counter()
-    from app.sim.setup import build_scene  # noqa: F401  (imports every kernel module)
     from app.resources import builtin_scenario
     from app.scenario import load_scenario
+    from app.sim.setup import build_scene
 
     build_scene(load_scenario(builtin_scenario("bench_worst_case")))
     return time.perf_counter() - t0
