@@ -321,6 +321,7 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
     rows: dict[int, dict[str, Any]] = {}
     engine = ""
     startup_s = 0.0
+    worker_cpu_s = here_cpu_s = math.nan
     if len(jobs) == 1:
         engine = "this process"
         rows[jobs[0][0]] = run_one(base, jobs[0][1])
@@ -343,6 +344,8 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
         try:
             client.run(_warm)
             startup_s = time.perf_counter() - wall0
+            cpu_workers0 = client.run(time.process_time)
+            cpu_here0 = time.process_time()
             futures = {client.submit(run_one, base, ov, pure=False, key=f"run-{s}"): s
                        for s, ov in jobs}
             bar = _Progress(len(jobs), "sweep", progress)
@@ -350,6 +353,10 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
                 rows[futures[fut]] = fut.result()
                 bar.update(done)
             bar.close()
+            cpu_workers1 = client.run(time.process_time)
+            worker_cpu_s = sum(cpu_workers1[w] - cpu_workers0.get(w, 0.0)
+                               for w in cpu_workers1)
+            here_cpu_s = time.process_time() - cpu_here0
         finally:
             client.close()
             if cluster is not None:
@@ -373,6 +380,8 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
     n_workers = workers or os.cpu_count() or 1
     summary["timing"] = {"engine": engine, "wall_s": wall, "startup_s": startup_s,
                          "sum_run_cpu_s": cpu, "workers": n_workers,
+                         "worker_process_cpu_s": worker_cpu_s,
+                         "client_and_scheduler_cpu_s": here_cpu_s,
                          "wall_over_cores_worth": wall / (cpu / n_workers) if cpu else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     text = _summary_text(summary)
@@ -395,7 +404,10 @@ def _summary_text(s: dict[str, Any]) -> str:
              f"time: {t['wall_s']:.1f} s wall ({t['engine']}; start-up {t['startup_s']:.1f} s), "
              f"runs' CPU {t['sum_run_cpu_s']:.1f} s over {t['workers']} cores"
              + (f": wall / cores' worth {t['wall_over_cores_worth']:.2f}"
-                if t["wall_over_cores_worth"] else "")]
+                if t["wall_over_cores_worth"] else "")
+             + ("" if math.isnan(t["worker_process_cpu_s"]) else
+                f"; workers' process CPU {t['worker_process_cpu_s']:.1f} s, client and "
+                f"scheduler {t['client_and_scheduler_cpu_s']:.1f} s")]
     if s["failures"]:
         lines.append(f"failures ({len(s['failures'])}; rerun one: {s['rerun']}):")
         lines += [f"  seed {f['seed']}: {f['failure']}" for f in s["failures"][:20]]
