@@ -224,3 +224,61 @@ def _stable(path: Path) -> bool:
     size = path.stat().st_size
     time.sleep(1.0)
     return path.stat().st_size == size
+
+
+def test_panel_record_button_then_replay_with_the_time_slider(tmp_path: Path) -> None:
+    """Record and Stop recording from the panel, then Replay that file in the browser:
+    the scene shows the recording (the slider moves the tool tip back to where it was)
+    and Live returns to the live loop."""
+    from tests.support import connect_client, running_app
+
+    with running_app("teleop", record_dir=tmp_path) as app:
+        # --record's folder records from the start; Stop, then Record a fresh session
+        client = connect_client(app, ("/left/target", "/left/tool_tip"), BAIL_OUT_S)
+        try:
+            assert poll(lambda: len(list(tmp_path.glob("*.jsonl"))) == 1, BAIL_OUT_S)
+            assert client.wait_for(lambda c: {"Session", "Replay time [s]", "Replay run"} <= {
+                m.get("props", {}).get("label") for m in c.gui_values()}, BAIL_OUT_S)
+            client.set_gui("Session", "Stop recording")
+            (first,) = tmp_path.glob("*.jsonl")
+            assert poll(lambda: read_ok(first), BAIL_OUT_S)
+            time.sleep(1.1)  # a new file name (the name has the second)
+            client.set_gui("Session", "Record")
+            assert poll(lambda: len(list(tmp_path.glob("*.jsonl"))) == 2, BAIL_OUT_S)
+            (second,) = set(tmp_path.glob("*.jsonl")) - {first}
+            time.sleep(0.3)
+            p = client.positions["/left/target"].copy()
+            w = client.orientations.get("/left/target", np.array([1.0, 0, 0, 0]))
+            client.drag("/left/target", p + np.array([0.012, 0.0, 0.0]), w, steps=10)
+            assert poll(lambda: np.linalg.norm(
+                client.world_pose("/left/tool_tip").translation - (p + [0.012, 0, 0])) < 1e-3,
+                BAIL_OUT_S)
+            time.sleep(0.3)
+            client.set_gui("Session", "Stop recording")
+            assert poll(lambda: read_ok(second), BAIL_OUT_S)
+            assert app.sessions is not None and app.publisher is not None
+            client.set_gui("Session file", second.name)
+            client.set_gui("Replay", True)
+            assert poll(lambda: app.publisher is not None
+                        and app.publisher.loop is app.sessions.replay, BAIL_OUT_S)
+            client.set_gui("Replay time [s]", 0.0)
+            start = app.sessions.replay.frames[0].arms[0].T_world_tip.translation
+            assert poll(lambda: np.linalg.norm(
+                client.world_pose("/left/tool_tip").translation - start) < 1e-4, BAIL_OUT_S)
+            assert np.linalg.norm(start - (p + [0.012, 0, 0])) > 5e-3
+            client.set_gui("Replay run", "Play")
+            assert poll(lambda: np.linalg.norm(
+                client.world_pose("/left/tool_tip").translation - (p + [0.012, 0, 0])) < 1e-3,
+                BAIL_OUT_S)
+            client.set_gui("Replay run", "Live")
+            assert poll(lambda: app.publisher is not None and app.publisher.loop is app.loop,
+                        BAIL_OUT_S)
+        finally:
+            client.close()
+
+
+def read_ok(path: Path) -> bool:
+    try:
+        return read_session(path).final_q_rad is not None
+    except Exception:
+        return False

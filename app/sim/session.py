@@ -83,7 +83,8 @@ def _command(cmd: Any) -> Any:
 
     if isinstance(cmd, LoadScenario):
         return {"load": Path(cmd.path).name}
-    return cmd if isinstance(cmd, str) else None
+    # recording commands steer the recorder, not the scene: not part of the session
+    return cmd if cmd in ("play", "pause", "reset") else None
 
 
 def _encode_state(state: Any, previous: dict[str, Any]) -> dict[str, Any]:
