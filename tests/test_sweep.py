@@ -100,3 +100,30 @@ def test_bad_spec_is_one_line_exit_2(tmp_path: Path, text: str, needle: str) -> 
     assert len(lines) == 1, res.stderr
     assert lines[0].startswith(f"error: {spec}") and needle in lines[0], lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_sweep_on_a_running_cluster_by_address(tmp_path: Path) -> None:
+    """--address: the sweep connects to a scheduler it did not start (one worker here)."""
+    from distributed import LocalCluster
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("runs = 20", "runs = 2"))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        res = _cli("sweep", str(spec), "--out", str(tmp_path / "out"), "--address",
+                   cluster.scheduler_address, "--quiet")
+    assert res.returncode == 0, res.stderr
+    rows = _rows(tmp_path / "out" / "runs.csv")
+    assert [int(r["seed"]) for r in rows] == [500, 501, 502, 503]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["timing"]["engine"] == f"Dask scheduler {cluster.scheduler_address}"
+
+
+def test_an_unreachable_address_is_one_line_exit_2(tmp_path: Path) -> None:
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC.replace("runs = 20", "runs = 2"))
+    res = _cli("sweep", str(spec), "--out", str(tmp_path / "out"), "--address",
+               "tcp://127.0.0.1:1")
+    assert res.returncode == 2, res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith("error: --address tcp://127.0.0.1:1: cannot connect")

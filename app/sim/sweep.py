@@ -55,6 +55,8 @@ RCM_FAIL_M = 1e-4
 SPEC_TABLES = ("sweep", "grid", "random")
 SWEEP_KEYS = ("base", "runs", "seed", "set")
 MAX_RUNS = 1_000_000
+CONNECT_TIMEOUT_S = 10.0
+"""Longest wait for a scheduler given by ``--address`` [s]."""
 
 
 @dataclass
@@ -337,7 +339,7 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
             engine = f"local Dask cluster, {n} worker processes"
         else:
             try:
-                client = Client(address, timeout=30)
+                client = Client(address, timeout=CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError) as exc:
                 raise ScenarioError(f"--address {address}: cannot connect: {exc}") from None
             engine = f"Dask scheduler {address}"
