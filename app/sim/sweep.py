@@ -328,7 +328,12 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
         engine = "this process"
         rows[jobs[0][0]] = run_one(base, jobs[0][1])
     else:
-        from distributed import Client, LocalCluster, as_completed
+        try:
+            from distributed import Client, LocalCluster, as_completed
+        except ImportError:
+            raise ScenarioError("sweep needs Dask's distributed scheduler: pip install "
+                                "'hqp-surgery[sweep]' (--seed S runs one seed without it)"
+                                ) from None
 
         cluster = None
         if address is None:
