@@ -100,6 +100,10 @@ class Settings:
         damper_xi_m_s: the damper's ``xi`` with its rate ``xi / (d_i - d_s)`` discretised.
         pair_on: (P,) which collision pairs get rows (a tool-tool pair with
             ``collision.tool_tool = false`` is measured but has none).
+        safety_m, activation_m, influence_m: (P,) each pair's safety, activation and
+            damper influence distances [m]: the collision configuration's, or for an
+            obstacle with its own safety distance that one, with the configuration's
+            ramp widths above it.
     """
 
     tasks: TaskConfig
@@ -112,10 +116,15 @@ class Settings:
     centering_rate_per_s: float
     damper_xi_m_s: float
     pair_on: np.ndarray
+    safety_m: np.ndarray
+    activation_m: np.ndarray
+    influence_m: np.ndarray
 
     @staticmethod
     def derive(tasks: TaskConfig, collision: CollisionConfig, dt_s: float,
-               is_tool_tool: np.ndarray) -> Settings:
+               is_tool_tool: np.ndarray, own_safety_m: np.ndarray | None = None) -> Settings:
+        """The settings for the records; ``own_safety_m`` (P,) holds a pair's own safety
+        distance [m] (NaN: the collision configuration's)."""
         from app.tasks.base import discrete_rate_per_s
 
         # The damper bound xi (d - d_s) / (d_i - d_s) is a rate xi / (d_i - d_s) times
@@ -123,10 +132,40 @@ class Settings:
         gap = collision.damper_influence_distance_m - collision.safety_distance_m
         xi = (discrete_rate_per_s(collision.damper_xi_m_s / gap, dt_s) * gap
               if gap > 0.0 else collision.damper_xi_m_s)
+        own = (np.full(len(is_tool_tool), np.nan) if own_safety_m is None
+               else np.asarray(own_safety_m, dtype=float))
+        safety = np.where(np.isnan(own), collision.safety_distance_m, own)
+        activation = safety + (collision.activation_distance_m - collision.safety_distance_m)
+        influence = safety + gap
         return Settings(tasks, collision, float(dt_s),
                         discrete_rate_per_s(tasks.rcm_gain_per_s, dt_s),
                         discrete_rate_per_s(tasks.insertion_gain_per_s, dt_s),
                         discrete_rate_per_s(tasks.collision_gain_per_s, dt_s),
                         discrete_rate_per_s(tasks.tracking_gain_per_s, dt_s),
                         discrete_rate_per_s(tasks.joint_centering_gain_per_s, dt_s),
-                        xi, ~is_tool_tool | collision.tool_tool)
+                        xi, ~is_tool_tool | collision.tool_tool, safety, activation, influence)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """An endoscope-holder arm and what it keeps in view (:mod:`app.tasks.field_of_view`).
+
+    Attributes:
+        arm: index of the camera arm (its tool a laparoscope).
+        follow: indices of the arms whose tips it keeps in view.
+        distance_m: working-distance band ``(min, max)`` from the lens to the tips'
+            midpoint [m].
+        dead_zone_rad: no pointing correction while the midpoint is within this
+            angle of the optical axis and every tip is in view [rad].
+        fov_rad: full field of view [rad]; a tip is in view within half of it.
+        margin_rad: the pointing correction starts this far inside the edge [rad].
+        gain_per_s: rate of the corrections beyond the dead zone [1/s].
+    """
+
+    arm: int
+    follow: tuple[int, ...]
+    distance_m: tuple[float, float] = (0.05, 0.12)
+    dead_zone_rad: float = 0.15
+    fov_rad: float = 1.2217304763960306
+    margin_rad: float = 0.1
+    gain_per_s: float = 2.0

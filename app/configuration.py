@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from app.config import CollisionConfig, ObstacleSample, TargetSample, TaskConfig
+from app.config import ObstacleSample, Settings, TargetSample, TaskConfig
 from app.model.collision import CapsuleShape, tool_capsules
 from app.model.robot import ArmModel
 from app.model.state import ArmState
@@ -77,25 +77,28 @@ class ArmColumns:
 
 @njit(cache=True)
 def transition_gains(dist_m: np.ndarray, pair_on: np.ndarray, member: np.ndarray, avoid: bool,
-                     safety_m: float, activation_m: float
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     safety_m: np.ndarray, activation_m: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per pair ``beta`` (:func:`~app.tasks.collision.beta_transition`, 0 for a pair
-    without rows or with avoidance off) and per arm the largest ``beta`` and the
-    smallest distance [m] of its pairs (``member[i, p]``: pair ``p`` involves arm ``i``)."""
+    without rows or with avoidance off) and per arm the largest ``beta``, the
+    smallest distance [m] and the smallest margin above the pair's safety distance
+    [m] of its pairs (``member[i, p]``: pair ``p`` involves arm ``i``)."""
     k, P = member.shape
     betas = np.zeros(P)
     if avoid:
         for p in range(P):
             if pair_on[p]:
-                betas[p] = beta_transition(dist_m[p], safety_m, activation_m)
+                betas[p] = beta_transition(dist_m[p], safety_m[p], activation_m[p])
     beta_arm = np.zeros(k)
     min_dist = np.full(k, np.inf)
+    min_margin = np.full(k, np.inf)
     for i in range(k):
         for p in range(P):
             if member[i, p]:
                 beta_arm[i] = max(beta_arm[i], betas[p])
                 min_dist[i] = min(min_dist[i], dist_m[p])
-    return betas, beta_arm, min_dist
+                min_margin[i] = min(min_margin[i], dist_m[p] - safety_m[p])
+    return betas, beta_arm, min_dist, min_margin
 
 
 class Configuration:
@@ -140,6 +143,11 @@ class Configuration:
         self.pairs = pairs
         self.n_pairs = len(pairs)
         self.is_tool_tool = np.array([p.is_tool_tool for p in pairs], dtype=bool)
+        self.own_safety_m = np.array([
+            np.nan if p.obstacle is None or getattr(getattr(p.obstacle, "spec", None),
+                                                    "safety_distance_m", None) is None
+            else float(p.obstacle.spec.safety_distance_m) for p in pairs])
+        """Per pair the obstacle's own safety distance [m] (NaN: the configuration's)."""
         self._pair_index = PairIndex(pairs)
         self.member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
         """``member[i, p]``: pair ``p`` involves arm ``i``."""
@@ -171,7 +179,11 @@ class Configuration:
         self.betas = np.zeros(self.n_pairs)
         self.beta_arm = np.zeros(k)
         self.min_distance_m = np.full(k, np.inf)
+        self.min_margin_m = np.full(k, np.inf)
         self.targets: list[TargetSample] = []
+        self.tracked = np.ones(k)
+        """1 for an arm whose tip tracks its target, 0 for one driven by another task
+        (a camera arm, :mod:`app.tasks.field_of_view`): its pose rows get weight 0."""
 
     # ------------------------------------------------------------------ update
     def update_kinematics(self, q: list[np.ndarray]) -> None:
@@ -226,21 +238,19 @@ class Configuration:
         # J J^T and get a zero gradient.
         self.manipulability, self.manip_grad = manipulability_gradients(self._S)
 
-    def update_gains(self, tasks: TaskConfig, collision: CollisionConfig,
-                     pair_on: np.ndarray) -> None:
+    def update_gains(self, tasks: TaskConfig, settings: Settings) -> None:
         """The transition gains ``beta`` per pair and per arm, and the arms' smallest
-        distances (the pairs must be current)."""
+        distances and safety margins (the pairs must be current)."""
         assert self.batch is not None
-        self.betas, self.beta_arm, self.min_distance_m = transition_gains(
-            self.batch.distance_m, pair_on, self.member, tasks.collision_avoidance,
-            collision.safety_distance_m, collision.activation_distance_m)
+        self.betas, self.beta_arm, self.min_distance_m, self.min_margin_m = transition_gains(
+            self.batch.distance_m, settings.pair_on, self.member, tasks.collision_avoidance,
+            settings.safety_m, settings.activation_m)
 
     def update(self, q: list[np.ndarray], targets: list[TargetSample],
-               obstacles: list[ObstacleSample], pose: PoseTask, tasks: TaskConfig,
-               collision: CollisionConfig, pair_on: np.ndarray) -> None:
+               obstacles: list[ObstacleSample], pose: PoseTask, settings: Settings) -> None:
         """Everything above at joint positions ``q`` (one vector per arm) [rad]."""
         self.update_kinematics(q)
         self.update_pairs(obstacles)
         self.update_pose(targets, pose)
         self.update_manipulability()
-        self.update_gains(tasks, collision, pair_on)
+        self.update_gains(settings.tasks, settings)

@@ -51,7 +51,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.config import CollisionConfig, ObstacleSample, Settings, TargetSample, TaskConfig
+from app.config import (
+    CameraConfig,
+    CollisionConfig,
+    ObstacleSample,
+    Settings,
+    TargetSample,
+    TaskConfig,
+)
 from app.configuration import Configuration
 from app.errors import SolverError
 from app.hierarchy import Hierarchy, Level
@@ -64,6 +71,7 @@ from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel
 from app.tasks.avoidance import CollisionAvoidance
 from app.tasks.collision import PairBatch, PairResult
+from app.tasks.field_of_view import CameraReport, FieldOfView
 from app.tasks.hold import Hold
 from app.tasks.manipulability import Manipulability
 from app.tasks.orientation import Orientation
@@ -92,6 +100,8 @@ class ArmReport:
         manipulability: sqrt(det(J J^T)) of the 6 x n_driven tip Jacobian.
         beta: transition gain of this arm (max over its pairs).
         min_distance_m: smallest distance of this tool to an obstacle or another tool [m].
+        min_margin_m: smallest distance above the pair's own safety distance [m]
+            (negative: a contact).
     """
 
     ee_pos_error_m: float
@@ -100,6 +110,7 @@ class ArmReport:
     manipulability: float
     beta: float
     min_distance_m: float
+    min_margin_m: float = float("inf")
 
 
 @dataclass
@@ -116,6 +127,8 @@ class StepResult:
     phases_us: dict[str, float] = field(default_factory=dict)
     contacts: list[str] = field(default_factory=list)
     """Labels of pairs closer than the safety distance at the input state."""
+    cameras: list[CameraReport] = field(default_factory=list)
+    """Every camera arm's view of the tips it follows (:mod:`app.tasks.field_of_view`)."""
 
     @property
     def pairs(self) -> list[PairResult]:
@@ -123,11 +136,14 @@ class StepResult:
         return self.batch.results()
 
 
-def default_levels(tasks: TaskConfig) -> list[Level]:
+def default_levels(tasks: TaskConfig, cameras: list[CameraConfig] | None = None
+                   ) -> list[Level]:
     """The hierarchy of the module docstring for the configuration ``tasks``.
 
     ``tasks.rcm_rows``, ``tasks.tracking`` and ``tasks.joint_centering`` shape it;
     every other switch and gain is read each cycle (:meth:`HqpController.configure`).
+    Camera arms (``cameras``) get the field-of-view task at the tracking level
+    instead of tracking a target.
     """
     damping = tasks.damping
     levels = [
@@ -136,7 +152,8 @@ def default_levels(tasks: TaskConfig) -> list[Level]:
         # level exists whatever is switched on, so that switches never change sizes.
         Level("safety", limits=[VelocityDamper(), InsertionLimits()], damping=damping,
               slack_weight=1.0),
-        Level("tracking", [Tracking(), CollisionAvoidance()], damping=damping),
+        Level("tracking", [Tracking(), CollisionAvoidance()]
+              + ([FieldOfView(cameras)] if cameras else []), damping=damping),
         Level("hold", [Hold()], damping=damping),
     ]
     if tasks.tracking == "position_first":
@@ -163,12 +180,14 @@ class HqpController:
         max_step_rad: largest joint motion per period [rad] (:data:`MAX_STEP_RAD`).
         levels: the hierarchy (default :func:`default_levels`); the first
             :data:`HARD_LEVELS` must be solved.
+        cameras: endoscope-holder arms (:class:`app.config.CameraConfig`).
     """
 
     def __init__(self, arms: list[ArmModel], trocars_m: list[np.ndarray], obstacles: list,
                  tasks: TaskConfig, collision: CollisionConfig, dt_s: float,
                  obstacle_names: list[str] | None = None,
-                 max_step_rad: float = MAX_STEP_RAD, levels: list[Level] | None = None) -> None:
+                 max_step_rad: float = MAX_STEP_RAD, levels: list[Level] | None = None,
+                 cameras: list[CameraConfig] | None = None) -> None:
         self.arms = arms
         self.dt_s = float(dt_s)
         self.tasks = tasks
@@ -190,7 +209,11 @@ class HqpController:
         self.rcm_rows = tasks.rcm_rows
         self.tracking_mode = tasks.tracking
         self.joint_centering = tasks.joint_centering
-        self.hierarchy = Hierarchy(levels if levels is not None else default_levels(tasks), cfg)
+        self.cameras = list(cameras or [])
+        for cam in self.cameras:
+            cfg.tracked[cam.arm] = 0.0
+        self.hierarchy = Hierarchy(levels if levels is not None
+                                   else default_levels(tasks, self.cameras), cfg)
         self.specs = self.hierarchy.specs
         # A joint moves at most MAX_STEP_RAD per period: the Euler step's second-order
         # error (the shaft turning about the trocar by w dt leaves the RCM by about
@@ -203,6 +226,8 @@ class HqpController:
         self.hqp = HierarchicalQP(self.n, self.specs, hard_levels=HARD_LEVELS)
         self.capsule_names = CAPSULES
         self._rcm_task = next((t for t in self.hierarchy.tasks() if isinstance(t, Rcm)), None)
+        self._fov_task = next((t for t in self.hierarchy.tasks()
+                               if isinstance(t, FieldOfView)), None)
         self._apply_settings()
         self._warm_up()
 
@@ -210,7 +235,7 @@ class HqpController:
         """Derive what the cycle reads from ``tasks`` and ``collision``: the discrete
         rates and which pairs have rows (:class:`app.config.Settings`)."""
         self.settings = Settings.derive(self.tasks, self.collision, self.dt_s,
-                                        self.config.is_tool_tool)
+                                        self.config.is_tool_tool, self.config.own_safety_m)
         cfg = self.tasks
         self.pose = PoseTask(self.settings.tracking_rate_per_s, cfg.tracking_max_linear_m_s,
                              cfg.tracking_max_angular_rad_s)
@@ -277,7 +302,7 @@ class HqpController:
         t2 = time.perf_counter()
         cfg.update_pose(targets, self.pose)
         cfg.update_manipulability()
-        cfg.update_gains(self.tasks, self.collision, settings.pair_on)
+        cfg.update_gains(self.tasks, settings)
         problems = self.hierarchy.assemble(cfg, settings)
         t3 = time.perf_counter()
 
@@ -303,7 +328,8 @@ class HqpController:
         reports = [
             ArmReport(float(cfg.ee_pos_error_m[i]), float(cfg.ee_rot_error_rad[i]),
                       float(rcm_error[i]), float(cfg.manipulability[i]),
-                      float(cfg.beta_arm[i]), float(cfg.min_distance_m[i]))
+                      float(cfg.beta_arm[i]), float(cfg.min_distance_m[i]),
+                      float(cfg.min_margin_m[i]))
             for i in range(self.n_arms)
         ]
         phases = {
@@ -313,11 +339,11 @@ class HqpController:
             "qp": (t4 - t3) * 1e6,
         }
         dist = batch.distance_m
-        safety = self.collision.safety_distance_m
-        contacts = ([self.pairs[j].label for j in np.flatnonzero(dist < safety)]
-                    if self.n_pairs and dist.min() < safety else [])
+        contacts = ([self.pairs[j].label for j in np.flatnonzero(dist < settings.safety_m)]
+                    if self.n_pairs and float(cfg.min_margin_m.min()) < 0.0 else [])
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
-                          batch, cfg.betas, ok, message, levels, phases, contacts)
+                          batch, cfg.betas, ok, message, levels, phases, contacts,
+                          self._fov_task.reports if self._fov_task is not None else [])
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
         """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""

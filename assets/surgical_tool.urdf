@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
   3-DOF robotic surgical tool (OpenRST-style kinematics), written for this
-  project from the kinematic facts in shared/DESIGN.md.  Lengths in metres,
+  project from the published kinematics of that tool.  Lengths in metres,
   angles in radians.  The tool mounts on the Panda flange (panda_link8) with
   its shaft along the flange z axis.
 

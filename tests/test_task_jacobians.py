@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.config import CollisionConfig, ObstacleSample, TargetSample, TaskConfig
+from app.config import CameraConfig, CollisionConfig, ObstacleSample, TargetSample, TaskConfig
 from app.controller import HqpController
 from app.model.obstacles import SphereShape
 from app.model.robot import build_arm_model
@@ -26,9 +26,11 @@ from app.scenario.trajectory import rotation_from_rpy
 STEP_RAD = 1e-6
 
 
-def _scene(robots: tuple[str, ...], tracking: str, seed: int):  # type: ignore[no-untyped-def]
+def _scene(robots: tuple[str, ...], tracking: str, seed: int,  # type: ignore[no-untyped-def]
+           camera: bool = False):
     """Arms on a circle around the origin, tools pointing at it, trocars on the shafts,
-    one sphere near each jaw; random joints near each robot's ready posture."""
+    one sphere near each jaw; random joints near each robot's ready posture.  With
+    ``camera`` the last arm carries a 30 deg laparoscope following the others."""
     rng = np.random.default_rng(seed)
     k = len(robots)
     arms = []
@@ -36,7 +38,10 @@ def _scene(robots: tuple[str, ...], tracking: str, seed: int):  # type: ignore[n
         yaw = 2.0 * np.pi * i / k
         base = pin.SE3(rotation_from_rpy((0.0, 0.0, yaw + np.pi)),
                        np.array([0.55 * np.cos(yaw), 0.55 * np.sin(yaw), -0.45]))
-        arms.append(build_arm_model(f"arm{i}", base, robot))
+        scope = camera and i == k - 1
+        arms.append(build_arm_model(f"arm{i}", base, robot,
+                                    "laparoscope" if scope else "instrument",
+                                    0.5236 if scope else 0.0))
     q = []
     for a in arms:
         qi = a.neutral()
@@ -53,8 +58,10 @@ def _scene(robots: tuple[str, ...], tracking: str, seed: int):  # type: ignore[n
                + rng.normal(0.0, 0.002, 3) for i, st in enumerate(probe.states)]
     spheres = [st.T_world_jaw.translation + rng.normal(0.0, 0.02, 3) + [0.0, 0.0, 0.03]
                for st in probe.states]
+    cameras = ([CameraConfig(k - 1, tuple(range(k - 1)), dead_zone_rad=0.0, margin_rad=0.5)]
+               if camera else None)
     ctl = HqpController(arms, trocars, [SphereShape(0.01) for _ in spheres], tasks, collision,
-                        0.001, [f"ball{i}" for i in range(k)])
+                        0.001, [f"ball{i}" for i in range(k)], cameras=cameras)
     obstacles = [ObstacleSample(c, rng.normal(0.0, 0.05, 3), None, rng.normal(0.0, 0.5, 3))
                  for c in spheres]
     targets = [TargetSample(st.T_world_tip * pin.exp6(rng.normal(0.0, 0.05, 6)), np.zeros(6))
@@ -63,23 +70,26 @@ def _scene(robots: tuple[str, ...], tracking: str, seed: int):  # type: ignore[n
 
 
 def _update(ctl: HqpController, q, targets, obstacles) -> None:  # type: ignore[no-untyped-def]
-    ctl.config.update(q, targets, obstacles, ctl.pose, ctl.tasks, ctl.collision,
-                      ctl.settings.pair_on)
+    ctl.config.update(q, targets, obstacles, ctl.pose, ctl.settings)
 
 
-@pytest.mark.parametrize("robots", [("panda",), ("panda", "panda"), ("panda", "ur5", "panda"),
-                                    ("ur5", "ur5", "panda", "ur5")])
+@pytest.mark.parametrize(("robots", "camera"), [
+    (("panda",), False), (("panda", "panda"), False), (("panda", "ur5", "panda"), False),
+    (("ur5", "ur5", "panda", "ur5"), False), (("panda", "panda", "ur5"), True)])
 @pytest.mark.parametrize("tracking", ["position_first", "6d"])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_every_task_row_is_the_jacobian_of_its_value(robots: tuple[str, ...], tracking: str,
-                                                     seed: int) -> None:
-    ctl, q, targets, obstacles = _scene(robots, tracking, seed)
+def test_every_task_row_is_the_jacobian_of_its_value(robots: tuple[str, ...], camera: bool,
+                                                     tracking: str, seed: int) -> None:
+    """A task whose rows act on some arms only (``columns``, the camera's field of
+    view) is compared on those columns, and its other columns must be zero."""
+    ctl, q, targets, obstacles = _scene(robots, tracking, seed, camera)
     _update(ctl, q, targets, obstacles)
     ctl.hierarchy.assemble(ctl.config, ctl.settings)
     names = [t.name for t in ctl.hierarchy.tasks()]
     assert {"rcm", "tracking", "collision", "hold", "manipulability", "joint_centering",
             "velocity_damper", "insertion"} <= set(names)
     assert ("orientation" in names) == (tracking == "position_first")
+    assert ("field_of_view" in names) == camera
     cols = ctl.columns
     assert cols.n == sum(a.n_driven for a in ctl.arms)
     checked = 0
@@ -97,6 +107,12 @@ def test_every_task_row_is_the_jacobian_of_its_value(robots: tuple[str, ...], tr
                 fd[:, int(cols.col0[i]) + j] = (values[0] - values[1]) / (2.0 * STEP_RAD)
         _update(ctl, q, targets, obstacles)
         scale = max(1.0, float(np.abs(J).max(initial=0.0)))
+        own = getattr(task, "columns", None)
+        if own is not None:
+            cols_own = own(ctl.config)
+            others = np.setdiff1d(np.arange(cols.n), cols_own)
+            assert np.all(J[:, others] == 0.0), task.name
+            J, fd = J[:, cols_own], fd[:, cols_own]
         np.testing.assert_allclose(J, fd, atol=2e-5 * scale, rtol=0,
                                    err_msg=f"{task.name} rows vs finite differences")
         checked += J.shape[0]

@@ -69,16 +69,16 @@ def _damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: floa
 
 @njit(cache=True, error_model="numpy")
 def _damper_rows(J_pairs: np.ndarray, dist_m: np.ndarray, d_dot_ext: np.ndarray,
-                 pair_on: np.ndarray, on: bool, safety_m: float, influence_m: float,
+                 pair_on: np.ndarray, on: bool, safety_m: np.ndarray, influence_m: np.ndarray,
                  xi_m_s: float, max_separation_m_s: float, C: np.ndarray,
                  d: np.ndarray) -> None:
     for p in range(dist_m.shape[0]):
         C[p] = -J_pairs[p]
-        if not (on and pair_on[p]) or not dist_m[p] < influence_m:
+        if not (on and pair_on[p]) or not dist_m[p] < influence_m[p]:
             d[p] = INACTIVE_BOUND
         else:
-            d[p] = max(_active_bound(dist_m[p], d_dot_ext[p], safety_m, influence_m, xi_m_s),
-                       -max_separation_m_s)
+            d[p] = max(_active_bound(dist_m[p], d_dot_ext[p], safety_m[p], influence_m[p],
+                                     xi_m_s), -max_separation_m_s)
 
 
 class VelocityDamper(Limit):
@@ -98,11 +98,10 @@ class VelocityDamper(Limit):
              d: np.ndarray) -> None:
         if not cfg.n_pairs:
             return
-        batch, col = cfg.batch, settings.collision
+        batch = cfg.batch
         _damper_rows(batch.J, batch.distance_m, batch.d_dot_ext, settings.pair_on,
-                     settings.tasks.collision_damper, col.safety_distance_m,
-                     col.damper_influence_distance_m, settings.damper_xi_m_s,
-                     MAX_SEPARATION_M_S, C, d)
+                     settings.tasks.collision_damper, settings.safety_m,
+                     settings.influence_m, settings.damper_xi_m_s, MAX_SEPARATION_M_S, C, d)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         """Minus every pair's distance [m] (the rows are ``-J``)."""

@@ -27,7 +27,7 @@ from app.errors import ModelError
 from app.resources import assets_dir
 
 TOOL_URDF_NAME = "surgical_tool.urdf"
-"""The tool's URDF, a package data file (:func:`app.resources.assets_dir`)."""
+"""The instrument's URDF, a package data file (:func:`app.resources.assets_dir`)."""
 
 TOOL_JOINTS = 3
 """Tool joints appended after the arm's: pitch, yaw (driven) and grasp (set by the user)."""
@@ -81,6 +81,34 @@ class ToolGeometry:
     jaw_radius_m: float = 0.0025
 
 
+@dataclass(frozen=True)
+class ToolKind:
+    """A tool an arm can carry.
+
+    Attributes:
+        name: the scenario's ``arms.<name>.tool`` value.
+        urdf: its URDF in the package's assets.
+        geometry: its collision capsules (matching the URDF).
+        camera: it carries a camera at its tip (a laparoscope).
+    """
+
+    name: str
+    urdf: str
+    geometry: ToolGeometry
+    camera: bool = False
+
+
+TOOLS: dict[str, ToolKind] = {
+    "instrument": ToolKind("instrument", TOOL_URDF_NAME, ToolGeometry()),
+    # A rigid 10 mm scope: its wrist joints are locked (assets/laparoscope.urdf).
+    "laparoscope": ToolKind("laparoscope", "laparoscope.urdf",
+                            ToolGeometry(shaft_length_m=0.296, shaft_radius_m=0.005,
+                                         wrist_length_m=0.002, jaw_length_m=0.002,
+                                         jaw_radius_m=0.005), camera=True),
+}
+"""The tools a scenario may name (``arms.<name>.tool``; default ``"instrument"``)."""
+
+
 @dataclass
 class ArmModel:
     """A pinocchio model of one arm+tool with its frame ids and limits.
@@ -98,6 +126,9 @@ class ArmModel:
         q_lower, q_upper: joint position limits [rad], length ``model.nq``.
         v_max: joint velocity limits [rad/s], length ``model.nv``.
         geometry: tool capsule dimensions.
+        tool: the tool it carries (:data:`TOOLS`).
+        T_tip_camera: for a laparoscope, the camera frame in the tip frame (the
+            viewing angle about the tip's x axis; optical axis +z), else ``None``.
     """
 
     name: str
@@ -113,6 +144,14 @@ class ArmModel:
     q_upper: np.ndarray
     v_max: np.ndarray
     geometry: ToolGeometry
+    tool: ToolKind = TOOLS["instrument"]
+    T_tip_camera: pin.SE3 | None = None
+
+    @property
+    def camera_frame(self) -> int | None:
+        """Frame the camera hangs on (the tip), ``None`` without a camera; the camera
+        pose is ``T_world_tip * T_tip_camera``."""
+        return self.tip_frame if self.T_tip_camera is not None else None
 
     @property
     def nq(self) -> int:
@@ -183,10 +222,12 @@ def robot_kind(name: str) -> RobotKind:
         raise ModelError(f"unknown robot {name!r}; known: {', '.join(sorted(ROBOTS))}") from None
 
 
-def _arm_tool_model(kind: RobotKind) -> pin.Model:
+def _arm_tool_model(kind: RobotKind, tool: ToolKind | None = None) -> pin.Model:
     """The arm without its hand, the tool appended at the flange (base at origin)."""
-    if kind.name in _BASE_MODEL_CACHE:
-        return _BASE_MODEL_CACHE[kind.name]
+    tool = tool or TOOLS["instrument"]
+    key = f"{kind.name}+{tool.name}"
+    if key in _BASE_MODEL_CACHE:
+        return _BASE_MODEL_CACHE[key]
     arm = pin.buildModelFromUrdf(str(robot_urdf(kind)))
     if kind.drop_joints:
         drop = [arm.getJointId(n) for n in kind.drop_joints]
@@ -194,16 +235,16 @@ def _arm_tool_model(kind: RobotKind) -> pin.Model:
     if len(kind.ready_rad) != arm.nq:
         raise ModelError(f"{kind.name}: ready posture has {len(kind.ready_rad)} joints, "
                          f"the model {arm.nq}")
-    tool_urdf = assets_dir() / TOOL_URDF_NAME
+    tool_urdf = assets_dir() / tool.urdf
     if not tool_urdf.is_file():
         raise ModelError(f"tool URDF not found: {tool_urdf}")
-    tool = pin.buildModelFromUrdf(str(tool_urdf))
+    tool_model = pin.buildModelFromUrdf(str(tool_urdf))
     flange = arm.getFrameId(kind.flange_frame)
-    model = pin.appendModel(arm, tool, flange, pin.SE3.Identity())
+    model = pin.appendModel(arm, tool_model, flange, pin.SE3.Identity())
     if model.nq != arm.nq + TOOL_JOINTS or model.nv != model.nq:
         raise ModelError(f"{kind.name}: expected {arm.nq + TOOL_JOINTS} revolute joints in "
                          f"the arm+tool model, got nq={model.nq}, nv={model.nv}")
-    _BASE_MODEL_CACHE[kind.name] = model
+    _BASE_MODEL_CACHE[key] = model
     return model
 
 
@@ -221,14 +262,21 @@ def link_frame_names(kind: RobotKind) -> list[str]:
     return names
 
 
-def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT) -> ArmModel:
+def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT,
+                    tool: str = "instrument", view_angle_rad: float = 0.0) -> ArmModel:
     """Build the arm+tool model of arm ``name`` with its base at ``T_world_base``.
 
     Args:
         robot: the arm model (:data:`ROBOTS`).
+        tool: the tool it carries (:data:`TOOLS`).
+        view_angle_rad: a laparoscope's viewing angle (0 straight, 30 deg oblique),
+            the camera's optical axis turned by it about the tip's x axis.
     """
     kind = robot_kind(robot)
-    model = _arm_tool_model(kind).copy()
+    if tool not in TOOLS:
+        raise ModelError(f"unknown tool {tool!r}; known: {', '.join(sorted(TOOLS))}")
+    tool_kind = TOOLS[tool]
+    model = _arm_tool_model(kind, tool_kind).copy()
     model.name = name
     # Fold the base placement into every placement attached to the universe.
     for j in range(1, model.njoints):
@@ -251,7 +299,10 @@ def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT
         q_lower=model.lowerPositionLimit.copy(),
         q_upper=model.upperPositionLimit.copy(),
         v_max=model.velocityLimit.copy(),
-        geometry=ToolGeometry(),
+        geometry=tool_kind.geometry,
+        tool=tool_kind,
+        T_tip_camera=(pin.SE3(pin.rpy.rpyToMatrix(float(view_angle_rad), 0.0, 0.0), np.zeros(3))
+                      if tool_kind.camera else None),
     )
 
 

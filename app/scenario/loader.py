@@ -13,6 +13,7 @@ validation, so they are checked exactly like the file itself.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import functools
 import math
@@ -28,6 +29,7 @@ from app.errors import ModelError, ScenarioError
 from app.scenario import meshfile, ranges
 from app.scenario.spec import (
     ArmSpec,
+    CameraTarget,
     CircleTarget,
     CollisionSpec,
     FixedTarget,
@@ -374,7 +376,32 @@ _CIRCLE: dict[str, Rule] = {
     "orientation_amplitude_rad": _float(ge=0, lt=math.pi / 2, unit="rad"),
     "orientation_axis": _direction,
 }
+def _band(value: object, where: str) -> tuple[float, float]:
+    """Rule for a working-distance band ``[min, max]`` [m], 0 < min < max <= 0.5 m."""
+    band = _numbers(value, where, (2,))
+    if not 0.0 < band[0] < band[1] <= ranges.RADIUS_M:
+        _fail(where, f"must be [min, max] with 0 < min < max <= {ranges.RADIUS_M:g} [m]", value)
+    return (band[0], band[1])
+
+
+def _names(value: object, where: str) -> tuple[str, ...]:
+    """Rule for a list of arm names (checked against the arms once all are read)."""
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        _fail(where, "must be a list of arm names", value)
+    return tuple(value)
+
+
+_CAMERA: dict[str, Rule] = {
+    **_POSE,
+    "follow": _names,
+    "distance_m": _band,
+    "dead_zone_rad": _float(ge=0, le=1.0, unit="rad"),
+    "fov_rad": _float(gt=0.1, lt=math.pi * 0.9, unit="rad"),
+    "margin_rad": _float(ge=0, le=0.5, unit="rad"),
+    "gain_per_s": _float(gt=0, le=ranges.MANIPULABILITY_GAIN_PER_S, unit="1/s"),
+}
 _TARGETS: dict[str, tuple[type, dict[str, Rule], tuple[str, ...]]] = {
+    "camera": (CameraTarget, _CAMERA, ("position_m",)),
     "fixed": (FixedTarget, _POSE, ("position_m",)),
     "teleop": (TeleopTarget, _POSE, ("position_m",)),
     "circle": (CircleTarget, _CIRCLE, ("centre_m", "radius_m", "period_s")),
@@ -401,6 +428,7 @@ _SHAPES: dict[str, tuple[dict[str, Rule], tuple[str, ...]]] = {
 _SHAPE_KEYS = {key for rules, _ in _SHAPES.values() for key in rules}
 _STATIC: dict[str, Rule] = {
     "shape": _str,
+    "safety_distance_m": _float(ge=0, le=ranges.SAFETY_M, unit="m"),
     "position_m": _point,
     "centre_m": _point,
     "rpy_rad": _angles,
@@ -445,6 +473,8 @@ def _check_circle_speed(target: CircleTarget, where: str) -> None:
 
 _ARM: dict[str, Rule] = {
     "robot": _str,
+    "tool": _one_of("instrument", "laparoscope"),
+    "view_angle_rad": _float(ge=0, le=math.pi / 3, unit="rad"),
     "base_position_m": _point,
     "base_rpy_rad": _angles,
     "trocar_m": _point,
@@ -477,7 +507,29 @@ def _arm(name: str, value: object, where: str) -> ArmSpec:
     spec = _read(table, where, rules, ("base_position_m", "trocar_m", "target"))
     spec.setdefault("base_rpy_rad", (0.0, 0.0, 0.0))
     spec.setdefault("robot", robot)
+    if isinstance(spec["target"], CameraTarget) and spec.get("tool") != "laparoscope":
+        _fail(_join(where, "target.kind"), "'camera' needs tool = \"laparoscope\"", "camera")
     return ArmSpec(name=name, **spec)
+
+
+def _check_cameras(arms: tuple[ArmSpec, ...]) -> tuple[ArmSpec, ...]:
+    """Every camera arm follows other arms that exist (default: all the others)."""
+    names = [a.name for a in arms]
+    out = []
+    for arm in arms:
+        target = arm.target
+        if isinstance(target, CameraTarget):
+            where = f"arms.{arm.name}.target.follow"
+            follow = target.follow or tuple(n for n in names if n != arm.name)
+            for n in follow:
+                if n not in names or n == arm.name:
+                    _fail(where, f"must name other arms of this scenario ({', '.join(names)})",
+                          list(target.follow))
+            if not follow:
+                _fail(where, "a camera needs at least one other arm to follow", [])
+            arm = dataclasses.replace(arm, target=dataclasses.replace(target, follow=follow))
+        out.append(arm)
+    return tuple(out)
 
 
 def _obstacle(name: str, value: object, where: str, scenario_dir: Path | None = None
@@ -553,7 +605,7 @@ def _scenario(raw: object, source: Path | None) -> Scenario:
     names = list(_table(top["arms"], "arms"))
     if not 1 <= len(names) <= MAX_ARMS:
         _fail("arms", f"must define 1 to {MAX_ARMS} arms", names)
-    arms = _named(top["arms"], "arms", _arm, _arm_name)
+    arms = _check_cameras(_named(top["arms"], "arms", _arm, _arm_name))
     scenario_dir = None if source is None else source.parent
     obstacles = _named(top.get("obstacles", {}), "obstacles",
                        lambda name, raw, where: _obstacle(name, raw, where, scenario_dir))

@@ -65,7 +65,36 @@ class CircleTarget:
     kind: Literal["circle"] = "circle"
 
 
-Target = FixedTarget | TeleopTarget | CircleTarget
+@dataclass(frozen=True)
+class CameraTarget:
+    """An endoscope that keeps the instruments' tips in view (a laparoscope arm only).
+
+    The arm starts with its lens at ``position_m`` (orientation automatic, or
+    ``rpy_rad``) and is then driven by the field-of-view task
+    (:mod:`app.tasks.field_of_view`): its optical axis towards the midpoint of the
+    tips of the arms in ``follow`` (default: every other arm), the distance to that
+    point within ``distance_m``, the image kept upright; while every tip is within
+    ``dead_zone_rad`` of the axis and the distance within its band, it stays still.
+
+    Attributes:
+        fov_rad: the camera's full field of view [rad] (a tip is "in view" within
+            half of it minus ``margin_rad``).
+        gain_per_s: rate at which the pointing and distance errors beyond the dead
+            zone are removed [1/s].
+    """
+
+    position_m: Vec3
+    rpy_rad: Vec3 | None = None
+    follow: tuple[str, ...] = ()
+    distance_m: tuple[float, float] = (0.05, 0.12)
+    dead_zone_rad: float = 0.15
+    fov_rad: float = 1.2217304763960306  # 70 deg
+    margin_rad: float = 0.1
+    gain_per_s: float = 2.0
+    kind: Literal["camera"] = "camera"
+
+
+Target = FixedTarget | TeleopTarget | CircleTarget | CameraTarget
 
 
 @dataclass(frozen=True)
@@ -85,6 +114,11 @@ class ArmSpec:
     initial_joints_rad: tuple[float, ...] | None = None
     grasp_rad: float = 0.0
     robot: str = "panda"
+    tool: str = "instrument"
+    """The tool it carries: ``"instrument"`` (the 3-DOF surgical tool) or
+    ``"laparoscope"`` (a rigid 10 mm scope with a camera at its tip)."""
+    view_angle_rad: float = 0.0
+    """A laparoscope's viewing angle: 0 (straight) or e.g. 30 deg (oblique) [rad]."""
 
 
 ObstacleKind = Literal["sphere", "capsule", "box", "mesh"]
@@ -124,6 +158,10 @@ class ObstacleSpec:
     scale: float = 1.0
     mesh_path: Path | None = None
     rpy_rad: Vec3 = (0.0, 0.0, 0.0)
+    safety_distance_m: float | None = None
+    """This obstacle's own safety distance (a vessel stricter than a bowel loop) [m];
+    ``None``: ``collision.safety_distance_m``.  Its activation and damper influence
+    distances keep the scenario's ramp widths above it."""
     motion: Literal["static", "linear", "waypoints"] = "static"
     end_m: Vec3 | None = None
     waypoints_m: tuple[Vec3, ...] = ()

@@ -16,12 +16,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from app.config import CameraConfig
 from app.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
 from app.model.obstacles import ObstacleShape
 from app.model.robot import ArmModel, build_arm_model
-from app.scenario.spec import Scenario
+from app.scenario.spec import CameraTarget, Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
 
 
@@ -44,8 +45,21 @@ class Scene:
 def build_arms(scenario: Scenario) -> list[ArmModel]:
     """Arm models (each of its ``robot`` kind) placed at the scenario's base poses."""
     return [build_arm_model(a.name, pin.SE3(rotation_from_rpy(a.base_rpy_rad),
-                                            np.asarray(a.base_position_m, float)), a.robot)
+                                            np.asarray(a.base_position_m, float)), a.robot,
+                            a.tool, a.view_angle_rad)
             for a in scenario.arms]
+
+
+def camera_configs(scenario: Scenario) -> list[CameraConfig]:
+    """The endoscope-holder arms of a scenario (arms with a ``camera`` target)."""
+    names = [a.name for a in scenario.arms]
+    out = []
+    for i, a in enumerate(scenario.arms):
+        t = a.target
+        if isinstance(t, CameraTarget):
+            out.append(CameraConfig(i, tuple(names.index(n) for n in t.follow), t.distance_m,
+                                    t.dead_zone_rad, t.fov_rad, t.margin_rad, t.gain_per_s))
+    return out
 
 
 def obstacle_shapes(scenario: Scenario) -> list[ObstacleShape]:
@@ -63,14 +77,16 @@ def build_scene(scenario: Scenario) -> Scene:
     obstacles = [ObstacleMotion(o) for o in scenario.obstacles]
     controller = HqpController(arms, trocars, obstacle_shapes(scenario), scenario.tasks,
                                scenario.collision, scenario.dt_s,
-                               [o.name for o in scenario.obstacles])
+                               [o.name for o in scenario.obstacles],
+                               cameras=camera_configs(scenario))
     seeds = []
     for arm, spec in zip(arms, scenario.arms, strict=True):
         q = arm.neutral()
         if spec.initial_joints_rad is not None:
             given = np.asarray(spec.initial_joints_rad, float)
             q[:len(given)] = given
-        q[arm.grasp_index] = spec.grasp_rad
+        g = arm.grasp_index
+        q[g] = min(max(spec.grasp_rad, arm.q_lower[g]), arm.q_upper[g])
         seeds.append(q)
     q0 = find_initial_configuration(arms, trocars, [tr.sample(0.0).T_world_target
                                                     for tr in trajectories], seeds, scenario)
@@ -161,5 +177,5 @@ def _check_insertion(ik: HqpController, q: list[np.ndarray], trocars: list[np.nd
             f"range [{lo:g}, {hi:g}] m (tasks.shaft_trocar_min_m, shaft_trocar_max_m): {how}")
 
 
-__all__ = ["Scene", "build_arms", "build_scene", "find_initial_configuration",
-           "obstacle_shapes"]
+__all__ = ["Scene", "build_arms", "build_scene", "camera_configs",
+           "find_initial_configuration", "obstacle_shapes"]

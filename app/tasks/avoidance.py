@@ -23,11 +23,12 @@ large rate (a 1e100 m sphere gave bounds of -1e101 and round-off broke the RCM).
 
 @njit(cache=True)
 def _avoidance_rows(J_pairs: np.ndarray, dist_m: np.ndarray, d_dot_ext: np.ndarray,
-                    betas: np.ndarray, activation_m: float, gain_per_s: float, weight: float,
+                    betas: np.ndarray, activation_m: np.ndarray, gain_per_s: float,
+                    weight: float,
                     J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
     for p in range(dist_m.shape[0]):
         J[p] = J_pairs[p]
-        b[p] = min(max(gain_per_s * (activation_m - dist_m[p]) - d_dot_ext[p],
+        b[p] = min(max(gain_per_s * (activation_m[p] - dist_m[p]) - d_dot_ext[p],
                        -MAX_SEPARATION_M_S), MAX_SEPARATION_M_S)
         w[p] = weight * betas[p]
 
@@ -45,7 +46,7 @@ class CollisionAvoidance(Task):
         batch = cfg.batch
         if cfg.n_pairs:
             _avoidance_rows(batch.J, batch.distance_m, batch.d_dot_ext, cfg.betas,
-                            settings.collision.activation_distance_m,
+                            settings.activation_m,
                             settings.collision_rate_per_s, settings.tasks.collision_weight,
                             J, b, w)
 

@@ -27,7 +27,7 @@ class Hold(Task):
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
         tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
-                     cfg.columns.ncol, cfg.beta_arm, 1, J, b, w)
+                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, 1, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 0, pose_rows_per_arm(cfg))

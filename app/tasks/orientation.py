@@ -26,7 +26,7 @@ class Orientation(Task):
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
         tracked_rows(cfg.J_pose, cfg.rate_pose, 3, 3, cfg.columns.col0, cfg.columns.ncol,
-                     cfg.beta_arm, 2, J, b, w)
+                     cfg.beta_arm, cfg.tracked, 2, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 3, 3)

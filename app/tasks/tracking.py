@@ -40,11 +40,12 @@ def pose_value(cfg, first: int, rows: int) -> np.ndarray:  # type: ignore[no-unt
 
 @njit(cache=True)
 def tracked_rows(J_pose: np.ndarray, rate_pose: np.ndarray, first: int, rows: int,
-                 col0: np.ndarray, ncol: np.ndarray, beta_arm: np.ndarray, weighting: int,
-                 J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
+                 col0: np.ndarray, ncol: np.ndarray, beta_arm: np.ndarray, tracked: np.ndarray,
+                 weighting: int, J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
     """Pose rows ``first : first + rows`` of every arm into its rows and columns, with
     weight ``1 - beta_arm`` (``weighting`` 0: tracking), 1 where ``beta_arm >= 1``
-    else 0 (1: hold), or 1 (2: orientation)."""
+    else 0 (1: hold), or 1 (2: orientation); times ``tracked[i]`` (0 for an arm that
+    another task drives)."""
     for i in range(J_pose.shape[0]):
         c0 = col0[i]
         if weighting == 0:
@@ -53,6 +54,7 @@ def tracked_rows(J_pose: np.ndarray, rate_pose: np.ndarray, first: int, rows: in
             wi = 1.0 if beta_arm[i] >= 1.0 else 0.0
         else:
             wi = 1.0
+        wi *= tracked[i]
         for r in range(rows):
             for j in range(ncol[i]):
                 J[rows * i + r, c0 + j] = J_pose[i, first + r, j]
@@ -71,7 +73,7 @@ class Tracking(Task):
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
         tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
-                     cfg.columns.ncol, cfg.beta_arm, 0, J, b, w)
+                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, 0, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 0, pose_rows_per_arm(cfg))

@@ -37,7 +37,7 @@ from app.scenario import load_scenario
 from app.scenario.loader import MAX_ARMS
 from app.scenario.spec import CircleTarget, Scenario
 from app.scenario.trajectory import TargetSample, rotation_from_rpy
-from app.sim.setup import Scene, build_scene, obstacle_shapes
+from app.sim.setup import Scene, build_scene, camera_configs, obstacle_shapes
 from app.web.history import PlotHistory
 from app.web.inputs import InputSlot, InputState, LiveSettings, LoadScenario, PoseInput
 from app.web.invariants import InvariantMonitor, InvariantSummary
@@ -117,7 +117,7 @@ def build_controller(scene: Scene, settings: LiveSettings) -> HqpController:
                         damper_influence_distance_m=settings.safety_distance_m + margin)
     return HqpController(scene.arms, [np.asarray(a.trocar_m, float) for a in sc.arms],
                          obstacle_shapes(sc), tasks, collision, sc.dt_s,
-                         [o.name for o in sc.obstacles])
+                         [o.name for o in sc.obstacles], cameras=camera_configs(sc))
 
 
 def _rotation_of(wxyz: np.ndarray) -> np.ndarray:

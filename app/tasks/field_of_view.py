@@ -1,0 +1,174 @@
+"""Field of view: an endoscope-holder arm keeps the instruments' tips in its image.
+
+For a camera arm (its tool a laparoscope, :data:`app.model.robot.TOOLS`) with the
+camera frame ``C`` (origin ``o`` at the lens, optical axis ``z_C``, rotation
+``R``) and the midpoint ``m`` of the followed tips, let ``r = m - o``, ``d = |r|``,
+``u = r / d`` and ``u_C = R^T u`` (the midpoint's direction in the camera frame).
+Four rows, over the camera arm's own joints only (the instruments' motion is
+their operators', not the camera's to use):
+
+- *pointing* (2 rows): ``s = (u_C.x, u_C.y)``, zero when the axis passes through
+  ``m``.  With the lens's world-aligned twist ``(v, w) = J dq`` and ``m`` held,
+  ``du/dt = -(I - u u^T) v / d`` and ``dR/dt = [w]x R``, so
+  ``d u_C/dt = R^T ([u]x w - (I - u u^T) v / d)``;
+- *distance* (1 row): ``s = d``, ``dd/dt = -u^T v``;
+- *roll* (1 row): ``s = x_C . e_z`` (the image's horizontal axis stays horizontal,
+  i.e. the picture upright), ``ds/dt = (x_C x e_z) . w``.
+
+Behaviour (the way camera assistants and autonomous camera holders work): a dead
+zone.  While the midpoint is within ``dead_zone_rad`` of the axis and every tip
+is in view (within ``fov/2 - margin`` of the axis), and ``d`` is inside its band,
+the rows ask for no motion at all: the camera stays calm.  Beyond that the
+pointing rate is ``-k u_C.xy sin(theta_e) / sin(theta)`` (``theta`` the midpoint's
+angle off the axis, ``theta_e = theta - dead_zone`` when every tip is in view,
+else ``theta``: a tip about to leave pulls the camera fully), the distance rate
+``-k (d - clamp(d, band))`` and the roll rate ``-k s_roll``.  The rows share the
+blended tracking level (weight ``1 - beta`` of the camera arm, so its own
+collision avoidance takes over near an obstacle).
+
+:attr:`FieldOfView.reports` holds, after each :meth:`FieldOfView.fill`, every
+camera's angle to each tip [rad], working distance [m] and whether every tip is
+in view (within ``fov/2``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from app.config import CameraConfig
+from app.tasks.base import Task, discrete_rate_per_s
+
+
+@dataclass
+class CameraReport:
+    """One camera at one instant.
+
+    Attributes:
+        arm: index of the camera arm.
+        tip_angles_rad: angle between the optical axis and each followed tip [rad].
+        distance_m: lens to the tips' midpoint [m].
+        in_view: every followed tip within half the field of view.
+    """
+
+    arm: int
+    tip_angles_rad: np.ndarray
+    distance_m: float
+    in_view: bool
+
+
+@njit(cache=True)
+def _fov_rows(R: np.ndarray, o: np.ndarray, J_lwa: np.ndarray, tips: np.ndarray,
+              band_lo: float, band_hi: float, dead_zone: float, half_fov: float,
+              margin: float, gain: float, weight: float, c0: int, J: np.ndarray,
+              b: np.ndarray, w: np.ndarray, angles: np.ndarray) -> float:
+    """The four rows of one camera (module docstring); returns the working distance [m].
+
+    ``R``, ``o``: camera rotation and lens position; ``J_lwa``: 6 x nc world-aligned
+    Jacobian of the lens; ``tips``: (t, 3) followed tips [m]; ``angles`` (t,) out.
+    """
+    nc = J_lwa.shape[1]
+    m = np.zeros(3)
+    for i in range(tips.shape[0]):
+        m += tips[i]
+    m /= tips.shape[0]
+    r = m - o
+    d = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    u = r / max(d, 1e-9)
+    z = R[:, 2]
+    all_in = True
+    for i in range(tips.shape[0]):
+        t = tips[i] - o
+        nt = math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+        cosang = (t[0] * z[0] + t[1] * z[1] + t[2] * z[2]) / max(nt, 1e-12)
+        angles[i] = math.acos(min(max(cosang, -1.0), 1.0))
+        if angles[i] > half_fov - margin:
+            all_in = False
+    uc = R.T @ u
+    theta = math.atan2(math.hypot(uc[0], uc[1]), uc[2])
+    theta_e = max(theta - dead_zone, 0.0) if all_in else theta
+    scale = math.sin(theta_e) / math.sin(theta) if theta > 1e-9 else 0.0
+    # Rows: R^T ([u]x Jw - (I - u u^T) Jv / d), then -u^T Jv, then (x_C x e_z) . Jw.
+    x = R[:, 0]
+    xe = np.array([x[1], -x[0], 0.0])  # x_C x e_z
+    for j in range(nc):
+        jv = J_lwa[0:3, j]
+        jw = J_lwa[3:6, j]
+        cr = np.array([u[1] * jw[2] - u[2] * jw[1], u[2] * jw[0] - u[0] * jw[2],
+                       u[0] * jw[1] - u[1] * jw[0]])
+        ujv = u[0] * jv[0] + u[1] * jv[1] + u[2] * jv[2]
+        g = cr - (jv - u * ujv) / max(d, 1e-9)
+        J[0, c0 + j] = R[0, 0] * g[0] + R[1, 0] * g[1] + R[2, 0] * g[2]
+        J[1, c0 + j] = R[0, 1] * g[0] + R[1, 1] * g[1] + R[2, 1] * g[2]
+        J[2, c0 + j] = -ujv
+        J[3, c0 + j] = xe[0] * jw[0] + xe[1] * jw[1] + xe[2] * jw[2]
+    b[0] = -gain * uc[0] * scale
+    b[1] = -gain * uc[1] * scale
+    b[2] = -gain * (d - min(max(d, band_lo), band_hi))
+    b[3] = -gain * x[2]
+    for k in range(4):
+        w[k] = weight
+    return d
+
+
+class FieldOfView(Task):
+    """Four rows per camera arm (module docstring), in that arm's columns only."""
+
+    name = "field_of_view"
+
+    def __init__(self, cameras: list[CameraConfig]) -> None:
+        self.cameras = list(cameras)
+        self.reports: list[CameraReport] = []
+
+    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+        for cam in self.cameras:
+            if cfg.arms[cam.arm].T_tip_camera is None:
+                raise ValueError(f"arm {cfg.arms[cam.arm].name} carries no camera")
+        return 4 * len(self.cameras)
+
+    def columns(self, cfg) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """The columns the rows act on: the camera arms' own."""
+        return np.concatenate([np.arange(cfg.columns.block(c.arm).start,
+                                         cfg.columns.block(c.arm).stop) for c in self.cameras])
+
+    @staticmethod
+    def camera_pose(cfg,  # type: ignore[no-untyped-def]
+                    cam: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rotation, lens position [m] and world-aligned lens Jacobian of a camera."""
+        st = cfg.states[cam.arm]
+        T = st.T_world_tip * cfg.arms[cam.arm].T_tip_camera
+        Rt = st.T_world_tip.rotation
+        J = np.vstack([Rt @ st.J_tip_local[:3], Rt @ st.J_tip_local[3:]])
+        return T.rotation, T.translation, J
+
+    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+             w: np.ndarray) -> None:
+        reports = []
+        for k, cam in enumerate(self.cameras):
+            R, o, J_lwa = self.camera_pose(cfg, cam)
+            tips = np.array([cfg.states[i].T_world_tip.translation for i in cam.follow])
+            angles = np.zeros(len(cam.follow))
+            rows = slice(4 * k, 4 * k + 4)
+            d = _fov_rows(R, o, J_lwa, tips, cam.distance_m[0], cam.distance_m[1],
+                          cam.dead_zone_rad, 0.5 * cam.fov_rad, cam.margin_rad,
+                          discrete_rate_per_s(cam.gain_per_s, settings.dt_s),
+                          1.0 - float(cfg.beta_arm[cam.arm]),
+                          int(cfg.columns.col0[cam.arm]), J[rows], b[rows], w[rows], angles)
+            reports.append(CameraReport(cam.arm, angles, d,
+                                        bool(np.all(angles <= 0.5 * cam.fov_rad))))
+        self.reports = reports
+
+    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+        """Per camera ``(u_C.x, u_C.y, d [m], x_C . e_z)``."""
+        out = []
+        for cam in self.cameras:
+            R, o, _ = self.camera_pose(cfg, cam)
+            m = np.mean([cfg.states[i].T_world_tip.translation for i in cam.follow], axis=0)
+            r = m - o
+            d = float(np.linalg.norm(r))
+            uc = R.T @ (r / d)
+            out += [uc[0], uc[1], d, R[2, 0]]
+        return np.array(out)
