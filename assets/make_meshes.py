@@ -11,6 +11,13 @@
   14 x 9 x 6 mm, flattened underneath), 1920 triangles: the mesh of the
   two-mesh benchmark scene ``scenarios/bench_meshes.toml``.
 
+- the anatomy of ``scenarios/anatomy.toml`` and ``anatomy_camera.toml`` (metres,
+  origin at each organ's centre, all convex or nearly so, since the controller
+  avoids an organ's convex hull): ``liver_lobe.stl`` (a bumpy, flattened
+  ellipsoid 70 x 45 x 19 mm, 5120 triangles), ``bowel_loop.stl`` (a bent
+  sausage, 58 mm long and 18 mm thick, 2048 triangles; three of them in the
+  scene), ``vessel.stl`` (a tube 90 mm long and 6 mm across, 4096 triangles).
+
 The output is deterministic (no random numbers); commit it with this script.
 """
 
@@ -50,8 +57,40 @@ def lobe() -> trimesh.Trimesh:
     return trimesh.Trimesh(v, np.asarray(sphere.faces), process=True)
 
 
+def liver_lobe() -> trimesh.Trimesh:
+    """Bumpy ellipsoid, flattened below (the lobe's visceral face)."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    v = np.asarray(sphere.vertices, dtype=np.float64)
+    theta = np.arccos(np.clip(v[:, 2], -1.0, 1.0))
+    phi = np.arctan2(v[:, 1], v[:, 0])
+    radial = 1.0 + 0.04 * np.sin(2.0 * theta) * np.cos(3.0 * phi)
+    v = v * radial[:, None] * np.array([0.035, 0.0225, 0.011])
+    v[v[:, 2] < 0.0, 2] *= 0.7
+    return trimesh.Trimesh(v, np.asarray(sphere.faces), process=False)
+
+
+def bowel_loop() -> trimesh.Trimesh:
+    """A capsule (40 mm between the cap centres, radius 9 mm), gently bent about y."""
+    mesh = trimesh.creation.capsule(height=0.04, radius=0.009, count=[32, 32])
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    # Bend: lift the ends by up to 3 mm (a parabola along the axis, z).
+    v[:, 0] += 3.0 * (v[:, 2] / 0.029) ** 2 * 1e-3
+    faces = np.asarray(mesh.faces)
+    return trimesh.Trimesh(v, faces, process=False)
+
+
+def vessel() -> trimesh.Trimesh:
+    """A straight tube along z, 90 mm long and 6 mm across, finely subdivided."""
+    mesh = trimesh.creation.cylinder(radius=0.003, height=0.09, sections=64)
+    while len(mesh.faces) < 3000:
+        mesh = mesh.subdivide()
+    return mesh
+
+
 def main() -> None:
-    for name, mesh in (("organ_blob.stl", organ_blob()), ("lobe.stl", lobe())):
+    for name, mesh in (("organ_blob.stl", organ_blob()), ("lobe.stl", lobe()),
+                       ("liver_lobe.stl", liver_lobe()), ("bowel_loop.stl", bowel_loop()),
+                       ("vessel.stl", vessel())):
         path = HERE / name
         mesh.export(path)
         print(f"{path.name}: {len(mesh.faces)} triangles, extents "

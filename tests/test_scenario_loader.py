@@ -574,11 +574,13 @@ def test_zero_or_five_arms_fail(tmp_path: Path, n: int) -> None:
     ("with space", "arm name must be a letter"),
     ("", "arm name must be a letter"),
     ("x" * 33, "arm name must be a letter followed by at most 31 letters"),
-    ("obstacles", "arm name must not be one of the scene's own nodes (WorldAxes, body, "
-     "collision, floor, obstacle_spheres, obstacles)"),
+    ("obstacles", "arm name must not be one of the scene's own nodes or metrics keys "
+     "(WorldAxes, body, camera, collision, dt, endoscope, floor, obstacle_spheres, obstacles, "
+     "scenario, source, steps, tasks)"),
     ("WorldAxes", "arm name must not be one of the scene's own nodes"),
     ("collision", "arm name must not be one of the scene's own nodes"),
     ("floor", "arm name must not be one of the scene's own nodes"),
+    ("camera", "arm name must not be one of the scene's own nodes or metrics keys"),
 ])
 def test_arm_names_are_scene_path_components(tmp_path: Path, name: str, problem: str) -> None:
     text = MINIMAL.replace("[arms.left]", f"[arms.{json.dumps(name)}]").replace(

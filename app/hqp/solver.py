@@ -129,8 +129,11 @@ class HierarchicalQP:
             raises :class:`SolverError` (the caller holds still).  A later level's
             failure, or a time budget exhausted before it, ends the cascade with the
             solution of the levels above it and ``HqpResult.failure`` set.
-        time_budget_s: wall time [s] after which no further iterative level QP is
-            started in a cycle (a QP call itself is bounded by its iterations).
+        time_budget_s: CPU time of the calling thread [s] after which no further
+            iterative level QP is started in a cycle (a QP call itself is bounded by
+            its iterations).  CPU time, not wall time: a thread preempted on a loaded
+            machine has not computed for long, and a headless run must not depend on
+            the machine's load (wall-time budgets made ``failed_solves`` vary with it).
         backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
             (default): DAQP, a dual active-set method (exact), then the fallbacks of
             :meth:`_solve_qp`.  ``"proxsuite"``: proxsuite dense, warm-started, first.
@@ -247,7 +250,7 @@ class HierarchicalQP:
             SolverError: a level did not converge or returned non-finite values.
             ValueError: a level's rows do not have the sizes of its spec.
         """
-        t_start = time.perf_counter()
+        c_start = time.thread_time()
         self._pack(problems)
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
@@ -281,7 +284,7 @@ class HierarchicalQP:
             if stop >= n_levels:
                 break
             try:
-                if time.perf_counter() - t_start > self.time_budget_s:
+                if time.thread_time() - c_start > self.time_budget_s:
                     raise SolverError(self.specs[stop].name, f"cycle time budget of "
                                       f"{self.time_budget_s * 1e3:g} ms exhausted before it")
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)

@@ -65,9 +65,11 @@ ARM_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")
 """An arm's name is a path component of the live scene (``/<name>/...``): a letter,
 then up to 31 letters, digits, ``_`` or ``-``."""
 RESERVED_ARM_NAMES = frozenset({"floor", "body", "obstacles", "obstacle_spheres", "collision",
-                                "WorldAxes"})
+                                "WorldAxes", "camera", "endoscope", "scenario", "source",
+                                "steps", "dt", "tasks"})
 """Top-level scene nodes that are not arms (the scene-name contract, docs/design.md;
-``WorldAxes`` is viser's own)."""
+``WorldAxes`` is viser's own), and top-level keys of ``metrics.json`` beside the
+arms' (``camera``, ``obstacles``, ``steps``...)."""
 MAX_ARMS = 4
 """Arms a scenario may define (at least 1)."""
 _NOTHING = object()
@@ -320,7 +322,7 @@ def _arm_name(name: str, where: str) -> None:
         _fail(where, "arm name must be a letter followed by at most 31 letters, digits, "
               "'_' or '-' (it is the arm's scene path /<name>/)", name)
     if name in RESERVED_ARM_NAMES:
-        _fail(where, "arm name must not be one of the scene's own nodes ("
+        _fail(where, "arm name must not be one of the scene's own nodes or metrics keys ("
               + ", ".join(sorted(RESERVED_ARM_NAMES)) + ")", name)
 
 

@@ -67,6 +67,12 @@ class Trajectory:
                  else auto_rotation(self.trocar_m, p, R_world_base))
             self._fixed = pin.SE3(R, p)
 
+    def set_pose(self, T_world_target: pin.SE3) -> None:
+        """Replace a fixed (non-circle) target's pose."""
+        if isinstance(self.spec, CircleTarget):
+            raise ValueError("a circle target has no single pose")
+        self._fixed = T_world_target.copy()
+
     def sample(self, t_s: float) -> TargetSample:
         """Target pose and body twist at time ``t_s`` [s]."""
         spec = self.spec

@@ -44,6 +44,45 @@ def compute_metrics(log: RunLog) -> dict[str, Any]:
             "joint_limit_violations": int(np.sum(log.limit_violations[:, i])),
         }
     step_min = np.min(log.min_distance_m, axis=1)
+    margin = (np.min(log.min_margin_m, axis=1) if log.min_margin_m is not None
+              else step_min - safety)
+    obstacles = {}
+    for o, spec in enumerate(sc.obstacles):
+        if log.obstacle_min_distance_m is None:
+            break
+        d = log.obstacle_min_distance_m[:, o]
+        own = spec.safety_distance_m if spec.safety_distance_m is not None else safety
+        obstacles[spec.name] = {
+            "min_distance_m": float(np.min(d)) if np.all(np.isfinite(d)) else None,
+            "safety_distance_m": own,
+            "steps_below_safety": int(np.sum(d < own)),
+        }
+    extra: dict[str, Any] = {}
+    if obstacles:
+        extra["obstacles"] = obstacles
+    if log.camera_arms and log.camera_tip_angle_rad is not None:
+        from app.scenario.spec import CameraTarget
+
+        cam_i = log.camera_arms[0]
+        target = sc.arms[cam_i].target
+        assert isinstance(target, CameraTarget)
+        angles = log.camera_tip_angle_rad[:, 0, :len(target.follow)]
+        worst = np.max(angles, axis=1)
+        dist = log.camera_distance_m[:, 0] if log.camera_distance_m is not None else worst
+        out = worst > 0.5 * target.fov_rad
+        longest, run = 0, 0
+        for flag in out:
+            run = run + 1 if flag else 0
+            longest = max(longest, run)
+        extra["camera"] = {
+            "arm": log.arm_names[cam_i],
+            "follows": list(target.follow),
+            "fov_rad": target.fov_rad,
+            "tips_in_view_fraction": float(np.mean(worst <= 0.5 * target.fov_rad)),
+            "max_tip_angle_deg": float(np.degrees(np.max(worst))),
+            "longest_out_of_view_s": longest * sc.dt_s,
+            "working_distance_m": _stats(dist, ("mean", "max")) | {"min": float(np.min(dist))},
+        }
     return {
         "scenario": sc.name,
         "source": str(sc.source) if sc.source else None,
@@ -53,7 +92,7 @@ def compute_metrics(log: RunLog) -> dict[str, Any]:
         "safety_distance_m": safety,
         "activation_distance_m": sc.collision.activation_distance_m,
         "solve_time_ms": _stats(log.cycle_ms, ("median", "p99", "max")),
-        "collisions": int(np.sum(step_min < safety)),
+        "collisions": int(np.sum(margin < 0.0)),
         "min_distance_m": float(np.min(step_min)) if np.all(np.isfinite(step_min)) else None,
         "failed_solves": int(np.sum(~log.ok)),
         "failure_messages": log.messages,
@@ -62,5 +101,6 @@ def compute_metrics(log: RunLog) -> dict[str, Any]:
                   "collision_damper": sc.tasks.collision_damper,
                   "rcm_rows": sc.tasks.rcm_rows},
         "arm_names": list(log.arm_names),
+        **extra,
         **arms,
     }

@@ -40,6 +40,15 @@ class RunLog:
     limit_violations: np.ndarray
     phases_us: dict[str, np.ndarray] = field(default_factory=dict)
     messages: list[str] = field(default_factory=list)
+    min_margin_m: np.ndarray | None = None
+    """(steps, arms) smallest distance above each pair's own safety distance [m]."""
+    obstacle_min_distance_m: np.ndarray | None = None
+    """(steps, obstacles) smallest distance of any tool to each obstacle [m]."""
+    camera_arms: list[int] = field(default_factory=list)
+    camera_tip_angle_rad: np.ndarray | None = None
+    """(steps, cameras, followed tips) angle of each tip off the optical axis [rad]."""
+    camera_distance_m: np.ndarray | None = None
+    """(steps, cameras) lens to the followed tips' midpoint [m]."""
 
 
 class _Progress:
@@ -87,6 +96,17 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
         cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
         limit_violations=np.zeros(shape, int),
     )
+    log.min_margin_m = np.full(shape, np.inf)
+    n_obs = len(scene.obstacles)
+    log.obstacle_min_distance_m = np.full((steps, n_obs), np.inf)
+    pair_obstacle = np.array([-1 if p.obstacle_index is None else p.obstacle_index
+                              for p in ctl.pairs], dtype=int)
+    obstacle_pairs = [np.flatnonzero(pair_obstacle == o) for o in range(n_obs)]
+    cams = ctl.cameras
+    log.camera_arms = [c.arm for c in cams]
+    n_follow = max((len(c.follow) for c in cams), default=0)
+    log.camera_tip_angle_rad = np.full((steps, len(cams), n_follow), np.nan)
+    log.camera_distance_m = np.full((steps, len(cams)), np.nan)
     phases: dict[str, list[float]] = {}
     bar = _Progress(steps, sc.name, progress)
     q = [qi.copy() for qi in scene.q0]
@@ -115,8 +135,15 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
                 qi = q[i][:driven[i]]
                 log.limit_violations[j, i] = int(np.any(qi < lower[i] - 1e-12)
                                                  or np.any(qi > upper[i] + 1e-12))
+                log.min_margin_m[j, i] = rep.min_margin_m
             for o, ob in enumerate(obstacles):
                 log.obstacle_m[j, o] = ob.centre_m
+                rows = obstacle_pairs[o]
+                if rows.size:
+                    log.obstacle_min_distance_m[j, o] = float(res.batch.distance_m[rows].min())
+            for c, cam in enumerate(res.cameras):
+                log.camera_tip_angle_rad[j, c, :len(cam.tip_angles_rad)] = cam.tip_angles_rad
+                log.camera_distance_m[j, c] = cam.distance_m
         if k == steps:
             break
         log.cycle_ms[k] = cycle_ms

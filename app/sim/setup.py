@@ -50,6 +50,34 @@ def build_arms(scenario: Scenario) -> list[ArmModel]:
             for a in scenario.arms]
 
 
+def _aim_cameras(scenario: Scenario, arms: list[ArmModel],
+                 trajectories: list[Trajectory]) -> None:
+    """Start each camera arm (without ``rpy_rad``) looking at the followed tips.
+
+    The shaft runs from the trocar through the lens (the RCM fixes it); the roll about
+    it turns an oblique scope's view (``view_angle_rad``) towards the midpoint of the
+    followed arms' start targets: the camera axis ``cos(a) s - sin(a) y`` is nearest
+    to that direction when ``-y`` is its part normal to the shaft ``s``.
+    """
+    names = [a.name for a in scenario.arms]
+    for i, spec in enumerate(scenario.arms):
+        t = spec.target
+        if not isinstance(t, CameraTarget) or t.rpy_rad is not None:
+            continue
+        lens = np.asarray(t.position_m, float)
+        shaft = lens - np.asarray(spec.trocar_m, float)
+        z = shaft / np.linalg.norm(shaft)
+        mid = np.mean([trajectories[names.index(n)].sample(0.0).T_world_target.translation
+                       for n in t.follow], axis=0)
+        g = mid - lens
+        side = g - z * float(g @ z)
+        if np.linalg.norm(side) < 1e-9 or arms[i].T_tip_camera is None:
+            continue
+        y = -side / np.linalg.norm(side)
+        R = np.column_stack([np.cross(y, z), y, z])
+        trajectories[i].set_pose(pin.SE3(R, lens))
+
+
 def camera_configs(scenario: Scenario) -> list[CameraConfig]:
     """The endoscope-holder arms of a scenario (arms with a ``camera`` target)."""
     names = [a.name for a in scenario.arms]
@@ -75,6 +103,7 @@ def build_scene(scenario: Scenario) -> Scene:
     trajectories = [Trajectory(spec.target, t, arm.T_world_base.rotation)
                     for spec, t, arm in zip(scenario.arms, trocars, arms, strict=True)]
     obstacles = [ObstacleMotion(o) for o in scenario.obstacles]
+    _aim_cameras(scenario, arms, trajectories)
     controller = HqpController(arms, trocars, obstacle_shapes(scenario), scenario.tasks,
                                scenario.collision, scenario.dt_s,
                                [o.name for o in scenario.obstacles],

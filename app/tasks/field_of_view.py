@@ -11,7 +11,9 @@ their operators', not the camera's to use):
   ``m``.  With the lens's world-aligned twist ``(v, w) = J dq`` and ``m`` held,
   ``du/dt = -(I - u u^T) v / d`` and ``dR/dt = [w]x R``, so
   ``d u_C/dt = R^T ([u]x w - (I - u u^T) v / d)``;
-- *distance* (1 row): ``s = d``, ``dd/dt = -u^T v``;
+- *distance* (1 row): ``s = d``, ``dd/dt = -u^T v``; the band's lower end rises
+  to ``max_i |t_i - m| / tan(fov/2 - margin)`` (zoom out until the tip farthest
+  from the midpoint fits);
 - *roll* (1 row): ``s = x_C . e_z`` (the image's horizontal axis stays horizontal,
   i.e. the picture upright), ``ds/dt = (x_C x e_z) . w``.
 
@@ -22,7 +24,9 @@ the rows ask for no motion at all: the camera stays calm.  Beyond that the
 pointing rate is ``-k u_C.xy sin(theta_e) / sin(theta)`` (``theta`` the midpoint's
 angle off the axis, ``theta_e = theta - dead_zone`` when every tip is in view,
 else ``theta``: a tip about to leave pulls the camera fully), the distance rate
-``-k (d - clamp(d, band))`` and the roll rate ``-k s_roll``.  The rows share the
+``-k (d - clamp(d, band))`` and the roll rate ``-k s_roll``, capped at
+:data:`MAX_TURN_RATE` and :data:`MAX_ZOOM_M_S` (a steady pan, no jerk of the image,
+and no fast joint motion that would cost the RCM).  The rows share the
 blended tracking level (weight ``1 - beta`` of the camera arm, so its own
 collision avoidance takes over near an obstacle).
 
@@ -41,6 +45,12 @@ from numba import njit
 
 from app.config import CameraConfig
 from app.tasks.base import Task, discrete_rate_per_s
+
+
+MAX_TURN_RATE = 0.5
+"""Largest pointing and roll correction rate [1/s, about rad/s]."""
+MAX_ZOOM_M_S = 0.03
+"""Largest working-distance correction [m/s]."""
 
 
 @dataclass
@@ -91,6 +101,14 @@ def _fov_rows(R: np.ndarray, o: np.ndarray, J_lwa: np.ndarray, tips: np.ndarray,
     theta = math.atan2(math.hypot(uc[0], uc[1]), uc[2])
     theta_e = max(theta - dead_zone, 0.0) if all_in else theta
     scale = math.sin(theta_e) / math.sin(theta) if theta > 1e-9 else 0.0
+    # Zoom out to fit: the distance at which the tip farthest from the midpoint is seen
+    # at the usable half-angle raises the band's lower end (up to its upper end).
+    spread = 0.0
+    for i in range(tips.shape[0]):
+        t = tips[i] - m
+        spread = max(spread, math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]))
+    usable = max(half_fov - margin, 0.05)
+    lo = min(max(band_lo, spread / math.tan(usable)), band_hi)
     # Rows: R^T ([u]x Jw - (I - u u^T) Jv / d), then -u^T Jv, then (x_C x e_z) . Jw.
     x = R[:, 0]
     xe = np.array([x[1], -x[0], 0.0])  # x_C x e_z
@@ -107,8 +125,12 @@ def _fov_rows(R: np.ndarray, o: np.ndarray, J_lwa: np.ndarray, tips: np.ndarray,
         J[3, c0 + j] = xe[0] * jw[0] + xe[1] * jw[1] + xe[2] * jw[2]
     b[0] = -gain * uc[0] * scale
     b[1] = -gain * uc[1] * scale
-    b[2] = -gain * (d - min(max(d, band_lo), band_hi))
-    b[3] = -gain * x[2]
+    turn = math.hypot(b[0], b[1])
+    if turn > MAX_TURN_RATE:  # ~rad/s: a steady pan, never a jerk of the image
+        b[0] *= MAX_TURN_RATE / turn
+        b[1] *= MAX_TURN_RATE / turn
+    b[2] = min(max(-gain * (d - min(max(d, lo), band_hi)), -MAX_ZOOM_M_S), MAX_ZOOM_M_S)
+    b[3] = min(max(-gain * x[2], -MAX_TURN_RATE), MAX_TURN_RATE)
     for k in range(4):
         w[k] = weight
     return d
