@@ -46,7 +46,6 @@ from numba import njit
 from app.config import CameraConfig
 from app.tasks.base import Task, discrete_rate_per_s
 
-
 MAX_TURN_RATE = 0.5
 """Largest pointing and roll correction rate [1/s, about rad/s]."""
 MAX_ZOOM_M_S = 0.03
