@@ -24,7 +24,8 @@ the rows ask for no motion at all: the camera stays calm.  Beyond that the
 pointing rate is ``-k u_C.xy sin(theta_e) / sin(theta)`` (``theta`` the midpoint's
 angle off the axis, ``theta_e = theta - dead_zone`` when every tip is in view,
 else ``theta``: a tip about to leave pulls the camera fully), the distance rate
-``-k (d - clamp(d, band))`` and the roll rate ``-k s_roll``, capped at
+``-k (d - clamp(d, band))`` and the roll rate ``-k s_roll`` beyond a tilt of
+:data:`ROLL_DEAD_ZONE`, capped at
 :data:`MAX_TURN_RATE` and :data:`MAX_ZOOM_M_S` (a steady pan, no jerk of the image,
 and no fast joint motion that would cost the RCM).  The rows share the
 blended tracking level (weight ``1 - beta`` of the camera arm, so its own
@@ -50,6 +51,8 @@ MAX_TURN_RATE = 0.5
 """Largest pointing and roll correction rate [1/s, about rad/s]."""
 MAX_ZOOM_M_S = 0.03
 """Largest working-distance correction [m/s]."""
+ROLL_DEAD_ZONE = 0.17
+"""The image's horizontal axis may tilt this much (its sine, ~10 deg) uncorrected."""
 
 
 @dataclass
@@ -129,7 +132,9 @@ def _fov_rows(R: np.ndarray, o: np.ndarray, J_lwa: np.ndarray, tips: np.ndarray,
         b[0] *= MAX_TURN_RATE / turn
         b[1] *= MAX_TURN_RATE / turn
     b[2] = min(max(-gain * (d - min(max(d, lo), band_hi)), -MAX_ZOOM_M_S), MAX_ZOOM_M_S)
-    b[3] = min(max(-gain * x[2], -MAX_TURN_RATE), MAX_TURN_RATE)
+    # Roll: level within ROLL_DEAD_ZONE (sin of the tilt of the image's horizontal axis).
+    tilt = x[2] - min(max(x[2], -ROLL_DEAD_ZONE), ROLL_DEAD_ZONE)
+    b[3] = min(max(-gain * tilt, -MAX_TURN_RATE), MAX_TURN_RATE)
     for k in range(4):
         w[k] = weight
     return d

@@ -161,15 +161,18 @@ def _manipulability_gradients(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @njit(cache=True)
 def _manipulability_rows(grad: np.ndarray, m: np.ndarray, col0: np.ndarray, ncol: np.ndarray,
-                         on: bool, gain_per_s: float, weight: float, J: np.ndarray,
-                         b: np.ndarray, w: np.ndarray) -> None:
-    """Row ``i``: arm ``i``'s gradient in its columns, target ``gain m``, weight (0 when off)."""
+                         on: bool, gain_per_s: float, weight: float, tracked: np.ndarray,
+                         J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
+    """Row ``i``: arm ``i``'s gradient in its columns, target ``gain m``, weight (0 when
+    off, and for an arm another task drives: a camera must stay calm, not drift along
+    the gradient)."""
     for i in range(m.shape[0]):
+        on_i = on and tracked[i] > 0.0
         c0 = col0[i]
         for j in range(ncol[i]):
-            J[i, c0 + j] = grad[i, j] if on else 0.0
-        b[i] = gain_per_s * m[i] if on else 0.0
-        w[i] = weight if on else 0.0
+            J[i, c0 + j] = grad[i, j] if on_i else 0.0
+        b[i] = gain_per_s * m[i] if on_i else 0.0
+        w[i] = weight if on_i else 0.0
 
 
 class Manipulability(Task):
@@ -187,7 +190,7 @@ class Manipulability(Task):
         _manipulability_rows(cfg.manip_grad, cfg.manipulability, cfg.columns.col0,
                              cfg.columns.ncol, tasks.manipulability,
                              tasks.manipulability_gain_per_s, tasks.manipulability_weight,
-                             J, b, w)
+                             cfg.tracked, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         """Every arm's manipulability (unitless)."""
