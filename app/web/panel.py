@@ -14,36 +14,68 @@ import html
 import math
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+import tomllib
 import viser
 import viser.uplot
 
 from app.access import OperatorRoles
 from app.colours import arm_colour
+from app.scenario.spec import CircleTarget
+from app.scenario.trajectory import rotation_from_rpy
 from app.web.control_loop import MAX_PLOT_ARMS, scenario_settings
 from app.web.inputs import (
     InputSlot,
     InvalidInput,
     LiveSettings,
     LoadScenario,
+    validate_pose,
     validate_settings,
 )
+from app.web.scene import MOTION_SCALES, SceneView
 from app.web.snapshot import Snapshot
 from app.web.status import Status
+from app.web.view import HEARTBEAT_PERIOD_S, PAGE_TITLE, CameraDirector
 
 STATUS_COLOURS = {"ok": "#1f7a3a", "info": "#1d5fa8", "warning": "#a86100", "error": "#b3261e"}
+STATUS_HEIGHT_EM = 4.2
+"""The status line's fixed height [em] (three lines of text): the panel never moves."""
+BENCH_PREFIX = "bench_"
+"""Scenario files named so are benchmark scenes, not offered by the picker."""
+HELP_MD = """**Mouse**: left-drag orbits, right-drag (or Shift + left) pans, the wheel zooms.
+**Gizmos**: drag an arrow to move along it, a ring to turn. Each tool's target is
+labelled and has a dot in the arm's colour; the obstacles' gizmos are labelled too.
+*Tools* tab: make one handle the only active one, scale hand motion (1:1 to 1:5),
+release a tool's clutch to reposition its gizmo without moving the target, snap a
+target to its tip, send it home or type a pose.
+
+**Colours**: each arm has its own (panel and plots alike); the red body is an
+obstacle; the line between the nearest points of a pair appears within the
+activation distance, green (beta 0) -> yellow -> red (beta 1, at the safety
+distance), with its distance in mm; the thin line in the arm's colour is the tip's
+actual path, the scripted (desired) path is drawn beside it.
+
+**Status**: green tracking, blue avoiding (pair and distance), amber unreachable
+(what blocks it), red contact or a failed solve, grey disconnected."""
+VIEW_HELP = ("*Focus* frames the site; *Endoscope* looks through the laparoscope (its "
+             "frustum is drawn in the scene). Each browser tab keeps its own view, also "
+             "over a reload of the same scenario.")
 TIME_SERIES_COLOURS = ("#000000", "#56b4e9")
 """Step time and QP time (the per-arm plots use each arm's colour, :mod:`app.colours`)."""
 ARM_PLOTS = {
     "ee": ("EE position error [mm]", "ee_mm"),
-    "rcm": ("RCM error [um]", "rcm_um"),
+    "rcm": ("RCM error [\u00b5m]", "rcm_um"),
     "beta": ("beta", "beta"),
     "dmin": ("Min distance [mm]", "dmin_mm"),
 }
+PLOT_UNITS = {"ee": "mm", "rcm": "\u00b5m", "beta": "", "dmin": "mm", "time": "ms"}
+PLOT_FLOOR = {"ee": 0.01, "rcm": 1.0, "beta": 1.0, "dmin": 10.0, "time": 1.0}
+"""Smallest upper end of each plot's y axis [its unit]: round-off never fills the axis."""
 """Per-arm plots: title and the plot-history column (one series per arm)."""
 
 
@@ -73,6 +105,34 @@ def _finite(x: np.ndarray) -> np.ndarray:
     return np.nan_to_num(np.asarray(x, float), nan=0.0, posinf=0.0, neginf=0.0)
 
 
+def nice_upper(value: float) -> float:
+    """The smallest of 1, 2, 5 times a power of ten at or above ``1.05 value`` (> 0)."""
+    v = max(float(value), 1e-12) * 1.05
+    k = math.floor(math.log10(v))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        if m * 10.0 ** k >= v:
+            return m * 10.0 ** k
+    return 10.0 ** (k + 1)
+
+
+def scenario_titles(files: Sequence[Path]) -> dict[str, Path]:
+    """Picker entries: each file's ``[scenario] name`` (its stem if it has none or the
+    name is taken) -> the file; benchmark files (:data:`BENCH_PREFIX`) left out."""
+    out: dict[str, Path] = {}
+    for path in files:
+        if path.name.startswith(BENCH_PREFIX):
+            continue
+        try:
+            with path.open("rb") as f:
+                title = str(tomllib.load(f).get("scenario", {}).get("name", "")).strip()
+        except (OSError, tomllib.TOMLDecodeError):
+            title = ""
+        if not title or title in out:
+            title = f"{title} ({path.stem})" if title else path.stem
+        out[title] = path
+    return out
+
+
 def _check_slider(handle: Any) -> float:
     """A slider's value [its unit], which must be finite and within the slider's range.
 
@@ -99,52 +159,87 @@ class Panel:
 
     def __init__(self, server: viser.ViserServer, slot: InputSlot,
                  scenario_files: Sequence[Path], on_capsules: Callable[[bool], None],
-                 current: Path | None = None, roles: OperatorRoles | None = None) -> None:
+                 current: Path | None = None, roles: OperatorRoles | None = None,
+                 view: SceneView | None = None, camera: CameraDirector | None = None) -> None:
         self.server = server
         self.slot = slot
         self.roles = roles if roles is not None else OperatorRoles([])
-        self._files = {p.name: p for p in scenario_files}
+        self.view = view
+        self.camera = camera
+        self._files = scenario_titles(scenario_files)
+        """Picker entry (the scenario's ``[scenario] name``) -> file."""
         self._on_capsules = on_capsules
         self._shown: dict[str, str] = {}
         self._epoch = -1
         self._valid_settings: LiveSettings | None = None
         self._valid_grasp: list[float] = []
+        self._ended = False
+        self._snap: Snapshot | None = None
+        self._beat = 0
+        self._beat_t = 0.0
+        self._status_now = Status("info", "Starting ...", "loading")
         gui = server.gui
         gui.configure_theme(control_width="medium", show_share_button=False,
                             brand_color=(40, 110, 200))
         gui.main_panel.dock_right()
-        gui.add_markdown("**HQP surgical teleoperation**: drag a tool's gizmo to move it, "
-                         "the red sphere's gizmo to move the obstacle.")
-        self._status = gui.add_html(self._status_html(Status("info", "Starting ...")))
-        with gui.add_folder("Scenario"):
+        gui.set_panel_label(PAGE_TITLE)
+        self._status = gui.add_html(self._status_html(self._status_now))
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Control"):
             names = list(self._files)
-            first = current.name if current is not None and current.name in self._files \
-                else names[0]
+            by_file = {p.name: t for t, p in self._files.items()}
+            first = by_file.get(current.name, names[0]) if current is not None else names[0]
             self._current = first
             self._picker = gui.add_dropdown("Scenario", names, initial_value=first)
+            self._about = gui.add_markdown("")
             self._transport = gui.add_button_group("Run", ("Play", "Pause", "Reset"))
+            self._run_state_handle = gui.add_html(self._run_html("Starting", ""))
+            self._loop = gui.add_checkbox("Loop scripted cases", False,
+                                          hint="at the scenario's duration: start again "
+                                               "(on) or pause (off)")
             self._picker.on_update(self._pick)
             self._transport.on_click(self._transport_click)
-        with gui.add_folder("Tasks and gains"):
-            self._manip = gui.add_checkbox("Manipulability", True)
-            self._avoid = gui.add_checkbox("Collision avoidance", True,
-                                           hint="the soft priority transition (beta)")
-            self._damper = gui.add_checkbox("Velocity damper (hard safety)", True,
-                                            hint="keeps every pair beyond the safety "
-                                                 "distance, whatever avoidance says")
-            self._activation = gui.add_slider("Activation [mm]", 5.0, 60.0, 0.5, 30.0)
-            self._safety = gui.add_slider("Safety [mm]", 0.0, 20.0, 0.5, 5.0)
-            self._capsules = gui.add_checkbox("Show capsules", False)
-            for h in (self._manip, self._avoid, self._damper, self._activation, self._safety):
-                h.on_update(self._settings_changed)
-            self._capsules.on_update(self._capsules_changed)
-        self._grasp_folder = gui.add_folder("Grasp")
-        self._grasp: list[viser.GuiSliderHandle[float]] = []
-        with gui.add_folder("Arms"):
-            self._arms_md = gui.add_markdown("")
-        with gui.add_folder("Rates"):
-            self._rates_md = gui.add_markdown("")
-        self._plots_folder = gui.add_folder("Plots")
+            with gui.add_folder("Tasks and distances"):
+                self._manip = gui.add_checkbox("Manipulability", True)
+                self._avoid = gui.add_checkbox("Collision avoidance", True,
+                                               hint="the soft priority transition (beta)")
+                self._damper = gui.add_checkbox("Velocity damper (hard safety)", True,
+                                                hint="keeps every pair beyond the safety "
+                                                     "distance, whatever avoidance says")
+                with gui.add_form(None) as form:
+                    self._activation = gui.add_number("Activation [mm]", 30.0, min=5.0,
+                                                      max=60.0, step=0.5,
+                                                      hint="Enter or leaving the field applies")
+                    self._safety = gui.add_number("Safety [mm]", 5.0, min=0.0, max=20.0,
+                                                  step=0.5,
+                                                  hint="Enter or leaving the field applies")
+                    apply = gui.add_button("Apply distances")
+                self._distances = form
+                form.on_submit(self._distances_submitted)
+                apply.on_click(self._distances_submitted)
+                self._capsules = gui.add_checkbox("Show capsules", False)
+                for h in (self._manip, self._avoid, self._damper):
+                    h.on_update(self._settings_changed)
+                self._capsules.on_update(self._capsules_changed)
+            self._grasp_folder = gui.add_folder("Grasp")
+            self._grasp: list[viser.GuiSliderHandle[float]] = []
+            with gui.add_folder("Arms"):
+                self._arms_md = gui.add_markdown("")
+            with gui.add_folder("Rates"):
+                self._rates_md = gui.add_markdown("")
+                with gui.add_folder("Loop internals", expand_by_default=False):
+                    self._internals_md = gui.add_markdown("")
+        with tabs.add_tab("Tools"):
+            self._build_tools_tab()
+        with tabs.add_tab("View"):
+            self._views = gui.add_button_group("Camera", ("Focus", "Front", "Top", "Endoscope"))
+            self._views.on_click(self._view_click)
+            self._along_folder = gui.add_folder("Along a tool")
+            self._along: Any = None
+            gui.add_markdown(VIEW_HELP)
+        self._plots_folder = tabs.add_tab("Plots")
+        with tabs.add_tab("Help"):
+            gui.add_markdown(HELP_MD)
         self._plots: dict[str, viser.GuiUplotHandle] = {}
         self._plot_arms: tuple[str, ...] | None = None
         """Arm names the per-arm plots have series for (rebuilt when they change)."""
@@ -152,6 +247,30 @@ class Panel:
         self._clients: dict[int, tuple[viser.ClientHandle, Any, Any, list[Any]]] = {}
         """Per connected client: its handle, its "Your control" folder, its status line
         and its per-tool buttons (rebuilt when the scene's tools change)."""
+
+    def _build_tools_tab(self) -> None:
+        gui = self.server.gui
+        self._active = gui.add_dropdown("Active handle", ("all",), initial_value="all",
+                                        hint="only this gizmo is shown and can be grabbed")
+        self._scale = gui.add_dropdown("Motion scale", tuple(MOTION_SCALES), initial_value="1:1",
+                                       hint="hand : tip motion of every tool gizmo")
+        self._clutch_folder = gui.add_folder("Clutch (engaged: the gizmo moves the target)")
+        self._clutches: list[Any] = []
+        with gui.add_folder("Target of a tool"):
+            self._tool = gui.add_dropdown("Tool", ("-",), initial_value="-")
+            self._recover = gui.add_button_group("Recover", ("Snap target to tip", "Home"))
+            with gui.add_form(None) as form:
+                self._entry_pos = gui.add_vector3("Position [mm]", (0.0, 0.0, 0.0), step=0.5)
+                self._entry_rpy = gui.add_vector3("Rotation rpy [deg]", (0.0, 0.0, 0.0),
+                                                  step=1.0)
+                enter = gui.add_button("Apply target")
+            self._entry = form
+        self._active.on_update(self._active_changed)
+        self._scale.on_update(self._scale_changed)
+        self._tool.on_update(self._tool_changed)
+        self._recover.on_click(self._recover_click)
+        form.on_submit(self._entry_submitted)
+        enter.on_click(self._entry_submitted)
 
     # ----------------------------------------------------------- building
     def _build_plots(self, arm_names: Sequence[str]) -> None:
@@ -173,15 +292,39 @@ class Panel:
                     (x,) + tuple(np.zeros(1) for _ in lines), series, title=title,
                     scales={"x": viser.uplot.Scale(time=False, auto=True),
                             "y": viser.uplot.Scale(auto=True)},
-                    legend=viser.uplot.Legend(show=True), aspect=2.2)
+                    legend=viser.uplot.Legend(show=True, live=False), aspect=2.2)
         self._plot_arms = tuple(arm_names)
 
     def configure(self, snap: Snapshot) -> None:
         """Align the widgets with a freshly (re)built scene."""
         scene = snap.scene
-        if scene.scenario.source is not None and scene.scenario.source.name in self._files:
-            self._current = scene.scenario.source.name
+        src = scene.scenario.source
+        titles = {p.resolve(): t for t, p in self._files.items()}
+        if src is not None and Path(src).resolve() in titles:
+            self._current = titles[Path(src).resolve()]
             _assign(self._picker, self._current)
+        sc = scene.scenario
+        self._about.content = f"*{html.escape(sc.description)}*" if sc.description else ""
+        self._ended = False
+        arm_names = [a.name for a in scene.arms]
+        self._active.options = ("all", *arm_names, *(o.name for o in sc.obstacles))
+        _assign(self._active, "all")
+        self._tool.options = tuple(arm_names)
+        _assign(self._tool, arm_names[0])
+        self._show_entry(0)
+        for h in self._clutches:
+            h.remove()
+        self._clutches = []
+        with self._clutch_folder:
+            for i, name in enumerate(arm_names):
+                c = self.server.gui.add_checkbox(f"Clutch {name}", True)
+                c.on_update(self._make_clutch_cb(i))
+                self._clutches.append(c)
+        if self._along is not None:
+            self._along.remove()
+        with self._along_folder:
+            self._along = self.server.gui.add_button_group("Look along", tuple(arm_names))
+            self._along.on_click(self._along_click)
         s = scenario_settings(scene.scenario)
         self._valid_settings = s
         self._show_settings(s)
@@ -216,10 +359,10 @@ class Panel:
         path = self._files.get(str(self._picker.value))
         if path is None:
             self.slot.notify(f"scenario rejected: {str(self._picker.value)[:80]!r} "
-                             f"is not one of the offered files")
+                             f"is not one of the offered scenarios")
             _assign(self._picker, self._current)  # every client shows the real one again
             return
-        self._current = path.name
+        self._current = str(self._picker.value)
         self.slot.command(LoadScenario(path), clear_inputs=True)
 
     async def _transport_click(self, event: viser.GuiEvent[Any]) -> None:
@@ -234,23 +377,143 @@ class Panel:
             self.slot.command("reset", clear_inputs=True)
 
     async def _settings_changed(self, event: viser.GuiEvent[Any]) -> None:
+        """A switch: applied at once, with the distances in force (an edit of the
+        distance fields counts only once committed)."""
         if event.client_id is None:
             return
-        if not self.roles.may_move_shared(event.client_id):
+        v = self._valid_settings
+        act = v.activation_distance_m if v is not None else 0.03
+        safe = v.safety_distance_m if v is not None else 0.005
+        self._commit(event.client_id, act, safe, revert_fields=False)
+
+    async def _distances_submitted(self, event: viser.GuiEvent[Any]) -> None:
+        """Enter in a distance field, leaving it, or "Apply distances": commit both."""
+        if event.client_id is None:
+            return
+        try:
+            act, safe = (_check_slider(h) * 1e-3 for h in (self._activation, self._safety))
+        except InvalidInput as exc:
+            self.slot.notify(f"settings rejected: {exc}")
+            self._show_settings(self._valid_settings)
+            return
+        self._commit(event.client_id, act, safe, revert_fields=True)
+
+    def _commit(self, client_id: int, activation_m: float, safety_m: float,
+                revert_fields: bool) -> None:
+        if not self.roles.may_move_shared(client_id):
             self._show_settings(self._valid_settings)
             return
         try:
-            for h in (self._activation, self._safety):
-                _check_slider(h)
             settings = LiveSettings(bool(self._manip.value), bool(self._avoid.value),
-                                    float(self._activation.value) * 1e-3,
-                                    float(self._safety.value) * 1e-3,
-                                    bool(self._damper.value))
+                                    activation_m, safety_m, bool(self._damper.value))
             self.slot.set_settings(validate_settings(settings))
             self._valid_settings = settings
         except InvalidInput as exc:
             self.slot.notify(f"settings rejected: {exc}")
             self._show_settings(self._valid_settings)
+
+    # ------------------------------------------------------------ tools
+    def _arm_index(self, name: str) -> int:
+        names = list(self.roles.tools)
+        return names.index(name) if name in names else -1
+
+    async def _active_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None or self.view is None:
+            return
+        self.view.set_active(str(self._active.value))
+
+    async def _scale_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None or self.view is None:
+            return
+        scale = MOTION_SCALES.get(str(self._scale.value))
+        if scale is None or not self.roles.may_move_shared(event.client_id):
+            _assign(self._scale, next(k for k, v in MOTION_SCALES.items()
+                                      if v == self.view.motion_scale))
+            return
+        self.view.set_motion_scale(scale)
+
+    def _make_clutch_cb(self, arm: int) -> Callable[[viser.GuiEvent[Any]], Any]:
+        async def on_clutch(event: viser.GuiEvent[Any]) -> None:
+            if event.client_id is None or self.view is None:
+                return
+            handle = event.target
+            if not self.roles.may_move_tool(arm, event.client_id):
+                _assign(handle, self.view.clutch[arm] if arm < len(self.view.clutch) else True)
+                return
+            self.view.set_clutch(arm, bool(handle.value))
+        return on_clutch
+
+    def _show_entry(self, arm: int) -> None:
+        """Fill the numeric target fields with arm ``arm``'s target [mm, deg]."""
+        if self.view is None:
+            return
+        t = self.view.target_of(arm)
+        if t is None:
+            return
+        import pinocchio as pin
+        w, x, y, z = (float(v) for v in t[1])
+        rpy = pin.rpy.matrixToRpy(pin.Quaternion(w, x, y, z).toRotationMatrix())
+        _assign(self._entry_pos, tuple(round(float(v) * 1e3, 2) for v in t[0]))
+        _assign(self._entry_rpy, tuple(round(math.degrees(float(v)), 1) for v in rpy))
+
+    async def _tool_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None:
+            return
+        self._show_entry(self._arm_index(str(self._tool.value)))
+
+    def _put(self, arm: int, client_id: int | None, position_m: np.ndarray, R: np.ndarray,
+             what: str) -> None:
+        """Apply a target from the panel (checked like a gizmo's)."""
+        if self.view is None or arm < 0 or client_id is None:
+            return
+        if not self.roles.may_move_tool(arm, client_id):
+            self.slot.notify(f"{what} refused: you do not hold {self.roles.tools[arm]}")
+            return
+        if self._snap is None:
+            return
+        trocar = np.asarray(self._snap.scene.scenario.arms[arm].trocar_m, float)
+        import pinocchio as pin
+        q = pin.Quaternion(R)
+        try:
+            pose = validate_pose(position_m, [q.w, q.x, q.y, q.z], trocar)
+        except InvalidInput as exc:
+            self.slot.notify(f"{what} rejected: {exc}")
+            return
+        self.view.put_target(arm, pose)
+        self._show_entry(arm)
+
+    async def _recover_click(self, event: viser.GuiEvent[Any]) -> None:
+        arm = self._arm_index(str(self._tool.value))
+        snap = self._snap
+        if snap is None or arm < 0 or arm >= len(snap.arms):
+            return
+        if str(self._recover.value) == "Home":
+            T = snap.scene.trajectories[arm].sample(0.0).T_world_target
+            self._put(arm, event.client_id, T.translation, T.rotation, "home")
+        else:
+            T = snap.arms[arm].T_world_tip
+            self._put(arm, event.client_id, T.translation, T.rotation, "snap to tip")
+
+    async def _entry_submitted(self, event: viser.GuiEvent[Any]) -> None:
+        arm = self._arm_index(str(self._tool.value))
+        try:
+            p = np.array(self._entry_pos.value, float) * 1e-3
+            rpy = np.radians(np.array(self._entry_rpy.value, float))
+        except (TypeError, ValueError):
+            self.slot.notify("target entry rejected: not numbers")
+            return
+        if p.shape != (3,) or rpy.shape != (3,) or not np.all(np.isfinite(np.r_[p, rpy])):
+            self.slot.notify("target entry rejected: not 3 finite numbers each")
+            return
+        self._put(arm, event.client_id, p, rotation_from_rpy(tuple(rpy)), "target entry")
+
+    async def _view_click(self, event: viser.GuiEvent[Any]) -> None:
+        if self.camera is not None:
+            self.camera.go(event.client, str(self._views.value).lower())
+
+    async def _along_click(self, event: viser.GuiEvent[Any]) -> None:
+        if self.camera is not None and self._along is not None:
+            self.camera.go(event.client, f"along {self._along.value}")
 
     def _show_settings(self, s: LiveSettings | None) -> None:
         """Write ``s`` back into the widgets (their callbacks ignore server writes)."""
@@ -259,8 +522,8 @@ class Panel:
         _assign(self._manip, s.manipulability)
         _assign(self._avoid, s.collision_avoidance)
         _assign(self._damper, s.collision_damper)
-        _assign(self._activation, round(s.activation_distance_m * 1e3, 1))
-        _assign(self._safety, round(s.safety_distance_m * 1e3, 1))
+        _assign(self._activation, round(s.activation_distance_m * 1e3, 2))
+        _assign(self._safety, round(s.safety_distance_m * 1e3, 2))
 
     async def _capsules_changed(self, event: viser.GuiEvent[Any]) -> None:
         self._on_capsules(bool(self._capsules.value))
@@ -360,12 +623,25 @@ class Panel:
         return on_click
 
     # ------------------------------------------------------------- showing
-    @staticmethod
-    def _status_html(status: Status) -> str:
+    def _status_html(self, status: Status) -> str:
+        """The status line: fixed height (:data:`STATUS_HEIGHT_EM`), its state in
+        ``data-state`` and the heartbeat the page watches in ``data-beat``."""
         colour = STATUS_COLOURS[status.level]
-        return (f'<div id="hqp-status" style="padding:6px 10px;border-radius:6px;'
-                f'background:{colour};color:white;font-size:0.9em">'
+        return (f'<div id="hqp-status" data-state="{status.state}" data-beat="{self._beat}" '
+                f'style="padding:6px 10px;border-radius:6px;background:{colour};color:white;'
+                f"font-size:0.9em;height:{STATUS_HEIGHT_EM}em;box-sizing:border-box;"
+                f"overflow:hidden;display:-webkit-box;-webkit-line-clamp:3;"
+                f'-webkit-box-orient:vertical;line-height:1.25em" '
+                f'title="{html.escape(status.text)}">'
                 f"{html.escape(status.text)}</div>")
+
+    @staticmethod
+    def _run_html(state: str, detail: str) -> str:
+        icon = {"Playing": "&#9654;", "Paused": "&#10074;&#10074;", "Ended": "&#9632;",
+                "Looping": "&#8635;"}.get(state, "")
+        return (f'<div id="hqp-run" data-state="{state.lower()}" style="font-size:0.9em;'
+                f'height:1.6em;white-space:nowrap;overflow:hidden"><b>{icon} {state}</b>'
+                f" &nbsp;{html.escape(detail)}</div>")
 
     def _set(self, key: str, handle: Any, text: str) -> None:
         if self._shown.get(key) != text:
@@ -373,13 +649,51 @@ class Panel:
             handle.content = text
 
     def update_status(self, status: Status) -> None:
-        """Show the status line (written only when it changes)."""
+        """Show the status line (written when it changes, and every
+        :data:`HEARTBEAT_PERIOD_S` with a new heartbeat)."""
+        if self._ended and status.state in ("paused", "tracking", "avoiding"):
+            snap = self._snap
+            t = snap.sim_time_s if snap is not None else 0.0
+            status = Status("info", f"ENDED at t = {t:.1f} s: the scripted case is over; "
+                            "Reset replays it, Play continues past its end", "ended")
+        now = time.monotonic()
+        if now - self._beat_t >= HEARTBEAT_PERIOD_S:
+            self._beat_t = now
+            self._beat += 1
+        self._status_now = status
         self._set("status", self._status, self._status_html(status))
 
+    def _scripted(self, snap: Snapshot) -> bool:
+        """Whether the scene runs a script (a moving target or obstacle)."""
+        sc = snap.scene.scenario
+        return (any(isinstance(t.spec, CircleTarget) for t in snap.scene.trajectories)
+                or any(o.motion != "static" for o in sc.obstacles))
+
+    def _run_state(self, snap: Snapshot) -> None:
+        """Play / pause / end state with time and duration; a scripted case pauses
+        (or, with "Loop", restarts) at its duration."""
+        duration = float(snap.scene.scenario.duration_s)
+        scripted = self._scripted(snap)
+        if snap.playing:
+            self._ended = False
+        if scripted and snap.playing and snap.sim_time_s >= duration and not snap.loading:
+            if bool(self._loop.value):
+                self.slot.command("reset")
+            else:
+                self._ended = True
+                self.slot.command("pause")
+        state = ("Ended" if self._ended else "Looping" if scripted and bool(self._loop.value)
+                 and snap.playing else "Playing" if snap.playing else "Paused")
+        detail = (f"t = {snap.sim_time_s:.1f} / {duration:.1f} s" if scripted
+                  else f"t = {snap.sim_time_s:.1f} s")
+        self._set("run", self._run_state_handle, self._run_html(state, detail))
+
     def update_numbers(self, snap: Snapshot, pub: PublisherStats) -> None:
-        """Per-arm numbers and the loop and publisher rates."""
+        """Per-arm numbers, the run state and the loop and publisher rates."""
         if snap.epoch != self._epoch:
             self.configure(snap)
+        self._snap = snap
+        self._run_state(snap)
         names = [f"{a.name} ({arm_colour(i).name})" for i, a in enumerate(snap.scene.arms)]
         rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
 
@@ -388,7 +702,7 @@ class Panel:
 
         row("EE error", lambda a: f"{a.ee_pos_error_m * 1e3:.3f} mm, "
                                   f"{math.degrees(a.ee_rot_error_rad):.2f} deg")
-        row("RCM error", lambda a: f"{a.rcm_error_m * 1e6:.2f} um")
+        row("RCM error", lambda a: f"{a.rcm_error_m * 1e6:.2f} \u00b5m")
         row("manipulability", lambda a: f"{a.manipulability:.4f}")
         row("beta", lambda a: f"{a.beta:.2f}")
         row("min distance", lambda a: "-" if not math.isfinite(a.min_distance_m)
@@ -401,21 +715,26 @@ class Panel:
         st = snap.stats
         pct = 100.0 * st.achieved_hz / st.target_hz if st.target_hz else 0.0
         over = 100.0 * st.overruns / st.cycles if st.cycles else 0.0
-        state = "running" if snap.playing else "paused"
-        lines = [
-            f"**Control loop** ({state}): **{st.achieved_hz:.1f} Hz** of {st.target_hz:.0f} Hz "
-            f"({pct:.1f} %), real-time factor {st.realtime_factor:.3f}",
+        if snap.playing:
+            head = (f"**Control loop**: **{st.achieved_hz:.1f} Hz** of {st.target_hz:.0f} Hz "
+                    f"({pct:.1f} %), real-time factor **{st.realtime_factor:.3f}**")
+        else:
+            head = (f"**Control loop**: paused (no cycles run; {st.target_hz:.0f} Hz when "
+                    "playing)")
+        lines = [head,
+                 f"**Scene publisher**: {pub.rate_hz:.1f} Hz, **{pub.clients} client(s)**"]
+        self._set("rates", self._rates_md, "  \n".join(lines))
+        internals = [
             f"step {st.step_ms_mean:.3f} ms mean, {st.step_ms_max:.3f} ms max; "
             f"cycle work {st.cycle_ms_mean:.3f} ms",
             f"overruns {st.overrun_pct_window:.1f} % (last s), {st.overruns} in all "
             f"({over:.1f} %), dropped slots {st.dropped}",
             f"worst wake-up {st.wake_late_ms_max:.2f} ms late (last s), "
             f"failed solves {st.failed_solves}",
-            f"**Scene publisher**: {pub.rate_hz:.1f} Hz, {pub.frame_ms:.2f} ms/frame, "
-            f"{pub.writes:.0f} writes/frame, **{pub.clients} client(s)**",
+            f"publisher {pub.frame_ms:.2f} ms/frame, {pub.writes:.0f} writes/frame",
             f"t = {snap.sim_time_s:.2f} s simulated, cycle {snap.cycle}",
         ]
-        self._set("rates", self._rates_md, "  \n".join(lines))
+        self._set("internals", self._internals_md, "  \n".join(internals))
 
     def update_plots(self, history: dict[str, np.ndarray], n_arms: int) -> None:
         """Refresh the uPlot charts from the loop's plot history."""
@@ -425,7 +744,29 @@ class Panel:
         if self._plot_arms is None or len(self._plot_arms) != min(n_arms, MAX_PLOT_ARMS):
             return  # the plots of a new scene are not built yet (configure)
         t = _finite(t)
-        for key, (_, col) in ARM_PLOTS.items():
+        for key, (title, col) in ARM_PLOTS.items():
             ys = [_finite(history[f"{col}_{i}"]) for i in range(len(self._plot_arms))]
-            self._plots[key].data = (t, *ys)
-        self._plots["time"].data = (t, _finite(history["step_ms"]), _finite(history["qp_ms"]))
+            self._show_plot(key, title, t, ys, list(self._plot_arms))
+        self._show_plot("time", "Step time [ms]", t,
+                        [_finite(history["step_ms"]), _finite(history["qp_ms"])], ["step", "qp"])
+
+    def _show_plot(self, key: str, title: str, t: np.ndarray, ys: list[np.ndarray],
+                   labels: list[str]) -> None:
+        """One chart's data, its title with each series' newest value (the legend has
+        none until hovered) and a y range from 0 that round-off cannot fill."""
+        h = self._plots[key]
+        h.data = (t, *ys)
+        unit = PLOT_UNITS[key]
+        latest = ", ".join(f"{n} {float(y[-1]):.3g}{(' ' + unit) if unit else ''}"
+                           for n, y in zip(labels, ys, strict=True) if y.size)
+        text = f"{title}: {latest}" if latest else title
+        if self._shown.get(f"title-{key}") != text:
+            self._shown[f"title-{key}"] = text
+            h.title = text
+        top = nice_upper(max([PLOT_FLOOR[key]] + [float(np.max(y)) for y in ys if y.size]))
+        if key == "beta":
+            top = 1.0
+        if self._shown.get(f"range-{key}") != str(top):
+            self._shown[f"range-{key}"] = str(top)
+            h.scales = {"x": viser.uplot.Scale(time=False, auto=True),
+                        "y": viser.uplot.Scale(auto=False, range=(0.0, top))}

@@ -21,7 +21,17 @@ Scene names (contract in docs/design.md):
   as ``.../shape`` under it, and a non-convex mesh's hull (what the controller
   avoids) as ``.../hull``.
 - ``/collision/pairs``: one segment between the witness points of each active
-  pair, coloured by beta (green 0 -> red 1).
+  pair, coloured by beta (green 0 -> red 1); ``/collision/label``: the nearest
+  active pair's distance in mm at its segment.
+- ``/<arm>/goal``: the applied target where it differs from its gizmo (motion
+  scaling, clutch); ``/<arm>/trail``: the tip's actual path; labels
+  ``/<arm>/target/label``, ``/<arm>/trocar/label``, ``/obstacle_spheres/<name>/label``.
+- ``/endoscope``: the endoscope's frustum (:mod:`app.web.view`).
+
+Gizmo motion: a gizmo update moves the target by the gizmo's motion divided by
+the motion scale (:data:`MOTION_SCALES`) while that tool's clutch is engaged;
+with the clutch released the gizmo moves alone, and re-engaging continues from
+the current target.  One handle may be made the only active (visible) one.
 
 Only what changed is written, inside the publisher's ``server.atomic()``.
 """
@@ -43,10 +53,13 @@ from app.model.robot import ArmModel
 from app.scenario.spec import CircleTarget
 from app.scenario.trajectory import rotation_from_rpy
 from app.sim.setup import Scene
+from app.teleop import scaled_target
+from app.viewing import obstacle_extent_m
 from app.web import meshes
 from app.web.inputs import (
     InputSlot,
     InvalidInput,
+    PoseInput,
     validate_orientation,
     validate_point,
     validate_pose,
@@ -63,6 +76,21 @@ TIP_ACCENT_RADIUS_M = 0.0012
 TARGET_ACCENT_RADIUS_M = 0.0025
 """Sphere in the arm's colour at the centre of each target gizmo [m]."""
 OBSTACLE_RGB = meshes.OBSTACLE_RGB
+TARGET_GIZMO_SCALE_M = 0.022
+"""Arrow length of a target gizmo [m]: a few cm at the site, smaller than the
+targets' spacing so two gizmos never cover each other."""
+OBSTACLE_GIZMO_SCALE_M = 0.018
+"""Arrow length of an obstacle gizmo [m]."""
+OBSTACLE_GIZMO_LIFT_M = 0.0
+MOTION_SCALES = {"1:1": 1.0, "1:2": 2.0, "1:3": 3.0, "1:5": 5.0}
+"""Motion scaling: hand (gizmo) motion : tip-target motion."""
+GOAL_SHOWN_M = 5e-4
+"""The applied target is drawn apart from its gizmo when they differ by more [m]."""
+TRAIL_POINTS = 150
+"""Tip positions kept in each arm's trail (``/<arm>/trail``)."""
+TRAIL_PERIOD_S = 0.1
+"""Simulated time between two trail points [s]."""
+LABEL_RGB = (30, 30, 30)
 IDENTITY_WXYZ = np.array([1.0, 0.0, 0.0, 0.0])
 UNIT_TOL = 1e-6
 """A gizmo quaternion farther than this from unit is written back normalised."""
@@ -95,10 +123,20 @@ class _ArmNodes:
     jaw_b: viser.FrameHandle
     tip: viser.FrameHandle
     target: viser.TransformControlsHandle
+    goal: viser.FrameHandle
+    trail: viser.LineSegmentsHandle
     capsules: list[viser.MeshHandle]
     moving_target: bool
     last_q: np.ndarray
     last_tip: np.ndarray = field(default_factory=lambda: np.full(7, np.nan))
+    trail_pts: list[np.ndarray] = field(default_factory=list)
+    trail_t: float = -1.0
+    goal_shown: bool = False
+
+
+def _arm_index(snap: Snapshot, nodes: _ArmNodes) -> int:
+    """Index of ``nodes``' arm in ``snap``."""
+    return [a.name for a in snap.scene.arms].index(nodes.arm.name)
 
 
 class SceneView:
@@ -131,6 +169,21 @@ class SceneView:
         self._sphere_last: list[np.ndarray] = []
         self.capsules_visible = False
         self.writes = 0
+        self.motion_scale = 1.0
+        """Hand : target motion of every tool gizmo (:data:`MOTION_SCALES`)."""
+        self.clutch: list[bool] = []
+        """Per tool: the clutch is engaged (gizmo motion moves the target)."""
+        self.active = "all"
+        """The one handle shown and grabbable (an arm or obstacle name), or ``all``."""
+        self._targets: list[tuple[np.ndarray, np.ndarray]] = []
+        """Per tool: the target last applied (position [m], unit wxyz)."""
+        self._pair_label: viser.LabelHandle | None = None
+        self._label_text = ""
+        self.on_build: list[Callable[[Snapshot], None]] = []
+        """Called after every (re)build with its snapshot (the camera reframes)."""
+        self.on_frame: list[Callable[[Snapshot], int]] = []
+        """Called every frame inside the publisher's ``atomic()``; each returns the node
+        properties it wrote (the endoscope frustum follows a camera frame)."""
 
     # ------------------------------------------------------------- building
     def build(self, snap: Snapshot) -> None:
@@ -145,6 +198,10 @@ class SceneView:
         self._valid = {}
         scene = snap.scene
         self.roles.reset([a.name for a in scene.arms])
+        self._targets = [(a.T_world_target.translation.copy(), wxyz_of(a.T_world_target.rotation))
+                         for a in snap.arms]
+        self.clutch = [True] * len(scene.arms)
+        self.active = "all"
         sc = self.server.scene
         trocars = [np.asarray(a.trocar_m, float) for a in scene.scenario.arms]
         base_z = min(float(a.T_world_base.translation[2]) for a in scene.arms)
@@ -160,10 +217,15 @@ class SceneView:
         if scene.controller.n_pairs:
             self._pairs = sc.add_line_segments(
                 "/collision/pairs", np.zeros((1, 2, 3), np.float32), (0, 0, 0),
-                thickness=4.0, thickness_units="screen", visible=False)
+                thickness=5.0, thickness_units="screen", visible=False)
             self._keep(self._pairs)
+            self._pair_label = sc.add_label("/collision/label", "", visible=False,
+                                            anchor="bottom-center", font_screen_scale=0.9)
+            self._keep(self._pair_label)
         self.epoch = snap.epoch
         self._resets = snap.resets
+        for cb in self.on_build:
+            cb(snap)
 
     def _keep(self, handle: viser.SceneNodeHandle) -> viser.SceneNodeHandle:
         self._handles.append(handle)
@@ -233,7 +295,20 @@ class SceneView:
         # Trocar, oriented along the shaft at the start.
         axis = data.oMf[arm.shaft_frame].rotation[:, 2]
         self._add_mesh(f"{root}/trocar", meshes.trocar_mesh(axis), position=trocar_m)
+        self._keep(sc.add_label(f"{root}/trocar/label", f"{arm.name} trocar",
+                                position=(0.0, 0.0, 0.012), anchor="bottom-center",
+                                font_screen_scale=0.75))
         target = self._add_target_gizmo(i, arm, snap, trocar_m)
+        T_t = snap.arms[i].T_world_target
+        goal = sc.add_frame(f"{root}/goal", axes_length=0.008, axes_radius=0.0006,
+                            position=T_t.translation, wxyz=wxyz_of(T_t.rotation), visible=False)
+        self._keep(goal)
+        self._keep(sc.add_icosphere(f"{root}/goal/accent", radius=0.0016, color=colour.rgb,
+                                    subdivisions=2, cast_shadow=False))
+        trail = sc.add_line_segments(f"{root}/trail", np.zeros((1, 2, 3), np.float32),
+                                     colour.rgb, thickness=2.5, thickness_units="screen",
+                                     visible=False)
+        self._keep(trail)
         traj = scene.trajectories[i]
         moving = isinstance(traj.spec, CircleTarget)
         if moving:
@@ -243,8 +318,8 @@ class SceneView:
             segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
             self._keep(sc.add_line_segments(f"{root}/path", segs, colour.rgb,
                                             thickness=2.0, thickness_units="screen"))
-        return _ArmNodes(arm, data, joints, grasp_joint, jaw_b, tip, target, capsules, moving,
-                         q.copy())
+        return _ArmNodes(arm, data, joints, grasp_joint, jaw_b, tip, target, goal, trail,
+                         capsules, moving, q.copy())
 
     def _add_link_meshes(self, arm: ArmModel, path: dict[int, str], body: dict[int, str]) -> None:
         """The visual mesh of each of the arm's links (:attr:`ArmModel.link_frames`),
@@ -280,9 +355,13 @@ class SceneView:
                           trocar_m: np.ndarray) -> viser.TransformControlsHandle:
         T = snap.arms[i].T_world_target
         gizmo = self.server.scene.add_transform_controls(
-            f"/{arm.name}/target", scale=0.03, line_width=2.5, depth_test=False,
-            opacity=0.9, wxyz=wxyz_of(T.rotation), position=T.translation)
+            f"/{arm.name}/target", scale=TARGET_GIZMO_SCALE_M, line_width=3.0, depth_test=False,
+            disable_sliders=True, opacity=0.95, wxyz=wxyz_of(T.rotation),
+            position=T.translation)
         self._keep(gizmo)
+        self._keep(self.server.scene.add_label(
+            f"/{arm.name}/target/label", f"{arm.name} target", position=(0.0, 0.0, -0.006),
+            anchor="top-center", font_screen_scale=0.75))
         # The arm's colour at the gizmo's centre, like the accent at its tool tip.
         self._keep(self.server.scene.add_icosphere(
             f"/{arm.name}/target/accent", radius=TARGET_ACCENT_RADIUS_M,
@@ -296,16 +375,28 @@ class SceneView:
                 self._restore(gizmo)  # another client holds this tool, or no code yet
                 return
             try:
-                pose = validate_pose(event.target.position, event.target.wxyz, trocar_m)
+                shown = validate_pose(event.target.position, event.target.wxyz, trocar_m)
+                prev = self._valid.get(gizmo.name)
+                if i < len(self.clutch) and not self.clutch[i]:
+                    pose = None  # clutch released: the gizmo moves alone
+                elif prev is None or i >= len(self._targets):
+                    pose = shown
+                else:
+                    pos, wxyz = scaled_target(self._targets[i], prev, (shown.position_m,
+                                                                       shown.wxyz),
+                                              self.motion_scale)
+                    pose = validate_pose(pos, wxyz, trocar_m)
             except InvalidInput as exc:
                 slot.notify(f"{name} target rejected: {exc}")
                 self._restore(gizmo)
                 return
-            slot.set_target(i, pose)
-            if not np.allclose(pose.wxyz, event.target.wxyz, rtol=0.0, atol=UNIT_TOL):
-                self._restore(gizmo, pose.position_m, pose.wxyz)  # show it unit
+            if pose is not None:
+                slot.set_target(i, pose)
+                self._targets[i] = (pose.position_m.copy(), pose.wxyz.copy())
+            if not np.allclose(shown.wxyz, event.target.wxyz, rtol=0.0, atol=UNIT_TOL):
+                self._restore(gizmo, shown.position_m, shown.wxyz)  # show it unit
             else:
-                self._remember(gizmo, pose.position_m, pose.wxyz)
+                self._remember(gizmo, shown.position_m, shown.wxyz)
 
         return gizmo
 
@@ -344,8 +435,9 @@ class SceneView:
             wxyz = wxyz_of(R)
             sphere = spec.shape == "sphere"
             gizmo = sc.add_transform_controls(
-                f"/obstacles/{spec.name}", scale=0.025, line_width=2.0, disable_rotations=sphere,
-                depth_test=False, opacity=0.85, position=centre,
+                f"/obstacles/{spec.name}", scale=OBSTACLE_GIZMO_SCALE_M, line_width=3.0,
+                disable_rotations=sphere, disable_sliders=True,
+                depth_test=False, opacity=0.95, position=centre,
                 wxyz=IDENTITY_WXYZ if sphere else wxyz)
             self._keep(gizmo)
             self._gizmos.append(gizmo)
@@ -363,6 +455,9 @@ class SceneView:
                                                   side="double", cast_shadow=False,
                                                   receive_shadow=False))
             self._keep(node)
+            self._keep(sc.add_label(f"{name}/label", f"obstacle {spec.name}",
+                                    position=(0.0, 0.0, -obstacle_extent_m(spec) - 0.003),
+                                    anchor="top-center", font_screen_scale=0.75))
             self._spheres.append(node)
             self._sphere_last.append(np.concatenate([centre, wxyz]))
             self._moving_obstacles.append(spec.motion != "static")
@@ -408,6 +503,36 @@ class SceneView:
             for h in a.capsules:
                 h.visible = visible
 
+    def set_motion_scale(self, scale: float) -> None:
+        """Hand : target motion of every tool gizmo (1 to 5)."""
+        self.motion_scale = float(scale)
+
+    def set_clutch(self, arm: int, engaged: bool) -> None:
+        """Engage (gizmo motion moves the target) or release arm ``arm``'s clutch."""
+        if 0 <= arm < len(self.clutch):
+            self.clutch[arm] = bool(engaged)
+
+    def set_active(self, name: str) -> None:
+        """Show only the handle of ``name`` (an arm or obstacle name), or every one (``all``)."""
+        self.active = name
+        for a in self._arms:
+            a.target.visible = name in ("all", a.arm.name)
+        for g in self._gizmos:
+            g.visible = name in ("all", g.name.rsplit("/", 1)[-1])
+
+    def target_of(self, arm: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The target last applied to arm ``arm``: position [m], unit wxyz."""
+        return self._targets[arm] if 0 <= arm < len(self._targets) else None
+
+    def put_target(self, arm: int, pose: PoseInput) -> None:
+        """Apply a validated target to arm ``arm`` and put its gizmo there (snap to tip,
+        home, numeric entry)."""
+        if not 0 <= arm < len(self._arms):
+            return
+        self.slot.set_target(arm, pose)
+        self._targets[arm] = (pose.position_m.copy(), pose.wxyz.copy())
+        self._restore(self._arms[arm].target, pose.position_m, pose.wxyz)
+
     def update(self, snap: Snapshot) -> int:
         """Draw ``snap``; returns the number of node properties written.
 
@@ -442,6 +567,8 @@ class SceneView:
                     writes += 1
                 self._remember(self._gizmos[k], c, wxyz)
         writes += self._update_pairs(snap)
+        for cb in self.on_frame:
+            writes += cb(snap)
         self.writes += writes
         return writes
 
@@ -474,19 +601,66 @@ class SceneView:
             nodes.target.position = a.T_world_target.translation
             nodes.target.wxyz = wxyz
             self._remember(nodes.target, a.T_world_target.translation, wxyz)
+            if i < len(self._targets):
+                self._targets[i] = (a.T_world_target.translation.copy(), wxyz)
             writes += 2
+        writes += self._update_goal(nodes, a, self._valid.get(nodes.target.name))
+        writes += self._update_trail(nodes, snap, reset)
         return writes
+
+    @staticmethod
+    def _update_goal(nodes: _ArmNodes, a: Any, shown: tuple[np.ndarray, np.ndarray] | None
+                     ) -> int:
+        """Draw the applied target apart from its gizmo when they differ."""
+        T = a.T_world_target
+        apart = shown is not None and (
+            float(np.linalg.norm(shown[0] - T.translation)) > GOAL_SHOWN_M
+            or float(np.abs(shown[1] - wxyz_of(T.rotation)).max()) > 1e-3)
+        writes = 0
+        if apart:
+            nodes.goal.position = T.translation
+            nodes.goal.wxyz = wxyz_of(T.rotation)
+            writes += 2
+        if apart != nodes.goal_shown:
+            nodes.goal.visible = apart
+            nodes.goal_shown = apart
+            writes += 1
+        return writes
+
+    @staticmethod
+    def _update_trail(nodes: _ArmNodes, snap: Snapshot, reset: bool) -> int:
+        """Append the tip to its trail every :data:`TRAIL_PERIOD_S` of simulated time."""
+        t = snap.sim_time_s
+        if reset or t < nodes.trail_t:
+            nodes.trail_pts.clear()
+            nodes.trail_t = -1.0
+        if nodes.trail_t >= 0.0 and t - nodes.trail_t < TRAIL_PERIOD_S:
+            return 0
+        nodes.trail_t = t
+        p = snap.arms[_arm_index(snap, nodes)].T_world_tip.translation
+        if nodes.trail_pts and float(np.linalg.norm(p - nodes.trail_pts[-1])) < 2e-4:
+            return 0
+        nodes.trail_pts.append(p.copy())
+        del nodes.trail_pts[:-TRAIL_POINTS]
+        if len(nodes.trail_pts) < 2:
+            return 0
+        pts = np.array(nodes.trail_pts, np.float32)
+        nodes.trail.points = np.stack([pts[:-1], pts[1:]], axis=1)
+        if not nodes.trail.visible:
+            nodes.trail.visible = True
+        return 1
 
     def _update_pairs(self, snap: Snapshot) -> int:
         if self._pairs is None:
             return 0
         active = [k for k, b in enumerate(snap.betas) if b > 0.0]
+        writes = self._update_pair_label(snap, active)
         if not active:
             if self._pair_state[0] != 0:
                 self._pairs.visible = False
                 self._pair_state = (0, b"")
-                return 1
-            return 0
+                return writes + 1
+            return writes
         pts = np.stack([snap.pairs.p_a[active], snap.pairs.p_b[active]], axis=1).astype(np.float32)
         key = (len(active), pts.tobytes())
         if key == self._pair_state:
@@ -494,9 +668,34 @@ class SceneView:
         colours = np.repeat(beta_rgb(snap.betas[active])[:, None, :], 2, axis=1)
         self._pairs.points = pts
         self._pairs.colors = colours
-        writes = 2
+        writes += 2
         if self._pair_state[0] <= 0:
             self._pairs.visible = True
             writes += 1
         self._pair_state = key
+        return writes
+
+    def _update_pair_label(self, snap: Snapshot, active: list[int]) -> int:
+        """The nearest active pair's distance [mm] at the middle of its segment."""
+        label = self._pair_label
+        if label is None:
+            return 0
+        if not active:
+            if self._label_text:
+                self._label_text = ""
+                label.visible = False
+                return 1
+            return 0
+        k = min(active, key=lambda j: float(snap.pairs.distance_m[j]))
+        text = f"{snap.pairs.distance_m[k] * 1e3:.1f} mm"
+        mid = 0.5 * (snap.pairs.p_a[k] + snap.pairs.p_b[k])
+        label.position = mid
+        writes = 1
+        if text != self._label_text:
+            if not self._label_text:
+                label.visible = True
+                writes += 1
+            label.text = text
+            self._label_text = text
+            writes += 1
         return writes

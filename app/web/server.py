@@ -43,19 +43,19 @@ from app.web.inputs import InputSlot
 from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
+from app.web.view import CameraDirector
 
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
 REPORT_PERIOD_S = 10.0
 """How often ``serve`` prints the achieved rates [s]."""
-CAMERA_POSITION_M = (0.26, -1.12, 0.30)
-CAMERA_LOOK_AT_M = (0.0, 0.0, -0.12)
 
 
 def scenario_files(current: Path, directory: Path | None = None) -> list[Path]:
-    """Every ``*.toml`` in ``directory`` (default: the built-in scenarios; sorted), plus
-    ``current`` if it lives elsewhere."""
-    files = sorted((scenario_dir() if directory is None else directory).glob("*.toml"))
+    """Every ``*.toml`` in ``directory`` (default: the built-in scenarios; sorted) but the
+    benchmark scenes (``bench_*``), plus ``current`` if it lives elsewhere or is one."""
+    files = sorted(p for p in (scenario_dir() if directory is None else directory).glob("*.toml")
+                   if not p.name.startswith("bench_"))
     current = current.resolve()
     if current not in [f.resolve() for f in files]:
         files.insert(0, current)
@@ -102,6 +102,7 @@ class LiveApp:
         self.view: SceneView | None = None
         self.panel: Panel | None = None
         self.publisher: ScenePublisher | None = None
+        self.camera: CameraDirector | None = None
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -116,23 +117,26 @@ class LiveApp:
                                    label="HQP teleoperation", verbose=self.verbose)
         self.server = server
         try:
-            server.initial_camera.position = CAMERA_POSITION_M
-            server.initial_camera.look_at = CAMERA_LOOK_AT_M
-            server.initial_camera.up = (0.0, 0.0, 1.0)
+            self.camera = CameraDirector(server)
             if self.control == "process":
                 self.loop = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
                 self.loop.start()
             else:
                 self.loop = ControlLoop(scene, self.slot, self.overrides)
             self.view = SceneView(server, self.slot, self.roles)
+            self.view.on_build.append(self.camera.build)
+            self.view.on_frame.append(self.camera.update)
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
-                               self.view.set_capsules_visible, self.scenario_path, self.roles)
-            panel, roles = self.panel, self.roles
+                               self.view.set_capsules_visible, self.scenario_path, self.roles,
+                               self.view, self.camera)
+            panel, roles, camera = self.panel, self.roles, self.camera
             server.on_client_connect(panel.add_client_controls)
+            server.on_client_connect(camera.on_connect)
 
             def _gone(client: viser.ClientHandle) -> None:
                 roles.disconnect(client.client_id)
                 panel.remove_client(client)
+                camera.forget(client)
 
             server.on_client_disconnect(_gone)
             snap = self.loop.snapshot

@@ -27,10 +27,30 @@ Level = Literal["ok", "info", "warning", "error"]
 
 
 class Status(NamedTuple):
-    """One status line: its severity and its text."""
+    """One status line: its severity, its text and its state's name (``tracking``,
+    ``avoiding``, ``unreachable``, ``contact``, ``failed``, ``paused``, ``ended``,
+    ``notice``, ``loading``; the page adds ``disconnected``)."""
 
     level: Level
     text: str
+    state: str = ""
+
+
+JOINT_LIMIT_NEAR_RAD = 2e-3
+"""A joint this close to a limit counts as blocking an unreachable target [rad]."""
+
+
+def _blocker(snap: Snapshot, i: int) -> str:
+    """The priority that holds arm ``i`` off its target: its joint limits when a driven
+    joint sits at one, otherwise the RCM (the trocar) and the insertion limits."""
+    arm, q = snap.scene.arms[i], snap.arms[i].q
+    n = getattr(arm, "n_driven", len(q))
+    at_limit = [k for k in range(min(n, len(q)))
+                if q[k] - arm.q_lower[k] < JOINT_LIMIT_NEAR_RAD
+                or arm.q_upper[k] - q[k] < JOINT_LIMIT_NEAR_RAD]
+    if at_limit:
+        return "joint limits have priority (joint " + ", ".join(str(k + 1) for k in at_limit) + ")"
+    return "the RCM and insertion limits have priority"
 
 
 class ReachMonitor:
@@ -72,35 +92,43 @@ def compose_status(snap: Snapshot, unreachable: list[bool], notice: str) -> Stat
     """
     names = [a.name for a in snap.scene.arms]
     if snap.loading:
-        return Status("info", "Loading scenario ...")
+        return Status("info", "Loading scenario ...", "loading")
     if not snap.ok:
         held = ("Higher levels kept" if "kept the levels above" in snap.message
                 else "Arms hold still")
-        return Status("error", f"Solve failed: {snap.message}. {held}.")
+        return Status("error", f"FAILED SOLVE: {snap.message}. {held}.", "failed")
     safety_m = snap.settings.safety_distance_m
     contacts = [f"{name} at {a.min_distance_m * 1e3:.1f} mm" for name, a
                 in zip(names, snap.arms, strict=True) if a.min_distance_m < safety_m]
     if contacts:
         damper = "" if snap.settings.collision_damper else " (velocity damper off)"
         return Status("error", f"CONTACT below the {safety_m * 1e3:.1f} mm safety distance: "
-                      + "; ".join(contacts) + damper)
+                      + "; ".join(contacts) + damper, "contact")
     if snap.notice:
-        return Status("warning", snap.notice)
+        return Status("warning", snap.notice, "notice")
     if notice:
-        return Status("warning", notice)
+        return Status("warning", notice, "notice")
     parts = []
-    for name, a, bad in zip(names, snap.arms, unreachable, strict=True):
-        if bad:
-            why = (" (collision avoidance has priority)" if a.beta > 0.0
-                   else " (RCM and joint limits kept)")
+    for i, (name, a, bad) in enumerate(zip(names, snap.arms, unreachable, strict=True)):
+        if bad and a.beta <= 0.0:  # held off by avoidance is "avoiding", not unreachable
             parts.append(f"{name} target unreachable: {a.ee_pos_error_m * 1e3:.1f} mm, "
-                         f"{math.degrees(a.ee_rot_error_rad):.1f} deg remaining{why}")
+                         f"{math.degrees(a.ee_rot_error_rad):.1f} deg remaining; "
+                         + _blocker(snap, i))
     if parts:
-        return Status("warning", "; ".join(parts))
-    avoiding = [f"{name} avoiding at {a.min_distance_m * 1e3:.1f} mm (beta {a.beta:.2f})"
-                for name, a in zip(names, snap.arms, strict=True) if a.beta > 0.0]
-    if avoiding:
-        return Status("info", "; ".join(avoiding))
+        return Status("warning", "; ".join(parts), "unreachable")
+    labels = [p.label for p in snap.scene.controller.pairs]
+    pairs = sorted((float(snap.pairs.distance_m[k]), labels[k], float(b))
+                   for k, b in enumerate(snap.betas) if b > 0.0 and k < len(labels))
+    if pairs:
+        d, label, beta = pairs[0]
+        more = f" (+{len(pairs) - 1} more pairs)" if len(pairs) > 1 else ""
+        off = [f"{n} {a.ee_pos_error_m * 1e3:.1f} mm off its target"
+               for n, a in zip(names, snap.arms, strict=True)
+               if a.beta > 0.0 and a.ee_pos_error_m > REACH_TOL_M]
+        return Status("info", f"AVOIDING {label.replace('|', ' / ')} at {d * 1e3:.1f} mm "
+                      f"(beta {beta:.2f}){more}" + ("; " + ", ".join(off) if off else ""),
+                      "avoiding")
     if not snap.playing:
-        return Status("info", f"Paused at t = {snap.sim_time_s:.2f} s")
-    return Status("ok", f"Running, t = {snap.sim_time_s:.1f} s: all targets tracked")
+        return Status("info", f"PAUSED at t = {snap.sim_time_s:.2f} s", "paused")
+    return Status("ok", f"TRACKING: all targets reached (t = {snap.sim_time_s:.1f} s)",
+                  "tracking")

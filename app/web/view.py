@@ -1,0 +1,250 @@
+"""The browser camera and the page itself: framing, presets, endoscope, page script.
+
+Wiring only: the numbers come from :mod:`app.viewing`.
+
+- The initial camera (what a freshly connected client is sent) frames the surgical
+  site of the running scene (:func:`app.viewing.frame_site`); a scenario switch
+  reframes it and every connected client's camera.
+- Per client, the camera is kept in the browser's localStorage with the scenario
+  it belongs to (key :data:`STORAGE_KEY`): a reload of the same scenario comes back
+  to the same view, another scenario starts framed.
+- The panel's view buttons act on the clicking client's camera only.
+- :data:`PAGE_SCRIPT` runs once in every page: it names the tab, commits a form's
+  number fields when one loses focus, and turns the status line grey
+  ("Disconnected") when the server's heartbeat (the ``data-beat`` attribute of the
+  status line, rewritten every :data:`HEARTBEAT_PERIOD_S`) stops.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+import pinocchio as pin
+import viser
+from viser import _messages
+
+from app.sim.setup import Scene
+from app.viewing import (
+    VIEW_DIRECTIONS,
+    CameraView,
+    camera_view_of,
+    endoscope_camera,
+    frame_site,
+    tool_direction,
+)
+from app.web.snapshot import Snapshot
+
+PAGE_TITLE = "HQP surgical teleoperation"
+STORAGE_KEY = "hqp-camera"
+STORE_PERIOD_S = 1.0
+"""A client's camera is written to its localStorage at most this often [s]."""
+HEARTBEAT_PERIOD_S = 0.5
+"""The server rewrites the status line's heartbeat this often [s]."""
+STALE_S = 2.5
+"""The page shows "Disconnected" when the heartbeat is older than this [s]."""
+ENDOSCOPE_ASPECT = 4.0 / 3.0
+FRUSTUM_SCALE_M = 0.025
+
+PAGE_SCRIPT = """
+(function () {
+  if (window.__hqpPage) { return; }
+  window.__hqpPage = true;
+  const title = %(title)s;
+  const stale = %(stale_ms)d;
+  document.title = title;
+  new MutationObserver(function () {
+    if (document.title !== title) { document.title = title; }
+  }).observe(document.querySelector("title") || document.head,
+             {childList: true, subtree: true, characterData: true});
+  // Number fields inside a form commit on Enter (the browser) or when they lose focus.
+  document.addEventListener("focusout", function (e) {
+    const t = e.target;
+    if (t && t.tagName === "INPUT" && t.form && t.form.requestSubmit) {
+      t.form.requestSubmit();
+    }
+  }, true);
+  let beat = null, seen = Date.now();
+  setInterval(function () {
+    const el = document.getElementById("hqp-status");
+    if (!el) { return; }
+    const b = el.getAttribute("data-beat");
+    if (b !== beat) { beat = b; seen = Date.now(); }
+    let off = document.getElementById("hqp-offline");
+    if (Date.now() - seen > stale) {
+      if (!off) {
+        off = document.createElement("div");
+        off.id = "hqp-offline";
+        off.setAttribute("data-state", "disconnected");
+        off.textContent = "Disconnected: the server does not answer. The scene is frozen; " +
+          "reload the page when the server is back.";
+        off.style.cssText = "position:absolute;inset:0;background:#6b6b6b;color:white;" +
+          "padding:6px 10px;border-radius:6px;font-weight:600;z-index:5";
+        el.style.position = "relative";
+        el.appendChild(off);
+      }
+    } else if (off) { off.remove(); }
+  }, 250);
+})();
+"""
+
+
+def page_script() -> str:
+    """The script :class:`CameraDirector` sends every page (see the module docstring)."""
+    return PAGE_SCRIPT % {"title": json.dumps(PAGE_TITLE), "stale_ms": int(STALE_S * 1e3)}
+
+
+def _tips(snap: Snapshot) -> list[np.ndarray]:
+    return [a.T_world_tip.translation.copy() for a in snap.arms]
+
+
+def _key(scene: Scene) -> str:
+    src = scene.scenario.source
+    return src.name if src is not None else scene.scenario.name
+
+
+class CameraDirector:
+    """Frames the site for new clients, keeps each client's view, moves cameras on request.
+
+    Args:
+        server: the viser server.
+    """
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self.server = server
+        self._lock = threading.Lock()
+        self._scene: Scene | None = None
+        self._snap: Snapshot | None = None
+        self._default: CameraView | None = None
+        self._stored_at: dict[int, float] = {}
+        self._frustum: viser.CameraFrustumHandle | None = None
+        self._moving_scope = False
+        self._scope_pose: np.ndarray | None = None
+        server._websock_server.queue_message(  # viser's own message (it loads plotly so)
+            _messages.RunJavascriptMessage(source=page_script()))
+
+    # ----------------------------------------------------------- scene
+    def build(self, snap: Snapshot) -> None:
+        """A (new) scene: frame it for new clients and reframe every connected client."""
+        view = frame_site(snap.scene, _tips(snap))
+        with self._lock:
+            self._scene, self._snap, self._default = snap.scene, snap, view
+        ic = self.server.initial_camera
+        ic.position = tuple(view.position_m)
+        ic.look_at = tuple(view.look_at_m)
+        ic.up = tuple(view.up)
+        ic.fov = view.fov_rad
+        ic.near = 0.005
+        for client in list(self.server.get_clients().values()):
+            self._apply(client, view)
+        self._moving_scope = any(getattr(a, "camera_frame", None) is not None
+                                 for a in snap.scene.arms)
+        T, fov = endoscope_camera(snap.scene, snap)
+        if self._frustum is not None:
+            self._frustum.remove()
+        self._scope_pose = None
+        self._frustum = self.server.scene.add_camera_frustum(
+            "/endoscope", fov=fov, aspect=ENDOSCOPE_ASPECT, scale=FRUSTUM_SCALE_M,
+            thickness=1.5, thickness_units="screen", color=(60, 60, 60),
+            wxyz=pin.Quaternion(T.rotation).coeffs()[[3, 0, 1, 2]],
+            position=T.translation, cast_shadow=False, receive_shadow=False)
+
+    def update(self, snap: Snapshot) -> int:
+        """Follow an arm's camera frame with the frustum; node properties written."""
+        self._snap = snap
+        if not self._moving_scope or self._frustum is None:
+            return 0
+        T, _ = endoscope_camera(snap.scene, snap)
+        pose = np.concatenate([T.translation, pin.Quaternion(T.rotation).coeffs()[[3, 0, 1, 2]]])
+        if self._scope_pose is not None and np.allclose(pose, self._scope_pose, atol=1e-6):
+            return 0
+        self._scope_pose = pose
+        self._frustum.position = pose[:3]
+        self._frustum.wxyz = pose[3:]
+        return 2
+
+    # ----------------------------------------------------------- clients
+    def on_connect(self, client: viser.ClientHandle) -> None:
+        """Restore the client's stored view of this scenario, else frame the site; then
+        keep its view stored. Runs in viser's thread pool (it waits for the browser)."""
+        with self._lock:
+            scene, view = self._scene, self._default
+        if scene is None or view is None:
+            return
+        stored: CameraView | None = None
+        try:
+            raw = client.local_storage.get_item(STORAGE_KEY, timeout=3.0)
+
+            data = json.loads(raw) if raw else None
+            if isinstance(data, dict) and data.get("scenario") == _key(scene):
+                vals = [np.array(data[k], float) for k in ("position", "look_at", "up")]
+                if all(v.shape == (3,) and np.all(np.isfinite(v)) for v in vals):
+                    stored = CameraView(vals[0], vals[1], vals[2], view.fov_rad)
+        except (RuntimeError, TimeoutError, ValueError, KeyError, TypeError):
+            stored = None
+        self._apply(client, stored if stored is not None else view)
+
+        @client.camera.on_update
+        def _(cam: viser.CameraHandle) -> None:
+            now = time.monotonic()
+            if now - self._stored_at.get(client.client_id, 0.0) < STORE_PERIOD_S:
+                return
+            self._stored_at[client.client_id] = now
+            current = self._scene
+            if current is None:
+                return
+            vectors = {"position": [float(v) for v in cam.position],
+                       "look_at": [float(v) for v in cam.look_at],
+                       "up": [float(v) for v in cam.up_direction]}
+            if all(math.isfinite(v) for vs in vectors.values() for v in vs):
+                client.local_storage.set_item(STORAGE_KEY, json.dumps(
+                    {"scenario": _key(current), **vectors}))
+
+    def forget(self, client: viser.ClientHandle) -> None:
+        self._stored_at.pop(client.client_id, None)
+
+    @staticmethod
+    def _apply(client: viser.ClientHandle, view: CameraView) -> None:
+        cam = client.camera
+        with client.atomic():
+            cam.up_direction = tuple(view.up)
+            cam.position = tuple(view.position_m)
+            cam.look_at = tuple(view.look_at_m)
+            cam.fov = view.fov_rad
+            cam.near = 0.005
+
+    def preset(self, name: str) -> CameraView | None:
+        """The view called ``name``: ``focus``, ``front``, ``top``, ``endoscope`` or
+        ``along <arm>``; ``None`` without a scene or for an unknown name."""
+        scene, snap = self._scene, self._snap
+        if scene is None or snap is None:
+            return None
+        tips = _tips(snap)
+        if name == "focus":
+            return frame_site(scene, tips)
+        if name in ("front", "top"):
+            return frame_site(scene, tips, VIEW_DIRECTIONS[name])
+        if name == "endoscope":
+            T, fov = endoscope_camera(scene, snap)
+            return camera_view_of(T, fov)
+        if name.startswith("along "):
+            arm = name[len("along "):]
+            names = [a.name for a in scene.arms]
+            if arm not in names:
+                return None
+            i = names.index(arm)
+            d = tool_direction(np.asarray(scene.scenario.arms[i].trocar_m, float), tips[i])
+            return frame_site(scene, tips, d)
+        return None
+
+    def go(self, client: viser.ClientHandle | None, name: str) -> bool:
+        """Move ``client``'s camera to the preset ``name``; whether it moved."""
+        view = self.preset(name)
+        if client is None or view is None:
+            return False
+        self._apply(client, view)
+        return True
+
