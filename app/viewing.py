@@ -35,7 +35,7 @@ MIN_DISTANCE_M = 0.08
 """The framed camera stays at least this far from the look-at point [m]."""
 UP = np.array([0.0, 0.0, 1.0])
 VIEW_DIRECTIONS: dict[str, np.ndarray] = {
-    "default": np.array([0.30, -1.0, 0.55]),
+    "default": np.array([0.25, -0.6, 1.0]),
     "front": np.array([0.0, -1.0, 0.12]),
     "top": np.array([0.0, -0.02, 1.0]),
 }
@@ -167,7 +167,7 @@ def tool_direction(trocar_m: np.ndarray, tip_m: np.ndarray) -> np.ndarray:
 def _look_at_rotation(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
     """World-from-camera rotation with +z along ``forward`` and +y image-down."""
     z = forward / np.linalg.norm(forward)
-    x = np.cross(z, -np.asarray(up, float))
+    x = np.cross(z, np.asarray(up, float))  # image right; then y = z x x points down
     if np.linalg.norm(x) < 1e-9:
         x = np.cross(z, np.array([0.0, 1.0, 0.0]))
     x /= np.linalg.norm(x)

@@ -58,7 +58,7 @@ def test_page_shows_canvas_and_panel(live_app: LiveApp) -> None:
             box = canvas.bounding_box()
             assert box is not None and box["width"] > 300 and box["height"] > 300
             for text in ("HQP surgical teleoperation", "Control loop", "Manipulability",
-                         "Collision avoidance", "left grasp [rad]", "EE position error [mm]"):
+                         "Collision avoidance", "left grasp [rad]"):
                 page.get_by_text(text).first.wait_for(timeout=TIMEOUT_MS)
             page.locator("#hqp-status").wait_for(timeout=TIMEOUT_MS)
             assert live_app.publisher is not None

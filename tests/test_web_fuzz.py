@@ -257,7 +257,7 @@ def test_scenario_picker_never_names_a_file(app: LiveApp, watcher: WireClient,
                  "updates": {"value": value}})
     assert watcher.wait_for(lambda c: "scenario rejected" in status_text(c), BAIL_OUT_S)
     # Everyone is shown the scenario that runs, and it did not change.
-    assert watcher.wait_for(lambda c: gui_value(c, "Scenario") == "teleop.toml", BAIL_OUT_S)
+    assert watcher.wait_for(lambda c: gui_value(c, "Scenario") == "Teleoperation", BAIL_OUT_S)
     time.sleep(0.3)
     assert app.loop.snapshot.epoch == epoch and not app.loop.snapshot.loading
     assert app.loop.snapshot.scene.scenario.source == scenario_path("teleop")
@@ -281,6 +281,8 @@ def test_bad_slider_values_are_rejected_and_reverted(
     before = gui_value(watcher, label)
     fuzzer.send({"type": "GuiUpdateMessage", "uuid": gui_uuid(fuzzer, label),
                  "updates": {"value": value}})
+    if label.endswith("[mm]"):  # the distances commit with their form (Enter, blur)
+        fuzzer.submit_form_of(label)
     assert watcher.wait_for(lambda c: notice in status_text(c), BAIL_OUT_S), status_text(watcher)
     assert watcher.wait_for(lambda c: gui_value(c, label) == before, BAIL_OUT_S)
     assert app.loop.snapshot.settings == settings

@@ -143,7 +143,7 @@ def test_three_arm_scene_switch_and_back() -> None:
         client = connect_client(app, ("/left/target", "/right/target"), BAIL_OUT_S)
         try:
             _check_scene(app, client, ["left", "right"])
-            client.set_gui("Scenario", "three_arms.toml")
+            client.set_gui("Scenario", "Three arms")
             assert poll(lambda: loop.snapshot.epoch == 1 and not loop.snapshot.loading)
             _check_scene(app, client, ["left", "right", "front"])
             # The third tool is teleoperable like the others: drag its target.
@@ -156,7 +156,7 @@ def test_three_arm_scene_switch_and_back() -> None:
                 c.world_pose("/front/tool_tip").translation - goal)) < 1e-3, BAIL_OUT_S)
             assert float(np.linalg.norm(p0 - goal)) > 3e-3
             assert app.roles.holders()[2] is not None  # the dragging client holds "front"
-            client.set_gui("Scenario", "teleop.toml")
+            client.set_gui("Scenario", "Teleoperation")
             assert poll(lambda: loop.snapshot.epoch == 2 and not loop.snapshot.loading)
             _check_scene(app, client, ["left", "right"])
             assert client.non_finite == []

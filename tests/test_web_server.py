@@ -197,7 +197,7 @@ def test_panel_switches_scenario_pauses_and_toggles(live_app: LiveApp) -> None:
         client.set_gui("Collision avoidance", False)
         assert poll(lambda: not loop.snapshot.settings.collision_avoidance
                     and float(loop.snapshot.betas.max()) == 0.0)
-        client.set_gui("Scenario", "case4_two_tools.toml")
+        client.set_gui("Scenario", "Case IV: collision avoidance between surgical tools")
         assert poll(lambda: loop.snapshot.epoch == 1 and not loop.snapshot.loading)
         assert loop.snapshot.settings.collision_avoidance  # the new scenario's own settings
         # The scripted path is drawn and the target gizmo follows the moving target.

@@ -209,7 +209,7 @@ class SceneView:
                                position=(0.0, 0.0, base_z), shadow_opacity=0.2))
         wall = meshes.abdominal_wall_mesh(trocars)
         self._keep(sc.add_mesh_simple("/body/abdominal_wall", wall.vertices, wall.faces,
-                                      color=wall.rgb, opacity=0.32, side="double",
+                                      color=wall.rgb, opacity=0.12, side="double",
                                       cast_shadow=False, receive_shadow=False))
         for i, arm in enumerate(scene.arms):
             self._arms.append(self._build_arm(i, arm, scene, snap, trocars[i]))

@@ -110,7 +110,9 @@ def compose_status(snap: Snapshot, unreachable: list[bool], notice: str) -> Stat
         return Status("warning", notice, "notice")
     parts = []
     for i, (name, a, bad) in enumerate(zip(names, snap.arms, unreachable, strict=True)):
-        if bad and a.beta <= 0.0:  # held off by avoidance is "avoiding", not unreachable
+        # A position held off while avoiding is "avoiding", not unreachable; an
+        # orientation out of reach is the wrist's, whatever avoidance does.
+        if bad and (a.beta <= 0.0 or a.ee_pos_error_m <= REACH_TOL_M):
             parts.append(f"{name} target unreachable: {a.ee_pos_error_m * 1e3:.1f} mm, "
                          f"{math.degrees(a.ee_rot_error_rad):.1f} deg remaining; "
                          + _blocker(snap, i))

@@ -47,7 +47,7 @@ HEARTBEAT_PERIOD_S = 0.5
 STALE_S = 2.5
 """The page shows "Disconnected" when the heartbeat is older than this [s]."""
 ENDOSCOPE_ASPECT = 4.0 / 3.0
-FRUSTUM_SCALE_M = 0.025
+FRUSTUM_SCALE_M = 0.012
 
 PAGE_SCRIPT = """
 (function () {

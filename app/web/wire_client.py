@@ -90,6 +90,11 @@ class WireClient:
         self.positions: dict[str, np.ndarray] = {}
         self.orientations: dict[str, np.ndarray] = {}
         self.gui: dict[str, Message] = {}
+        self.initial_camera: dict[str, Any] = {}
+        """The initial camera the server sent (``position``, ``look_at``,
+        ``up_direction``, ``fov`` [m, rad]; viser's ``initial=True`` messages)."""
+        self.camera: dict[str, Any] = {}
+        """The newest camera values the server set for this client (same keys)."""
         self.message_count = 0
         self.non_finite: list[str] = []
         self.closed = False
@@ -150,6 +155,14 @@ class WireClient:
     def _apply(self, msg: Message) -> None:
         kind = str(msg.get("type", ""))
         name = str(msg.get("name", ""))
+        camera = {"SetCameraPositionMessage": ("position", "position"),
+                  "SetCameraLookAtMessage": ("look_at", "look_at"),
+                  "SetCameraUpDirectionMessage": ("up_direction", "position"),
+                  "SetCameraFovMessage": ("fov", "fov")}
+        if kind in camera:
+            key, field = camera[kind]
+            (self.initial_camera if msg.get("initial") else self.camera)[key] = msg[field]
+            return
         if kind == "SetPositionMessage":
             self.positions[name] = np.array(msg["position"], float)
         elif kind == "SetOrientationMessage":
@@ -226,6 +239,15 @@ class WireClient:
         if not uuids:
             raise KeyError(f"no GUI input labelled {label!r}")
         self.send({"type": "GuiUpdateMessage", "uuid": uuids[-1], "updates": {"value": value}})
+
+    def submit_form_of(self, label: str) -> None:
+        """Commit the form holding the input labelled ``label``, as Enter in it does."""
+        with self._lock:
+            containers = [str(m.get("container_uuid", "")) for m in self.gui.values()
+                          if m.get("props", {}).get("label") == label]
+        if not containers:
+            raise KeyError(f"no GUI input labelled {label!r}")
+        self.send({"type": "GuiFormSubmitMessage", "uuid": containers[-1]})
 
     def drag_start(self, name: str) -> None:
         """Begin dragging the gizmo ``name`` (the browser's pointer-down)."""

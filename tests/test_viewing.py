@@ -1,0 +1,64 @@
+"""Framing, projection, the endoscope's pose and motion scaling (pure numerics)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from app.teleop import scaled_target
+from app.viewing import endoscope_camera, frame_points, project
+from app.web.control_loop import load_scene
+from tests.support import scenario_path
+
+
+def test_framed_points_use_their_fill_and_the_closest_camera() -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.05, 0.05, (40, 3))
+    view = frame_points(pts, np.array([0.3, -1.0, 0.6]), fill=0.5, aspect=1.6)
+    ndc = np.abs(project(pts, view, 1600, 1000) / np.array([800.0, 500.0]) - 1.0)
+    assert ndc.max() == pytest.approx(0.5, abs=1e-9)  # one point on the limit: closest
+    assert np.allclose(view.look_at_m, 0.5 * (pts.min(0) + pts.max(0)))
+
+
+def test_endoscope_looks_at_the_targets_image_upright() -> None:
+    scene = load_scene(scenario_path("teleop"), ())
+    T, fov = endoscope_camera(scene)
+    assert np.linalg.det(T.rotation) == pytest.approx(1.0)
+    targets = np.array([t.sample(0.0).T_world_target.translation for t in scene.trajectories])
+    local = (targets - T.translation) @ T.rotation  # camera coordinates
+    assert np.all(local[:, 2] > 0.0)  # in front of the lens
+    centroid = local.mean(axis=0)
+    assert np.allclose(centroid[:2] / centroid[2], 0.0, atol=1e-9)  # on the optical axis
+    # The right arm's target (x > 0) is on the right of the image (+x), world up is up.
+    assert local[1, 0] > local[0, 0]
+    assert float(T.rotation[:, 1] @ np.array([0.0, 0.0, 1.0])) < 0.0
+    assert 0.5 < fov < 2.0
+
+
+def test_an_arm_camera_frame_wins_over_the_virtual_port() -> None:
+    scene = load_scene(scenario_path("teleop"), ())
+    arm = scene.arms[1]
+    arm.camera_frame = arm.tip_frame  # type: ignore[attr-defined]
+    try:
+        T, _ = endoscope_camera(scene)
+        data = arm.model.createData()
+        pin.framesForwardKinematics(arm.model, data, scene.q0[1])
+        assert np.allclose(T.homogeneous, data.oMf[arm.tip_frame].homogeneous)
+    finally:
+        del arm.camera_frame  # type: ignore[attr-defined]
+
+
+def test_motion_scaling_divides_translation_and_rotation() -> None:
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    target = (np.array([0.1, 0.0, 0.0]), identity)
+    before = (np.zeros(3), identity)
+    turn = pin.Quaternion(pin.exp3(np.array([0.0, 0.0, 0.5])))
+    after = (np.array([0.05, 0.0, 0.0]), np.array([turn.w, turn.x, turn.y, turn.z]))
+    p, q = scaled_target(target, before, after, 5.0)
+    assert np.allclose(p, [0.11, 0.0, 0.0])
+    R = pin.Quaternion(*q).toRotationMatrix()
+    assert np.allclose(pin.log3(R), [0.0, 0.0, 0.1])
+    # 1:1 with the target at the hand: exactly the hand's pose.
+    p1, q1 = scaled_target(before, before, after, 1.0)
+    assert np.array_equal(p1, after[0]) and np.array_equal(q1, after[1])
