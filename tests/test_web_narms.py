@@ -43,7 +43,8 @@ def _markdown(client: WireClient) -> str:
 
 def _plot_series(client: WireClient) -> dict[str, list[str]]:
     """Series labels of each uPlot chart, by title (the x axis left out)."""
-    return {str(m["props"]["title"]): [str(s.get("label")) for s in m["props"]["series"][1:]]
+    return {str(m["props"]["title"]).split(":")[0]: [str(s.get("label"))
+                                                     for s in m["props"]["series"][1:]]
             for m in _gui(client, "GuiUplotMessage")}
 
 
@@ -117,7 +118,7 @@ def _check_scene(app: LiveApp, client: WireClient, arms: list[str]) -> None:
     assert client.wait_for(lambda c: len(_gui(c, "GuiUplotMessage")) == 5, BAIL_OUT_S)
     series = _plot_series(client)
     assert series.pop("Step time [ms]") == ["step", "qp"]
-    assert series == {title: arms for title in ("EE position error [mm]", "RCM error [um]",
+    assert series == {title: arms for title in ("EE position error [mm]", "RCM error [\u00b5m]",
                                                 "beta", "Min distance [mm]")}
     # The plot history has every arm's columns, with samples of the running scene.
     window = app.loop.history.window()
@@ -130,7 +131,7 @@ def _check_scene(app: LiveApp, client: WireClient, arms: list[str]) -> None:
     # ... and the charts the client received carry one series per arm.
     assert client.wait_for(lambda c: all(
         len(m["props"]["data"]) == 1 + len(arms) for m in _gui(c, "GuiUplotMessage")
-        if m["props"]["title"] == "RCM error [um]") and any(
+        if str(m["props"]["title"]).startswith("RCM error [\u00b5m]")) and any(
         len(m["props"]["data"][0]) > 3 for m in _gui(c, "GuiUplotMessage")), BAIL_OUT_S)
     for a in snap.arms:
         assert a.rcm_error_m < RCM_TOL_M

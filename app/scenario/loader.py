@@ -63,6 +63,7 @@ ARM_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")
 """An arm's name is a path component of the live scene (``/<name>/...``): a letter,
 then up to 31 letters, digits, ``_`` or ``-``."""
 RESERVED_ARM_NAMES = frozenset({"floor", "body", "obstacles", "obstacle_spheres", "collision",
+                                "endoscope",
                                 "WorldAxes"})
 """Top-level scene nodes that are not arms (the scene-name contract, docs/design.md;
 ``WorldAxes`` is viser's own)."""
