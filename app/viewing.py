@@ -184,7 +184,8 @@ def _arm_camera_pose(arm: object, q: np.ndarray) -> pin.SE3 | None:
     fid = model.getFrameId(frame) if isinstance(frame, str) else int(frame)
     data = model.createData()
     pin.framesForwardKinematics(model, data, np.asarray(q, float))
-    return pin.SE3(data.oMf[fid])
+    offset = getattr(arm, "T_tip_camera", None)  # a scope's viewing angle
+    return pin.SE3(data.oMf[fid]) * offset if offset is not None else pin.SE3(data.oMf[fid])
 
 
 def endoscope_camera(scene: Scene, snapshot: object | None = None) -> tuple[pin.SE3, float]:
@@ -203,7 +204,9 @@ def endoscope_camera(scene: Scene, snapshot: object | None = None) -> tuple[pin.
         q = arms[i].q if arms is not None and i < len(arms) else scene.q0[i]
         T = _arm_camera_pose(arm, q)
         if T is not None:
-            return T, float(getattr(arm, "camera_fov_rad", ENDOSCOPE_FOV_RAD))
+            fov = next((c.fov_rad for c in getattr(scene.controller, "cameras", [])
+                        if c.arm == i), getattr(arm, "camera_fov_rad", ENDOSCOPE_FOV_RAD))
+            return T, float(fov)
     trocars = np.array([a.trocar_m for a in scene.scenario.arms], float)
     port = trocars.mean(axis=0) + ENDOSCOPE_PORT_OFFSET_M
     if arms is not None:

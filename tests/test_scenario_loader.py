@@ -267,7 +267,7 @@ BAD_VALUES = [
     ("arms.left.grasp_rad=-0.1", "arms.left.grasp_rad", "-0.1"),
     ("arms.left.target='fixed'", "arms.left.target", "must be a table, got 'fixed'"),
     ("arms.left.target.kind='line'", "arms.left.target.kind",
-     "must be one of 'fixed', 'teleop', 'circle', got 'line'"),
+     "must be one of 'camera', 'fixed', 'teleop', 'circle', got 'line'"),
     ("arms.left.target.kind=1", "arms.left.target.kind", "got 1"),
     ("arms.left.target.radius_m=0", "arms.left.target.radius_m",
      "must be > 0 and <= 0.5 [m], got 0"),

@@ -37,16 +37,21 @@ def test_endoscope_looks_at_the_targets_image_upright() -> None:
 
 
 def test_an_arm_camera_frame_wins_over_the_virtual_port() -> None:
-    scene = load_scene(scenario_path("teleop"), ())
-    arm = scene.arms[1]
-    arm.camera_frame = arm.tip_frame  # type: ignore[attr-defined]
-    try:
-        T, _ = endoscope_camera(scene)
-        data = arm.model.createData()
-        pin.framesForwardKinematics(arm.model, data, scene.q0[1])
-        assert np.allclose(T.homogeneous, data.oMf[arm.tip_frame].homogeneous)
-    finally:
-        del arm.camera_frame  # type: ignore[attr-defined]
+    """The anatomy scene's endoscope holder: the view is its 30 deg scope's camera
+    (tip frame turned by the viewing angle) with the camera target's field of view."""
+    scene = load_scene(scenario_path("anatomy"), ())
+    i = [a.name for a in scene.arms].index("scope")
+    arm = scene.arms[i]
+    assert arm.camera_frame == arm.tip_frame and arm.T_tip_camera is not None
+    T, fov = endoscope_camera(scene)
+    data = arm.model.createData()
+    pin.framesForwardKinematics(arm.model, data, scene.q0[i])
+    expected = data.oMf[arm.tip_frame] * arm.T_tip_camera
+    assert np.allclose(T.homogeneous, expected.homogeneous)
+    # 30 deg between the optical axis and the shaft.
+    angle = np.arccos(T.rotation[:, 2] @ data.oMf[arm.tip_frame].rotation[:, 2])
+    assert angle == pytest.approx(np.radians(30.0), abs=1e-6)
+    assert fov == pytest.approx(scene.controller.cameras[0].fov_rad)
 
 
 def test_motion_scaling_divides_translation_and_rotation() -> None:
