@@ -193,5 +193,5 @@ class Manipulability(Task):
                              cfg.tracked, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
-        """Every arm's manipulability (unitless)."""
-        return cfg.manipulability.copy()
+        """Every arm's manipulability (unitless); 0 for an arm without the row (a camera)."""
+        return cfg.manipulability * (cfg.tracked > 0.0)
