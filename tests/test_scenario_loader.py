@@ -267,7 +267,7 @@ BAD_VALUES = [
     ("arms.left.grasp_rad=-0.1", "arms.left.grasp_rad", "-0.1"),
     ("arms.left.target='fixed'", "arms.left.target", "must be a table, got 'fixed'"),
     ("arms.left.target.kind='line'", "arms.left.target.kind",
-     "must be one of 'fixed', 'teleop', 'circle', got 'line'"),
+     "must be one of 'camera', 'fixed', 'teleop', 'circle', got 'line'"),
     ("arms.left.target.kind=1", "arms.left.target.kind", "got 1"),
     ("arms.left.target.radius_m=0", "arms.left.target.radius_m",
      "must be > 0 and <= 0.5 [m], got 0"),
@@ -574,11 +574,13 @@ def test_zero_or_five_arms_fail(tmp_path: Path, n: int) -> None:
     ("with space", "arm name must be a letter"),
     ("", "arm name must be a letter"),
     ("x" * 33, "arm name must be a letter followed by at most 31 letters"),
-    ("obstacles", "arm name must not be one of the scene's own nodes (WorldAxes, body, "
-     "collision, floor, obstacle_spheres, obstacles)"),
+    ("obstacles", "arm name must not be one of the scene's own nodes or metrics keys "
+     "(WorldAxes, body, camera, collision, dt, endoscope, floor, obstacle_spheres, obstacles, "
+     "scenario, source, steps, tasks)"),
     ("WorldAxes", "arm name must not be one of the scene's own nodes"),
     ("collision", "arm name must not be one of the scene's own nodes"),
     ("floor", "arm name must not be one of the scene's own nodes"),
+    ("camera", "arm name must not be one of the scene's own nodes or metrics keys"),
 ])
 def test_arm_names_are_scene_path_components(tmp_path: Path, name: str, problem: str) -> None:
     text = MINIMAL.replace("[arms.left]", f"[arms.{json.dumps(name)}]").replace(

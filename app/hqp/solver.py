@@ -114,9 +114,10 @@ class HqpResult:
 
 
 CYCLE_TIME_BUDGET_S = 0.05
-"""Default wall-time budget of one cycle's iterative QPs [s].  A wall-clock limit makes
-a result depend on the machine's load; ``python -m app sweep`` sets it to infinity in
-its workers so that a seed reproduces its row (:mod:`app.sim.sweep`)."""
+"""Default CPU-time budget of one cycle's iterative QPs [s] (the calling thread's CPU
+time, so preemption on a loaded machine does not count).  ``python -m app sweep``
+sets it to infinity in its workers, so that a seed reproduces its row exactly even
+where a run on a slower machine would spend its budget (:mod:`app.sim.sweep`)."""
 
 class HierarchicalQP:
     """A cascade of level QPs with fixed sizes (the solver objects are kept across cycles).
@@ -134,8 +135,11 @@ class HierarchicalQP:
             raises :class:`SolverError` (the caller holds still).  A later level's
             failure, or a time budget exhausted before it, ends the cascade with the
             solution of the levels above it and ``HqpResult.failure`` set.
-        time_budget_s: wall time [s] after which no further iterative level QP is
-            started in a cycle (a QP call itself is bounded by its iterations);
+        time_budget_s: CPU time of the calling thread [s] after which no further
+            iterative level QP is started in a cycle (a QP call itself is bounded by
+            its iterations).  CPU time, not wall time: a thread preempted on a loaded
+            machine has not computed for long, and a headless run must not depend on
+            the machine's load (wall-time budgets made ``failed_solves`` vary with it).
             ``None``: :data:`CYCLE_TIME_BUDGET_S` at construction.
         backend: level-QP solver for levels the shortcut cannot serve.  ``"daqp"``
             (default): DAQP, a dual active-set method (exact), then the fallbacks of
@@ -254,7 +258,7 @@ class HierarchicalQP:
             SolverError: a level did not converge or returned non-finite values.
             ValueError: a level's rows do not have the sizes of its spec.
         """
-        t_start = time.perf_counter()
+        c_start = time.thread_time()
         self._pack(problems)
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
@@ -288,7 +292,7 @@ class HierarchicalQP:
             if stop >= n_levels:
                 break
             try:
-                if time.perf_counter() - t_start > self.time_budget_s:
+                if time.thread_time() - c_start > self.time_budget_s:
                     raise SolverError(self.specs[stop].name, f"cycle time budget of "
                                       f"{self.time_budget_s * 1e3:g} ms exhausted before it")
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
