@@ -180,3 +180,17 @@ def test_live_anatomy_scene_builds_with_the_camera_arm() -> None:
     assert [a.tool.name for a in scene.arms] == ["instrument", "instrument", "laparoscope"]
     assert scene.arms[2].camera_frame is not None
     assert scene.controller.cameras[0].follow == (0, 1)
+
+
+def test_live_loop_publishes_the_camera_view() -> None:
+    """The live loop's snapshot carries the endoscope holder's view (the panel's
+    camera row: tips in view, the angle to each tip, the working distance)."""
+    from app.web.control_loop import ControlLoop, load_scene
+    from app.web.inputs import InputSlot
+
+    loop = ControlLoop(load_scene(scenario_path("anatomy"), ()), InputSlot())
+    snap = loop.run_cycles(20)
+    assert len(snap.cameras) == 1
+    cam = snap.cameras[0]
+    assert snap.scene.arms[cam.arm].name == "scope" and cam.in_view
+    assert len(cam.tip_angles_rad) == 2 and 0.03 < cam.distance_m < 0.15

@@ -635,7 +635,8 @@ class ControlLoop:
                         self._stats, self._notice, False,
                         tuple(ob.rotation if ob.rotation is not None else shape.rotation0
                               for ob, shape in zip(obstacles, self._controller.obstacles,
-                                                   strict=True)))
+                                                   strict=True)),
+                        tuple(res.cameras))
 
     def _publish_idle(self) -> None:
         """While paused: re-evaluate (no integration) after any change, so the

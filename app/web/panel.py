@@ -708,6 +708,16 @@ class Panel:
         row("min distance", lambda a: "-" if not math.isfinite(a.min_distance_m)
             else f"{a.min_distance_m * 1e3:.1f} mm")
         row("target", lambda a: "gizmo" if a.user_target else "scenario")
+        for cam in snap.cameras:
+            # The endoscope holder: both tips in view?, the angle to each, the distance.
+            config = next((c for c in snap.scene.controller.cameras if c.arm == cam.arm), None)
+            names_followed = ([snap.scene.arms[i].name for i in config.follow]
+                              if config is not None else [])
+            angles = ", ".join(f"{n} {math.degrees(a):.0f} deg"
+                               for n, a in zip(names_followed, cam.tip_angles_rad, strict=False))
+            rows.append(f"| camera ({snap.scene.arms[cam.arm].name}) | "
+                        + ("tips in view" if cam.in_view else "**a tip is out of view**")
+                        + f"; {angles}; working distance {cam.distance_m * 1e3:.0f} mm |")
         holders = self.roles.holders()
         rows.append("| operator | " + " | ".join(
             "free" if c is None else f"client {c}" for c in holders) + " |")

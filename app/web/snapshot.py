@@ -112,6 +112,8 @@ class Snapshot(NamedTuple):
         notice: a one-off message from the loop (scenario load error, ...).
         loading: a scenario is being built.
         obstacle_rotations: orientation of each obstacle (3x3, world from obstacle).
+        cameras: every endoscope holder's view of the tips it follows
+            (:class:`app.tasks.field_of_view.CameraReport`).
     """
 
     epoch: int
@@ -132,3 +134,4 @@ class Snapshot(NamedTuple):
     notice: str
     loading: bool
     obstacle_rotations: tuple[np.ndarray, ...] = ()
+    cameras: tuple = ()
