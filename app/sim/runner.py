@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from app.controller import HqpController, StepResult
 from app.scenario.spec import Scenario
 from app.sim.setup import Scene, build_scene
 
@@ -84,43 +85,92 @@ class _Progress:
             sys.stderr.write("\n")
 
 
+def new_log(scenario: Scenario, arm_names: list[str], t_s: np.ndarray, n_obstacles: int
+            ) -> RunLog:
+    """An empty :class:`RunLog` of ``len(t_s)`` steps."""
+    steps, n_arms = len(t_s), len(arm_names)
+    shape = (steps, n_arms)
+    return RunLog(
+        scenario=scenario, arm_names=list(arm_names), t_s=np.asarray(t_s, float),
+        ee_pos_error_m=np.zeros(shape), ee_rot_error_rad=np.zeros(shape),
+        rcm_error_m=np.zeros(shape), manipulability=np.zeros(shape), beta=np.zeros(shape),
+        min_distance_m=np.full(shape, np.inf), tip_m=np.zeros((steps, n_arms, 3)),
+        tip_desired_m=np.zeros((steps, n_arms, 3)),
+        obstacle_m=np.zeros((steps, n_obstacles, 3)),
+        cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
+        limit_violations=np.zeros(shape, int),
+    )
+
+
+class StepRecorder:
+    """Writes one cycle into step ``j`` of a :class:`RunLog` (headless runs and
+    session replays share it, so their logs and metrics are the same)."""
+
+    def __init__(self, log: RunLog, ctl: HqpController) -> None:
+        steps, n_arms = len(log.t_s), len(log.arm_names)
+        self.log, self.ctl = log, ctl
+        log.q_rad = [np.zeros((steps, a.nq)) for a in ctl.arms]
+        log.tip_wxyz = np.zeros((steps, n_arms, 4))
+        log.min_margin_m = np.full((steps, n_arms), np.inf)
+        n_obs = len(ctl.obstacles)
+        log.obstacle_min_distance_m = np.full((steps, n_obs), np.inf)
+        pair_obstacle = np.array([-1 if p.obstacle_index is None else p.obstacle_index
+                                  for p in ctl.pairs], dtype=int)
+        self._obstacle_pairs = [np.flatnonzero(pair_obstacle == o) for o in range(n_obs)]
+        cams = ctl.cameras
+        log.camera_arms = [c.arm for c in cams]
+        n_follow = max((len(c.follow) for c in cams), default=0)
+        log.camera_tip_angle_rad = np.full((steps, len(cams), n_follow), np.nan)
+        log.camera_distance_m = np.full((steps, len(cams)), np.nan)
+        # Driven joints (arm + tool pitch and yaw) and their limits, per arm.
+        self._driven = [a.n_driven for a in ctl.arms]
+        self._lower = [a.q_lower[:n] for a, n in zip(ctl.arms, self._driven, strict=True)]
+        self._upper = [a.q_upper[:n] for a, n in zip(ctl.arms, self._driven, strict=True)]
+
+    def record(self, j: int, res: StepResult, q: list[np.ndarray], tips: list[pin.SE3],
+               targets: list[pin.SE3], obstacle_centres_m: list[np.ndarray]) -> None:
+        """Step ``j``: the cycle's result at joints ``q`` [rad], the tips' and targets'
+        poses and the obstacles' positions [m]."""
+        log = self.log
+        for i, rep in enumerate(res.arms):
+            log.ee_pos_error_m[j, i] = rep.ee_pos_error_m
+            log.ee_rot_error_rad[j, i] = rep.ee_rot_error_rad
+            log.rcm_error_m[j, i] = rep.rcm_error_m
+            log.manipulability[j, i] = rep.manipulability
+            log.beta[j, i] = rep.beta
+            log.min_distance_m[j, i] = rep.min_distance_m
+            log.min_margin_m[j, i] = rep.min_margin_m  # type: ignore[index]
+            log.tip_m[j, i] = tips[i].translation
+            quat = pin.Quaternion(tips[i].rotation)
+            log.tip_wxyz[j, i] = (quat.w, quat.x, quat.y, quat.z)  # type: ignore[index]
+            log.q_rad[i][j] = q[i]
+            log.tip_desired_m[j, i] = targets[i].translation
+            qi = q[i][:self._driven[i]]
+            log.limit_violations[j, i] = int(np.any(qi < self._lower[i] - 1e-12)
+                                             or np.any(qi > self._upper[i] + 1e-12))
+        for o, centre in enumerate(obstacle_centres_m):
+            log.obstacle_m[j, o] = centre
+            rows = self._obstacle_pairs[o]
+            if rows.size:
+                log.obstacle_min_distance_m[j, o] = float(  # type: ignore[index]
+                    res.batch.distance_m[rows].min())
+        for c, cam in enumerate(res.cameras):
+            log.camera_tip_angle_rad[j, c, :len(cam.tip_angles_rad)] = (  # type: ignore[index]
+                cam.tip_angles_rad)
+            log.camera_distance_m[j, c] = cam.distance_m  # type: ignore[index]
+
+
 def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) -> RunLog:
     """Run ``steps`` control cycles (default: the scenario's duration)."""
     sc = scene.scenario
     ctl = scene.controller
     steps = sc.steps if steps is None else steps
-    n_arms = len(scene.arms)
-    shape = (steps, n_arms)
-    log = RunLog(
-        scenario=sc, arm_names=[a.name for a in scene.arms],
-        t_s=np.arange(1, steps + 1) * sc.dt_s,
-        ee_pos_error_m=np.zeros(shape), ee_rot_error_rad=np.zeros(shape),
-        rcm_error_m=np.zeros(shape), manipulability=np.zeros(shape), beta=np.zeros(shape),
-        min_distance_m=np.full(shape, np.inf), tip_m=np.zeros((steps, n_arms, 3)),
-        tip_desired_m=np.zeros((steps, n_arms, 3)),
-        obstacle_m=np.zeros((steps, len(scene.obstacles), 3)),
-        cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
-        limit_violations=np.zeros(shape, int),
-    )
-    log.q_rad = [np.zeros((steps, len(q0))) for q0 in scene.q0]
-    log.tip_wxyz = np.zeros((steps, n_arms, 4))
-    log.min_margin_m = np.full(shape, np.inf)
-    n_obs = len(scene.obstacles)
-    log.obstacle_min_distance_m = np.full((steps, n_obs), np.inf)
-    pair_obstacle = np.array([-1 if p.obstacle_index is None else p.obstacle_index
-                              for p in ctl.pairs], dtype=int)
-    obstacle_pairs = [np.flatnonzero(pair_obstacle == o) for o in range(n_obs)]
-    cams = ctl.cameras
-    log.camera_arms = [c.arm for c in cams]
-    n_follow = max((len(c.follow) for c in cams), default=0)
-    log.camera_tip_angle_rad = np.full((steps, len(cams), n_follow), np.nan)
-    log.camera_distance_m = np.full((steps, len(cams)), np.nan)
+    log = new_log(sc, [a.name for a in scene.arms], np.arange(1, steps + 1) * sc.dt_s,
+                  len(scene.obstacles))
+    recorder = StepRecorder(log, ctl)
     phases: dict[str, list[float]] = {}
     bar = _Progress(steps, sc.name, progress)
     q = [qi.copy() for qi in scene.q0]
-    driven = [a.n_driven for a in scene.arms]  # arm joints + tool pitch and yaw, per arm
-    lower = [a.q_lower[:n] for a, n in zip(scene.arms, driven, strict=True)]
-    upper = [a.q_upper[:n] for a, n in zip(scene.arms, driven, strict=True)]
     for k in range(steps + 1):
         t = k * sc.dt_s
         targets = [tr.sample(t) for tr in scene.trajectories]
@@ -130,32 +180,9 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
         q_next = ctl.integrate(q, res.dq)
         cycle_ms = (time.perf_counter() - t0) * 1e3
         if k >= 1:
-            j = k - 1
-            for i, rep in enumerate(res.arms):
-                log.ee_pos_error_m[j, i] = rep.ee_pos_error_m
-                log.ee_rot_error_rad[j, i] = rep.ee_rot_error_rad
-                log.rcm_error_m[j, i] = rep.rcm_error_m
-                log.manipulability[j, i] = rep.manipulability
-                log.beta[j, i] = rep.beta
-                log.min_distance_m[j, i] = rep.min_distance_m
-                T_tip = ctl.states[i].T_world_tip
-                log.tip_m[j, i] = T_tip.translation
-                quat = pin.Quaternion(T_tip.rotation)
-                log.tip_wxyz[j, i] = (quat.w, quat.x, quat.y, quat.z)
-                log.q_rad[i][j] = q[i]
-                log.tip_desired_m[j, i] = targets[i].T_world_target.translation
-                qi = q[i][:driven[i]]
-                log.limit_violations[j, i] = int(np.any(qi < lower[i] - 1e-12)
-                                                 or np.any(qi > upper[i] + 1e-12))
-                log.min_margin_m[j, i] = rep.min_margin_m
-            for o, ob in enumerate(obstacles):
-                log.obstacle_m[j, o] = ob.centre_m
-                rows = obstacle_pairs[o]
-                if rows.size:
-                    log.obstacle_min_distance_m[j, o] = float(res.batch.distance_m[rows].min())
-            for c, cam in enumerate(res.cameras):
-                log.camera_tip_angle_rad[j, c, :len(cam.tip_angles_rad)] = cam.tip_angles_rad
-                log.camera_distance_m[j, c] = cam.distance_m
+            recorder.record(k - 1, res, q, [st.T_world_tip for st in ctl.states],
+                            [tg.T_world_target for tg in targets],
+                            [ob.centre_m for ob in obstacles])
         if k == steps:
             break
         log.cycle_ms[k] = cycle_ms

@@ -400,6 +400,8 @@ class Segment:
     q_rad: list[list[np.ndarray]] = field(default_factory=list)
     rows: list[Any] = field(default_factory=list)
     """Per cycle ``(t_s, q, tips, targets, obstacles, StepResult)``."""
+    controller: Any = None
+    """The controller that ran the segment (its pairs, cameras and limits)."""
 
 
 @dataclass
@@ -470,7 +472,8 @@ def replay_session(session: Session, keep_rows: bool = True, frame_every: int = 
             frames.append(loop.snapshot)
         sc = loop.scene.scenario
         if not segments or segments[-1].scenario is not sc:
-            segments.append(Segment(sc, [a.name for a in sc.arms]))
+            segments.append(Segment(sc, [a.name for a in sc.arms],
+                                    controller=loop.controller))
         seg = segments[-1]
         if keep_rows:
             tips = [st.T_world_tip.copy() for st in loop.controller.states]
@@ -512,44 +515,20 @@ def replay_session(session: Session, keep_rows: bool = True, frame_every: int = 
 
 def segment_log(segment: Segment) -> Any:
     """A :class:`~app.sim.runner.RunLog` of a replayed segment (metrics, plots, export)."""
-    from app.sim.runner import RunLog
+    from app.sim.runner import StepRecorder, new_log
 
     rows = segment.rows
-    steps, n_arms = len(rows), len(segment.arm_names)
     n_obs = len(rows[0][4]) if rows else 0
-    shape = (steps, n_arms)
-    log = RunLog(
-        scenario=segment.scenario, arm_names=list(segment.arm_names),
-        t_s=np.array([r[0] for r in rows]),
-        ee_pos_error_m=np.zeros(shape), ee_rot_error_rad=np.zeros(shape),
-        rcm_error_m=np.zeros(shape), manipulability=np.zeros(shape), beta=np.zeros(shape),
-        min_distance_m=np.full(shape, np.inf), tip_m=np.zeros((steps, n_arms, 3)),
-        tip_desired_m=np.zeros((steps, n_arms, 3)), obstacle_m=np.zeros((steps, n_obs, 3)),
-        cycle_ms=np.zeros(steps), ok=np.ones(steps, bool),
-        limit_violations=np.zeros(shape, int))
-    log.q_rad = [np.zeros((steps, len(rows[0][1][i]))) for i in range(n_arms)] if rows else []
-    log.tip_wxyz = np.zeros((steps, n_arms, 4))
-    import pinocchio as pin
-
-    for j, (_t, q, tips, targets, obstacles, res) in enumerate(rows):
-        for i, rep in enumerate(res.arms):
-            log.ee_pos_error_m[j, i] = rep.ee_pos_error_m
-            log.ee_rot_error_rad[j, i] = rep.ee_rot_error_rad
-            log.rcm_error_m[j, i] = rep.rcm_error_m
-            log.manipulability[j, i] = rep.manipulability
-            log.beta[j, i] = rep.beta
-            log.min_distance_m[j, i] = rep.min_distance_m
-            log.tip_m[j, i] = tips[i].translation
-            quat = pin.Quaternion(tips[i].rotation)
-            log.tip_wxyz[j, i] = (quat.w, quat.x, quat.y, quat.z)
-            log.tip_desired_m[j, i] = targets[i].translation
-            log.q_rad[i][j] = q[i]
-        for o, (centre, _rot) in enumerate(obstacles):
-            log.obstacle_m[j, o] = centre
+    log = new_log(segment.scenario, list(segment.arm_names), np.array([r[0] for r in rows]),
+                  n_obs)
+    assert segment.controller is not None
+    recorder = StepRecorder(log, segment.controller)
+    for j, (t_s, q, tips, targets, obstacles, res) in enumerate(rows):
+        recorder.record(j, res, q, tips, targets, [centre for centre, _rot in obstacles])
         log.cycle_ms[j] = res.phases_us.get("total", sum(res.phases_us.values())) * 1e-3
         log.ok[j] = res.ok
         if not res.ok and len(log.messages) < 20:
-            log.messages.append(f"t={_t:.3f} s: {res.message}")
+            log.messages.append(f"t={t_s:.3f} s: {res.message}")
     return log
 
 
