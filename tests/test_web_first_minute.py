@@ -29,7 +29,10 @@ from tests.test_web_browser import CHROMIUM, TIMEOUT_MS, require_chromium
 BAIL_OUT_S = 90.0
 W, H = 1280, 800
 SCENARIOS = sorted(p.stem for p in scenario_dir().glob("*.toml")
-                   if not p.stem.startswith("bench_"))
+                   if not p.stem.startswith("bench_") and p.stem != "anatomy_camera")
+"""Every shipped scene a user opens, but the benchmarks and ``anatomy_camera``: a
+scripted check of the endoscope holder whose instruments start 24 mm apart (a
+suture) and move at once; its live twin ``anatomy`` is framed like the others."""
 
 
 def initial_view(client: WireClient) -> CameraView:
