@@ -133,12 +133,74 @@ def plot_path(log: RunLog, path: Path) -> Path:
     return path
 
 
+def plot_camera(log: RunLog, path: Path) -> Path:
+    """Angle of each followed tip off the endoscope's optical axis over time [deg],
+    with half the field of view, and the working distance [mm]."""
+    from app.scenario.spec import CameraTarget
+
+    assert log.camera_tip_angle_rad is not None and log.camera_distance_m is not None
+    cam = log.camera_arms[0]
+    target = log.scenario.arms[cam].target
+    assert isinstance(target, CameraTarget)
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for k, name in enumerate(target.follow):
+        i = log.arm_names.index(name)
+        ax.plot(log.t_s, np.degrees(log.camera_tip_angle_rad[:, 0, k]), color=_colour(i),
+                label=f"{name} tip")
+    ax.axhline(np.degrees(0.5 * target.fov_rad), color="k", ls="--", lw=1,
+               label="edge of the view")
+    ax.axhline(np.degrees(0.5 * target.fov_rad - target.margin_rad), color="0.5", ls=":",
+               lw=1, label="the camera follows beyond")
+    ax.set_ylabel("angle off the axis [deg]")
+    ax.set_ylim(bottom=0.0)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"endoscope ({log.arm_names[cam]}): tips in view")
+    bx.plot(log.t_s, log.camera_distance_m[:, 0] * 1e3, color=_colour(cam))
+    lo, hi = target.distance_m
+    bx.axhspan(lo * 1e3, hi * 1e3, color="0.9", label="working-distance band")
+    bx.set_ylabel("working distance [mm]")
+    bx.set_xlabel("t [s]")
+    bx.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_organs(log: RunLog, path: Path) -> Path:
+    """Smallest tool distance to each obstacle over time [mm], with its own safety
+    distance."""
+    assert log.obstacle_min_distance_m is not None
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for o, spec in enumerate(log.scenario.obstacles):
+        c = cycle[o % len(cycle)]
+        own = (spec.safety_distance_m if spec.safety_distance_m is not None
+               else log.scenario.collision.safety_distance_m)
+        ax.plot(log.t_s, log.obstacle_min_distance_m[:, o] * 1e3, color=c, label=spec.name)
+        ax.axhline(own * 1e3, color=c, ls=":", lw=1)
+    ax.set_ylabel("nearest tool [mm] (dotted: safety)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylim(bottom=0.0)
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    ax.set_title("distance to each obstacle")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_plots(log: RunLog, out_dir: Path, baseline: RunLog | None = None) -> list[Path]:
     """All figures of a run into ``out_dir``; returns their paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [
+    paths = [
         plot_errors(log, out_dir / "errors.png"),
         plot_manipulability(log, out_dir / "manipulability.png", baseline),
         plot_transition(log, out_dir / "transition.png"),
         plot_path(log, out_dir / "path.png"),
     ]
+    if log.camera_arms and log.camera_tip_angle_rad is not None:
+        paths.append(plot_camera(log, out_dir / "camera.png"))
+    if log.scenario.obstacles and log.obstacle_min_distance_m is not None:
+        paths.append(plot_organs(log, out_dir / "obstacles.png"))
+    return paths

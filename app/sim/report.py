@@ -7,6 +7,7 @@ embedded.  Case I also runs without the manipulability task (Fig. 7).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ CASES = (
     ("case4", "case4_two_tools.toml"),
     ("case2_comparable", "case2_comparable.toml"),
     ("case3_comparable", "case3_comparable.toml"),
+    ("anatomy_camera", "anatomy_camera.toml"),
 )
 """Run by the report.  The ``_comparable`` variants put the obstacle where the
 desired path (or pose) stays outside the safety distance, as in the paper's
@@ -125,6 +127,32 @@ def _obstacle_case(r: dict[str, dict[str, Any]], key: str, title: str) -> list[s
     return lines + [""]
 
 
+def _anatomy_section(m: dict[str, Any]) -> list[str]:
+    """The surgical scene: organs with their own safety distances and the endoscope."""
+    cam = m["camera"]
+    arms = m["arm_names"]
+    return [
+        "## Beyond the paper: anatomy and an endoscope holder", "",
+        "`scenarios/anatomy_camera.toml`: two instruments above a liver lobe, three bowel "
+        f"loops and a vessel; the `{cam['arm']}` arm holds a 30 deg laparoscope and keeps "
+        f"the tips of {', '.join(cam['follows'])} in view.", "",
+        "| organ | safety distance [mm] | min. distance [mm] | steps below safety |",
+        "|---|---|---|---|",
+        *[f"| {name} | {_mm(o['safety_distance_m'])} | {_mm(o['min_distance_m'])} | "
+          f"{o['steps_below_safety']} |" for name, o in m["obstacles"].items()],
+        "",
+        f"Camera: tips in view in {cam['tips_in_view_fraction'] * 100:.1f} % of the cycles, "
+        f"largest tip angle {cam['max_tip_angle_deg']:.1f} deg (half the field of view: "
+        f"{math.degrees(0.5 * cam['fov_rad']):.0f} deg), longest time out of view "
+        f"{cam['longest_out_of_view_s']:.3f} s. Max. RCM error: "
+        + ", ".join(f"{a} {_um(m[a]['rcm_error_m']['max'])} um" for a in arms)
+        + f"; failed solves: {m['failed_solves']}.", "",
+        "![camera](anatomy_camera/camera.png)",
+        "![organs](anatomy_camera/obstacles.png)",
+        "",
+    ]
+
+
 def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list[str]) -> str:
     moving = r["case1"]["arm_names"][0]
     left = r["case1"][moving]
@@ -184,6 +212,7 @@ def _markdown(r: dict[str, dict[str, Any]], off: dict[str, Any], overrides: list
         "![transition](case4/transition.png)",
         "![path](case4/path.png)",
         "",
+        *(_anatomy_section(r["anatomy_camera"]) if "anatomy_camera" in r else []),
         "## Control cycle (this run, every arm, Python)", "",
         "| case | median [ms] | p99 [ms] | max [ms] |", "|---|---|---|---|",
         *[f"| {k} | {r[k]['solve_time_ms']['median']:.3f} | {r[k]['solve_time_ms']['p99']:.3f} | "
