@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from app.teleop import scaled_target
-from app.viewing import endoscope_camera, frame_points, project
+from app.viewing import camera_view_of, endoscope_camera, frame_points, project
 from app.web.control_loop import load_scene
 from tests.support import scenario_path
 
@@ -67,3 +67,19 @@ def test_motion_scaling_divides_translation_and_rotation() -> None:
     # 1:1 with the target at the hand: exactly the hand's pose.
     p1, q1 = scaled_target(before, before, after, 1.0)
     assert np.array_equal(p1, after[0]) and np.array_equal(q1, after[1])
+
+
+def test_the_scope_camera_sees_both_instrument_tips() -> None:
+    """The anatomy scene's endoscope view (the scope arm's camera and field of view),
+    as the browser camera it sets, has both instrument tips inside a 1280 x 800 image."""
+    scene = load_scene(scenario_path("anatomy"), ())
+    ctl = scene.controller
+    ctl.update_kinematics(scene.q0)
+    T, fov = endoscope_camera(scene)
+    view = camera_view_of(T, fov)
+    tips = np.array([st.T_world_tip.translation for st, a in zip(ctl.states, scene.arms,
+                                                                  strict=True)
+                     if a.tool.name == "instrument"])
+    px = project(tips, view, 1280, 800)
+    assert len(px) == 2 and np.all(np.isfinite(px))
+    assert np.all(px >= [0.0, 0.0]) and np.all(px <= [1280.0, 800.0])

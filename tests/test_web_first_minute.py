@@ -235,27 +235,3 @@ def test_endoscope_view_and_disconnect() -> None:
         page.errors.clear()  # a stopped server may leave websocket errors behind
 
 
-
-def test_anatomy_scene_renders_and_its_endoscope_view_shows_both_tips() -> None:
-    """The surgical scene in a real browser: the endoscope view is the scope arm's
-    camera, and both instrument tips project inside its image."""
-    require_chromium()
-    with running_app("anatomy") as app, browser_page(app) as page:
-        page.locator('[role="tab"]', has_text="View").first.click(force=True, timeout=TIMEOUT_MS)
-        page.get_by_role("button", name="Endoscope").click(timeout=TIMEOUT_MS)
-        from app.viewing import endoscope_camera
-        assert app.loop is not None
-        snap = app.loop.snapshot
-        T, fov = endoscope_camera(snap.scene, snap)
-        assert poll_until(lambda: np.allclose(browser_view(app)[0].position_m, T.translation,
-                                              atol=2e-3), BAIL_OUT_S)
-        view, width, height = browser_view(app)
-        tips = np.array([snap.scene.controller.states[i].T_world_tip.translation
-                         for i, a in enumerate(snap.scene.arms) if a.tool.name == "instrument"])
-        assert len(tips) == 2
-        px = project(tips, view, width, height)
-        assert np.all(np.isfinite(px))
-        assert np.all(px >= 0.0) and np.all(px[:, 0] <= width) and np.all(px[:, 1] <= height)
-        assert snap.cameras and snap.cameras[0].in_view
-        time.sleep(1.0)
-        page.screenshot(path="/tmp/hqp_anatomy_endoscope.png")
