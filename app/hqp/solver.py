@@ -55,9 +55,13 @@ _PROX_EPS = 1e-4
 solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
 _DAQP_ITER_LIMIT = 1000
 """DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
-_ACCEPT_TOL = 1e-6
+_ACCEPT_TOL = 1e-4
 """How far a level's answer may miss the box, the kept inequalities and the hard
-levels' rows before it is refused (:meth:`HierarchicalQP._breaks_higher_levels`)."""
+levels' rows before it is refused (:meth:`HierarchicalQP._breaks_higher_levels`),
+in rad/s or the rows' units, scaled by ``1 + |step|``.  Far above the solvers' own
+tolerances (the relaxed DAQP attempt may miss by :data:`_RELAXED_TOL`; at 1e-6 a
+20-minute soak refused 3 098 such answers), far below what it is there to catch
+(a 1e100 weight's iterate outside the box by 3 rad/s)."""
 _ACTIVE_SET_ITER = 200
 """Iteration cap of the primal active-set fallback (one null-space solve each)."""
 
@@ -334,7 +338,7 @@ class HierarchicalQP:
                               lower: np.ndarray, upper: np.ndarray) -> str:
         """Why level ``p``'s step must not be taken ("" if it may): the new joint
         velocity leaves the box, or a higher level's kept inequality, or changes a hard
-        level's task rows, by more than :data:`_ACCEPT_TOL` (1e-6, in rad/s or the rows'
+        level's task rows, by more than :data:`_ACCEPT_TOL` (1e-4, in rad/s or the rows'
         units, scaled by ``1 + |step|``).  An exact solution never does; the checks
         cost a few small products and run only after an iterative solve."""
         new = dq + step
