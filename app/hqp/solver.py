@@ -117,9 +117,12 @@ class HqpResult:
     budget ran out): ``dq`` is then the solution of the levels above it."""
 
 
-CYCLE_TIME_BUDGET_S = 0.05
+CYCLE_TIME_BUDGET_S = 0.1
 """Default CPU-time budget of one cycle's iterative QPs [s] (the calling thread's CPU
-time, so preemption on a loaded machine does not count).  ``python -m app sweep``
+time, so preemption on a loaded machine does not count).  100 ms: the whole fallback
+chain of one degenerate level (DAQP, 200 active-set iterations, DAQP proximal and
+relaxed) took over 50 ms of CPU on a slow day of our machine (a closed-loop test
+lost a cycle to a 50 ms budget).  ``python -m app sweep``
 sets it to infinity in its workers, so that a seed reproduces its row exactly even
 where a run on a slower machine would spend its budget (:mod:`app.sim.sweep`)."""
 
