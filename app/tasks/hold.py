@@ -10,24 +10,12 @@ whatever freedom the avoidance leaves.
 
 from __future__ import annotations
 
-import numpy as np
-
-from app.tasks.base import Task
-from app.tasks.tracking import pose_rows_per_arm, pose_value, tracked_rows
+from app.tasks.tracking import Tracking
 
 
-class Hold(Task):
-    """The tracked rows of every arm, weight 1 where ``beta_arm >= 1``, else 0."""
+class Hold(Tracking):
+    """The tracked rows of every arm, weight 1 where ``beta_arm >= 1``, else 0
+    (the same rows and value as :class:`~app.tasks.tracking.Tracking`)."""
 
     name = "hold"
-
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
-        return pose_rows_per_arm(cfg) * cfg.n_arms
-
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
-             w: np.ndarray) -> None:
-        tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
-                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, 1, J, b, w)
-
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
-        return pose_value(cfg, 0, pose_rows_per_arm(cfg))
+    weighting = 1

@@ -66,6 +66,8 @@ class Tracking(Task):
     """Every arm's tracked tip rows, weight ``1 - beta_arm``."""
 
     name = "tracking"
+    weighting = 0
+    """How :func:`tracked_rows` weights the rows (0: ``1 - beta_arm``)."""
 
     def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
         return pose_rows_per_arm(cfg) * cfg.n_arms
@@ -73,7 +75,7 @@ class Tracking(Task):
     def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
              w: np.ndarray) -> None:
         tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
-                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, 0, J, b, w)
+                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, self.weighting, J, b, w)
 
     def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
         return pose_value(cfg, 0, pose_rows_per_arm(cfg))
