@@ -343,6 +343,7 @@ class Panel:
                 h = self.server.gui.add_slider(f"{arm.name} grasp [rad]", lo, hi, 0.01,
                                                round(value, 2))
                 h.on_update(self._make_grasp_cb(i))
+                h.visible = hi > lo  # a laparoscope's grasp is locked: nothing to set
                 self._grasp.append(h)
                 self._valid_grasp.append(float(h.value))
         self._epoch = snap.epoch
