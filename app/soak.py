@@ -143,6 +143,8 @@ class SoakReport:
     rss_server_kb: tuple[int, int] = (0, 0)
     rss_control_kb: tuple[int, int] = (0, 0)
     control_pid: int = 0
+    control_priority: str = ""
+    """The control thread's scheduling priority (:attr:`LoopStats.priority`)."""
     load_average: tuple[float, float] = (math.nan, math.nan)
     problems: list[str] = field(default_factory=list)
 
@@ -170,6 +172,7 @@ class SoakReport:
             "draggers": self.config.draggers,
             "seed": self.config.seed,
             "control": self.config.control,
+            "control_priority": self.control_priority,
             "cycles": inv.cycles if inv else 0,
             "target_hz": self.target_hz,
             "rate_hz": {"mean": self.rate_mean_hz, "min": self.rate_min_hz,
@@ -201,7 +204,8 @@ class SoakReport:
         where = "in its own process" if c.control == "process" else "in a thread"
         out = [f"soak: {c.duration_s / 60.0:.2f} min ({self.wall_s:.0f} s wall), "
                f"{c.scenario.name}, {c.clients} client(s), {c.draggers} dragging, seed {c.seed}, "
-               f"control loop {where}"]
+               f"control loop {where}"
+               + (f" at {self.control_priority}" if self.control_priority else "")]
         if inv is not None:
             out.append(f"cycles {inv.cycles:,}; rate over 1 s windows: mean "
                        f"{self.rate_mean_hz:.1f} Hz, min {self.rate_min_hz:.1f} Hz, max "
@@ -553,6 +557,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
                and time.monotonic() - settle_from < 5.0 and loop.running):
             time.sleep(0.02)
         report.invariants = loop.snapshot.stats.invariants
+        report.control_priority = loop.snapshot.stats.priority
         report.rss_server_kb = (rss_start_server, rss_kb(os.getpid()))
         report.rss_control_kb = (report.rss_control_kb[0], rss_kb(report.control_pid))
         _check_alive(app, report)

@@ -434,21 +434,22 @@ class HierarchicalQP:
 
     def _try_daqp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                   up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok = _daqp_solve(H, g, C, lo, up)
-        return (x if ok else None), ("DAQP_SOLVED" if ok else "DAQP_REFUSED"), 0
+        x, ok, it = _daqp_solve(H, g, C, lo, up)
+        return (x if ok else None), ("DAQP_SOLVED" if ok else "DAQP_REFUSED"), it
 
     def _try_daqp_proximal(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                            lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok = _daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
-        return (x if ok else None), ("DAQP_PROXIMAL_SOLVED" if ok else "DAQP_PROXIMAL_REFUSED"), 0
+        x, ok, it = _daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
+        return (x if ok else None), ("DAQP_PROXIMAL_SOLVED" if ok else "DAQP_PROXIMAL_REFUSED"), it
 
     def _try_daqp_relaxed(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                           lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
         """The margin around ``z = 0`` widened to :data:`_RELAXED_TOL`: the result may
         exceed a kept row or the box by at most that much [rad/s, m/s]; the box is
         clipped after the cascade."""
-        x, ok = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL), np.maximum(up, _RELAXED_TOL))
-        return (x if ok else None), ("DAQP_RELAXED" if ok else "DAQP_RELAXED_REFUSED"), 0
+        x, ok, it = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
+                                np.maximum(up, _RELAXED_TOL))
+        return (x if ok else None), ("DAQP_RELAXED" if ok else "DAQP_RELAXED_REFUSED"), it
 
     def _try_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                        lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
@@ -512,8 +513,9 @@ def _primal_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarr
 
 
 def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                up: np.ndarray, eps_prox: float = -1e-6) -> tuple[np.ndarray, bool]:
-    """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP; ``(x, success)``.
+                up: np.ndarray, eps_prox: float = -1e-6) -> tuple[np.ndarray, bool, int]:
+    """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP;
+    ``(x, success, iterations)``.
 
     ``eps_prox > 0`` runs DAQP's proximal-point iterations (they converge to the
     same minimiser); the default is DAQP's own automatic choice.  Iterations are
@@ -522,7 +524,8 @@ def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     big = _INF_HALF
     lo_d = np.where(lo < -big, -1e30, lo)
     up_d = np.where(up > big, 1e30, up)
-    x, _, exitflag, _ = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9, eps_prox=eps_prox,
-                                   iter_limit=_DAQP_ITER_LIMIT)
+    x, _, exitflag, info = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9,
+                                      eps_prox=eps_prox, iter_limit=_DAQP_ITER_LIMIT)
     x = np.asarray(x, dtype=float)
-    return x, bool(exitflag >= 1 and np.all(np.isfinite(x)))
+    iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
+    return x, bool(exitflag >= 1 and np.all(np.isfinite(x))), iterations

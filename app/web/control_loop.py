@@ -48,7 +48,7 @@ from app.web.inputs import (
     StartRecording,
 )
 from app.web.invariants import InvariantMonitor, InvariantSummary
-from app.web.pacing import Pacer, RateMeter
+from app.web.pacing import Pacer, RateMeter, raise_thread_priority
 from app.web.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
 
 if TYPE_CHECKING:
@@ -199,6 +199,7 @@ class ControlLoop:
         self._failed = 0
         self._stats = EMPTY_STATS
         self._stats_t = 0.0
+        self._priority = ""
         self.scene_overrides = self._overrides
         """The overrides the running scene was built with."""
         self.cycles_run = 0
@@ -311,6 +312,7 @@ class ControlLoop:
 
     # --------------------------------------------------------------- the loop
     def _run(self) -> None:
+        self._priority = raise_thread_priority()
         self._pacer.restart()
         while not self._stop.is_set():
             try:
@@ -688,6 +690,7 @@ class ControlLoop:
             invariants=self._monitor.summary(),
             slowest_step=_describe_step(max(self._slow_now, self._slow_prev,
                                             key=lambda s: s[0])),
+            priority=self._priority,
         )
 
 

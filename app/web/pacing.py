@@ -13,9 +13,15 @@ simulated time by one period per cycle regardless.
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from collections.abc import Callable
 from typing import NamedTuple
+
+CONTROL_NICENESS = -10
+"""Scheduling niceness asked for the control thread: on a shared core the control
+loop should win over the web server, the publisher and anything else of ours."""
 
 
 class PacerCounters(NamedTuple):
@@ -32,6 +38,31 @@ class PacerCounters(NamedTuple):
     overruns: int
     dropped: int
     wake_late_max_s: float
+
+
+def raise_thread_priority(niceness: int = CONTROL_NICENESS) -> str:
+    """Give the calling thread a higher scheduling priority, where permitted.
+
+    Linux schedules threads as tasks, so this changes the calling thread only
+    (threads it starts later inherit it).  A lower niceness needs root or
+    ``CAP_SYS_NICE`` (a default Docker container has neither); without it the
+    thread keeps its priority and the answer says so.
+
+    Returns:
+        what the thread runs at, for the loop's statistics ("nice -10" or
+        "nice 0 (raising it was not permitted)").
+    """
+    tid = threading.get_native_id()
+    try:
+        if os.getpriority(os.PRIO_PROCESS, tid) > niceness:
+            os.setpriority(os.PRIO_PROCESS, tid, niceness)
+    except (OSError, AttributeError):
+        try:
+            now = os.getpriority(os.PRIO_PROCESS, tid)
+        except (OSError, AttributeError):
+            return "default priority (unknown niceness)"
+        return f"nice {now} (raising it was not permitted)"
+    return f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
 
 
 class Pacer:

@@ -68,6 +68,8 @@ class LoopStats(NamedTuple):
         slowest_step: the window's slowest controller step, traced: wall and CPU
             time (CPU far below wall means the thread was preempted), the phases and
             every level that called a QP solver (status, iterations, time).
+        priority: the control thread's scheduling priority
+            (:func:`app.web.pacing.raise_thread_priority`).
     """
 
     target_hz: float
@@ -84,6 +86,7 @@ class LoopStats(NamedTuple):
     failed_solves: int
     invariants: InvariantSummary = EMPTY_SUMMARY
     slowest_step: str = ""
+    priority: str = ""
 
 
 EMPTY_STATS = LoopStats(0.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
