@@ -235,3 +235,54 @@ def test_endoscope_view_and_disconnect() -> None:
         page.errors.clear()  # a stopped server may leave websocket errors behind
 
 
+
+
+def page_camera_view(app: LiveApp) -> tuple[CameraView, float, float]:
+    """The page's camera from the orientation it reports (``wxyz``, OpenCV axes:
+    x right, y down, z forward), not from its look-at point: the image it draws."""
+    import pinocchio as pin
+
+    from app.viewing import camera_view_of
+
+    assert app.server is not None
+    cam = next(iter(app.server.get_clients().values())).camera
+    w, x, y, z = (float(v) for v in cam.wxyz)
+    T = pin.SE3(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix(),
+                np.array(cam.position, float))
+    return camera_view_of(T, float(cam.fov)), float(cam.image_width), float(cam.image_height)
+
+
+def test_anatomy_scene_renders_and_its_endoscope_view_shows_both_tips() -> None:
+    """The surgical scene in a real page: the endoscope button puts the browser camera
+    at the scope arm's camera with its field of view, and the page's own camera (as
+    it reports it) sees both instrument tips inside the canvas, in front of it."""
+    require_chromium()
+    with running_app("anatomy") as app, browser_page(app) as page:
+        assert app.loop is not None
+        scene = app.loop.snapshot.scene
+        tools = [i for i, a in enumerate(scene.arms) if a.camera_frame is None]
+        assert len(tools) == 2 and len(scene.arms) == 3
+        page.locator('[role="tab"]', has_text="View").first.click(force=True, timeout=TIMEOUT_MS)
+        page.get_by_role("button", name="Endoscope").click(timeout=TIMEOUT_MS)
+        from app.viewing import endoscope_camera
+
+        def at_scope() -> bool:
+            T, _ = endoscope_camera(app.loop.snapshot.scene, app.loop.snapshot)  # type: ignore[union-attr]
+            return bool(np.allclose(browser_view(app)[0].position_m, T.translation, atol=2e-3))
+
+        assert poll_until(at_scope, BAIL_OUT_S)
+        _, fov = endoscope_camera(app.loop.snapshot.scene, app.loop.snapshot)
+        view, w, h = page_camera_view(app)
+        assert view.fov_rad == pytest.approx(fov, abs=1e-3)
+        tips = np.array([app.loop.snapshot.arms[i].T_world_tip.translation for i in tools])
+        depth = (tips - view.position_m) @ (view.look_at_m - view.position_m)
+        assert np.all(depth > 0.0), "a tip is behind the endoscope"
+        px = project(tips, view, w, h)
+        assert np.all(np.isfinite(px)), px
+        margin = np.array([0.1 * w, 0.1 * h])
+        assert np.all(px >= margin) and np.all(px <= np.array([w, h]) - margin), \
+            f"tips at {px.round()} px of a {w:.0f} x {h:.0f} canvas"
+        page.screenshot(path="/tmp/hqp_anatomy_endoscope_view.png")
+        # This Chromium draws with SwiftShader: the page said so and was given the
+        # cheap drawing (app.web.view.CameraDirector.fast_drawing).
+        assert app.camera is not None and app.camera.software_clients()

@@ -61,7 +61,11 @@ distance), with its distance in mm; the thin line in the arm's colour is the tip
 actual path, the scripted (desired) path is drawn beside it.
 
 **Status**: green tracking, blue avoiding (pair and distance), amber unreachable
-(what blocks it), red contact or a failed solve, grey disconnected."""
+(what blocks it), red contact or a failed solve, grey disconnected.
+
+**Without a GPU** (the browser draws WebGL in software) the page is drawn plainly:
+no reflections, no shadows, no abdominal wall, so that it still updates several
+times a second."""
 VIEW_HELP = ("*Focus* frames the site; *Endoscope* looks through the laparoscope (its "
              "frustum is drawn in the scene). Each browser tab keeps its own view, also "
              "over a reload of the same scenario.")

@@ -79,6 +79,9 @@ OBSTACLE_RGB = meshes.OBSTACLE_RGB
 TARGET_GIZMO_SCALE_M = 0.022
 """Arrow length of a target gizmo [m]: a few cm at the site, smaller than the
 targets' spacing so two gizmos never cover each other."""
+WALL_NODE = "/body/abdominal_wall"
+"""The abdominal wall surface (hidden on pages drawn without a GPU, see
+:meth:`app.web.view.CameraDirector.fast_drawing`)."""
 OBSTACLE_GIZMO_SCALE_M = 0.018
 """Arrow length of an obstacle gizmo [m]."""
 OBSTACLE_GIZMO_LIFT_M = 0.0
@@ -208,7 +211,7 @@ class SceneView:
         self._keep(sc.add_grid("/floor", 2.4, 1.6, cell_size=0.1, section_size=0.5,
                                position=(0.0, 0.0, base_z), shadow_opacity=0.2))
         wall = meshes.abdominal_wall_mesh(trocars)
-        self._keep(sc.add_mesh_simple("/body/abdominal_wall", wall.vertices, wall.faces,
+        self._keep(sc.add_mesh_simple(WALL_NODE, wall.vertices, wall.faces,
                                       color=wall.rgb, opacity=0.12, side="double",
                                       cast_shadow=False, receive_shadow=False))
         for i, arm in enumerate(scene.arms):

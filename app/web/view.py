@@ -36,6 +36,7 @@ from app.viewing import (
     frame_site,
     tool_direction,
 )
+from app.web.scene import WALL_NODE
 from app.web.snapshot import Snapshot
 
 PAGE_TITLE = "HQP surgical teleoperation"
@@ -46,6 +47,12 @@ HEARTBEAT_PERIOD_S = 0.5
 """The server rewrites the status line's heartbeat this often [s]."""
 STALE_S = 2.5
 """The page shows "Disconnected" when the heartbeat is older than this [s]."""
+RENDERER_KEY = "hqp-renderer"
+"""localStorage key the page script writes: ``software`` or ``gpu``."""
+VISER_STORAGE_PREFIX = "viser-user:"
+"""viser's namespace of the keys its ``local_storage`` API reads (its client's
+``LOCAL_STORAGE_PREFIX``, verified with viser 1.1.1)."""
+FAST_LIGHT_NODE = "/fast_drawing_light"
 ENDOSCOPE_ASPECT = 4.0 / 3.0
 FRUSTUM_SCALE_M = 0.012
 
@@ -56,6 +63,15 @@ PAGE_SCRIPT = """
   const title = %(title)s;
   const stale = %(stale_ms)d;
   document.title = title;
+  // Which renderer draws this page: a software WebGL (SwiftShader, llvmpipe) draws the
+  // scene at a few frames per second at best, and every status change waits for a frame.
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    const ext = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    const name = ext ? String(gl.getParameter(ext.UNMASKED_RENDERER_WEBGL)) : "";
+    localStorage.setItem(%(renderer_key)s,
+      /swiftshader|llvmpipe|software|softpipe/i.test(name) ? "software" : "gpu");
+  } catch (e) { /* no WebGL or no storage: full drawing */ }
   new MutationObserver(function () {
     if (document.title !== title) { document.title = title; }
   }).observe(document.querySelector("title") || document.head,
@@ -94,7 +110,8 @@ PAGE_SCRIPT = """
 
 def page_script() -> str:
     """The script :class:`CameraDirector` sends every page (see the module docstring)."""
-    return PAGE_SCRIPT % {"title": json.dumps(PAGE_TITLE), "stale_ms": int(STALE_S * 1e3)}
+    return PAGE_SCRIPT % {"title": json.dumps(PAGE_TITLE), "stale_ms": int(STALE_S * 1e3),
+                          "renderer_key": json.dumps(VISER_STORAGE_PREFIX + RENDERER_KEY)}
 
 
 def _tips(snap: Snapshot) -> list[np.ndarray]:
@@ -123,6 +140,7 @@ class CameraDirector:
         self._frustum: viser.CameraFrustumHandle | None = None
         self._moving_scope = False
         self._scope_pose: np.ndarray | None = None
+        self._software: set[int] = set()
         server._websock_server.queue_message(  # viser's own message (it loads plotly so)
             _messages.RunJavascriptMessage(source=page_script()))
 
@@ -138,8 +156,11 @@ class CameraDirector:
         ic.up = tuple(view.up)
         ic.fov = view.fov_rad
         ic.near = 0.005
+        software = self.software_clients()
         for client in list(self.server.get_clients().values()):
             self._apply(client, view)
+            if client.client_id in software:  # the new scene has its own wall node
+                self.fast_drawing(client)
         self._moving_scope = any(getattr(a, "camera_frame", None) is not None
                                  for a in snap.scene.arms)
         T, fov = endoscope_camera(snap.scene, snap)
@@ -174,6 +195,14 @@ class CameraDirector:
             scene, view = self._scene, self._default
         if scene is None or view is None:
             return
+        try:
+            software = client.local_storage.get_item(RENDERER_KEY, timeout=3.0) == "software"
+        except (RuntimeError, TimeoutError):
+            software = False
+        if software:
+            with self._lock:
+                self._software.add(client.client_id)
+            self.fast_drawing(client)
         stored: CameraView | None = None
         try:
             raw = client.local_storage.get_item(STORAGE_KEY, timeout=3.0)
@@ -205,6 +234,32 @@ class CameraDirector:
 
     def forget(self, client: viser.ClientHandle) -> None:
         self._stored_at.pop(client.client_id, None)
+        with self._lock:
+            self._software.discard(client.client_id)
+
+    def software_clients(self) -> set[int]:
+        """Ids of the connected clients whose page draws with a software WebGL."""
+        with self._lock:
+            return set(self._software)
+
+    @staticmethod
+    def fast_drawing(client: viser.ClientHandle) -> None:
+        """Draw ``client``'s scene cheaply: no environment map, no shadows, no
+        abdominal wall (a large translucent surface), a hemisphere light instead.
+
+        For pages drawn by a software WebGL (no GPU: headless browsers, many
+        remote desktops).  Measured in headless Chromium with SwiftShader, teleop
+        scene, 956x800 canvas: 0.6 frames/s with viser's default drawing, 5 with
+        the environment map and shadows off, 11 with the wall hidden too; a status
+        change is seen one frame after it arrives.  Per client: a page with a GPU
+        keeps the full drawing.
+        """
+        client.scene.configure_environment_map(None)
+        client.scene.configure_default_lights(True, cast_shadow=False)
+        client.scene.add_light_hemisphere(FAST_LIGHT_NODE, sky_color=(255, 255, 255),
+                                          ground_color=(120, 120, 120), intensity=2.0)
+        client._websock_connection.queue_message(  # viser has no per-client visibility API
+            _messages.SetSceneNodeVisibilityMessage(WALL_NODE, False))
 
     @staticmethod
     def _apply(client: viser.ClientHandle, view: CameraView) -> None:
