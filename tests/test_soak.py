@@ -42,8 +42,7 @@ def stepped() -> tuple[ControlLoop, list[np.ndarray], StepResult]:
 
 def monitor_for(loop: ControlLoop) -> InvariantMonitor:
     c = loop._controller
-    return InvariantMonitor(loop._scene.arms, c.collision.safety_distance_m,
-                            [p.label for p in c.pairs])
+    return InvariantMonitor(loop._scene.arms, c.settings.safety_m, [p.label for p in c.pairs])
 
 
 def with_arm(res: StepResult, i: int, **changes: float) -> StepResult:
@@ -120,6 +119,32 @@ def test_contacts_must_be_reported(
     assert not m.observe(q, replace(close, contacts=[]))
     s = m.summary()
     assert s.unreported_contacts == 1 and "left.jaw|ball" in s.first_violation
+
+
+def test_contacts_are_judged_by_each_pairs_own_safety_distance() -> None:
+    """The anatomy scene: a bowel loop's 3 mm and the vessel's 8 mm, beside the 5 mm of
+    the rest.  4 mm from a bowel loop is no contact (the controller does not report
+    one and the monitor must not ask for it); 6 mm from the vessel is one."""
+    loop = ControlLoop(load_scene(scenario_path("anatomy"), ()), InputSlot())
+    c = loop._controller
+    q = [qi.copy() for qi in loop._q]
+    res = c.step(q, loop._targets(0.0), loop._obstacle_samples())
+    labels = [p.label for p in c.pairs]
+    m = monitor_for(loop)
+    bowel, vessel = labels.index("left.jaw|bowel1"), labels.index("left.jaw|vessel")
+    assert c.settings.safety_m[bowel] == pytest.approx(0.003)
+    assert c.settings.safety_m[vessel] == pytest.approx(0.008)
+    for k, d_m, contact in ((bowel, 0.004, False), (vessel, 0.006, True)):
+        dist = np.full_like(res.batch.distance_m, 0.05)
+        dist[k] = d_m
+        near = with_arm(replace(res, batch=replace(res.batch, distance_m=dist)), 0,
+                        min_distance_m=d_m)
+        assert m.observe(q, replace(near, contacts=[])) is not contact
+        assert m.observe(q, replace(near, contacts=[labels[k]]))
+    s = m.summary()
+    assert s.unreported_contacts == 1 and "left.jaw|vessel" in s.first_violation
+    with pytest.raises(ValueError, match="safety distances for"):
+        m.configure(loop._scene.arms, np.zeros(3), labels)
 
 
 def test_configure_keeps_the_counters(

@@ -238,7 +238,7 @@ class ControlLoop:
         self._block_qp_max = 0.0
         self._dirty = True
         self.history = PlotHistory(PLOT_COLUMNS, 2)
-        self._monitor = InvariantMonitor(scene.arms, scene.controller.collision.safety_distance_m,
+        self._monitor = InvariantMonitor(scene.arms, scene.controller.settings.safety_m,
                                          [p.label for p in scene.controller.pairs])
         self._snapshot: Snapshot
         self._install(scene, scene.controller)
@@ -559,7 +559,7 @@ class ControlLoop:
     def _configure_monitor(self) -> None:
         """Point the invariant monitor at the running controller (counters kept)."""
         c = self._controller
-        self._monitor.configure(self._scene.arms, c.collision.safety_distance_m,
+        self._monitor.configure(self._scene.arms, c.settings.safety_m,
                                 [p.label for p in c.pairs])
 
     def _targets(self, t: float) -> list[TargetSample]:

@@ -101,11 +101,13 @@ class InvariantMonitor:
 
     Args:
         arms: the arm models (their joint limits).
-        safety_distance_m: the controller's safety distance [m].
+        safety_distance_m: the controller's safety distance [m]: one for every pair, or
+            each pair's own ((P,), the controller's ``settings.safety_m``: an organ
+            may have its own, see :class:`app.config.Settings`).
         pair_labels: label of every collision pair, in the controller's order.
     """
 
-    def __init__(self, arms: Sequence[ArmModel], safety_distance_m: float,
+    def __init__(self, arms: Sequence[ArmModel], safety_distance_m: float | np.ndarray,
                  pair_labels: Sequence[str]) -> None:
         self.cycles = 0
         self.max_rcm_error_m = 0.0
@@ -124,11 +126,12 @@ class InvariantMonitor:
         self._buf = np.zeros(0)
         self._nq = 0
         self._driven: tuple[int, ...] = ()
-        self._safety = 0.0
+        self._safety = np.zeros(0)
+        self._safety_max = 0.0
         self._labels: tuple[str, ...] = ()
         self.configure(arms, safety_distance_m, pair_labels)
 
-    def configure(self, arms: Sequence[ArmModel], safety_distance_m: float,
+    def configure(self, arms: Sequence[ArmModel], safety_distance_m: float | np.ndarray,
                   pair_labels: Sequence[str]) -> None:
         """Adopt new limits, safety distance [m] and pairs; the counters are kept."""
         lower = np.concatenate([a.q_lower[:a.n_driven] for a in arms])
@@ -140,8 +143,16 @@ class InvariantMonitor:
                                      np.full(n_dq, _NO_BOUND)])
         self._nq = lower.size
         self._buf = np.empty_like(self._mid)
-        self._safety = float(safety_distance_m)
         self._labels = tuple(pair_labels)
+        safety = np.asarray(safety_distance_m, dtype=float)
+        self._safety = np.broadcast_to(safety, (len(self._labels),)).copy() if safety.ndim == 0 \
+            else safety.copy()
+        if self._safety.shape != (len(self._labels),):
+            raise ValueError(f"{self._safety.size} safety distances for "
+                             f"{len(self._labels)} pairs")
+        # The per-cycle check compares the smallest distance with the largest safety
+        # distance; only then are the pairs looked at one by one.
+        self._safety_max = float(self._safety.max()) if self._safety.size else 0.0
 
     # ------------------------------------------------------------ per cycle
     def observe(self, q: Sequence[np.ndarray], res: StepResult) -> bool:
@@ -178,7 +189,7 @@ class InvariantMonitor:
             self.failed_solves += 1
             if not self.first_failure:
                 self.first_failure = f"cycle {self.cycles}: {res.message}"
-        if dmin < self._safety:
+        if dmin < self._safety_max:
             held = self._check_contacts(res) and held
         return held
 
@@ -206,9 +217,12 @@ class InvariantMonitor:
             self.contact_cycles += 1
         listed = set(res.contacts)
         labels = self._labels
-        missing = [labels[k] if k < len(labels) else f"pair {k}"
-                   for k in np.flatnonzero(res.batch.distance_m < self._safety)
-                   if k >= len(labels) or labels[k] not in listed]
+        dist = res.batch.distance_m
+        if dist.shape != self._safety.shape:
+            return self._violation("contact", f"{dist.size} pair distances for "
+                                   f"{self._safety.size} pairs")
+        missing = [labels[k] for k in np.flatnonzero(dist < self._safety)
+                   if labels[k] not in listed]
         if missing:
             return self._violation("contact", "unreported contact " + ", ".join(missing))
         return True
