@@ -240,3 +240,31 @@ def frame_site(scene: Scene, tips_m: Sequence[np.ndarray], direction: np.ndarray
     return frame_points(np.vstack([core, rest]),
                         VIEW_DIRECTIONS["default"] if direction is None else direction,
                         fov_rad=fov_rad, aspect=aspect, fill=fills)
+
+
+PORTRAIT_BAND = 0.45
+"""On a portrait canvas (a phone) the site is framed into this top fraction of the
+height: the panel opens as a sheet over the lower part."""
+
+
+def frame_site_above(scene: Scene, tips_m: Sequence[np.ndarray], aspect: float,
+                     band: float = PORTRAIT_BAND, fov_rad: float = DEFAULT_FOV_RAD
+                     ) -> CameraView:
+    """:func:`frame_site`, but with the site in the top ``band`` of the canvas height.
+
+    Framed for a canvas of the same width and ``band`` of the height (vertical
+    field of view ``v'`` with ``tan(v'/2) = band tan(v/2)``, aspect ``aspect/band``),
+    then camera and look-at are moved down along the image's up direction by
+    ``(1 - band) D tan(v/2)`` (``D`` the viewing distance), which puts the look-at
+    point of the band's view at normalised height ``1 - band``: the middle of the band.
+    """
+    if not 0.0 < band <= 1.0:
+        raise ValueError(f"band must be in (0, 1], got {band}")
+    tan_v = math.tan(0.5 * fov_rad)
+    band_fov = 2.0 * math.atan(band * tan_v)
+    view = frame_site(scene, tips_m, aspect=aspect / band, fov_rad=band_fov)
+    forward, _, image_up = _basis(view.position_m - view.look_at_m, view.up)
+    distance = float(np.linalg.norm(view.look_at_m - view.position_m))
+    shift = -(1.0 - band) * distance * tan_v * image_up
+    return CameraView(view.position_m + shift, view.look_at_m + shift, view.up, float(fov_rad))
+

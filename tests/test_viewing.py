@@ -83,3 +83,25 @@ def test_the_scope_camera_sees_both_instrument_tips() -> None:
     px = project(tips, view, 1280, 800)
     assert len(px) == 2 and np.all(np.isfinite(px))
     assert np.all(px >= [0.0, 0.0]) and np.all(px <= [1280.0, 800.0])
+
+
+@pytest.mark.parametrize("band", [0.3, 0.45, 0.7, 1.0])
+def test_site_framed_into_the_top_band_of_a_portrait_canvas(band: float) -> None:
+    """Every tip and target lies inside the top ``band`` of a 390 x 844 canvas, at most
+    the band's height apart from its middle, and inside the canvas' width; band 1 is
+    the plain framing."""
+    from app.viewing import frame_site, frame_site_above
+
+    scene = load_scene(scenario_path("teleop"), ())
+    tips = [t.sample(0.0).T_world_target.translation for t in scene.trajectories]
+    w, h = 390.0, 844.0
+    view = frame_site_above(scene, tips, aspect=w / h, band=band)
+    px = project(np.array(tips), view, w, h)
+    assert np.all(np.isfinite(px))
+    assert np.all(px[:, 1] >= 0.0) and np.all(px[:, 1] <= band * h), px
+    assert np.all(px[:, 0] >= 0.0) and np.all(px[:, 0] <= w), px
+    if band == 1.0:
+        plain = frame_site(scene, tips, aspect=w / h)
+        np.testing.assert_allclose(view.position_m, plain.position_m, atol=1e-12)
+    with pytest.raises(ValueError, match="band"):
+        frame_site_above(scene, tips, aspect=w / h, band=0.0)

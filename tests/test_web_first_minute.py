@@ -70,7 +70,7 @@ def test_initial_camera_frames_the_tips_of_every_scenario(scenario: str) -> None
 
 # ------------------------------------------------------------------ browser
 @contextmanager
-def browser_page(app: LiveApp) -> Iterator[Any]:
+def browser_page(app: LiveApp, viewport: tuple[int, int] = (W, H)) -> Iterator[Any]:
     require_chromium()
     from playwright.sync_api import sync_playwright
 
@@ -80,7 +80,7 @@ def browser_page(app: LiveApp) -> Iterator[Any]:
             args=["--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
                   "--enable-unsafe-swiftshader", "--disable-dev-shm-usage"])
         try:
-            page = browser.new_page(viewport={"width": W, "height": H})
+            page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
             errors: list[str] = []
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.goto(app.url, timeout=TIMEOUT_MS)
@@ -286,3 +286,23 @@ def test_anatomy_scene_renders_and_its_endoscope_view_shows_both_tips() -> None:
         # This Chromium draws with SwiftShader: the page said so and was given the
         # cheap drawing (app.web.view.CameraDirector.fast_drawing).
         assert app.camera is not None and app.camera.software_clients()
+
+
+def test_phone_sized_page_frames_the_site_above_the_panel() -> None:
+    """On a portrait phone-sized page viser opens the panel as a sheet over the lower
+    part of the canvas: the site is framed into the top part, so both tips are seen
+    above the sheet (the page's own camera, as it reports it)."""
+    require_chromium()
+    with running_app("teleop") as app, browser_page(app, viewport=(390, 844)) as page:
+        assert app.loop is not None
+        tips = np.array([a.T_world_tip.translation for a in app.loop.snapshot.arms])
+
+        def framed() -> bool:
+            view, w, h = page_camera_view(app)
+            px = project(tips, view, w, h)
+            return bool(np.all(np.isfinite(px)) and np.all(px[:, 1] < 0.5 * h)
+                        and np.all((px[:, 0] > 0.05 * w) & (px[:, 0] < 0.95 * w)))
+
+        assert poll_until(framed, BAIL_OUT_S), page_camera_view(app)
+        box = page.locator("canvas").first.bounding_box()
+        assert box["height"] > box["width"]

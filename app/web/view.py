@@ -34,6 +34,7 @@ from app.viewing import (
     camera_view_of,
     endoscope_camera,
     frame_site,
+    frame_site_above,
     tool_direction,
 )
 from app.web.scene import WALL_NODE
@@ -214,7 +215,7 @@ class CameraDirector:
                     stored = CameraView(vals[0], vals[1], vals[2], view.fov_rad)
         except (RuntimeError, TimeoutError, ValueError, KeyError, TypeError):
             stored = None
-        self._apply(client, stored if stored is not None else view)
+        self._apply(client, stored if stored is not None else self._framing_for(client, view))
 
         @client.camera.on_update
         def _(cam: viser.CameraHandle) -> None:
@@ -231,6 +232,19 @@ class CameraDirector:
             if all(math.isfinite(v) for vs in vectors.values() for v in vs):
                 client.local_storage.set_item(STORAGE_KEY, json.dumps(
                     {"scenario": _key(current), **vectors}))
+
+    def _framing_for(self, client: viser.ClientHandle, view: CameraView) -> CameraView:
+        """``view``, or on a portrait canvas (a phone, where the panel is a sheet over
+        the lower part) the site framed into the canvas' top part
+        (:func:`app.viewing.frame_site_above`)."""
+        cam = client.camera
+        if not getattr(cam, "_state", None) or cam._state.update_timestamp == 0.0:
+            return view  # the page has not reported its canvas yet
+        w, h = float(cam.image_width), float(cam.image_height)
+        scene, snap = self._scene, self._snap
+        if not (w > 0.0 and h > w) or scene is None or snap is None:
+            return view
+        return frame_site_above(scene, _tips(snap), aspect=w / h)
 
     def forget(self, client: viser.ClientHandle) -> None:
         self._stored_at.pop(client.client_id, None)
@@ -300,6 +314,8 @@ class CameraDirector:
         view = self.preset(name)
         if client is None or view is None:
             return False
+        if name == "focus":
+            view = self._framing_for(client, view)
         self._apply(client, view)
         return True
 
