@@ -104,6 +104,10 @@ class Settings:
             damper influence distances [m]: the collision configuration's, or for an
             obstacle with its own safety distance that one, with the configuration's
             ramp widths above it.
+        far_m: (P,) beyond this distance a pair acts on nothing, by a margin
+            (the larger of its activation and influence distances plus
+            :data:`app.tasks.collision.COHERENCE_BAND_M`): it need not be measured
+            every cycle (:class:`app.tasks.collision.PairCoherence`) [m].
     """
 
     tasks: TaskConfig
@@ -119,6 +123,7 @@ class Settings:
     safety_m: np.ndarray
     activation_m: np.ndarray
     influence_m: np.ndarray
+    far_m: np.ndarray
 
     @staticmethod
     def derive(tasks: TaskConfig, collision: CollisionConfig, dt_s: float,
@@ -126,6 +131,7 @@ class Settings:
         """The settings for the records; ``own_safety_m`` (P,) holds a pair's own safety
         distance [m] (NaN: the collision configuration's)."""
         from app.tasks.base import discrete_rate_per_s
+        from app.tasks.collision import COHERENCE_BAND_M
 
         # The damper bound xi (d - d_s) / (d_i - d_s) is a rate xi / (d_i - d_s) times
         # the margin; discretise that rate and express it as xi again.
@@ -143,7 +149,8 @@ class Settings:
                         discrete_rate_per_s(tasks.collision_gain_per_s, dt_s),
                         discrete_rate_per_s(tasks.tracking_gain_per_s, dt_s),
                         discrete_rate_per_s(tasks.joint_centering_gain_per_s, dt_s),
-                        xi, ~is_tool_tool | collision.tool_tool, safety, activation, influence)
+                        xi, ~is_tool_tool | collision.tool_tool, safety, activation, influence,
+                        np.maximum(activation, influence) + COHERENCE_BAND_M)
 
 
 @dataclass(frozen=True)

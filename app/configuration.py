@@ -28,6 +28,7 @@ from app.tasks.base import vec_norm
 from app.tasks.collision import (
     CollisionPair,
     PairBatch,
+    PairCoherence,
     PairIndex,
     beta_transition,
     evaluate_pairs,
@@ -149,6 +150,7 @@ class Configuration:
             else float(p.obstacle.spec.safety_distance_m) for p in pairs])
         """Per pair the obstacle's own safety distance [m] (NaN: the configuration's)."""
         self._pair_index = PairIndex(pairs)
+        self.coherence = PairCoherence(pairs, self.capsules, self.obstacles)
         self.member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
         """``member[i, p]``: pair ``p`` involves arm ``i``."""
         for k, p in enumerate(pairs):
@@ -160,6 +162,7 @@ class Configuration:
         self._uniform = bool(k) and self.columns.uniform
         self._nc0 = W
         self._motion = np.zeros((len(self.obstacles), 9))
+        self._rotations = np.tile(np.eye(3), (len(self.obstacles), 1, 1))
         self.R_shaft = np.zeros((k, 3, 3))
         self.p_shaft_m = np.zeros((k, 3))
         self.J_shaft = np.zeros((k, 6, W))
@@ -205,17 +208,27 @@ class Configuration:
             self.q_driven = np.concatenate([st.q[:st.arm.n_driven] for st in states])
         self.q_m = q
 
-    def update_pairs(self, obstacles: list[ObstacleSample]) -> PairBatch:
-        """Distances and Jacobian rows of every pair (kinematics must be current)."""
+    def update_pairs(self, obstacles: list[ObstacleSample],
+                     far_m: np.ndarray | None = None) -> PairBatch:
+        """Distances and Jacobian rows of every pair (kinematics must be current).
+
+        With ``far_m`` (the settings' :attr:`~app.config.Settings.far_m`), pairs beyond
+        it are measured only when they may have come closer
+        (:class:`~app.tasks.collision.PairCoherence`); without, every pair is
+        measured (finite differences of the distances need that)."""
         motion = self._motion
+        rotations = self._rotations
         for k, (shape, ob) in enumerate(zip(self.obstacles, obstacles, strict=True)):
             shape.place(ob.centre_m, ob.rotation)
+            if far_m is not None:
+                rotations[k] = (ob.rotation if ob.rotation is not None
+                                else shape.transform.getRotation())
             row = motion[k]
             row[0:3] = ob.velocity_m_s
             row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
             row[6:9] = ob.centre_m
         self.batch = evaluate_pairs(self.pairs, self.states, motion, self.columns,
-                                    self._pair_index)
+                                    self._pair_index, self.coherence, far_m, rotations)
         return self.batch
 
     def update_pose(self, targets: list[TargetSample], pose: PoseTask) -> None:

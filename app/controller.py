@@ -196,6 +196,9 @@ class HqpController:
         shapes = [SphereShape(float(o)) if isinstance(o, (int, float)) else o for o in obstacles]
         names = obstacle_names or [f"obstacle{i}" for i in range(len(shapes))]
         self.config = Configuration(arms, trocars_m, shapes, names, tasks.tracking)
+        self.coherent_pairs = True
+        """Far pairs measured only when they may have come closer, in :meth:`step`
+        (:class:`~app.tasks.collision.PairCoherence`; the same joint velocities)."""
         cfg = self.config
         self.n = cfg.n
         self.columns = cfg.columns
@@ -298,7 +301,7 @@ class HqpController:
         cfg, settings = self.config, self.settings
         cfg.update_kinematics(q)
         t1 = time.perf_counter()
-        batch = cfg.update_pairs(obstacles)
+        batch = cfg.update_pairs(obstacles, settings.far_m if self.coherent_pairs else None)
         t2 = time.perf_counter()
         cfg.update_pose(targets, self.pose)
         cfg.update_manipulability()

@@ -251,3 +251,53 @@ def test_primal_active_set_is_optimal_on_projected_boxes(seed: int, rank: int,
     x, converged, _ = _primal_active_set(H, g, N, lo, up, np.zeros(n))
     assert converged
     assert _kkt_optimal(H, g, N, lo, up, x)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12))
+def test_box_fraction_is_the_largest_step_that_stays_in_the_box(seed: int, n: int) -> None:
+    from app.hqp.solver import _box_fraction
+
+    rng = np.random.default_rng(seed)
+    lower, upper = -rng.uniform(0.0, 2.0, n), rng.uniform(0.0, 2.0, n)
+    dq = rng.uniform(lower, upper)
+    step = rng.normal(0.0, 3.0, n) * (rng.random(n) < 0.8)
+    alpha = _box_fraction(dq, step, lower, upper)
+    assert 0.0 <= alpha <= 1.0
+    x = dq + alpha * step
+    assert np.all(x >= lower - 1e-12) and np.all(x <= upper + 1e-12)
+    if alpha < 1.0:  # a joint reaches its bound: no larger fraction fits
+        x = dq + min(1.0, alpha * (1.0 + 1e-6) + 1e-12) * step
+        assert np.any(x < lower) or np.any(x > upper)
+
+
+def test_a_lower_levels_step_out_of_the_box_is_scaled_not_refused() -> None:
+    """Fault injection: the solver of the lower level returns three times its answer,
+    which leaves the joint-velocity box.  The cascade takes the largest part of the
+    step inside the box (reported ``SCALED``), the higher level's rows are kept as
+    they were, and the cycle is not a failure."""
+    from app.hqp import HierarchicalQP, LevelProblem, LevelSpec
+    from app.tasks.base import InequalityRows, TaskRows
+
+    rng = np.random.default_rng(4)
+    n = 6
+    specs = [LevelSpec("high", 2), LevelSpec("low", 0, 4)]
+    A = rng.normal(size=(2, n))
+    C = rng.normal(size=(4, n))
+    problems = [LevelProblem(TaskRows(A, np.array([0.05, -0.02]), np.ones(2))),
+                LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                             InequalityRows(C, np.full(4, -0.3)))]
+    lower, upper = -0.2 * np.ones(n), 0.2 * np.ones(n)
+    honest = HierarchicalQP(n, specs).solve(lower, upper, problems)
+
+    class Overshooting(HierarchicalQP):
+        def _solve_qp(self, p, H, g, C, lo, up):  # type: ignore[no-untyped-def]
+            x, status, it = super()._solve_qp(p, H, g, C, lo, up)
+            return 3.0 * x, status, it
+
+    hqp = Overshooting(n, specs)
+    res = hqp.solve(lower, upper, problems)
+    assert res.failure == ""
+    assert any("SCALED" in lv.status for lv in res.levels), [lv.status for lv in res.levels]
+    assert np.all(res.dq >= lower - 1e-12) and np.all(res.dq <= upper + 1e-12)
+    np.testing.assert_allclose(A @ res.dq, A @ honest.dq, atol=1e-9)

@@ -311,6 +311,17 @@ class HierarchicalQP:
                 return HqpResult(dq, reports, f"{exc}; kept the levels above it")
             step = N @ z
             why = self._breaks_higher_levels(stop, dq, step, lower, upper)
+            if why == _LEAVES_BOX:
+                # Part of the step stays in the box (dq is in it): take the largest
+                # such part if it keeps the rest.  The level's objective is convex and
+                # z = 0 is no better, so the part is no worse than stopping; the
+                # levels above are kept exactly as by the whole step.
+                alpha = _box_fraction(dq, step, lower, upper)
+                if alpha > 0.0 and not self._breaks_higher_levels(stop, dq, alpha * step,
+                                                                   lower, upper):
+                    step = alpha * step
+                    report.status += f"->SCALED({alpha:.3g})"
+                    why = ""
             if why:
                 # A fallback's answer on an ill-conditioned level (absurd weights) that
                 # leaves the box or moves a higher level's rows: clipping it would break
@@ -347,7 +358,7 @@ class HierarchicalQP:
         new = dq + step
         tol = _ACCEPT_TOL * (1.0 + float(np.abs(step).max(initial=0.0)))
         if np.any(new < lower - tol) or np.any(new > upper + tol):
-            return "its solution leaves the joint-velocity box"
+            return _LEAVES_BOX
         i0 = self._in_off[p]
         if i0 and np.any(self._C[:i0] @ new > self._u[:i0] + tol):
             return "its solution breaks a higher level's inequality"
@@ -473,6 +484,25 @@ class HierarchicalQP:
         ok = info.status == _SOLVED and bool(np.all(np.isfinite(x)))
         self._initialised[p] = ok
         return (x.copy() if ok else None), info.status.name, int(info.iter)
+
+
+_LEAVES_BOX = "its solution leaves the joint-velocity box"
+
+
+def _box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                  ) -> float:
+    """Largest ``alpha`` in [0, 1] with ``lower <= dq + alpha step <= upper`` (``dq`` in
+    the box up to round-off) [-]."""
+    alpha = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = step > 0.0
+        if np.any(up):
+            alpha = min(alpha, float(np.min(np.maximum(upper[up] - dq[up], 0.0) / step[up])))
+        down = step < 0.0
+        if np.any(down):
+            alpha = min(alpha, float(np.min(np.minimum(lower[down] - dq[down], 0.0)
+                                         / step[down])))
+    return alpha if np.isfinite(alpha) and alpha > 0.0 else 0.0
 
 
 def _feasible_point(up: np.ndarray, n: int, m: int) -> np.ndarray:

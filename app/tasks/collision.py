@@ -12,9 +12,11 @@ arm a and ``+n^T J_b`` in those of arm b, so both tools move to avoid each other
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
+import coal
 import numpy as np
 import pinocchio as pin
 from numba import njit
@@ -237,7 +239,10 @@ class PairIndex:
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                    obstacles: list | np.ndarray, columns: object | None = None,
-                   index: PairIndex | None = None) -> PairBatch:
+                   index: PairIndex | None = None,
+                   coherence: PairCoherence | None = None,
+                   far_m: np.ndarray | None = None,
+                   rotations: np.ndarray | None = None) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
@@ -252,15 +257,27 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
             their :func:`obstacle_motion` array.
         columns: the :class:`~app.configuration.ArmColumns` of the stacked ``dq``
             (default: every arm's driven joints in order).
+        coherence, far_m, rotations: with all three, pairs farther than ``far_m``
+            (P,) [m] are not measured again while their shapes cannot have come closer
+            than that (:class:`PairCoherence`; ``rotations`` (m, 3, 3) are the
+            obstacles' orientations, ``obstacles`` must then be the motion array);
+            without, every pair is measured.
     """
     P = len(pairs)
     distance = np.empty(P)
     normal = np.empty((P, 3))
     p_a = np.empty((P, 3))
     p_b = np.empty((P, 3))
-    # Iterating the arrays hands out the row views more cheaply than indexing them.
-    for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
-        distance[k] = pair.query_into(pa, pb, nk)
+    links = [T for st in states for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)]
+    o_links = np.array([T.translation for T in links])
+    if coherence is not None and far_m is not None and rotations is not None and P:
+        assert isinstance(obstacles, np.ndarray)
+        coherence.measure(np.array([T.rotation for T in links]), o_links, obstacles[:, 6:9],
+                          rotations, far_m, distance, p_a, p_b, normal)
+    else:
+        # Iterating the arrays hands out the row views more cheaply than indexing them.
+        for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
+            distance[k] = pair.query_into(pa, pb, nk)
     n_arms = len(states)
     if columns is None:
         ncol = np.array([st.J_shaft_lwa.shape[1] for st in states], dtype=np.int64)
@@ -289,8 +306,6 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
             J_links[3 * i, :, :nc] = st.J_shaft_lwa
             J_links[3 * i + 1, :, :nc] = st.J_wrist_lwa
             J_links[3 * i + 2, :, :nc] = st.J_jaw_lwa
-    o_links = np.array([T.translation for st in states
-                        for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)])
     motion = obstacles if isinstance(obstacles, np.ndarray) else obstacle_motion(obstacles)
     # The kernel does not check bounds: the index table must fit the arrays.
     if ix.n_arms > n_arms or ix.n_obstacles > len(motion):
@@ -298,6 +313,186 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                          f"got {n_arms} arm states, {len(motion)} obstacle motions")
     _pair_rows(J_links, o_links, p_a, p_b, normal, ix.rows, motion, col0, ncol, J, d_dot_ext)
     return PairBatch(distance, p_a, p_b, J, d_dot_ext)
+
+
+COHERENCE_BAND_M = 0.010
+"""A pair may go unmeasured only while it is at least this much farther than its
+activation and damper influence distances [m] (:class:`PairCoherence`)."""
+COHERENCE_SLACK_M = 0.0005
+"""... and only until its shapes may have moved this much since it was measured [m]:
+an unmeasured pair's distance is then never above the truth and at most twice this
+below it."""
+
+
+class PairCoherence:
+    """Temporal coherence of the pair distances: far pairs are not measured every cycle.
+
+    Distance is 1-Lipschitz in the shapes' Hausdorff distance: if since pair ``k``
+    was measured at ``d_k`` no point of shape A moved more than ``m_a`` and none
+    of B more than ``m_b``, then now ``d >= d_k - m_a - m_b``.  The bounds:
+
+    - a capsule (a segment swept by a ball) moves by at most the larger of its
+      axis end points' displacements;
+    - an obstacle placed at ``c`` with rotation ``R``, all of its points within
+      ``rho`` of ``c``: ``|c - c_k| + rho ||R - R_k||_F``.
+
+    A pair is measured again when that lower bound is within its threshold
+    ``far_m`` (the controller passes the larger of its activation and damper
+    influence distances plus :data:`COHERENCE_BAND_M`) or the shapes may have
+    moved more than :data:`COHERENCE_SLACK_M`; otherwise its distance is reported
+    as the lower bound and its witness points and normal as last measured.  Beyond
+    ``far_m`` a pair has no effect on the control (transition gain 0, damper row
+    inactive), so the joint velocities are the same as with every pair measured;
+    only far distances are reported to within twice the slack, never above the truth.
+    In a static scene nothing is measured twice.
+
+    Args:
+        pairs: the pairs, in order.
+        capsules: every arm's capsules (in arm order), the shapes the pairs refer to.
+        obstacles: the obstacle shapes (``geometry``, ``transform``).
+    """
+
+    def __init__(self, pairs: list[CollisionPair], capsules: list[list[CapsuleShape]],
+                 obstacles: list) -> None:
+        self.pairs = pairs
+        flat = [c for arm in capsules for c in arm]
+        where = {id(c): k for k, c in enumerate(flat)}
+        self._link = np.array([3 * arm + _LINK_INDEX[c.spec.frame]
+                               for arm, caps in enumerate(capsules) for c in caps], dtype=np.int64)
+        """Per capsule, the link carrying it."""
+        self._z = np.array([[c.spec.z0_m, c.spec.z1_m] for c in flat]).reshape(-1, 2)
+        """Per capsule, its axis end points along the link's z [m]."""
+        self._obstacles = list(obstacles)
+        P = len(pairs)
+        self.table = np.full((P, 3), -1, dtype=np.int64)
+        """Per pair: capsule A, capsule B (tool-tool) or -1, obstacle B or -1."""
+        for k, p in enumerate(pairs):
+            self.table[k, 0] = where[id(p.capsule_a)]
+            if p.capsule_b is not None:
+                self.table[k, 1] = where[id(p.capsule_b)]
+            elif p.obstacle_index is not None:
+                self.table[k, 2] = p.obstacle_index
+        self.reach_m = np.array([_reach_m(o.geometry) for o in self._obstacles])
+        """Per obstacle, how far its points lie from its origin at most [m]."""
+        self.ref_a = np.zeros((P, 2, 3))
+        self.ref_b = np.zeros((P, 2, 3))
+        self.ref_R = np.zeros((P, 3, 3))
+        self.d_ref = np.full(P, -np.inf)
+        self.p_a = np.zeros((P, 3))
+        self.p_b = np.zeros((P, 3))
+        self.normal = np.zeros((P, 3))
+        self._ends = np.zeros((len(flat), 2, 3))
+        self._need = np.zeros(P, dtype=np.bool_)
+        self.measured = 0
+        """Pairs measured in the last cycle."""
+
+    def measure(self, R_links: np.ndarray, o_links: np.ndarray, centres_m: np.ndarray,
+                rotations: np.ndarray, far_m: np.ndarray, distance: np.ndarray,
+                p_a: np.ndarray, p_b: np.ndarray, normal: np.ndarray) -> None:
+        """Fill the cycle's distances, witness points and normals (P rows each),
+        measuring only the pairs that need it (capsules and obstacles placed).
+
+        ``R_links``, ``o_links``: every arm's link rotations and origins, link
+        ``3 * arm + {shaft, wrist, jaw}``; ``centres_m``, ``rotations``: the
+        obstacles' placements."""
+        need = self._need
+        _coherence_plan(self.table, self._link, self._z, R_links, o_links, centres_m,
+                        rotations, self.reach_m, self.ref_a, self.ref_b, self.ref_R,
+                        self.d_ref, far_m, COHERENCE_SLACK_M, self._ends, distance, need)
+        pairs = self.pairs
+        idx = np.flatnonzero(need)
+        for k in idx:
+            distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
+        _coherence_commit(idx, self.table, self._ends, centres_m, rotations,
+                          self.ref_a, self.ref_b, self.ref_R, self.d_ref, distance)
+        p_a[:] = self.p_a
+        p_b[:] = self.p_b
+        normal[:] = self.normal
+        self.measured = len(idx)
+
+
+def _reach_m(geometry: object) -> float:
+    """Largest distance of a coal shape's points from its origin [m]."""
+    if isinstance(geometry, coal.Sphere):
+        return float(geometry.radius)
+    if isinstance(geometry, coal.Capsule):
+        return float(geometry.halfLength + geometry.radius)
+    if isinstance(geometry, coal.Box):
+        return float(np.linalg.norm(geometry.halfSide))
+    if isinstance(geometry, coal.ConvexBase):
+        pts = np.asarray(geometry.points(), dtype=float).reshape(-1, 3)
+        return float(np.max(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
+    # Anything else: its bounding sphere (coal computes it for every geometry).
+    geometry.computeLocalAABB()  # type: ignore[attr-defined]
+    return float(geometry.aabb_radius + np.linalg.norm(geometry.aabb_center))  # type: ignore[attr-defined]
+
+
+@njit(cache=True)
+def _coherence_plan(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links: np.ndarray,
+                    o_links: np.ndarray, centres: np.ndarray, rotations: np.ndarray,
+                    reach_m: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray,
+                    ref_R: np.ndarray, d_ref: np.ndarray, far_m: np.ndarray, slack_m: float,
+                    ends: np.ndarray, distance: np.ndarray, need: np.ndarray) -> None:
+    """Every capsule's axis end points (into ``ends``); per pair, the lower bound of
+    its distance since it was measured (into ``distance``) and whether it must be
+    measured now (``need``); see :class:`PairCoherence`."""
+    for c in range(link.shape[0]):
+        lk = link[c]
+        for e in range(2):
+            for i in range(3):
+                ends[c, e, i] = o_links[lk, i] + z[c, e] * R_links[lk, i, 2]
+    for k in range(table.shape[0]):
+        a = table[k, 0]
+        moved = 0.0
+        for e in range(2):
+            dx = ends[a, e, 0] - ref_a[k, e, 0]
+            dy = ends[a, e, 1] - ref_a[k, e, 1]
+            dz = ends[a, e, 2] - ref_a[k, e, 2]
+            moved = max(moved, math.sqrt(dx * dx + dy * dy + dz * dz))
+        b = table[k, 1]
+        if b >= 0:
+            mb = 0.0
+            for e in range(2):
+                dx = ends[b, e, 0] - ref_b[k, e, 0]
+                dy = ends[b, e, 1] - ref_b[k, e, 1]
+                dz = ends[b, e, 2] - ref_b[k, e, 2]
+                mb = max(mb, math.sqrt(dx * dx + dy * dy + dz * dz))
+            moved += mb
+        else:
+            o = table[k, 2]
+            dx = centres[o, 0] - ref_b[k, 0, 0]
+            dy = centres[o, 1] - ref_b[k, 0, 1]
+            dz = centres[o, 2] - ref_b[k, 0, 2]
+            fro = 0.0
+            for i in range(3):
+                for j in range(3):
+                    r = rotations[o, i, j] - ref_R[k, i, j]
+                    fro += r * r
+            moved += math.sqrt(dx * dx + dy * dy + dz * dz) + reach_m[o] * math.sqrt(fro)
+        bound = d_ref[k] - moved
+        distance[k] = bound
+        # "not (...)" also measures when a bound or threshold is NaN.
+        need[k] = not (bound > far_m[k] and moved <= slack_m)
+
+
+@njit(cache=True)
+def _coherence_commit(idx: np.ndarray, table: np.ndarray, ends: np.ndarray,
+                      centres: np.ndarray, rotations: np.ndarray, ref_a: np.ndarray,
+                      ref_b: np.ndarray, ref_R: np.ndarray, d_ref: np.ndarray,
+                      distance: np.ndarray) -> None:
+    """The measured pairs ``idx``: their shapes' placements and distances become the
+    references of the next bounds."""
+    for k in idx:
+        a = table[k, 0]
+        ref_a[k] = ends[a]
+        b = table[k, 1]
+        if b >= 0:
+            ref_b[k] = ends[b]
+        else:
+            o = table[k, 2]
+            ref_b[k, 0] = centres[o]
+            ref_R[k] = rotations[o]
+        d_ref[k] = distance[k]
 
 
 def obstacle_motion(obstacles: list) -> np.ndarray:
