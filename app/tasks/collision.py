@@ -428,6 +428,19 @@ def _reach_m(geometry: object) -> float:
 
 
 @njit(cache=True)
+def _capsule_moved(ends: np.ndarray, ref: np.ndarray) -> float:
+    """How far a capsule's points moved at most: the larger displacement of its two
+    axis end points (2, 3) from ``ref`` (2, 3) [m]."""
+    moved = 0.0
+    for e in range(2):
+        dx = ends[e, 0] - ref[e, 0]
+        dy = ends[e, 1] - ref[e, 1]
+        dz = ends[e, 2] - ref[e, 2]
+        moved = max(moved, math.sqrt(dx * dx + dy * dy + dz * dz))
+    return moved
+
+
+@njit(cache=True)
 def _coherence_plan(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links: np.ndarray,
                     o_links: np.ndarray, centres: np.ndarray, rotations: np.ndarray,
                     reach_m: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray,
@@ -442,22 +455,10 @@ def _coherence_plan(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links:
             for i in range(3):
                 ends[c, e, i] = o_links[lk, i] + z[c, e] * R_links[lk, i, 2]
     for k in range(table.shape[0]):
-        a = table[k, 0]
-        moved = 0.0
-        for e in range(2):
-            dx = ends[a, e, 0] - ref_a[k, e, 0]
-            dy = ends[a, e, 1] - ref_a[k, e, 1]
-            dz = ends[a, e, 2] - ref_a[k, e, 2]
-            moved = max(moved, math.sqrt(dx * dx + dy * dy + dz * dz))
+        moved = _capsule_moved(ends[table[k, 0]], ref_a[k])
         b = table[k, 1]
         if b >= 0:
-            mb = 0.0
-            for e in range(2):
-                dx = ends[b, e, 0] - ref_b[k, e, 0]
-                dy = ends[b, e, 1] - ref_b[k, e, 1]
-                dz = ends[b, e, 2] - ref_b[k, e, 2]
-                mb = max(mb, math.sqrt(dx * dx + dy * dy + dz * dz))
-            moved += mb
+            moved += _capsule_moved(ends[b], ref_b[k])
         else:
             o = table[k, 2]
             dx = centres[o, 0] - ref_b[k, 0, 0]
