@@ -263,8 +263,7 @@ def frame_site_above(scene: Scene, tips_m: Sequence[np.ndarray], aspect: float,
     tan_v = math.tan(0.5 * fov_rad)
     band_fov = 2.0 * math.atan(band * tan_v)
     view = frame_site(scene, tips_m, aspect=aspect / band, fov_rad=band_fov)
-    forward, _, image_up = _basis(view.position_m - view.look_at_m, view.up)
+    image_up = _basis(view.position_m - view.look_at_m, view.up)[2]
     distance = float(np.linalg.norm(view.look_at_m - view.position_m))
     shift = -(1.0 - band) * distance * tan_v * image_up
     return CameraView(view.position_m + shift, view.look_at_m + shift, view.up, float(fov_rad))
-

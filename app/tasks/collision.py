@@ -362,7 +362,6 @@ class PairCoherence:
         """Per capsule, the link carrying it."""
         self._z = np.array([[c.spec.z0_m, c.spec.z1_m] for c in flat]).reshape(-1, 2)
         """Per capsule, its axis end points along the link's z [m]."""
-        self._obstacles = list(obstacles)
         P = len(pairs)
         self.table = np.full((P, 3), -1, dtype=np.int64)
         """Per pair: capsule A, capsule B (tool-tool) or -1, obstacle B or -1."""
@@ -372,7 +371,7 @@ class PairCoherence:
                 self.table[k, 1] = where[id(p.capsule_b)]
             elif p.obstacle_index is not None:
                 self.table[k, 2] = p.obstacle_index
-        self.reach_m = np.array([_reach_m(o.geometry) for o in self._obstacles])
+        self.reach_m = np.array([_reach_m(o.geometry) for o in obstacles])
         """Per obstacle, how far its points lie from its origin at most [m]."""
         self.ref_a = np.zeros((P, 2, 3))
         self.ref_b = np.zeros((P, 2, 3))
