@@ -283,9 +283,16 @@ def test_anatomy_scene_renders_and_its_endoscope_view_shows_both_tips() -> None:
         assert np.all(px >= margin) and np.all(px <= np.array([w, h]) - margin), \
             f"tips at {px.round()} px of a {w:.0f} x {h:.0f} canvas"
         page.screenshot(path="/tmp/hqp_anatomy_endoscope_view.png")
-        # This Chromium draws with SwiftShader: the page said so and was given the
-        # cheap drawing (app.web.view.CameraDirector.fast_drawing).
-        assert app.camera is not None and app.camera.software_clients()
+        # The page says which renderer draws it; a software one (SwiftShader here) gets
+        # the cheap drawing (app.web.view.CameraDirector.fast_drawing), a GPU does not.
+        from app.web.view import RENDERER_KEY, VISER_STORAGE_PREFIX
+
+        said = page.evaluate(f"localStorage.getItem({VISER_STORAGE_PREFIX + RENDERER_KEY!r})")
+        print(f"page renderer: {said}")
+        assert said in ("software", "gpu"), said
+        assert app.camera is not None
+        assert poll_until(lambda: bool(app.camera.software_clients()) == (said == "software"),
+                          BAIL_OUT_S)
 
 
 def test_phone_sized_page_frames_the_site_above_the_panel() -> None:

@@ -50,6 +50,9 @@ STALE_S = 2.5
 """The page shows "Disconnected" when the heartbeat is older than this [s]."""
 RENDERER_KEY = "hqp-renderer"
 """localStorage key the page script writes: ``software`` or ``gpu``."""
+RENDERER_WAIT_S = 60.0
+"""How long a new client's page is given to say which renderer draws it."""
+RENDERER_POLL_S = 0.2
 VISER_STORAGE_PREFIX = "viser-user:"
 """viser's namespace of the keys its ``local_storage`` API reads (its client's
 ``LOCAL_STORAGE_PREFIX``, verified with viser 1.1.1)."""
@@ -69,7 +72,8 @@ PAGE_SCRIPT = """
   try {
     const gl = document.createElement("canvas").getContext("webgl");
     const ext = gl && gl.getExtension("WEBGL_debug_renderer_info");
-    const name = ext ? String(gl.getParameter(ext.UNMASKED_RENDERER_WEBGL)) : "";
+    const name = !gl ? "" : String(gl.getParameter(
+      ext ? ext.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
     localStorage.setItem(%(renderer_key)s,
       /swiftshader|llvmpipe|software|softpipe/i.test(name) ? "software" : "gpu");
   } catch (e) { /* no WebGL or no storage: full drawing */ }
@@ -191,19 +195,15 @@ class CameraDirector:
     # ----------------------------------------------------------- clients
     def on_connect(self, client: viser.ClientHandle) -> None:
         """Restore the client's stored view of this scenario, else frame the site; then
-        keep its view stored. Runs in viser's thread pool (it waits for the browser)."""
+        keep its view stored. Runs in viser's thread pool (it waits for the browser).
+        Whether the page draws in software is asked meanwhile, on a thread of its own,
+        also when no scene is built yet."""
+        threading.Thread(target=self._match_renderer, args=(client,), daemon=True,
+                         name=f"renderer-{client.client_id}").start()
         with self._lock:
             scene, view = self._scene, self._default
         if scene is None or view is None:
             return
-        try:
-            software = client.local_storage.get_item(RENDERER_KEY, timeout=3.0) == "software"
-        except (RuntimeError, TimeoutError):
-            software = False
-        if software:
-            with self._lock:
-                self._software.add(client.client_id)
-            self.fast_drawing(client)
         stored: CameraView | None = None
         try:
             raw = client.local_storage.get_item(STORAGE_KEY, timeout=3.0)
@@ -232,6 +232,42 @@ class CameraDirector:
             if all(math.isfinite(v) for vs in vectors.values() for v in vs):
                 client.local_storage.set_item(STORAGE_KEY, json.dumps(
                     {"scenario": _key(current), **vectors}))
+
+
+    def _match_renderer(self, client: viser.ClientHandle) -> None:
+        """Give ``client`` the plain drawing if its page draws with a software WebGL."""
+        if self._page_renderer(client) != "software":
+            return
+        with self._lock:
+            if client.client_id not in self.server.get_clients():
+                return  # gone meanwhile
+            self._software.add(client.client_id)
+        self.fast_drawing(client)
+
+    @staticmethod
+    def _page_renderer(client: viser.ClientHandle) -> str:
+        """``software`` or ``gpu`` as the page script found it, ``unknown`` if the page
+        did not say within :data:`RENDERER_WAIT_S`.
+
+        The script and this question race on a fresh page (the script runs when the
+        page has replayed the scene, the question is answered at once), and a page
+        busy drawing its first frames in software answers seconds late (the anatomy
+        scene, headless Chromium: more than a second), so the question is asked
+        again until the script has written its answer.
+        """
+        deadline = time.monotonic() + RENDERER_WAIT_S
+        while True:
+            try:
+                value = client.local_storage.get_item(RENDERER_KEY, timeout=2.0)
+            except RuntimeError:
+                return "unknown"  # disconnected, or the page forbids localStorage
+            except TimeoutError:
+                value = None  # a page busy with its first frames answers late
+            if value in ("software", "gpu"):
+                return value
+            if time.monotonic() >= deadline:
+                return "unknown"
+            time.sleep(RENDERER_POLL_S)
 
     def _framing_for(self, client: viser.ClientHandle, view: CameraView) -> CameraView:
         """``view``, or on a portrait canvas (a phone, where the panel is a sheet over
