@@ -134,6 +134,9 @@ class SoakReport:
     QP solves) -- to tell a slow solve from a preempted thread or a late wake-up."""
     step_ms_max: float = math.nan
     """Largest controller step time seen in any loaded window [ms]."""
+    window_trace: list[tuple[float, float, float]] = field(default_factory=list)
+    """Every loaded window, in order: (end [s since start], rate [Hz], largest
+    controller step [ms]) -- a stall is found by its time and its step."""
     invariants: InvariantSummary | None = None
     drags: dict[str, int] = field(default_factory=dict)
     updates_sent: int = 0
@@ -179,7 +182,9 @@ class SoakReport:
                         "max": self.rate_max_hz, "windows": self.windows,
                         "baseline_one_idle_client": self.baseline_hz,
                         "loaded_over_baseline": self.rate_ratio,
-                        "slowest_windows": list(self.slowest_windows)},
+                        "slowest_windows": list(self.slowest_windows),
+                        "per_window": {"columns": ["t_s", "rate_hz", "step_ms_max"],
+                                       "rows": [list(w) for w in self.window_trace]}},
             "step_ms_max": self.step_ms_max,
             "invariants": None if inv is None else {
                 k: v for k, v in inv._asdict().items() if k != "wall_s"},
@@ -446,6 +451,8 @@ def _slowest(report: SoakReport, rates: list[float],
     if not ends:
         return
     report.step_ms_max = float(max(end[1] for end in ends))
+    report.window_trace = [(round(float(end[0]), 3), round(float(rate), 1), round(float(end[1]), 3))
+                           for end, rate in zip(ends, rates, strict=False)]
     order = np.argsort(rates[:len(ends)])[:keep]
     report.slowest_windows = [
         {"t_s": ends[k][0], "rate_hz": float(rates[k]), "step_ms_max": ends[k][1],

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.hqp import kernels
+from app.hqp import HierarchicalQP, LevelSpec, kernels
 
 
 def _spd(rng: np.random.Generator, n: int, damping: float) -> np.ndarray:
@@ -224,6 +226,62 @@ def test_degenerate_deep_levels_recorded_in_a_soak_are_solved_exactly() -> None:
         assert _kkt_optimal(H, g, C, lo, up, x), status
         k += 1
     assert k == 4
+
+
+def test_a_wrong_daqp_success_is_not_taken() -> None:
+    """A level from a 20-minute soak of the teleop scene (the orientation level under
+    the RCM, the safety rows and the position-first tracking; Hessian condition 4e6,
+    the box on a rank-8 projector), on which DAQP with its automatic proximal
+    setting has claimed success at a point 2.6 rad/s outside the box.  The cascade
+    checks the answer and takes the next method's; the level is solved to a KKT
+    point."""
+    from app.hqp.solver import _violation
+
+    data = np.load(Path(__file__).parent / "data" / "daqp_wrong_success_level.npz")
+    H, g, C, lo, up = (data[k] for k in ("H", "g", "C", "lo", "up"))
+    n = H.shape[0]
+    specs = [LevelSpec("safety", 0, C.shape[0] - n), LevelSpec("orientation", 6)]
+    x, status, _ = HierarchicalQP(n, specs)._solve_qp(1, H, g, C, lo, up)
+    assert status.endswith("SOLVED"), status
+    assert _violation(C, lo, up, x) <= 1e-9, status
+    assert _kkt_optimal(H, g, C, lo, up, x), status
+
+
+def test_every_daqp_answer_is_checked_against_its_constraints(monkeypatch: pytest.MonkeyPatch
+                                                              ) -> None:
+    """Fault injection: DAQP reports success (exit flag 1) with a point outside the
+    box on every call.  No such point is taken: each level falls through to the
+    primal active set, the cycle is not a failure and the answer is in the box and
+    equal to the cascade's with an honest DAQP."""
+    import daqp
+
+    from app.hqp import LevelProblem
+    from app.tasks.base import InequalityRows, TaskRows
+
+    rng = np.random.default_rng(11)
+    n = 6
+    specs = [LevelSpec("high", 2), LevelSpec("low", 0, 4), LevelSpec("lowest", 3)]
+    problems = [LevelProblem(TaskRows(rng.normal(size=(2, n)), np.array([0.5, -0.4]),
+                                      np.ones(2))),
+                LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                             InequalityRows(rng.normal(size=(4, n)), np.full(4, -0.3))),
+                LevelProblem(TaskRows(rng.normal(size=(3, n)), np.ones(3), np.ones(3)))]
+    lower, upper = -0.2 * np.ones(n), 0.2 * np.ones(n)
+    honest = HierarchicalQP(n, specs).solve(lower, upper, problems)
+    real = daqp.solve
+
+    def lying(H, g, C, up, lo, **kw):  # type: ignore[no-untyped-def]
+        x, f, _, info = real(H, g, C, up, lo, **kw)
+        return np.asarray(x) + 5.0, f, 1, info
+
+    monkeypatch.setattr(daqp, "solve", lying)
+    res = HierarchicalQP(n, specs).solve(lower, upper, problems)
+    statuses = [lv.status for lv in res.levels]
+    assert res.failure == "", statuses
+    qp_levels = [s for s, lv in zip(statuses, res.levels, strict=True) if lv.qp]
+    assert qp_levels and all(s.startswith("DAQP_WRONG->ACTIVE_SET_SOLVED") for s in qp_levels)
+    assert np.all(res.dq >= lower - 1e-12) and np.all(res.dq <= upper + 1e-12)
+    np.testing.assert_allclose(res.dq, honest.dq, atol=1e-7)
 
 
 @settings(max_examples=60, deadline=None)

@@ -182,6 +182,12 @@ def test_short_soak_holds_the_invariants() -> None:
     assert report.rss_server_kb[0] > 0 and report.rss_control_kb[1] > 0
     assert report.control_pid > 0 and rss_kb(report.control_pid) == 0  # it has exited
     assert report.ok and report.lines()[-1].startswith("result: PASS")
+    # every loaded window is traced, in time order, with its largest step
+    trace = report.window_trace
+    assert len(trace) == report.windows
+    assert all(a[0] < b[0] for a, b in zip(trace, trace[1:], strict=False))
+    assert min(r for _, r, _ in trace) == pytest.approx(report.rate_min_hz, abs=0.1)
+    assert max(s for _, _, s in trace) == pytest.approx(report.step_ms_max, abs=1e-3)
     assert json.loads(json.dumps(report.to_dict()))["ok"] is True
 
 
@@ -196,6 +202,9 @@ def test_soak_command_prints_one_json_object() -> None:
     assert out["cycles"] > 0 and out["invariants"]["non_finite"] == 0
     assert set(out["rate_hz"]) >= {"mean", "min", "baseline_one_idle_client"}
     assert out["rss_kb"]["control"]["start"] > 0
+    per = out["rate_hz"]["per_window"]
+    assert per["columns"] == ["t_s", "rate_hz", "step_ms_max"]
+    assert len(per["rows"]) == out["rate_hz"]["windows"]
 
 
 @pytest.mark.parametrize("args", [["--minutes", "0"], ["--clients", "2", "--draggers", "3"],

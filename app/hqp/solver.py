@@ -54,6 +54,10 @@ _PROX_EPS = 1e-4
 """DAQP's proximal regularisation for a later attempt (after the active set): it
 solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
 _DAQP_ITER_LIMIT = 1000
+_DAQP_FEAS_TOL = 1e-6
+"""Largest constraint violation of a DAQP answer taken as a success, scaled by
+``1 + |x|`` [rad/s or the rows' units]: far above its primal tolerance (1e-9),
+far below a wrong answer (:func:`_daqp_solve`)."""
 """DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
 _ACCEPT_TOL = 1e-4
 """How far a level's answer may miss the box, the kept inequalities and the hard
@@ -446,12 +450,12 @@ class HierarchicalQP:
     def _try_daqp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                   up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
         x, ok, it = _daqp_solve(H, g, C, lo, up)
-        return (x if ok else None), ("DAQP_SOLVED" if ok else "DAQP_REFUSED"), it
+        return (x if ok else None), _daqp_status("DAQP", "DAQP_SOLVED", x, ok), it
 
     def _try_daqp_proximal(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                            lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
         x, ok, it = _daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
-        return (x if ok else None), ("DAQP_PROXIMAL_SOLVED" if ok else "DAQP_PROXIMAL_REFUSED"), it
+        return (x if ok else None), _daqp_status("DAQP_PROXIMAL", "DAQP_PROXIMAL_SOLVED", x, ok), it
 
     def _try_daqp_relaxed(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                           lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
@@ -460,7 +464,7 @@ class HierarchicalQP:
         clipped after the cascade."""
         x, ok, it = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
                                 np.maximum(up, _RELAXED_TOL))
-        return (x if ok else None), ("DAQP_RELAXED" if ok else "DAQP_RELAXED_REFUSED"), it
+        return (x if ok else None), _daqp_status("DAQP_RELAXED", "DAQP_RELAXED", x, ok), it
 
     def _try_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                        lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
@@ -542,20 +546,51 @@ def _primal_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarr
         return x0, False, 0
 
 
+def _daqp_status(prefix: str, solved: str, x: np.ndarray | None, ok: bool) -> str:
+    """A DAQP attempt's status: ``solved``, ``<prefix>_WRONG`` (it claimed success with
+    an infeasible point, see :func:`_daqp_solve`) or ``<prefix>_REFUSED``."""
+    if ok:
+        return solved
+    return f"{prefix}_WRONG" if x is not None else f"{prefix}_REFUSED"
+
+
+def _violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
+    """Largest violation of ``lo <= C x <= up`` (bounds beyond ``+-INACTIVE_BOUND/2``
+    are infinite) [the rows' units]."""
+    cx = C @ x
+    hi = np.where(up < _INF_HALF, cx - up, 0.0)
+    low = np.where(lo > -_INF_HALF, lo - cx, 0.0)
+    return float(max(hi.max(initial=0.0), low.max(initial=0.0)))
+
+
 def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                up: np.ndarray, eps_prox: float = -1e-6) -> tuple[np.ndarray, bool, int]:
+                up: np.ndarray, eps_prox: float = -1e-6
+                ) -> tuple[np.ndarray | None, bool, int]:
     """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP;
-    ``(x, success, iterations)``.
+    ``(x, success, iterations)``; ``x`` is ``None`` when DAQP refused.
 
     ``eps_prox > 0`` runs DAQP's proximal-point iterations (they converge to the
     same minimiser); the default is DAQP's own automatic choice.  Iterations are
     capped at :data:`_DAQP_ITER_LIMIT`.
+
+    DAQP's answer is checked, not trusted: with the automatic choice it has
+    reported success on an ill-conditioned level (Hessian condition 4e6, the
+    joint box on a rank-8 projector) with a point 2.6 rad/s outside the box and
+    an objective of 31 where the minimum is -1.28 (found in a soak of the
+    teleop scene; the proximal run and the active-set method solve it).  A
+    point that misses a constraint by more than :data:`_DAQP_FEAS_TOL` (scaled
+    by ``1 + |x|``) is not a success (``x`` is returned, ``success`` False).
     """
     big = _INF_HALF
     lo_d = np.where(lo < -big, -1e30, lo)
     up_d = np.where(up > big, 1e30, up)
     x, _, exitflag, info = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9,
                                       eps_prox=eps_prox, iter_limit=_DAQP_ITER_LIMIT)
-    x = np.asarray(x, dtype=float)
     iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
-    return x, bool(exitflag >= 1 and np.all(np.isfinite(x))), iterations
+    if exitflag < 1:
+        return None, False, iterations
+    x = np.asarray(x, dtype=float)
+    if not np.all(np.isfinite(x)):
+        return None, False, iterations
+    tol = _DAQP_FEAS_TOL * (1.0 + float(np.abs(x).max(initial=0.0)))
+    return x, _violation(C, lo, up, x) <= tol, iterations
