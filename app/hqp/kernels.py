@@ -113,6 +113,99 @@ def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
     return not (own0 > 0 and not _max_excess(C, u, x, 0, own0) <= tol)
 
 
+STEP_OK = 0
+STEP_LEAVES_BOX = 1
+STEP_BREAKS_KEPT_ROW = 2
+STEP_MOVES_HARD_TASK = 3
+
+
+@njit(cache=True)
+def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+               C: np.ndarray, u: np.ndarray, i0: int, A: np.ndarray, a_hard: int,
+               accept_tol: float) -> int:
+    """Why a level's ``step`` must not be added to ``dq`` (``STEP_OK`` if it may): the
+    new joint velocity leaves the box, breaks a kept row ``0:i0`` (``C x <= u``), or
+    changes a hard task row ``0:a_hard`` of ``A``, by more than ``accept_tol`` scaled
+    by ``1 + max|step|``.  NaN counts as leaving the box."""
+    n = dq.shape[0]
+    big = 0.0
+    for j in range(n):
+        a = abs(step[j])
+        if not a <= big:
+            big = a if a == a else np.inf
+    tol = accept_tol * (1.0 + big)
+    for j in range(n):
+        x = dq[j] + step[j]
+        if not (x >= lower[j] - tol and x <= upper[j] + tol):
+            return STEP_LEAVES_BOX
+    for i in range(i0):
+        s = 0.0
+        for j in range(n):
+            s += C[i, j] * (dq[j] + step[j])
+        if s > u[i] + tol:
+            return STEP_BREAKS_KEPT_ROW
+    for i in range(a_hard):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * step[j]
+        if abs(s) > tol:
+            return STEP_MOVES_HARD_TASK
+    return STEP_OK
+
+
+@njit(cache=True)
+def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                 up: np.ndarray) -> bool:
+    """``H``, ``g`` and ``C`` finite and no bound NaN (bounds may be infinite)."""
+    for v in H.ravel():
+        if not math.isfinite(v):
+            return False
+    for v in g:
+        if not math.isfinite(v):
+            return False
+    for v in C.ravel():
+        if not math.isfinite(v):
+            return False
+    for i in range(lo.shape[0]):
+        if lo[i] != lo[i] or up[i] != up[i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def row_violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
+    """Largest violation of ``lo <= C x <= up`` (bounds at or beyond
+    :data:`INACTIVE_HALF` are infinite); ``inf`` for a NaN row."""
+    worst = 0.0
+    n = x.shape[0]
+    for i in range(C.shape[0]):
+        s = 0.0
+        for j in range(n):
+            s += C[i, j] * x[j]
+        if s != s:
+            return np.inf
+        if up[i] < INACTIVE_HALF and s - up[i] > worst:
+            worst = s - up[i]
+        if lo[i] > -INACTIVE_HALF and lo[i] - s > worst:
+            worst = lo[i] - s
+    return worst
+
+
+@njit(cache=True)
+def solver_bounds(lo: np.ndarray, up: np.ndarray, infinite: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``lo`` and ``up`` with the bounds beyond :data:`INACTIVE_HALF` set to
+    ``-infinite`` / ``+infinite`` (a QP solver's own infinity)."""
+    lo_s = lo.copy()
+    up_s = up.copy()
+    for i in range(lo.shape[0]):
+        if lo[i] < -INACTIVE_HALF:
+            lo_s[i] = -infinite
+        if up[i] > INACTIVE_HALF:
+            up_s[i] = infinite
+    return lo_s, up_s
+
+
 @njit(cache=True)
 def keep_bounds(C: np.ndarray, d: np.ndarray, dq: np.ndarray, u: np.ndarray, r0: int,
                 r1: int, keep_tol: float, inactive: float) -> None:
@@ -502,6 +595,12 @@ def warm_up(n: int) -> None:
              np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 1, 2, 1e-6, 1.0, 1e-8, 1e20)
     level_qp(np.ones((2, n)), np.ones(2), 0, 2, N, True, np.zeros(n), -np.ones(n),
              np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 0, 0, 1e-6, 1.0, 1e-8, 1e20)
+    step = np.zeros(n)
+    check_step(np.zeros(n), step, -np.ones(n), np.ones(n), C, u, 1, np.ones((2, n)), 2, 1e-4)
+    Hq = np.eye(n)
+    qp_is_finite(Hq, np.zeros(n), np.ones((2, n)), -np.ones(2), np.ones(2))
+    row_violation(np.ones((2, n)), -np.ones(2), np.ones(2), step)
+    solver_bounds(-np.ones(2), np.ones(2), 1e30)
     # The fallback solver: a box in one coordinate, so the working set is used too.
     H = np.eye(n)
     A = np.zeros((2, n))

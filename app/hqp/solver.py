@@ -34,6 +34,7 @@ cost ~5x the arithmetic.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -359,17 +360,10 @@ class HierarchicalQP:
         level's task rows, by more than :data:`_ACCEPT_TOL` (1e-4, in rad/s or the rows'
         units, scaled by ``1 + |step|``).  An exact solution never does; the checks
         cost a few small products and run only after an iterative solve."""
-        new = dq + step
-        tol = _ACCEPT_TOL * (1.0 + float(np.abs(step).max(initial=0.0)))
-        if np.any(new < lower - tol) or np.any(new > upper + tol):
-            return _LEAVES_BOX
-        i0 = self._in_off[p]
-        if i0 and np.any(self._C[:i0] @ new > self._u[:i0] + tol):
-            return "its solution breaks a higher level's inequality"
-        a_hard = self._obj_off[min(p, self.hard_levels)]
-        if a_hard and np.abs(self._A[:a_hard] @ step).max() > tol:
-            return "its solution moves a hard level's task"
-        return ""
+        code = kernels.check_step(dq, step, lower, upper, self._C, self._u, self._in_off[p],
+                                  self._A, self._obj_off[min(p, self.hard_levels)],
+                                  _ACCEPT_TOL)
+        return _STEP_WHY[code]
 
     def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
                      lower: np.ndarray, upper: np.ndarray
@@ -416,8 +410,7 @@ class HierarchicalQP:
         been seen to call such a level infeasible; the primal method, which starts
         feasible, cannot.  Only a non-finite problem raises.
         """
-        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g)) and np.all(np.isfinite(C))
-                and not np.any(np.isnan(lo)) and not np.any(np.isnan(up))):
+        if not kernels.qp_is_finite(H, g, C, lo, up):
             raise SolverError(self.specs[p].name, "non-finite level problem")
         x0 = _feasible_point(up, self.n, self.specs[p].n_inequality)
         capped: list[np.ndarray] = []
@@ -491,6 +484,9 @@ class HierarchicalQP:
 
 
 _LEAVES_BOX = "its solution leaves the joint-velocity box"
+_STEP_WHY = {kernels.STEP_OK: "", kernels.STEP_LEAVES_BOX: _LEAVES_BOX,
+             kernels.STEP_BREAKS_KEPT_ROW: "its solution breaks a higher level's inequality",
+             kernels.STEP_MOVES_HARD_TASK: "its solution moves a hard level's task"}
 
 
 def _box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray
@@ -557,10 +553,7 @@ def _daqp_status(prefix: str, solved: str, x: np.ndarray | None, ok: bool) -> st
 def _violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
     """Largest violation of ``lo <= C x <= up`` (bounds beyond ``+-INACTIVE_BOUND/2``
     are infinite) [the rows' units]."""
-    cx = C @ x
-    hi = np.where(up < _INF_HALF, cx - up, 0.0)
-    low = np.where(lo > -_INF_HALF, lo - cx, 0.0)
-    return float(max(hi.max(initial=0.0), low.max(initial=0.0)))
+    return float(kernels.row_violation(C, lo, up, x))
 
 
 def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
@@ -581,16 +574,14 @@ def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     point that misses a constraint by more than :data:`_DAQP_FEAS_TOL` (scaled
     by ``1 + |x|``) is not a success (``x`` is returned, ``success`` False).
     """
-    big = _INF_HALF
-    lo_d = np.where(lo < -big, -1e30, lo)
-    up_d = np.where(up > big, 1e30, up)
+    lo_d, up_d = kernels.solver_bounds(lo, up, 1e30)
     x, _, exitflag, info = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9,
                                       eps_prox=eps_prox, iter_limit=_DAQP_ITER_LIMIT)
     iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
     if exitflag < 1:
         return None, False, iterations
     x = np.asarray(x, dtype=float)
-    if not np.all(np.isfinite(x)):
+    big = float(np.abs(x).max(initial=0.0))
+    if not math.isfinite(big):
         return None, False, iterations
-    tol = _DAQP_FEAS_TOL * (1.0 + float(np.abs(x).max(initial=0.0)))
-    return x, _violation(C, lo, up, x) <= tol, iterations
+    return x, _violation(C, lo, up, x) <= _DAQP_FEAS_TOL * (1.0 + big), iterations
