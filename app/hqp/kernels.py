@@ -166,10 +166,7 @@ def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     for v in C.ravel():
         if not math.isfinite(v):
             return False
-    for i in range(lo.shape[0]):
-        if lo[i] != lo[i] or up[i] != up[i]:
-            return False
-    return True
+    return not (np.isnan(lo).any() or np.isnan(up).any())
 
 
 @njit(cache=True)
