@@ -53,6 +53,7 @@ RENDERER_KEY = "hqp-renderer"
 RENDERER_WAIT_S = 60.0
 """How long a new client's page is given to say which renderer draws it."""
 RENDERER_POLL_S = 0.2
+"""Pause between two questions to a page that has not said yet [s]."""
 VISER_STORAGE_PREFIX = "viser-user:"
 """viser's namespace of the keys its ``local_storage`` API reads (its client's
 ``LOCAL_STORAGE_PREFIX``, verified with viser 1.1.1)."""
@@ -232,7 +233,6 @@ class CameraDirector:
             if all(math.isfinite(v) for vs in vectors.values() for v in vs):
                 client.local_storage.set_item(STORAGE_KEY, json.dumps(
                     {"scenario": _key(current), **vectors}))
-
 
     def _match_renderer(self, client: viser.ClientHandle) -> None:
         """Give ``client`` the plain drawing if its page draws with a software WebGL."""
