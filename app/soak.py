@@ -58,6 +58,9 @@ PAUSE_S = (0.0, 0.4)
 """Range of the pause between two drags of one client [s]."""
 SAMPLE_PERIOD_S = 1.0
 """Period of the rate and counter samples [s] (the rate windows)."""
+SLOW_WINDOW_FRACTION = 0.9
+"""A rate window below this fraction of the target rate is counted as slow (900 Hz
+of 1 kHz)."""
 BASELINE_FRACTION = 0.1
 BASELINE_MAX_S = 10.0
 """The first phase (one idle client) lasts this share of the run, at most this long [s]."""
@@ -157,6 +160,12 @@ class SoakReport:
         return not self.problems and self.invariants is not None and self.invariants.ok
 
     @property
+    def slow_windows(self) -> int:
+        """Loaded windows below :data:`SLOW_WINDOW_FRACTION` of the target rate."""
+        floor = SLOW_WINDOW_FRACTION * self.target_hz
+        return sum(1 for _, rate, _ in self.window_trace if rate < floor)
+
+    @property
     def rate_ratio(self) -> float:
         """Loaded mean rate over the one-idle-client rate."""
         if not (self.baseline_hz > 0.0 and math.isfinite(self.rate_mean_hz)):
@@ -183,6 +192,7 @@ class SoakReport:
                         "baseline_one_idle_client": self.baseline_hz,
                         "loaded_over_baseline": self.rate_ratio,
                         "slowest_windows": list(self.slowest_windows),
+                        "below_90_percent_of_target": self.slow_windows,
                         "per_window": {"columns": ["t_s", "rate_hz", "step_ms_max"],
                                        "rows": [list(w) for w in self.window_trace]}},
             "step_ms_max": self.step_ms_max,
@@ -215,8 +225,9 @@ class SoakReport:
             out.append(f"cycles {inv.cycles:,}; rate over 1 s windows: mean "
                        f"{self.rate_mean_hz:.1f} Hz, min {self.rate_min_hz:.1f} Hz, max "
                        f"{self.rate_max_hz:.1f} Hz of {self.target_hz:.0f} Hz "
-                       f"({self.windows} windows); one idle client {self.baseline_hz:.1f} Hz, "
-                       f"loaded/idle {self.rate_ratio:.3f}")
+                       f"({self.windows} windows, {self.slow_windows} below "
+                       f"{SLOW_WINDOW_FRACTION * self.target_hz:.0f} Hz); one idle client "
+                       f"{self.baseline_hz:.1f} Hz, loaded/idle {self.rate_ratio:.3f}")
             if self.slowest_windows:
                 w = self.slowest_windows[0]
                 out.append(f"slowest window at {w['t_s']:.0f} s: {w['rate_hz']:.1f} Hz, max step "

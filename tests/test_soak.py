@@ -188,6 +188,9 @@ def test_short_soak_holds_the_invariants() -> None:
     assert all(a[0] < b[0] for a, b in zip(trace, trace[1:], strict=False))
     assert min(r for _, r, _ in trace) == pytest.approx(report.rate_min_hz, abs=0.1)
     assert max(s for _, _, s in trace) == pytest.approx(report.step_ms_max, abs=1e-3)
+    floor = 0.9 * report.target_hz
+    assert report.slow_windows == sum(1 for _, r, _ in trace if r < floor)
+    assert report.to_dict()["rate_hz"]["below_90_percent_of_target"] == report.slow_windows
     assert json.loads(json.dumps(report.to_dict()))["ok"] is True
 
 
