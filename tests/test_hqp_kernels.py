@@ -235,15 +235,13 @@ def test_a_wrong_daqp_success_is_not_taken() -> None:
     setting has claimed success at a point 2.6 rad/s outside the box.  The cascade
     checks the answer and takes the next method's; the level is solved to a KKT
     point."""
-    from app.hqp.solver import _violation
-
     data = np.load(Path(__file__).parent / "data" / "daqp_wrong_success_level.npz")
     H, g, C, lo, up = (data[k] for k in ("H", "g", "C", "lo", "up"))
     n = H.shape[0]
     specs = [LevelSpec("safety", 0, C.shape[0] - n), LevelSpec("orientation", 6)]
     x, status, _ = HierarchicalQP(n, specs)._solve_qp(1, H, g, C, lo, up)
     assert status.endswith("SOLVED"), status
-    assert _violation(C, lo, up, x) <= 1e-9, status
+    assert kernels.row_violation(C, lo, up, x) <= 1e-9, status
     assert _kkt_optimal(H, g, C, lo, up, x), status
 
 

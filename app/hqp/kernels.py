@@ -134,16 +134,12 @@ def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.nd
         if not a <= big:
             big = a if a == a else np.inf
     tol = accept_tol * (1.0 + big)
+    new = dq + step
     for j in range(n):
-        x = dq[j] + step[j]
-        if not (x >= lower[j] - tol and x <= upper[j] + tol):
+        if not (new[j] >= lower[j] - tol and new[j] <= upper[j] + tol):
             return STEP_LEAVES_BOX
-    for i in range(i0):
-        s = 0.0
-        for j in range(n):
-            s += C[i, j] * (dq[j] + step[j])
-        if s > u[i] + tol:
-            return STEP_BREAKS_KEPT_ROW
+    if i0 > 0 and _max_excess(C, u, new, 0, i0) > tol:
+        return STEP_BREAKS_KEPT_ROW
     for i in range(a_hard):
         s = 0.0
         for j in range(n):

@@ -55,11 +55,11 @@ _PROX_EPS = 1e-4
 """DAQP's proximal regularisation for a later attempt (after the active set): it
 solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
 _DAQP_ITER_LIMIT = 1000
+"""DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
 _DAQP_FEAS_TOL = 1e-6
 """Largest constraint violation of a DAQP answer taken as a success, scaled by
 ``1 + |x|`` [rad/s or the rows' units]: far above its primal tolerance (1e-9),
 far below a wrong answer (:func:`_daqp_solve`)."""
-"""DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
 _ACCEPT_TOL = 1e-4
 """How far a level's answer may miss the box, the kept inequalities and the hard
 levels' rows before it is refused (:meth:`HierarchicalQP._breaks_higher_levels`),
@@ -550,12 +550,6 @@ def _daqp_status(prefix: str, solved: str, x: np.ndarray | None, ok: bool) -> st
     return f"{prefix}_WRONG" if x is not None else f"{prefix}_REFUSED"
 
 
-def _violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
-    """Largest violation of ``lo <= C x <= up`` (bounds beyond ``+-INACTIVE_BOUND/2``
-    are infinite) [the rows' units]."""
-    return float(kernels.row_violation(C, lo, up, x))
-
-
 def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                 up: np.ndarray, eps_prox: float = -1e-6
                 ) -> tuple[np.ndarray | None, bool, int]:
@@ -584,4 +578,4 @@ def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     big = float(np.abs(x).max(initial=0.0))
     if not math.isfinite(big):
         return None, False, iterations
-    return x, _violation(C, lo, up, x) <= _DAQP_FEAS_TOL * (1.0 + big), iterations
+    return x, kernels.row_violation(C, lo, up, x) <= _DAQP_FEAS_TOL * (1.0 + big), iterations
