@@ -244,10 +244,9 @@ class CameraDirector:
             self._software.add(client.client_id)
         self.fast_drawing(client)
 
-    @staticmethod
-    def _page_renderer(client: viser.ClientHandle) -> str:
+    def _page_renderer(self, client: viser.ClientHandle) -> str:
         """``software`` or ``gpu`` as the page script found it, ``unknown`` if the page
-        did not say within :data:`RENDERER_WAIT_S`.
+        did not say within :data:`RENDERER_WAIT_S` or is gone.
 
         The script and this question race on a fresh page (the script runs when the
         page has replayed the scene, the question is answered at once), and a page
@@ -257,6 +256,8 @@ class CameraDirector:
         """
         deadline = time.monotonic() + RENDERER_WAIT_S
         while True:
+            if client.client_id not in self.server.get_clients():
+                return "unknown"  # gone: a closed connection only times out
             try:
                 value = client.local_storage.get_item(RENDERER_KEY, timeout=2.0)
             except RuntimeError:
