@@ -127,6 +127,8 @@ def test_serves_within_the_limit_and_a_drag_moves_the_tool(container: Container)
     try:
         assert client.wait_for(lambda c: all(n in c.positions for n in names), BAIL_OUT_S), \
             "the client did not receive the scene"
+        print(f"\nthe scene reached the wire client {time.monotonic() - container.started:.2f} s "
+              f"after docker run")
         goal = client.world_pose("/left/target").translation + np.array([0.01, 0.0, 0.0])
         client.drag("/left/target", goal, client.orientations["/left/target"], steps=5)
 

@@ -53,6 +53,18 @@ def port_bindable(port: int) -> bool:
     return True
 
 
+def http_status(port: int) -> int | None:
+    """The status of ``GET /`` on ``port``, ``None`` while nothing answers."""
+    try:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
+        conn.request("GET", "/")
+        status = conn.getresponse().status
+        conn.close()
+        return status
+    except OSError:
+        return None
+
+
 poll = functools.partial(poll_until, timeout_s=BAIL_OUT_S)
 
 
@@ -255,3 +267,75 @@ def test_a_control_process_that_dies_before_its_first_snapshot_fails_start_at_on
         proc.start()
     assert time.monotonic() - t0 < 0.5 * control_process.START_TIMEOUT_S
     assert not proc.running
+
+
+def test_a_page_opened_while_the_app_starts_is_answered_then_gets_the_scene(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The port is bound before the meshes and the control process are ready: a page
+    opened then gets HTTP 200 and the "starting" notice, and once start() returns,
+    the scene, with the notice gone.  The start is held after binding by a gate on
+    the mesh loading, so the test does not depend on how fast the machine is."""
+    from app.web import meshes, server
+
+    gate = threading.Event()
+    load = meshes.check_meshes_available
+
+    def held(arms: object) -> None:
+        assert gate.wait(BAIL_OUT_S)
+        load(arms)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(server.meshes, "check_meshes_available", held)
+    port = free_port()
+    app = LiveApp(scenario_path("teleop"), port=port)
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            app.start()
+        except BaseException as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    starter = threading.Thread(target=run)
+    starter.start()
+    try:
+        assert poll_until(lambda: http_status(port) == 200, BAIL_OUT_S)
+        assert starter.is_alive(), "start() returned before the page was answered"
+        with WireClient(f"http://127.0.0.1:{port}").connect() as client:
+            def notice(c: WireClient) -> bool:
+                return any(server.STARTING_NOTICE in str(m.get("props", {}))
+                           for m in c.gui_values())
+
+            assert client.wait_for(notice, BAIL_OUT_S), "no starting notice on the page"
+            assert "/left/target" not in client.names()
+            gate.set()
+            starter.join(BAIL_OUT_S)
+            assert not errors, errors
+            assert client.wait_for(lambda c: "/left/target" in c.names()
+                                   and "/left/tool_tip" in c.names(), BAIL_OUT_S)
+            assert client.wait_for(lambda c: not notice(c), BAIL_OUT_S), \
+                "the starting notice stayed after start()"
+            assert client.non_finite == []
+    finally:
+        gate.set()
+        starter.join(BAIL_OUT_S)
+        app.stop()
+
+
+def test_the_plot_window_after_a_scene_switch_is_never_the_previous_scenes() -> None:
+    """The parent's copy of the child's plot window: a window tagged with an older
+    scene (in flight across a switch) is dropped, and the switch empties it."""
+    from app.web.control_loop import PLOT_COLUMNS
+    from app.web.control_process import _History
+
+    history = _History()
+    old = {c: np.arange(5.0) for c in PLOT_COLUMNS}
+    history.set(0, old)
+    assert history.window() is old
+    history.scene(1)
+    assert all(v.size == 0 for v in history.window().values())
+    history.set(0, old)  # sent before the switch, received after it
+    assert all(v.size == 0 for v in history.window().values())
+    new = {c: np.arange(3.0) for c in PLOT_COLUMNS}
+    history.set(1, new)
+    history.scene(1)  # more snapshots of the same scene keep it
+    assert history.window() is new

@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pinocchio as pin
@@ -249,17 +250,26 @@ def _arm_tool_model(kind: RobotKind, tool: ToolKind | None = None) -> pin.Model:
 
 
 def link_frame_names(kind: RobotKind) -> list[str]:
-    """Names of the arm's frames that carry visual meshes in its URDF (base first)."""
+    """Names of the arm's frames that carry visual meshes in its URDF (base first).
+
+    Read from the URDF's ``<link><visual>`` elements, not from a pinocchio VISUAL
+    geometry model: building that loads every mesh file (~0.8 s per robot, paid
+    at every start of the app and of its control process).
+
+    Raises:
+        ModelError: the URDF cannot be parsed.
+    """
     model = _arm_tool_model(kind)
-    visual = pin.buildGeomFromUrdf(pin.buildModelFromUrdf(str(robot_urdf(kind))),
-                                   str(robot_urdf(kind)), pin.VISUAL,
-                                   package_dirs=[str(robots_dir().parent.parent)])
-    names: list[str] = []
-    for g in visual.geometryObjects:
-        parent = g.name.rsplit("_", 1)[0]
-        if model.existFrame(parent) and parent not in names and parent not in kind.drop_links:
-            names.append(parent)
-    return names
+    path = robot_urdf(kind)
+    try:
+        root = ElementTree.parse(path).getroot()
+    except (OSError, ElementTree.ParseError) as exc:
+        raise ModelError(f"{path}: cannot read the URDF: {exc}") from exc
+    with_visual = {link.get("name") for link in root.iter("link")
+                   if link.find("visual") is not None}
+    frames = [f.name for f in model.frames]  # pinocchio's tree order, base first
+    return [name for name in dict.fromkeys(frames)
+            if name in with_visual and name not in kind.drop_links]
 
 
 def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT,

@@ -52,13 +52,31 @@ _ROOT = Path(__file__).resolve().parents[2]
 
 
 class _History:
-    """The newest plot window received from the child."""
+    """The newest plot window received from the child, of the running scene only.
+
+    The child tags each window with its scene's epoch; after a scenario switch a
+    window of the previous scene (sent before the switch, or read across it) is
+    not shown as the new scene's: until the new scene's first window arrives the
+    window is empty.
+    """
 
     def __init__(self) -> None:
-        self._window: dict[str, np.ndarray] = {c: np.zeros(0) for c in PLOT_COLUMNS}
+        self._epoch = 0
+        self._window: dict[str, np.ndarray] = self._empty()
 
-    def set(self, window: dict[str, np.ndarray]) -> None:
-        self._window = window
+    @staticmethod
+    def _empty() -> dict[str, np.ndarray]:
+        return {c: np.zeros(0) for c in PLOT_COLUMNS}
+
+    def scene(self, epoch: int) -> None:
+        """The running scene is now ``epoch`` (from its snapshots)."""
+        if epoch != self._epoch:
+            self._epoch = epoch
+            self._window = self._empty()
+
+    def set(self, epoch: int, window: dict[str, np.ndarray]) -> None:
+        if epoch == self._epoch:
+            self._window = window
 
     def window(self) -> dict[str, np.ndarray]:
         return self._window
@@ -112,11 +130,20 @@ class ControlProcess:
         return None if self._proc is None else self._proc.pid
 
     def start(self) -> None:
-        """Start the child and wait for its first snapshot.
+        """Start the child and wait for its first snapshot (:meth:`launch`, then
+        :meth:`wait_started`).
 
         Raises:
             HqpError: the child could not start (its error message is included).
         """
+        self.launch()
+        self.wait_started()
+
+    def launch(self) -> None:
+        """Start the child without waiting for it: it imports, builds its scene and
+        warms up (~2 s) while the caller does its own work."""
+        if self._proc is not None:
+            return
         parent_sock, child_sock = socket.socketpair()
         fd = child_sock.fileno()
         env = dict(os.environ)
@@ -134,6 +161,14 @@ class ControlProcess:
                                           daemon=True)]
         for t in self._threads:
             t.start()
+
+    def wait_started(self) -> None:
+        """Wait for the launched child's first snapshot.
+
+        Raises:
+            HqpError: the child could not start (its error message is included).
+        """
+        assert self._proc is not None, "launch() first"
         if not self._first.wait(START_TIMEOUT_S) or self._snapshot is None:
             code = None
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -145,6 +180,10 @@ class ControlProcess:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Ask the child to stop, wait for it (kill it if it hangs) [s]."""
         self._stop.set()
+        if self._proc is not None and not self._first.is_set():
+            # Still starting (the caller gave up, e.g. on a bad mesh): it reads no
+            # message before its loop runs, and nothing it holds needs a clean stop.
+            self._proc.kill()
         if self._conn is not None:
             with contextlib.suppress(OSError):
                 self._send(("stop", None))
@@ -197,9 +236,11 @@ class ControlProcess:
                 snap, source = payload
                 self._snapshot = _from_wire(snap)._replace(
                     scene=self._scene_for(snap.epoch, source))
+                self._history.scene(snap.epoch)
                 self._first.set()
             elif kind == "history":
-                self._history.set(payload)
+                epoch, window = payload
+                self._history.set(epoch, window)
             elif kind == "error":
                 self.error = str(payload)
                 self._first.set()
@@ -290,7 +331,11 @@ def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...]) -> None
             now = time.monotonic()
             if now >= next_history:
                 next_history = now + HISTORY_PERIOD_S
-                conn.send(("history", loop.history.window()))
+                # The epoch first: a scene switch replaces the history before it
+                # publishes the new epoch's snapshot, so a window read after an
+                # epoch-N snapshot is never one of a scene before N.
+                epoch = loop.snapshot.epoch
+                conn.send(("history", (epoch, loop.history.window())))
     except (EOFError, OSError):
         pass  # the parent went away
     finally:

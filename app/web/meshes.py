@@ -8,20 +8,27 @@ Arm links come from the VISUAL geometry of the arm's URDF in ``example-robot-dat
 with trimesh.  All meshes are in metres, in the frame of the link that carries
 them; every tool part extends along that frame's +z axis like the kinematic
 model (``assets/surgical_tool.urdf``).  Everything is built once and cached.
+
+trimesh is imported on first use, not with this module: with scipy it takes
+~0.8 s, and the live app binds its port before it builds any mesh
+(:meth:`app.web.server.LiveApp.start`).
 """
 
 from __future__ import annotations
 
 import functools
+import importlib.util
 import io
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import coal
 import numpy as np
 import pinocchio as pin
-import trimesh
 
 from app.errors import ModelError
 from app.model.collision import CapsuleSpec
@@ -29,6 +36,28 @@ from app.model.obstacles import mesh_path
 from app.model.robot import ArmModel, RobotKind, ToolGeometry, robot_urdf, robots_dir
 from app.scenario.meshfile import read_mesh
 from app.scenario.spec import ObstacleSpec
+
+
+def _lazy_module(name: str) -> ModuleType:
+    """``name``, executed on its first attribute access (the standard library's
+    ``importlib.util.LazyLoader``); an already imported module is returned as is."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.loader is None:  # pragma: no cover - a dependency
+        raise ImportError(f"no module named {name!r}")
+    loader = importlib.util.LazyLoader(spec.loader)
+    spec.loader = loader
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    loader.exec_module(module)
+    return module
+
+
+if TYPE_CHECKING:
+    import trimesh
+else:
+    trimesh = _lazy_module("trimesh")
 
 Rgb = tuple[int, int, int]
 

@@ -48,6 +48,8 @@ from app.web.view import CameraDirector
 
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
+STARTING_NOTICE = "**Starting:** building the scene and the controller (a few seconds)."
+"""What a page opened before the scene is ready shows in the panel."""
 REPORT_PERIOD_S = 10.0
 """How often ``serve`` prints the achieved rates [s]."""
 
@@ -116,23 +118,36 @@ class LiveApp:
     def start(self) -> LiveApp:
         """Load the scenario, bind the port, start the control and publisher threads.
 
+        The port is bound as soon as the scenario has loaded (a bad file binds
+        nothing), so a page opened during the seconds the rest takes gets an answer
+        (a "starting" notice, then the scene) rather than a refused connection.  The
+        control process is launched then too and builds its own copy of the scene
+        while this process loads the link meshes.
+
         Raises:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
-        scene = load_scene(self.scenario_path, self.overrides)
-        meshes.check_meshes_available(scene.arms)
-        if self.record_dir is not None:
-            self.slot.command(StartRecording(self.record_dir))
+        scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
         server = viser.ViserServer(host=self.host, port=self.requested_port,
                                    label="HQP teleoperation", verbose=self.verbose)
         self.server = server
         try:
-            self.camera = CameraDirector(server)
+            starting = server.gui.add_markdown(STARTING_NOTICE)
+            process: ControlProcess | None = None
             if self.control == "process":
-                self.loop = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
-                self.loop.start()
+                process = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
+                self.loop = process
+                process.launch()
+            meshes.check_meshes_available(scene.arms)
+            if self.record_dir is not None:
+                self.slot.command(StartRecording(self.record_dir))
+            self.camera = CameraDirector(server)
+            loop: ControlSource
+            if process is not None:
+                process.wait_started()
+                loop = process
             else:
-                self.loop = ControlLoop(scene, self.slot, self.overrides)
+                loop = self.loop = ControlLoop(scene, self.slot, self.overrides)
             self.view = SceneView(server, self.slot, self.roles)
             self.view.on_build.append(self.camera.build)
             self.view.on_frame.append(self.camera.update)
@@ -149,20 +164,21 @@ class LiveApp:
                 camera.forget(client)
 
             server.on_client_disconnect(_gone)
-            snap = self.loop.snapshot
+            snap = loop.snapshot
             self.view.build(snap)
             self.panel.configure(snap)
-            self.publisher = ScenePublisher(server, self.loop, self.view, self.panel,
+            self.publisher = ScenePublisher(server, loop, self.view, self.panel,
                                             self.slot, self.publish_hz)
-            self.sessions = SessionControls(server, self.slot, self.publisher, self.loop,
+            self.sessions = SessionControls(server, self.slot, self.publisher, loop,
                                             (self.record_dir or Path("sessions")).resolve(),
                                             self.roles)
             if self.control == "thread":
                 if self.switch_interval_s is not None:
                     self._old_switch_interval = sys.getswitchinterval()
                     sys.setswitchinterval(self.switch_interval_s)
-                self.loop.start()
+                loop.start()
             self.publisher.start()
+            starting.remove()
         except BaseException:
             self.stop()
             raise
@@ -232,7 +248,7 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     code = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
-    app = LiveApp(scenario_path, host, port, overrides, verbose=True, access_code=code,
+    app = LiveApp(scenario_path, host, port, overrides, access_code=code,
                   record_dir=record_dir)
     try:
         app.start()
