@@ -206,3 +206,95 @@ def test_damper_bounds_match_formula() -> None:
         for k in range(3, len(d)):
             assert damper_bound(d[k], ext[k], safety, influence, xi) == got[k] or (
                 np.isnan(got[k]) and np.isnan(damper_bound(d[k], ext[k], safety, influence, xi)))
+
+
+# ------------------------------------------------------------------ pose rows
+def _rotations() -> list[np.ndarray]:
+    """Random rotations and the hard ones: tiny angles, the Taylor switch, near pi
+    (both sides of the diagonal formula's switch) and exactly pi about several axes."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(SEED)
+    out = [np.eye(3)]
+    for _ in range(40):
+        out.append(pin.exp3(rng.normal(size=3) * rng.uniform(0.1, 1.0)))
+    for angle in (1e-12, 1e-8, 1e-5, 1.2e-4, 1e-3, 0.5, 2.0, np.pi - 0.02, np.pi - 0.01,
+                  np.pi - 1e-3, np.pi - 1e-6, np.pi - 1e-10, np.pi):
+        for _ in range(4):
+            axis = rng.normal(size=3)
+            out.append(pin.exp3(axis / np.linalg.norm(axis) * angle))
+    for axis in np.eye(3):
+        out.append(pin.exp3(axis * np.pi))
+    return out
+
+
+def test_log3_and_jlog3_match_pinocchio() -> None:
+    """``log3`` is pinocchio's to 1e-9 and inverts ``exp3``; ``jlog3`` is pinocchio's
+    and inverts ``Jexp3``.  Within 1e-6 of pi the rotation vector's sign is
+    ill-conditioned (at pi both signs are the same rotation), so there only
+    ``exp3(log3(M)) == M`` and the angle are compared."""
+    import pinocchio as pin
+
+    from app.tasks.pose import jlog3, log3
+
+    for M in _rotations():
+        w = np.empty(3)
+        theta = log3(M, w)
+        ref = pin.log3(M)
+        assert theta == pytest.approx(np.linalg.norm(ref), abs=2e-8)
+        assert np.linalg.norm(w) == pytest.approx(np.linalg.norm(ref), abs=1e-9)
+        assert np.allclose(pin.exp3(w), M, atol=1e-9), (M, w)
+        J = np.empty((3, 3))
+        jlog3(theta, w, J)
+        assert np.allclose(J @ pin.Jexp3(w), np.eye(3), atol=1e-8), (M, w)
+        if np.linalg.norm(ref) < np.pi - 1e-6:
+            assert np.allclose(w, ref, atol=1e-9), (M, w, ref)
+            assert np.allclose(J, pin.Jlog3(M), atol=1e-9), (M, J - pin.Jlog3(M))
+
+
+def _reference_split_rows(R: np.ndarray, p: np.ndarray, T_des: object, J_local: np.ndarray,
+                          twist: np.ndarray, gain: float, max_lin: float, max_ang: float
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The position-first rows of app.tasks.pose's docstring with pinocchio and numpy."""
+    import pinocchio as pin
+
+    assert isinstance(T_des, pin.SE3)
+    M = R.T @ T_des.rotation
+    e = np.concatenate([T_des.translation - p, pin.log3(M)])
+    Jlog = pin.Jlog3(M)
+    J = np.vstack([R @ J_local[:3], Jlog @ M.T @ J_local[3:]])
+    corr = gain * e
+    for part, cap in ((slice(0, 3), max_lin), (slice(3, 6), max_ang)):
+        norm = np.linalg.norm(corr[part])
+        if norm > cap:
+            corr[part] *= cap / norm
+    corr[:3] += T_des.rotation @ twist[:3]
+    corr[3:] += Jlog @ twist[3:]
+    return J, corr, e
+
+
+@pytest.mark.parametrize("twist", [None, "random"])
+def test_split_pose_rows_match_the_reference(arms: list[ArmModel], twist: str | None) -> None:
+    import pinocchio as pin
+
+    from app.tasks.pose import PoseTask
+
+    rng = np.random.default_rng(SEED + 1)
+    task = PoseTask(120.0, max_linear_m_s=0.05, max_angular_rad_s=1.0)
+    for arm in arms:
+        st = ArmState(arm)
+        for k, R_err in enumerate(_rotations()[::3]):
+            st.update(random_configuration(arm, rng))
+            T = st.T_world_tip
+            # Small and large position errors (the linear cap off and on).
+            offset = rng.normal(size=3) * (1e-4 if k % 2 else 0.05)
+            T_des = pin.SE3(T.rotation @ R_err, T.translation + offset)
+            nu = None if twist is None else rng.normal(size=6) * 0.1
+            J, rate, e = task.split_rows_and_error(st, T_des, nu)
+            J_ref, rate_ref, e_ref = _reference_split_rows(
+                T.rotation, T.translation, T_des, st.J_tip_local,
+                np.zeros(6) if nu is None else nu, task.gain_per_s, task.max_linear_m_s,
+                task.max_angular_rad_s)
+            assert np.allclose(e, e_ref, atol=1e-9)
+            assert np.allclose(J, J_ref, atol=1e-9)
+            assert np.allclose(rate, rate_ref, atol=1e-9)

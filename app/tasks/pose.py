@@ -25,15 +25,148 @@ the LOCAL Jacobian), rows ``R J_v dq = K e_p + R_des v_des``.  Orientation:
 perturbs ``M_r <- M_r exp(-M_r^T w dt)`` and the target by ``w_des`` gives
 ``M_r <- M_r exp(w_des dt)``, hence ``de_r/dt = Jlog3(M_r) (w_des - M_r^T w)`` and
 the rows ``Jlog3 M_r^T J_w dq = K e_r + Jlog3 w_des``.
+
+The position-first rows run in one compiled kernel (:func:`split_pose_rows`, with
+``log3`` and ``Jlog3`` as pinocchio defines them, tested against it): from
+Python they cost ~40 us an arm, a quarter of a teleoperation cycle.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from app.model.state import ArmState
-from app.tasks.base import vec_norm
+
+_TAYLOR_3 = float(np.finfo(float).eps ** 0.25)
+"""Below this angle [rad] ``log3`` / ``Jlog3`` use their Taylor expansions
+(pinocchio's ``TaylorSeriesExpansion::precision<3>``)."""
+_NEAR_PI = math.pi - 1e-2
+"""Above this angle [rad] ``log3`` reads the axis from the diagonal (as pinocchio)."""
+
+
+@njit(cache=True)
+def cap_rates(corr: np.ndarray, max_linear_m_s: float, max_angular_rad_s: float) -> None:
+    """Scale ``corr[:3]`` and ``corr[3:]`` (in place) so that neither norm exceeds
+    its cap [m/s, rad/s]."""
+    lin = math.sqrt(corr[0] ** 2 + corr[1] ** 2 + corr[2] ** 2)
+    if lin > max_linear_m_s:
+        for k in range(3):
+            corr[k] *= max_linear_m_s / lin
+    ang = math.sqrt(corr[3] ** 2 + corr[4] ** 2 + corr[5] ** 2)
+    if ang > max_angular_rad_s:
+        for k in range(3, 6):
+            corr[k] *= max_angular_rad_s / ang
+
+
+@njit(cache=True)
+def log3(M: np.ndarray, out: np.ndarray) -> float:
+    """``out = log3(M)`` (rotation vector [rad]) for a rotation matrix ``M``; returns the
+    angle [rad].
+
+    Away from pi: ``theta / (2 sin theta)`` times the skew part (its Taylor value
+    1/2 at small angles).  Near pi the skew part vanishes, so the axis is read
+    from the largest diagonal entry and the symmetric part (the relative signs of
+    its components), the quaternion extraction pinocchio also uses there; only
+    the overall sign comes from the skew part, and at exactly pi both signs are
+    the same rotation.
+    """
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    if tr >= 3.0:
+        theta = 0.0
+    elif tr <= -1.0:
+        theta = math.pi
+    else:
+        theta = math.acos(0.5 * (tr - 1.0))
+    if theta < _NEAR_PI:
+        f = 0.5 * (theta / math.sin(theta) if theta > _TAYLOR_3 else 1.0)
+        out[0] = f * (M[2, 1] - M[1, 2])
+        out[1] = f * (M[0, 2] - M[2, 0])
+        out[2] = f * (M[1, 0] - M[0, 1])
+        return theta
+    i0 = 0
+    for k in (1, 2):
+        if M[k, k] > M[i0, i0]:
+            i0 = k
+    i1, i2 = (i0 + 1) % 3, (i0 + 2) % 3
+    s = math.sqrt(max(2.0 * M[i0, i0] - tr + 1.0, 0.0) + 1e-300)
+    if M[i2, i1] < M[i1, i2]:
+        s = -s
+    axis = np.empty(3)
+    axis[i0] = 0.5 * s
+    axis[i1] = (M[i1, i0] + M[i0, i1]) / (2.0 * s)
+    axis[i2] = (M[i2, i0] + M[i0, i2]) / (2.0 * s)
+    w = (M[i2, i1] - M[i1, i2]) / (2.0 * s)
+    norm = math.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+    theta = 2.0 * math.atan2(norm, w)
+    for k in range(3):
+        out[k] = theta * axis[k] / norm
+    return theta
+
+
+@njit(cache=True)
+def jlog3(theta: float, w: np.ndarray, out: np.ndarray) -> None:
+    """``out = Jlog3`` at the rotation vector ``w`` of angle ``theta`` [rad]:
+    ``alpha w w^T + diag I + skew(w) / 2``."""
+    if theta < _TAYLOR_3:
+        alpha = 1.0 / 12.0 + theta * theta / 720.0
+        diag = 0.5 * (2.0 - theta * theta / 6.0)
+    else:
+        st_1mct = math.sin(theta) / (1.0 - math.cos(theta))
+        alpha = 1.0 / (theta * theta) - st_1mct / (2.0 * theta)
+        diag = 0.5 * theta * st_1mct
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = alpha * w[i] * w[j]
+        out[i, i] += diag
+    out[0, 1] -= 0.5 * w[2]
+    out[1, 0] += 0.5 * w[2]
+    out[0, 2] += 0.5 * w[1]
+    out[2, 0] -= 0.5 * w[1]
+    out[1, 2] -= 0.5 * w[0]
+    out[2, 1] += 0.5 * w[0]
+
+
+@njit(cache=True)
+def split_pose_rows(R: np.ndarray, p: np.ndarray, R_des: np.ndarray, p_des: np.ndarray,
+                    J_local: np.ndarray, twist_body: np.ndarray, gain_per_s: float,
+                    max_linear_m_s: float, max_angular_rad_s: float, J: np.ndarray,
+                    rate: np.ndarray, e: np.ndarray) -> None:
+    """The position-first rows (module docstring) into ``J`` (6 x n), ``rate`` (6,) and
+    ``e`` (6,): ``R``, ``p`` the tip's world pose, ``R_des``, ``p_des`` the target's,
+    ``J_local`` the tip's LOCAL Jacobian, ``twist_body`` the target's body twist."""
+    M = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            M[i, j] = R[0, i] * R_des[0, j] + R[1, i] * R_des[1, j] + R[2, i] * R_des[2, j]
+    w = np.empty(3)
+    theta = log3(M, w)
+    Jlog = np.empty((3, 3))
+    jlog3(theta, w, Jlog)
+    for k in range(3):
+        e[k] = p_des[k] - p[k]
+        e[3 + k] = w[k]
+    # G = Jlog M^T: the orientation rows are G J_w.
+    G = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            G[i, j] = Jlog[i, 0] * M[j, 0] + Jlog[i, 1] * M[j, 1] + Jlog[i, 2] * M[j, 2]
+    for c in range(J_local.shape[1]):
+        for i in range(3):
+            J[i, c] = R[i, 0] * J_local[0, c] + R[i, 1] * J_local[1, c] + R[i, 2] * J_local[2, c]
+            J[3 + i, c] = (G[i, 0] * J_local[3, c] + G[i, 1] * J_local[4, c]
+                           + G[i, 2] * J_local[5, c])
+    for k in range(6):
+        rate[k] = gain_per_s * e[k]
+    cap_rates(rate, max_linear_m_s, max_angular_rad_s)
+    for i in range(3):
+        rate[i] += R_des[i, 0] * twist_body[0] + R_des[i, 1] * twist_body[1] \
+            + R_des[i, 2] * twist_body[2]
+        rate[3 + i] += Jlog[i, 0] * twist_body[3] + Jlog[i, 1] * twist_body[4] \
+            + Jlog[i, 2] * twist_body[5]
 
 
 class PoseTask:
@@ -68,12 +201,7 @@ class PoseTask:
         """The corrective rate ``K e`` [m/s, rad/s], its linear and angular parts each
         capped at ``max_linear_m_s`` / ``max_angular_rad_s`` (a new array)."""
         corr = self.gain_per_s * e
-        lin = vec_norm(corr[:3])
-        if lin > self.max_linear_m_s:
-            corr[:3] *= self.max_linear_m_s / lin
-        ang = vec_norm(corr[3:])
-        if ang > self.max_angular_rad_s:
-            corr[3:] *= self.max_angular_rad_s / ang
+        cap_rates(corr, self.max_linear_m_s, self.max_angular_rad_s)
         return corr
 
     def rows_for(self, state: ArmState, T_world_target: pin.SE3,
@@ -106,18 +234,15 @@ class PoseTask:
             [m, rad] (module docstring); the corrective parts are capped as in
             :meth:`rows_and_error`.
         """
-        R = state.T_world_tip.rotation
-        R_des = T_world_target.rotation
-        M = R.T @ R_des
-        e = np.empty(6)
-        e[:3] = T_world_target.translation - state.T_world_tip.translation
-        e[3:] = pin.log3(M)
-        Jlog = pin.Jlog3(M)
+        T, T_des = state.T_world_tip, T_world_target
         J = np.empty((6, state.J_tip_local.shape[1]))
-        J[:3] = R @ state.J_tip_local[:3]
-        J[3:] = Jlog @ (M.T @ state.J_tip_local[3:])
-        corr = self.correction(e)
-        if twist_target_body is not None:
-            corr[:3] += R_des @ twist_target_body[:3]
-            corr[3:] += Jlog @ twist_target_body[3:]
-        return J, corr, e
+        rate, e = np.empty(6), np.empty(6)
+        split_pose_rows(T.rotation, T.translation, T_des.rotation, T_des.translation,
+                        state.J_tip_local, _ZERO_TWIST if twist_target_body is None
+                        else np.asarray(twist_target_body, float),
+                        self.gain_per_s, self.max_linear_m_s, self.max_angular_rad_s,
+                        J, rate, e)
+        return J, rate, e
+
+
+_ZERO_TWIST = np.zeros(6)
