@@ -357,3 +357,44 @@ def test_a_lower_levels_step_out_of_the_box_is_scaled_not_refused() -> None:
     assert any("SCALED" in lv.status for lv in res.levels), [lv.status for lv in res.levels]
     assert np.all(res.dq >= lower - 1e-12) and np.all(res.dq <= upper + 1e-12)
     np.testing.assert_allclose(A @ res.dq, A @ honest.dq, atol=1e-9)
+
+
+def test_a_spent_cycle_budget_starts_no_iterative_level() -> None:
+    """Once the cycle's time budget is spent, no further level QP starts: below the
+    hard levels the cascade ends with the levels above (``failure`` names the
+    budget), at a hard level it raises.  A negative budget is one spent before the
+    cascade starts, whatever the clocks' resolution."""
+    from app.hqp.solver import LevelProblem, SolverError
+    from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
+
+    rng = np.random.default_rng(7)
+    n = 6
+    specs = [LevelSpec("a", 2, damping=1e-3), LevelSpec("b", 0, 3, damping=1e-3)]
+    lower, upper = -np.ones(n), np.ones(n)
+
+    def problems() -> list[LevelProblem]:
+        d = rng.uniform(-0.3, -0.1, 3)  # dq = 0 violates every row: a QP is needed
+        d[2] = INACTIVE_BOUND
+        # Level a: small rates, so its minimiser is inside the box (no QP there).
+        return [LevelProblem(TaskRows(rng.normal(size=(2, n)), 0.01 * rng.normal(size=2),
+                                      np.ones(2))),
+                LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                             InequalityRows(np.abs(rng.normal(size=(3, n))), d))]
+
+    spent = HierarchicalQP(n, specs, hard_levels=1, time_budget_s=-1.0)
+    fresh = HierarchicalQP(n, specs, hard_levels=1)
+    only_a = HierarchicalQP(n, specs[:1])
+    stopped = 0
+    for _ in range(10):
+        probs = problems()
+        res = spent.solve(lower, upper, probs)
+        full = fresh.solve(lower, upper, probs)
+        assert full.failure == ""
+        if [r.status for r in full.levels][1] in ("UNCONSTRAINED", "skipped"):
+            continue  # no QP was needed: nothing for the budget to stop
+        stopped += 1
+        assert "time budget" in res.failure and res.levels[-1].status == "FAILED"
+        assert np.allclose(res.dq, only_a.solve(lower, upper, probs[:1]).dq, atol=1e-9)
+        with pytest.raises(SolverError, match="time budget"):
+            HierarchicalQP(n, specs, time_budget_s=-1.0).solve(lower, upper, probs)
+    assert stopped >= 5

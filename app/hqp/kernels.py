@@ -166,6 +166,19 @@ def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
 
 
 @njit(cache=True)
+def max_abs(x: np.ndarray) -> float:
+    """``max |x_i|`` (0 for an empty ``x``); ``inf`` if an entry is not finite."""
+    big = 0.0
+    for v in x:
+        a = abs(v)
+        if not a < np.inf:  # NaN or inf
+            return np.inf
+        if a > big:
+            big = a
+    return big
+
+
+@njit(cache=True)
 def row_violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
     """Largest violation of ``lo <= C x <= up`` (bounds at or beyond
     :data:`INACTIVE_HALF` are infinite); ``inf`` for a NaN row."""
@@ -593,6 +606,7 @@ def warm_up(n: int) -> None:
     Hq = np.eye(n)
     qp_is_finite(Hq, np.zeros(n), np.ones((2, n)), -np.ones(2), np.ones(2))
     row_violation(np.ones((2, n)), -np.ones(2), np.ones(2), step)
+    max_abs(step)
     solver_bounds(-np.ones(2), np.ones(2), 1e30)
     # The fallback solver: a box in one coordinate, so the working set is used too.
     H = np.eye(n)

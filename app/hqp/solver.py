@@ -270,7 +270,10 @@ class HierarchicalQP:
             SolverError: a level did not converge or returned non-finite values.
             ValueError: a level's rows do not have the sizes of its spec.
         """
-        c_start = time.thread_time()
+        # The budget is CPU time (a cycle preempted under load is not cut short), read
+        # only once the wall clock, which CPU time never exceeds, has passed it:
+        # ``thread_time`` is a system call, 2-7 us here, ``perf_counter`` is not.
+        c_start, w_start = time.thread_time(), time.perf_counter()
         self._pack(problems)
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
@@ -304,7 +307,8 @@ class HierarchicalQP:
             if stop >= n_levels:
                 break
             try:
-                if time.thread_time() - c_start > self.time_budget_s:
+                if (time.perf_counter() - w_start > self.time_budget_s
+                        and time.thread_time() - c_start > self.time_budget_s):
                     raise SolverError(self.specs[stop].name, f"cycle time budget of "
                                       f"{self.time_budget_s * 1e3:g} ms exhausted before it")
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
@@ -575,7 +579,7 @@ def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     if exitflag < 1:
         return None, False, iterations
     x = np.asarray(x, dtype=float)
-    big = float(np.abs(x).max(initial=0.0))
+    big = kernels.max_abs(x)
     if not math.isfinite(big):
         return None, False, iterations
     return x, kernels.row_violation(C, lo, up, x) <= _DAQP_FEAS_TOL * (1.0 + big), iterations
