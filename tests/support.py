@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import http.client
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -44,6 +45,18 @@ def random_configuration(arm: ArmModel, rng: np.random.Generator,
 
 
 # ------------------------------------------------------------ live-app helpers
+def http_status(port: int) -> int | None:
+    """The status of ``GET /`` on 127.0.0.1:``port``, ``None`` while nothing answers."""
+    try:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
+        conn.request("GET", "/")
+        status = conn.getresponse().status
+        conn.close()
+        return status
+    except OSError:
+        return None
+
+
 def poll(predicate: Callable[[], bool], timeout_s: float,
          every: Callable[[], None] | None = None) -> bool:
     """Wait until ``predicate()`` holds (checked every 10 ms, ``every()`` before each

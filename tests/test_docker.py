@@ -10,7 +10,6 @@ install and the kernel compile are redone.
 
 from __future__ import annotations
 
-import http.client
 import os
 import shutil
 import socket
@@ -22,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from tests.support import ROOT, poll
+from tests.support import ROOT, http_status, poll
 
 pytestmark = pytest.mark.docker
 
@@ -56,17 +55,6 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _status(port: int) -> int | None:
-    try:
-        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
-        conn.request("GET", "/")
-        status = conn.getresponse().status
-        conn.close()
-        return status
-    except OSError:
-        return None
-
-
 @pytest.fixture(scope="module")
 def image() -> str:
     if not _engine_ready():
@@ -98,7 +86,7 @@ def container(image: str) -> Iterator[Container]:
                   "-e", "HQP_HOST=127.0.0.1", "-e", f"HQP_PORT={port}", image)
     assert res.returncode == 0, res.stderr
     try:
-        served = poll(lambda: _status(port) == 200, BAIL_OUT_S)
+        served = poll(lambda: http_status(port) == 200, BAIL_OUT_S)
         served_after = time.monotonic() - started
         assert served, _docker("logs", name).stdout
         print(f"\ndocker run -> HTTP 200 after {served_after:.2f} s")

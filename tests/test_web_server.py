@@ -20,7 +20,7 @@ import pytest
 
 from app.web import LiveApp
 from app.web.wire_client import WireClient
-from tests.support import ROOT, connect_client, running_app, scenario_path
+from tests.support import ROOT, connect_client, http_status, running_app, scenario_path
 from tests.support import poll as poll_until
 
 BAIL_OUT_S = 60.0
@@ -51,18 +51,6 @@ def port_bindable(port: int) -> bool:
         except OSError:
             return False
     return True
-
-
-def http_status(port: int) -> int | None:
-    """The status of ``GET /`` on ``port``, ``None`` while nothing answers."""
-    try:
-        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
-        conn.request("GET", "/")
-        status = conn.getresponse().status
-        conn.close()
-        return status
-    except OSError:
-        return None
 
 
 poll = functools.partial(poll_until, timeout_s=BAIL_OUT_S)
