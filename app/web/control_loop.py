@@ -67,13 +67,13 @@ PLOT_PERIOD_S = 0.02
 PLOT_WINDOW_S = 10.0
 """Simulated time shown by the live plots [s]."""
 SPIN_S = 0.0
+"""Final part of each wait spent yielding instead of sleeping [s] (see :class:`Pacer`)."""
 CATCH_UP_PERIODS = 5.0
 """Lag behind the 1 kHz schedule [periods] that the loop catches up by running
 cycles back to back (a cycle takes ~0.25-0.5 ms, so 5 missed slots are made up
 within ~10 ms); beyond it the slots are dropped and counted.  On our shared
 2-core machines single cycles of 1-3 ms (preemption, GC) otherwise cost ~2 % of
 the rate."""
-"""Final part of each wait spent yielding instead of sleeping [s] (see :class:`Pacer`)."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
 STATS_PERIOD_S = 0.1
