@@ -152,6 +152,14 @@ class SoakReport:
     control_priority: str = ""
     """The control thread's scheduling priority (:attr:`LoopStats.priority`)."""
     load_average: tuple[float, float] = (math.nan, math.nan)
+    control_cpu_ms_per_cycle: tuple[float, float] = (math.nan, math.nan)
+    """CPU time of the control process per control cycle [ms], (idle phase, loaded
+    phase): all its threads, the control thread's sleep excluded.  With the loop
+    in a thread (``control="thread"``) it is the server's process."""
+    server_cpu_cores: tuple[float, float] = (math.nan, math.nan)
+    """CPU time of the server process (viser, the publisher and the simulated
+    clients) per wall second, (idle, loaded) [cores]; with the loop in a thread it
+    includes the loop."""
     problems: list[str] = field(default_factory=list)
 
     @property
@@ -208,6 +216,10 @@ class SoakReport:
                        "control": {"pid": self.control_pid, "start": self.rss_control_kb[0],
                                    "end": self.rss_control_kb[1]}},
             "load_average_1min": {"start": self.load_average[0], "end": self.load_average[1]},
+            "cpu": {"control_ms_per_cycle": {"idle": self.control_cpu_ms_per_cycle[0],
+                                             "loaded": self.control_cpu_ms_per_cycle[1]},
+                    "server_cores": {"idle": self.server_cpu_cores[0],
+                                     "loaded": self.server_cpu_cores[1]}},
             "problems": list(self.problems),
         }
         return _json_safe(out)
@@ -258,6 +270,9 @@ class SoakReport:
         out.append(f"memory (VmRSS): server {s0 / 1024:.1f} -> {s1 / 1024:.1f} MB, control "
                    f"process {c0 / 1024:.1f} -> {c1 / 1024:.1f} MB; machine load "
                    f"{self.load_average[0]:.2f} -> {self.load_average[1]:.2f} (1 min)")
+        (ci, cl), (si, sl) = self.control_cpu_ms_per_cycle, self.server_cpu_cores
+        out.append(f"CPU: control process {ci:.3f} ms a cycle with one idle client, {cl:.3f} "
+                   f"loaded; server process {si:.2f} / {sl:.2f} of a core")
         for p in self.problems:
             out.append(f"problem: {p}")
         out.append("result: PASS, all invariants held" if self.ok else "result: FAIL")
@@ -285,6 +300,17 @@ def rss_kb(pid: int) -> int:
     except (OSError, ValueError, IndexError):
         pass
     return 0
+
+
+def cpu_s(pid: int) -> float:
+    """CPU time process ``pid`` has used [s] (user + system, all its threads, from
+    ``/proc/<pid>/stat``), NaN if unavailable."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
 
 
 def wxyz_of(R: np.ndarray) -> np.ndarray:
@@ -536,9 +562,22 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
 
         # Phase 1: one idle client (the reference rate).
         baseline_s = min(BASELINE_MAX_S, BASELINE_FRACTION * config.duration_s)
+        def cpu_mark() -> tuple[float, float, float]:
+            return time.monotonic(), cpu_s(report.control_pid), cpu_s(os.getpid())
+
+        def cpu_use(start: tuple[float, float, float], samples: list[tuple[float, int]]
+                    ) -> tuple[float, float]:
+            """(control CPU per cycle [ms], server CPU per wall second) since ``start``."""
+            now = cpu_mark()
+            cycles = samples[-1][1] - samples[0][1] if len(samples) > 1 else 0
+            per_cycle = (now[1] - start[1]) * 1e3 / cycles if cycles > 0 else math.nan
+            return per_cycle, (now[2] - start[2]) / max(now[0] - start[0], 1e-9)
+
         base: list[tuple[float, int]] = []
         say(f"phase 1: one idle client for {baseline_s:.0f} s")
+        cpu_idle = cpu_mark()
         run_phase(time.monotonic() + baseline_s, base)
+        idle_use = cpu_use(cpu_idle, base)
         base_rates = _rates(base)
         report.baseline_hz = float(np.mean(base_rates)) if base_rates else math.nan
 
@@ -556,7 +595,11 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         first_loaded = len(window_stats)
         say(f"phase 2: {config.clients} client(s), {config.draggers} dragging, for "
             f"{config.duration_s - baseline_s:.0f} s")
+        cpu_loaded = cpu_mark()
         run_phase(t_start + config.duration_s, loaded)
+        loaded_use = cpu_use(cpu_loaded, loaded)
+        report.control_cpu_ms_per_cycle = (idle_use[0], loaded_use[0])
+        report.server_cpu_cores = (idle_use[1], loaded_use[1])
         rates = _rates(loaded)
         if rates:
             report.rate_mean_hz = float(np.mean(rates))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pickle
 import subprocess
 import sys
@@ -192,6 +193,15 @@ def test_short_soak_holds_the_invariants() -> None:
     assert report.slow_windows == sum(1 for _, r, _ in trace if r < floor)
     assert report.to_dict()["rate_hz"]["below_90_percent_of_target"] == report.slow_windows
     assert json.loads(json.dumps(report.to_dict()))["ok"] is True
+    # CPU accounting: the control process computes every cycle, so each costs CPU,
+    # at most the wall time of a window per its cycles (plus the bridge thread's
+    # share, bounded by the 2 cores); the server works in both phases.
+    idle, loaded = report.control_cpu_ms_per_cycle
+    for per_cycle in (idle, loaded):
+        assert 0.0 < per_cycle < 2.0 * 1e3 / min(r for _, r, _ in trace)
+    assert all(0.0 < c <= os.cpu_count() for c in report.server_cpu_cores)
+    assert report.to_dict()["cpu"]["control_ms_per_cycle"]["loaded"] == pytest.approx(loaded)
+    assert any(line.startswith("CPU: control process") for line in report.lines())
 
 
 def test_soak_command_prints_one_json_object() -> None:
