@@ -287,15 +287,18 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def cmd_compile(args: argparse.Namespace) -> int:
-    from app.resources import builtin_scenario
+    from app.resources import builtin_scenario, builtin_scenarios
     from app.scenario import load_scenario
     from app.sim.setup import build_scene
 
     _compile_notice()
     wall, cpu = time.perf_counter(), time.process_time()
-    # Building a controller compiles (or loads) every kernel its cycle uses; the
-    # benchmark scene has two arms, obstacles and every task on.
-    build_scene(load_scenario(builtin_scenario("bench_worst_case")))
+    # Building a controller compiles (or loads) every kernel its cycle uses.  Every
+    # built-in scene is built: they differ in which kernels their cycles use (the
+    # position-first or 6D pose rows, mesh obstacles, a camera arm, N arms), and one
+    # scene left out means that scene compiles at its first start (seconds).
+    for name in builtin_scenarios():
+        build_scene(load_scenario(builtin_scenario(name)))
     print(f"numba kernels ready in {time.perf_counter() - wall:.1f} s "
           f"({time.process_time() - cpu:.1f} s CPU); cache: {os.environ.get('NUMBA_CACHE_DIR')}")
     return 0

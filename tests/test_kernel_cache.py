@@ -4,12 +4,18 @@
 the ``app`` modules they import (transitively), so an edit in the web front end,
 the runner or a docstring of the CLI never recompiles, while an edit of a module a
 kernel depends on always does.  The compile notice (printed without a terminal
-too) is checked on a fresh install in ``test_wheel.py``.
+too) is checked on a fresh install in ``test_wheel.py``.  ``python -m app compile``
+(what the Docker image runs at build time) must leave no kernel of a shipped
+scene to be compiled at its first start.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import app
@@ -72,3 +78,37 @@ def test_the_key_depends_on_the_location(tmp_path: Path) -> None:
     a = _copy(tmp_path / "a")
     b = _copy(tmp_path / "b")
     assert app._cache_key(a) != app._cache_key(b)
+
+
+_PROBE = """
+import json, sys
+from numba.core.registry import CPUDispatcher
+from app.resources import builtin_scenario, builtin_scenarios
+from app.scenario import load_scenario
+from app.sim.setup import build_scene
+for name in builtin_scenarios():
+    build_scene(load_scenario(builtin_scenario(name)))  # its controller runs one cycle
+misses = {}
+for mod in list(sys.modules.values()):
+    if getattr(mod, "__name__", "").startswith("app"):
+        for key, value in vars(mod).items():
+            if isinstance(value, CPUDispatcher) and sum(value.stats.cache_misses.values()):
+                misses[mod.__name__ + "." + key] = sum(value.stats.cache_misses.values())
+print(json.dumps(misses))
+"""
+
+
+def test_compile_leaves_no_kernel_of_a_shipped_scene_to_compile(tmp_path: Path) -> None:
+    """Into an empty cache, ``python -m app compile``; then every built-in scene is
+    built (and runs its controller's warm-up cycle) without one compilation: no
+    kernel dispatcher of the package reports a cache miss."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    compiled = subprocess.run([sys.executable, "-m", "app", "compile"], env=env,
+                              capture_output=True, text=True, timeout=1200,
+                              stdin=subprocess.DEVNULL)
+    assert compiled.returncode == 0, compiled.stdout + compiled.stderr
+    probe = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                           text=True, timeout=600, stdin=subprocess.DEVNULL)
+    assert probe.returncode == 0, probe.stderr
+    misses = json.loads(probe.stdout.strip().splitlines()[-1])
+    assert misses == {}, f"compiled at first start after `compile`: {misses}"
