@@ -113,6 +113,19 @@ def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
     return not (own0 > 0 and not _max_excess(C, u, x, 0, own0) <= tol)
 
 
+@njit(cache=True)
+def max_abs(x: np.ndarray) -> float:
+    """``max |x_i|`` (0 for an empty ``x``); ``inf`` if an entry is not finite."""
+    big = 0.0
+    for v in x:
+        a = abs(v)
+        if not a < np.inf:  # NaN or inf
+            return np.inf
+        if a > big:
+            big = a
+    return big
+
+
 STEP_OK = 0
 STEP_LEAVES_BOX = 1
 STEP_BREAKS_KEPT_ROW = 2
@@ -128,12 +141,7 @@ def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.nd
     changes a hard task row ``0:a_hard`` of ``A``, by more than ``accept_tol`` scaled
     by ``1 + max|step|``.  NaN counts as leaving the box."""
     n = dq.shape[0]
-    big = 0.0
-    for j in range(n):
-        a = abs(step[j])
-        if not a <= big:
-            big = a if a == a else np.inf
-    tol = accept_tol * (1.0 + big)
+    tol = accept_tol * (1.0 + max_abs(step))
     new = dq + step
     for j in range(n):
         if not (new[j] >= lower[j] - tol and new[j] <= upper[j] + tol):
@@ -163,19 +171,6 @@ def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
         if not math.isfinite(v):
             return False
     return not (np.isnan(lo).any() or np.isnan(up).any())
-
-
-@njit(cache=True)
-def max_abs(x: np.ndarray) -> float:
-    """``max |x_i|`` (0 for an empty ``x``); ``inf`` if an entry is not finite."""
-    big = 0.0
-    for v in x:
-        a = abs(v)
-        if not a < np.inf:  # NaN or inf
-            return np.inf
-        if a > big:
-            big = a
-    return big
 
 
 @njit(cache=True)

@@ -248,7 +248,7 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     code = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
-    app = LiveApp(scenario_path, host, port, overrides, access_code=code,
+    app = LiveApp(scenario_path, host, port, overrides, verbose=True, access_code=code,
                   record_dir=record_dir)
     try:
         app.start()
