@@ -115,15 +115,21 @@ def _tip(client: WireClient, arm: str) -> np.ndarray:
 
 
 def _drag_and_settle(app: LiveApp, client: WireClient, arm: str, offset: np.ndarray,
-                     watcher: WireClient) -> np.ndarray:
+                     watcher: WireClient, expect_move: bool = False) -> np.ndarray:
     """Drag ``arm``'s target by ``offset`` from ``client``; wait until the loop settles;
-    return the tip position ``watcher`` sees."""
+    return the tip position ``watcher`` sees.
+
+    With ``expect_move`` the wait for the motion to start lasts until the tip has
+    moved 1 mm (at most the bail-out), not a fixed second: on a loaded machine the
+    drag can take longer than that to reach the tip, and "settled" would then
+    hold before the motion began."""
     name = f"/{arm}/target"
     T = client.world_pose(name)
     quat = pin.Quaternion(T.rotation)
+    start = _tip(watcher, arm)
     client.drag(name, T.translation + offset, np.array([quat.w, quat.x, quat.y, quat.z]),
                 steps=5)
-    last = _tip(watcher, arm)
+    last = start
 
     def settled() -> bool:
         nonlocal last
@@ -132,7 +138,10 @@ def _drag_and_settle(app: LiveApp, client: WireClient, arm: str, offset: np.ndar
         last = now
         return done
 
-    poll(lambda: False, 1.0)  # let the drag reach the loop and the tip move
+    if expect_move:
+        poll(lambda: bool(np.linalg.norm(_tip(watcher, arm) - start) > 1e-3), BAIL_OUT_S)
+    else:
+        poll(lambda: False, 1.0)  # let a drag that would move the tip reach it
     poll(settled, BAIL_OUT_S, every=lambda: poll(lambda: False, 0.2))
     return _tip(watcher, arm)
 
@@ -142,7 +151,7 @@ def test_one_operator_per_tool_over_the_wire(app: LiveApp) -> None:
     b = connect_client(app, NAMES, BAIL_OUT_S)
     try:
         start_left = _tip(a, "left")
-        held = _drag_and_settle(app, a, "left", np.array([0.0, 0.01, 0.0]), a)
+        held = _drag_and_settle(app, a, "left", np.array([0.0, 0.01, 0.0]), a, True)
         assert np.linalg.norm(held - start_left) > 5e-3        # a moved the left tool
         # b's drag of the held left target changes nothing ...
         after = _drag_and_settle(app, b, "left", np.array([0.0, -0.02, 0.0]), a)
@@ -150,13 +159,13 @@ def test_one_operator_per_tool_over_the_wire(app: LiveApp) -> None:
         assert app.roles.ignored[0] > 0
         # ... while its drag of the free right target works.
         start_right = _tip(b, "right")
-        moved = _drag_and_settle(app, b, "right", np.array([0.0, 0.01, 0.0]), b)
+        moved = _drag_and_settle(app, b, "right", np.array([0.0, 0.01, 0.0]), b, True)
         assert np.linalg.norm(moved - start_right) > 5e-3
         # Once a disconnects, b can drag the left target.
         a.close()
         assert poll(lambda: app.roles.holders()[0] is None, BAIL_OUT_S)
         before = _tip(b, "left")
-        freed = _drag_and_settle(app, b, "left", np.array([0.0, -0.01, 0.0]), b)
+        freed = _drag_and_settle(app, b, "left", np.array([0.0, -0.01, 0.0]), b, True)
         assert np.linalg.norm(freed - before) > 5e-3
     finally:
         a.close()
@@ -179,7 +188,7 @@ def test_no_control_without_the_access_code() -> None:
             c.set_gui("Access code", "424242")
             c.set_gui("Enter code", True)
             assert poll(lambda: any(live.roles.authorized(k) for k in range(64)), BAIL_OUT_S)
-            tip2 = _drag_and_settle(live, c, "left", np.array([0.0, 0.01, 0.0]), c)
+            tip2 = _drag_and_settle(live, c, "left", np.array([0.0, 0.01, 0.0]), c, True)
             assert np.linalg.norm(tip2 - start) > 5e-3
         finally:
             c.close()
