@@ -34,6 +34,12 @@ class TaskConfig:
     collision_weight: float = 0.1
     manipulability_gain_per_s: float = 1.0
     manipulability_weight: float = 1e-3
+    manipulability_qp: bool = False
+    """Solve the lowest level (manipulability, joint centering) by a QP when its
+    unconstrained step leaves the joint-velocity box, as the paper does for every
+    level.  Default: the largest fraction of that step inside the box is taken
+    (:attr:`app.hqp.LevelSpec.scaled`): an ascent step all the same, no QP call, and
+    it does not drive joints onto their velocity limits."""
     damping: float = 1e-6
     joint_limit_gain: float = 0.5
     insertion_limits: bool = True

@@ -33,6 +33,8 @@ class Level:
             optimal slack, by every level below).
         damping: regularisation ``K_d`` of the level's joint-velocity step.
         slack_weight: weight of the slack norm.
+        scaled: a step that leaves the box is scaled into it instead of solved by a
+            QP (:attr:`app.hqp.LevelSpec.scaled`).
     """
 
     name: str
@@ -40,6 +42,7 @@ class Level:
     limits: list[Limit] = field(default_factory=list)
     damping: float = 1e-6
     slack_weight: float = 1.0
+    scaled: bool = False
 
 
 @dataclass
@@ -86,7 +89,8 @@ class Hierarchy:
                 self.slices[lim.name] = s
                 r += rows
             self.specs.append(LevelSpec(level.name, sum(m), sum(mi), damping=level.damping,
-                                        slack_weight=level.slack_weight))
+                                        slack_weight=level.slack_weight,
+                                        scaled=level.scaled))
             self.problems.append(LevelProblem(TaskRows(J, b, w),
                                               InequalityRows(C, d) if sum(mi) else None))
 

@@ -398,3 +398,72 @@ def test_a_spent_cycle_budget_starts_no_iterative_level() -> None:
         with pytest.raises(SolverError, match="time budget"):
             HierarchicalQP(n, specs, time_budget_s=-1.0).solve(lower, upper, probs)
     assert stopped >= 5
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 12), rank=st.integers(1, 2))
+def test_a_scaled_level_takes_the_largest_feasible_part_of_its_step_and_no_qp(
+        seed: int, n: int, rank: int) -> None:
+    """A ``scaled`` lowest level whose minimiser leaves the box: no QP call, the new
+    joint velocity is in the box and on the higher level's kept rows, the higher
+    levels' task rows do not move, the level's objective is no worse than keeping
+    the higher levels' solution, and no larger fraction of the step is feasible.
+    The same level unscaled is solved by the QP and is at least as good."""
+    from app.hqp import LevelProblem
+    from app.tasks.base import InequalityRows, TaskRows
+
+    rng = np.random.default_rng(seed)
+    A_hi = rng.normal(size=(rank, n))
+    C = rng.normal(size=(2, n))
+    A_lo = rng.normal(size=(2, n))
+    lower, upper = -rng.uniform(0.05, 0.3, n), rng.uniform(0.05, 0.3, n)
+    problems = [LevelProblem(TaskRows(A_hi, 0.01 * rng.normal(size=rank), np.ones(rank))),
+                LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                             InequalityRows(C, rng.uniform(0.0, 0.05, 2))),
+                # A target rate far beyond the box: the minimiser leaves it.
+                LevelProblem(TaskRows(A_lo, 50.0 * rng.normal(size=2), np.ones(2)))]
+
+    def specs(scaled: bool) -> list[LevelSpec]:
+        return [LevelSpec("hi", rank, damping=1e-6), LevelSpec("safety", 0, 2),
+                LevelSpec("lo", 2, damping=1e-4, scaled=scaled)]
+
+    above = HierarchicalQP(n, specs(True)[:2]).solve(lower, upper, problems[:2])
+    res = HierarchicalQP(n, specs(True)).solve(lower, upper, problems)
+    qp = HierarchicalQP(n, specs(False)).solve(lower, upper, problems)
+    assert res.failure == "" and qp.failure == ""
+    low = res.levels[-1]
+    assert not low.qp
+    tol = 1e-9
+    assert np.all(res.dq >= lower - tol) and np.all(res.dq <= upper + tol)
+    assert np.all(C @ res.dq <= np.maximum(problems[1].inequality.d, C @ above.dq) + 1e-6)
+    np.testing.assert_allclose(A_hi @ res.dq, A_hi @ above.dq, atol=1e-7)
+
+    def cost(dq: np.ndarray) -> float:
+        r = A_lo @ dq - problems[2].objective.target
+        return float(r @ r)
+
+    assert cost(res.dq) <= cost(above.dq) + 1e-12
+    if low.status == "UNCONSTRAINED->SCALED":
+        # The full minimiser left the feasible set: a slightly longer step would too.
+        step = res.dq - above.dq
+        longer = above.dq + 1.01 * step if np.abs(step).max() > 1e-9 else None
+        if longer is not None:
+            outside = (np.any(longer > upper + 1e-12) or np.any(longer < lower - 1e-12)
+                       or np.any(C @ longer > np.maximum(problems[1].inequality.d,
+                                                         C @ above.dq) + 1e-12))
+            assert outside
+        assert qp.levels[-1].qp
+        assert cost(qp.dq) <= cost(res.dq) + 1e-9
+
+
+@pytest.mark.parametrize(("overrides", "scaled"),
+                         [((), True), (("tasks.manipulability_qp=true",), False)])
+def test_the_lowest_level_is_scaled_unless_the_scenario_asks_for_its_qp(
+        overrides: tuple[str, ...], scaled: bool) -> None:
+    from app.resources import builtin_scenario
+    from app.web.control_loop import load_scene
+
+    specs = load_scene(builtin_scenario("teleop"), overrides).controller.hqp.specs
+    assert specs[-1].name == "manipulability"
+    assert specs[-1].scaled is scaled
+    assert not any(s.scaled for s in specs[:-1])

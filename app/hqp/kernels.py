@@ -37,6 +37,9 @@ INACTIVE_HALF = 0.5e20
 STATUS_SKIPPED = 0
 STATUS_UNCONSTRAINED = 1
 STATUS_NEEDS_QP = 2
+STATUS_SCALED = 3
+"""The unconstrained minimiser left the box; its largest feasible fraction was taken
+(a level with ``scaled`` set, see :func:`run_levels`)."""
 
 
 @njit(cache=True)
@@ -334,19 +337,49 @@ def _weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: in
 
 
 @njit(cache=True)
+def _step_fraction(dq: np.ndarray, x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                   C: np.ndarray, u: np.ndarray, i0: int) -> float:
+    """Largest ``alpha`` in [0, 1] with ``dq + alpha (x - dq)`` in the box and on the
+    kept rows ``0:i0`` (``C v <= u``); ``dq`` itself satisfies both (up to round-off,
+    which gives 0)."""
+    n = dq.shape[0]
+    alpha = 1.0
+    for j in range(n):
+        s = x[j] - dq[j]
+        if s > 0.0:
+            alpha = min(alpha, max(upper[j] - dq[j], 0.0) / s)
+        elif s < 0.0:
+            alpha = min(alpha, min(lower[j] - dq[j], 0.0) / s)
+    for i in range(i0):
+        if u[i] >= INACTIVE_HALF:
+            continue
+        cs = 0.0
+        cd = 0.0
+        for j in range(n):
+            cs += C[i, j] * (x[j] - dq[j])
+            cd += C[i, j] * dq[j]
+        if cs > 0.0:
+            alpha = min(alpha, max(u[i] - cd, 0.0) / cs)
+    return alpha if alpha > 0.0 else 0.0
+
+
+@njit(cache=True)
 def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                obj_off: np.ndarray, C: np.ndarray, d: np.ndarray, in_off: np.ndarray,
                u: np.ndarray, damping: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                dq: np.ndarray, N: np.ndarray, identity: bool, skip_trivial: bool,
                unconstrained_first: bool, keep_tol: float, feas_tol: float, pivot_tol: float,
-               inactive: float, status: np.ndarray) -> tuple[int, bool]:
+               inactive: float, status: np.ndarray, scaled: np.ndarray) -> tuple[int, bool]:
     """Run levels ``p0, p0+1, ...`` while none needs an iterative QP.
 
     For each level: skip it if it has no objective and ``dq`` satisfies its rows
     (``z = 0, w = 0`` is then optimal); otherwise solve the unconstrained
     minimiser ``(AN^T AN + K_d I) z = AN^T r0`` and accept it if ``dq + N z`` is
-    feasible.  Then keep its rows' bounds and project its active objective rows
-    (``active_row``: weight > 0) out of ``N`` (not after the last level).
+    feasible.  A level with ``scaled[p]`` set and no active own rows takes, when the
+    minimiser is not feasible, its largest fraction that is (:func:`_step_fraction`;
+    ``status`` 3) instead of asking for a QP.  Then keep its rows' bounds and project
+    its active objective rows (``active_row``: weight > 0) out of ``N`` (not after
+    the last level).
 
     ``dq``, ``N``, ``u`` and ``status`` are updated in place.  Returns the index
     of the first level that needs a QP (``status`` 2; the caller solves it and
@@ -392,12 +425,18 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                 for k in range(n):
                     s += N[j, k] * z[k]
                 x[j] = s
-            if not feasible(x, lower, upper, C, d, u, i0, i1, feas_tol):
+            if feasible(x, lower, upper, C, d, u, i0, i1, feas_tol):
+                status[p] = STATUS_UNCONSTRAINED
+                for j in range(n):
+                    dq[j] = x[j]
+            elif scaled[p] and not own_active:
+                alpha = _step_fraction(dq, x, lower, upper, C, u, i0)
+                status[p] = STATUS_SCALED
+                for j in range(n):
+                    dq[j] += alpha * (x[j] - dq[j])
+            else:
                 status[p] = STATUS_NEEDS_QP
                 return p, identity
-            status[p] = STATUS_UNCONSTRAINED
-            for j in range(n):
-                dq[j] = x[j]
         keep_bounds(C, d, dq, u, i0, i1, keep_tol, inactive)
         if p < n_levels - 1 and m > 0:
             rows = np.empty(m, np.int64)

@@ -81,6 +81,12 @@ class LevelSpec:
         n_inequality: number of own inequality rows (each gets a slack variable).
         damping: ``K_d``, regularisation of the level's joint-velocity step.
         slack_weight: ``K_w``, weight of the slack norm.
+        scaled: when the level's unconstrained minimiser leaves the feasible set (the
+            box, the kept rows), take the largest fraction of that step that stays in
+            it instead of solving the level's QP (for a regularising lowest level,
+            not a task; ignored while the level has active inequality rows).  The
+            fraction is an improvement all the same (the objective is convex and
+            ``z = 0`` is feasible) and never moves a higher level.
     """
 
     name: str
@@ -88,6 +94,7 @@ class LevelSpec:
     n_inequality: int = 0
     damping: float = 1e-6
     slack_weight: float = 1.0
+    scaled: bool = False
 
 
 @dataclass
@@ -216,6 +223,7 @@ class HierarchicalQP:
         self._d = np.full(n_ineq, INACTIVE_BOUND)
         self._u = np.full(n_ineq, INACTIVE_BOUND)
         self._damping = np.array([s.damping for s in self.specs], dtype=float)
+        self._scaled = np.array([s.scaled for s in self.specs], dtype=np.bool_)
         self._status = np.zeros(len(self.specs), dtype=np.int64)
         self._eye = np.eye(n)
         self._N = np.eye(n)
@@ -294,13 +302,16 @@ class HierarchicalQP:
                 p, self._A, self._r, self._active, self._obj_off, self._C, self._d,
                 self._in_off, self._u, self._damping, lower, upper, dq, N, identity,
                 self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
-                self.pivot_tol, INACTIVE_BOUND, status)
+                self.pivot_tol, INACTIVE_BOUND, status, self._scaled)
             ran = range(p, min(stop, n_levels))
             share_us = (time.perf_counter() - t0) * 1e6 / max(len(ran), 1)
             for k in ran:
                 if status[k] == kernels.STATUS_SKIPPED:
                     reports.append(LevelReport(self.specs[k].name, "skipped", 0, share_us,
                                                skipped=True, qp=False))
+                elif status[k] == kernels.STATUS_SCALED:
+                    reports.append(LevelReport(self.specs[k].name, "UNCONSTRAINED->SCALED", 0,
+                                               share_us, qp=False))
                 else:
                     reports.append(LevelReport(self.specs[k].name, "UNCONSTRAINED", 0,
                                                share_us, qp=False))
