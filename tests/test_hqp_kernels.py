@@ -312,13 +312,11 @@ def test_primal_active_set_is_optimal_on_projected_boxes(seed: int, rank: int,
 @settings(max_examples=200, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12))
 def test_box_fraction_is_the_largest_step_that_stays_in_the_box(seed: int, n: int) -> None:
-    from app.hqp.solver import _box_fraction
-
     rng = np.random.default_rng(seed)
     lower, upper = -rng.uniform(0.0, 2.0, n), rng.uniform(0.0, 2.0, n)
     dq = rng.uniform(lower, upper)
     step = rng.normal(0.0, 3.0, n) * (rng.random(n) < 0.8)
-    alpha = _box_fraction(dq, step, lower, upper)
+    alpha = kernels.box_fraction(dq, step, lower, upper)
     assert 0.0 <= alpha <= 1.0
     x = dq + alpha * step
     assert np.all(x >= lower - 1e-12) and np.all(x <= upper + 1e-12)

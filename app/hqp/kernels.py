@@ -337,26 +337,89 @@ def _weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: in
 
 
 @njit(cache=True)
+def finish_level(p: int, z: np.ndarray, N: np.ndarray, AN: np.ndarray, dq: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray, C: np.ndarray, d: np.ndarray,
+                 u: np.ndarray, in_off: np.ndarray, A: np.ndarray, obj_off: np.ndarray,
+                 active_row: np.ndarray, a_hard: int, accept_tol: float, keep_tol: float,
+                 pivot_tol: float, inactive: float, project: bool
+                 ) -> tuple[int, float, bool]:
+    """Take level ``p``'s QP answer ``z``: the step ``N z`` if :func:`check_step`
+    accepts it, else, if only the box stops it, its largest part in the box
+    (``alpha`` < 1) if that part is accepted; then :func:`keep_bounds` of its rows and,
+    with ``project``, :func:`project_out` of its active objective rows.
+
+    ``dq``, ``u`` and ``N`` are updated only when the step is taken.  Returns
+    ``(code, alpha, projected)``: ``code`` is ``STEP_OK`` or why the step was refused
+    (the first check's reason).
+    """
+    n = dq.shape[0]
+    step = np.empty(n)
+    for j in range(n):
+        s = 0.0
+        for k in range(n):
+            s += N[j, k] * z[k]
+        step[j] = s
+    i0, i1 = in_off[p], in_off[p + 1]
+    code = check_step(dq, step, lower, upper, C, u, i0, A, a_hard, accept_tol)
+    alpha = 1.0
+    if code == STEP_LEAVES_BOX:
+        alpha = box_fraction(dq, step, lower, upper)
+        if alpha > 0.0:
+            for j in range(n):
+                step[j] *= alpha
+            if check_step(dq, step, lower, upper, C, u, i0, A, a_hard,
+                          accept_tol) == STEP_OK:
+                code = STEP_OK
+    if code != STEP_OK:
+        return code, alpha, False
+    for j in range(n):
+        dq[j] += step[j]
+    keep_bounds(C, d, dq, u, i0, i1, keep_tol, inactive)
+    if not project:
+        return code, alpha, False
+    a0, a1 = obj_off[p], obj_off[p + 1]
+    rows = np.empty(a1 - a0, np.int64)
+    k = 0
+    for i in range(a0, a1):
+        if active_row[i]:
+            rows[k] = i - a0
+            k += 1
+    if k == 0:
+        return code, alpha, False
+    project_out(N, AN, A[a0:a1], rows[:k], pivot_tol)
+    return code, alpha, True
+
+
+@njit(cache=True)
+def box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                  ) -> float:
+    """Largest ``alpha`` in [0, 1] with ``lower <= dq + alpha step <= upper`` (``dq`` in
+    the box up to round-off, which gives 0); 0 if it is not finite."""
+    alpha = 1.0
+    for j in range(dq.shape[0]):
+        if step[j] > 0.0:
+            alpha = min(alpha, max(upper[j] - dq[j], 0.0) / step[j])
+        elif step[j] < 0.0:
+            alpha = min(alpha, min(lower[j] - dq[j], 0.0) / step[j])
+    return alpha if np.isfinite(alpha) and alpha > 0.0 else 0.0
+
+
+@njit(cache=True)
 def _step_fraction(dq: np.ndarray, x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                    C: np.ndarray, u: np.ndarray, i0: int) -> float:
     """Largest ``alpha`` in [0, 1] with ``dq + alpha (x - dq)`` in the box and on the
     kept rows ``0:i0`` (``C v <= u``); ``dq`` itself satisfies both (up to round-off,
     which gives 0)."""
     n = dq.shape[0]
-    alpha = 1.0
-    for j in range(n):
-        s = x[j] - dq[j]
-        if s > 0.0:
-            alpha = min(alpha, max(upper[j] - dq[j], 0.0) / s)
-        elif s < 0.0:
-            alpha = min(alpha, min(lower[j] - dq[j], 0.0) / s)
+    step = x - dq
+    alpha = box_fraction(dq, step, lower, upper)
     for i in range(i0):
         if u[i] >= INACTIVE_HALF:
             continue
         cs = 0.0
         cd = 0.0
         for j in range(n):
-            cs += C[i, j] * (x[j] - dq[j])
+            cs += C[i, j] * step[j]
             cd += C[i, j] * dq[j]
         if cs > 0.0:
             alpha = min(alpha, max(u[i] - cd, 0.0) / cs)
@@ -637,6 +700,10 @@ def warm_up(n: int) -> None:
              np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 0, 0, 1e-6, 1.0, 1e-8, 1e20)
     step = np.zeros(n)
     check_step(np.zeros(n), step, -np.ones(n), np.ones(n), C, u, 1, np.ones((2, n)), 2, 1e-4)
+    two = np.array([0, 2], dtype=np.int64)
+    finish_level(0, np.zeros(n), N.copy(), AN.copy(), np.zeros(n), -np.ones(n), np.ones(n),
+                 np.ones((2, n)), np.zeros(2), np.zeros(2), two, np.ones((2, n)), two,
+                 np.ones(2, dtype=np.bool_), 2, 1e-4, 1e-7, 1e-10, 1e20, True)
     Hq = np.eye(n)
     qp_is_finite(Hq, np.zeros(n), np.ones((2, n)), -np.ones(2), np.ones(2))
     row_violation(np.ones((2, n)), -np.ones(2), np.ones(2), step)

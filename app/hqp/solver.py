@@ -62,7 +62,7 @@ _DAQP_FEAS_TOL = 1e-6
 far below a wrong answer (:func:`_daqp_solve`)."""
 _ACCEPT_TOL = 1e-4
 """How far a level's answer may miss the box, the kept inequalities and the hard
-levels' rows before it is refused (:meth:`HierarchicalQP._breaks_higher_levels`),
+levels' rows before it is refused (:func:`app.hqp.kernels.check_step`),
 in rad/s or the rows' units, scaled by ``1 + |step|``.  Far above the solvers' own
 tolerances (the relaxed DAQP attempt may miss by :data:`_RELAXED_TOL`; at 1e-6 a
 20-minute soak refused 3 098 such answers), far below what it is there to catch
@@ -329,23 +329,17 @@ class HierarchicalQP:
                 reports.append(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
                 np.clip(dq, lower, upper, out=dq)
                 return HqpResult(dq, reports, f"{exc}; kept the levels above it")
-            step = N @ z
-            why = self._breaks_higher_levels(stop, dq, step, lower, upper)
-            if why == _LEAVES_BOX:
-                # Part of the step stays in the box (dq is in it): take the largest
-                # such part if it keeps the rest.  The level's objective is convex and
-                # z = 0 is no better, so the part is no worse than stopping; the
-                # levels above are kept exactly as by the whole step.
-                alpha = _box_fraction(dq, step, lower, upper)
-                if alpha > 0.0 and not self._breaks_higher_levels(stop, dq, alpha * step,
-                                                                   lower, upper):
-                    step = alpha * step
-                    report.status += f"->SCALED({alpha:.3g})"
-                    why = ""
-            if why:
+            code, alpha, projected = kernels.finish_level(
+                stop, z, N, AN, dq, lower, upper, self._C, self._d, self._u, self._in_off,
+                self._A, self._obj_off, self._active,
+                int(self._obj_off[min(stop, self.hard_levels)]), _ACCEPT_TOL, self.keep_tol,
+                self.pivot_tol, INACTIVE_BOUND, stop < n_levels - 1)
+            if code != kernels.STEP_OK:
                 # A fallback's answer on an ill-conditioned level (absurd weights) that
-                # leaves the box or moves a higher level's rows: clipping it would break
-                # the RCM, so it is refused like a failed solve.
+                # leaves the box (also in its largest part inside it) or moves a higher
+                # level's rows: clipping it would break the RCM, so it is refused like
+                # a failed solve.
+                why = _STEP_WHY[code]
                 report.status += "->REFUSED"
                 reports.append(report)
                 if stop < self.hard_levels:
@@ -353,32 +347,18 @@ class HierarchicalQP:
                 np.clip(dq, lower, upper, out=dq)
                 return HqpResult(dq, reports, f"{self.specs[stop].name}: {why}; kept the "
                                               f"levels above it")
+            if alpha < 1.0:
+                # Part of the step stays in the box (dq is in it): the largest such part
+                # keeps the rest.  The level's objective is convex and z = 0 is no
+                # better, so the part is no worse than stopping; the levels above are
+                # kept exactly as by the whole step.
+                report.status += f"->SCALED({alpha:.3g})"
             reports.append(report)
-            dq += step
-            kernels.keep_bounds(self._C, self._d, dq, self._u, self._in_off[stop],
-                                self._in_off[stop + 1], self.keep_tol, INACTIVE_BOUND)
-            if stop < n_levels - 1:
-                rows = np.flatnonzero(self._active[self._obj_off[stop]:self._obj_off[stop + 1]])
-                if rows.size:
-                    kernels.project_out(N, AN, self._A[self._obj_off[stop]:self._obj_off[stop + 1]],
-                                        rows, self.pivot_tol)
-                    identity = False
+            identity = identity and not projected
             p = stop + 1
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         np.clip(dq, lower, upper, out=dq)
         return HqpResult(dq, reports)
-
-    def _breaks_higher_levels(self, p: int, dq: np.ndarray, step: np.ndarray,
-                              lower: np.ndarray, upper: np.ndarray) -> str:
-        """Why level ``p``'s step must not be taken ("" if it may): the new joint
-        velocity leaves the box, or a higher level's kept inequality, or changes a hard
-        level's task rows, by more than :data:`_ACCEPT_TOL` (1e-4, in rad/s or the rows'
-        units, scaled by ``1 + |step|``).  An exact solution never does; the checks
-        cost a few small products and run only after an iterative solve."""
-        code = kernels.check_step(dq, step, lower, upper, self._C, self._u, self._in_off[p],
-                                  self._A, self._obj_off[min(p, self.hard_levels)],
-                                  _ACCEPT_TOL)
-        return _STEP_WHY[code]
 
     def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
                      lower: np.ndarray, upper: np.ndarray
@@ -502,22 +482,6 @@ _LEAVES_BOX = "its solution leaves the joint-velocity box"
 _STEP_WHY = {kernels.STEP_OK: "", kernels.STEP_LEAVES_BOX: _LEAVES_BOX,
              kernels.STEP_BREAKS_KEPT_ROW: "its solution breaks a higher level's inequality",
              kernels.STEP_MOVES_HARD_TASK: "its solution moves a hard level's task"}
-
-
-def _box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray
-                  ) -> float:
-    """Largest ``alpha`` in [0, 1] with ``lower <= dq + alpha step <= upper`` (``dq`` in
-    the box up to round-off) [-]."""
-    alpha = 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        up = step > 0.0
-        if np.any(up):
-            alpha = min(alpha, float(np.min(np.maximum(upper[up] - dq[up], 0.0) / step[up])))
-        down = step < 0.0
-        if np.any(down):
-            alpha = min(alpha, float(np.min(np.minimum(lower[down] - dq[down], 0.0)
-                                         / step[down])))
-    return alpha if np.isfinite(alpha) and alpha > 0.0 else 0.0
 
 
 def _feasible_point(up: np.ndarray, n: int, m: int) -> np.ndarray:
