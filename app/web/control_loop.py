@@ -76,6 +76,11 @@ within ~10 ms); beyond it the slots are dropped and counted.  On our shared
 the rate."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
+SNAPSHOT_EVERY = 4
+"""Cycles between two published snapshots while playing: 250 Hz at 1 kHz, above the
+60 Hz the control process sends and the ~30 Hz the publisher draws.  A cycle that
+failed or touched is published at once, and the last cycle before a pause or the
+end of :meth:`ControlLoop.run_cycles` too (building one every cycle cost ~2 % of it)."""
 STATS_PERIOD_S = 0.1
 _NO_SLOW_STEP: tuple = (0.0, 0.0, -1, None)
 """Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
@@ -241,6 +246,8 @@ class ControlLoop:
         self._monitor = InvariantMonitor(scene.arms, scene.controller.settings.safety_m,
                                          [p.label for p in scene.controller.pairs])
         self._snapshot: Snapshot
+        self._unpublished: tuple | None = None
+        """The newest cycle's snapshot arguments while it is not yet published."""
         self._install(scene, scene.controller)
 
     # ------------------------------------------------------------------ public
@@ -308,6 +315,7 @@ class ControlLoop:
                 self._cycle()
             else:
                 self._publish_idle()
+        self._publish()
         return self._snapshot
 
     # --------------------------------------------------------------- the loop
@@ -376,7 +384,9 @@ class ControlLoop:
         qp_s = res.phases_us.get("qp", 0.0) * 1e-6
         self._block_qp_max = max(self._block_qp_max, qp_s)
         self._sim_t = self._cycle_index * self._dt
-        self._snapshot = self._make_snapshot(t, q, targets, obstacles, res, True)
+        self._unpublished = (t, q, targets, obstacles, res)
+        if self._cycle_index % SNAPSHOT_EVERY == 0 or not res.ok or res.contacts:
+            self._publish()
         if self._cycle_index % self._decimation == 0:
             self._append_plot_row(t, res)
         if self.on_cycle is not None:
@@ -554,6 +564,7 @@ class ControlLoop:
         targets = self._targets(0.0)
         obstacles = self._obstacle_samples()
         res = self._controller.step(self._q, targets, obstacles)
+        self._unpublished = None
         self._snapshot = self._make_snapshot(0.0, self._q, targets, obstacles, res, self._playing)
 
     def _configure_monitor(self) -> None:
@@ -640,9 +651,16 @@ class ControlLoop:
                                                    strict=True)),
                         tuple(res.cameras))
 
+    def _publish(self) -> None:
+        """Publish the newest cycle's snapshot if it is not yet (:data:`SNAPSHOT_EVERY`)."""
+        if self._unpublished is not None:
+            self._snapshot = self._make_snapshot(*self._unpublished, True)
+            self._unpublished = None
+
     def _publish_idle(self) -> None:
         """While paused: re-evaluate (no integration) after any change, so the
         panel shows the current state; otherwise only refresh the statistics."""
+        self._publish()
         if self._dirty:
             self._dirty = False
             targets = self._targets(self._sim_t)
