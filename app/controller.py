@@ -164,7 +164,8 @@ def default_levels(tasks: TaskConfig, cameras: list[CameraConfig] | None = None
     # The lowest level regularises (its target rate is rarely reachable): when its step
     # leaves the box it is scaled into it, not solved by a QP (LevelSpec.scaled).  As a
     # QP it pushed joints onto their velocity limits, so that the next cycles' task
-    # levels needed QPs too: in a dragging soak 1.4 QP calls a cycle, 0.3 with scaling.
+    # levels needed QPs too (8 000 cycles of the soak's random drags, run headless:
+    # 1.39 QP calls a cycle with the QP, 0.95 with scaling).
     levels.append(Level("manipulability", last, damping=max(damping, 1e-4),
                         scaled=not tasks.manipulability_qp))
     return levels

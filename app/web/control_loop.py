@@ -246,7 +246,8 @@ class ControlLoop:
         self._monitor = InvariantMonitor(scene.arms, scene.controller.settings.safety_m,
                                          [p.label for p in scene.controller.pairs])
         self._snapshot: Snapshot
-        self._unpublished: tuple | None = None
+        self._unpublished: tuple[float, list[np.ndarray], list[TargetSample],
+                                 list[ObstacleSample], StepResult] | None = None
         """The newest cycle's snapshot arguments while it is not yet published."""
         self._install(scene, scene.controller)
 
@@ -654,7 +655,8 @@ class ControlLoop:
     def _publish(self) -> None:
         """Publish the newest cycle's snapshot if it is not yet (:data:`SNAPSHOT_EVERY`)."""
         if self._unpublished is not None:
-            self._snapshot = self._make_snapshot(*self._unpublished, True)
+            t, q, targets, obstacles, res = self._unpublished
+            self._snapshot = self._make_snapshot(t, q, targets, obstacles, res, True)
             self._unpublished = None
 
     def _publish_idle(self) -> None:
