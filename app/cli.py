@@ -80,13 +80,21 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="time the two-arm control cycle")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--cycles", type=int, default=5000, help="timed cycles (default 5000)")
-    bench.add_argument("--scenario", dest="bench_scenario", default="bench_worst_case",
-                       help=f"scenario to time: {SCENARIO_HELP} (default bench_worst_case)")
+    bench.add_argument("--scenario", dest="bench_scenario", default=None,
+                       help=f"scenario to time: {SCENARIO_HELP} (default bench_worst_case; "
+                            "with --drags teleop)")
     bench.add_argument("--memory-cycles", type=int, default=0, metavar="N",
                        help="also run N untimed cycles and report the resident memory "
                             "after 1000 and after N (default 0: off; 100000 takes ~2 min)")
     bench.add_argument("--no-baselines", dest="baselines", action="store_false",
                        help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
+    bench.add_argument("--drags", action="store_true",
+                       help="time the live control loop under the soak's random drags, "
+                            "clocked by its cycles, with no server (app.drag_bench)")
+    bench.add_argument("--draggers", type=int, default=2,
+                       help="with --drags: simulated users dragging (default 2)")
+    bench.add_argument("--seed", type=int, default=0,
+                       help="with --drags: seed of the drags (default 0)")
     _add_set(bench)
 
     sub.add_parser("compile", help="compile every numba kernel into the cache and exit "
@@ -263,8 +271,20 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app.bench import run_bench
 
-    scenario = resolve_scenario(args.bench_scenario)
+    if args.cycles < 1 or args.draggers < 1:
+        print(f"error: bench needs --cycles >= 1 and --draggers >= 1, got {args.cycles} "
+              f"and {args.draggers}", file=sys.stderr)
+        return 2
+    default = "teleop" if args.drags else "bench_worst_case"
+    scenario = resolve_scenario(args.bench_scenario or default)
     _compile_notice()
+    if args.drags:
+        from app.drag_bench import run_drag_bench, summary
+
+        drag_result = run_drag_bench(scenario, args.cycles, args.overrides, seed=args.seed,
+                                     draggers=args.draggers)
+        print(json.dumps(drag_result) if args.json else summary(drag_result))
+        return 0
     result = run_bench(scenario, args.cycles, args.overrides,
                        quiet=args.json, memory_cycles=args.memory_cycles, baselines=args.baselines)
     if args.json:

@@ -323,8 +323,9 @@ def wxyz_of(R: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Layout:
-    """Names and fixed points of the scene the draggers need."""
+class DragLayout:
+    """Names and fixed points of the scene the draggers need: arm names, their trocars
+    [m] and the obstacles' gizmo names (``/obstacles/<name>``)."""
 
     arms: tuple[str, ...]
     trocars_m: tuple[np.ndarray, ...]
@@ -341,7 +342,7 @@ class _Dragger:
         stop: set to end the run.
     """
 
-    def __init__(self, client: WireClient, layout: _Layout, rng: np.random.Generator,
+    def __init__(self, client: WireClient, layout: DragLayout, rng: np.random.Generator,
                  stop: threading.Event) -> None:
         self.client = client
         self.layout = layout
@@ -370,38 +371,7 @@ class _Dragger:
                 self.error = f"{type(exc).__name__}: {exc}"
 
     def _goal(self) -> tuple[str, str, np.ndarray, np.ndarray]:
-        """A gizmo and where to drag it: (name, kind, position [m], wxyz)."""
-        rng, lay, c = self.rng, self.layout, self.client
-        n_arms = len(lay.arms)
-        if not lay.obstacles or rng.random() < 0.7:
-            i = int(rng.integers(n_arms))
-            name = f"/{lay.arms[i]}/target"
-            T = c.world_pose(name)
-            tip = c.world_pose(f"/{lay.arms[i]}/tool_tip").translation
-            roll = rng.random()
-            if roll < 0.6:
-                p = tip + _in_ball(rng, REACH_RADIUS_M)
-                return name, "target_reachable", p, wxyz_of(T.rotation @ _turn(rng))
-            if roll < 0.85 or n_arms < 2:
-                direction = rng.normal(size=3)
-                direction /= np.linalg.norm(direction)
-                p = lay.trocars_m[i] + direction * rng.uniform(*UNREACHABLE_RANGE_M)
-                q = rng.normal(size=4)
-                return name, "target_unreachable", p, q / np.linalg.norm(q)
-            # Any other tool (with two arms: the other one, no random draw).
-            step = 1 + (int(rng.integers(n_arms - 1)) if n_arms > 2 else 0)
-            other = lay.arms[(i + step) % n_arms]
-            p = c.world_pose(f"/{other}/tool_tip").translation + rng.normal(0.0, 0.002, 3)
-            return name, "target_into_other_tool", p, wxyz_of(T.rotation)
-        k = int(rng.integers(len(lay.obstacles)))
-        name = lay.obstacles[k]
-        tips = [c.world_pose(f"/{a}/tool_tip").translation for a in lay.arms]
-        identity = np.array([1.0, 0.0, 0.0, 0.0])
-        if rng.random() < 0.5:
-            p = tips[int(rng.integers(n_arms))] + rng.normal(0.0, 0.003, 3)
-            return name, "obstacle_onto_tool", p, identity
-        p = np.mean(tips, axis=0) + rng.uniform(-0.05, 0.05, 3)
-        return name, "obstacle_around", p, identity
+        return drag_goal(self.rng, self.layout, self.client.world_pose)
 
     def _drag(self, name: str, goal_p: np.ndarray, goal_q: np.ndarray) -> None:
         """Drag from the gizmo's current pose to the goal at a random rate and length."""
@@ -411,22 +381,71 @@ class _Dragger:
         q0 = pin.Quaternion(T.rotation)
         q1 = pin.Quaternion(float(goal_q[0]), float(goal_q[1]), float(goal_q[2]),
                             float(goal_q[3]))
-        rate = float(self.rng.uniform(*DRAG_RATE_HZ))
-        steps = max(1, round(rate * float(self.rng.uniform(*DRAG_DURATION_S))))
+        rate, steps = drag_timing(self.rng)
         period = 1.0 / rate
         c.drag_start(name)
         deadline = time.monotonic()
         try:
             for k in range(1, steps + 1):
-                s = k / steps
-                q = q0.slerp(s, q1)
-                c.drag_update(name, p0 + (goal_p - p0) * s, np.array([q.w, q.x, q.y, q.z]))
+                c.drag_update(name, *drag_pose(p0, q0, goal_p, q1, k / steps))
                 self.updates += 1
                 deadline += period
                 if self.stop.wait(max(0.0, deadline - time.monotonic())):
                     break
         finally:
             c.drag_end(name)
+
+
+def drag_goal(rng: np.random.Generator, lay: DragLayout, pose_of: Callable[[str], pin.SE3]
+              ) -> tuple[str, str, np.ndarray, np.ndarray]:
+    """A gizmo and where to drag it: (name, kind, position [m], wxyz), from the world
+    poses ``pose_of(name)`` of the gizmos and tool tips (``/<arm>/target``,
+    ``/<arm>/tool_tip``, the obstacles' names)."""
+    n_arms = len(lay.arms)
+    if not lay.obstacles or rng.random() < 0.7:
+        i = int(rng.integers(n_arms))
+        name = f"/{lay.arms[i]}/target"
+        T = pose_of(name)
+        tip = pose_of(f"/{lay.arms[i]}/tool_tip").translation
+        roll = rng.random()
+        if roll < 0.6:
+            p = tip + _in_ball(rng, REACH_RADIUS_M)
+            return name, "target_reachable", p, wxyz_of(T.rotation @ _turn(rng))
+        if roll < 0.85 or n_arms < 2:
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            p = lay.trocars_m[i] + direction * rng.uniform(*UNREACHABLE_RANGE_M)
+            q = rng.normal(size=4)
+            return name, "target_unreachable", p, q / np.linalg.norm(q)
+        # Any other tool (with two arms: the other one, no random draw).
+        step = 1 + (int(rng.integers(n_arms - 1)) if n_arms > 2 else 0)
+        other = lay.arms[(i + step) % n_arms]
+        p = pose_of(f"/{other}/tool_tip").translation + rng.normal(0.0, 0.002, 3)
+        return name, "target_into_other_tool", p, wxyz_of(T.rotation)
+    k = int(rng.integers(len(lay.obstacles)))
+    name = lay.obstacles[k]
+    tips = [pose_of(f"/{a}/tool_tip").translation for a in lay.arms]
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    if rng.random() < 0.5:
+        p = tips[int(rng.integers(n_arms))] + rng.normal(0.0, 0.003, 3)
+        return name, "obstacle_onto_tool", p, identity
+    p = np.mean(tips, axis=0) + rng.uniform(-0.05, 0.05, 3)
+    return name, "obstacle_around", p, identity
+
+
+def drag_timing(rng: np.random.Generator) -> tuple[float, int]:
+    """A drag's update rate [Hz] and number of updates (:data:`DRAG_RATE_HZ`,
+    :data:`DRAG_DURATION_S`)."""
+    rate_hz = float(rng.uniform(*DRAG_RATE_HZ))
+    return rate_hz, max(1, round(rate_hz * float(rng.uniform(*DRAG_DURATION_S))))
+
+
+def drag_pose(p0: np.ndarray, q0: pin.Quaternion, p1: np.ndarray, q1: pin.Quaternion,
+              s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pose a fraction ``s`` along a drag from ``(p0, q0)`` to ``(p1, q1)``:
+    position [m] on the straight line, orientation (w, x, y, z) by slerp."""
+    q = q0.slerp(s, q1)
+    return p0 + (p1 - p0) * s, np.array([q.w, q.x, q.y, q.z])
 
 
 def _in_ball(rng: np.random.Generator, radius_m: float) -> np.ndarray:
@@ -520,7 +539,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         loop = app.loop
         assert loop is not None
         scene = loop.snapshot.scene
-        layout = _Layout(tuple(a.name for a in scene.arms),
+        layout = DragLayout(tuple(a.name for a in scene.arms),
                          tuple(np.asarray(a.trocar_m, float) for a in scene.scenario.arms),
                          tuple(f"/obstacles/{o.name}" for o in scene.scenario.obstacles))
         pid = getattr(loop, "pid", None)

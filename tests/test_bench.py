@@ -108,6 +108,39 @@ def test_cli_json_is_the_only_stdout() -> None:
     assert r["cycles"] == 20
 
 
+# ------------------------------------------------- the live cycle under drags
+def test_drag_bench_is_deterministic_and_reports_the_drags() -> None:
+    """``bench --drags``: the soak's drags clocked by cycles give the same QP calls and
+    drags for a seed (whatever the machine), every figure is finite, nothing fails."""
+    from app.drag_bench import run_drag_bench
+    from app.resources import builtin_scenario
+
+    path = builtin_scenario("teleop")
+    a = run_drag_bench(path, 2500, seed=3, warmup=100)
+    b = run_drag_bench(path, 2500, seed=3, warmup=100)
+    other = run_drag_bench(path, 2500, seed=4, warmup=100)
+    assert a["cycles"] == 2500
+    assert a["failed_solves"] == 0
+    assert sum(a["drags"].values()) >= 2 and a["updates"] > sum(a["drags"].values())
+    assert all(math.isfinite(v) and v > 0 for v in a["cycle_ms"].values())
+    assert math.isfinite(a["cpu_ms_per_cycle"]) and a["cpu_ms_per_cycle"] > 0
+    assert set(a["qp_share_per_level"]) == {"rcm", "safety", "tracking", "hold",
+                                            "orientation", "manipulability"}
+    for key in ("drags", "updates", "rejected_inputs", "qp_calls_per_cycle",
+                "qp_share_per_level"):
+        assert a[key] == b[key], key
+    assert (other["drags"], other["updates"]) != (a["drags"], a["updates"])
+
+
+@pytest.mark.parametrize("args", [["--cycles", "0"], ["--draggers", "0"]])
+def test_drag_bench_refuses_empty_runs_with_one_line(args: list[str]) -> None:
+    out = subprocess.run([sys.executable, "-m", "app", "bench", "--drags", *args],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: bench needs"), out.stderr
+
+
 # ------------------------------------------------- reference cascades, small QPs
 def _random_hierarchy(seed: int) -> tuple[int, list[LevelSpec], list[list[LevelProblem]],
                                           np.ndarray, np.ndarray]:
