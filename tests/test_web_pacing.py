@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from app.web.pacing import Pacer, RateMeter
@@ -121,3 +123,51 @@ def test_invalid_arguments() -> None:
         Pacer(0.001, max_lag_periods=0.5)
     with pytest.raises(ValueError):
         RateMeter(1)
+
+
+def test_freeze_heap_freezes_what_lives_and_collects_a_replaced_scenes_garbage() -> None:
+    """Objects alive at the freeze leave the collector's scans; a cycle that was frozen
+    and has become garbage since (a replaced scene) is collected by the next freeze."""
+    import gc
+    import weakref
+
+    from app.web.pacing import freeze_heap
+
+    class Node:
+        pass
+
+    a, b = Node(), Node()
+    a.other, b.other = b, a  # a reference cycle: only the collector frees it
+    gone: list[bool] = []
+    ref = weakref.ref(a, lambda _: gone.append(True))
+    try:
+        assert freeze_heap() > 0
+        assert len(gc.get_objects()) < 100  # everything alive is in the permanent generation
+        del a, b
+        gc.collect()
+        assert ref() is not None and not gone  # frozen: not collected
+        freeze_heap()
+        assert ref() is None and gone
+    finally:
+        gc.unfreeze()
+
+
+def test_the_live_loop_freezes_the_heap_before_it_runs() -> None:
+    import gc
+
+    from app.resources import builtin_scenario
+    from app.web.control_loop import ControlLoop, load_scene
+    from app.web.inputs import InputSlot
+
+    gc.unfreeze()
+    loop = ControlLoop(load_scene(builtin_scenario("teleop"), ()), InputSlot())
+    try:
+        loop.start()
+        deadline = time.monotonic() + 30.0
+        while loop.cycles_run < 50 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert loop.cycles_run >= 50
+        assert gc.get_freeze_count() > 10_000  # the models and the scene
+    finally:
+        loop.stop()
+        gc.unfreeze()

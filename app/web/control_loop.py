@@ -48,7 +48,7 @@ from app.web.inputs import (
     StartRecording,
 )
 from app.web.invariants import InvariantMonitor, InvariantSummary
-from app.web.pacing import Pacer, RateMeter, raise_thread_priority
+from app.web.pacing import Pacer, RateMeter, freeze_heap, raise_thread_priority
 from app.web.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
 
 if TYPE_CHECKING:
@@ -249,6 +249,8 @@ class ControlLoop:
         self._unpublished: tuple[float, list[np.ndarray], list[TargetSample],
                                  list[ObstacleSample], StepResult] | None = None
         """The newest cycle's snapshot arguments while it is not yet published."""
+        self._freeze: bool = True
+        """The control thread freezes the heap before its next cycle (:func:`freeze_heap`)."""
         self._install(scene, scene.controller)
 
     # ------------------------------------------------------------------ public
@@ -325,6 +327,11 @@ class ControlLoop:
         self._pacer.restart()
         while not self._stop.is_set():
             try:
+                if self._freeze:
+                    # Once the scene is built (and after every switch): see freeze_heap.
+                    self._freeze = False
+                    freeze_heap()
+                    self._pacer.restart()
                 t0 = time.perf_counter()
                 if self.slot.version != self._seen_version:
                     self._apply_inputs()
@@ -532,6 +539,7 @@ class ControlLoop:
     # ------------------------------------------------------------- internals
     def _install(self, scene: Scene, controller: HqpController) -> None:
         """Make ``scene`` the running scene, at its initial state."""
+        self._freeze = True
         self._scene = scene
         self._controller = controller
         self._settings = scenario_settings(scene.scenario)

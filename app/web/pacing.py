@@ -13,6 +13,7 @@ simulated time by one period per cycle regardless.
 
 from __future__ import annotations
 
+import gc
 import os
 import threading
 import time
@@ -63,6 +64,23 @@ def raise_thread_priority(niceness: int = CONTROL_NICENESS) -> str:
             return "default priority (unknown niceness)"
         return f"nice {now} (raising it was not permitted)"
     return f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
+
+
+def freeze_heap() -> int:
+    """Collect, then move every object alive into the garbage collector's permanent
+    generation (:func:`gc.freeze`), so a full collection no longer scans them.
+
+    The control process holds ~120 000 tracked objects once its scene is built
+    (models, compiled kernels, the scene); a full collection of them took 76 ms,
+    i.e. 76 missed cycles at 1 kHz whenever the collector chose to run one (a
+    20-minute soak had single steps of 19 and 39 ms).  Frozen, it takes ~0 ms.
+    Objects frozen earlier are unfrozen first, so the garbage of a scene replaced
+    since is collected.  Returns the number of frozen objects.
+    """
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 class Pacer:
