@@ -465,3 +465,50 @@ def test_the_lowest_level_is_scaled_unless_the_scenario_asks_for_its_qp(
     assert specs[-1].name == "manipulability"
     assert specs[-1].scaled is scaled
     assert not any(s.scaled for s in specs[:-1])
+
+
+def test_the_cycle_budget_leaves_out_garbage_collector_pauses() -> None:
+    """A collection that stalls the thread for three budgets inside the cascade does
+    not spend the budget: every level is still solved.  (A full collection in a
+    large process, near the end of the test suite, once failed a 0.8 ms cycle.)"""
+    import gc
+    import time
+
+    from app.hqp.solver import LevelProblem
+    from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
+
+    rng = np.random.default_rng(7)
+    n = 6
+    specs = [LevelSpec("a", 2, damping=1e-3), LevelSpec("b", 0, 3, damping=1e-3)]
+    lower, upper = -np.ones(n), np.ones(n)
+    budget_s = 0.02
+    d = rng.uniform(-0.3, -0.1, 3)  # dq = 0 violates every row: a QP is needed
+    d[2] = INACTIVE_BOUND
+    probs = [LevelProblem(TaskRows(rng.normal(size=(2, n)), 0.01 * rng.normal(size=2),
+                                   np.ones(2))),
+             LevelProblem(TaskRows(np.zeros((0, n)), np.zeros(0), np.zeros(0)),
+                          InequalityRows(np.abs(rng.normal(size=(3, n))), d))]
+    hqp = HierarchicalQP(n, specs, hard_levels=1, time_budget_s=budget_s)
+    assert hqp.solve(lower, upper, probs).levels[1].qp  # level b does need a QP
+    stalls: list[float] = []
+
+    def stall(phase: str, info: dict) -> None:  # after the solver's own hook
+        if phase == "start" and not stalls:
+            t0 = time.thread_time()
+            while time.thread_time() - t0 < 3 * budget_s:
+                pass
+            stalls.append(time.thread_time() - t0)
+
+    threshold = gc.get_threshold()
+    gc.callbacks.append(stall)
+    gc.set_threshold(1)  # the cascade's first allocations start a collection
+    try:
+        t0 = time.thread_time()
+        res = hqp.solve(lower, upper, probs)
+        spent_s = time.thread_time() - t0
+    finally:
+        gc.set_threshold(*threshold)
+        gc.callbacks.remove(stall)
+    assert stalls and spent_s > 3 * budget_s
+    assert res.failure == "", res.failure
+    assert [lv.status for lv in res.levels][1] != "FAILED"

@@ -34,7 +34,9 @@ cost ~5x the arithmetic.
 
 from __future__ import annotations
 
+import gc
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -136,7 +138,34 @@ chain of one degenerate level (DAQP, 200 active-set iterations, DAQP proximal an
 relaxed) took over 50 ms of CPU on a slow day of our machine (a closed-loop test
 lost a cycle to a 50 ms budget).  ``python -m app sweep``
 sets it to infinity in its workers, so that a seed reproduces its row exactly even
-where a run on a slower machine would spend its budget (:mod:`app.sim.sweep`)."""
+where a run on a slower machine would spend its budget (:mod:`app.sim.sweep`).
+The garbage collector's pauses are not counted (:class:`_CollectorClock`)."""
+
+
+class _CollectorClock(threading.local):
+    """Wall time the garbage collector has spent in this thread [s] (summed over
+    collections; :func:`_on_collection` keeps it).  The cycle's time budget leaves it
+    out: a full collection of a large heap (a test process near the end of the suite)
+    took over 100 ms inside one cycle whose computation took 0.8 ms, and failed it."""
+
+    total_s = 0.0
+    started_s = 0.0
+
+
+_COLLECTOR = _CollectorClock()
+
+
+def _on_collection(phase: str, info: dict) -> None:
+    """``gc.callbacks`` hook: a collection runs in the thread that triggered it."""
+    if phase == "start":
+        _COLLECTOR.started_s = time.perf_counter()
+    else:
+        _COLLECTOR.total_s += time.perf_counter() - _COLLECTOR.started_s
+
+
+if _on_collection not in gc.callbacks:
+    gc.callbacks.append(_on_collection)
+
 
 class HierarchicalQP:
     """A cascade of level QPs with fixed sizes (the solver objects are kept across cycles).
@@ -280,8 +309,10 @@ class HierarchicalQP:
         """
         # The budget is CPU time (a cycle preempted under load is not cut short), read
         # only once the wall clock, which CPU time never exceeds, has passed it:
-        # ``thread_time`` is a system call, 2-7 us here, ``perf_counter`` is not.
+        # ``thread_time`` is a system call, 2-7 us here, ``perf_counter`` is not.  The
+        # garbage collector's pauses in this thread are left out of both.
         c_start, w_start = time.thread_time(), time.perf_counter()
+        gc_start = _COLLECTOR.total_s
         self._pack(problems)
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
@@ -318,8 +349,10 @@ class HierarchicalQP:
             if stop >= n_levels:
                 break
             try:
-                if (time.perf_counter() - w_start > self.time_budget_s
-                        and time.thread_time() - c_start > self.time_budget_s):
+                if (time.perf_counter() - w_start - (_COLLECTOR.total_s - gc_start)
+                        > self.time_budget_s
+                        and time.thread_time() - c_start - (_COLLECTOR.total_s - gc_start)
+                        > self.time_budget_s):
                     raise SolverError(self.specs[stop].name, f"cycle time budget of "
                                       f"{self.time_budget_s * 1e3:g} ms exhausted before it")
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
