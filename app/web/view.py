@@ -216,6 +216,8 @@ class CameraDirector:
                     stored = CameraView(vals[0], vals[1], vals[2], view.fov_rad)
         except (RuntimeError, TimeoutError, ValueError, KeyError, TypeError):
             stored = None
+        if client.client_id not in self.server.get_clients():
+            return  # it left while its storage was read (up to 3 s): nothing to move
         self._apply(client, stored if stored is not None else self._framing_for(client, view))
 
         @client.camera.on_update
