@@ -138,6 +138,8 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
              for k in range(draggers)]
     names = [s.name for s in loop.controller.hqp.specs]
     qp_calls = np.zeros(len(names), dtype=np.int64)
+    qp_time_us = np.zeros(len(names))
+    phase_us: dict[str, float] = {}
     ends = np.zeros(cycles + 1)
     timed = {"on": False, "k": 0, "failed": 0}
 
@@ -152,6 +154,9 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
         for j, lv in enumerate(res.levels):
             if lv.qp:
                 qp_calls[j] += 1
+                qp_time_us[j] += lv.solve_time_us
+        for name, us in res.phases_us.items():
+            phase_us[name] = phase_us.get(name, 0.0) + us
         if not res.ok:
             timed["failed"] += 1
 
@@ -180,6 +185,11 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
     for u in users:
         for kind, n in u.drags.items():
             drags[kind] = drags.get(kind, 0) + n
+    # Per-cycle means of the controller's phases; "other" is the rest of the live cycle
+    # (targets, integration, invariant checks, plots, snapshots).  The first timed
+    # cycle only starts the clock, so its phases are left out too.
+    phases_ms = {k: v * 1e-3 / max(n_timed, 1) for k, v in phase_us.items()}
+    phases_ms["other"] = float(steps.mean() * 1e3 - sum(phases_ms.values())) if n_timed else 0.0
     return {
         "scenario": str(scenario_path),
         "cycles": int(n_timed),
@@ -190,6 +200,10 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
         "qp_calls_per_cycle": float(qp_calls.sum() / max(n_timed, 1)),
         "qp_share_per_level": {nm: float(c / max(n_timed, 1))
                                for nm, c in zip(names, qp_calls, strict=True)},
+        "qp_call_ms_mean_per_level": {nm: float(t * 1e-3 / c) if c else 0.0
+                                      for nm, t, c in zip(names, qp_time_us, qp_calls,
+                                                          strict=True)},
+        "phases_ms_mean": phases_ms,
         "failed_solves": int(timed["failed"]),
         "drags": drags,
         "updates": sum(u.updates for u in users),
@@ -202,6 +216,9 @@ def summary(r: dict[str, Any]) -> str:
     c = r["cycle_ms"]
     share = ", ".join(f"{k} {100 * v:.0f} %" for k, v in r["qp_share_per_level"].items())
     kinds = ", ".join(f"{k} {v}" for k, v in sorted(r["drags"].items()))
+    phases = ", ".join(f"{k} {v:.3f}" for k, v in r["phases_ms_mean"].items())
+    per_call = ", ".join(f"{k} {v:.3f}" for k, v in r["qp_call_ms_mean_per_level"].items()
+                         if r["qp_share_per_level"][k] > 0.0) or "none"
     cpu = r["cpu_ms_per_cycle"]
     return "\n".join([
         f"Bench under drags: {Path(r['scenario']).name}, {r['draggers']} simulated users "
@@ -209,8 +226,10 @@ def summary(r: dict[str, Any]) -> str:
         f"  cycle: median {c['median']:.3f}  p99 {c['p99']:.3f}  max {c['max']:.3f}  "
         f"mean {c['mean']:.3f} ms; CPU {cpu:.3f} ms a cycle"
         + ("" if math.isfinite(cpu) else " (unknown)"),
+        f"  phases (mean ms a cycle): {phases}",
         f"  QP calls: {r['qp_calls_per_cycle']:.2f} a cycle; cycles with a QP call per "
         f"level: {share}",
+        f"  one QP call (mean ms): {per_call}",
         f"  failed solves {r['failed_solves']}; drags {kinds}; updates {r['updates']}, "
         f"rejected {r['rejected_inputs']}",
     ])

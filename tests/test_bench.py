@@ -126,6 +126,16 @@ def test_drag_bench_is_deterministic_and_reports_the_drags() -> None:
     assert math.isfinite(a["cpu_ms_per_cycle"]) and a["cpu_ms_per_cycle"] > 0
     assert set(a["qp_share_per_level"]) == {"rcm", "safety", "tracking", "hold",
                                             "orientation", "manipulability"}
+    # The phases add up to the cycle (the rest, "other", is the loop's own work).
+    phases = a["phases_ms_mean"]
+    assert set(phases) == {"kinematics", "distances", "assembly", "qp", "other"}
+    assert all(v > 0 for v in phases.values()), phases
+    assert sum(phases.values()) == pytest.approx(a["cycle_ms"]["mean"], rel=1e-9)
+    # A level that needed QP calls has a positive mean time per call; one that never
+    # needed one reports 0.
+    for name, share in a["qp_share_per_level"].items():
+        per_call = a["qp_call_ms_mean_per_level"][name]
+        assert (per_call > 0) if share > 0 else (per_call == 0), (name, share, per_call)
     for key in ("drags", "updates", "rejected_inputs", "qp_calls_per_cycle",
                 "qp_share_per_level"):
         assert a[key] == b[key], key
