@@ -319,7 +319,7 @@ class HqpController:
         ok, message = True, ""
         levels: list[LevelReport] = []
         try:
-            result = self.hqp.solve(lower, upper, problems)
+            result = self.hqp.solve(lower, upper, problems, self.hierarchy.stacked)
             dq_all = result.dq
             levels = result.levels
             if not np.all(np.isfinite(dq_all)):

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.hqp import LevelProblem, LevelSpec
+from app.hqp import LevelProblem, LevelSpec, StackedRows
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, Limit, Task, TaskRows
 
 
@@ -71,11 +71,20 @@ class Hierarchy:
         self._limit_fills: list[_Rows] = []
         self.slices: dict[str, slice] = {}
         """Rows of each task and limit in its level, by name."""
-        for level in levels:
-            m = [t.n_rows(cfg) for t in level.tasks]
-            mi = [lim.n_rows(cfg) for lim in level.limits]
-            J, b, w = np.zeros((sum(m), n)), np.zeros(sum(m)), np.zeros(sum(m))
-            C, d = np.zeros((sum(mi), n)), np.full(sum(mi), INACTIVE_BOUND)
+        rows_of = [[t.n_rows(cfg) for t in level.tasks] for level in levels]
+        limit_rows_of = [[lim.n_rows(cfg) for lim in level.limits] for level in levels]
+        n_obj = sum(sum(m) for m in rows_of)
+        n_ineq = sum(sum(mi) for mi in limit_rows_of)
+        self.stacked = StackedRows(np.zeros((n_obj, n)), np.zeros(n_obj), np.zeros(n_obj),
+                                   np.zeros((n_ineq, n)), np.full(n_ineq, INACTIVE_BOUND))
+        """Every level's rows in one set of arrays; each level's are views of them."""
+        a0 = i0 = 0
+        for level, m, mi in zip(levels, rows_of, limit_rows_of, strict=True):
+            a1, i1 = a0 + sum(m), i0 + sum(mi)
+            st = self.stacked
+            J, b, w = st.J[a0:a1], st.target[a0:a1], st.weight[a0:a1]
+            C, d = st.C[i0:i1], st.d[i0:i1]
+            a0, i0 = a1, i1
             r = 0
             for task, rows in zip(level.tasks, m, strict=True):
                 s = slice(r, r + rows)

@@ -512,3 +512,46 @@ def test_the_cycle_budget_leaves_out_garbage_collector_pauses() -> None:
     assert stalls and spent_s > 3 * budget_s
     assert res.failure == "", res.failure
     assert [lv.status for lv in res.levels][1] != "FAILED"
+
+
+def test_stacked_rows_give_the_same_cascade_as_level_by_level_rows(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The live cycle packs the hierarchy's rows in one call (``StackedRows``, the
+    levels' rows are views of it).  Under the soak's drags every cycle's cascade is
+    the same, to the bit, as with the rows packed level by level, QP levels included."""
+    from app.drag_bench import run_drag_bench
+    from app.resources import builtin_scenario
+
+    solve = HierarchicalQP.solve
+    refs: dict[int, HierarchicalQP] = {}
+    seen = {"cycles": 0, "qp_levels": 0}
+
+    def both(self, lower, upper, problems, stacked=None):  # type: ignore[no-untyped-def]
+        res = solve(self, lower, upper, problems, stacked)
+        if stacked is not None:
+            ref = refs.setdefault(id(self), HierarchicalQP(self.n, self.specs,
+                                                           hard_levels=self.hard_levels))
+            other = solve(ref, lower, upper, problems)
+            assert np.array_equal(res.dq, other.dq)
+            assert [lv.status for lv in res.levels] == [lv.status for lv in other.levels]
+            assert res.failure == other.failure
+            seen["cycles"] += 1
+            seen["qp_levels"] += sum(lv.qp for lv in res.levels)
+        return res
+
+    monkeypatch.setattr(HierarchicalQP, "solve", both)
+    out = run_drag_bench(builtin_scenario("teleop"), 1500, seed=1, warmup=100)
+    assert out["failed_solves"] == 0
+    assert seen["cycles"] >= 1600 and seen["qp_levels"] >= 100, seen
+
+
+def test_stacked_rows_of_the_wrong_shape_are_refused() -> None:
+    from app.hqp import LevelProblem, StackedRows
+    from app.tasks.base import TaskRows
+
+    n = 4
+    hqp = HierarchicalQP(n, [LevelSpec("a", 2)])
+    prob = [LevelProblem(TaskRows(np.ones((2, n)), np.zeros(2), np.ones(2)))]
+    bad = StackedRows(np.ones((3, n)), np.zeros(3), np.ones(3), np.zeros((0, n)), np.zeros(0))
+    with pytest.raises(ValueError, match="stacked rows"):
+        hqp.solve(-np.ones(n), np.ones(n), prob, bad)

@@ -1,6 +1,14 @@
 """Hierarchical QP (Kanoun-style cascade with null-space projection): level QPs by DAQP,
 a primal active-set method and proxsuite as fallbacks (see docs/design.md)."""
 
-from app.hqp.solver import HierarchicalQP, HqpResult, LevelProblem, LevelReport, LevelSpec
+from app.hqp.solver import (
+    HierarchicalQP,
+    HqpResult,
+    LevelProblem,
+    LevelReport,
+    LevelSpec,
+    StackedRows,
+)
 
-__all__ = ["HierarchicalQP", "HqpResult", "LevelProblem", "LevelReport", "LevelSpec"]
+__all__ = ["HierarchicalQP", "HqpResult", "LevelProblem", "LevelReport", "LevelSpec",
+           "StackedRows"]

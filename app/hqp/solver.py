@@ -107,6 +107,23 @@ class LevelProblem:
     inequality: InequalityRows | None = None
 
 
+@dataclass(frozen=True)
+class StackedRows:
+    """Every level's rows in one set of arrays, levels in priority order: what the
+    :class:`LevelProblem` rows of a :class:`~app.hierarchy.Hierarchy` are views of.
+
+    Attributes:
+        J, target, weight: objective rows of all levels stacked ((M, n), (M,), (M,)).
+        C, d: inequality rows of all levels stacked ((K, n), (K,)).
+    """
+
+    J: np.ndarray
+    target: np.ndarray
+    weight: np.ndarray
+    C: np.ndarray
+    d: np.ndarray
+
+
 @dataclass
 class LevelReport:
     """Outcome of one level: the QP solver's status, iterations, solve time [us]."""
@@ -289,8 +306,22 @@ class HierarchicalQP:
                     C[i0:i1] = ineq.C
                     d[i0:i1] = ineq.d
 
+    def _pack_stacked(self, problems: list[LevelProblem], stacked: StackedRows) -> None:
+        """:meth:`_pack` in one compiled call and two copies, for rows that already
+        sit in the solver's order (``problems`` must be views of ``stacked``)."""
+        if len(problems) != len(self.specs):
+            raise ValueError(f"{len(problems)} level problems for {len(self.specs)} levels")
+        if stacked.J.shape != self._A.shape or stacked.C.shape != self._C.shape:
+            raise ValueError(f"stacked rows of shapes {stacked.J.shape} and {stacked.C.shape},"
+                             f" expected {self._A.shape} and {self._C.shape}")
+        if self._A.shape[0]:
+            kernels.pack_objective(stacked.J, stacked.target, stacked.weight, self._A,
+                                   self._r, self._active, 0)
+        self._C[:] = stacked.C
+        self._d[:] = stacked.d
+
     def solve(self, lower: np.ndarray, upper: np.ndarray,
-              problems: list[LevelProblem]) -> HqpResult:
+              problems: list[LevelProblem], stacked: StackedRows | None = None) -> HqpResult:
         """Run the cascade.
 
         Consecutive levels that need no iterative QP run in one compiled call
@@ -302,6 +333,9 @@ class HierarchicalQP:
         Args:
             lower, upper: joint velocity bounds [rad/s] (``lower <= upper``).
             problems: one per level, in priority order.
+            stacked: the same rows stacked (:class:`StackedRows`; the problems are
+                views of it): copied in one call instead of level by level
+                (~30 us a cycle in the live scene).
 
         Raises:
             SolverError: a level did not converge or returned non-finite values.
@@ -313,7 +347,10 @@ class HierarchicalQP:
         # garbage collector's pauses in this thread are left out of both.
         c_start, w_start = time.thread_time(), time.perf_counter()
         gc_start = _COLLECTOR.total_s
-        self._pack(problems)
+        if stacked is None:
+            self._pack(problems)
+        else:
+            self._pack_stacked(problems, stacked)
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
         # Start from the point of the box nearest to zero (zero inside the limits): then
