@@ -71,7 +71,7 @@ import numpy as np
 
 from app.controller import HqpController
 from app.errors import SolverError
-from app.hqp import HierarchicalQP, HqpResult, LevelProblem
+from app.hqp import HierarchicalQP, HqpResult, LevelProblem, StackedRows
 from app.scenario import load_scenario
 from app.sim.setup import Scene, build_scene
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
@@ -116,12 +116,13 @@ class _CaptureSolve:
         self.copy_cpu_us = 0.0
 
     def __call__(self, lower: np.ndarray, upper: np.ndarray,
-                 problems: list[LevelProblem]) -> HqpResult:
+                 problems: list[LevelProblem], stacked: StackedRows | None = None
+                 ) -> HqpResult:
         self.result = None
         c0 = time.thread_time()
         t0 = time.perf_counter()
         try:
-            result = self._solve(lower, upper, problems)
+            result = self._solve(lower, upper, problems, stacked)
         finally:
             self.solve_us = (time.perf_counter() - t0) * 1e6
             self.solve_cpu_us = (time.thread_time() - c0) * 1e6

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from app.errors import SolverError
-from app.hqp import HierarchicalQP, HqpResult, LevelProblem, LevelSpec
+from app.hqp import HierarchicalQP, HqpResult, LevelProblem, LevelSpec, StackedRows
 from app.scenario import load_scenario
 from app.sim.setup import build_scene
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
@@ -123,8 +123,9 @@ def _record(name: str) -> ControllerRecord:
     original = ctl.hqp.solve
     captured: list[tuple[np.ndarray, np.ndarray, list[LevelProblem], np.ndarray]] = []
 
-    def spy(lower: np.ndarray, upper: np.ndarray, problems: list[LevelProblem]) -> HqpResult:
-        result = original(lower, upper, problems)
+    def spy(lower: np.ndarray, upper: np.ndarray, problems: list[LevelProblem],
+            stacked: StackedRows | None = None) -> HqpResult:
+        result = original(lower, upper, problems, stacked)
         captured.append((lower.copy(), upper.copy(), copy.deepcopy(problems), result.dq.copy()))
         return result
 

@@ -327,3 +327,30 @@ def test_the_plot_window_after_a_scene_switch_is_never_the_previous_scenes() -> 
     history.set(1, new)
     history.scene(1)  # more snapshots of the same scene keep it
     assert history.window() is new
+
+
+def test_a_view_button_pressed_before_the_first_framing_is_not_undone() -> None:
+    """A page's first framing waits for its stored view (up to 3 s; a wire client never
+    answers).  A view button pressed meanwhile wins: the late first framing does not
+    move the camera back (a browser run saw the Endoscope view replaced by it)."""
+    from app.viewing import endoscope_camera
+
+    with running_app("teleop") as app:
+        client = WireClient(app.url).connect()
+        try:
+            assert client.wait_for(lambda c: any(
+                m.get("props", {}).get("label") == "Camera" for m in c.gui.values()), 30.0)
+            client.set_gui("Camera", "Endoscope")  # the view buttons are one group
+            assert app.loop is not None
+            T, fov = endoscope_camera(app.loop.snapshot.scene, app.loop.snapshot)
+
+            def at_scope(c: WireClient) -> bool:
+                p = c.camera.get("position")
+                return p is not None and np.allclose(p, T.translation, atol=1e-4)
+
+            assert client.wait_for(at_scope, 10.0), client.camera
+            time.sleep(3.5)  # past the stored-view read of the first framing
+            assert at_scope(client), (client.camera, T.translation)
+            assert client.camera.get("fov") == pytest.approx(fov, abs=1e-6)
+        finally:
+            client.close()

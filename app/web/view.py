@@ -147,6 +147,11 @@ class CameraDirector:
         self._moving_scope = False
         self._scope_pose: np.ndarray | None = None
         self._software: set[int] = set()
+        self._moved: dict[int, CameraView] = {}
+        """The last view a button gave each client (:meth:`go`): the first framing,
+        which waits for the page's stored view, gives that view again instead of
+        undoing it (again, not skipped: a page that has not set up its camera yet
+        keeps viser's initial field of view otherwise, seen in Chromium)."""
         server._websock_server.queue_message(  # viser's own message (it loads plotly so)
             _messages.RunJavascriptMessage(source=page_script()))
 
@@ -218,7 +223,11 @@ class CameraDirector:
             stored = None
         if client.client_id not in self.server.get_clients():
             return  # it left while its storage was read (up to 3 s): nothing to move
-        self._apply(client, stored if stored is not None else self._framing_for(client, view))
+        with self._lock:
+            moved = self._moved.get(client.client_id)
+        # A view button pressed meanwhile wins over the first framing.
+        self._apply(client, moved if moved is not None else stored if stored is not None
+                    else self._framing_for(client, view))
 
         @client.camera.on_update
         def _(cam: viser.CameraHandle) -> None:
@@ -289,6 +298,7 @@ class CameraDirector:
         self._stored_at.pop(client.client_id, None)
         with self._lock:
             self._software.discard(client.client_id)
+            self._moved.pop(client.client_id, None)
 
     def software_clients(self) -> set[int]:
         """Ids of the connected clients whose page draws with a software WebGL."""
@@ -355,6 +365,8 @@ class CameraDirector:
             return False
         if name == "focus":
             view = self._framing_for(client, view)
+        with self._lock:
+            self._moved[client.client_id] = view
         self._apply(client, view)
         return True
 
