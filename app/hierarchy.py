@@ -78,10 +78,10 @@ class Hierarchy:
         self.stacked = StackedRows(np.zeros((n_obj, n)), np.zeros(n_obj), np.zeros(n_obj),
                                    np.zeros((n_ineq, n)), np.full(n_ineq, INACTIVE_BOUND))
         """Every level's rows in one set of arrays; each level's are views of them."""
+        st = self.stacked
         a0 = i0 = 0
         for level, m, mi in zip(levels, rows_of, limit_rows_of, strict=True):
             a1, i1 = a0 + sum(m), i0 + sum(mi)
-            st = self.stacked
             J, b, w = st.J[a0:a1], st.target[a0:a1], st.weight[a0:a1]
             C, d = st.C[i0:i1], st.d[i0:i1]
             a0, i0 = a1, i1

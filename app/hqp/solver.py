@@ -386,10 +386,9 @@ class HierarchicalQP:
             if stop >= n_levels:
                 break
             try:
-                if (time.perf_counter() - w_start - (_COLLECTOR.total_s - gc_start)
-                        > self.time_budget_s
-                        and time.thread_time() - c_start - (_COLLECTOR.total_s - gc_start)
-                        > self.time_budget_s):
+                paused_s = _COLLECTOR.total_s - gc_start
+                if (time.perf_counter() - w_start - paused_s > self.time_budget_s
+                        and time.thread_time() - c_start - paused_s > self.time_budget_s):
                     raise SolverError(self.specs[stop].name, f"cycle time budget of "
                                       f"{self.time_budget_s * 1e3:g} ms exhausted before it")
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
