@@ -26,13 +26,14 @@ from app.model.robot import ArmModel
 from app.model.state import ArmState
 from app.tasks.base import vec_norm
 from app.tasks.collision import (
+    CapsuleLayout,
     CollisionPair,
     PairBatch,
     PairCoherence,
     PairIndex,
     beta_transition,
     evaluate_pairs,
-    place_capsules,
+    link_placements,
 )
 from app.tasks.manipulability import manipulability_gradients
 from app.tasks.pose import PoseTask
@@ -151,6 +152,7 @@ class Configuration:
         """Per pair the obstacle's own safety distance [m] (NaN: the configuration's)."""
         self._pair_index = PairIndex(pairs)
         self.coherence = PairCoherence(pairs, self.capsules, self.obstacles)
+        self._capsule_layout = CapsuleLayout(self.capsules)
         self.member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
         """``member[i, p]``: pair ``p`` involves arm ``i``."""
         for k, p in enumerate(pairs):
@@ -163,6 +165,9 @@ class Configuration:
         self._nc0 = W
         self._motion = np.zeros((len(self.obstacles), 9))
         self._rotations = np.tile(np.eye(3), (len(self.obstacles), 1, 1))
+        self.R_links = np.zeros((3 * k, 3, 3))
+        self.o_links = np.zeros((3 * k, 3))
+        """Every arm's tool-link placements [m] (:func:`~app.tasks.collision.link_placements`)."""
         self.R_shaft = np.zeros((k, 3, 3))
         self.p_shaft_m = np.zeros((k, 3))
         self.J_shaft = np.zeros((k, 6, W))
@@ -192,13 +197,14 @@ class Configuration:
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""
         states = self.states
-        for st, qi, caps in zip(states, q, self.capsules, strict=True):
+        for st, qi in zip(states, q, strict=True):
             st.update(qi)
-            place_capsules(st, caps)
-        shafts = [st.T_world_shaft for st in states]
-        # Stacking by np.array costs a few us for all arms; slice by slice it is per arm.
-        self.R_shaft = np.array([T.rotation for T in shafts])
-        self.p_shaft_m = np.array([T.translation for T in shafts])
+        # Every link placement is read out of pinocchio once a cycle: the capsules, the
+        # shaft rows (RCM, insertion) and the pairs' rows all take them from here.
+        self.R_links, self.o_links = link_placements(states)
+        self._capsule_layout.place(self.R_links, self.o_links)
+        self.R_shaft = self.R_links[0::3].copy()
+        self.p_shaft_m = self.o_links[0::3].copy()
         if self._uniform:
             self.J_shaft = np.array([st.J_shaft_lwa for st in states])
             self.q_driven = np.concatenate([st.q[:self._nc0] for st in states])
@@ -228,7 +234,8 @@ class Configuration:
             row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
             row[6:9] = ob.centre_m
         self.batch = evaluate_pairs(self.pairs, self.states, motion, self.columns,
-                                    self._pair_index, self.coherence, far_m, rotations)
+                                    self._pair_index, self.coherence, far_m, rotations,
+                                    (self.R_links, self.o_links))
         return self.batch
 
     def update_pose(self, targets: list[TargetSample], pose: PoseTask) -> None:

@@ -24,7 +24,14 @@ from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel
 from app.model.state import ArmState
 from app.tasks.base import INACTIVE_BOUND
-from app.tasks.collision import CollisionPair, PairIndex, evaluate_pairs, place_capsules
+from app.tasks.collision import (
+    CapsuleLayout,
+    CollisionPair,
+    PairIndex,
+    evaluate_pairs,
+    link_placements,
+    place_capsules,
+)
 from app.tasks.manipulability import (
     manipulability,
     manipulability_gradient,
@@ -298,3 +305,36 @@ def test_split_pose_rows_match_the_reference(arms: list[ArmModel], twist: str | 
             assert np.allclose(e, e_ref, atol=1e-9)
             assert np.allclose(J, J_ref, atol=1e-9)
             assert np.allclose(rate, rate_ref, atol=1e-9)
+
+
+def test_capsules_placed_from_the_stacked_links_match_the_frame_product(
+        arms: list[ArmModel]) -> None:
+    """:class:`CapsuleLayout` (the controller's way, from :func:`link_placements`) puts
+    every capsule where the SE3 product of its frame and offset does
+    (:func:`place_capsules`), to the last bits, at random configurations; a capsule
+    offset that is not a translation along its link's z is refused."""
+    rng = np.random.default_rng(SEED + 5)
+    states = [ArmState(a) for a in arms]
+    layout_caps = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
+    ref_caps = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
+    layout = CapsuleLayout(layout_caps)
+    assert len(layout.capsules) == sum(len(c) for c in ref_caps) > 0
+    for _ in range(20):
+        for st, caps, arm in zip(states, ref_caps, arms, strict=True):
+            st.update(random_configuration(arm, rng))
+            place_capsules(st, caps)
+        R_links, o_links = link_placements(states)
+        for i, st in enumerate(states):
+            np.testing.assert_array_equal(R_links[3 * i + 1], st.T_world_wrist.rotation)
+            np.testing.assert_array_equal(o_links[3 * i + 2], st.T_world_jaw.translation)
+        layout.place(R_links, o_links)
+        for mine, ref in zip(layout.capsules, [c for caps in ref_caps for c in caps],
+                             strict=True):
+            np.testing.assert_array_equal(mine.transform.getRotation(),
+                                          ref.transform.getRotation())
+            np.testing.assert_allclose(mine.transform.getTranslation(),
+                                       ref.transform.getTranslation(), rtol=0, atol=1e-15)
+    tilted = CapsuleShape(tool_capsules(arms[0].geometry)[0])
+    tilted.offset = tilted.offset * tilted.offset.Random()
+    with pytest.raises(ValueError, match="translation along its link's z"):
+        CapsuleLayout([[tilted]])

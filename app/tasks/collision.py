@@ -173,6 +173,59 @@ def place_capsules(state: ArmState, capsules: list[CapsuleShape]) -> None:
         c.place(_frame_of(state, c)[1])
 
 
+def link_placements(states: list[ArmState]) -> tuple[np.ndarray, np.ndarray]:
+    """Every arm's tool-link rotations (3 k, 3, 3) and origins (3 k, 3) [m] in the
+    world, link ``3 * arm + {shaft, wrist, jaw}`` (the layout of :class:`PairIndex`)."""
+    links = [T for st in states for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)]
+    if not links:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    return np.array([T.rotation for T in links]), np.array([T.translation for T in links])
+
+
+class CapsuleLayout:
+    """Every arm's capsules in one list, each with its link (in the layout of
+    :func:`link_placements`) and the height of its centre on the link's z axis [m].
+
+    :meth:`place` moves them all from the stacked link placements: two coal calls a
+    capsule (~0.4 us) instead of an SE3 product and two conversions (~2.7 us), with
+    the same centre ``o + R e_z z_mid`` (the capsule's offset is a translation along
+    the link's z).
+    """
+
+    def __init__(self, capsules: list[list[CapsuleShape]]) -> None:
+        self.capsules = [c for caps in capsules for c in caps]
+        self.link = np.array([3 * arm + _LINK_INDEX[c.spec.frame]
+                              for arm, caps in enumerate(capsules) for c in caps],
+                             dtype=np.int64)
+        self.z_mid_m = np.array([c.offset.translation[2] for c in self.capsules])
+        if not all(np.array_equal(c.offset.rotation, np.eye(3))
+                   and not c.offset.translation[:2].any() for c in self.capsules):
+            raise ValueError("a capsule offset must be a translation along its link's z axis")
+
+    def place(self, R_links: np.ndarray, o_links: np.ndarray) -> None:
+        """Move every capsule to its link's placement (``R_links``, ``o_links``)."""
+        if not self.capsules:
+            return
+        R = np.empty((len(self.capsules), 3, 3))
+        centre = np.empty((len(self.capsules), 3))
+        _capsule_placements(R_links, o_links, self.link, self.z_mid_m, R, centre)
+        for c, Rk, ck in zip(self.capsules, R, centre, strict=True):
+            c.transform.setRotation(Rk)
+            c.transform.setTranslation(ck)
+
+
+@njit(cache=True)
+def _capsule_placements(R_links: np.ndarray, o_links: np.ndarray, link: np.ndarray,
+                        z_mid_m: np.ndarray, R: np.ndarray, centre: np.ndarray) -> None:
+    """Per capsule ``c`` on link ``l``: ``R[c] = R_l``, ``centre[c] = o_l + R_l e_z z_c``."""
+    for c in range(link.shape[0]):
+        k = link[c]
+        for i in range(3):
+            for j in range(3):
+                R[c, i, j] = R_links[k, i, j]
+            centre[c, i] = o_links[k, i] + R_links[k, i, 2] * z_mid_m[c]
+
+
 @dataclass
 class PairBatch:
     """All pairs of one cycle as arrays (row ``k`` is pair ``k``).
@@ -242,7 +295,8 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                    index: PairIndex | None = None,
                    coherence: PairCoherence | None = None,
                    far_m: np.ndarray | None = None,
-                   rotations: np.ndarray | None = None) -> PairBatch:
+                   rotations: np.ndarray | None = None,
+                   links: tuple[np.ndarray, np.ndarray] | None = None) -> PairBatch:
     """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
@@ -262,18 +316,18 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
             than that (:class:`PairCoherence`; ``rotations`` (m, 3, 3) are the
             obstacles' orientations, ``obstacles`` must then be the motion array);
             without, every pair is measured.
+        links: the states' :func:`link_placements`, when the caller has them already.
     """
     P = len(pairs)
     distance = np.empty(P)
     normal = np.empty((P, 3))
     p_a = np.empty((P, 3))
     p_b = np.empty((P, 3))
-    links = [T for st in states for T in (st.T_world_shaft, st.T_world_wrist, st.T_world_jaw)]
-    o_links = np.array([T.translation for T in links])
+    R_links, o_links = link_placements(states) if links is None else links
     if coherence is not None and far_m is not None and rotations is not None and P:
         assert isinstance(obstacles, np.ndarray)
-        coherence.measure(np.array([T.rotation for T in links]), o_links, obstacles[:, 6:9],
-                          rotations, far_m, distance, p_a, p_b, normal)
+        coherence.measure(R_links, o_links, obstacles[:, 6:9], rotations, far_m, distance,
+                          p_a, p_b, normal)
     else:
         # Iterating the arrays hands out the row views more cheaply than indexing them.
         for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
