@@ -88,6 +88,12 @@ from app.scenario import load_scenario
 from app.sim.setup import build_scene
 for name in builtin_scenarios():
     build_scene(load_scenario(builtin_scenario(name)))  # its controller runs one cycle
+# Then the live loop of every scene under the soak's drags (targets and obstacles
+# moved as a browser does): a kernel called with other argument types there (a
+# read-only array, another layout) is compiled inside a control cycle.
+from app.drag_bench import run_drag_bench
+for name in builtin_scenarios():
+    run_drag_bench(builtin_scenario(name), 300, warmup=300)
 misses = {}
 for mod in list(sys.modules.values()):
     if getattr(mod, "__name__", "").startswith("app"):
@@ -100,8 +106,10 @@ print(json.dumps(misses))
 
 def test_compile_leaves_no_kernel_of_a_shipped_scene_to_compile(tmp_path: Path) -> None:
     """Into an empty cache, ``python -m app compile``; then every built-in scene is
-    built (and runs its controller's warm-up cycle) without one compilation: no
-    kernel dispatcher of the package reports a cache miss."""
+    built (and runs its controller's warm-up cycle) and runs its live loop under
+    drags without one compilation: no kernel dispatcher of the package reports a
+    cache miss.  (A read-only twist of a dragged target once compiled a second
+    version of the pose rows in the first drag's cycle: a 1.3 s step.)"""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
     compiled = subprocess.run([sys.executable, "-m", "app", "compile"], env=env,
                               capture_output=True, text=True, timeout=1200,
@@ -111,4 +119,4 @@ def test_compile_leaves_no_kernel_of_a_shipped_scene_to_compile(tmp_path: Path) 
                            text=True, timeout=600, stdin=subprocess.DEVNULL)
     assert probe.returncode == 0, probe.stderr
     misses = json.loads(probe.stdout.strip().splitlines()[-1])
-    assert misses == {}, f"compiled at first start after `compile`: {misses}"
+    assert misses == {}, f"compiled after `compile` (first start or first drags): {misses}"

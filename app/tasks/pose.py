@@ -185,6 +185,8 @@ class PoseTask:
         self.gain_per_s = float(gain_per_s)
         self.max_linear_m_s = float(max_linear_m_s)
         self.max_angular_rad_s = float(max_angular_rad_s)
+        self._twist = np.zeros(6)
+        """The target twist handed to the compiled rows (see :meth:`split_rows_and_error`)."""
 
     @staticmethod
     def error(state: ArmState, T_world_target: pin.SE3) -> np.ndarray:
@@ -237,12 +239,17 @@ class PoseTask:
         T, T_des = state.T_world_tip, T_world_target
         J = np.empty((6, state.J_tip_local.shape[1]))
         rate, e = np.empty(6), np.empty(6)
+        # The twist goes through a writable buffer of our own: numba compiles one
+        # version of a kernel per argument type, and a read-only array (the live
+        # loop's zero twist of a dragged target) is another type.  That version was
+        # compiled at the first drag, in the control cycle: a 1.34 s step after each
+        # new install, however warm ``python -m app compile`` had made the cache.
+        twist = self._twist
+        if twist_target_body is None:
+            twist[:] = 0.0
+        else:
+            twist[:] = twist_target_body
         split_pose_rows(T.rotation, T.translation, T_des.rotation, T_des.translation,
-                        state.J_tip_local, _ZERO_TWIST if twist_target_body is None
-                        else np.asarray(twist_target_body, float),
-                        self.gain_per_s, self.max_linear_m_s, self.max_angular_rad_s,
-                        J, rate, e)
+                        state.J_tip_local, twist, self.gain_per_s, self.max_linear_m_s,
+                        self.max_angular_rad_s, J, rate, e)
         return J, rate, e
-
-
-_ZERO_TWIST = np.zeros(6)
