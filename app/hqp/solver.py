@@ -279,10 +279,13 @@ class HierarchicalQP:
         """Forget warm starts (after a jump of the state, e.g. a scenario reset)."""
         self._initialised = [False] * len(self._qps)
 
-    def _pack(self, problems: list[LevelProblem]) -> None:
-        """Copy the levels' rows into the stacked arrays the kernels read."""
+    def _check_level_count(self, problems: list[LevelProblem]) -> None:
         if len(problems) != len(self.specs):
             raise ValueError(f"{len(problems)} level problems for {len(self.specs)} levels")
+
+    def _pack(self, problems: list[LevelProblem]) -> None:
+        """Copy the levels' rows into the stacked arrays the kernels read."""
+        self._check_level_count(problems)
         A, r, act, C, d = self._A, self._r, self._active, self._C, self._d
         n = self.n
         for p, (spec, prob) in enumerate(zip(self.specs, problems, strict=True)):
@@ -309,8 +312,7 @@ class HierarchicalQP:
     def _pack_stacked(self, problems: list[LevelProblem], stacked: StackedRows) -> None:
         """:meth:`_pack` in one compiled call and two copies, for rows that already
         sit in the solver's order (``problems`` must be views of ``stacked``)."""
-        if len(problems) != len(self.specs):
-            raise ValueError(f"{len(problems)} level problems for {len(self.specs)} levels")
+        self._check_level_count(problems)
         if stacked.J.shape != self._A.shape or stacked.C.shape != self._C.shape:
             raise ValueError(f"stacked rows of shapes {stacked.J.shape} and {stacked.C.shape},"
                              f" expected {self._A.shape} and {self._C.shape}")

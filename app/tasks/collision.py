@@ -168,7 +168,8 @@ def _normal_row(state: ArmState, capsule: CapsuleShape, point: np.ndarray,
 
 
 def place_capsules(state: ArmState, capsules: list[CapsuleShape]) -> None:
-    """Move an arm's capsules to its current link placements."""
+    """Move an arm's capsules to its current link placements (one SE3 product each;
+    the controller places all arms' capsules at once with :class:`CapsuleLayout`)."""
     for c in capsules:
         c.place(_frame_of(state, c)[1])
 
@@ -201,13 +202,14 @@ class CapsuleLayout:
         if not all(np.array_equal(c.offset.rotation, np.eye(3))
                    and not c.offset.translation[:2].any() for c in self.capsules):
             raise ValueError("a capsule offset must be a translation along its link's z axis")
+        self._R = np.empty((len(self.capsules), 3, 3))
+        self._centre = np.empty((len(self.capsules), 3))
 
     def place(self, R_links: np.ndarray, o_links: np.ndarray) -> None:
         """Move every capsule to its link's placement (``R_links``, ``o_links``)."""
         if not self.capsules:
             return
-        R = np.empty((len(self.capsules), 3, 3))
-        centre = np.empty((len(self.capsules), 3))
+        R, centre = self._R, self._centre
         _capsule_placements(R_links, o_links, self.link, self.z_mid_m, R, centre)
         for c, Rk, ck in zip(self.capsules, R, centre, strict=True):
             c.transform.setRotation(Rk)
