@@ -18,6 +18,7 @@ from pathlib import Path
 from app.errors import HqpError, ScenarioError
 from app.resources import resolve_scenario, scenario_dir
 from app.scenario import Scenario, scenario_warnings
+from app.web.stop_signals import StopRequested
 
 DEFAULT_SCENARIO = "teleop"
 """The built-in scenario of the live demo and of ``soak``."""
@@ -350,3 +351,5 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+    except StopRequested:  # a stop signal while serve installed its handlers
+        return 0

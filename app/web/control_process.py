@@ -125,6 +125,17 @@ class ControlProcess:
         return self._proc is not None and self._proc.poll() is None
 
     @property
+    def returncode(self) -> int | None:
+        """The child's exit code once it has exited (negative: killed by that signal)."""
+        return None if self._proc is None else self._proc.poll()
+
+    def kill(self) -> None:
+        """Kill the child at once (no clean stop, no end line in a recording)."""
+        if self._proc is not None and self._proc.poll() is None:
+            with contextlib.suppress(OSError):
+                self._proc.kill()
+
+    @property
     def pid(self) -> int | None:
         """Process id of the child (``None`` before :meth:`start`)."""
         return None if self._proc is None else self._proc.pid

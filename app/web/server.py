@@ -24,12 +24,11 @@ waits up to 5 ms by default before handing the GIL to a waiting thread).
 from __future__ import annotations
 
 import os
-import signal
 import sys
-import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import Literal
 
 import viser
@@ -44,6 +43,8 @@ from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
 from app.web.session_controls import SessionControls
+from app.web.status import Status
+from app.web.stop_signals import StopRequested, StopSignals
 from app.web.view import CameraDirector
 
 SWITCH_INTERVAL_S = 0.0005
@@ -207,6 +208,30 @@ class LiveApp:
                  tb: TracebackType | None) -> None:
         self.stop()
 
+    def control_failure(self) -> str | None:
+        """Why the control loop no longer runs (its process exited, its thread
+        ended), or ``None`` while it runs."""
+        loop = self.loop
+        if loop is None or loop.running:
+            return None
+        if isinstance(loop, ControlProcess):
+            return f"the control process exited (code {loop.returncode})"
+        return "the control thread ended"
+
+    def kill_control(self) -> None:
+        """End the control process at once (the stop watchdog's last resort)."""
+        if isinstance(self.loop, ControlProcess):
+            self.loop.kill()
+
+    def tell_pages(self, text: str) -> None:
+        """Show ``text`` as an error in every page's status line; the publisher stops
+        first, so nothing overwrites it."""
+        if self.publisher is not None:
+            self.publisher.stop()
+        if self.panel is not None and self.server is not None:
+            with self.server.atomic():
+                self.panel.update_status(Status("error", text, "stopped"))
+
     # ----------------------------------------------------------- queries
     @property
     def port(self) -> int:
@@ -234,35 +259,80 @@ class LiveApp:
                 f"{pub.clients} client(s)")
 
 
+CONTROL_CHECK_S = 0.2
+"""How often ``serve`` checks that the control process is alive [s]."""
+CONTROL_DIED_NOTICE_S = 1.0
+"""How long the pages are told that the control process died before the server
+exits [s]."""
+
+
 def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
           record_dir: Path | None = None) -> int:
-    """Serve the live app until Ctrl-C or SIGTERM; returns the exit code (0).
+    """Serve the live app until SIGINT or SIGTERM; returns the exit code.
+
+    Any number of stop signals, at any moment (start-up, running, shutdown), end
+    the process within :data:`~app.web.stop_signals.STOP_DEADLINE_S`: the handler
+    takes no lock (:mod:`app.web.stop_signals`).  If the control process dies,
+    the pages are told so and the server exits with 1 (it is not restarted: a
+    loop that died once is not trusted with the arms again without a person).
+
+    Returns:
+        0 after a stop signal; 1 when the control process died.
 
     Raises:
         HqpError: a bad scenario file or override (the CLI turns it into exit 2).
     """
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    code = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
-    app = LiveApp(scenario_path, host, port, overrides, verbose=True, access_code=code,
-                  record_dir=record_dir)
-    try:
-        app.start()
-        if port and app.port != port:
-            print(f"port {port} is taken; serving on {app.port} instead", flush=True)
-        print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
-        if code is not None:
-            print(f"access code: {code} (enter it in the panel to take control; viewers "
-                  f"need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
-        while not stop.wait(REPORT_PERIOD_S):
-            print(app.report(), flush=True)
-    finally:
-        app.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with StopSignals(restore=False) as signals:
+        app: LiveApp | None = None
+        code = 0
+        try:
+            access = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
+            app = LiveApp(scenario_path, host, port, overrides, verbose=True,
+                          access_code=access, record_dir=record_dir)
+            signals.on_expiry(app.kill_control)
+            app.start()
+            signals.running()
+            if port and app.port != port:
+                print(f"port {port} is taken; serving on {app.port} instead", flush=True)
+            print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
+            if access is not None:
+                print(f"access code: {access} (enter it in the panel to take control; "
+                      f"viewers need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
+            code = _serve_until_stopped(app, signals)
+        except StopRequested:
+            pass  # a stop signal during start-up
+        finally:
+            _stop_bounded(app, signals)
     print("stopped", flush=True)
+    return code
+
+
+def _serve_until_stopped(app: LiveApp, signals: StopSignals) -> int:
+    """Report the rates every :data:`REPORT_PERIOD_S` until a stop signal (0) or the
+    control process's death (1)."""
+    next_report = time.monotonic() + REPORT_PERIOD_S
+    while not signals.wait(CONTROL_CHECK_S):
+        died = app.control_failure()
+        if died is not None:
+            print(f"error: {died}; the server stops", file=sys.stderr, flush=True)
+            app.tell_pages(f"{died}: the server stops. The arms no longer move; "
+                           f"start the demo again.")
+            signals.wait(CONTROL_DIED_NOTICE_S)
+            return 1
+        if time.monotonic() >= next_report:
+            next_report += REPORT_PERIOD_S
+            print(app.report(), flush=True)
     return 0
+
+
+def _stop_bounded(app: LiveApp | None, signals: StopSignals) -> None:
+    """Stop ``app`` under the stop watchdog; a signal meanwhile changes nothing."""
+    while True:  # a first signal exactly here may still raise once
+        try:
+            signals.running()
+            break
+        except StopRequested:
+            continue
+    if app is not None:
+        app.stop()
+    signals.finished()
