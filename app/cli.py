@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.errors import HqpError, ScenarioError
+from app.errors import HqpError, ScenarioError, UsageError
 from app.resources import resolve_scenario, scenario_dir
 from app.scenario import Scenario, scenario_warnings
 from app.web.stop_signals import StopRequested
@@ -41,6 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
     # argparse converts a string default with ``type``: a bad HQP_PORT is a usage error
     parser.add_argument("--port", type=int, default=os.environ.get("HQP_PORT", "8080"),
                         help="web server port (default $HQP_PORT or 8080)")
+    parser.add_argument("--allow-origin", dest="allow_origins", action="append", default=[],
+                        metavar="ORIGIN",
+                        help="also accept websockets from pages of this origin, e.g. a "
+                             "reverse proxy's https://proxy.example.org (repeatable; "
+                             "$HQP_ALLOW_ORIGINS adds more, comma-separated)")
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
                         help=f"scenario of the live demo: {SCENARIO_HELP} (default teleop)")
     parser.add_argument("--record", type=Path, metavar="DIR", default=None,
@@ -327,12 +332,15 @@ def cmd_compile(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.scenario import load_scenario
+    from app.web.origins import ALLOW_ORIGINS_ENV, parse_allowed
     from app.web.server import serve
 
+    origins = parse_allowed(args.allow_origins, os.environ.get(ALLOW_ORIGINS_ENV))
     scenario = resolve_scenario(args.scenario)
     _print_warnings(load_scenario(scenario, args.overrides))
     _compile_notice()
-    return serve(scenario, args.host, args.port, args.overrides, record_dir=args.record)
+    return serve(scenario, args.host, args.port, args.overrides, record_dir=args.record,
+                 allowed_origins=origins)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -343,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
                 "compile": cmd_compile, "sweep": cmd_sweep, None: cmd_serve}
     try:
         return commands[args.command](args)
-    except ScenarioError as exc:
+    except (ScenarioError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except HqpError as exc:

@@ -12,6 +12,10 @@ class ScenarioError(HqpError):
     """
 
 
+class UsageError(HqpError):
+    """A command-line option or environment variable is invalid (the CLI exits 2)."""
+
+
 class ModelError(HqpError):
     """The robot model could not be built (missing asset, bad URDF)."""
 

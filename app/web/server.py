@@ -39,6 +39,7 @@ from app.web import meshes
 from app.web.control_loop import ControlLoop, ControlSource, load_scene
 from app.web.control_process import ControlProcess
 from app.web.inputs import InputSlot, StartRecording
+from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
@@ -84,6 +85,8 @@ class LiveApp:
             (:mod:`app.access`); ``None``: no code (the loopback default).
         record_dir: record a session file into this folder from the start
             (:mod:`app.sim.session`); the panel's Record button writes there too.
+        allowed_origins: web origins accepted beside this server's own pages
+            (normalised, :func:`app.web.origins.parse_allowed`).
     """
 
     def __init__(self, scenario_path: Path | str, host: str = "127.0.0.1", port: int = 8080,
@@ -91,7 +94,8 @@ class LiveApp:
                  control: Literal["process", "thread"] = "process",
                  switch_interval_s: float | None = SWITCH_INTERVAL_S,
                  verbose: bool = False, access_code: str | None = None,
-                 record_dir: Path | str | None = None) -> None:
+                 record_dir: Path | str | None = None,
+                 allowed_origins: Sequence[str] = ()) -> None:
         self.scenario_path = Path(scenario_path)
         self.record_dir = None if record_dir is None else Path(record_dir).resolve()
         """Where sessions are recorded: from the start when given (``--record DIR``),
@@ -103,6 +107,8 @@ class LiveApp:
         self.control = control
         self.switch_interval_s = switch_interval_s
         self.verbose = verbose
+        self.origins = OriginPolicy(host, allowed_origins)
+        """Which pages may open a websocket (:mod:`app.web.origins`)."""
         self.roles = OperatorRoles([], access_code=access_code)
         """One operator per tool and the access code (:mod:`app.access`)."""
         self._old_switch_interval: float | None = None
@@ -129,9 +135,11 @@ class LiveApp:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
         scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
-        server = viser.ViserServer(host=self.host, port=self.requested_port,
-                                   label="HQP teleoperation", verbose=self.verbose)
+        with origin_checked_serve(self.origins):
+            server = viser.ViserServer(host=self.host, port=self.requested_port,
+                                       label="HQP teleoperation", verbose=self.verbose)
         self.server = server
+        self.origins.port = int(server.get_port())
         try:
             starting = server.gui.add_markdown(STARTING_NOTICE)
             process: ControlProcess | None = None
@@ -267,7 +275,7 @@ exits [s]."""
 
 
 def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
-          record_dir: Path | None = None) -> int:
+          record_dir: Path | None = None, allowed_origins: Sequence[str] = ()) -> int:
     """Serve the live app until SIGINT or SIGTERM; returns the exit code.
 
     Any number of stop signals, at any moment (start-up, running, shutdown), end
@@ -288,7 +296,8 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
         try:
             access = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
             app = LiveApp(scenario_path, host, port, overrides, verbose=True,
-                          access_code=access, record_dir=record_dir)
+                          access_code=access, record_dir=record_dir,
+                          allowed_origins=allowed_origins)
             signals.on_expiry(app.kill_control)
             app.start()
             signals.running()

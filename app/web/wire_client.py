@@ -78,10 +78,13 @@ class WireClient:
 
     Args:
         url: ``ws://host:port`` (or ``http://``, converted).
+        origin: the ``Origin`` header to send, as a browser page would (none: a
+            script's handshake).
     """
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, origin: str | None = None) -> None:
         self.url = url.replace("http://", "ws://", 1)
+        self.origin = origin
         self._ws: ClientConnection | None = None
         self._thread: threading.Thread | None = None
         self._lock = threading.RLock()
@@ -103,7 +106,8 @@ class WireClient:
     def connect(self) -> WireClient:
         """Open the connection, report a camera, start reading frames."""
         self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-                           max_size=None, compression=None, open_timeout=10)
+                           max_size=None, compression=None, open_timeout=10,
+                           origin=self.origin)  # type: ignore[arg-type]
         self._thread = threading.Thread(target=self._read, name="wire-client", daemon=True)
         self._thread.start()
         self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
