@@ -104,6 +104,38 @@ def _assign(handle: Any, value: object) -> None:
     handle.value = value
 
 
+ENTRY_DIGITS_MM = 2
+"""Decimals of the target position fields [mm]."""
+ENTRY_DIGITS_DEG = 1
+"""Decimals of the target rotation fields [deg]."""
+ENTRY_TOL = 1e-6
+"""A target field differs from what it showed by more than this [mm or deg]: typed."""
+
+
+def _same(value: object, shown: Sequence[float]) -> bool:
+    """Whether a vector field still holds ``shown`` (within :data:`ENTRY_TOL`)."""
+    try:
+        v = np.array(value, float)
+    except (TypeError, ValueError):
+        return False
+    return v.shape == (len(shown),) and bool(np.all(np.abs(v - np.array(shown)) <= ENTRY_TOL))
+
+
+def rpy_of_wxyz(wxyz: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw [rad] of a unit quaternion (w, x, y, z)."""
+    import pinocchio as pin
+
+    return np.asarray(pin.rpy.matrixToRpy(rotation_of_wxyz(wxyz)), float)
+
+
+def rotation_of_wxyz(wxyz: Sequence[float] | np.ndarray) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (w, x, y, z)."""
+    import pinocchio as pin
+
+    w, x, y, z = (float(v) for v in wxyz)
+    return np.asarray(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix(), float)
+
+
 def _finite(x: np.ndarray) -> np.ndarray:
     """No NaN or infinity leaves the server: gaps become 0."""
     return np.nan_to_num(np.asarray(x, float), nan=0.0, posinf=0.0, neginf=0.0)
@@ -182,6 +214,8 @@ class Panel:
         self._beat = 0
         self._beat_t = 0.0
         self._status_now = Status("info", "Starting ...", "loading")
+        self._entry_shown: tuple[int, tuple[float, ...], tuple[float, ...]] | None = None
+        """What the target fields last showed: arm, position [mm], rpy [deg]."""
         gui = server.gui
         gui.configure_theme(control_width="medium", show_share_button=False,
                             brand_color=(40, 110, 200))
@@ -268,6 +302,10 @@ class Panel:
                 self._entry_rpy = gui.add_vector3("Rotation rpy [deg]", (0.0, 0.0, 0.0),
                                                   step=1.0)
                 enter = gui.add_button("Apply target")
+            # Shown to the resolution the fields are filled with (0.01 mm, 0.1 deg): a
+            # page sends back what it shows, so an untouched field must show it whole.
+            self._entry_pos.precision = ENTRY_DIGITS_MM
+            self._entry_rpy.precision = ENTRY_DIGITS_DEG
             self._entry = form
         self._active.on_update(self._active_changed)
         self._scale.on_update(self._scale_changed)
@@ -448,18 +486,43 @@ class Panel:
             self.view.set_clutch(arm, bool(handle.value))
         return on_clutch
 
-    def _show_entry(self, arm: int) -> None:
-        """Fill the numeric target fields with arm ``arm``'s target [mm, deg]."""
+    def _entry_of(self, arm: int) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """Arm ``arm``'s current target as the fields show it: position [mm] and roll,
+        pitch, yaw [deg], rounded to the fields' resolution."""
         if self.view is None:
-            return
+            return None
         t = self.view.target_of(arm)
         if t is None:
+            return None
+        rpy = rpy_of_wxyz(t[1])
+        return (tuple(round(float(v) * 1e3, ENTRY_DIGITS_MM) for v in t[0]),
+                tuple(round(math.degrees(float(v)), ENTRY_DIGITS_DEG) for v in rpy))
+
+    def _show_entry(self, arm: int) -> None:
+        """Fill the numeric target fields with arm ``arm``'s target [mm, deg]."""
+        shown = self._entry_of(arm)
+        if shown is None:
             return
-        import pinocchio as pin
-        w, x, y, z = (float(v) for v in t[1])
-        rpy = pin.rpy.matrixToRpy(pin.Quaternion(w, x, y, z).toRotationMatrix())
-        _assign(self._entry_pos, tuple(round(float(v) * 1e3, 2) for v in t[0]))
-        _assign(self._entry_rpy, tuple(round(math.degrees(float(v)), 1) for v in rpy))
+        _assign(self._entry_pos, shown[0])
+        _assign(self._entry_rpy, shown[1])
+        self._entry_shown = (arm, *shown)
+
+    def _refresh_entry(self) -> None:
+        """Keep the target fields on the selected tool's target, whoever moved it last
+        (a gizmo drag, another page, the scenario, snap or home); fields that a user
+        has edited but not applied are left as typed (see :meth:`_entry_submitted`)."""
+        arm = self._arm_index(str(self._tool.value))
+        if arm < 0:
+            return
+        shown = self._entry_shown
+        if shown is None or shown[0] != arm:
+            self._show_entry(arm)
+            return
+        if not (_same(self._entry_pos.value, shown[1]) and _same(self._entry_rpy.value, shown[2])):
+            return  # being edited
+        now = self._entry_of(arm)
+        if now is not None and (now[0], now[1]) != (shown[1], shown[2]):
+            self._show_entry(arm)
 
     async def _tool_changed(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None:
@@ -500,17 +563,38 @@ class Panel:
             self._put(arm, event.client_id, T.translation, T.rotation, "snap to tip")
 
     async def _entry_submitted(self, event: viser.GuiEvent[Any]) -> None:
+        """Apply the typed target: the components typed since the fields last showed the
+        target replace those of the *current* target, the others are kept as they are
+        now.  A field that showed an old target while the tool moved therefore never
+        sends the tool back there (typing y = 5 moves the target in y only)."""
         arm = self._arm_index(str(self._tool.value))
         try:
-            p = np.array(self._entry_pos.value, float) * 1e-3
-            rpy = np.radians(np.array(self._entry_rpy.value, float))
+            typed_p = np.array(self._entry_pos.value, float)
+            typed_rpy = np.array(self._entry_rpy.value, float)
         except (TypeError, ValueError):
             self.slot.notify("target entry rejected: not numbers")
             return
-        if p.shape != (3,) or rpy.shape != (3,) or not np.all(np.isfinite(np.r_[p, rpy])):
+        if (typed_p.shape != (3,) or typed_rpy.shape != (3,)
+                or not np.all(np.isfinite(np.r_[typed_p, typed_rpy]))):
             self.slot.notify("target entry rejected: not 3 finite numbers each")
             return
-        self._put(arm, event.client_id, p, rotation_from_rpy(tuple(rpy)), "target entry")
+        current = self.view.target_of(arm) if self.view is not None else None
+        shown = self._entry_shown
+        if current is None or shown is None or shown[0] != arm:
+            self._put(arm, event.client_id, typed_p * 1e-3,
+                      rotation_from_rpy(tuple(np.radians(typed_rpy))), "target entry")
+            return
+        p_changed = np.abs(typed_p - np.array(shown[1])) > ENTRY_TOL
+        r_changed = np.abs(typed_rpy - np.array(shown[2])) > ENTRY_TOL
+        if not p_changed.any() and not r_changed.any():
+            return  # nothing typed (Enter, or the focus left an untouched field)
+        p = np.where(p_changed, typed_p * 1e-3, current[0])
+        if r_changed.any():
+            rpy = np.where(r_changed, np.radians(typed_rpy), rpy_of_wxyz(current[1]))
+            R = rotation_from_rpy((float(rpy[0]), float(rpy[1]), float(rpy[2])))
+        else:
+            R = rotation_of_wxyz(current[1])
+        self._put(arm, event.client_id, p, R, "target entry")
 
     async def _view_click(self, event: viser.GuiEvent[Any]) -> None:
         if self.camera is not None:
@@ -699,6 +783,7 @@ class Panel:
             self.configure(snap)
         self._snap = snap
         self._run_state(snap)
+        self._refresh_entry()
         names = [f"{a.name} ({arm_colour(i).name})" for i, a in enumerate(snap.scene.arms)]
         rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
 
