@@ -12,8 +12,16 @@ The rules (README, "Who may move the robot"):
   every tool.
 * **Access code.** When one is set (always when the server binds anything other
   than loopback), a client may control nothing before it entered the code; a
-  viewer needs none.  Wrong codes are rate-limited per client
-  (:data:`CODE_ATTEMPTS` per :data:`CODE_WINDOW_S`) and counted.
+  viewer needs none.  Wrong codes are limited per remote address, not per
+  connection (reconnecting starts nothing afresh): :data:`CODE_ATTEMPTS` within
+  :data:`CODE_WINDOW_S`, then that address is locked out for
+  :data:`LOCKOUT_BASE_S`, doubling with every further lock-out up to
+  :data:`LOCKOUT_MAX_S`.  All addresses together get :data:`GLOBAL_ATTEMPTS` per
+  :data:`CODE_WINDOW_S`, then code entry is closed for everyone for
+  :data:`GLOBAL_LOCKOUT_S` (logged; a client that already entered the code keeps
+  control).  During a lock-out even the right code is refused.  A generated code
+  has :data:`CODE_LENGTH` characters of a 32-letter alphabet (40 bits): at the
+  global limit, guessing it takes ~3e4 years on average.
 
 This module holds only the policy (no UI): the web front end asks it before
 storing an input, the wire rules therefore hold for a raw protocol client too.
@@ -25,6 +33,7 @@ from __future__ import annotations
 import hmac
 import ipaddress
 import secrets
+import sys
 import threading
 import time
 from collections import deque
@@ -34,9 +43,22 @@ from dataclasses import dataclass, field
 IDLE_TIMEOUT_S = 10.0
 """A holder that sent nothing for this long loses its tool [s]."""
 CODE_ATTEMPTS = 5
-"""Wrong access codes allowed per client within :data:`CODE_WINDOW_S`."""
+"""Wrong access codes allowed per remote address within :data:`CODE_WINDOW_S`."""
 CODE_WINDOW_S = 60.0
-"""Window of the access-code rate limit [s]."""
+"""Window of the access-code rate limits [s]."""
+LOCKOUT_BASE_S = 60.0
+"""An address's first lock-out [s]; each further one doubles it."""
+LOCKOUT_MAX_S = 3600.0
+"""The longest lock-out of one address [s]."""
+GLOBAL_ATTEMPTS = 30
+"""Wrong codes from all addresses together within :data:`CODE_WINDOW_S` before code
+entry closes for everyone."""
+GLOBAL_LOCKOUT_S = 60.0
+"""How long code entry stays closed for everyone after the global limit [s]."""
+CODE_ALPHABET = "ABCDEFGHJKLMNPQRSTUVWXYZ23456789"
+"""Generated codes' letters: 32, none that reads as another (no 0/O, 1/I)."""
+CODE_LENGTH = 8
+"""Letters of a generated code (5 bits each)."""
 
 
 def is_loopback(host: str) -> bool:
@@ -50,8 +72,25 @@ def is_loopback(host: str) -> bool:
 
 
 def new_access_code() -> str:
-    """A random 6-digit access code."""
-    return f"{secrets.randbelow(10**6):06d}"
+    """A random access code of :data:`CODE_LENGTH` letters of :data:`CODE_ALPHABET`,
+    shown as two groups of four (``K7QX-M3PA``); the dash and case are optional
+    when it is entered."""
+    letters = "".join(secrets.choice(CODE_ALPHABET) for _ in range(CODE_LENGTH))
+    return f"{letters[:4]}-{letters[4:]}"
+
+
+def _canonical_code(code: str) -> str:
+    """A code as compared: no surrounding space, no dashes or inner spaces, upper case."""
+    return "".join(str(code).split()).replace("-", "").upper()
+
+
+@dataclass
+class _Limit:
+    """Wrong-code record of one remote address."""
+
+    tries: deque[float] = field(default_factory=deque)
+    lockouts: int = 0
+    locked_until: float = 0.0
 
 
 ACCESS_CODE_ENV = "HQP_ACCESS_CODE"
@@ -96,7 +135,9 @@ class OperatorRoles:
     refused: int = 0
     """Inputs refused because the client had not entered the access code."""
     wrong_codes: int = 0
-    """Wrong access codes entered (all clients)."""
+    """Wrong access codes entered (all clients; not those refused by a lock-out)."""
+    code_entries: int = 0
+    """Codes entered (all clients, right, wrong or refused by a lock-out)."""
     notices: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     """Messages for the clients concerned (take-overs, locks), newest last."""
 
@@ -104,7 +145,9 @@ class OperatorRoles:
         self._lock = threading.Lock()
         self._holds: list[_Hold | None] = [None] * len(self.tools)
         self._authorized: set[int] = set()
-        self._attempts: dict[int, deque[float]] = {}
+        self._limits: dict[str, _Limit] = {}
+        self._global: deque[float] = deque()
+        self._global_locked_until = 0.0
         self.ignored = [0] * len(self.tools)
 
     def reset(self, tools: list[str]) -> None:
@@ -121,24 +164,54 @@ class OperatorRoles:
             return False
         return self.access_code is None or client in self._authorized
 
-    def enter_code(self, client: int, code: str) -> tuple[bool, str]:
-        """Check ``code`` for ``client``; returns (accepted, message for that client)."""
+    def enter_code(self, client: int, code: str, address: str = "unknown") -> tuple[bool, str]:
+        """Check ``code`` for ``client``, connected from ``address`` (its remote IP;
+        every connection from one address shares its limit).
+
+        Returns:
+            (accepted, message for that client).
+        """
         now = self.clock()
         with self._lock:
+            self.code_entries += 1
             if self.access_code is None or client in self._authorized:
                 return True, "control enabled"
-            tries = self._attempts.setdefault(client, deque())
-            while tries and now - tries[0] > CODE_WINDOW_S:
-                tries.popleft()
-            if len(tries) >= CODE_ATTEMPTS:
-                wait = CODE_WINDOW_S - (now - tries[0])
-                return False, f"too many wrong codes: try again in {wait:.0f} s"
-            if hmac.compare_digest(str(code).strip(), self.access_code):
+            if now < self._global_locked_until:
+                wait = self._global_locked_until - now
+                return False, (f"code entry is closed for everyone for {wait:.0f} s "
+                               f"(too many wrong codes)")
+            limit = self._limits.setdefault(address, _Limit())
+            if now < limit.locked_until:
+                return False, (f"too many wrong codes from your address: try again in "
+                               f"{limit.locked_until - now:.0f} s")
+            if hmac.compare_digest(_canonical_code(code), _canonical_code(self.access_code)):
                 self._authorized.add(client)
                 return True, "control enabled"
-            tries.append(now)
             self.wrong_codes += 1
-            return False, f"wrong access code ({CODE_ATTEMPTS - len(tries)} tries left)"
+            for tries in (limit.tries, self._global):
+                while tries and now - tries[0] > CODE_WINDOW_S:
+                    tries.popleft()
+                tries.append(now)
+            if len(self._global) >= GLOBAL_ATTEMPTS:
+                self._global.clear()
+                self._global_locked_until = now + GLOBAL_LOCKOUT_S
+                self.notices.append(f"code entry closed for everyone for "
+                                    f"{GLOBAL_LOCKOUT_S:.0f} s: {GLOBAL_ATTEMPTS} wrong codes "
+                                    f"within {CODE_WINDOW_S:.0f} s")
+                self._log(self.notices[-1])
+            if len(limit.tries) >= CODE_ATTEMPTS:
+                limit.tries.clear()
+                limit.lockouts += 1
+                lock = min(LOCKOUT_BASE_S * 2.0 ** (limit.lockouts - 1), LOCKOUT_MAX_S)
+                limit.locked_until = now + lock
+                self._log(f"address {address} locked out for {lock:.0f} s "
+                          f"(lock-out {limit.lockouts})")
+                return False, f"wrong access code; too many: try again in {lock:.0f} s"
+            return False, f"wrong access code ({CODE_ATTEMPTS - len(limit.tries)} tries left)"
+
+    @staticmethod
+    def _log(text: str) -> None:
+        print(f"access: {text}", file=sys.stderr, flush=True)
 
     # ----------------------------------------------------------- tools
     def _holder(self, tool: int, now: float) -> _Hold | None:
@@ -209,7 +282,6 @@ class OperatorRoles:
             self._holds = [None if h is not None and h.client == client else h
                            for h in self._holds]
             self._authorized.discard(client)
-            self._attempts.pop(client, None)
 
     def release_all(self) -> None:
         """Every tool free (a scenario switch)."""

@@ -177,7 +177,8 @@ def test_no_control_without_the_access_code() -> None:
     entered it moves nothing; after entering it in its panel, it can."""
     with running_app(access_code="424242") as live:
         c = connect_client(live, NAMES, BAIL_OUT_S,
-                           ready=lambda cl: _has_label(cl, "Access code"))
+                           ready=lambda cl: _has_label(cl, "Access code")
+                           and _has_label(cl, "Enter code"))
         try:
             start = _tip(c, "left")
             tip = _drag_and_settle(live, c, "left", np.array([0.0, 0.01, 0.0]), c)

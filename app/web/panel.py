@@ -136,6 +136,16 @@ def rotation_of_wxyz(wxyz: Sequence[float] | np.ndarray) -> np.ndarray:
     return np.asarray(pin.Quaternion(w, x, y, z).normalized().toRotationMatrix(), float)
 
 
+def remote_address(server: viser.ViserServer, client_id: int) -> str:
+    """The IP address a client's websocket comes from (``"unknown"`` if viser does
+    not say; such clients then share one limit).  Read from viser's connection
+    table (a private attribute, as the pinned viser version has it)."""
+    ws = getattr(server, "_websock_server", None)
+    conn = getattr(ws, "_live_connections", {}).get(client_id)
+    addr = getattr(conn, "remote_address", None)
+    return str(addr[0]) if addr else "unknown"
+
+
 def _finite(x: np.ndarray) -> np.ndarray:
     """No NaN or infinity leaves the server: gaps become 0."""
     return np.nan_to_num(np.asarray(x, float), nan=0.0, posinf=0.0, neginf=0.0)
@@ -655,7 +665,8 @@ class Panel:
 
                 @enter.on_click
                 async def _(event: viser.GuiEvent[Any]) -> None:
-                    ok, message = roles.enter_code(cid, str(code.value))
+                    ok, message = roles.enter_code(cid, str(code.value),
+                                                   remote_address(self.server, cid))
                     _assign(code, "")
                     who.content = f"You are **client {cid}**: {message}."
                     if not ok:
