@@ -173,6 +173,11 @@ class LiveApp:
                 camera.forget(client)
 
             server.on_client_disconnect(_gone)
+            # viser registers a client (and runs the callbacks above) only after its
+            # first camera message, but a raw client that never sends one can still
+            # drag a target and so hold a tool.  Its websocket's own close frees it.
+            server._websock_server.on_client_disconnect(
+                lambda conn: roles.disconnect(conn.client_id))
             snap = loop.snapshot
             self.view.build(snap)
             self.panel.configure(snap)

@@ -200,12 +200,18 @@ class CameraDirector:
 
     # ----------------------------------------------------------- clients
     def on_connect(self, client: viser.ClientHandle) -> None:
-        """Restore the client's stored view of this scenario, else frame the site; then
-        keep its view stored. Runs in viser's thread pool (it waits for the browser).
-        Whether the page draws in software is asked meanwhile, on a thread of its own,
-        also when no scene is built yet."""
+        """Start the client's first view and its renderer question, each on a thread
+        of its own, and return at once: both wait for the page (up to 3 s each), and a
+        callback that waited would hold one of viser's worker threads, which also run
+        every other client's callbacks (30 pages that never answer held them all)."""
         threading.Thread(target=self._match_renderer, args=(client,), daemon=True,
                          name=f"renderer-{client.client_id}").start()
+        threading.Thread(target=self._first_view, args=(client,), daemon=True,
+                         name=f"first-view-{client.client_id}").start()
+
+    def _first_view(self, client: viser.ClientHandle) -> None:
+        """Restore the client's stored view of this scenario, else frame the site; then
+        keep its view stored (also when no scene is built yet: nothing to do)."""
         with self._lock:
             scene, view = self._scene, self._default
         if scene is None or view is None:

@@ -103,13 +103,16 @@ class WireClient:
         self.closed = False
 
     # ------------------------------------------------------------ lifecycle
-    def connect(self) -> WireClient:
-        """Open the connection, report a camera, start reading frames."""
+    def connect(self, handshake: bool = True) -> WireClient:
+        """Open the connection, report a camera (unless ``handshake`` is false: a raw
+        client that viser never registers), start reading frames."""
         self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
                            max_size=None, compression=None, open_timeout=10,
                            origin=self.origin)  # type: ignore[arg-type]
         self._thread = threading.Thread(target=self._read, name="wire-client", daemon=True)
         self._thread.start()
+        if not handshake:
+            return self
         self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
                    "position": [0.6, -1.2, 0.5], "fov": 1.0, "near": 0.01, "far": 100.0,
                    "image_height": 720, "image_width": 1280, "look_at": [0.0, 0.0, -0.1],
