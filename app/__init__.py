@@ -3,15 +3,15 @@
 The package is laid out by responsibility:
 
 - :mod:`app.model`     pinocchio arm+tool models, coal collision geometry, kinematic state;
-- :mod:`app.config`    the controller's configuration records and per-cycle inputs;
-- :mod:`app.configuration` one cycle's kinematics, pose rows and collision pairs;
+- :mod:`app.control.settings`    the controller's configuration records and per-cycle inputs;
+- :mod:`app.control.configuration` one cycle's kinematics, pose rows and collision pairs;
 - :mod:`app.tasks`     task objects, one per module (RCM, tracking, hold, orientation,
                         avoidance, manipulability, joint centering);
 - :mod:`app.limits`    joint limits, velocity damper, insertion limits (inequalities);
-- :mod:`app.hierarchy` levels as lists of tasks and limits, QP sizes derived from them;
+- :mod:`app.control.hierarchy` levels as lists of tasks and limits, QP sizes derived from them;
 - :mod:`app.hqp`       the prioritised cascade of level QPs (DAQP first, a primal
                         active set and proxsuite as fallbacks; numba kernels);
-- :mod:`app.controller` the default hierarchy and the control cycle;
+- :mod:`app.control.controller` the default hierarchy and the control cycle;
 - :mod:`app.scenario`  TOML scenario files, trajectories and obstacle motion;
 - :mod:`app.sim`       headless runs, metrics, plots and the report;
 - :mod:`app.web`       the viser teleoperation front end (the only UI code);

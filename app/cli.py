@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
     bench.add_argument("--drags", action="store_true",
                        help="time the live control loop under the soak's random drags, "
-                            "clocked by its cycles, with no server (app.drag_bench)")
+                            "clocked by its cycles, with no server (app.devtools.drag_bench)")
     bench.add_argument("--draggers", type=int, default=2,
                        help="with --drags: simulated users dragging (default 2)")
     bench.add_argument("--seed", type=int, default=0,
@@ -169,9 +169,11 @@ def _print_warnings(scenario: Scenario) -> None:
 def cmd_replay(args: argparse.Namespace, path: Path) -> int:
     """``run SESSION``: replay a recorded session headless, check it against the
     recording, write metrics.json, plots and report.md of each scene it went through."""
+    from app.runtime.replay import replay_session
+    from app.runtime.session import read_session
     from app.sim.metrics import compute_metrics
     from app.sim.plots import write_plots
-    from app.sim.session import read_session, replay_session, segment_log
+    from app.sim.runner import segment_log
 
     if args.overrides:
         raise ScenarioError(f"{path}: --set does not apply to a recorded session "
@@ -224,11 +226,11 @@ def cmd_replay(args: argparse.Namespace, path: Path) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from app.runtime.session import is_session_file
     from app.scenario import load_scenario
     from app.sim.metrics import compute_metrics
     from app.sim.plots import write_plots
     from app.sim.runner import run_scenario
-    from app.sim.session import is_session_file
 
     given = Path(args.scenario_file)
     if args.export is not None:
@@ -275,7 +277,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from app.bench import run_bench
+    from app.devtools.bench import run_bench
 
     if args.cycles < 1 or args.draggers < 1:
         print(f"error: bench needs --cycles >= 1 and --draggers >= 1, got {args.cycles} "
@@ -285,7 +287,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     scenario = resolve_scenario(args.bench_scenario or default)
     _compile_notice()
     if args.drags:
-        from app.drag_bench import run_drag_bench, summary
+        from app.devtools.drag_bench import run_drag_bench, summary
 
         drag_result = run_drag_bench(scenario, args.cycles, args.overrides, seed=args.seed,
                                      draggers=args.draggers)
@@ -299,7 +301,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
-    from app.soak import main as soak_main
+    from app.devtools.soak import main as soak_main
 
     if not (0.0 < args.minutes < float("inf") and args.clients >= 1
             and 0 <= args.draggers <= args.clients):
@@ -315,7 +317,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
 def cmd_compile(args: argparse.Namespace) -> int:
     from app.resources import builtin_scenario, builtin_scenarios
     from app.scenario import load_scenario
-    from app.sim.setup import build_scene
+    from app.scenario.scene import build_scene
 
     _compile_notice()
     wall, cpu = time.perf_counter(), time.process_time()

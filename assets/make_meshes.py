@@ -4,7 +4,7 @@
 
 - ``organ_blob.stl``: a bumpy ellipsoid (semi-axes 16 x 11 x 9 mm before the bumps),
   5120 triangles, in metres, origin at its centre; slightly non-convex, so the
-  controller avoids its convex hull (:mod:`app.model.obstacles`).  Used by
+  controller avoids its convex hull (:mod:`app.scenario.obstacles`).  Used by
   ``scenarios/shapes_demo.toml``.
 
 - ``lobe.stl``: a smooth lobe (a UV sphere of 22 x 24 segments, semi-axes

@@ -11,7 +11,7 @@ import pytest
 
 from app.model.robot import ArmModel
 from app.scenario import Scenario, load_scenario
-from app.sim.setup import Scene, build_scene
+from app.scenario.scene import Scene, build_scene
 from tests.support import scenario_path
 
 
@@ -37,3 +37,64 @@ def arms(case4_scene: Scene) -> list[ArmModel]:
 def left_arm(arms: list[ArmModel]) -> ArmModel:
     """The left arm model of case 4."""
     return arms[0]
+
+
+# ------------------------------------------------------------------ test tiers
+SLOW_TESTS = (
+    # whole files: browser sessions, Dask clusters, soaks, bursts of real signals
+    "tests/test_web_first_minute.py",
+    "tests/test_sweep.py",
+    "tests/test_soak.py",
+    "tests/test_stop_signals.py",
+    # compiles every shipped scene into an empty cache
+    "tests/test_kernel_cache.py::test_compile_leaves_no_kernel_of_a_shipped_scene_to_compile",
+    # long closed loops and command-line runs in subprocesses
+    "tests/test_narms.py::test_three_arms_scenario_runs_from_the_command_line",
+    "tests/test_obstacle_shapes.py::test_shapes_demo_runs_clean",
+    "tests/test_session.py::test_a_killed_server_leaves_a_session_that_replays_up_to_its_last_line",
+    "tests/test_session.py::test_sigterm_leaves_a_complete_session_that_replays_to_1e_9",
+    "tests/test_session.py::test_run_session_writes_metrics_plots_report_and_export",
+    "tests/test_session.py::test_panel_record_button_then_replay_with_the_time_slider",
+    "tests/test_session.py::test_parquet_export_matches_csv",
+    "tests/test_session.py::test_corrupted_session_line_is_one_line_exit_2",
+    "tests/test_web_many_clients.py",
+    "tests/test_bench.py::test_cli_json_is_the_only_stdout",
+    "tests/test_runner.py::test_cli_run_writes_metrics_and_plots",
+    "tests/test_runner.py::test_cli_set_manipulability_off",
+    "tests/test_examples.py",
+    "tests/test_anatomy.py",
+    "tests/test_comparable_cases.py",
+    "tests/test_web_narms.py",
+    "tests/test_pair_coherence.py::test_joint_velocities_are_those_of_measuring_every_pair",
+    "tests/test_hostile.py::test_cli_refuses_hostile_values_fast_and_quietly",
+    "tests/test_hostile.py::test_fast_sphere_through_both_tools_at_any_period",
+    "tests/test_hostile.py::test_tool_tool_contact_is_measured_when_its_rows_are_off",
+    "tests/test_hostile.py::test_contact_is_reported_with_everything_off",
+    "tests/test_hostile.py::test_damper_keeps_safety_distance_with_avoidance_off",
+    "tests/test_bench.py::test_drag_bench_is_deterministic_and_reports_the_drags",
+    "tests/test_bench.py::test_memory_option_reports_rss",
+    "tests/test_web_server.py::test_a_view_button_pressed_before_the_first_framing_is_not_undone",
+    "tests/test_web_server.py::test_signal_stops_the_cli_server_and_frees_the_port",
+    "tests/test_obstacle_shapes.py::test_convex_mesh_distance_is_the_mesh_distance",
+    "tests/test_runner.py::test_cli_bad_scenario_file",
+    "tests/test_runner.py::test_cli_run_quiet_has_no_traceback",
+    "tests/test_runner.py::test_good_template_runs",
+)
+"""Tests of the slow tier (marker ``slow``) besides those marked in their files; the
+README's quick command leaves them out.  Each entry is a file or a test's node id
+without its parameters, and must name collected tests (checked below)."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    seen = set()
+    for item in items:
+        node = item.nodeid.split("[", 1)[0]
+        for entry in SLOW_TESTS:
+            if node == entry or node.startswith(entry + "::"):
+                item.add_marker(pytest.mark.slow)
+                seen.add(entry)
+    # Only when the whole suite was collected: a run of one file sees a few entries.
+    if len({i.nodeid.split("::", 1)[0] for i in items}) > 30:
+        missing = [e for e in SLOW_TESTS if e not in seen]
+        if missing:
+            raise pytest.UsageError(f"tests/conftest.py SLOW_TESTS names no test: {missing}")

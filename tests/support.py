@@ -14,8 +14,8 @@ import numpy as np
 from app.model.robot import ArmModel
 
 if TYPE_CHECKING:
+    from app.devtools.wire_client import WireClient
     from app.web import LiveApp
-    from app.web.wire_client import WireClient
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -86,7 +86,7 @@ def running_app(scenario: str = "teleop", **kwargs: Any) -> Iterator[LiveApp]:
 def connect_client(app: LiveApp, names: Sequence[str], timeout_s: float,
                    ready: Callable[[WireClient], bool] | None = None) -> WireClient:
     """A protocol client that has received the scene nodes ``names`` (and ``ready``)."""
-    from app.web.wire_client import WireClient
+    from app.devtools.wire_client import WireClient
 
     client = WireClient(app.url).connect()
     assert client.wait_for(lambda c: all(n in c.positions for n in names)

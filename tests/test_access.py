@@ -1,4 +1,4 @@
-"""Who may move the robot: the policy (:mod:`app.access`) and the same rules over the wire.
+"""Who may move the robot: the policy (:mod:`app.web.access`) and the same rules over the wire.
 
 Wire tests use the project's own protocol client against a real server: a raw
 client that skips the panel must not get round the rules.
@@ -12,15 +12,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.access import (
+from app.devtools.wire_client import WireClient
+from app.web import LiveApp
+from app.web.access import (
     CODE_ATTEMPTS,
     CODE_WINDOW_S,
     OperatorRoles,
     access_code_for,
     is_loopback,
 )
-from app.web import LiveApp
-from app.web.wire_client import WireClient
 from tests.support import connect_client, poll, running_app
 
 BAIL_OUT_S = 60.0

@@ -16,7 +16,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.web.wire_client import WireClient
+from app.devtools.wire_client import WireClient
 from tests.support import connect_client, poll, running_app
 from tests.test_access import NAMES
 

@@ -7,7 +7,8 @@ import re
 
 import pytest
 
-from app.access import (
+from app.devtools.wire_client import WireClient
+from app.web.access import (
     CODE_ALPHABET,
     CODE_ATTEMPTS,
     CODE_LENGTH,
@@ -18,7 +19,6 @@ from app.access import (
     OperatorRoles,
     new_access_code,
 )
-from app.web.wire_client import WireClient
 from tests.support import connect_client, poll, running_app
 from tests.test_access import NAMES, Clock, _has_label
 

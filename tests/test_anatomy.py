@@ -19,10 +19,10 @@ import pinocchio as pin
 import pytest
 
 from app.scenario import load_scenario, parse_scenario, scenario_to_dict
+from app.scenario.scene import build_scene
 from app.scenario.spec import CameraTarget
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
-from app.sim.setup import build_scene
 from tests.support import ROOT, scenario_path
 
 
@@ -185,8 +185,8 @@ def test_live_anatomy_scene_builds_with_the_camera_arm() -> None:
 def test_live_loop_publishes_the_camera_view() -> None:
     """The live loop's snapshot carries the endoscope holder's view (the panel's
     camera row: tips in view, the angle to each tip, the working distance)."""
-    from app.web.control_loop import ControlLoop, load_scene
-    from app.web.inputs import InputSlot
+    from app.runtime.control_loop import ControlLoop, load_scene
+    from app.runtime.inputs import InputSlot
 
     loop = ControlLoop(load_scene(scenario_path("anatomy"), ()), InputSlot())
     snap = loop.run_cycles(20)

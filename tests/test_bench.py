@@ -1,4 +1,5 @@
-"""Tests of the benchmark (app/bench.py) and the reference cascades (app/hqp/casadi_baseline.py).
+"""Tests of the benchmark (app/devtools/bench.py) and the reference cascades
+(app/devtools/casadi_baseline.py).
 
 No wall-clock assertions: only that the numbers exist, are finite, and that the
 baselines return the same joint velocities as our cascade.
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.bench import run_bench
+from app.devtools.bench import run_bench
 from app.hqp import HierarchicalQP, LevelProblem, LevelSpec
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
@@ -112,7 +113,7 @@ def test_cli_json_is_the_only_stdout() -> None:
 def test_drag_bench_is_deterministic_and_reports_the_drags() -> None:
     """``bench --drags``: the soak's drags clocked by cycles give the same QP calls and
     drags for a seed (whatever the machine), every figure is finite, nothing fails."""
-    from app.drag_bench import run_drag_bench
+    from app.devtools.drag_bench import run_drag_bench
     from app.resources import builtin_scenario
 
     path = builtin_scenario("teleop")
@@ -193,11 +194,11 @@ def test_reference_cascades_match_hierarchical_qp(seed: int) -> None:
         "daqp_backend_every_level": HierarchicalQP(n, specs, unconstrained_first=False),
     }
     if HAS_CASADI:
-        from app.hqp.casadi_baseline import CasadiOsqpCascade
+        from app.devtools.casadi_baseline import CasadiOsqpCascade
 
         others["osqp"] = CasadiOsqpCascade(n, specs)
     if HAS_DAQP:
-        from app.hqp.casadi_baseline import DaqpCascade
+        from app.devtools.casadi_baseline import DaqpCascade
 
         others["daqp"] = DaqpCascade(n, specs)
         others["daqp_all"] = DaqpCascade(n, specs, unconstrained_first=False)
@@ -213,7 +214,7 @@ def test_reference_cascades_match_hierarchical_qp(seed: int) -> None:
 
 
 def test_kkt_check() -> None:
-    from app.hqp.casadi_baseline import kkt_satisfied
+    from app.devtools.casadi_baseline import kkt_satisfied
 
     H, g = np.eye(2), np.array([-2.0, 0.0])
     C, lo, up = np.eye(2), np.array([-1.0, -1.0]), np.array([1.0, INACTIVE_BOUND])

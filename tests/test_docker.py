@@ -106,7 +106,7 @@ def test_runs_as_a_non_root_user_who_owns_its_home(image: str) -> None:
 
 
 def test_serves_within_the_limit_and_a_drag_moves_the_tool(container: Container) -> None:
-    from app.web.wire_client import WireClient
+    from app.devtools.wire_client import WireClient
 
     assert container.served_after_s < START_LIMIT_S, \
         f"HTTP 200 only after {container.served_after_s:.1f} s"

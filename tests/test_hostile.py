@@ -24,18 +24,18 @@ import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.controller import HqpController, ObstacleSample
+from app.control.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
-from app.model.obstacles import SphereShape
+from app.runtime.control_loop import ControlLoop, load_scene
+from app.runtime.inputs import InputSlot, LiveSettings
 from app.scenario import load_scenario, parse_scenario
+from app.scenario.obstacles import SphereShape
+from app.scenario.scene import build_scene
 from app.scenario.trajectory import TargetSample
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
-from app.sim.setup import build_scene
 from app.tasks.base import MAX_RATE_PER_STEP, discrete_rate_per_s
-from app.web.control_loop import ControlLoop, load_scene
-from app.web.inputs import InputSlot, LiveSettings
 from app.web.status import compose_status
 from tests.support import ROOT, scenario_path
 

@@ -146,7 +146,7 @@ def test_no_kernel_compiles_after_the_controller_is_built() -> None:
     constructor must have compiled every signature a cycle uses, including the
     iterative-QP path (the bench scene's meeting tools make levels need proxsuite)."""
     from app.scenario import load_scenario
-    from app.sim.setup import build_scene
+    from app.scenario.scene import build_scene
     from tests.support import scenario_path
 
     dispatchers = _dispatchers()
@@ -459,7 +459,7 @@ def test_a_scaled_level_takes_the_largest_feasible_part_of_its_step_and_no_qp(
 def test_the_lowest_level_is_scaled_unless_the_scenario_asks_for_its_qp(
         overrides: tuple[str, ...], scaled: bool) -> None:
     from app.resources import builtin_scenario
-    from app.web.control_loop import load_scene
+    from app.runtime.control_loop import load_scene
 
     specs = load_scene(builtin_scenario("teleop"), overrides).controller.hqp.specs
     assert specs[-1].name == "manipulability"
@@ -519,7 +519,7 @@ def test_stacked_rows_give_the_same_cascade_as_level_by_level_rows(
     """The live cycle packs the hierarchy's rows in one call (``StackedRows``, the
     levels' rows are views of it).  Under the soak's drags every cycle's cascade is
     the same, to the bit, as with the rows packed level by level, QP levels included."""
-    from app.drag_bench import run_drag_bench
+    from app.devtools.drag_bench import run_drag_bench
     from app.resources import builtin_scenario
 
     solve = HierarchicalQP.solve

@@ -8,8 +8,8 @@ import pinocchio as pin
 from app.limits.insertion import insertion_rows, trocar_arc_jacobian, trocar_arc_length
 from app.model.state import ArmState
 from app.scenario import load_scenario
+from app.scenario.scene import build_scene
 from app.scenario.trajectory import TargetSample
-from app.sim.setup import build_scene
 from tests.support import PANDA_DRIVEN, random_configuration, scenario_path
 
 

@@ -21,14 +21,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from app.geometry.pairs import place_capsules
 from app.model.collision import CapsuleShape, tool_capsules
-from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel, build_arm_model
 from app.model.state import ArmState
 from app.scenario import load_scenario
-from app.sim.setup import Scene, build_scene
+from app.scenario.obstacles import SphereShape
+from app.scenario.scene import Scene, build_scene
 from app.tasks import CollisionPair, PoseTask, RcmTask, manipulability, manipulability_gradient
-from app.tasks.collision import place_capsules
 from tests.support import PANDA_DRIVEN, random_configuration, scenario_path
 
 H = 1e-6

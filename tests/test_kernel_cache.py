@@ -41,7 +41,7 @@ def test_kernel_sources_are_the_kernel_modules_and_their_imports() -> None:
     # what the kernels import, directly or not
     assert {"tasks/base.py", "model/state.py", "model/robot.py"} <= sources
     assert not any(s.startswith(("web/", "sim/", "scenario/")) for s in sources), sources
-    assert not {"__init__.py", "cli.py", "controller.py", "bench.py"} & sources
+    assert not {"__init__.py", "cli.py", "control/controller.py", "devtools/bench.py"} & sources
 
 
 def test_relative_and_function_level_imports_are_followed(tmp_path: Path) -> None:
@@ -58,7 +58,7 @@ def test_relative_and_function_level_imports_are_followed(tmp_path: Path) -> Non
 def test_editing_web_or_sim_code_keeps_the_key(tmp_path: Path) -> None:
     root = _copy(tmp_path)
     key = app._cache_key(root)
-    for rel in ("web/panel.py", "sim/runner.py", "cli.py", "controller.py", "__init__.py"):
+    for rel in ("web/panel.py", "sim/runner.py", "cli.py", "control/controller.py", "__init__.py"):
         path = root / rel
         path.write_text(path.read_text() + "\n# an edit\n")
         assert app._cache_key(root) == key, rel
@@ -67,7 +67,7 @@ def test_editing_web_or_sim_code_keeps_the_key(tmp_path: Path) -> None:
 def test_editing_a_kernel_dependency_changes_the_key(tmp_path: Path) -> None:
     root = _copy(tmp_path)
     keys = {app._cache_key(root)}
-    for rel in ("tasks/base.py", "hqp/kernels.py", "model/state.py", "configuration.py"):
+    for rel in ("tasks/base.py", "hqp/kernels.py", "model/state.py", "control/configuration.py"):
         path = root / rel
         path.write_text(path.read_text() + "\n# an edit\n")
         keys.add(app._cache_key(root))
@@ -85,13 +85,13 @@ import json, sys
 from numba.core.registry import CPUDispatcher
 from app.resources import builtin_scenario, builtin_scenarios
 from app.scenario import load_scenario
-from app.sim.setup import build_scene
+from app.scenario.scene import build_scene
 for name in builtin_scenarios():
     build_scene(load_scenario(builtin_scenario(name)))  # its controller runs one cycle
 # Then the live loop of every scene under the soak's drags (targets and obstacles
 # moved as a browser does): a kernel called with other argument types there (a
 # read-only array, another layout) is compiled inside a control cycle.
-from app.drag_bench import run_drag_bench
+from app.devtools.drag_bench import run_drag_bench
 for name in builtin_scenarios():
     run_drag_bench(builtin_scenario(name), 300, warmup=300)
 misses = {}

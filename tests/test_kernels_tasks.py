@@ -18,13 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
-from app.model.collision import CapsuleShape, tool_capsules
-from app.model.obstacles import SphereShape
-from app.model.robot import ArmModel
-from app.model.state import ArmState
-from app.tasks.base import INACTIVE_BOUND
-from app.tasks.collision import (
+from app.geometry.pairs import (
     CapsuleLayout,
     CollisionPair,
     PairIndex,
@@ -32,6 +26,12 @@ from app.tasks.collision import (
     link_placements,
     place_capsules,
 )
+from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
+from app.model.collision import CapsuleShape, tool_capsules
+from app.model.robot import ArmModel
+from app.model.state import ArmState
+from app.scenario.obstacles import SphereShape
+from app.tasks.base import INACTIVE_BOUND
 from app.tasks.manipulability import (
     manipulability,
     manipulability_gradient,

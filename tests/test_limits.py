@@ -15,8 +15,8 @@ import pytest
 
 from app.limits import joint_velocity_bounds
 from app.scenario import load_scenario
+from app.scenario.scene import build_scene
 from app.scenario.trajectory import TargetSample
-from app.sim.setup import build_scene
 from tests.support import PANDA_DRIVEN, scenario_path
 
 N_CYCLES = 2000

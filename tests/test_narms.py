@@ -16,10 +16,10 @@ import pinocchio as pin
 
 from app.model.robot import build_arm_model
 from app.scenario import load_scenario, parse_scenario, scenario_to_dict
+from app.scenario.scene import build_arms, build_scene
 from app.scenario.spec import Scenario
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
-from app.sim.setup import build_arms, build_scene
 from app.web import meshes
 from tests.support import PANDA_DRIVEN, PANDA_GRASP, ROOT, scenario_path
 

@@ -19,15 +19,15 @@ import pinocchio as pin
 import pytest
 import trimesh
 
-from app.controller import HqpController, ObstacleSample
+from app.control.controller import HqpController, ObstacleSample
 from app.errors import ScenarioError
 from app.model.collision import CapsuleShape, DistanceFunctor, tool_capsules
-from app.model.obstacles import ObstacleShape, SphereShape
 from app.model.robot import ToolGeometry
 from app.scenario import ObstacleSpec, load_scenario, parse_scenario, scenario_to_dict
 from app.scenario.meshfile import read_mesh
+from app.scenario.obstacles import ObstacleShape, SphereShape
+from app.scenario.scene import Scene
 from app.scenario.trajectory import rotation_from_rpy
-from app.sim.setup import Scene
 
 ROOT = Path(__file__).resolve().parents[1]
 H = 1e-6
@@ -554,7 +554,7 @@ def test_shapes_demo_runs_clean(tmp_path: Path) -> None:
 
 
 def test_slot_carries_an_obstacle_orientation() -> None:
-    from app.web.inputs import InputSlot
+    from app.runtime.inputs import InputSlot
 
     slot = InputSlot()
     q = np.array([0.0, 1.0, 0.0, 0.0])
@@ -574,8 +574,8 @@ def test_live_loop_turns_a_dragged_box_at_bounded_rate() -> None:
     """A gizmo orientation for the box reaches the controller: the box turns towards it
     at most OBSTACLE_FOLLOW_RATE_RAD_S, the snapshot carries its orientation and the
     controller places the box with it."""
-    from app.web.control_loop import OBSTACLE_FOLLOW_RATE_RAD_S, ControlLoop, load_scene
-    from app.web.inputs import InputSlot
+    from app.runtime.control_loop import OBSTACLE_FOLLOW_RATE_RAD_S, ControlLoop, load_scene
+    from app.runtime.inputs import InputSlot
 
     loop = ControlLoop(load_scene(ROOT / "scenarios" / "shapes_demo.toml", ()), InputSlot())
     names = [o.name for o in loop.snapshot.scene.scenario.obstacles]
@@ -600,8 +600,8 @@ def test_live_loop_turns_a_dragged_box_at_bounded_rate() -> None:
 
 
 def test_live_loop_sphere_ignores_an_orientation() -> None:
-    from app.web.control_loop import ControlLoop, load_scene
-    from app.web.inputs import InputSlot
+    from app.runtime.control_loop import ControlLoop, load_scene
+    from app.runtime.inputs import InputSlot
     from tests.support import scenario_path
 
     loop = ControlLoop(load_scene(scenario_path("teleop"), ()), InputSlot())
@@ -616,8 +616,8 @@ def test_scene_view_draws_every_shape() -> None:
     non-spheres), each shape under /obstacle_spheres/<name>, the blob's hull beside it."""
     import viser
 
-    from app.web.control_loop import ControlLoop, load_scene
-    from app.web.inputs import InputSlot
+    from app.runtime.control_loop import ControlLoop, load_scene
+    from app.runtime.inputs import InputSlot
     from app.web.scene import SceneView
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)

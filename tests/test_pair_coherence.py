@@ -1,4 +1,4 @@
-"""Temporal coherence of the pair distances (app.tasks.collision.PairCoherence).
+"""Temporal coherence of the pair distances (app.geometry.pairs.PairCoherence).
 
 Far pairs are measured only when their shapes may have come closer: the reported
 distance of an unmeasured pair must be a lower bound of the true one, within
@@ -15,12 +15,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.config import ObstacleSample
-from app.controller import HqpController
+from app.control.controller import HqpController
+from app.control.settings import ObstacleSample
+from app.geometry.pairs import COHERENCE_SLACK_M, evaluate_pairs
 from app.resources import builtin_scenario
 from app.scenario import load_scenario
-from app.sim.setup import Scene, build_scene
-from app.tasks.collision import COHERENCE_SLACK_M, evaluate_pairs
+from app.scenario.scene import Scene, build_scene
 
 SCENES = ("mixed_arms", "anatomy", "bench_meshes")
 _SCENES: dict[str, Scene] = {}

@@ -31,7 +31,7 @@ import pytest
 from app.errors import SolverError
 from app.hqp import HierarchicalQP, HqpResult, LevelProblem, LevelSpec, StackedRows
 from app.scenario import load_scenario
-from app.sim.setup import build_scene
+from app.scenario.scene import build_scene
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 from tests.support import scenario_path
 

@@ -20,10 +20,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.controller import ObstacleSample
+from app.control.controller import ObstacleSample
 from app.scenario import load_scenario
+from app.scenario.scene import Scene, build_scene
 from app.scenario.trajectory import TargetSample
-from app.sim.setup import Scene, build_scene
 from tests.support import PANDA_DRIVEN, scenario_path
 
 RCM_LIMIT_M = 1e-4

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.sim.session import read_session, replay_session
-from app.web.wire_client import WireClient
+from app.devtools.wire_client import WireClient
+from app.runtime.replay import replay_session
+from app.runtime.session import read_session
 from tests.support import ROOT, poll
 
 BAIL_OUT_S = 90.0

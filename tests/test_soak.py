@@ -18,12 +18,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.controller import StepResult
-from app.soak import SoakConfig, rss_kb, run_soak
-from app.web.control_loop import ControlLoop, load_scene
-from app.web.control_process import _from_wire, _to_wire
-from app.web.inputs import InputSlot
-from app.web.invariants import LIMIT_TOL_RAD, RCM_LIMIT_M, InvariantMonitor
+from app.control.controller import StepResult
+from app.devtools.soak import SoakConfig, rss_kb, run_soak
+from app.runtime.control_loop import ControlLoop, load_scene
+from app.runtime.control_process import _from_wire, _to_wire
+from app.runtime.inputs import InputSlot
+from app.runtime.invariants import LIMIT_TOL_RAD, RCM_LIMIT_M, InvariantMonitor
 from tests.support import PANDA_DRIVEN, ROOT, scenario_path
 
 SOAK_S = 12.0

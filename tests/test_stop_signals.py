@@ -81,7 +81,7 @@ def test_any_burst_of_stop_signals_ends_the_server_and_frees_the_port(seed: int)
     # Ended by a signal it had stopped handling (interpreter shutdown) or cleanly;
     # never the watchdog's forced exit, never a traceback.
     assert proc.returncode in (0, -signal.SIGINT, -signal.SIGTERM, 130), out
-    assert "Traceback" not in out.replace("Exception ignored in", ""), out
+    assert "Traceback" not in out and "Exception ignored" not in out, out
     assert port_refuses(port) and port_bindable(port)
     assert poll(lambda: not any(_alive(c) for c in children), END_WITHIN_S), children
 
@@ -90,7 +90,7 @@ def test_any_burst_of_stop_signals_ends_the_server_and_frees_the_port(seed: int)
 def test_a_dead_control_process_is_told_to_every_page_and_ends_the_server() -> None:
     """The control child killed: the pages read why within 1 s (polled here with a
     bail-out), then the server exits with 1 and frees its port."""
-    from app.web.wire_client import WireClient
+    from app.devtools.wire_client import WireClient
 
     port = free_port()
     proc = _server(port)

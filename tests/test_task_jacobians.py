@@ -1,7 +1,7 @@
 """Every task's and limit's rows against finite differences of its own quantity.
 
 Generic over the hierarchy: for every task and limit object of the controller's
-levels (:meth:`app.hierarchy.Hierarchy.tasks`), the rows it fills must be the
+levels (:meth:`app.control.hierarchy.Hierarchy.tasks`), the rows it fills must be the
 Jacobian of the quantity its :meth:`value` returns, ``J = ds/dq``, column by column
 over every arm's driven joints (central differences).  Run on arms of different
 models and joint counts (Panda 7 + 2, UR5 6 + 2), both tracking modes, with every
@@ -17,10 +17,16 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.config import CameraConfig, CollisionConfig, ObstacleSample, TargetSample, TaskConfig
-from app.controller import HqpController
-from app.model.obstacles import SphereShape
+from app.control.controller import HqpController
+from app.control.settings import (
+    CameraConfig,
+    CollisionConfig,
+    ObstacleSample,
+    TargetSample,
+    TaskConfig,
+)
 from app.model.robot import build_arm_model
+from app.scenario.obstacles import SphereShape
 from app.scenario.trajectory import rotation_from_rpy
 
 STEP_RAD = 1e-6

@@ -6,9 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.teleop import scaled_target
-from app.viewing import camera_view_of, endoscope_camera, frame_points, project
-from app.web.control_loop import load_scene
+from app.runtime.control_loop import load_scene
+from app.runtime.teleop import scaled_target
+from app.scenario.viewing import camera_view_of, endoscope_camera, frame_points, project
 from tests.support import scenario_path
 
 
@@ -90,7 +90,7 @@ def test_site_framed_into_the_top_band_of_a_portrait_canvas(band: float) -> None
     """Every tip and target lies inside the top ``band`` of a 390 x 844 canvas, at most
     the band's height apart from its middle, and inside the canvas' width; band 1 is
     the plain framing."""
-    from app.viewing import frame_site, frame_site_above
+    from app.scenario.viewing import frame_site, frame_site_above
 
     scene = load_scene(scenario_path("teleop"), ())
     tips = [t.sample(0.0).T_world_target.translation for t in scene.trajectories]

@@ -8,9 +8,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.web.control_loop import OBSTACLE_FOLLOW_SPEED_M_S, ControlLoop, load_scene
-from app.web.inputs import InputSlot, LiveSettings, LoadScenario, PoseInput
-from app.web.snapshot import Snapshot
+from app.runtime.control_loop import OBSTACLE_FOLLOW_SPEED_M_S, ControlLoop, load_scene
+from app.runtime.inputs import InputSlot, LiveSettings, LoadScenario, PoseInput
+from app.runtime.snapshot import Snapshot
 from app.web.status import ReachMonitor, compose_status
 from tests.support import PANDA_DRIVEN, PANDA_GRASP, scenario_path
 

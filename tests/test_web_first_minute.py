@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from app.devtools.wire_client import WireClient
 from app.resources import scenario_dir
-from app.viewing import CameraView, project
+from app.scenario.viewing import CameraView, project
 from app.web import LiveApp
 from app.web.scene import OBSTACLE_GIZMO_SCALE_M, TARGET_GIZMO_SCALE_M
-from app.web.wire_client import WireClient
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
 from tests.test_web_browser import CHROMIUM, TIMEOUT_MS, require_chromium
@@ -219,7 +219,7 @@ def test_endoscope_view_and_disconnect() -> None:
         assert page.title() == "HQP surgical teleoperation"
         page.locator('[role="tab"]', has_text="View").first.click(force=True, timeout=TIMEOUT_MS)
         page.get_by_role("button", name="Endoscope").click(timeout=TIMEOUT_MS)
-        from app.viewing import endoscope_camera
+        from app.scenario.viewing import endoscope_camera
         assert app.loop is not None
         T, fov = endoscope_camera(app.loop.snapshot.scene, app.loop.snapshot)
         assert poll_until(lambda: np.allclose(browser_view(app)[0].position_m, T.translation,
@@ -242,7 +242,7 @@ def page_camera_view(app: LiveApp) -> tuple[CameraView, float, float]:
     x right, y down, z forward), not from its look-at point: the image it draws."""
     import pinocchio as pin
 
-    from app.viewing import camera_view_of
+    from app.scenario.viewing import camera_view_of
 
     assert app.server is not None
     cam = next(iter(app.server.get_clients().values())).camera
@@ -264,7 +264,7 @@ def test_anatomy_scene_renders_and_its_endoscope_view_shows_both_tips() -> None:
         assert len(tools) == 2 and len(scene.arms) == 3
         page.locator('[role="tab"]', has_text="View").first.click(force=True, timeout=TIMEOUT_MS)
         page.get_by_role("button", name="Endoscope").click(timeout=TIMEOUT_MS)
-        from app.viewing import endoscope_camera
+        from app.scenario.viewing import endoscope_camera
 
         def at_scope() -> bool:
             T, _ = endoscope_camera(app.loop.snapshot.scene, app.loop.snapshot)  # type: ignore[union-attr]

@@ -22,14 +22,14 @@ import numpy as np
 import pytest
 
 from app.cli import build_parser
-from app.web import LiveApp
-from app.web.inputs import (
+from app.devtools.wire_client import WireClient
+from app.runtime.inputs import (
     MAX_TARGET_DISTANCE_M,
     InvalidInput,
     validate_orientation,
     validate_pose,
 )
-from app.web.wire_client import WireClient
+from app.web import LiveApp
 from tests.support import connect_client, running_app, scenario_path
 from tests.support import poll as poll_until
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.web.inputs import (
+from app.runtime.inputs import (
     InputSlot,
     InvalidInput,
     LiveSettings,
@@ -109,7 +109,7 @@ def test_concurrent_writers_lose_nothing_but_older_values() -> None:
 
 
 def test_notice_expires(monkeypatch: pytest.MonkeyPatch) -> None:
-    import app.web.inputs as inputs
+    import app.runtime.inputs as inputs
 
     now = [1000.0]
     monkeypatch.setattr(inputs.time, "monotonic", lambda: now[0])

@@ -15,9 +15,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from app.devtools.wire_client import WireClient
+from app.runtime.invariants import RCM_LIMIT_M
 from app.web import LiveApp
-from app.web.invariants import RCM_LIMIT_M
-from app.web.wire_client import WireClient
 from tests.support import connect_client, running_app
 
 BAIL_OUT_S = 60.0

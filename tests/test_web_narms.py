@@ -16,10 +16,10 @@ import numpy as np
 import pinocchio as pin
 
 from app.colours import arm_colour
+from app.devtools.wire_client import WireClient
+from app.runtime.control_loop import PLOT_COLUMNS
 from app.scenario.loader import RESERVED_ARM_NAMES
 from app.web import LiveApp
-from app.web.control_loop import PLOT_COLUMNS
-from app.web.wire_client import WireClient
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
 

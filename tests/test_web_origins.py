@@ -8,9 +8,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from websockets.exceptions import InvalidStatus
 
+from app.devtools.wire_client import WireClient
 from app.errors import UsageError
 from app.web.origins import OriginPolicy, normalise_origin, parse_allowed
-from app.web.wire_client import WireClient
 from tests.support import running_app
 
 BAIL_OUT_S = 60.0

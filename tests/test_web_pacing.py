@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from app.web.pacing import Pacer, RateMeter
+from app.runtime.pacing import Pacer, RateMeter
 
 
 class FakeClock:
@@ -131,7 +131,7 @@ def test_freeze_heap_freezes_what_lives_and_collects_a_replaced_scenes_garbage()
     import gc
     import weakref
 
-    from app.web.pacing import freeze_heap
+    from app.runtime.pacing import freeze_heap
 
     class Node:
         pass
@@ -156,8 +156,8 @@ def test_the_live_loop_freezes_the_heap_before_it_runs() -> None:
     import gc
 
     from app.resources import builtin_scenario
-    from app.web.control_loop import ControlLoop, load_scene
-    from app.web.inputs import InputSlot
+    from app.runtime.control_loop import ControlLoop, load_scene
+    from app.runtime.inputs import InputSlot
 
     gc.unfreeze()
     loop = ControlLoop(load_scene(builtin_scenario("teleop"), ()), InputSlot())

@@ -18,8 +18,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from app.devtools.wire_client import WireClient
 from app.web import LiveApp
-from app.web.wire_client import WireClient
 from tests.support import ROOT, connect_client, http_status, running_app, scenario_path
 from tests.support import poll as poll_until
 
@@ -243,9 +243,9 @@ def test_a_control_process_that_dies_before_its_first_snapshot_fails_start_at_on
     """A child that exits without a word (killed, crashed) must not leave start()
     waiting for the 60 s start timeout: it raises at once and says how it ended."""
     from app.errors import HqpError
-    from app.web import control_process
-    from app.web.control_loop import load_scene
-    from app.web.inputs import InputSlot
+    from app.runtime import control_process
+    from app.runtime.control_loop import load_scene
+    from app.runtime.inputs import InputSlot
 
     path = scenario_path("teleop")
     proc = control_process.ControlProcess(path, load_scene(path, ()), InputSlot())
@@ -312,8 +312,8 @@ def test_a_page_opened_while_the_app_starts_is_answered_then_gets_the_scene(
 def test_the_plot_window_after_a_scene_switch_is_never_the_previous_scenes() -> None:
     """The parent's copy of the child's plot window: a window tagged with an older
     scene (in flight across a switch) is dropped, and the switch empties it."""
-    from app.web.control_loop import PLOT_COLUMNS
-    from app.web.control_process import _History
+    from app.runtime.control_loop import PLOT_COLUMNS
+    from app.runtime.control_process import _History
 
     history = _History()
     old = {c: np.arange(5.0) for c in PLOT_COLUMNS}
@@ -333,7 +333,7 @@ def test_a_view_button_pressed_before_the_first_framing_is_not_undone() -> None:
     """A page's first framing waits for its stored view (up to 3 s; a wire client never
     answers).  A view button pressed meanwhile wins: the late first framing does not
     move the camera back (a browser run saw the Endoscope view replaced by it)."""
-    from app.viewing import endoscope_camera
+    from app.scenario.viewing import endoscope_camera
 
     with running_app("teleop") as app:
         client = WireClient(app.url).connect()

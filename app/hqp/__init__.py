@@ -1,5 +1,6 @@
 """Hierarchical QP (Kanoun-style cascade with null-space projection): level QPs by DAQP,
-a primal active-set method and proxsuite as fallbacks (see docs/design.md)."""
+then a primal active-set method (proxsuite only with ``backend="proxsuite"``; see
+docs/design.md)."""
 
 from app.hqp.solver import (
     HierarchicalQP,

@@ -110,7 +110,7 @@ class LevelProblem:
 @dataclass(frozen=True)
 class StackedRows:
     """Every level's rows in one set of arrays, levels in priority order: what the
-    :class:`LevelProblem` rows of a :class:`~app.hierarchy.Hierarchy` are views of.
+    :class:`LevelProblem` rows of a :class:`~app.control.hierarchy.Hierarchy` are views of.
 
     Attributes:
         J, target, weight: objective rows of all levels stacked ((M, n), (M,), (M,)).

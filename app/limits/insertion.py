@@ -85,7 +85,8 @@ def _rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float, sigma_max_m
 def insertion_rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float,
                    sigma_max_m: float, gain_per_s: float, influence_m: float = INFLUENCE_M
                    ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Two inequality rows ``C dq <= d`` (lower bound first) over the arm's 9 joints.
+    """Two inequality rows ``C dq <= d`` (lower bound first) over the arm's driven
+    joints (9 for a Panda arm with the tool, 8 for a UR5).
 
     Returns ``None`` when the trocar is farther than ``influence_m`` from both
     bounds (both rows inactive).

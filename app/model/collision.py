@@ -1,6 +1,6 @@
 """Coal collision geometry: tool capsules, obstacle spheres, pairwise distances.
 
-Obstacles of other shapes (capsule, box, mesh) are :mod:`app.model.obstacles`.
+Obstacles of other shapes (capsule, box, mesh) are :mod:`app.scenario.obstacles`.
 
 Each tool carries three capsules (paper Fig. 4C splits shaft and jaw; we add the
 11.5 mm wrist link between them so no part of the tool is uncovered):

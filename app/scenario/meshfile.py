@@ -5,7 +5,7 @@ then relative to the package's assets folder (:func:`app.resources.assets_dir`);
 an absolute path is taken as it is.  :func:`read_mesh` loads the file (trimesh, no
 processing, so non-finite vertices are reported instead of silently dropped),
 scales it, checks it against :mod:`app.scenario.ranges` and builds the convex hull
-the distance queries use (:mod:`app.model.obstacles` says why the hull).  Results
+the distance queries use (:mod:`app.scenario.obstacles` says why the hull).  Results
 are cached per (path, modification time, size, scale): the scenario loader, the
 controller and the live scene read a file once.
 """

@@ -72,7 +72,7 @@ MESH_FILE_BYTES_MAX = 20_000_000
 :data:`MESH_FACES_MAX` triangles is ~5 MB)."""
 MESH_FACES_MAX = 20_000
 """Most triangles of an obstacle mesh after loading (its convex hull is what the
-distance queries use, :mod:`app.model.obstacles`; a larger file is a mistake)."""
+distance queries use, :mod:`app.scenario.obstacles`; a larger file is a mistake)."""
 PERIOD_S = 3600.0
 """Longest path period [s]."""
 

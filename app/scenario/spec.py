@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from app.config import CollisionConfig, TaskConfig
+from app.control.settings import CollisionConfig, TaskConfig
 
 TaskSpec = TaskConfig
-"""The ``[tasks]`` table is the controller's own task configuration (:mod:`app.config`)."""
+"""The ``[tasks]`` table is the controller's own task configuration
+(:mod:`app.control.settings`)."""
 CollisionSpec = CollisionConfig
 """The ``[collision]`` table is the controller's collision configuration."""
 
@@ -136,7 +137,7 @@ class ObstacleSpec:
     - ``"box"``: ``size_m`` = full edge lengths along the local x, y, z;
     - ``"mesh"``: the triangle mesh ``file`` (as written in the scenario; ``mesh_path``
       is where the loader found it) scaled by ``scale``; the distance queries use its
-      convex hull (:mod:`app.model.obstacles`).
+      convex hull (:mod:`app.scenario.obstacles`).
 
     Pose: the frame's origin is at ``position_m`` (the scenario key ``centre_m`` is
     its synonym) and it is turned by ``rpy_rad`` (roll-pitch-yaw, fixed axes X, Y, Z,

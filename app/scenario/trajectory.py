@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from app.config import TargetSample
+from app.control.settings import TargetSample
 from app.scenario.spec import CircleTarget, ObstacleSpec, Target, Vec3
 
 

@@ -12,13 +12,17 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
-from app.controller import HqpController, StepResult
+from app.control.controller import HqpController, StepResult
+from app.scenario.scene import Scene, build_scene
 from app.scenario.spec import Scenario
-from app.sim.setup import Scene, build_scene
+
+if TYPE_CHECKING:
+    from app.runtime.replay import Segment
 
 
 @dataclass
@@ -203,3 +207,20 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
 def run_scenario(scenario: Scenario, steps: int | None = None, progress: bool = False) -> RunLog:
     """Build the scene of ``scenario`` and run it."""
     return run_scene(build_scene(scenario), steps=steps, progress=progress)
+
+
+def segment_log(segment: Segment) -> RunLog:
+    """A :class:`~app.sim.runner.RunLog` of a replayed segment (metrics, plots, export)."""
+    rows = segment.rows
+    n_obs = len(rows[0][4]) if rows else 0
+    log = new_log(segment.scenario, list(segment.arm_names), np.array([r[0] for r in rows]),
+                  n_obs)
+    assert segment.controller is not None
+    recorder = StepRecorder(log, segment.controller)
+    for j, (t_s, q, tips, targets, obstacles, res) in enumerate(rows):
+        recorder.record(j, res, q, tips, targets, [centre for centre, _rot in obstacles])
+        log.cycle_ms[j] = res.phases_us.get("total", sum(res.phases_us.values())) * 1e-3
+        log.ok[j] = res.ok
+        if not res.ok and len(log.messages) < 20:
+            log.messages.append(f"t={t_s:.3f} s: {res.message}")
+    return log

@@ -267,7 +267,7 @@ def _warm() -> float:
     t0 = time.perf_counter()
     from app.resources import builtin_scenario
     from app.scenario import load_scenario
-    from app.sim.setup import build_scene
+    from app.scenario.scene import build_scene
 
     build_scene(load_scenario(builtin_scenario("bench_worst_case")))
     return time.perf_counter() - t0

@@ -4,8 +4,8 @@ A task's rows ask ``J @ dq ~= target`` for the stacked joint velocity ``dq`` of 
 arms [rad/s]; ``target`` is a desired task-space rate (units per task).
 """
 
+from app.geometry.pairs import CollisionPair, beta_transition
 from app.tasks.base import TaskRows
-from app.tasks.collision import CollisionPair, beta_transition
 from app.tasks.manipulability import manipulability, manipulability_gradient
 from app.tasks.pose import PoseTask
 from app.tasks.rcm import RcmTask

@@ -1,7 +1,7 @@
 """Collision avoidance rows, blended with tracking at the same level (paper eq. 13).
 
 One row per collision pair: the distance rate ``d_dot = J dq + d_dot_ext``
-(:mod:`app.tasks.collision`) asked to be ``k (d_a - d)`` -- push the pair out
+(:mod:`app.geometry.pairs`) asked to be ``k (d_a - d)`` -- push the pair out
 to the activation distance ``d_a`` at the rate ``k`` [1/s] -- with weight
 ``w_c beta`` (``beta`` the pair's transition gain, 0 beyond ``d_a``, 1 at the
 safety distance).  The requested separation rate is clipped to

@@ -74,7 +74,7 @@ class Task:
     """An objective of the hierarchy: weighted least-squares rows ``w_i (J_i dq - b_i)^2``.
 
     A task declares how many rows it has (:meth:`n_rows`, from the arms and pairs
-    of the :class:`~app.configuration.Configuration`; fixed for the controller's
+    of the :class:`~app.control.configuration.Configuration`; fixed for the controller's
     life) and fills them each cycle (:meth:`fill`) from the configuration and the
     controller's settings.  Its rows are views into its level's matrices, which the
     level zeroes once: a task writes every entry it may ever write, each cycle.

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from app.config import CameraConfig
+from app.control.settings import CameraConfig
 from app.tasks.base import Task, discrete_rate_per_s
 
 MAX_TURN_RATE = 0.5

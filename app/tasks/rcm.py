@@ -142,7 +142,7 @@ class RcmTask:
         return self.local_offset(state)
 
     def jacobian(self, state: ArmState) -> np.ndarray:
-        """``d error / dq`` over the arm's driven joints, (rows x 9)."""
+        """``d error / dq`` over the arm's driven joints, (rows x n_driven)."""
         return self.rows_for(state)[0]
 
     def rows_for(self, state: ArmState) -> tuple[np.ndarray, np.ndarray]:

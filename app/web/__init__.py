@@ -1,20 +1,18 @@
 """Live browser teleoperation front end (viser); the only UI code of the package.
 
-Modules, one job each:
+It wires the UI to the control loop of :mod:`app.runtime`; modules, one job each:
 
-- :mod:`app.web.inputs`       validation and the thread-safe latest-input slot;
-- :mod:`app.web.pacing`       fixed-rate deadlines and rate meters;
-- :mod:`app.web.snapshot`     the immutable state handed from control to display;
-- :mod:`app.web.history`      ring buffer behind the live plots;
-- :mod:`app.web.control_loop` the control loop that owns the controller state;
-- :mod:`app.web.control_process` that loop in a child process (no shared GIL);
-- :mod:`app.web.meshes`       Panda, tool, trocar and wall meshes;
-- :mod:`app.web.scene`        scene nodes and the per-frame publish;
-- :mod:`app.web.panel`        the GUI panel;
-- :mod:`app.web.status`       the status line (failed solves, unreachable targets);
-- :mod:`app.web.publisher`    the display-rate publisher thread;
-- :mod:`app.web.server`       :class:`LiveApp` and ``serve`` for the CLI;
-- :mod:`app.web.wire_client`  a headless client speaking viser's websocket protocol.
+- :mod:`app.web.server`         :class:`LiveApp` and ``serve`` for the CLI;
+- :mod:`app.web.scene`          scene nodes and the per-frame publish;
+- :mod:`app.web.meshes`         arm, tool, trocar and wall meshes;
+- :mod:`app.web.panel`          the GUI panel;
+- :mod:`app.web.status`         the status line (failed solves, unreachable targets);
+- :mod:`app.web.publisher`      the display-rate publisher thread;
+- :mod:`app.web.view`           cameras: first framing, view buttons, stored views;
+- :mod:`app.web.session_controls` record and replay from the panel;
+- :mod:`app.web.access`         who may move the robot (one operator per tool, the code);
+- :mod:`app.web.origins`        which pages may open the websocket;
+- :mod:`app.web.stop_signals`   SIGINT / SIGTERM that always stop the server.
 """
 
 from __future__ import annotations

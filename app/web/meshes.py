@@ -32,9 +32,9 @@ import pinocchio as pin
 
 from app.errors import ModelError
 from app.model.collision import CapsuleSpec
-from app.model.obstacles import mesh_path
 from app.model.robot import ArmModel, RobotKind, ToolGeometry, robot_urdf, robots_dir
 from app.scenario.meshfile import read_mesh
+from app.scenario.obstacles import mesh_path
 from app.scenario.spec import ObstacleSpec
 
 
@@ -368,7 +368,7 @@ def obstacle_meshes(spec: ObstacleSpec) -> list[tuple[str, MeshData, float]]:
     """What the live scene draws for an obstacle that is not a sphere, in its own frame:
     ``(part, mesh, opacity)`` items.  A capsule (axis z) or box as is; a mesh as loaded,
     plus its convex hull, fainter, when that differs (the hull is what the controller
-    avoids, :mod:`app.model.obstacles`)."""
+    avoids, :mod:`app.scenario.obstacles`)."""
     if spec.shape == "capsule":
         shape = trimesh.creation.capsule(height=spec.length_m, radius=spec.radius_m,
                                          count=(24, 24))

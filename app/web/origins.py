@@ -16,7 +16,7 @@ handshake before viser sees it:
   proxy's ``https://proxy.example.org``), matched exactly.
 
 A handshake without ``Origin`` is not a browser page (browsers always send one):
-it is let through, and the access code (:mod:`app.access`) still applies to it.
+it is let through, and the access code (:mod:`app.web.access`) still applies to it.
 ``Origin: null`` (sandboxed frames, ``file://`` pages) is refused.  Each refusal is
 answered with HTTP 403 and logged on stderr with the origin.
 """

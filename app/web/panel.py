@@ -2,7 +2,7 @@
 grasp sliders, per-arm numbers, rates and live uPlot plots.
 
 Pure wiring: widget callbacks validate and store into the
-:class:`~app.web.inputs.InputSlot`; :meth:`Panel.update` shows a snapshot.
+:class:`~app.runtime.inputs.InputSlot`; :meth:`Panel.update` shows a snapshot.
 Widgets live in ``server.gui``, so every browser tab shares them.  Values the
 server writes itself (on a scenario switch) fire the callbacks with no client;
 those are ignored.
@@ -24,12 +24,9 @@ import tomllib
 import viser
 import viser.uplot
 
-from app.access import OperatorRoles
 from app.colours import arm_colour
-from app.scenario.spec import CircleTarget
-from app.scenario.trajectory import rotation_from_rpy
-from app.web.control_loop import MAX_PLOT_ARMS, scenario_settings
-from app.web.inputs import (
+from app.runtime.control_loop import MAX_PLOT_ARMS, scenario_settings
+from app.runtime.inputs import (
     InputSlot,
     InvalidInput,
     LiveSettings,
@@ -37,8 +34,11 @@ from app.web.inputs import (
     validate_pose,
     validate_settings,
 )
+from app.runtime.snapshot import Snapshot
+from app.scenario.spec import CircleTarget
+from app.scenario.trajectory import rotation_from_rpy
+from app.web.access import OperatorRoles
 from app.web.scene import MOTION_SCALES, SceneView
-from app.web.snapshot import Snapshot
 from app.web.status import Status
 from app.web.view import HEARTBEAT_PERIOD_S, PAGE_TITLE, CameraDirector
 
@@ -650,7 +650,7 @@ class Panel:
 
     def add_client_controls(self, client: viser.ClientHandle) -> None:
         """This client's own controls: who it is, the access code (when one is set),
-        and per tool "Take over" / "Release" (:mod:`app.access`)."""
+        and per tool "Take over" / "Release" (:mod:`app.web.access`)."""
         roles, cid = self.roles, client.client_id
         # Below the shared panel, folded unless a code is needed: the status line and
         # the scene controls stay where a newcomer looks first.

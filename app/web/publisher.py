@@ -4,7 +4,7 @@ It never touches controller state: it reads the control loop's ``snapshot`` (a
 reference) and the plot history, writes the few node properties that changed
 inside ``server.atomic()`` (so every browser applies a frame at once), and
 refreshes the panel at a lower rate.  Its own pacing uses the same
-:class:`~app.web.pacing.Pacer`, so a slow frame delays the next frame, never
+:class:`~app.runtime.pacing.Pacer`, so a slow frame delays the next frame, never
 the control loop (which only competes with it for the GIL; see
 :mod:`app.web.server`).
 """
@@ -17,9 +17,9 @@ import traceback
 
 import viser
 
-from app.web.control_loop import ControlSource
-from app.web.inputs import InputSlot
-from app.web.pacing import Pacer, RateMeter
+from app.runtime.control_loop import ControlSource
+from app.runtime.inputs import InputSlot
+from app.runtime.pacing import Pacer, RateMeter
 from app.web.panel import Panel, PublisherStats
 from app.web.scene import SceneView
 from app.web.status import ReachMonitor, compose_status

@@ -46,17 +46,10 @@ import numpy as np
 import pinocchio as pin
 import viser
 
-from app.access import OperatorRoles
 from app.colours import arm_colour
 from app.model.collision import tool_capsules
 from app.model.robot import ArmModel
-from app.scenario.spec import CircleTarget
-from app.scenario.trajectory import rotation_from_rpy
-from app.sim.setup import Scene
-from app.teleop import scaled_target
-from app.viewing import obstacle_extent_m
-from app.web import meshes
-from app.web.inputs import (
+from app.runtime.inputs import (
     InputSlot,
     InvalidInput,
     PoseInput,
@@ -64,7 +57,14 @@ from app.web.inputs import (
     validate_point,
     validate_pose,
 )
-from app.web.snapshot import Snapshot
+from app.runtime.snapshot import Snapshot
+from app.runtime.teleop import scaled_target
+from app.scenario.scene import Scene
+from app.scenario.spec import CircleTarget
+from app.scenario.trajectory import rotation_from_rpy
+from app.scenario.viewing import obstacle_extent_m
+from app.web import meshes
+from app.web.access import OperatorRoles
 
 JOINT_EPS_RAD = 1e-6
 """Joint motion below this is not redrawn [rad]."""
@@ -143,7 +143,7 @@ def _arm_index(snap: Snapshot, nodes: _ArmNodes) -> int:
 
 
 class SceneView:
-    """Creates the scene of a :class:`~app.sim.setup.Scene` and redraws snapshots.
+    """Creates the scene of a :class:`~app.scenario.scene.Scene` and redraws snapshots.
 
     Args:
         server: the viser server.
@@ -155,7 +155,7 @@ class SceneView:
         self.server = server
         self.slot = slot
         self.roles = roles if roles is not None else OperatorRoles([])
-        """Who may move what (:mod:`app.access`); every client may by default."""
+        """Who may move what (:mod:`app.web.access`); every client may by default."""
         self.epoch = -1
         self._resets = -1
         self._handles: list[viser.SceneNodeHandle] = []

@@ -2,15 +2,15 @@
 
 Jobs, one each:
 
-- the **control loop** (:class:`~app.web.control_loop.ControlLoop`) owns the
+- the **control loop** (:class:`~app.runtime.control_loop.ControlLoop`) owns the
   scene and the controller and runs at the scenario's rate.  By default it runs
-  in a child process (:class:`~app.web.control_process.ControlProcess`);
+  in a child process (:class:`~app.runtime.control_process.ControlProcess`);
   ``control="thread"`` keeps it in this process;
 - the **scene publisher** (:class:`~app.web.publisher.ScenePublisher`) draws its
   snapshots at ~30 Hz;
 - viser's **event loop** thread serves HTTP and websockets and runs the gizmo
   and widget callbacks, which only store the newest input in the
-  :class:`~app.web.inputs.InputSlot`.
+  :class:`~app.runtime.inputs.InputSlot`.
 
 GIL: as a thread, the control loop shares the interpreter with viser's event
 loop and the publisher, and waits for the GIL whenever it wakes while one of
@@ -26,19 +26,19 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Literal
 
 import viser
 
-from app.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
 from app.resources import scenario_dir
+from app.runtime.control_loop import ControlLoop, ControlSource, load_scene
+from app.runtime.control_process import ControlProcess
+from app.runtime.inputs import InputSlot, StartRecording
 from app.web import meshes
-from app.web.control_loop import ControlLoop, ControlSource, load_scene
-from app.web.control_process import ControlProcess
-from app.web.inputs import InputSlot, StartRecording
+from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
 from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
@@ -82,9 +82,9 @@ class LiveApp:
             ``None`` keeps the interpreter's.
         verbose: let viser print its banner and connection log.
         access_code: the code a client must enter before it may move anything
-            (:mod:`app.access`); ``None``: no code (the loopback default).
+            (:mod:`app.web.access`); ``None``: no code (the loopback default).
         record_dir: record a session file into this folder from the start
-            (:mod:`app.sim.session`); the panel's Record button writes there too.
+            (:mod:`app.runtime.session`); the panel's Record button writes there too.
         allowed_origins: web origins accepted beside this server's own pages
             (normalised, :func:`app.web.origins.parse_allowed`).
     """
@@ -110,7 +110,10 @@ class LiveApp:
         self.origins = OriginPolicy(host, allowed_origins)
         """Which pages may open a websocket (:mod:`app.web.origins`)."""
         self.roles = OperatorRoles([], access_code=access_code)
-        """One operator per tool and the access code (:mod:`app.access`)."""
+        """One operator per tool and the access code (:mod:`app.web.access`)."""
+        self.checkpoint: Callable[[], None] = lambda: None
+        """Called between the steps of :meth:`start`; may raise to abort it (``serve``
+        passes its stop-signal check)."""
         self._old_switch_interval: float | None = None
         self.server: viser.ViserServer | None = None
         self.slot = InputSlot()
@@ -135,6 +138,7 @@ class LiveApp:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
         scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
+        self.checkpoint()
         with origin_checked_serve(self.origins):
             server = viser.ViserServer(host=self.host, port=self.requested_port,
                                        label="HQP teleoperation", verbose=self.verbose)
@@ -147,13 +151,16 @@ class LiveApp:
                 process = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
                 self.loop = process
                 process.launch()
+                self.checkpoint()
             meshes.check_meshes_available(scene.arms)
+            self.checkpoint()
             if self.record_dir is not None:
                 self.slot.command(StartRecording(self.record_dir))
             self.camera = CameraDirector(server)
             loop: ControlSource
             if process is not None:
                 process.wait_started()
+                self.checkpoint()
                 loop = process
             else:
                 loop = self.loop = ControlLoop(scene, self.slot, self.overrides)
@@ -181,6 +188,7 @@ class LiveApp:
             snap = loop.snapshot
             self.view.build(snap)
             self.panel.configure(snap)
+            self.checkpoint()
             self.publisher = ScenePublisher(server, loop, self.view, self.panel,
                                             self.slot, self.publish_hz)
             self.sessions = SessionControls(server, self.slot, self.publisher, loop,
@@ -304,6 +312,7 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
                           access_code=access, record_dir=record_dir,
                           allowed_origins=allowed_origins)
             signals.on_expiry(app.kill_control)
+            app.checkpoint = signals.checkpoint
             app.start()
             signals.running()
             if port and app.port != port:

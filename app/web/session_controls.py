@@ -3,7 +3,7 @@
 - **Record** restarts the running scene from its start and records a session file
   into the app's record folder (``--record DIR``, default ``sessions``); **Stop
   recording** closes it.  Both go through the input slot to the control loop, which
-  records where it applies inputs (:mod:`app.sim.session`).
+  records where it applies inputs (:mod:`app.runtime.session`).
 - **Replay** reads a session file, replays it headless in this process (the same
   deterministic replay as ``python -m app run SESSION``), keeps a snapshot every
   :data:`FRAME_PERIOD_S` of simulated time, and lets the publisher draw those instead
@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.access import OperatorRoles
 from app.errors import HqpError
-from app.web.control_loop import PLOT_COLUMNS, ControlSource
-from app.web.inputs import InputSlot, StartRecording
-from app.web.snapshot import Snapshot
+from app.runtime.control_loop import PLOT_COLUMNS, ControlSource
+from app.runtime.inputs import InputSlot, StartRecording
+from app.runtime.snapshot import Snapshot
+from app.web.access import OperatorRoles
 
 FRAME_PERIOD_S = 1.0 / 30.0
 """Simulated time between two replay frames [s]."""
@@ -35,7 +35,7 @@ leaving a replay (live epochs count from 0)."""
 
 
 class ReplaySource:
-    """A :class:`~app.web.control_loop.ControlSource` showing recorded frames."""
+    """A :class:`~app.runtime.control_loop.ControlSource` showing recorded frames."""
 
     def __init__(self, frames: list[Snapshot], dt_s: float, epoch: int) -> None:
         self.frames = [f._replace(epoch=epoch, playing=False) for f in frames]
@@ -84,7 +84,7 @@ class SessionControls:
         publisher: whose ``loop`` is swapped for a replay.
         live: the live control source.
         record_dir: where Record writes session files.
-        roles: who may change shared things (:mod:`app.access`).
+        roles: who may change shared things (:mod:`app.web.access`).
     """
 
     def __init__(self, server: viser.ViserServer, slot: InputSlot, publisher: Any,
@@ -127,7 +127,8 @@ class SessionControls:
 
     def load(self, path: Path) -> ReplaySource:
         """Replay ``path`` headless and show its first frame (raises ``HqpError``)."""
-        from app.sim.session import read_session, replay_session
+        from app.runtime.replay import replay_session
+        from app.runtime.session import read_session
 
         session = read_session(path)
         every = max(1, round(FRAME_PERIOD_S / session.dt_s))

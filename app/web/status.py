@@ -12,7 +12,7 @@ import math
 from collections import deque
 from typing import Literal, NamedTuple
 
-from app.web.snapshot import Snapshot
+from app.runtime.snapshot import Snapshot
 
 REACH_TOL_M = 1e-3
 """Tip position error above which a settled target counts as unreachable [m]."""

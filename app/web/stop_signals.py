@@ -7,19 +7,22 @@ then wait on a lock its own interrupted frame holds, forever: two Ctrl-C in a
 row, or ``kill -TERM`` to a process group and then to the server, hung the
 server with the port bound.  The handler here takes no lock: it counts the
 signal, writes one byte to a non-blocking pipe (the wake-up) and, during start-up
-only, raises :class:`StopRequested` so a start of several seconds is cut short.
+only, raises :class:`StopRequested` so a start of several seconds is cut short
+(not inside a garbage-collector callback, where the interpreter would print the
+exception and drop it: start-up's :meth:`StopSignals.checkpoint` raises it then).
 The main thread waits on the pipe with ``select``.
 
 Shutdown is bounded: a watchdog thread, started before the handlers, ends the
 process with :data:`FORCED_EXIT_CODE` if the clean stop has not finished within
 :data:`STOP_DEADLINE_S` of the first signal (a raise inside a garbage-collector
 callback, for one, is printed and dropped by the interpreter, and start-up then
-goes on).
+goes on, which is why the handler does not raise there).
 """
 
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import select
 import signal
@@ -45,6 +48,13 @@ class StopRequested(BaseException):
     A ``BaseException`` (as ``KeyboardInterrupt``): an ``except Exception`` inside
     the start-up code does not swallow it.
     """
+
+
+def _in_gc_callback(frame: FrameType | None) -> bool:
+    """Whether ``frame`` runs one of ``gc.callbacks`` (no lock taken: a list read)."""
+    code = getattr(frame, "f_code", None)
+    return code is not None and any(getattr(cb, "__code__", None) is code
+                                    for cb in tuple(gc.callbacks))
 
 
 class StopSignals:
@@ -83,8 +93,15 @@ class StopSignals:
         self.last_signal = signum
         with contextlib.suppress(OSError):  # a full pipe: a wake-up is pending anyway
             os.write(self._write_fd, b"\0")
-        if self._raising:
+        if self._raising and not _in_gc_callback(frame):
             raise StopRequested(signum)
+
+    def checkpoint(self) -> None:
+        """During start-up, raise :class:`StopRequested` if a signal has come (one that
+        landed where it could not raise: inside a garbage-collector callback, whose
+        exceptions the interpreter prints and drops)."""
+        if self.count and self._raising:
+            raise StopRequested(self.last_signal)
 
     def running(self) -> None:
         """Start-up is over: from now on a signal only sets the flag and wakes

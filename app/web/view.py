@@ -1,9 +1,9 @@
 """The browser camera and the page itself: framing, presets, endoscope, page script.
 
-Wiring only: the numbers come from :mod:`app.viewing`.
+Wiring only: the numbers come from :mod:`app.scenario.viewing`.
 
 - The initial camera (what a freshly connected client is sent) frames the surgical
-  site of the running scene (:func:`app.viewing.frame_site`); a scenario switch
+  site of the running scene (:func:`app.scenario.viewing.frame_site`); a scenario switch
   reframes it and every connected client's camera.
 - Per client, the camera is kept in the browser's localStorage with the scenario
   it belongs to (key :data:`STORAGE_KEY`): a reload of the same scenario comes back
@@ -27,8 +27,9 @@ import pinocchio as pin
 import viser
 from viser import _messages
 
-from app.sim.setup import Scene
-from app.viewing import (
+from app.runtime.snapshot import Snapshot
+from app.scenario.scene import Scene
+from app.scenario.viewing import (
     VIEW_DIRECTIONS,
     CameraView,
     camera_view_of,
@@ -38,7 +39,6 @@ from app.viewing import (
     tool_direction,
 )
 from app.web.scene import WALL_NODE
-from app.web.snapshot import Snapshot
 
 PAGE_TITLE = "HQP surgical teleoperation"
 STORAGE_KEY = "hqp-camera"
@@ -290,7 +290,7 @@ class CameraDirector:
     def _framing_for(self, client: viser.ClientHandle, view: CameraView) -> CameraView:
         """``view``, or on a portrait canvas (a phone, where the panel is a sheet over
         the lower part) the site framed into the canvas' top part
-        (:func:`app.viewing.frame_site_above`)."""
+        (:func:`app.scenario.viewing.frame_site_above`)."""
         cam = client.camera
         if not getattr(cam, "_state", None) or cam._state.update_timestamp == 0.0:
             return view  # the page has not reported its canvas yet

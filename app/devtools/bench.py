@@ -69,11 +69,11 @@ from typing import Any
 
 import numpy as np
 
-from app.controller import HqpController
+from app.control.controller import HqpController
 from app.errors import SolverError
 from app.hqp import HierarchicalQP, HqpResult, LevelProblem, StackedRows
 from app.scenario import load_scenario
-from app.sim.setup import Scene, build_scene
+from app.scenario.scene import Scene, build_scene
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
 MEMORY_EARLY_CYCLES = 1000
@@ -260,7 +260,7 @@ def _make_contenders(ctl: HqpController) -> tuple[list[_Contender], dict[str, st
     contenders: list[_Contender] = []
     missing: dict[str, str] = {}
     try:
-        from app.hqp.casadi_baseline import CasadiOsqpCascade
+        from app.devtools.casadi_baseline import CasadiOsqpCascade
 
         contenders.append(_Contender(_OSQP, CasadiOsqpCascade(ctl.n, ctl.specs)))
         # OSQP at its own defaults (eps 1e-3, no polishing, 4000 iterations): faster,
@@ -277,7 +277,7 @@ def _make_contenders(ctl: HqpController) -> tuple[list[_Contender], dict[str, st
     contenders.append(_Contender(_PROX_SC, HierarchicalQP(ctl.n, ctl.specs,
                                                           backend="proxsuite")))
     try:
-        from app.hqp.casadi_baseline import DaqpCascade
+        from app.devtools.casadi_baseline import DaqpCascade
 
         contenders.append(_Contender(_DAQP_SC, DaqpCascade(ctl.n, ctl.specs,
                                                            unconstrained_first=True)))

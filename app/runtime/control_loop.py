@@ -1,14 +1,14 @@
 """The control loop of the live app: it alone owns the scene and the joint state.
 
 It runs on a thread of its own, in the server process or (the default) in a
-child process (:mod:`app.web.control_process`).
+child process (:mod:`app.runtime.control_process`).
 
-Each cycle it (1) takes the newest inputs from the :class:`~app.web.inputs.InputSlot`
+Each cycle it (1) takes the newest inputs from the :class:`~app.runtime.inputs.InputSlot`
 if their version moved, (2) samples the targets (gizmo pose or the scenario's
 trajectory) and the obstacles at the simulated time, (3) steps the HQP
 controller, integrates, (4) publishes an immutable
-:class:`~app.web.snapshot.Snapshot` by reference swap, and (5) sleeps until the
-next deadline (:class:`~app.web.pacing.Pacer`).  Simulated time advances by
+:class:`~app.runtime.snapshot.Snapshot` by reference swap, and (5) sleeps until the
+next deadline (:class:`~app.runtime.pacing.Pacer`).  Simulated time advances by
 exactly ``dt`` per cycle, whatever the wall clock does: when cycles overrun the
 simulation runs slower than real time (reported as the real-time factor).
 
@@ -31,15 +31,10 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 import pinocchio as pin
 
-from app.controller import HqpController, ObstacleSample, StepResult
+from app.control.controller import HqpController, ObstacleSample, StepResult
 from app.errors import HqpError
-from app.scenario import load_scenario
-from app.scenario.loader import MAX_ARMS
-from app.scenario.spec import CircleTarget, Scenario
-from app.scenario.trajectory import TargetSample, rotation_from_rpy
-from app.sim.setup import Scene, build_scene, camera_configs, obstacle_shapes
-from app.web.history import PlotHistory
-from app.web.inputs import (
+from app.runtime.history import PlotHistory
+from app.runtime.inputs import (
     InputSlot,
     InputState,
     LiveSettings,
@@ -47,12 +42,17 @@ from app.web.inputs import (
     PoseInput,
     StartRecording,
 )
-from app.web.invariants import InvariantMonitor, InvariantSummary
-from app.web.pacing import Pacer, RateMeter, freeze_heap, raise_thread_priority
-from app.web.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
+from app.runtime.invariants import InvariantMonitor, InvariantSummary
+from app.runtime.pacing import Pacer, RateMeter, freeze_heap, raise_thread_priority
+from app.runtime.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
+from app.scenario import load_scenario
+from app.scenario.loader import MAX_ARMS
+from app.scenario.scene import Scene, build_scene, camera_configs, obstacle_shapes
+from app.scenario.spec import CircleTarget, Scenario
+from app.scenario.trajectory import TargetSample, rotation_from_rpy
 
 if TYPE_CHECKING:
-    from app.sim.session import SessionWriter
+    from app.runtime.session import SessionWriter
 
 SceneLoader = Callable[[Path, Sequence[str]], Scene]
 
@@ -82,8 +82,8 @@ SNAPSHOT_EVERY = 4
 failed or touched is published at once, and the last cycle before a pause or the
 end of :meth:`ControlLoop.run_cycles` too (building one every cycle cost ~2 % of it)."""
 STATS_PERIOD_S = 0.1
-_NO_SLOW_STEP: tuple = (0.0, 0.0, -1, None)
 """Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
+_NO_SLOW_STEP: tuple = (0.0, 0.0, -1, None)
 MAX_PLOT_ARMS = MAX_ARMS
 """Arms the plot history has columns for: as many as a scenario may define."""
 ARM_PLOT_COLUMNS: tuple[str, ...] = ("ee_mm", "rcm_um", "beta", "dmin_mm")
@@ -147,7 +147,7 @@ def target_from_pose(pose: PoseInput) -> TargetSample:
 
     The translation is rebuilt from Python floats: in the control process the
     pose arrives unpickled, and a ``pin.SE3`` made from an unpickled array leaks
-    ~130 B (pinocchio 4.1 / eigenpy; see :mod:`app.web.control_process`).
+    ~130 B (pinocchio 4.1 / eigenpy; see :mod:`app.runtime.control_process`).
     """
     w, x, y, z = (float(v) for v in pose.wxyz)
     R = pin.Quaternion(w, x, y, z).toRotationMatrix()
@@ -436,7 +436,7 @@ class ControlLoop:
     def _start_recording(self, directory: Path) -> None:
         """Close a recording in progress, rebuild the running scenario's scene (a fresh
         controller: what a replay starts from), play, and open a session file."""
-        from app.sim.session import SESSION_SUFFIX, SessionWriter
+        from app.runtime.session import SESSION_SUFFIX, SessionWriter
 
         self._stop_recording()
         scenario = self._scene.scenario
@@ -724,7 +724,7 @@ class ControlLoop:
 
 def _describe_step(slow: tuple) -> str:
     """One line on a traced step ``(wall_s, cpu_s, cycle, StepResult)`` (see
-    :attr:`~app.web.snapshot.LoopStats.slowest_step`)."""
+    :attr:`~app.runtime.snapshot.LoopStats.slowest_step`)."""
     wall_s, cpu_s, cycle, res = slow
     if res is None:
         return ""

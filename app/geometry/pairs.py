@@ -37,7 +37,7 @@ def beta_transition(distance_m: float, safety_m: float, activation_m: float) -> 
         beta = clip((d_eps - d) / (d_eps - eps_c), 0, 1)
 
     which is continuous in ``d`` (and Lipschitz with constant ``1/alpha_c``).
-    Compiled: :func:`app.configuration.transition_gains` calls it for every pair.
+    Compiled: :func:`app.control.configuration.transition_gains` calls it for every pair.
     """
     span = activation_m - safety_m
     return min(max((activation_m - distance_m) / span, 0.0), 1.0)
@@ -69,7 +69,7 @@ class CollisionPair:
         arm_b: index of the other arm, or ``None`` for an obstacle.
         capsule_b: the other arm's capsule (tool-tool pair).
         obstacle: the obstacle (arm-obstacle pair): an
-            :class:`app.model.obstacles.ObstacleShape` (not imported here: the kernel
+            :class:`app.scenario.obstacles.ObstacleShape` (not imported here: the kernel
             modules stay apart from the scenario layer); ``sphere`` is its older name.
         obstacle_index: index of that obstacle in the scene.
     """
@@ -308,10 +308,10 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
 
     Args:
         obstacles: per obstacle (indexed by ``obstacle_index``) an
-            :class:`~app.config.ObstacleSample` (velocity [m/s], angular velocity
+            :class:`~app.control.settings.ObstacleSample` (velocity [m/s], angular velocity
             [rad/s], centre [m]) or just its velocity (a 3-vector) [m/s]; or
             their :func:`obstacle_motion` array.
-        columns: the :class:`~app.configuration.ArmColumns` of the stacked ``dq``
+        columns: the :class:`~app.control.configuration.ArmColumns` of the stacked ``dq``
             (default: every arm's driven joints in order).
         coherence, far_m, rotations: with all three, pairs farther than ``far_m``
             (P,) [m] are not measured again while their shapes cannot have come closer
@@ -554,7 +554,7 @@ def _coherence_commit(idx: np.ndarray, table: np.ndarray, ends: np.ndarray,
 def obstacle_motion(obstacles: list) -> np.ndarray:
     """(m, 9) per obstacle: velocity [m/s], angular velocity [rad/s], centre [m].
 
-    An entry is an :class:`~app.config.ObstacleSample` or a bare velocity 3-vector
+    An entry is an :class:`~app.control.settings.ObstacleSample` or a bare velocity 3-vector
     (no rotation)."""
     out = np.zeros((len(obstacles), 9))
     for k, ob in enumerate(obstacles):

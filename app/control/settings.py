@@ -1,7 +1,7 @@
 """The controller's own configuration records and per-cycle inputs.
 
 :class:`TaskConfig` and :class:`CollisionConfig` are what the controller
-(:class:`app.controller.HqpController`) is built from and reconfigured with;
+(:class:`app.control.controller.HqpController`) is built from and reconfigured with;
 the scenario files' ``[tasks]`` and ``[collision]`` tables are validated into
 exactly these records (:mod:`app.scenario.loader`), so the controller depends on
 nothing of the file format.  :class:`TargetSample` and :class:`ObstacleSample`
@@ -112,8 +112,8 @@ class Settings:
             ramp widths above it.
         far_m: (P,) beyond this distance a pair acts on nothing, by a margin
             (the larger of its activation and influence distances plus
-            :data:`app.tasks.collision.COHERENCE_BAND_M`): it need not be measured
-            every cycle (:class:`app.tasks.collision.PairCoherence`) [m].
+            :data:`app.geometry.pairs.COHERENCE_BAND_M`): it need not be measured
+            every cycle (:class:`app.geometry.pairs.PairCoherence`) [m].
     """
 
     tasks: TaskConfig
@@ -136,8 +136,8 @@ class Settings:
                is_tool_tool: np.ndarray, own_safety_m: np.ndarray | None = None) -> Settings:
         """The settings for the records; ``own_safety_m`` (P,) holds a pair's own safety
         distance [m] (NaN: the collision configuration's)."""
+        from app.geometry.pairs import COHERENCE_BAND_M
         from app.tasks.base import discrete_rate_per_s
-        from app.tasks.collision import COHERENCE_BAND_M
 
         # The damper bound xi (d - d_s) / (d_i - d_s) is a rate xi / (d_i - d_s) times
         # the margin; discretise that rate and express it as xi again.

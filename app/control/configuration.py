@@ -20,12 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from app.config import ObstacleSample, Settings, TargetSample, TaskConfig
-from app.model.collision import CapsuleShape, tool_capsules
-from app.model.robot import ArmModel
-from app.model.state import ArmState
-from app.tasks.base import vec_norm
-from app.tasks.collision import (
+from app.control.settings import ObstacleSample, Settings, TargetSample, TaskConfig
+from app.geometry.pairs import (
     CapsuleLayout,
     CollisionPair,
     PairBatch,
@@ -35,6 +31,10 @@ from app.tasks.collision import (
     evaluate_pairs,
     link_placements,
 )
+from app.model.collision import CapsuleShape, tool_capsules
+from app.model.robot import ArmModel
+from app.model.state import ArmState
+from app.tasks.base import vec_norm
 from app.tasks.manipulability import manipulability_gradients
 from app.tasks.pose import PoseTask
 
@@ -81,7 +81,7 @@ class ArmColumns:
 def transition_gains(dist_m: np.ndarray, pair_on: np.ndarray, member: np.ndarray, avoid: bool,
                      safety_m: np.ndarray, activation_m: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per pair ``beta`` (:func:`~app.tasks.collision.beta_transition`, 0 for a pair
+    """Per pair ``beta`` (:func:`~app.geometry.pairs.beta_transition`, 0 for a pair
     without rows or with avoidance off) and per arm the largest ``beta``, the
     smallest distance [m] and the smallest margin above the pair's safety distance
     [m] of its pairs (``member[i, p]``: pair ``p`` involves arm ``i``)."""
@@ -167,7 +167,7 @@ class Configuration:
         self._rotations = np.tile(np.eye(3), (len(self.obstacles), 1, 1))
         self.R_links = np.zeros((3 * k, 3, 3))
         self.o_links = np.zeros((3 * k, 3))
-        """Every arm's tool-link placements [m] (:func:`~app.tasks.collision.link_placements`)."""
+        """Every arm's tool-link placements [m] (:func:`~app.geometry.pairs.link_placements`)."""
         self.R_shaft = np.zeros((k, 3, 3))
         self.p_shaft_m = np.zeros((k, 3))
         self.J_shaft = np.zeros((k, 6, W))
@@ -218,9 +218,9 @@ class Configuration:
                      far_m: np.ndarray | None = None) -> PairBatch:
         """Distances and Jacobian rows of every pair (kinematics must be current).
 
-        With ``far_m`` (the settings' :attr:`~app.config.Settings.far_m`), pairs beyond
+        With ``far_m`` (the settings' :attr:`~app.control.settings.Settings.far_m`), pairs beyond
         it are measured only when they may have come closer
-        (:class:`~app.tasks.collision.PairCoherence`); without, every pair is
+        (:class:`~app.geometry.pairs.PairCoherence`); without, every pair is
         measured (finite differences of the distances need that)."""
         motion = self._motion
         rotations = self._rotations

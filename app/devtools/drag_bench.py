@@ -1,11 +1,11 @@
 """The live cycle under the soak's drags, headless: ``python -m app bench --drags``.
 
-The soak (:mod:`app.soak`) measures the live app end to end, its web server and
+The soak (:mod:`app.devtools.soak`) measures the live app end to end, its web server and
 clients on the same cores as the control loop, so its rates move with the
 machine's load.  This runs the same simulated users without a server: each of
-``draggers`` draws its drags with the soak's rules (:func:`app.soak.drag_goal`,
-:func:`app.soak.drag_timing`, the same rates, lengths and pauses) and writes the
-poses into the input slot of a :class:`~app.web.control_loop.ControlLoop`, which
+``draggers`` draws its drags with the soak's rules (:func:`app.devtools.soak.drag_goal`,
+:func:`app.devtools.soak.drag_timing`, the same rates, lengths and pauses) and writes the
+poses into the input slot of a :class:`~app.runtime.control_loop.ControlLoop`, which
 runs back to back.  Time is counted in control cycles (a drag at 30 Hz updates
 every 33rd cycle at 1 ms), so a seed gives the same cycles, the same QP calls
 and the same result on every machine and in every version that computes the
@@ -13,9 +13,9 @@ same joint velocities: the cost of a cycle under hostile input can be compared
 between two versions run one after the other.
 
 Targets go through the same validation as a browser's gizmo
-(:func:`app.web.inputs.validate_pose`; a target beyond
-:data:`~app.web.inputs.MAX_TARGET_DISTANCE_M` from its trocar is rejected and
-counted), obstacles through :func:`app.web.inputs.validate_point`; obstacles are
+(:func:`app.runtime.inputs.validate_pose`; a target beyond
+:data:`~app.runtime.inputs.MAX_TARGET_DISTANCE_M` from its trocar is rejected and
+counted), obstacles through :func:`app.runtime.inputs.validate_point`; obstacles are
 moved, not turned.
 
 Reported: the cycle time (median, p99, max of the wall time from one cycle's
@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from app.soak import PAUSE_S, DragLayout, drag_goal, drag_pose, drag_timing
-from app.web.control_loop import ControlLoop, load_scene
-from app.web.inputs import InputSlot, InvalidInput, validate_point, validate_pose
+from app.devtools.soak import PAUSE_S, DragLayout, drag_goal, drag_pose, drag_timing
+from app.runtime.control_loop import ControlLoop, load_scene
+from app.runtime.inputs import InputSlot, InvalidInput, validate_point, validate_pose
 
 DEFAULT_DRAGGERS = 2
 WARMUP_CYCLES = 500

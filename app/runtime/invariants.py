@@ -1,11 +1,11 @@
 """Safety invariants checked on every control cycle, inside the control loop.
 
 :class:`InvariantMonitor` is fed each cycle's input joint state and
-:class:`~app.controller.StepResult` (``observe``) and keeps counters only: no
+:class:`~app.control.controller.StepResult` (``observe``) and keeps counters only: no
 per-cycle allocation beyond a few small temporaries, a handful of numpy calls
 (4-6 us per cycle on the 2-core target, timed over 50 000 calls with a real
 two-arm step result).  The loop publishes :meth:`InvariantMonitor.summary` with
-its statistics (:attr:`~app.web.snapshot.LoopStats.invariants`), so in process
+its statistics (:attr:`~app.runtime.snapshot.LoopStats.invariants`), so in process
 mode the parent reads what the child checked.
 
 Invariants (a cycle that breaks one is counted once per kind):
@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from app.controller import StepResult
+from app.control.controller import StepResult
 from app.model.robot import ArmModel
 
 RCM_LIMIT_M = 1e-4
@@ -103,7 +103,7 @@ class InvariantMonitor:
         arms: the arm models (their joint limits).
         safety_distance_m: the controller's safety distance [m]: one for every pair, or
             each pair's own ((P,), the controller's ``settings.safety_m``: an organ
-            may have its own, see :class:`app.config.Settings`).
+            may have its own, see :class:`app.control.settings.Settings`).
         pair_labels: label of every collision pair, in the controller's order.
     """
 

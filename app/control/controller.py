@@ -1,10 +1,10 @@
 """The hierarchy of tasks and limits wired into the HQP cascade, for any number of arms.
 
-The levels are data (:func:`default_levels`, :class:`app.hierarchy.Level`): each a
+The levels are data (:func:`default_levels`, :class:`app.control.hierarchy.Level`): each a
 list of task and limit objects (:mod:`app.tasks`, :mod:`app.limits`) whose row
 counts fix the QP sizes.  Default priority levels (highest first), over the
 stacked driven joints of all arms (arm ``i`` owns its own ``n_driven`` columns,
-:class:`app.configuration.ArmColumns`):
+:class:`app.control.configuration.ArmColumns`):
 
 0. joint position/velocity limits -- solved in closed form (see
    :mod:`app.limits.joint_limits`) and imposed as hard bounds on every level;
@@ -51,7 +51,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.config import (
+from app.control.configuration import Configuration
+from app.control.hierarchy import Hierarchy, Level
+from app.control.settings import (
     CameraConfig,
     CollisionConfig,
     ObstacleSample,
@@ -59,18 +61,15 @@ from app.config import (
     TargetSample,
     TaskConfig,
 )
-from app.configuration import Configuration
 from app.errors import SolverError
-from app.hierarchy import Hierarchy, Level
+from app.geometry.pairs import PairBatch, PairResult
 from app.hqp import HierarchicalQP, LevelReport
 from app.limits.insertion import InsertionLimits
 from app.limits.joint_limits import JointLimits
 from app.limits.velocity_damper import VelocityDamper
 from app.model.collision import CAPSULES
-from app.model.obstacles import SphereShape
 from app.model.robot import ArmModel
 from app.tasks.avoidance import CollisionAvoidance
-from app.tasks.collision import PairBatch, PairResult
 from app.tasks.field_of_view import CameraReport, FieldOfView
 from app.tasks.hold import Hold
 from app.tasks.manipulability import Manipulability
@@ -179,14 +178,14 @@ class HqpController:
         trocars_m: trocar point of each arm [m].
         obstacles: each obstacle's collision shape (an object with ``geometry``,
             ``transform`` and ``place(position_m, rotation)``, e.g.
-            :class:`app.model.collision.SphereShape`), or a sphere radius [m].
-        tasks, collision: the controller's configuration (:mod:`app.config`).
+            :class:`app.scenario.obstacles.SphereShape`).
+        tasks, collision: the controller's configuration (:mod:`app.control.settings`).
         dt_s: control period [s].
         obstacle_names: labels of the obstacles (default ``obstacle<k>``).
         max_step_rad: largest joint motion per period [rad] (:data:`MAX_STEP_RAD`).
         levels: the hierarchy (default :func:`default_levels`); the first
             :data:`HARD_LEVELS` must be solved.
-        cameras: endoscope-holder arms (:class:`app.config.CameraConfig`).
+        cameras: endoscope-holder arms (:class:`app.control.settings.CameraConfig`).
     """
 
     def __init__(self, arms: list[ArmModel], trocars_m: list[np.ndarray], obstacles: list,
@@ -199,12 +198,15 @@ class HqpController:
         self.tasks = tasks
         self.collision = collision
         self.n_arms = len(arms)
-        shapes = [SphereShape(float(o)) if isinstance(o, (int, float)) else o for o in obstacles]
+        shapes = list(obstacles)
+        if any(not hasattr(o, "transform") for o in shapes):
+            raise TypeError("obstacles: collision shapes with geometry, transform and place() "
+                            "(e.g. app.scenario.obstacles.SphereShape(radius_m))")
         names = obstacle_names or [f"obstacle{i}" for i in range(len(shapes))]
         self.config = Configuration(arms, trocars_m, shapes, names, tasks.tracking)
         self.coherent_pairs = True
         """Far pairs measured only when they may have come closer, in :meth:`step`
-        (:class:`~app.tasks.collision.PairCoherence`; the same joint velocities)."""
+        (:class:`~app.geometry.pairs.PairCoherence`; the same joint velocities)."""
         cfg = self.config
         self.n = cfg.n
         self.columns = cfg.columns
@@ -242,7 +244,7 @@ class HqpController:
 
     def _apply_settings(self) -> None:
         """Derive what the cycle reads from ``tasks`` and ``collision``: the discrete
-        rates and which pairs have rows (:class:`app.config.Settings`)."""
+        rates and which pairs have rows (:class:`app.control.settings.Settings`)."""
         self.settings = Settings.derive(self.tasks, self.collision, self.dt_s,
                                         self.config.is_tool_tool, self.config.own_safety_m)
         cfg = self.tasks

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from app.config import CameraConfig
-from app.controller import HqpController, ObstacleSample
+from app.control.controller import HqpController, ObstacleSample
+from app.control.settings import CameraConfig
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
-from app.model.obstacles import ObstacleShape
 from app.model.robot import ArmModel, build_arm_model
+from app.scenario.obstacles import ObstacleShape
 from app.scenario.spec import CameraTarget, Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
 

@@ -69,7 +69,7 @@ class LoadScenario:
 @dataclass(frozen=True)
 class StartRecording:
     """Command: restart the running scene from its start and record a session file
-    into ``directory`` (:mod:`app.sim.session`); a recording in progress is closed."""
+    into ``directory`` (:mod:`app.runtime.session`); a recording in progress is closed."""
 
     directory: Path
 

@@ -5,12 +5,12 @@ publisher, connected clients take a share of the interpreter and the loop falls
 short of 1 kHz; in its own process it holds its rate under the same load
 (measurements and the command: docs/design.md, see also :mod:`app.web.server`).
 
-The child (``python -m app.web.control_process FD SCENARIO [OVERRIDE ...]``)
-builds the scene and runs an ordinary :class:`~app.web.control_loop.ControlLoop`;
+The child (``python -m app.runtime.control_process FD SCENARIO [OVERRIDE ...]``)
+builds the scene and runs an ordinary :class:`~app.runtime.control_loop.ControlLoop`;
 its main thread is a bridge over a socket pair (``multiprocessing`` framing and
 pickling) that applies incoming inputs to the child's slot and sends the newest
 snapshot at :data:`SNAPSHOT_HZ` and the plot window every :data:`HISTORY_PERIOD_S`.
-The parent keeps the real :class:`~app.web.inputs.InputSlot` (viser callbacks
+The parent keeps the real :class:`~app.runtime.inputs.InputSlot` (viser callbacks
 write to it), forwards it whenever it changes, and rebuilds the same scene
 locally for drawing (``build_scene`` is deterministic), so snapshots travel
 without their scene.  A child started with ``python -m`` avoids
@@ -36,10 +36,10 @@ import numpy as np
 import pinocchio as pin
 
 from app.errors import HqpError
-from app.sim.setup import Scene
-from app.web.control_loop import PLOT_COLUMNS, ControlLoop, load_scene
-from app.web.inputs import InputSlot
-from app.web.snapshot import Snapshot
+from app.runtime.control_loop import PLOT_COLUMNS, ControlLoop, load_scene
+from app.runtime.inputs import InputSlot
+from app.runtime.snapshot import Snapshot
+from app.scenario.scene import Scene
 
 SNAPSHOT_HZ = 60.0
 """Snapshots sent to the parent per second [Hz] (the publisher draws at ~30 Hz)."""
@@ -83,7 +83,7 @@ class _History:
 
 
 class ControlProcess:
-    """A :class:`~app.web.control_loop.ControlSource` running in a child process.
+    """A :class:`~app.runtime.control_loop.ControlSource` running in a child process.
 
     Args:
         scenario_path: the scenario the child starts with.
@@ -161,7 +161,7 @@ class ControlProcess:
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(_ROOT),
                                                           env.get("PYTHONPATH", "")]))
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "app.web.control_process", str(fd),
+            [sys.executable, "-m", "app.runtime.control_process", str(fd),
              str(self.scenario_path), *self.overrides],
             pass_fds=[fd], env=env, cwd=_ROOT)
         child_sock.close()

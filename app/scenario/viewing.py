@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from app.scenario.scene import Scene
 from app.scenario.spec import CircleTarget, ObstacleSpec
-from app.sim.setup import Scene
 
 DEFAULT_FOV_RAD = math.radians(50.0)
 """Vertical field of view of the framed browser camera [rad]."""

@@ -2,18 +2,18 @@
 
 ``python -m app soak --minutes M`` (or :func:`run_soak`) starts the live app on
 a free loopback port, connects ``clients`` headless websocket clients
-(:class:`~app.web.wire_client.WireClient`), and lets ``draggers`` of them drag
+(:class:`~app.devtools.wire_client.WireClient`), and lets ``draggers`` of them drag
 random poses of the tool targets and the obstacle gizmos at browser-like rates
 (10-60 updates per second) for the whole run:
 
 - targets: a few centimetres around the tool tip (reachable), far from the
   trocar or beyond the arm's reach (unreachable; beyond
-  :data:`~app.web.inputs.MAX_TARGET_DISTANCE_M` the app rejects them), or
+  :data:`~app.runtime.inputs.MAX_TARGET_DISTANCE_M` the app rejects them), or
   straight into the other tool;
 - obstacles: onto a tool tip, or anywhere around the tools.
 
 The invariants are checked on every control cycle where the cycles run (the
-control loop, in its child process by default; see :mod:`app.web.invariants`);
+control loop, in its child process by default; see :mod:`app.runtime.invariants`);
 this module samples their counters and the cycle count once per second, then
 prints the summary: cycles, achieved rate (mean and minimum over 1 s windows,
 and relative to a first phase with one idle client), the invariant counters,
@@ -42,10 +42,10 @@ from typing import Any, Literal
 import numpy as np
 import pinocchio as pin
 
+from app.devtools.wire_client import WireClient
 from app.resources import builtin_scenario
-from app.web.invariants import RCM_LIMIT_M, InvariantSummary
+from app.runtime.invariants import RCM_LIMIT_M, InvariantSummary
 from app.web.server import LiveApp
-from app.web.wire_client import WireClient
 
 DEFAULT_SCENARIO = builtin_scenario("teleop")
 DEFAULT_CLIENTS = 3
@@ -133,7 +133,7 @@ class SoakReport:
     """The loaded phase's slowest rate windows, slowest first: their rate [Hz], the
     largest controller step [ms] and the worst wake-up lateness [ms] the loop saw
     in them, when they ended [s since start] and the slowest step's trace
-    (:attr:`app.web.snapshot.LoopStats.slowest_step`: wall against CPU time, phases,
+    (:attr:`app.runtime.snapshot.LoopStats.slowest_step`: wall against CPU time, phases,
     QP solves) -- to tell a slow solve from a preempted thread or a late wake-up."""
     step_ms_max: float = math.nan
     """Largest controller step time seen in any loaded window [ms]."""

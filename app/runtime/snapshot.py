@@ -13,10 +13,10 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from app.sim.setup import Scene
-from app.tasks.collision import PairBatch
-from app.web.inputs import LiveSettings
-from app.web.invariants import EMPTY_SUMMARY, InvariantSummary
+from app.geometry.pairs import PairBatch
+from app.runtime.inputs import LiveSettings
+from app.runtime.invariants import EMPTY_SUMMARY, InvariantSummary
+from app.scenario.scene import Scene
 
 
 class ArmSnapshot(NamedTuple):
@@ -64,12 +64,12 @@ class LoopStats(NamedTuple):
         wake_late_ms_max: worst wake-up lateness after sleeping, over the window [ms].
         realtime_factor: simulated seconds per wall-clock second.
         failed_solves: cycles whose QP failed (arms held still).
-        invariants: the per-cycle invariant counters (:mod:`app.web.invariants`).
+        invariants: the per-cycle invariant counters (:mod:`app.runtime.invariants`).
         slowest_step: the window's slowest controller step, traced: wall and CPU
             time (CPU far below wall means the thread was preempted), the phases and
             every level that called a QP solver (status, iterations, time).
         priority: the control thread's scheduling priority
-            (:func:`app.web.pacing.raise_thread_priority`).
+            (:func:`app.runtime.pacing.raise_thread_priority`).
     """
 
     target_hz: float
@@ -106,7 +106,7 @@ class Snapshot(NamedTuple):
         obstacle_centres_m: position (frame origin, a sphere's centre) of each obstacle [m].
         obstacle_user: per obstacle, whether the user moved it (gizmo leads).
         pairs: distances and witness points of every collision pair (arrays;
-            ``pairs[k]`` is pair ``k`` as a :class:`~app.tasks.collision.PairResult`).
+            ``pairs[k]`` is pair ``k`` as a :class:`~app.geometry.pairs.PairResult`).
         betas: transition gain per pair.
         ok: the last solve succeeded.
         message: why it failed (empty when ``ok``).

@@ -31,7 +31,7 @@ calls, our 2-core machine shared with other jobs, 2026-12-16::
     sphere 2.6 us, capsule 2.6 us, box 3.3 us,
     mesh (torus, 1920 triangles): convex hull (520 points) 3.4 us; BVH 18.8 us
 
-Measure with ``python -m app.model.obstacles`` (prints the same table).
+Measure with ``python -m app.scenario.obstacles`` (prints the same table).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ class ObstacleShape:
 class SphereShape(ObstacleShape):
     """A coal sphere of radius ``radius_m`` [m]; :meth:`place` puts its centre (world).
 
-    The sphere case of :class:`~app.model.obstacles.ObstacleShape`, built from a radius.
+    The sphere case of :class:`~app.scenario.obstacles.ObstacleShape`, built from a radius.
     """
 
     def __init__(self, radius_m: float) -> None:

@@ -2,14 +2,14 @@
 
 A :class:`Level` names its tasks (objectives, :class:`app.tasks.base.Task`) and
 limits (inequalities, :class:`app.tasks.base.Limit`); :class:`Hierarchy` asks
-each for its row count on the given :class:`~app.configuration.Configuration`,
+each for its row count on the given :class:`~app.control.configuration.Configuration`,
 derives every level's QP sizes from them (they are never written by hand),
 allocates the level matrices once, and each cycle lets every task fill its own
 rows (:meth:`Hierarchy.assemble`).  Building the rows is separate from solving
 them (:class:`app.hqp.HierarchicalQP`), so a test can inspect the matrices.
 
 Adding a task is one module with a :class:`~app.tasks.base.Task` subclass and one
-entry in the level list (:func:`app.controller.default_levels`).
+entry in the level list (:func:`app.control.controller.default_levels`).
 """
 
 from __future__ import annotations

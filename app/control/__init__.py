@@ -1,0 +1,3 @@
+"""The controller: its configuration records (:mod:`app.control.settings`), one cycle's
+kinematic state of every arm (:mod:`app.control.configuration`), the levels
+(:mod:`app.control.hierarchy`) and the control cycle (:mod:`app.control.controller`)."""
