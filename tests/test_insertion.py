@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.limits.insertion import insertion_rows, trocar_arc_jacobian, trocar_arc_length
 from app.model.state import ArmState
@@ -76,3 +79,77 @@ def test_deep_target_cannot_push_the_flange_into_the_body() -> None:
         assert res.arms[0].rcm_error_m < 1e-4
     assert min(sigmas) >= sigma_min - 1e-4
     assert sigmas[-1] < sigma_min + 5e-3  # it did go as deep as allowed
+
+
+# ------------------------------------------------------------------ kept bounds
+PAST_TOL_M = 5e-5
+"""The bound may be passed by at most this [m] (the issue's 0.05 mm); the step check
+keeps it to 1 um."""
+_SCENES: dict[tuple[str, float], object] = {}
+
+
+def _scene(name: str, dt_s: float):  # type: ignore[no-untyped-def]
+    key = (name, dt_s)
+    if key not in _SCENES:
+        _SCENES[key] = build_scene(load_scenario(scenario_path(name), [f"scenario.dt_s={dt_s}"]))
+    return _SCENES[key]
+
+
+def _drive(scene, arm: int, offset_tool: np.ndarray, seconds: float  # type: ignore[no-untyped-def]
+           ) -> tuple[float, float, float]:
+    """Move arm ``arm``'s target by ``offset_tool`` (tool frame [m]) over half of
+    ``seconds``, hold it for the rest; returns the worst pass of a bound [m], the worst
+    RCM error [m] and the closest approach to the retraction bound [m]."""
+    ctl, sc = scene.controller, scene.scenario
+    dt = sc.dt_s
+    lo, hi = sc.tasks.shaft_trocar_min_m, sc.tasks.shaft_trocar_max_m
+    q = [qi.copy() for qi in scene.q0]
+    T0 = [tr.sample(0.0).T_world_target for tr in scene.trajectories]
+    trocars = [np.array(a.trocar_m) for a in sc.arms]
+    obstacles = scene.obstacle_samples(0.0)
+    steps = int(round(seconds / dt))
+    worst_past = worst_rcm = 0.0
+    nearest_hi = np.inf
+    for k in range(steps + 1):
+        a = min(1.0, k / (0.5 * steps))
+        T = T0[arm]
+        goal = pin.SE3(T.rotation, T.translation + a * (T.rotation @ offset_tool))
+        targets = [TargetSample(goal if i == arm else Ti, np.zeros(6)) for i, Ti in enumerate(T0)]
+        res = ctl.step(q, targets, obstacles)
+        assert res.ok, res.message
+        for i, state in enumerate(ctl.states):
+            s = trocar_arc_length(state, trocars[i])
+            worst_past = max(worst_past, lo - s, s - hi)
+            nearest_hi = min(nearest_hi, hi - s) if i == arm else nearest_hi
+        worst_rcm = max(worst_rcm, max(r.rcm_error_m for r in res.arms))
+        q = ctl.integrate(q, res.dq)
+    return worst_past, worst_rcm, nearest_hi
+
+
+def test_a_target_pulled_out_through_the_trocar_stops_the_tool_at_the_bound() -> None:
+    """The left target 0.3 m out along the shaft: the wrist comes to the trocar and
+    stops there, within 1 um (it went 0.03-0.08 mm past before the step check)."""
+    scene = _scene("teleop", 0.005)
+    past, rcm, nearest = _drive(scene, 0, np.array([0.0, 0.0, -0.3]), 3.0)
+    assert past <= 2e-6, past
+    assert nearest < 1e-4  # it did retract as far as allowed
+    assert rcm < 1e-4
+
+
+@pytest.mark.slow
+@settings(max_examples=14, deadline=None, derandomize=True)
+@given(name=st.sampled_from(["teleop", "mixed_arms", "three_arms"]),
+       dt_s=st.sampled_from([0.0002, 0.001, 0.005, 0.02]),
+       along=st.floats(-0.35, 0.35), lateral=st.tuples(st.floats(-0.04, 0.04),
+                                                      st.floats(-0.04, 0.04)),
+       arm=st.integers(0, 2))
+def test_no_target_path_passes_an_insertion_bound(name: str, dt_s: float, along: float,
+                                                  lateral: tuple[float, float],
+                                                  arm: int) -> None:
+    """Target paths through and beside the trocar (along the shaft, in or out, with a
+    lateral offset) in the live scenes, a UR5 arm among them, at accepted periods."""
+    scene = _scene(name, dt_s)
+    arm = arm % len(scene.arms)
+    past, rcm, _ = _drive(scene, arm, np.array([lateral[0], lateral[1], along]), 1.2)
+    assert past <= PAST_TOL_M, (past, name, dt_s)
+    assert rcm < 1e-4

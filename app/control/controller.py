@@ -64,11 +64,19 @@ from app.control.settings import (
 from app.errors import SolverError
 from app.geometry.pairs import PairBatch, PairResult
 from app.hqp import HierarchicalQP, LevelReport
-from app.limits.insertion import InsertionLimits
+from app.limits.insertion import (
+    INFLUENCE_M,
+    LINEAR_MARGIN_M,
+    InsertionLimits,
+    insertion_step_fraction,
+    trocar_arc_jacobian,
+    trocar_arc_length,
+)
 from app.limits.joint_limits import JointLimits
 from app.limits.velocity_damper import VelocityDamper
 from app.model.collision import CAPSULES
 from app.model.robot import ArmModel
+from app.model.state import ArmState
 from app.tasks.avoidance import CollisionAvoidance
 from app.tasks.field_of_view import CameraReport, FieldOfView
 from app.tasks.hold import Hold
@@ -101,6 +109,9 @@ class ArmReport:
         min_distance_m: smallest distance of this tool to an obstacle or another tool [m].
         min_margin_m: smallest distance above the pair's own safety distance [m]
             (negative: a contact).
+        insertion_m: the trocar's arc length along the shaft from the tool base
+            (:func:`app.limits.insertion.trocar_arc_length`) [m]; the insertion
+            limits keep it within ``[tasks.shaft_trocar_min_m, shaft_trocar_max_m]``.
     """
 
     ee_pos_error_m: float
@@ -110,6 +121,7 @@ class ArmReport:
     beta: float
     min_distance_m: float
     min_margin_m: float = float("inf")
+    insertion_m: float = float("nan")
 
 
 @dataclass
@@ -205,6 +217,9 @@ class HqpController:
         names = obstacle_names or [f"obstacle{i}" for i in range(len(shapes))]
         self.config = Configuration(arms, trocars_m, shapes, names, tasks.tracking)
         self.coherent_pairs = True
+        self._insertion_probes: list[ArmState] | None = None
+        self.insertion_scaled_steps = 0
+        """Cycles whose step was scaled to keep an insertion bound (:meth:`_keep_insertion`)."""
         """Far pairs measured only when they may have come closer, in :meth:`step`
         (:class:`~app.geometry.pairs.PairCoherence`; the same joint velocities)."""
         cfg = self.config
@@ -331,6 +346,8 @@ class HqpController:
         except SolverError as exc:
             ok, message = False, str(exc)
             dq_all = np.zeros(self.n)
+        if ok and self.tasks.insertion_limits:
+            dq_all = self._keep_insertion(q, dq_all, batch)
         t4 = time.perf_counter()
 
         rcm_error = (self._rcm_task.error_m if self._rcm_task is not None
@@ -340,7 +357,8 @@ class HqpController:
             ArmReport(float(cfg.ee_pos_error_m[i]), float(cfg.ee_rot_error_rad[i]),
                       float(rcm_error[i]), float(cfg.manipulability[i]),
                       float(cfg.beta_arm[i]), float(cfg.min_distance_m[i]),
-                      float(cfg.min_margin_m[i]))
+                      float(cfg.min_margin_m[i]),
+                      trocar_arc_length(self.states[i], cfg.trocars_m[i]))
             for i in range(self.n_arms)
         ]
         phases = {
@@ -355,6 +373,45 @@ class HqpController:
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
                           batch, cfg.betas, ok, message, levels, phases, contacts,
                           self._fov_task.reports if self._fov_task is not None else [])
+
+    def _keep_insertion(self, q: list[np.ndarray], dq_all: np.ndarray,
+                        batch: PairBatch) -> np.ndarray:
+        """Scale the step so that no trocar passes an insertion bound on the exact
+        kinematics (:func:`app.limits.insertion.insertion_step_fraction`).
+
+        Only arms within :data:`~app.limits.insertion.INFLUENCE_M` of a bound are
+        checked.  An arm's step is scaled alone unless it is near another arm (a
+        tool-tool pair within its far distance), whose pair rows involve both
+        steps: then the whole step is scaled, which keeps every inequality row
+        with a non-negative bound (``a C dq <= C dq <= d``) and slows every task.
+        """
+        t = self.tasks
+        lo, hi = t.shaft_trocar_min_m, t.shaft_trocar_max_m
+        fractions = np.ones(self.n_arms)
+        for i, (st, trocar) in enumerate(zip(self.states, self.config.trocars_m, strict=True)):
+            sigma = trocar_arc_length(st, trocar)
+            if lo + INFLUENCE_M < sigma < hi - INFLUENCE_M:
+                continue
+            dq_i = dq_all[self._block(i)]
+            predicted = sigma + self.dt_s * float(trocar_arc_jacobian(st, trocar) @ dq_i)
+            if (lo <= sigma <= hi and lo + LINEAR_MARGIN_M < predicted < hi - LINEAR_MARGIN_M):
+                continue
+            if self._insertion_probes is None:
+                self._insertion_probes = [ArmState(a) for a in self.arms]
+            fractions[i] = insertion_step_fraction(
+                self._insertion_probes[i], q[i], dq_i, self.dt_s, trocar, sigma, lo, hi)
+        if fractions.min() >= 1.0:
+            return dq_all
+        self.insertion_scaled_steps += 1
+        out = dq_all.copy()
+        near = batch.distance_m < self.settings.far_m if self.n_pairs else np.zeros(0, bool)
+        for arm in (int(k) for k in np.flatnonzero(fractions < 1.0)):
+            coupled = any(near[j] and p.arm_b is not None and arm in (p.arm_a, p.arm_b)
+                          for j, p in enumerate(self.pairs))
+            if coupled:
+                return dq_all * float(fractions.min())
+            out[self._block(arm)] *= fractions[arm]
+        return out
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
         """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""

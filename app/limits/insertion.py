@@ -19,6 +19,15 @@ active only within ``influence_m`` of a bound (inactive rows are infinite).
 ``sigma_min`` bounds how deep the tool goes (the flange approaches the trocar),
 ``sigma_max`` how far it retracts (the wrist approaches the trocar).
 They join the ``safety`` level, with slack, below the RCM.
+
+The rows are linear in ``dq``; ``sigma`` is not.  Where the rows let the trocar
+approach a bound at their rate, the second-order term of one Euler step (a few
+millimetres of shaft motion per step at the joint step limit) carried it past
+the bound: 0.03-0.08 mm in headless runs at 1-20 ms periods, 0.21 mm in the live
+scene.  :func:`insertion_step_fraction` therefore checks the step on the exact
+kinematics: it returns the largest fraction of the step that keeps the trocar
+within the bounds (or, if it already lies outside, no farther out) to
+:data:`STEP_TOL_M`; the controller scales the step by it.
 """
 
 from __future__ import annotations
@@ -31,6 +40,14 @@ from app.tasks.base import INACTIVE_BOUND, Limit
 
 INFLUENCE_M = 0.02
 """The rows switch on within this distance of a bound [m]."""
+LINEAR_MARGIN_M = 5e-4
+"""A step whose linear prediction keeps the trocar this far inside both bounds is not
+checked on the exact kinematics [m]: the second-order term of one step stayed below
+0.1 mm at the joint step limit (5 mrad), at every period from 0.1 to 20 ms."""
+STEP_TOL_M = 1e-6
+"""How far past a bound the checked step may leave the trocar [m]."""
+STEP_SEARCH_ITERATIONS = 30
+"""Bisection steps of :func:`insertion_step_fraction` (2^-30 of the step)."""
 
 
 @njit(cache=True)
@@ -137,3 +154,42 @@ class InsertionLimits(Limit):
             sigma = trocar_arc_length(st, trocar)
             out += [-sigma, sigma]
         return np.array(out)
+
+
+def insertion_step_fraction(probe: ArmState, q: np.ndarray, dq_driven: np.ndarray,
+                            dt_s: float, trocar_m: np.ndarray, sigma_now_m: float,
+                            sigma_min_m: float, sigma_max_m: float) -> float:
+    """The largest ``a`` in [0, 1] such that the joints ``q + a dq dt`` keep the trocar
+    within ``[sigma_min_m, sigma_max_m]`` (within :data:`STEP_TOL_M`), or not farther
+    outside than ``sigma_now_m`` where it already is outside.
+
+    Args:
+        probe: a scratch state of the arm (updated here).
+        q: the arm's joints now [rad] (all of them).
+        dq_driven: the step's velocities of its driven joints [rad/s].
+        dt_s: the control period [s].
+        trocar_m: the trocar [m].
+        sigma_now_m: the trocar's arc length at ``q`` [m].
+        sigma_min_m, sigma_max_m: the bounds [m].
+    """
+    lo = min(sigma_min_m - STEP_TOL_M, sigma_now_m)  # outside already: no farther
+    hi = max(sigma_max_m + STEP_TOL_M, sigma_now_m)
+    n = len(dq_driven)
+
+    def inside(a: float) -> bool:
+        qa = np.array(q, dtype=float)
+        qa[:n] += a * dt_s * np.asarray(dq_driven, dtype=float)
+        probe.update(qa)
+        return lo <= trocar_arc_length(probe, trocar_m) <= hi
+
+    if inside(1.0):
+        return 1.0
+    good, bad = 0.0, 1.0
+    for _ in range(STEP_SEARCH_ITERATIONS):
+        mid = 0.5 * (good + bad)
+        if inside(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
+

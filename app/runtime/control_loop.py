@@ -647,7 +647,7 @@ class ControlLoop:
         arms = tuple(
             ArmSnapshot(q[i], states[i].T_world_tip.copy(), targets[i].T_world_target,
                         i in user, r.ee_pos_error_m, r.ee_rot_error_rad, r.rcm_error_m,
-                        r.manipulability, r.beta, r.min_distance_m)
+                        r.manipulability, r.beta, r.min_distance_m, r.insertion_m)
             for i, r in enumerate(res.arms))
         goal = self._obstacle_goal
         return Snapshot(self._epoch, self._resets, self._scene, t, self._cycle_index, playing,

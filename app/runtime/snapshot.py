@@ -33,6 +33,7 @@ class ArmSnapshot(NamedTuple):
         manipulability: sqrt(det(J J^T)) of the tip Jacobian.
         beta: priority-transition gain of the arm, in [0, 1].
         min_distance_m: nearest obstacle or other tool [m] (``inf`` without pairs).
+        insertion_m: the trocar's arc length along the shaft [m] (the insertion).
     """
 
     q: np.ndarray
@@ -45,6 +46,7 @@ class ArmSnapshot(NamedTuple):
     manipulability: float
     beta: float
     min_distance_m: float
+    insertion_m: float = float("nan")
 
 
 class LoopStats(NamedTuple):

@@ -31,6 +31,7 @@ def compute_metrics(log: RunLog) -> dict[str, Any]:
     """Per-arm and global metrics of a run (SI units; see docs/design.md)."""
     sc = log.scenario
     safety = sc.collision.safety_distance_m
+    lo, hi = sc.tasks.shaft_trocar_min_m, sc.tasks.shaft_trocar_max_m
     arms: dict[str, Any] = {}
     for i, name in enumerate(log.arm_names):
         md = log.min_distance_m[:, i]
@@ -43,6 +44,13 @@ def compute_metrics(log: RunLog) -> dict[str, Any]:
             "beta_max": float(np.max(log.beta[:, i])),
             "joint_limit_violations": int(np.sum(log.limit_violations[:, i])),
         }
+        if log.insertion_m is not None:
+            s = log.insertion_m[:, i]
+            past = np.maximum(np.maximum(lo - s, s - hi), 0.0)
+            arms[name]["insertion_m"] = {"min": float(np.min(s)), "max": float(np.max(s)),
+                                         "final": float(s[-1])}
+            arms[name]["insertion_bounds_m"] = {"min": lo, "max": hi}
+            arms[name]["insertion_past_bound_m"] = float(np.max(past))
     step_min = np.min(log.min_distance_m, axis=1)
     margin = (np.min(log.min_margin_m, axis=1) if log.min_margin_m is not None
               else step_min - safety)
@@ -99,6 +107,7 @@ def compute_metrics(log: RunLog) -> dict[str, Any]:
         "tasks": {"manipulability": sc.tasks.manipulability,
                   "collision_avoidance": sc.tasks.collision_avoidance,
                   "collision_damper": sc.tasks.collision_damper,
+                  "insertion_limits": sc.tasks.insertion_limits,
                   "rcm_rows": sc.tasks.rcm_rows},
         "arm_names": list(log.arm_names),
         **extra,

@@ -60,6 +60,8 @@ class RunLog:
     """(steps, cameras, followed tips) angle of each tip off the optical axis [rad]."""
     camera_distance_m: np.ndarray | None = None
     """(steps, cameras) lens to the followed tips' midpoint [m]."""
+    insertion_m: np.ndarray | None = None
+    """(steps, arms) the trocar's arc length along each shaft [m] (the insertion)."""
 
 
 class _Progress:
@@ -116,6 +118,7 @@ class StepRecorder:
         log.q_rad = [np.zeros((steps, a.nq)) for a in ctl.arms]
         log.tip_wxyz = np.zeros((steps, n_arms, 4))
         log.min_margin_m = np.full((steps, n_arms), np.inf)
+        log.insertion_m = np.full((steps, n_arms), np.nan)
         n_obs = len(ctl.obstacles)
         log.obstacle_min_distance_m = np.full((steps, n_obs), np.inf)
         pair_obstacle = np.array([-1 if p.obstacle_index is None else p.obstacle_index
@@ -144,6 +147,7 @@ class StepRecorder:
             log.beta[j, i] = rep.beta
             log.min_distance_m[j, i] = rep.min_distance_m
             log.min_margin_m[j, i] = rep.min_margin_m  # type: ignore[index]
+            log.insertion_m[j, i] = rep.insertion_m  # type: ignore[index]
             log.tip_m[j, i] = tips[i].translation
             quat = pin.Quaternion(tips[i].rotation)
             log.tip_wxyz[j, i] = (quat.w, quat.x, quat.y, quat.z)  # type: ignore[index]

@@ -808,6 +808,10 @@ class Panel:
         row("beta", lambda a: f"{a.beta:.2f}")
         row("min distance", lambda a: "-" if not math.isfinite(a.min_distance_m)
             else f"{a.min_distance_m * 1e3:.1f} mm")
+        t = snap.scene.scenario.tasks
+        row("insertion", lambda a: "-" if not math.isfinite(a.insertion_m)
+            else f"{a.insertion_m * 1e3:.1f} mm ({t.shaft_trocar_min_m * 1e3:.0f}-"
+                 f"{t.shaft_trocar_max_m * 1e3:.0f})")
         row("target", lambda a: "gizmo" if a.user_target else "scenario")
         for cam in snap.cameras:
             # The endoscope holder: both tips in view?, the angle to each, the distance.
