@@ -29,7 +29,10 @@ scheduler), with no wall-clock budget on a cycle's QPs (a load-dependent limit w
 make a seed's outcome depend on the machine's load).  A run *fails* when it has a
 failed solve, a step below the safety distance, a joint-limit violation, an RCM error
 above :data:`RCM_FAIL_M`, or when its scene cannot be built (an unreachable random
-target).
+target).  A run that raises, or whose worker process dies, is a failure too
+(``lost: its worker died``, ``raised ...``), listed with its seed in the summary's
+``failures`` and ``lost_or_raised``; the other runs go on (the local cluster runs a
+task once: ``allowed-failures`` 0, and its nanny restarts a dead worker).
 """
 
 from __future__ import annotations
@@ -256,10 +259,25 @@ def run_one(base: str, overrides: list[str]) -> dict[str, Any]:
         row["failure"] = "; ".join(reasons)
     except HqpError as exc:
         row["failure"] = f"error: {exc}"
+    except Exception as exc:  # a bug must cost its run only, with its seed in the summary
+        row["failure"] = f"raised {type(exc).__name__}: {exc}".splitlines()[0]
     row["ok"] = not row["failure"]
     row["cpu_s"] = time.process_time() - cpu
     row["wall_s"] = time.perf_counter() - wall
     return row
+
+
+def _result(future: Any) -> dict[str, Any]:
+    """A finished run's row; a run whose worker died (Dask's ``KilledWorker``) or that
+    raised outside :func:`run_one` is a failed row that says so."""
+    try:
+        row = future.result()
+    except Exception as exc:
+        name = type(exc).__name__
+        why = ("its worker died" if name == "KilledWorker"
+               else f"raised {name}: {str(exc).splitlines()[0] if str(exc) else ''}")
+        return {"ok": False, "failure": f"lost: {why}", "cpu_s": 0.0, "wall_s": math.nan}
+    return dict(row)
 
 
 def _warm() -> float:
@@ -297,8 +315,9 @@ def summarize(rows: list[dict[str, Any]], spec: SweepSpec, out: Path) -> dict[st
         return {f"p{round(p * 100)}": float(np.quantile(x, p)) for p in q} if x.size else None
 
     failures = [{"seed": r["seed"], "failure": r["failure"]} for r in rows if not r["ok"]]
+    lost = [r["seed"] for r in rows if str(r["failure"]).startswith(("lost:", "raised "))]
     return {
-        "runs": len(rows), "ok": len(ok),
+        "runs": len(rows), "ok": len(ok), "lost_or_raised": lost,
         "success_rate": len(ok) / len(rows) if rows else math.nan,
         "rcm_error_max_m": quant(rcm), "min_distance_m": quant(dmin),
         "failures": failures,
@@ -337,9 +356,18 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
 
         cluster = None
         if address is None:
+            import dask
+
             n = workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+            # A run whose worker dies is recorded as lost (with its seed), not run again
+            # on the next worker: the nanny restarts the worker for the other runs.
+            try:
+                with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+                    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=logging.ERROR)
+            except Exception as exc:  # e.g. a worker process killed while it starts
+                raise HqpError(f"sweep: the local Dask cluster did not start "
+                               f"({type(exc).__name__}: {exc}); nothing ran") from None
             client = Client(cluster)
             engine = f"local Dask cluster, {n} worker processes"
         else:
@@ -349,18 +377,20 @@ def run_sweep(spec: SweepSpec, out: Path, address: str | None = None,
                 raise ScenarioError(f"--address {address}: cannot connect: {exc}") from None
             engine = f"Dask scheduler {address}"
         try:
-            client.run(_warm)
+            # A worker that dies meanwhile is restarted by its nanny and loads the kernels
+            # at its first run; the sweep goes on ("ignore": no answer from it).
+            client.run(_warm, on_error="ignore")
             startup_s = time.perf_counter() - wall0
-            cpu_workers0 = client.run(time.process_time)
+            cpu_workers0 = client.run(time.process_time, on_error="ignore")
             cpu_here0 = time.process_time()
             futures = {client.submit(run_one, base, ov, pure=False, key=f"run-{s}"): s
                        for s, ov in jobs}
             bar = _Progress(len(jobs), "sweep", progress)
             for done, fut in enumerate(as_completed(futures), start=1):
-                rows[futures[fut]] = fut.result()
+                rows[futures[fut]] = _result(fut)
                 bar.update(done)
             bar.close()
-            cpu_workers1 = client.run(time.process_time)
+            cpu_workers1 = client.run(time.process_time, on_error="ignore")
             worker_cpu_s = sum(cpu_workers1[w] - cpu_workers0.get(w, 0.0)
                                for w in cpu_workers1)
             here_cpu_s = time.process_time() - cpu_here0
