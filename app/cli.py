@@ -114,6 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="websocket clients connected (default 3)")
     soak.add_argument("--draggers", type=int, default=2,
                       help="how many of the clients drag (default 2)")
+    soak.add_argument("--reloaders", type=int, default=0,
+                      help="clients (besides the draggers) that leave and reconnect in a "
+                           "loop, as a reloaded page does (default 0)")
     soak.add_argument("--seed", type=int, default=0, help="seed of the drags (default 0)")
     soak.add_argument("--scenario", dest="soak_scenario", default=DEFAULT_SCENARIO,
                       help=f"scenario served: {SCENARIO_HELP} (default teleop)")
@@ -304,14 +307,16 @@ def cmd_soak(args: argparse.Namespace) -> int:
     from app.devtools.soak import main as soak_main
 
     if not (0.0 < args.minutes < float("inf") and args.clients >= 1
-            and 0 <= args.draggers <= args.clients):
-        print("error: soak needs --minutes > 0, --clients >= 1 and "
-              "0 <= --draggers <= --clients", file=sys.stderr)
+            and 0 <= args.draggers <= args.clients
+            and 0 <= args.reloaders <= args.clients - args.draggers):
+        print("error: soak needs --minutes > 0, --clients >= 1, "
+              "0 <= --draggers <= --clients and 0 <= --reloaders <= --clients - --draggers",
+              file=sys.stderr)
         return 2
     scenario = resolve_scenario(args.soak_scenario)
     _compile_notice()
     return soak_main(args.minutes, args.clients, args.draggers, args.seed, scenario,
-                     args.overrides, args.json, args.control)
+                     args.overrides, args.json, args.control, args.reloaders)
 
 
 def cmd_compile(args: argparse.Namespace) -> int:

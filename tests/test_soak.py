@@ -244,3 +244,23 @@ def test_snapshot_wire_form_round_trips_exactly(
         assert np.array_equal(a.T_world_tip.homogeneous, b.T_world_tip.homogeneous)
         assert np.array_equal(a.T_world_target.homogeneous, b.T_world_target.homogeneous)
         assert np.array_equal(a.q, b.q)
+
+
+def test_reloading_clients_and_free_tool_drags() -> None:
+    """Clients that reload in a loop beside draggers: every drag of a free tool lands,
+    the reloads happen, the invariants hold."""
+    from app.resources import builtin_scenario
+
+    report = run_soak(SoakConfig(20.0, clients=8, draggers=2, seed=3, reloaders=3,
+                                 scenario=builtin_scenario("three_arms")))
+    assert report.ok, report.lines()
+    assert report.reloads >= 3
+    assert report.free_drags >= 1 and report.free_drags_landed == report.free_drags
+    data = report.to_dict()
+    assert data["free_tool_drags"] == {"started": report.free_drags,
+                                       "landed": report.free_drags_landed}
+
+
+def test_soak_refuses_more_reloaders_than_idle_clients() -> None:
+    with pytest.raises(ValueError, match="reloaders"):
+        SoakConfig(10.0, clients=4, draggers=3, reloaders=2)

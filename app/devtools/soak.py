@@ -21,6 +21,13 @@ and the resident memory of the server and of the control process at start and
 end.  It also checks at the end that the page is still served and that a new
 client connects and receives only finite values.
 
+With ``reloaders`` (``--reloaders``), that many of the clients leave and come back
+in a loop, as a page that is reloaded does (a new connection each time, the scene
+received, then closed).  Every drag of a tool that is free when it starts (no other
+client holds it and no other simulated user drags it) must land: the loop's target
+reaches the drag's last pose within :data:`LAND_WITHIN_S`; the report counts those
+drags and any that did not.
+
 Everything is bounded: loopback only, a fixed duration, every thread stopped.
 """
 
@@ -74,6 +81,13 @@ UNREACHABLE_RANGE_M = (0.15, 0.7)
 """Unreachable targets are drawn this far from the trocar [m]."""
 TURN_MAX_RAD = 0.4
 """Largest orientation change of a reachable target [rad]."""
+LAND_WITHIN_S = 2.0
+"""A drag of a free tool must have moved the loop's target to its last pose within
+this long after its end [s]."""
+LAND_TOL_M = 1e-6
+"""... to this distance [m]."""
+RELOAD_HOLD_S = (0.5, 2.0)
+"""How long a reloading client stays connected before it leaves again [s]."""
 
 Progress = Callable[[str], None]
 
@@ -90,6 +104,8 @@ class SoakConfig:
         scenario: scenario file served.
         overrides: ``--set`` overrides.
         control: where the control loop runs (see :class:`~app.web.server.LiveApp`).
+        reloaders: how many of the clients that do not drag leave and reconnect in a
+            loop (a page reloaded over and over).
     """
 
     duration_s: float
@@ -99,6 +115,7 @@ class SoakConfig:
     scenario: Path = DEFAULT_SCENARIO
     overrides: tuple[str, ...] = ()
     control: Literal["process", "thread"] = "process"
+    reloaders: int = 0
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
@@ -107,6 +124,8 @@ class SoakConfig:
             raise ValueError("at least one client is needed")
         if not 0 <= self.draggers <= self.clients:
             raise ValueError("draggers must be between 0 and the number of clients")
+        if not 0 <= self.reloaders <= self.clients - self.draggers:
+            raise ValueError("reloaders must be between 0 and the clients that do not drag")
 
 
 @dataclass
@@ -160,6 +179,12 @@ class SoakReport:
     """CPU time of the server process (viser, the publisher and the simulated
     clients) per wall second, (idle, loaded) [cores]; with the loop in a thread it
     includes the loop."""
+    free_drags: int = 0
+    """Target drags of a tool that was free when they started."""
+    free_drags_landed: int = 0
+    """... of which the loop's target reached the drag's last pose in time."""
+    reloads: int = 0
+    """Connections opened (and closed again) by the reloading clients."""
     problems: list[str] = field(default_factory=list)
 
     @property
@@ -212,6 +237,9 @@ class SoakReport:
             "client_non_finite": self.client_non_finite,
             "client_disconnects": self.client_disconnects,
             "publisher_errors": self.publisher_errors,
+            "reloaders": self.config.reloaders,
+            "reloads": self.reloads,
+            "free_tool_drags": {"started": self.free_drags, "landed": self.free_drags_landed},
             "rss_kb": {"server": {"start": self.rss_server_kb[0], "end": self.rss_server_kb[1]},
                        "control": {"pid": self.control_pid, "start": self.rss_control_kb[0],
                                    "end": self.rss_control_kb[1]}},
@@ -265,6 +293,9 @@ class SoakReport:
                    f"{self.updates_sent:,}; client non-finite {self.client_non_finite}, "
                    f"disconnects {self.client_disconnects}; publisher errors "
                    f"{self.publisher_errors}")
+        out.append(f"drags of a free tool {self.free_drags:,}, landed "
+                   f"{self.free_drags_landed:,}; reloads {self.reloads:,} by "
+                   f"{c.reloaders} reloading client(s)")
         s0, s1 = self.rss_server_kb
         c0, c1 = self.rss_control_kb
         out.append(f"memory (VmRSS): server {s0 / 1024:.1f} -> {s1 / 1024:.1f} MB, control "
@@ -343,11 +374,12 @@ class _Dragger:
     """
 
     def __init__(self, client: WireClient, layout: DragLayout, rng: np.random.Generator,
-                 stop: threading.Event) -> None:
+                 stop: threading.Event, lands: _LandCheck | None = None) -> None:
         self.client = client
         self.layout = layout
         self.rng = rng
         self.stop = stop
+        self.lands = lands
         self.drags: dict[str, int] = {}
         self.updates = 0
         self.error = ""
@@ -374,7 +406,20 @@ class _Dragger:
         return drag_goal(self.rng, self.layout, self.client.world_pose)
 
     def _drag(self, name: str, goal_p: np.ndarray, goal_q: np.ndarray) -> None:
-        """Drag from the gizmo's current pose to the goal at a random rate and length."""
+        """Drag from the gizmo's current pose to the goal at a random rate and length;
+        a target drag of a free tool is checked to land (:class:`_LandCheck`)."""
+        arm = (self.layout.arms.index(name.split("/")[1])
+               if name.endswith("/target") and name.split("/")[1] in self.layout.arms else -1)
+        claimed = self.lands is not None and arm >= 0 and self.lands.claim(arm, self)
+        try:
+            last = self._send_drag(name, goal_p, goal_q)
+        finally:
+            if claimed:
+                assert self.lands is not None
+                self.lands.release(arm, self, last if self.updates else None)
+
+    def _send_drag(self, name: str, goal_p: np.ndarray, goal_q: np.ndarray
+                   ) -> np.ndarray | None:
         c = self.client
         T = c.world_pose(name)
         p0 = T.translation.copy()
@@ -385,15 +430,129 @@ class _Dragger:
         period = 1.0 / rate
         c.drag_start(name)
         deadline = time.monotonic()
+        last: np.ndarray | None = None
         try:
             for k in range(1, steps + 1):
-                c.drag_update(name, *drag_pose(p0, q0, goal_p, q1, k / steps))
+                pose = drag_pose(p0, q0, goal_p, q1, k / steps)
+                c.drag_update(name, *pose)
+                last = np.asarray(pose[0], float)
                 self.updates += 1
                 deadline += period
                 if self.stop.wait(max(0.0, deadline - time.monotonic())):
                     break
         finally:
             c.drag_end(name)
+        return last
+
+
+class _LandCheck:
+    """Which simulated user drags which tool, and whether a free tool's drag lands.
+
+    A target drag counts as a drag of a free tool when no other simulated user is
+    dragging that tool and the app's operator rules hold it for nobody, or for this
+    user's own connection; it lands when the control loop's target of that arm is
+    within :data:`LAND_TOL_M` of the drag's last pose within :data:`LAND_WITHIN_S`.
+    A drag whose last pose the app rejects (beyond its target range) is not counted.
+    """
+
+    def __init__(self, app: LiveApp) -> None:
+        self.app = app
+        self._lock = threading.Lock()
+        self._dragging: dict[int, _Dragger] = {}
+        self.started = 0
+        self.landed = 0
+        self.missed: list[str] = []
+
+    def claim(self, arm: int, who: _Dragger) -> bool:
+        """Whether ``who`` may count its drag of ``arm``'s target (and now does)."""
+        holders = self.app.roles.holders()
+        with self._lock:
+            if arm in self._dragging or not 0 <= arm < len(holders):
+                return False
+            holder = holders[arm]
+            if holder is not None and holder != server_client_id(who.client):
+                return False
+            self._dragging[arm] = who
+            return True
+
+    def release(self, arm: int, who: _Dragger, last_m: np.ndarray | None) -> None:
+        """The drag ended at ``last_m`` [m]: check that it landed."""
+        try:
+            if last_m is not None and self._accepted(arm, last_m):
+                self._count(arm, last_m)
+        finally:
+            with self._lock:
+                self._dragging.pop(arm, None)
+
+    def _accepted(self, arm: int, last_m: np.ndarray) -> bool:
+        from app.runtime.inputs import MAX_TARGET_DISTANCE_M
+
+        loop = self.app.loop
+        assert loop is not None
+        trocar = np.asarray(loop.snapshot.scene.scenario.arms[arm].trocar_m, float)
+        return float(np.linalg.norm(last_m - trocar)) <= MAX_TARGET_DISTANCE_M
+
+    def _count(self, arm: int, last_m: np.ndarray) -> None:
+        loop = self.app.loop
+        assert loop is not None
+        self.started += 1
+        deadline = time.monotonic() + LAND_WITHIN_S
+        while True:
+            got = loop.snapshot.arms[arm].T_world_target.translation
+            if float(np.linalg.norm(got - last_m)) <= LAND_TOL_M:
+                self.landed += 1
+                return
+            if time.monotonic() >= deadline:
+                if len(self.missed) < 5:
+                    off_mm = 1e3 * float(np.linalg.norm(got - last_m))
+                    self.missed.append(f"arm {arm}: target {off_mm:.2f} mm from the drag's "
+                                       f"last pose after {LAND_WITHIN_S:.0f} s")
+                return
+            time.sleep(0.01)
+
+
+def server_client_id(client: WireClient) -> int | None:
+    """The id the server gave ``client``, as its panel shows it ("You are client N")."""
+    import re
+
+    for m in client.gui_values():
+        found = re.search(r"You are \*\*client (\d+)\*\*", str(m.get("props", {})
+                                                            .get("content", "")))
+        if found:
+            return int(found.group(1))
+    return None
+
+
+class _Reloader:
+    """A page reloaded over and over: connect, receive the scene, stay a moment, leave."""
+
+    def __init__(self, url: str, arms: Sequence[str], rng: np.random.Generator,
+                 stop: threading.Event) -> None:
+        self.url, self.arms, self.rng, self.stop = url, tuple(arms), rng, stop
+        self.reloads = 0
+        self.non_finite = 0
+        self.error = ""
+        self._thread = threading.Thread(target=self._run, name="soak-reloader", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self, timeout_s: float) -> None:
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        try:
+            while not self.stop.is_set():
+                client = _connect(self.url, self.arms)
+                try:
+                    self.reloads += 1
+                    self.stop.wait(float(self.rng.uniform(*RELOAD_HOLD_S)))
+                finally:
+                    self.non_finite += len(client.non_finite)
+                    client.close()
+        except Exception as exc:
+            if not self.stop.is_set():
+                self.error = f"{type(exc).__name__}: {exc}"
 
 
 def drag_goal(rng: np.random.Generator, lay: DragLayout, pose_of: Callable[[str], pin.SE3]
@@ -531,6 +690,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
                   control=config.control)
     clients: list[WireClient] = []
     draggers: list[_Dragger] = []
+    reloaders: list[_Reloader] = []
     stop = threading.Event()
     t_start = time.monotonic()
     load_start = os.getloadavg()[0]
@@ -600,14 +760,21 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         base_rates = _rates(base)
         report.baseline_hz = float(np.mean(base_rates)) if base_rates else math.nan
 
-        # Phase 2: every client connected, the draggers dragging.
-        while len(clients) < config.clients:
+        # Phase 2: every client connected, the draggers dragging, the reloaders reloading.
+        while len(clients) < config.clients - config.reloaders:
             clients.append(_connect(app.url, layout.arms))
         rss_start_server = rss_kb(os.getpid())
+        lands = _LandCheck(app)
         for k in range(config.draggers):
-            d = _Dragger(clients[k], layout, np.random.default_rng([config.seed, k]), stop)
+            d = _Dragger(clients[k], layout, np.random.default_rng([config.seed, k]), stop,
+                         lands)
             draggers.append(d)
             d.start()
+        for k in range(config.reloaders):
+            r = _Reloader(app.url, layout.arms, np.random.default_rng([config.seed, 1000 + k]),
+                          stop)
+            reloaders.append(r)
+            r.start()
         report.rss_server_kb = (rss_start_server, 0)
         report.rss_control_kb = (rss_kb(report.control_pid), 0)
         loaded: list[tuple[float, int]] = []
@@ -631,6 +798,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         stop.set()
         for d in draggers:
             d.join(10.0)
+        for r in reloaders:
+            r.join(CONNECT_TIMEOUT_S)
         time.sleep(SETTLE_S)
         settle_from = time.monotonic()
         while (loop.snapshot.stats.invariants.wall_s < settle_from
@@ -655,7 +824,16 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             report.updates_sent += d.updates
             if d.error:
                 report.problems.append(f"a dragging client failed: {d.error}")
-        report.client_non_finite = sum(len(c.non_finite) for c in clients)
+        report.free_drags, report.free_drags_landed = lands.started, lands.landed
+        if lands.missed:
+            report.problems.append(f"{lands.started - lands.landed} drag(s) of a free tool did "
+                                   f"not land; first: {lands.missed[0]}")
+        for r in reloaders:
+            report.reloads += r.reloads
+            report.client_non_finite += r.non_finite
+            if r.error:
+                report.problems.append(f"a reloading client failed: {r.error}")
+        report.client_non_finite += sum(len(c.non_finite) for c in clients)
         report.client_disconnects = sum(1 for c in clients if c.closed)
         if report.client_non_finite:
             first = next(c.non_finite[0] for c in clients if c.non_finite)
@@ -673,6 +851,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         stop.set()
         for d in draggers:
             d.join(10.0)
+        for r in reloaders:
+            r.join(CONNECT_TIMEOUT_S)
         for c in clients:
             c.close()
         app.stop()
@@ -695,14 +875,15 @@ def _check_alive(app: LiveApp, report: SoakReport) -> None:
 
 def main(minutes: float, clients: int = DEFAULT_CLIENTS, draggers: int = DEFAULT_DRAGGERS,
          seed: int = 0, scenario: Path = DEFAULT_SCENARIO, overrides: Sequence[str] = (),
-         as_json: bool = False, control: Literal["process", "thread"] = "process") -> int:
+         as_json: bool = False, control: Literal["process", "thread"] = "process",
+         reloaders: int = 0) -> int:
     """The ``soak`` command: run, print the summary (or one JSON object).
 
     Returns:
         0 if every invariant held and the app kept serving, 1 otherwise.
     """
     config = SoakConfig(minutes * 60.0, clients, draggers, seed, Path(scenario),
-                        tuple(overrides), control)
+                        tuple(overrides), control, reloaders)
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr if as_json else sys.stdout, flush=True)
