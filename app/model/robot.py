@@ -169,6 +169,13 @@ class ArmModel:
         """Joints the controller drives: the arm's, then tool pitch and yaw."""
         return self.nq - 1
 
+    def driven_joint_label(self, k: int) -> str:
+        """A name a user knows for driven joint ``k`` (0-based): ``joint 1`` .. ``joint
+        n_arm`` of the arm, then ``wrist pitch`` and ``wrist yaw`` of the tool."""
+        if 0 <= k < self.n_arm:
+            return f"joint {k + 1}"
+        return {self.n_arm: "wrist pitch", self.n_arm + 1: "wrist yaw"}.get(k, f"joint {k + 1}")
+
     @property
     def grasp_index(self) -> int:
         """Index of the grasp (jaw half-opening) in ``q``."""

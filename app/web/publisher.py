@@ -96,7 +96,7 @@ class ScenePublisher:
                     with self.server.atomic():
                         self.panel.update_numbers(snap, self.stats())
                         self.panel.update_status(
-                            compose_status(snap, unreachable, self.slot.notice()))
+                            compose_status(snap, unreachable, self.slot.notice(), monitor))
                 if t0 >= next_plots:
                     next_plots = t0 + PLOTS_PERIOD_S
                     with self.server.atomic():

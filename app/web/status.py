@@ -49,16 +49,30 @@ def _blocker(snap: Snapshot, i: int) -> str:
                 if q[k] - arm.q_lower[k] < JOINT_LIMIT_NEAR_RAD
                 or arm.q_upper[k] - q[k] < JOINT_LIMIT_NEAR_RAD]
     if at_limit:
-        return "joint limits have priority (joint " + ", ".join(str(k + 1) for k in at_limit) + ")"
+        label = getattr(arm, "driven_joint_label", lambda k: f"joint {k + 1}")
+        return "joint limits have priority (" + ", ".join(label(k) for k in at_limit) + ")"
     return "the RCM and insertion limits have priority"
 
 
+AVOID_MEMORY_S = 1.0
+"""An arm that avoided (beta > 0) within this much simulated time is reported as
+avoiding, not as unreachable [s]: beta falls to 0 for a cycle whenever the tool has
+been pushed just out of the activation distance."""
+PAIR_HYSTERESIS_M = 1e-3
+"""The AVOIDING line keeps the pair it named unless another is nearer by this [m]
+(two pairs a fraction of a millimetre apart made it flip every few seconds)."""
+
+
 class ReachMonitor:
-    """Tells, per arm, whether the tip error has settled above tolerance."""
+    """Tells, per arm, whether the tip error has settled above tolerance (and the arm
+    has not been avoiding an obstacle meanwhile: see :data:`AVOID_MEMORY_S`)."""
 
     def __init__(self) -> None:
         self._samples: list[deque[tuple[float, float, float]]] = []
         self._key: tuple[int, int] = (-1, -1)
+        self._avoided_at: list[float] = []
+        self.shown_pair = ""
+        """The pair the last AVOIDING line named (for :data:`PAIR_HYSTERESIS_M`)."""
 
     def update(self, snap: Snapshot) -> list[bool]:
         """Feed one snapshot; returns per arm whether its target is unreachable."""
@@ -66,8 +80,12 @@ class ReachMonitor:
         if key != self._key or len(self._samples) != len(snap.arms):
             self._key = key
             self._samples = [deque() for _ in snap.arms]
+            self._avoided_at = [-math.inf] * len(snap.arms)
         out = []
-        for a, samples in zip(snap.arms, self._samples, strict=True):
+        for i, (a, samples) in enumerate(zip(snap.arms, self._samples, strict=True)):
+            if a.beta > 0.0:
+                self._avoided_at[i] = snap.sim_time_s
+            avoiding = snap.sim_time_s - self._avoided_at[i] <= AVOID_MEMORY_S
             if not samples or snap.sim_time_s > samples[-1][0]:
                 samples.append((snap.sim_time_s, a.ee_pos_error_m, a.ee_rot_error_rad))
             while len(samples) > 2 and snap.sim_time_s - samples[1][0] >= REACH_WINDOW_S:
@@ -79,16 +97,20 @@ class ReachMonitor:
                        or a.ee_pos_error_m <= REACH_TOL_M) and (
                 a.ee_rot_error_rad > (1.0 - REACH_PROGRESS) * r0
                 or a.ee_rot_error_rad <= REACH_TOL_RAD)
-            out.append(settled_window and far and stalled)
+            out.append(settled_window and far and stalled
+                       and not (avoiding and a.ee_pos_error_m > REACH_TOL_M))
         return out
 
 
-def compose_status(snap: Snapshot, unreachable: list[bool], notice: str) -> Status:
+def compose_status(snap: Snapshot, unreachable: list[bool], notice: str,
+                   monitor: ReachMonitor | None = None) -> Status:
     """The single most important message for ``snap``.
 
     Order: loading, failed solve, contact below the safety distance (whatever is
     switched on), notices (rejected inputs, load errors), unreachable targets,
-    active collision avoidance, paused, all well.
+    active collision avoidance, paused, all well.  With ``monitor`` the AVOIDING line
+    keeps naming the same pair while it stays within :data:`PAIR_HYSTERESIS_M` of
+    the nearest.
     """
     names = [a.name for a in snap.scene.arms]
     if snap.loading:
@@ -123,6 +145,11 @@ def compose_status(snap: Snapshot, unreachable: list[bool], notice: str) -> Stat
                    for k, b in enumerate(snap.betas) if b > 0.0 and k < len(labels))
     if pairs:
         d, label, beta = pairs[0]
+        if monitor is not None:
+            kept = next((p for p in pairs if p[1] == monitor.shown_pair), None)
+            if kept is not None and kept[0] - d < PAIR_HYSTERESIS_M:
+                d, label, beta = kept
+            monitor.shown_pair = label
         more = f" (+{len(pairs) - 1} more pairs)" if len(pairs) > 1 else ""
         off = [f"{n} {a.ee_pos_error_m * 1e3:.1f} mm off its target"
                for n, a in zip(names, snap.arms, strict=True)
