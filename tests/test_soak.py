@@ -187,10 +187,15 @@ def test_short_soak_holds_the_invariants() -> None:
     trace = report.window_trace
     assert len(trace) == report.windows
     assert all(a[0] < b[0] for a, b in zip(trace, trace[1:], strict=False))
-    assert min(r for _, r, _ in trace) == pytest.approx(report.rate_min_hz, abs=0.1)
-    assert max(s for _, _, s in trace) == pytest.approx(report.step_ms_max, abs=1e-3)
+    assert min(w[1] for w in trace) == pytest.approx(report.rate_min_hz, abs=0.1)
+    assert max(w[2] for w in trace) == pytest.approx(report.step_ms_max, abs=1e-3)
+    # the host's steal share of each window, from /proc/stat: a fraction
+    assert all(0.0 <= w[3] <= 1.0 for w in trace)
+    low = [w[1] for w in trace if w[3] < 0.1]
+    assert report.min_low_steal_hz == (pytest.approx(min(low)) if low else report.min_low_steal_hz)
+    assert len(report.high_steal_windows) + len(low) == len(trace)
     floor = 0.9 * report.target_hz
-    assert report.slow_windows == sum(1 for _, r, _ in trace if r < floor)
+    assert report.slow_windows == sum(1 for w in trace if w[1] < floor)
     assert report.to_dict()["rate_hz"]["below_90_percent_of_target"] == report.slow_windows
     assert json.loads(json.dumps(report.to_dict()))["ok"] is True
     # CPU accounting: the control process computes every cycle, so each costs CPU,
@@ -198,7 +203,7 @@ def test_short_soak_holds_the_invariants() -> None:
     # share, bounded by the 2 cores); the server works in both phases.
     idle, loaded = report.control_cpu_ms_per_cycle
     for per_cycle in (idle, loaded):
-        assert 0.0 < per_cycle < 2.0 * 1e3 / min(r for _, r, _ in trace)
+        assert 0.0 < per_cycle < 2.0 * 1e3 / min(w[1] for w in trace)
     assert all(0.0 < c <= os.cpu_count() for c in report.server_cpu_cores)
     assert report.to_dict()["cpu"]["control_ms_per_cycle"]["loaded"] == pytest.approx(loaded)
     assert any(line.startswith("CPU: control process") for line in report.lines())
@@ -216,8 +221,9 @@ def test_soak_command_prints_one_json_object() -> None:
     assert set(out["rate_hz"]) >= {"mean", "min", "baseline_one_idle_client"}
     assert out["rss_kb"]["control"]["start"] > 0
     per = out["rate_hz"]["per_window"]
-    assert per["columns"] == ["t_s", "rate_hz", "step_ms_max"]
+    assert per["columns"] == ["t_s", "rate_hz", "step_ms_max", "steal"]
     assert len(per["rows"]) == out["rate_hz"]["windows"]
+    assert "min_low_steal" in out["rate_hz"] and 0.0 <= out["steal"]["mean"] <= 1.0
 
 
 @pytest.mark.parametrize("args", [["--minutes", "0"], ["--clients", "2", "--draggers", "3"],

@@ -65,6 +65,9 @@ PAUSE_S = (0.0, 0.4)
 """Range of the pause between two drags of one client [s]."""
 SAMPLE_PERIOD_S = 1.0
 """Period of the rate and counter samples [s] (the rate windows)."""
+HIGH_STEAL = 0.1
+"""A rate window in which the host took at least this share of the machine's CPU time
+(``/proc/stat``'s steal column) is reported apart: the rate goal is for the others."""
 SLOW_WINDOW_FRACTION = 0.9
 """A rate window below this fraction of the target rate is counted as slow (900 Hz
 of 1 kHz)."""
@@ -156,9 +159,11 @@ class SoakReport:
     QP solves) -- to tell a slow solve from a preempted thread or a late wake-up."""
     step_ms_max: float = math.nan
     """Largest controller step time seen in any loaded window [ms]."""
-    window_trace: list[tuple[float, float, float]] = field(default_factory=list)
+    window_trace: list[tuple[float, float, float, float]] = field(default_factory=list)
     """Every loaded window, in order: (end [s since start], rate [Hz], largest
-    controller step [ms]) -- a stall is found by its time and its step."""
+    controller step [ms], the host's steal share of the machine's CPU time in it
+    (:func:`cpu_steal`; NaN where ``/proc/stat`` has no steal column)) -- a stall is
+    found by its time and its step, and told apart from the host taking the CPU."""
     invariants: InvariantSummary | None = None
     drags: dict[str, int] = field(default_factory=dict)
     updates_sent: int = 0
@@ -179,6 +184,8 @@ class SoakReport:
     """CPU time of the server process (viser, the publisher and the simulated
     clients) per wall second, (idle, loaded) [cores]; with the loop in a thread it
     includes the loop."""
+    steal_mean: float = math.nan
+    """The host's steal share of the machine's CPU time over the loaded phase."""
     free_drags: int = 0
     """Target drags of a tool that was free when they started."""
     free_drags_landed: int = 0
@@ -196,7 +203,18 @@ class SoakReport:
     def slow_windows(self) -> int:
         """Loaded windows below :data:`SLOW_WINDOW_FRACTION` of the target rate."""
         floor = SLOW_WINDOW_FRACTION * self.target_hz
-        return sum(1 for _, rate, _ in self.window_trace if rate < floor)
+        return sum(1 for w in self.window_trace if w[1] < floor)
+
+    @property
+    def min_low_steal_hz(self) -> float:
+        """The slowest loaded window whose steal share is below :data:`HIGH_STEAL`."""
+        rates = [w[1] for w in self.window_trace if not w[3] >= HIGH_STEAL]
+        return float(min(rates)) if rates else math.nan
+
+    @property
+    def high_steal_windows(self) -> list[tuple[float, float, float, float]]:
+        """The loaded windows in which the host took at least :data:`HIGH_STEAL`."""
+        return [w for w in self.window_trace if w[3] >= HIGH_STEAL]
 
     @property
     def rate_ratio(self) -> float:
@@ -226,8 +244,13 @@ class SoakReport:
                         "loaded_over_baseline": self.rate_ratio,
                         "slowest_windows": list(self.slowest_windows),
                         "below_90_percent_of_target": self.slow_windows,
-                        "per_window": {"columns": ["t_s", "rate_hz", "step_ms_max"],
+                        "min_low_steal": self.min_low_steal_hz,
+                        "high_steal_windows": {
+                            "columns": ["t_s", "rate_hz", "step_ms_max", "steal"],
+                            "rows": [list(w) for w in self.high_steal_windows]},
+                        "per_window": {"columns": ["t_s", "rate_hz", "step_ms_max", "steal"],
                                        "rows": [list(w) for w in self.window_trace]}},
+            "steal": {"mean": self.steal_mean, "high_steal_threshold": HIGH_STEAL},
             "step_ms_max": self.step_ms_max,
             "invariants": None if inv is None else {
                 k: v for k, v in inv._asdict().items() if k != "wall_s"},
@@ -293,6 +316,10 @@ class SoakReport:
                    f"{self.updates_sent:,}; client non-finite {self.client_non_finite}, "
                    f"disconnects {self.client_disconnects}; publisher errors "
                    f"{self.publisher_errors}")
+        high = self.high_steal_windows
+        out.append(f"host steal: {100 * self.steal_mean:.1f} % of the CPU time; "
+                   f"{len(high)} window(s) at >= {100 * HIGH_STEAL:.0f} % steal (reported apart); "
+                   f"slowest window below that {self.min_low_steal_hz:.1f} Hz")
         out.append(f"drags of a free tool {self.free_drags:,}, landed "
                    f"{self.free_drags_landed:,}; reloads {self.reloads:,} by "
                    f"{c.reloaders} reloading client(s)")
@@ -644,6 +671,26 @@ def _page_served(host: str, port: int) -> bool:
         return False
 
 
+def cpu_steal() -> tuple[int, int]:
+    """The machine's (steal, total) CPU time in clock ticks from ``/proc/stat`` (the
+    ``cpu`` line; steal is the 8th value: time the hypervisor ran something else
+    while this VM wanted the CPU); (0, 0) where it cannot be read."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return 0, 0
+    if not fields or fields[0] != "cpu" or len(fields) < 9:
+        return 0, 0
+    values = [int(v) for v in fields[1:9]]
+    return values[7], sum(values)
+
+
+def _steal_share(a: tuple[int, int], b: tuple[int, int]) -> float:
+    total = b[1] - a[1]
+    return (b[0] - a[0]) / total if total > 0 else math.nan
+
+
 def _rates(samples: Sequence[tuple[float, int]]) -> list[float]:
     """Cycle rates [Hz] between consecutive (clock [s], cycles) samples."""
     out = []
@@ -654,7 +701,8 @@ def _rates(samples: Sequence[tuple[float, int]]) -> list[float]:
 
 
 def _slowest(report: SoakReport, rates: list[float],
-             window_stats: list[tuple[float, float, float, str]], keep: int = 5) -> None:
+             window_stats: list[tuple[float, float, float, str, tuple[int, int]]],
+             keep: int = 5) -> None:
     """Fill ``report.slowest_windows`` and ``step_ms_max`` from the loaded phase.
 
     ``window_stats[k]`` was sampled at the end of rate window ``k - 1``; the loop's
@@ -666,8 +714,13 @@ def _slowest(report: SoakReport, rates: list[float],
     if not ends:
         return
     report.step_ms_max = float(max(end[1] for end in ends))
-    report.window_trace = [(round(float(end[0]), 3), round(float(rate), 1), round(float(end[1]), 3))
-                           for end, rate in zip(ends, rates, strict=False)]
+    starts = window_stats[:len(ends)]
+    report.window_trace = [
+        (round(float(end[0]), 3), round(float(rate), 1), round(float(end[1]), 3),
+         round(_steal_share(start[4], end[4]), 4))
+        for start, end, rate in zip(starts, ends, rates, strict=False)]
+    if len(window_stats) > 1:
+        report.steal_mean = _steal_share(window_stats[0][4], window_stats[-1][4])
     order = np.argsort(rates[:len(ends)])[:keep]
     report.slowest_windows = [
         {"t_s": ends[k][0], "rate_hz": float(rates[k]), "step_ms_max": ends[k][1],
@@ -707,12 +760,13 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.target_hz = 1.0 / float(scene.scenario.dt_s)
         clients.append(_connect(app.url, layout.arms))
 
-        window_stats: list[tuple[float, float, float, str]] = []  # t, step, wake, trace
+        # t, step, wake, trace, (steal, total) ticks
+        window_stats: list[tuple[float, float, float, str, tuple[int, int]]] = []
 
         def sample() -> tuple[float, int]:
             stats = loop.snapshot.stats
             window_stats.append((time.monotonic() - t_start, stats.step_ms_max,
-                                 stats.wake_late_ms_max, stats.slowest_step))
+                                 stats.wake_late_ms_max, stats.slowest_step, cpu_steal()))
             inv = stats.invariants
             return inv.wall_s, inv.cycles
 
