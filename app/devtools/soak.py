@@ -390,7 +390,33 @@ class DragLayout:
     obstacles: tuple[str, ...]
 
 
-class _Dragger:
+class _SimulatedUser:
+    """A simulated user on a thread of its own until ``stop`` is set; a failure that is
+    not the stop is kept in :attr:`error`."""
+
+    def __init__(self, stop: threading.Event, name: str) -> None:
+        self.stop = stop
+        self.error = ""
+        self._thread = threading.Thread(target=self._guarded, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self, timeout_s: float) -> None:
+        self._thread.join(timeout_s)
+
+    def _guarded(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # a closed connection, reported by the soak
+            if not self.stop.is_set():
+                self.error = f"{type(exc).__name__}: {exc}"
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+
+class _Dragger(_SimulatedUser):
     """One simulated user: drags random gizmo poses until stopped, on its own thread.
 
     Args:
@@ -402,32 +428,20 @@ class _Dragger:
 
     def __init__(self, client: WireClient, layout: DragLayout, rng: np.random.Generator,
                  stop: threading.Event, lands: _LandCheck | None = None) -> None:
+        super().__init__(stop, "soak-dragger")
         self.client = client
         self.layout = layout
         self.rng = rng
-        self.stop = stop
         self.lands = lands
         self.drags: dict[str, int] = {}
         self.updates = 0
-        self.error = ""
-        self._thread = threading.Thread(target=self._run, name="soak-dragger", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def join(self, timeout_s: float) -> None:
-        self._thread.join(timeout_s)
 
     def _run(self) -> None:
-        try:
-            while not self.stop.is_set():
-                name, kind, position, wxyz = self._goal()
-                self.drags[kind] = self.drags.get(kind, 0) + 1
-                self._drag(name, position, wxyz)
-                self.stop.wait(float(self.rng.uniform(*PAUSE_S)))
-        except Exception as exc:  # a closed connection, reported by the soak
-            if not self.stop.is_set():
-                self.error = f"{type(exc).__name__}: {exc}"
+        while not self.stop.is_set():
+            name, kind, position, wxyz = self._goal()
+            self.drags[kind] = self.drags.get(kind, 0) + 1
+            self._drag(name, position, wxyz)
+            self.stop.wait(float(self.rng.uniform(*PAUSE_S)))
 
     def _goal(self) -> tuple[str, str, np.ndarray, np.ndarray]:
         return drag_goal(self.rng, self.layout, self.client.world_pose)
@@ -550,36 +564,25 @@ def server_client_id(client: WireClient) -> int | None:
     return None
 
 
-class _Reloader:
+class _Reloader(_SimulatedUser):
     """A page reloaded over and over: connect, receive the scene, stay a moment, leave."""
 
     def __init__(self, url: str, arms: Sequence[str], rng: np.random.Generator,
                  stop: threading.Event) -> None:
-        self.url, self.arms, self.rng, self.stop = url, tuple(arms), rng, stop
+        super().__init__(stop, "soak-reloader")
+        self.url, self.arms, self.rng = url, tuple(arms), rng
         self.reloads = 0
         self.non_finite = 0
-        self.error = ""
-        self._thread = threading.Thread(target=self._run, name="soak-reloader", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def join(self, timeout_s: float) -> None:
-        self._thread.join(timeout_s)
 
     def _run(self) -> None:
-        try:
-            while not self.stop.is_set():
-                client = _connect(self.url, self.arms)
-                try:
-                    self.reloads += 1
-                    self.stop.wait(float(self.rng.uniform(*RELOAD_HOLD_S)))
-                finally:
-                    self.non_finite += len(client.non_finite)
-                    client.close()
-        except Exception as exc:
-            if not self.stop.is_set():
-                self.error = f"{type(exc).__name__}: {exc}"
+        while not self.stop.is_set():
+            client = _connect(self.url, self.arms)
+            try:
+                self.reloads += 1
+                self.stop.wait(float(self.rng.uniform(*RELOAD_HOLD_S)))
+            finally:
+                self.non_finite += len(client.non_finite)
+                client.close()
 
 
 def drag_goal(rng: np.random.Generator, lay: DragLayout, pose_of: Callable[[str], pin.SE3]
