@@ -93,3 +93,35 @@ def test_thirty_pages_that_never_answer_leave_the_next_drag_unblocked() -> None:
         finally:
             for c in silent:
                 c.close()
+
+
+def _own_line(client: WireClient) -> str:
+    import re
+
+    for m in client.gui_values():
+        props = m.get("props", {})
+        text = str(props.get("_markdown", props.get("content", "")))
+        if re.search(r"You are \*\*client \d+\*\*", text):
+            return text
+    return ""
+
+
+def test_the_own_line_follows_what_the_client_holds() -> None:
+    """'released left' gives way to 'you hold left' as soon as a drag takes the tool
+    again (it stayed until the next button press)."""
+    with running_app() as app:
+        page = connect_client(app, NAMES, BAIL_OUT_S)
+        try:
+            assert page.wait_for(lambda c: "you hold no tool" in _own_line(c), BAIL_OUT_S), \
+                _own_line(page)
+            _drag(page, "left", np.array([0.0, 0.003, 0.0]))
+            assert page.wait_for(lambda c: "you hold left" in _own_line(c), BAIL_OUT_S), \
+                _own_line(page)
+            page.set_gui("Release left", True)
+            assert page.wait_for(lambda c: "released left" in _own_line(c), BAIL_OUT_S), \
+                _own_line(page)
+            _drag(page, "left", np.array([0.0, -0.003, 0.0]))
+            assert page.wait_for(lambda c: "you hold left" in _own_line(c), BAIL_OUT_S), \
+                _own_line(page)
+        finally:
+            page.close()

@@ -557,8 +557,9 @@ def server_client_id(client: WireClient) -> int | None:
     import re
 
     for m in client.gui_values():
-        found = re.search(r"You are \*\*client (\d+)\*\*", str(m.get("props", {})
-                                                            .get("content", "")))
+        props = m.get("props", {})
+        found = re.search(r"You are \*\*client (\d+)\*\*",
+                          str(props.get("_markdown", props.get("content", ""))))
         if found:
             return int(found.group(1))
     return None

@@ -104,6 +104,8 @@ def _assign(handle: Any, value: object) -> None:
     handle.value = value
 
 
+WHO_MESSAGE_S = 5.0
+"""How long a client's own line shows its last action's answer before what it holds [s]."""
 ENTRY_DIGITS_MM = 2
 """Decimals of the target position fields [mm]."""
 ENTRY_DIGITS_DEG = 1
@@ -291,7 +293,11 @@ class Panel:
         self._plots: dict[str, viser.GuiUplotHandle] = {}
         self._plot_arms: tuple[str, ...] | None = None
         """Arm names the per-arm plots have series for (rebuilt when they change)."""
-        self._clients_lock = threading.Lock()
+        self._clients_lock = threading.RLock()
+        self._said: dict[int, tuple[str, float, tuple[str, ...]]] = {}
+        """Per client: its last action's answer, when [s, monotonic] and what it held
+        then."""
+        self._who_shown: dict[int, str] = {}
         self._clients: dict[int, tuple[viser.ClientHandle, Any, Any, list[Any]]] = {}
         """Per connected client: its handle, its "Your control" folder, its status line
         and its per-tool buttons (rebuilt when the scene's tools change)."""
@@ -668,7 +674,7 @@ class Panel:
                     ok, message = roles.enter_code(cid, str(code.value),
                                                    remote_address(self.server, cid))
                     _assign(code, "")
-                    who.content = f"You are **client {cid}**: {message}."
+                    self._say(cid, message)
                     if not ok:
                         print(f"access: client {cid}: {message}", file=sys.stderr, flush=True)
 
@@ -680,6 +686,41 @@ class Panel:
         """Forget a disconnected client's controls."""
         with self._clients_lock:
             self._clients.pop(client.client_id, None)
+            self._said.pop(client.client_id, None)
+            self._who_shown.pop(client.client_id, None)
+
+    def _say(self, cid: int, message: str) -> None:
+        """Show ``message`` in client ``cid``'s own line for :data:`WHO_MESSAGE_S`, or
+        until what it holds changes, then what it holds (:meth:`_refresh_who`)."""
+        held = self._held_by(cid, self.roles.holders())
+        with self._clients_lock:
+            self._said[cid] = (message, time.monotonic(), held)
+        self._refresh_who(only=cid)
+
+    def _held_by(self, cid: int, holders: Sequence[int | None]) -> tuple[str, ...]:
+        return tuple(t for t, h in zip(self.roles.tools, holders, strict=False) if h == cid)
+
+    def _refresh_who(self, only: int | None = None) -> None:
+        """Every client's own line: who it is and what it holds now (a take-over by a
+        drag, a release, the idle timeout, a scenario switch), or its last action's
+        answer for a few seconds."""
+        holders = self.roles.holders()
+        now = time.monotonic()
+        with self._clients_lock:
+            entries = [(c, e[2]) for c, e in self._clients.items() if only in (None, c)]
+            for cid, who in entries:
+                said = self._said.get(cid)
+                held = self._held_by(cid, holders)
+                if said is not None and now - said[1] < WHO_MESSAGE_S and said[2] == held:
+                    state = said[0]
+                elif not self.roles.authorized(cid):
+                    state = "enter the access code to take control"
+                else:
+                    state = f"you hold {', '.join(held)}" if held else "you hold no tool"
+                text = f"You are **client {cid}**: {state}."
+                if self._who_shown.get(cid) != text:
+                    self._who_shown[cid] = text
+                    who.content = text
 
     def _rebuild_tool_buttons(self) -> None:
         """Every client's tool buttons, for the tools of the running scene."""
@@ -709,7 +750,7 @@ class Panel:
     def _make_take(self, tool: int, cid: int, who: Any) -> Callable[[Any], Any]:
         async def on_click(event: viser.GuiEvent[Any]) -> None:
             _, message = self.roles.take_over(tool, cid)
-            who.content = f"You are **client {cid}**: {message}."
+            self._say(cid, message)
             while self.roles.notices:
                 self.slot.notify(self.roles.notices.popleft())
         return on_click
@@ -718,8 +759,7 @@ class Panel:
         async def on_click(event: viser.GuiEvent[Any]) -> None:
             name = self.roles.tools[tool] if tool < len(self.roles.tools) else "?"
             done = self.roles.release(tool, cid)
-            who.content = (f"You are **client {cid}**: "
-                           + (f"released {name}." if done else f"you do not hold {name}."))
+            self._say(cid, f"released {name}" if done else f"you do not hold {name}")
         return on_click
 
     # ------------------------------------------------------------- showing
@@ -795,6 +835,7 @@ class Panel:
         self._snap = snap
         self._run_state(snap)
         self._refresh_entry()
+        self._refresh_who()
         names = [f"{a.name} ({arm_colour(i).name})" for i, a in enumerate(snap.scene.arms)]
         rows = ["| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
 
