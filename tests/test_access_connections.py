@@ -125,3 +125,19 @@ def test_the_own_line_follows_what_the_client_holds() -> None:
                 _own_line(page)
         finally:
             page.close()
+
+
+def test_a_refused_drag_says_who_holds_the_tool() -> None:
+    with running_app() as app:
+        a = connect_client(app, NAMES, BAIL_OUT_S)
+        b = connect_client(app, NAMES, BAIL_OUT_S)
+        try:
+            _drag(a, "left", np.array([0.0, 0.003, 0.0]))
+            assert a.wait_for(lambda c: "you hold left" in _own_line(c), BAIL_OUT_S)
+            holder = app.roles.holders()[0]
+            _drag(b, "left", np.array([0.0, -0.003, 0.0]))
+            assert b.wait_for(lambda c: f"left is held by client {holder}" in _own_line(c),
+                              BAIL_OUT_S), _own_line(b)
+        finally:
+            a.close()
+            b.close()

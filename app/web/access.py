@@ -146,6 +146,7 @@ class OperatorRoles:
         self._holds: list[_Hold | None] = [None] * len(self.tools)
         self._authorized: set[int] = set()
         self._limits: dict[str, _Limit] = {}
+        self._refusals: dict[int, tuple[int, int, float]] = {}
         self._global: deque[float] = deque()
         self._global_locked_until = 0.0
         self.ignored = [0] * len(self.tools)
@@ -242,6 +243,7 @@ class OperatorRoles:
                 hold.last_s = now
                 return True
             self.ignored[tool] += 1
+            self._refusals[client] = (tool, hold.client, now)
             return False
 
     def may_move_shared(self, client: int | None) -> bool:
@@ -276,12 +278,22 @@ class OperatorRoles:
             self._holds[tool] = None
             return True
 
+    def last_refusal(self, client: int, within_s: float) -> tuple[str, int] | None:
+        """The tool ``client`` last tried to move while another client held it, and
+        that holder, if it was within ``within_s`` [s]."""
+        with self._lock:
+            got = self._refusals.get(client)
+        if got is None or self.clock() - got[2] > within_s or got[0] >= len(self.tools):
+            return None
+        return self.tools[got[0]], got[1]
+
     def disconnect(self, client: int) -> None:
         """``client`` left: its tools are free, its authorization is gone."""
         with self._lock:
             self._holds = [None if h is not None and h.client == client else h
                            for h in self._holds]
             self._authorized.discard(client)
+            self._refusals.pop(client, None)
 
     def release_all(self) -> None:
         """Every tool free (a scenario switch)."""

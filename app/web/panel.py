@@ -711,8 +711,12 @@ class Panel:
             for cid, who in entries:
                 said = self._said.get(cid)
                 held = self._held_by(cid, holders)
+                refused = self.roles.last_refusal(cid, WHO_MESSAGE_S)
                 if said is not None and now - said[1] < WHO_MESSAGE_S and said[2] == held:
                     state = said[0]
+                elif refused is not None and refused[0] not in held:
+                    state = (f"{refused[0]} is held by client {refused[1]}: your drag did not "
+                             f"move it (Take over {refused[0]} takes it)")
                 elif not self.roles.authorized(cid):
                     state = "enter the access code to take control"
                 else:
