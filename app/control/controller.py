@@ -346,8 +346,10 @@ class HqpController:
         except SolverError as exc:
             ok, message = False, str(exc)
             dq_all = np.zeros(self.n)
+        sigmas = [trocar_arc_length(st, trocar)
+                  for st, trocar in zip(self.states, cfg.trocars_m, strict=True)]
         if ok and self.tasks.insertion_limits:
-            dq_all = self._keep_insertion(q, dq_all, batch)
+            dq_all = self._keep_insertion(q, dq_all, batch, sigmas)
         t4 = time.perf_counter()
 
         rcm_error = (self._rcm_task.error_m if self._rcm_task is not None
@@ -357,8 +359,7 @@ class HqpController:
             ArmReport(float(cfg.ee_pos_error_m[i]), float(cfg.ee_rot_error_rad[i]),
                       float(rcm_error[i]), float(cfg.manipulability[i]),
                       float(cfg.beta_arm[i]), float(cfg.min_distance_m[i]),
-                      float(cfg.min_margin_m[i]),
-                      trocar_arc_length(self.states[i], cfg.trocars_m[i]))
+                      float(cfg.min_margin_m[i]), sigmas[i])
             for i in range(self.n_arms)
         ]
         phases = {
@@ -374,10 +375,11 @@ class HqpController:
                           batch, cfg.betas, ok, message, levels, phases, contacts,
                           self._fov_task.reports if self._fov_task is not None else [])
 
-    def _keep_insertion(self, q: list[np.ndarray], dq_all: np.ndarray,
-                        batch: PairBatch) -> np.ndarray:
+    def _keep_insertion(self, q: list[np.ndarray], dq_all: np.ndarray, batch: PairBatch,
+                        sigmas: list[float]) -> np.ndarray:
         """Scale the step so that no trocar passes an insertion bound on the exact
-        kinematics (:func:`app.limits.insertion.insertion_step_fraction`).
+        kinematics (:func:`app.limits.insertion.insertion_step_fraction`); ``sigmas``:
+        each trocar's arc length at ``q`` [m].
 
         Only arms within :data:`~app.limits.insertion.INFLUENCE_M` of a bound are
         checked.  An arm's step is scaled alone unless it is near another arm (a
@@ -388,8 +390,8 @@ class HqpController:
         t = self.tasks
         lo, hi = t.shaft_trocar_min_m, t.shaft_trocar_max_m
         fractions = np.ones(self.n_arms)
-        for i, (st, trocar) in enumerate(zip(self.states, self.config.trocars_m, strict=True)):
-            sigma = trocar_arc_length(st, trocar)
+        for i, (st, trocar, sigma) in enumerate(zip(self.states, self.config.trocars_m, sigmas,
+                                                    strict=True)):
             if lo + INFLUENCE_M < sigma < hi - INFLUENCE_M:
                 continue
             dq_i = dq_all[self._block(i)]

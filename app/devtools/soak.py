@@ -526,12 +526,18 @@ class _LandCheck:
                 self._dragging.pop(arm, None)
 
     def _accepted(self, arm: int, last_m: np.ndarray) -> bool:
-        from app.runtime.inputs import MAX_TARGET_DISTANCE_M
+        """Whether the app's own input check takes this position (the drags' poses are
+        unit quaternions, so only the position can be refused)."""
+        from app.runtime.inputs import InvalidInput, validate_pose
 
         loop = self.app.loop
         assert loop is not None
         trocar = np.asarray(loop.snapshot.scene.scenario.arms[arm].trocar_m, float)
-        return float(np.linalg.norm(last_m - trocar)) <= MAX_TARGET_DISTANCE_M
+        try:
+            validate_pose(last_m, (1.0, 0.0, 0.0, 0.0), trocar)
+        except InvalidInput:
+            return False
+        return True
 
     def _count(self, arm: int, last_m: np.ndarray) -> None:
         loop = self.app.loop

@@ -138,11 +138,12 @@ class OriginPolicy:
         if origin is None:
             return True  # not a browser page
         try:
-            o = urlsplit(normalise_origin(origin))
+            normal = normalise_origin(origin)
         except ValueError:
             return False  # "null", garbage
-        if normalise_origin(origin) in self.extra:
+        if normal in self.extra:
             return True
+        o = urlsplit(normal)
         o_host = (o.hostname or "").lower()
         o_port = o.port or _DEFAULT_PORTS[o.scheme]
         if self.port is not None and o_port == self.port and o_host in self._names:
