@@ -70,7 +70,6 @@ from app.limits.insertion import (
     InsertionLimits,
     insertion_step_fraction,
     trocar_arc_jacobian,
-    trocar_arc_length,
 )
 from app.limits.joint_limits import JointLimits
 from app.limits.velocity_damper import VelocityDamper
@@ -346,8 +345,7 @@ class HqpController:
         except SolverError as exc:
             ok, message = False, str(exc)
             dq_all = np.zeros(self.n)
-        sigmas = [trocar_arc_length(st, trocar)
-                  for st, trocar in zip(self.states, cfg.trocars_m, strict=True)]
+        sigmas = cfg.trocar_arc_lengths()
         if ok and self.tasks.insertion_limits:
             dq_all = self._keep_insertion(q, dq_all, batch, sigmas)
         t4 = time.perf_counter()
@@ -359,7 +357,7 @@ class HqpController:
             ArmReport(float(cfg.ee_pos_error_m[i]), float(cfg.ee_rot_error_rad[i]),
                       float(rcm_error[i]), float(cfg.manipulability[i]),
                       float(cfg.beta_arm[i]), float(cfg.min_distance_m[i]),
-                      float(cfg.min_margin_m[i]), sigmas[i])
+                      float(cfg.min_margin_m[i]), float(sigmas[i]))
             for i in range(self.n_arms)
         ]
         phases = {
@@ -376,7 +374,7 @@ class HqpController:
                           self._fov_task.reports if self._fov_task is not None else [])
 
     def _keep_insertion(self, q: list[np.ndarray], dq_all: np.ndarray, batch: PairBatch,
-                        sigmas: list[float]) -> np.ndarray:
+                        sigmas: np.ndarray) -> np.ndarray:
         """Scale the step so that no trocar passes an insertion bound on the exact
         kinematics (:func:`app.limits.insertion.insertion_step_fraction`); ``sigmas``:
         each trocar's arc length at ``q`` [m].
@@ -390,8 +388,8 @@ class HqpController:
         t = self.tasks
         lo, hi = t.shaft_trocar_min_m, t.shaft_trocar_max_m
         fractions = np.ones(self.n_arms)
-        for i, (st, trocar, sigma) in enumerate(zip(self.states, self.config.trocars_m, sigmas,
-                                                    strict=True)):
+        for i, (st, trocar) in enumerate(zip(self.states, self.config.trocars_m, strict=True)):
+            sigma = float(sigmas[i])
             if lo + INFLUENCE_M < sigma < hi - INFLUENCE_M:
                 continue
             dq_i = dq_all[self._block(i)]
