@@ -248,8 +248,9 @@ BAD_VALUES = [
     ("arms.1st={}", "arms.1st", "arm name must be a letter followed by at most 31 letters, "
      "digits, '_' or '-' (it is the arm's scene path /<name>/), got '1st'"),
     ("arms.robot=1", "arms.robot", "must be a table, got 1"),
-    ("arms.left.robot='kuka'", "arms.left.robot", "must be one of 'panda', 'ur5', got 'kuka'"),
-    ("arms.left.robot=5", "arms.left.robot", "must be one of 'panda', 'ur5', got 5"),
+    ("arms.left.robot='kuka'", "arms.left.robot",
+     "must be one of 'panda', 'ur5', 'xarm7', got 'kuka'"),
+    ("arms.left.robot=5", "arms.left.robot", "must be one of 'panda', 'ur5', 'xarm7', got 5"),
     ("arms.left=1", "arms.left", "must be a table, got 1"),
     ("arms.left.colour='red'", "arms.left.colour", "unknown key, got 'red'"),
     ("arms.left.base_position_m=[0,0]", "arms.left.base_position_m",
@@ -547,7 +548,8 @@ def test_robot_key_defaults_to_panda_and_accepts_ur5(tmp_path: Path) -> None:
 def test_unknown_robot_lists_the_known_ones(tmp_path: Path) -> None:
     path = _with_arms(tmp_path, {"left": _arm_table(0.0, "kuka")})
     message = _error(path, None)
-    assert message == (f"{path}: arms.left.robot: must be one of 'panda', 'ur5', got 'kuka'")
+    assert message == (f"{path}: arms.left.robot: must be one of 'panda', 'ur5', 'xarm7', "
+                       f"got 'kuka'")
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4])

@@ -1,8 +1,11 @@
-"""Pinocchio model of one surgical manipulator: an arm from example-robot-data + 3-DOF tool.
+"""Pinocchio model of one surgical manipulator: a serial arm + a 3-DOF tool.
 
 The arm model is chosen by name (:data:`ROBOTS`: ``"panda"``, the Franka Panda
-7-DOF without its hand, or ``"ur5"``, the Universal Robots UR5 6-DOF); the
-surgical tool (``assets/surgical_tool.urdf``) is appended at the arm's flange.
+7-DOF without its hand, ``"ur5"``, the Universal Robots UR5 6-DOF, or ``"xarm7"``,
+the UFACTORY xArm7 7-DOF, all from example-robot-data) or read from a scenario's own
+URDF (:func:`urdf_robot_kind`, checked by :mod:`app.model.urdf`); the surgical tool
+(``assets/surgical_tool.urdf``, or a tool URDF of the scenario, :func:`urdf_tool_kind`)
+is appended at the arm's flange (its mount frame), at the mount placement.
 
 Joint order in ``q`` (``nq = n_arm + 3`` entries, radians): the arm joints, then
 the tool ``pitch``, ``yaw`` and ``grasp``.  The controller drives the first
@@ -16,6 +19,8 @@ folded into the model's first joint placement, so ``data.oMf`` is ``T_world_fram
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -25,6 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.errors import ModelError
+from app.model import urdf as urdf_files
 from app.resources import assets_dir
 
 TOOL_URDF_NAME = "surgical_tool.urdf"
@@ -39,14 +45,21 @@ class RobotKind:
     """An arm model of example-robot-data that can carry the surgical tool.
 
     Attributes:
-        name: the scenario's ``arms.<name>.robot`` value.
-        urdf: URDF path below example-robot-data's ``robots`` folder.
+        name: the scenario's ``arms.<name>.robot`` value (a scenario's own URDF: its path).
+        urdf: URDF path below example-robot-data's ``robots`` folder, or an absolute
+            path (a scenario's own URDF).
         flange_frame: frame the tool is mounted on (its z axis points out of the flange).
         ready_rad: nominal posture with the flange pointing down, the seed of the
             initial IK [rad].
         drop_joints: joints removed from the URDF model (e.g. the Panda's fingers).
         drop_links: links whose visuals are not drawn (the Panda's hand: the tool
             replaces it).
+        xml: the checked URDF text of a scenario's own URDF (:mod:`app.model.urdf`);
+            empty for the built-in arms (read from ``urdf``).
+        package_dirs: folders that resolve the URDF's ``package://`` meshes (absolute;
+            the built-in arms use example-robot-data's ``share`` folder).
+        mount_xyz_m, mount_rpy_rad: the tool's placement on the flange frame.
+        continuous: driven joints that are continuous in the URDF, bounded to +-pi.
     """
 
     name: str
@@ -55,6 +68,17 @@ class RobotKind:
     ready_rad: tuple[float, ...]
     drop_joints: tuple[str, ...] = ()
     drop_links: tuple[str, ...] = ()
+    xml: str = ""
+    package_dirs: tuple[str, ...] = ()
+    mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    continuous: tuple[str, ...] = ()
+
+    @property
+    def mount(self) -> pin.SE3:
+        """The tool base's placement in the flange frame."""
+        return pin.SE3(pin.rpy.rpyToMatrix(*map(float, self.mount_rpy_rad)),
+                       np.asarray(self.mount_xyz_m, float))
 
 
 ROBOTS: dict[str, RobotKind] = {
@@ -66,6 +90,11 @@ ROBOTS: dict[str, RobotKind] = {
     # Elbow up, wrist down: the flange 0.43 m above the base, pointing at the floor.
     "ur5": RobotKind("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0",
                      (0.0, -1.571, 1.571, -1.571, -1.571, 0.0)),
+    # Elbow up, wrist down: the flange (link_eef, on link7) 0.40 m ahead of and 0.40 m
+    # above the base, its z axis at the floor (found with pinocchio, checked in
+    # tests/test_urdf_arms.py); joints 3, 5 and 7 at 0.
+    "xarm7": RobotKind("xarm7", "xarm_description/urdf/xarm7.urdf", "link_eef",
+                       (0.0, -0.2470, 0.0, 0.9095, 0.0, 1.1565, 0.0)),
 }
 """The arm models a scenario may name (``arms.<name>.robot``)."""
 DEFAULT_ROBOT = "panda"
@@ -97,6 +126,9 @@ class ToolKind:
     urdf: str
     geometry: ToolGeometry
     camera: bool = False
+    xml: str = ""
+    """A scenario's tool URDF in the app's tool layout (:func:`urdf_tool_kind`); empty
+    for the shipped tools (``urdf`` in the package's assets)."""
 
 
 TOOLS: dict[str, ToolKind] = {
@@ -199,12 +231,12 @@ def robots_dir() -> Path:
 
 
 def robot_urdf(kind: RobotKind) -> Path:
-    """The URDF of an arm model.
+    """The URDF of an arm model (a scenario's own: its absolute path).
 
     Raises:
         ModelError: the file is not installed.
     """
-    path = robots_dir() / kind.urdf
+    path = Path(kind.urdf) if Path(kind.urdf).is_absolute() else robots_dir() / kind.urdf
     if not path.is_file():  # pragma: no cover - install problem
         raise ModelError(f"{kind.name} URDF not found: {path}")
     return path
@@ -215,40 +247,153 @@ def panda_description_dir() -> Path:
     return robot_urdf(ROBOTS["panda"]).parent.parent
 
 
-_BASE_MODEL_CACHE: dict[str, pin.Model] = {}
+_BASE_MODEL_CACHE: dict[tuple[RobotKind, ToolKind], pin.Model] = {}
 
 
-def robot_kind(name: str) -> RobotKind:
-    """The :class:`RobotKind` called ``name``.
+def robot_kind(name: str | RobotKind) -> RobotKind:
+    """The :class:`RobotKind` called ``name`` (a kind is returned as it is).
 
     Raises:
         ModelError: no such arm model (the message lists the known ones).
     """
+    if isinstance(name, RobotKind):
+        return name
     try:
         return ROBOTS[name]
     except KeyError:
         raise ModelError(f"unknown robot {name!r}; known: {', '.join(sorted(ROBOTS))}") from None
 
 
+def _check_ready(name: str, ready: Sequence[float], lower: Sequence[float],
+                 upper: Sequence[float], driven: Sequence[str]) -> tuple[float, ...]:
+    if len(ready) != len(driven):
+        raise ModelError(f"ready_rad has {len(ready)} angles, the chain has {len(driven)} "
+                         f"driven joints ({', '.join(driven)})")
+    for k, (q, lo, hi) in enumerate(zip(ready, lower, upper, strict=True)):
+        if not lo <= q <= hi:
+            raise ModelError(f"ready_rad[{k}] = {q:g} is outside joint {driven[k]!r}'s range "
+                             f"[{lo:g}, {hi:g}]")
+    return tuple(float(q) for q in ready)
+
+
+def urdf_robot_kind(path: Path, mount_frame: str | None = None,
+                    mount_xyz_m: Sequence[float] = (0.0, 0.0, 0.0),
+                    mount_rpy_rad: Sequence[float] = (0.0, 0.0, 0.0),
+                    ready_rad: Sequence[float] | None = None,
+                    package_dirs: Sequence[Path] = ()) -> RobotKind:
+    """The arm model of a scenario's own URDF (``arms.<name>.urdf``).
+
+    Args:
+        path: the URDF file (absolute).
+        mount_frame: the link the tool is mounted on (default: the last link of the
+            longest chain, :func:`app.model.urdf.read_arm`).
+        mount_xyz_m, mount_rpy_rad: the tool's placement on that link.
+        ready_rad: the IK's seed posture, one angle per driven joint (default: the
+            middle of every joint's range).
+        package_dirs: folders that resolve ``package://`` meshes (absolute).
+
+    Raises:
+        ModelError: one line naming the fault (:mod:`app.model.urdf`).
+    """
+    return _urdf_robot_kind(Path(path).resolve(), mount_frame, tuple(map(float, mount_xyz_m)),
+                            tuple(map(float, mount_rpy_rad)),
+                            None if ready_rad is None else tuple(map(float, ready_rad)),
+                            tuple(str(Path(d).resolve()) for d in package_dirs))
+
+
+@functools.lru_cache(maxsize=64)
+def _urdf_robot_kind(path: Path, mount_frame: str | None, mount_xyz_m: tuple[float, ...],
+                     mount_rpy_rad: tuple[float, ...], ready_rad: tuple[float, ...] | None,
+                     package_dirs: tuple[str, ...]) -> RobotKind:
+    arm = urdf_files.read_arm(path, mount_frame)
+    ready = _check_ready(str(path), arm.middle_rad if ready_rad is None else ready_rad,
+                         arm.lower_rad, arm.upper_rad, arm.driven)
+    kind = RobotKind(str(path), str(path), arm.mount_frame, ready, drop_joints=arm.dropped,
+                     xml=arm.xml, package_dirs=package_dirs,
+                     mount_xyz_m=(mount_xyz_m[0], mount_xyz_m[1], mount_xyz_m[2]),
+                     mount_rpy_rad=(mount_rpy_rad[0], mount_rpy_rad[1], mount_rpy_rad[2]),
+                     continuous=arm.continuous)
+    _arm_tool_model(kind)  # pinocchio's own checks, once
+    return kind
+
+
+def urdf_tool_kind(path: Path, pitch_joint: str | None = None, yaw_joint: str | None = None,
+                   grasp_joint: str | None = None, tip_frame: str | None = None,
+                   radius_m: float = ToolGeometry.shaft_radius_m) -> ToolKind:
+    """The tool of a scenario's own URDF (``arms.<name>.tool_urdf``), in the app's tool
+    layout (:func:`app.model.urdf.read_tool`); its capsules have radius ``radius_m``.
+
+    Raises:
+        ModelError: one line naming the fault.
+    """
+    return _urdf_tool_kind(Path(path).resolve(), pitch_joint, yaw_joint, grasp_joint,
+                           tip_frame, float(radius_m))
+
+
+@functools.lru_cache(maxsize=64)
+def _urdf_tool_kind(path: Path, pitch: str | None, yaw: str | None, grasp: str | None,
+                    tip: str | None, radius_m: float) -> ToolKind:
+    tool = urdf_files.read_tool(path, pitch, yaw, grasp, tip)
+    geometry = ToolGeometry(shaft_length_m=tool.shaft_length_m, shaft_radius_m=radius_m,
+                            wrist_length_m=tool.wrist_length_m,
+                            jaw_length_m=tool.jaw_length_m, jaw_radius_m=radius_m)
+    return ToolKind(str(path), str(path), geometry, xml=tool.xml)
+
+
+def arm_urdf_text(kind: RobotKind) -> str:
+    """The URDF text of an arm model (a scenario's: as checked, continuous joints bounded)."""
+    if kind.xml:
+        return kind.xml
+    path = robot_urdf(kind)
+    try:
+        return path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:  # pragma: no cover - install problem
+        raise ModelError(f"{path}: cannot read the URDF: {exc}") from exc
+
+
+@functools.lru_cache(maxsize=64)
+def visual_urdf(kind: RobotKind) -> tuple[str, tuple[str, ...]]:
+    """The arm's URDF text with every mesh reference an absolute path, and the mesh
+    references that were not found (their links drawn as the collision shape, or not
+    at all: :func:`app.model.urdf.resolve_visuals`)."""
+    dirs = ([Path(d) for d in kind.package_dirs] if kind.package_dirs
+            else [robots_dir().parent.parent])
+    return urdf_files.resolve_visuals(arm_urdf_text(kind), robot_urdf(kind).parent, dirs)
+
+
+def missing_meshes(kind: RobotKind) -> tuple[str, ...]:
+    """Visual mesh references of the arm's URDF that are not found."""
+    return visual_urdf(kind)[1]
+
+
+def _tool_model(tool: ToolKind) -> pin.Model:
+    if tool.xml:
+        return urdf_files.build_model(tool.xml)
+    tool_urdf = assets_dir() / tool.urdf
+    if not tool_urdf.is_file():
+        raise ModelError(f"tool URDF not found: {tool_urdf}")
+    return pin.buildModelFromUrdf(str(tool_urdf))
+
+
 def _arm_tool_model(kind: RobotKind, tool: ToolKind | None = None) -> pin.Model:
     """The arm without its hand, the tool appended at the flange (base at origin)."""
     tool = tool or TOOLS["instrument"]
-    key = f"{kind.name}+{tool.name}"
+    key = (kind, tool)
     if key in _BASE_MODEL_CACHE:
         return _BASE_MODEL_CACHE[key]
-    arm = pin.buildModelFromUrdf(str(robot_urdf(kind)))
+    arm = (urdf_files.build_model(kind.xml) if kind.xml
+           else pin.buildModelFromUrdf(str(robot_urdf(kind))))
     if kind.drop_joints:
         drop = [arm.getJointId(n) for n in kind.drop_joints]
         arm = pin.buildReducedModel(arm, drop, pin.neutral(arm))
     if len(kind.ready_rad) != arm.nq:
         raise ModelError(f"{kind.name}: ready posture has {len(kind.ready_rad)} joints, "
                          f"the model {arm.nq}")
-    tool_urdf = assets_dir() / tool.urdf
-    if not tool_urdf.is_file():
-        raise ModelError(f"tool URDF not found: {tool_urdf}")
-    tool_model = pin.buildModelFromUrdf(str(tool_urdf))
+    if not arm.existFrame(kind.flange_frame):
+        raise ModelError(f"{kind.name}: no frame {kind.flange_frame!r} in the model")
+    tool_model = _tool_model(tool)
     flange = arm.getFrameId(kind.flange_frame)
-    model = pin.appendModel(arm, tool_model, flange, pin.SE3.Identity())
+    model = pin.appendModel(arm, tool_model, flange, kind.mount)
     if model.nq != arm.nq + TOOL_JOINTS or model.nv != model.nq:
         raise ModelError(f"{kind.name}: expected {arm.nq + TOOL_JOINTS} revolute joints in "
                          f"the arm+tool model, got nq={model.nq}, nv={model.nv}")
@@ -256,43 +401,70 @@ def _arm_tool_model(kind: RobotKind, tool: ToolKind | None = None) -> pin.Model:
     return model
 
 
+def arm_reach_m(kind: RobotKind) -> float:
+    """An upper bound of the distance from the arm's first joint to the tool base [m]:
+    the lengths of the chain's links (joint to joint, then to the flange and the mount)."""
+    model = _arm_tool_model(kind)
+    flange = model.frames[model.getFrameId(kind.flange_frame)]
+    j = int(flange.parentJoint)
+    reach = float(np.linalg.norm(flange.placement.translation)) + float(
+        np.linalg.norm(kind.mount_xyz_m))
+    while j > 0 and model.parents[j] > 0:
+        reach += float(np.linalg.norm(model.jointPlacements[j].translation))
+        j = int(model.parents[j])
+    return reach
+
+
+def first_joint_position(arm: ArmModel) -> np.ndarray:
+    """Where the arm's first joint is in the world (its shoulder) [m]."""
+    model = arm.model
+    flange = model.frames[model.getFrameId(arm.robot.flange_frame)]
+    j = int(flange.parentJoint)
+    while j > 0 and model.parents[j] > 0:
+        j = int(model.parents[j])
+    return np.asarray(model.jointPlacements[j].translation, float).copy() if j > 0 else (
+        np.asarray(arm.T_world_base.translation, float).copy())
+
+
 def link_frame_names(kind: RobotKind) -> list[str]:
     """Names of the arm's frames that carry visual meshes in its URDF (base first).
 
-    Read from the URDF's ``<link><visual>`` elements, not from a pinocchio VISUAL
-    geometry model: building that loads every mesh file (~0.8 s per robot, paid
-    at every start of the app and of its control process).
+    Read from the URDF's ``<link><visual>`` elements (a scenario's URDF: those whose
+    mesh is found or replaced, :func:`visual_urdf`), not from a pinocchio VISUAL
+    geometry model: building that loads every mesh file (~0.8 s per robot, paid at
+    every start of the app and of its control process).
 
     Raises:
         ModelError: the URDF cannot be parsed.
     """
     model = _arm_tool_model(kind)
-    path = robot_urdf(kind)
     try:
-        root = ElementTree.parse(path).getroot()
-    except (OSError, ElementTree.ParseError) as exc:
-        raise ModelError(f"{path}: cannot read the URDF: {exc}") from exc
-    with_visual = {link.get("name") for link in root.iter("link")
-                   if link.find("visual") is not None}
+        with_visual = urdf_files.visual_links(visual_urdf(kind)[0])
+    except ElementTree.ParseError as exc:
+        raise ModelError(f"{kind.urdf}: cannot read the URDF: {exc}") from exc
     frames = [f.name for f in model.frames]  # pinocchio's tree order, base first
     return [name for name in dict.fromkeys(frames)
             if name in with_visual and name not in kind.drop_links]
 
 
-def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT,
-                    tool: str = "instrument", view_angle_rad: float = 0.0) -> ArmModel:
+def build_arm_model(name: str, T_world_base: pin.SE3, robot: str | RobotKind = DEFAULT_ROBOT,
+                    tool: str | ToolKind = "instrument",
+                    view_angle_rad: float = 0.0) -> ArmModel:
     """Build the arm+tool model of arm ``name`` with its base at ``T_world_base``.
 
     Args:
-        robot: the arm model (:data:`ROBOTS`).
-        tool: the tool it carries (:data:`TOOLS`).
+        robot: the arm model (:data:`ROBOTS`, or a kind of :func:`urdf_robot_kind`).
+        tool: the tool it carries (:data:`TOOLS`, or a kind of :func:`urdf_tool_kind`).
         view_angle_rad: a laparoscope's viewing angle (0 straight, 30 deg oblique),
             the camera's optical axis turned by it about the tip's x axis.
     """
     kind = robot_kind(robot)
-    if tool not in TOOLS:
+    if isinstance(tool, ToolKind):
+        tool_kind = tool
+    elif tool in TOOLS:
+        tool_kind = TOOLS[tool]
+    else:
         raise ModelError(f"unknown tool {tool!r}; known: {', '.join(sorted(TOOLS))}")
-    tool_kind = TOOLS[tool]
     model = _arm_tool_model(kind, tool_kind).copy()
     model.name = name
     # Fold the base placement into every placement attached to the universe.
@@ -323,10 +495,10 @@ def build_arm_model(name: str, T_world_base: pin.SE3, robot: str = DEFAULT_ROBOT
     )
 
 
-_LINK_NAMES: dict[str, list[str]] = {}
+_LINK_NAMES: dict[RobotKind, list[str]] = {}
 
 
 def _link_names(kind: RobotKind) -> list[str]:
-    if kind.name not in _LINK_NAMES:
-        _LINK_NAMES[kind.name] = link_frame_names(kind)
-    return _LINK_NAMES[kind.name]
+    if kind not in _LINK_NAMES:
+        _LINK_NAMES[kind] = link_frame_names(kind)
+    return _LINK_NAMES[kind]

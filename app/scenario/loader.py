@@ -258,21 +258,24 @@ _direction = _vec3(nonzero=True, bound=1e3, unit="")
 
 
 @functools.cache
-def _robot_joints(robot: str) -> tuple[int, int, float, float]:
-    """``(arm joints, all joints, grasp lower [rad], grasp upper [rad])`` of an arm model."""
+def _robot_joints(robot: object, tool: object = None) -> tuple[int, int, float, float]:
+    """``(arm joints, all joints, grasp lower [rad], grasp upper [rad])`` of an arm model
+    (a name or a :class:`~app.model.robot.RobotKind`) with ``tool`` (default: the
+    instrument, whose grasp range holds for the shipped tools)."""
     import pinocchio as pin
 
     from app.model.robot import build_arm_model
 
-    arm = build_arm_model("probe", pin.SE3.Identity(), robot)
+    arm = build_arm_model("probe", pin.SE3.Identity(), robot,  # type: ignore[arg-type]
+                          tool if tool is not None else "instrument")  # type: ignore[arg-type]
     g = arm.grasp_index
     return arm.n_arm, arm.nq, float(arm.q_lower[g]), float(arm.q_upper[g])
 
 
-def _joints(robot: str) -> Rule:
-    """Rule for the start joints of ``robot``: its arm joints (the tool joints set to
-    0) or all its joints (arm, tool pitch, yaw and grasp), e.g. 7 or 10 for the Panda."""
-    n_arm, n_all, _, _ = _robot_joints(robot)
+def _joints(n_arm: int, n_all: int) -> Rule:
+    """Rule for the start joints of a model with ``n_arm`` arm joints: those (the tool
+    joints set to 0) or all its ``n_all`` joints (arm, tool pitch, yaw and grasp), e.g.
+    7 or 10 for the Panda."""
 
     def read(value: object, where: str) -> tuple[float, ...]:
         q = _numbers(value, where, (n_arm, n_all))
@@ -473,6 +476,34 @@ def _check_circle_speed(target: CircleTarget, where: str) -> None:
               f"{ranges.ANGULAR_SPEED_RAD_S:g} rad/s)", target.period_s)
 
 
+def _angles_list(value: object, where: str) -> tuple[float, ...]:
+    """Rule for a non-empty array of angles within ``+-ANGLE_RAD`` [rad]."""
+    q = _numbers(value, where, range(1, 65))
+    for i, angle in enumerate(q):
+        if abs(angle) > ranges.ANGLE_RAD:
+            _fail(f"{where}[{i}]", f"must be within [{-ranges.ANGLE_RAD:.4g}, "
+                  f"{ranges.ANGLE_RAD:.4g}] [rad]", angle)
+    return q
+
+
+def _strings(value: object, where: str) -> tuple[str, ...]:
+    """Rule for an array of strings."""
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        _fail(where, "must be an array of folder names (strings)", value)
+    return tuple(value)
+
+
+_URDF_KEYS = ("mount_frame", "mount_xyz_m", "mount_rpy_rad", "ready_rad", "package_dirs")
+"""Keys of an arm that only a URDF arm (``urdf``) takes."""
+_TOOL_URDF_KEYS = ("tool_pitch_joint", "tool_yaw_joint", "tool_grasp_joint", "tool_tip_frame",
+                   "tool_radius_m")
+"""Keys of an arm that only a tool URDF (``tool_urdf``) takes."""
+MOUNT_M = 1.0
+"""A tool's mount offset on its flange: every component within +-1 m."""
+MIN_ARM_JOINTS = 6
+"""Driven joints an arm needs before its tool: the RCM (2 rows) and the tip's 6D pose
+(6 rows) over them and the tool's 2 wrist joints."""
+
 _ARM: dict[str, Rule] = {
     "robot": _str,
     "tool": _one_of("instrument", "laparoscope"),
@@ -483,6 +514,18 @@ _ARM: dict[str, Rule] = {
     "initial_joints_rad": _number,  # replaced per robot (_joints)
     "grasp_rad": _number,  # replaced per robot: the model's grasp range
     "target": _target,
+    "urdf": _str,
+    "mount_frame": _str,
+    "mount_xyz_m": _vec3(bound=MOUNT_M),
+    "mount_rpy_rad": _angles,
+    "ready_rad": _angles_list,
+    "package_dirs": _strings,
+    "tool_urdf": _str,
+    "tool_pitch_joint": _str,
+    "tool_yaw_joint": _str,
+    "tool_grasp_joint": _str,
+    "tool_tip_frame": _str,
+    "tool_radius_m": _float(gt=0, le=0.05, unit="m"),
 }
 
 
@@ -495,23 +538,142 @@ def _robot(table: dict[str, Any], where: str) -> str:
     return str(robot)
 
 
-def _arm(name: str, value: object, where: str) -> ArmSpec:
-    """Read one ``[arms.<name>]`` table; its ``robot`` sets the joint counts and the
-    grasp range."""
+def _exclusive(table: dict[str, Any], where: str) -> None:
+    """``urdf`` or ``robot``, ``tool_urdf`` or ``tool``; the URDF keys only with theirs."""
+    for own, other, keys in (("urdf", "robot", _URDF_KEYS), ("tool_urdf", "tool", _TOOL_URDF_KEYS)):
+        if own in table and other in table:
+            _fail(_join(where, other), f"give {other} or {own}, not both", table[other])
+        for key in keys:
+            if key in table and own not in table:
+                _fail(_join(where, key), f"needs {own} (it describes that URDF)", table[key])
+
+
+def _file(value: object, where: str, folder: Path | None, kind: str = "file") -> Path:
+    """Where a path of the scenario file is: relative to its folder (without a file:
+    to the working directory); it must exist."""
+    text = _str(value, where)
+    path = Path(text)
+    if not path.is_absolute():
+        path = (folder if folder is not None else Path.cwd()) / path
+    ok = path.is_dir() if kind == "folder" else path.is_file()
+    if not ok:
+        base = f" (relative paths are relative to {folder})" if folder is not None else ""
+        _fail(where, f"no such {kind}{base}", text)
+    return path.resolve()
+
+
+def _model_error(where: str, exc: ModelError, table: dict[str, Any], default: str) -> NoReturn:
+    """A model error as the one-line scenario error of the key it is about (the key its
+    message starts with, when the table has it; else ``default``)."""
+    message = str(exc)
+    first = message.split(" ", 1)[0]
+    key = first if first in table else default
+    _fail(_join(where, key), message, table.get(key))
+
+
+def _urdf_models(table: dict[str, Any], where: str, folder: Path | None) -> dict[str, Any]:
+    """Read the URDF keys of an arm, build its models (checked) and return the spec
+    fields they give (paths included) beside the kinds (``_robot_kind``, ``_tool_kind``)."""
+    from app.model.robot import ToolGeometry, urdf_robot_kind, urdf_tool_kind
+
+    out: dict[str, Any] = {}
+    if "urdf" in table:
+        path = _file(table["urdf"], _join(where, "urdf"), folder)
+        dirs = tuple(_file(d, f"{_join(where, 'package_dirs')}[{i}]", folder, "folder")
+                     for i, d in enumerate(_strings(table.get("package_dirs", []),
+                                                    _join(where, "package_dirs"))))
+        got = {key: _ARM[key](table[key], _join(where, key)) for key in _URDF_KEYS
+               if key in table}
+        try:
+            kind = urdf_robot_kind(path, got.get("mount_frame"),
+                                   got.get("mount_xyz_m", (0.0, 0.0, 0.0)),
+                                   got.get("mount_rpy_rad", (0.0, 0.0, 0.0)),
+                                   got.get("ready_rad"), dirs)
+        except ModelError as exc:
+            _model_error(where, exc, table, "urdf")
+        n = len(kind.ready_rad)
+        if n < MIN_ARM_JOINTS:
+            _fail(_join(where, "urdf"), f"the chain to {kind.flange_frame!r} has {n} driven "
+                  f"joints; an arm needs at least {MIN_ARM_JOINTS} (the RCM and the tip's 6D "
+                  f"pose: 8 rows over its joints and the tool's 2 wrist joints)", table["urdf"])
+        out.update(urdf_path=path, package_paths=dirs or None, _robot_kind=kind)
+    if "tool_urdf" in table:
+        path = _file(table["tool_urdf"], _join(where, "tool_urdf"), folder)
+        got = {key: _ARM[key](table[key], _join(where, key)) for key in _TOOL_URDF_KEYS
+               if key in table}
+        try:
+            tool = urdf_tool_kind(path, got.get("tool_pitch_joint"), got.get("tool_yaw_joint"),
+                                  got.get("tool_grasp_joint"), got.get("tool_tip_frame"),
+                                  got.get("tool_radius_m", ToolGeometry.shaft_radius_m))
+        except ModelError as exc:
+            _model_error(where, exc, table, "tool_urdf")
+        out.update(tool_urdf_path=path, _tool_kind=tool)
+    else:
+        out["_tool_kind"] = None
+    return out
+
+
+def _arm(name: str, value: object, where: str, folder: Path | None = None) -> ArmSpec:
+    """Read one ``[arms.<name>]`` table; its ``robot`` (or ``urdf``) and tool set the
+    joint counts and the grasp range."""
     table = _table(value, where, _ARM)
-    robot = _robot(table, where)
+    _exclusive(table, where)
+    found = _urdf_models(table, where, folder)
+    kind = found.pop("_robot_kind", None)
+    tool = found.pop("_tool_kind")
+    robot = kind if kind is not None else _robot(table, where)
     try:
-        _, _, grasp_lo, grasp_hi = _robot_joints(robot)
-    except ModelError as exc:  # pragma: no cover - install problem
-        _fail(_join(where, "robot"), f"cannot build the model: {exc}", robot)
-    rules = {**_ARM, "robot": lambda value, where: robot, "initial_joints_rad": _joints(robot),
+        n_arm, n_all, grasp_lo, grasp_hi = _robot_joints(robot, tool)
+    except ModelError as exc:
+        _model_error(where, exc, table, "urdf" if kind is not None else "robot")
+    rules = {**_ARM, "robot": lambda value, where: robot,
+             "initial_joints_rad": _joints(n_arm, n_all),
              "grasp_rad": _float(ge=grasp_lo, le=grasp_hi, unit="rad")}
     spec = _read(table, where, rules, ("base_position_m", "trocar_m", "target"))
     spec.setdefault("base_rpy_rad", (0.0, 0.0, 0.0))
-    spec.setdefault("robot", robot)
+    if kind is None:
+        spec.setdefault("robot", robot)
+    else:
+        spec["robot"] = None
+    if "tool_urdf" in table:
+        spec["tool"] = None
+    spec.update(found)
     if isinstance(spec["target"], CameraTarget) and spec.get("tool") != "laparoscope":
         _fail(_join(where, "target.kind"), "'camera' needs tool = \"laparoscope\"", "camera")
     return ArmSpec(name=name, **spec)
+
+
+def _check_reach(arms: tuple[ArmSpec, ...], tasks: TaskSpec) -> None:
+    """Every trocar within the arm's reach plus its tool's length from its first joint,
+    and a tool URDF's shaft longer than the deepest insertion bound."""
+    import numpy as np
+    import pinocchio as pin
+
+    from app.model.robot import arm_reach_m, build_arm_model, first_joint_position
+    from app.scenario.arm_models import robot_of, tool_of
+    from app.scenario.trajectory import rotation_from_rpy
+
+    for spec in arms:
+        where = f"arms.{spec.name}"
+        kind, tool = robot_of(spec), tool_of(spec)
+        T = pin.SE3(rotation_from_rpy(spec.base_rpy_rad), np.asarray(spec.base_position_m, float))
+        arm = build_arm_model(spec.name, T, kind, tool)
+        shoulder = first_joint_position(arm)
+        g = arm.geometry
+        tool_m = g.shaft_length_m + g.wrist_length_m + g.jaw_length_m
+        reach = arm_reach_m(kind)
+        distance = float(np.linalg.norm(np.asarray(spec.trocar_m, float) - shoulder))
+        if distance > reach + tool_m:
+            _fail(_join(where, "trocar_m"), f"out of the arm's reach: {distance:.3f} m from "
+                  f"its first joint at ({', '.join(f'{x:.3f}' for x in shoulder)}) m, the arm "
+                  f"reaches at most {reach:.3f} m + {tool_m:.3f} m of tool "
+                  f"({distance - reach - tool_m:.3f} m too far)", spec.trocar_m)
+        if (spec.tool_urdf is not None and tasks.insertion_limits
+                and g.shaft_length_m <= tasks.shaft_trocar_max_m):
+            _fail(_join(where, "tool_urdf"), f"the tool's shaft is {g.shaft_length_m:.3f} m, "
+                  f"not longer than tasks.shaft_trocar_max_m ({tasks.shaft_trocar_max_m:g} m, "
+                  f"the shallowest insertion): set that below the shaft's length",
+                  spec.tool_urdf)
 
 
 def _check_cameras(arms: tuple[ArmSpec, ...]) -> tuple[ArmSpec, ...]:
@@ -607,8 +769,11 @@ def _scenario(raw: object, source: Path | None) -> Scenario:
     names = list(_table(top["arms"], "arms"))
     if not 1 <= len(names) <= MAX_ARMS:
         _fail("arms", f"must define 1 to {MAX_ARMS} arms", names)
-    arms = _check_cameras(_named(top["arms"], "arms", _arm, _arm_name))
     scenario_dir = None if source is None else source.parent
+    arms = _check_cameras(_named(top["arms"], "arms",
+                                 lambda name, raw, where: _arm(name, raw, where, scenario_dir),
+                                 _arm_name))
+    _check_reach(arms, tasks)
     obstacles = _named(top.get("obstacles", {}), "obstacles",
                        lambda name, raw, where: _obstacle(name, raw, where, scenario_dir))
     return Scenario(arms=arms, obstacles=obstacles, tasks=tasks, collision=collision,
@@ -744,6 +909,18 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     if not scenario.tasks.collision_damper:
         out.append(f"{label}: tasks.collision_damper = false: no hard safety layer, "
                    f"the safety distance is not enforced")
+    from app.model.robot import missing_meshes
+    from app.scenario.arm_models import robot_of
+
+    for arm in scenario.arms:
+        if arm.urdf_path is None:
+            continue
+        missing = missing_meshes(robot_of(arm))
+        if missing:
+            out.append(f"{label}: arms.{arm.name}.urdf: {len(missing)} visual mesh"
+                       f"{'es' if len(missing) > 1 else ''} not found, those links are "
+                       f"drawn as their collision shapes or not at all: "
+                       + ", ".join(missing[:6]) + (", ..." if len(missing) > 6 else ""))
     return out
 
 
@@ -771,7 +948,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     arms = {}
     for arm in scenario.arms:
         spec = _plain(arm)
-        del spec["name"]
+        for derived in ("name", "urdf_path", "package_paths", "tool_urdf_path"):
+            spec.pop(derived, None)
         target = spec.pop("target")
         arms[arm.name] = {**spec, "target": {"kind": target.pop("kind"), **target}}
     document: dict[str, Any] = {

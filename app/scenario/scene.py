@@ -1,6 +1,7 @@
 """Build a controller, trajectories and obstacle motions from a :class:`Scenario`.
 
-Each arm is built from its ``robot`` model (``app.model.robot.ROBOTS``).  The
+Each arm is built from its ``robot`` model (``app.model.robot.ROBOTS``) or its own
+``urdf`` (:mod:`app.scenario.arm_models`).  The
 initial configuration of each arm is found by the controller itself: from
 the robot's ready posture (or the scenario's ``initial_joints_rad`` as a seed) the
 same hierarchy (RCM over tracking) is iterated with a coarse step until the
@@ -21,6 +22,7 @@ from app.control.settings import CameraConfig
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
 from app.model.robot import ArmModel, build_arm_model
+from app.scenario.arm_models import robot_of, tool_of
 from app.scenario.obstacles import ObstacleShape
 from app.scenario.spec import CameraTarget, Scenario
 from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
@@ -43,10 +45,11 @@ class Scene:
 
 
 def build_arms(scenario: Scenario) -> list[ArmModel]:
-    """Arm models (each of its ``robot`` kind) placed at the scenario's base poses."""
+    """Arm models (each of its ``robot`` kind or its own URDF) placed at the scenario's
+    base poses."""
     return [build_arm_model(a.name, pin.SE3(rotation_from_rpy(a.base_rpy_rad),
-                                            np.asarray(a.base_position_m, float)), a.robot,
-                            a.tool, a.view_angle_rad)
+                                            np.asarray(a.base_position_m, float)),
+                            robot_of(a), tool_of(a), a.view_angle_rad)
             for a in scenario.arms]
 
 

@@ -102,9 +102,12 @@ Target = FixedTarget | TeleopTarget | CircleTarget | CameraTarget
 class ArmSpec:
     """One manipulator: arm model, base placement, trocar, target, optional start joints.
 
-    ``robot`` names the arm model (``app.model.robot.ROBOTS``: ``"panda"``, ``"ur5"``);
-    ``initial_joints_rad`` then holds all of that model's joints (arm, tool pitch,
-    yaw and grasp) [rad].
+    ``robot`` names a built-in arm model (``app.model.robot.ROBOTS``: ``"panda"``,
+    ``"ur5"``, ``"xarm7"``), or ``urdf`` is the scenario's own arm URDF (then ``robot``
+    is ``None``); ``initial_joints_rad`` then holds all of that model's joints (arm,
+    tool pitch, yaw and grasp) [rad].  ``tool_urdf`` replaces ``tool`` by the
+    scenario's own tool URDF (then ``tool`` is ``None``).  Paths are as written in
+    the file (relative to it); the ``*_path`` fields are where the loader found them.
     """
 
     name: str
@@ -114,12 +117,35 @@ class ArmSpec:
     target: Target
     initial_joints_rad: tuple[float, ...] | None = None
     grasp_rad: float = 0.0
-    robot: str = "panda"
-    tool: str = "instrument"
+    robot: str | None = "panda"
+    tool: str | None = "instrument"
     """The tool it carries: ``"instrument"`` (the 3-DOF surgical tool) or
     ``"laparoscope"`` (a rigid 10 mm scope with a camera at its tip)."""
     view_angle_rad: float = 0.0
     """A laparoscope's viewing angle: 0 (straight) or e.g. 30 deg (oblique) [rad]."""
+    urdf: str | None = None
+    """The arm's own URDF (relative to the scenario file), instead of ``robot``."""
+    mount_frame: str | None = None
+    """The URDF's link the tool is mounted on (``None``: the last link of its chain)."""
+    mount_xyz_m: Vec3 | None = None
+    """The tool base's position on the mount frame (``None``: 0) [m]."""
+    mount_rpy_rad: Vec3 | None = None
+    """The tool base's orientation on the mount frame (``None``: 0) [rad]."""
+    ready_rad: tuple[float, ...] | None = None
+    """The URDF arm's seed posture, one angle per driven joint (``None``: mid-range)."""
+    package_dirs: tuple[str, ...] | None = None
+    """Folders (relative to the scenario file) that resolve ``package://`` meshes."""
+    tool_urdf: str | None = None
+    """The tool's own URDF (relative to the scenario file), instead of ``tool``."""
+    tool_pitch_joint: str | None = None
+    tool_yaw_joint: str | None = None
+    tool_grasp_joint: str | None = None
+    tool_tip_frame: str | None = None
+    tool_radius_m: float | None = None
+    """The tool URDF's capsule radius (``None``: the instrument's 2.5 mm) [m]."""
+    urdf_path: Path | None = None
+    package_paths: tuple[Path, ...] | None = None
+    tool_urdf_path: Path | None = None
 
 
 ObstacleKind = Literal["sphere", "capsule", "box", "mesh"]

@@ -2,10 +2,11 @@
 obstacles.
 
 Arm links come from the VISUAL geometry of the arm's URDF in ``example-robot-data``
-(pinocchio's geometry model; the COLLADA files are loaded by trimesh, which needs
-``pycollada``), merged per link and colour and sent as GLB, whatever the robot
-(cached per robot kind).  The tool, the trocars and the wall are generated here
-with trimesh.  All meshes are in metres, in the frame of the link that carries
+or the scenario's own (pinocchio's geometry model of :func:`app.model.robot.visual_urdf`,
+whose missing meshes are replaced by the collision shapes; the COLLADA files are
+loaded by trimesh, which needs ``pycollada``), merged per link and colour and sent as
+GLB, whatever the robot (cached per robot kind).  The tool, the trocars and the wall
+are generated here with trimesh.  All meshes are in metres, in the frame of the link that carries
 them; every tool part extends along that frame's +z axis like the kinematic
 model (``assets/surgical_tool.urdf``).  Everything is built once and cached.
 
@@ -32,7 +33,7 @@ import pinocchio as pin
 
 from app.errors import ModelError
 from app.model.collision import CapsuleSpec
-from app.model.robot import ArmModel, RobotKind, ToolGeometry, robot_urdf, robots_dir
+from app.model.robot import ArmModel, RobotKind, ToolGeometry, robot_urdf, visual_urdf
 from app.scenario.meshfile import read_mesh
 from app.scenario.obstacles import mesh_path
 from app.scenario.spec import ObstacleSpec
@@ -135,10 +136,10 @@ def _robot_link_meshes(kind: RobotKind, frames: tuple[str, ...]) -> tuple[LinkMe
     Raises:
         ModelError: a mesh file is missing or cannot be read.
     """
-    urdf = str(robot_urdf(kind))
-    model = pin.buildModelFromUrdf(urdf)
-    visual = pin.buildGeomFromUrdf(model, urdf, pin.VISUAL,
-                                   package_dirs=[str(robots_dir().parent.parent)])
+    xml, _ = visual_urdf(kind)  # mesh references made absolute, missing ones replaced
+    model = pin.buildModelFromXML(xml)
+    visual = pin.buildGeomFromUrdfString(model, xml, pin.VISUAL,
+                                         package_dirs=[str(robot_urdf(kind).parent)])
     groups: dict[str, dict[Rgb, list[trimesh.Trimesh]]] = {name: {} for name in frames}
     for g in visual.geometryObjects:
         frame = model.frames[g.parentFrame]
