@@ -79,6 +79,9 @@ SLOW_TESTS = (
     "tests/test_runner.py::test_cli_bad_scenario_file",
     "tests/test_runner.py::test_cli_run_quiet_has_no_traceback",
     "tests/test_runner.py::test_good_template_runs",
+    "tests/test_urdf_arms.py::test_xarm7_scenario_circles_under_the_rcm",
+    "tests/test_urdf_arms.py::test_generated_7dof_urdf_circles_under_the_rcm",
+    "tests/test_urdf_arms.py::test_xarm7_with_a_tool_urdf_and_a_straight_tool_hold_the_rcm",
 )
 """Tests of the slow tier (marker ``slow``) besides those marked in their files; the
 README's quick command leaves them out.  Each entry is a file or a test's node id

@@ -20,6 +20,7 @@ folded into the model's first joint placement, so ``data.oMf`` is ``T_world_fram
 from __future__ import annotations
 
 import functools
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import metadata
@@ -129,6 +130,10 @@ class ToolKind:
     xml: str = ""
     """A scenario's tool URDF in the app's tool layout (:func:`urdf_tool_kind`); empty
     for the shipped tools (``urdf`` in the package's assets)."""
+    straight: bool = False
+    """A tool URDF without pitch and yaw joints (locked in the model): the tip's
+    orientation follows the shaft, so only the RCM and the tip's position are held
+    (``tasks.tracking = "position_first"``)."""
 
 
 TOOLS: dict[str, ToolKind] = {
@@ -295,15 +300,26 @@ def urdf_robot_kind(path: Path, mount_frame: str | None = None,
     Raises:
         ModelError: one line naming the fault (:mod:`app.model.urdf`).
     """
-    return _urdf_robot_kind(Path(path).resolve(), mount_frame, tuple(map(float, mount_xyz_m)),
+    path = Path(path).resolve()
+    return _urdf_robot_kind(path, _digest(path), mount_frame, tuple(map(float, mount_xyz_m)),
                             tuple(map(float, mount_rpy_rad)),
                             None if ready_rad is None else tuple(map(float, ready_rad)),
                             tuple(str(Path(d).resolve()) for d in package_dirs))
 
 
+def _digest(path: Path) -> str:
+    """The file's content hash (the model caches' key: an edited file is read again);
+    empty when the file cannot be read (the reader then says why)."""
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return ""
+
+
 @functools.lru_cache(maxsize=64)
-def _urdf_robot_kind(path: Path, mount_frame: str | None, mount_xyz_m: tuple[float, ...],
-                     mount_rpy_rad: tuple[float, ...], ready_rad: tuple[float, ...] | None,
+def _urdf_robot_kind(path: Path, digest: str, mount_frame: str | None,
+                     mount_xyz_m: tuple[float, ...], mount_rpy_rad: tuple[float, ...],
+                     ready_rad: tuple[float, ...] | None,
                      package_dirs: tuple[str, ...]) -> RobotKind:
     arm = urdf_files.read_arm(path, mount_frame)
     ready = _check_ready(str(path), arm.middle_rad if ready_rad is None else ready_rad,
@@ -326,18 +342,19 @@ def urdf_tool_kind(path: Path, pitch_joint: str | None = None, yaw_joint: str | 
     Raises:
         ModelError: one line naming the fault.
     """
-    return _urdf_tool_kind(Path(path).resolve(), pitch_joint, yaw_joint, grasp_joint,
+    path = Path(path).resolve()
+    return _urdf_tool_kind(path, _digest(path), pitch_joint, yaw_joint, grasp_joint,
                            tip_frame, float(radius_m))
 
 
 @functools.lru_cache(maxsize=64)
-def _urdf_tool_kind(path: Path, pitch: str | None, yaw: str | None, grasp: str | None,
-                    tip: str | None, radius_m: float) -> ToolKind:
+def _urdf_tool_kind(path: Path, digest: str, pitch: str | None, yaw: str | None,
+                    grasp: str | None, tip: str | None, radius_m: float) -> ToolKind:
     tool = urdf_files.read_tool(path, pitch, yaw, grasp, tip)
     geometry = ToolGeometry(shaft_length_m=tool.shaft_length_m, shaft_radius_m=radius_m,
                             wrist_length_m=tool.wrist_length_m,
                             jaw_length_m=tool.jaw_length_m, jaw_radius_m=radius_m)
-    return ToolKind(str(path), str(path), geometry, xml=tool.xml)
+    return ToolKind(str(path), str(path), geometry, xml=tool.xml, straight=not tool.wrist)
 
 
 def arm_urdf_text(kind: RobotKind) -> str:

@@ -566,7 +566,7 @@ def _model_error(where: str, exc: ModelError, table: dict[str, Any], default: st
     """A model error as the one-line scenario error of the key it is about (the key its
     message starts with, when the table has it; else ``default``)."""
     message = str(exc)
-    first = message.split(" ", 1)[0]
+    first = message.split(" ", 1)[0].split("[", 1)[0]
     key = first if first in table else default
     _fail(_join(where, key), message, table.get(key))
 
@@ -668,6 +668,11 @@ def _check_reach(arms: tuple[ArmSpec, ...], tasks: TaskSpec) -> None:
                   f"its first joint at ({', '.join(f'{x:.3f}' for x in shoulder)}) m, the arm "
                   f"reaches at most {reach:.3f} m + {tool_m:.3f} m of tool "
                   f"({distance - reach - tool_m:.3f} m too far)", spec.trocar_m)
+        if tool.straight and tasks.tracking != "position_first":
+            _fail(_join(where, "tool_urdf"), f"a straight tool (no pitch and yaw joints) "
+                  f"cannot track a 6D pose: its orientation follows the shaft; set "
+                  f"tasks.tracking = \"position_first\" (tasks.tracking is "
+                  f"{tasks.tracking!r})", spec.tool_urdf)
         if (spec.tool_urdf is not None and tasks.insertion_limits
                 and g.shaft_length_m <= tasks.shaft_trocar_max_m):
             _fail(_join(where, "tool_urdf"), f"the tool's shaft is {g.shaft_length_m:.3f} m, "

@@ -133,7 +133,9 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
     """Joint positions with the shaft through the trocar and the tip on target.
 
     Runs the RCM and tracking levels (no collision, no manipulability) with a
-    10 ms pseudo-step and gains of half a step, from ``seeds``.
+    10 ms pseudo-step and gains of half a step, from ``seeds``.  A straight tool (a
+    tool URDF without wrist joints) needs the RCM and the tip's position only: its
+    orientation follows the shaft.
 
     Raises:
         ScenarioError: the RCM or the tip pose did not converge below ``tol_m``
@@ -157,8 +159,9 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
         res = ik.step(q, targets, [])
         if not res.ok:
             break
-        if all(a.rcm_error_m < tol_m and a.ee_pos_error_m < tol_m and a.ee_rot_error_rad < 1e-8
-               for a in res.arms):
+        if all(a.rcm_error_m < tol_m and a.ee_pos_error_m < tol_m
+               and (a.ee_rot_error_rad < 1e-8 or arm.tool.straight)
+               for a, arm in zip(res.arms, arms, strict=True)):
             _check_insertion(ik, q, trocars, scenario)
             return q
         q = ik.integrate(q, res.dq)
