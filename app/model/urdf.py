@@ -144,16 +144,16 @@ class _Tree:
             raise ModelError("a <link> has no name")
         names = set(self.links)
         self.joints: list[_Joint] = []
-        for j in root.findall("joint"):
-            name = j.get("name", "")
-            parent, child = j.find("parent"), j.find("child")
+        for el in root.findall("joint"):
+            name = el.get("name", "")
+            parent, child = el.find("parent"), el.find("child")
             p = parent.get("link", "") if parent is not None else ""
             c = child.get("link", "") if child is not None else ""
             for role, link in (("parent", p), ("child", c)):
                 if link not in names:
                     raise ModelError(f"joint {name!r}: its {role} link {link!r} is no "
                                      f"<link> of the file")
-            self.joints.append(_Joint(name, j.get("type", ""), p, c, j))
+            self.joints.append(_Joint(name, el.get("type", ""), p, c, el))
         self.parent_joint = {j.child: j for j in self.joints}
         roots = [n for n in self.links if n not in self.parent_joint]
         if len(roots) != 1:
