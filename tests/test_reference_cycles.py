@@ -6,7 +6,11 @@ inputs, joint state and joint velocities.  A rewrite of the cycle must give the
 same answers:
 
 * fed each recorded state and input in order, the cycle returns the recorded
-  joint velocities within 1e-9 rad/s;
+  joint velocities within 1e-9 rad/s, or within 10 times the cycle's recorded
+  round-off floor where that is larger (``dq_floor_rad_s``: how far the recorded
+  cycle itself moved when its joints got 1e-15 rad of noise; near a singularity
+  its cascade amplifies round-off, so no second implementation can agree more
+  closely there: in the mixed-arms and anatomy scenes the floor is ~1e-8 rad/s);
 * run closed loop from the recorded start on the recorded inputs, the joints stay
   within 1e-6 rad of the recorded ones.
 """
@@ -27,6 +31,7 @@ from app.scenario.scene import build_scene
 DATA = Path(__file__).resolve().parent / "data" / "reference"
 CASES = sorted(p.stem for p in DATA.glob("*.npz"))
 DQ_TOL_RAD_S = 1e-9
+FLOOR_FACTOR = 10.0
 Q_TOL_RAD = 1e-6
 
 
@@ -62,6 +67,9 @@ def test_reference_files_present() -> None:
     for name in CASES:
         ref = _load(name)
         assert ref["ok"].all(), f"{name}: the reference has failed cycles"
+        floor = ref["dq_floor_rad_s"]
+        assert floor.shape == ref["ok"].shape and np.isfinite(floor).all()
+        assert np.median(floor) < 1e-7, f"{name}: round-off floor {np.median(floor):.3g}"
         assert np.isfinite(ref["dq_rad_s"][..., :1]).all()
 
 
@@ -71,6 +79,7 @@ def test_recorded_states_give_recorded_velocities(name: str) -> None:
     scene = _scene(ref)
     ctl = scene.controller
     worst = 0.0
+    tol = np.maximum(DQ_TOL_RAD_S, FLOOR_FACTOR * ref["dq_floor_rad_s"])
     for k in range(len(ref["ok"])):
         q = [ref["q_rad"][k, i, :a.nq].copy() for i, a in enumerate(scene.arms)]
         targets, obstacles = _inputs(ref, k)
@@ -79,8 +88,8 @@ def test_recorded_states_give_recorded_velocities(name: str) -> None:
         for i, dq in enumerate(res.dq):
             err = float(np.max(np.abs(dq - ref["dq_rad_s"][k, i, :len(dq)])))
             worst = max(worst, err)
-            assert err <= DQ_TOL_RAD_S, (f"{name} cycle {k} arm {i}: dq differs by "
-                                         f"{err:.3g} rad/s")
+            assert err <= tol[k], (f"{name} cycle {k} arm {i}: dq differs by {err:.3g} "
+                                   f"rad/s (allowed {tol[k]:.3g})")
     assert np.isfinite(worst)
 
 

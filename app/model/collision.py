@@ -92,6 +92,12 @@ class CapsuleShape:
 
 _REQUEST = coal.DistanceRequest()
 _REQUEST.enable_signed_distance = True
+_REQUEST.gjk_tolerance = 1e-9
+"""coal's GJK stops when its duality gap is below this [m].  coal's default, 1e-6, left
+mesh distances 1e-7 m off, with an error that jumps as GJK stops one iteration earlier
+or later: a 1e-15 rad change of the joints moved a capsule-mesh distance by 1.7e-7 m
+and, through the avoidance rows, the joint velocities by 2e-3 rad/s (anatomy scene).
+At 1e-9 the distance is continuous to round-off."""
 
 
 class DistanceFunctor:

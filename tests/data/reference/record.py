@@ -44,10 +44,26 @@ cycles need a QP (the benchmark's scene), a moving sphere with 6D tracking, a Pa
 beside a UR5, and three arms over organ meshes with an endoscope holder."""
 
 
+PERTURBED = 4
+"""Controllers fed the recorded states plus round-off noise (:data:`NOISE_RAD`)."""
+NOISE_RAD = 1e-15
+"""Standard deviation of the noise added to every joint [rad] (a few ulp of q)."""
+
+
 def record(scenario_name: str, overrides: list[str], cycles: int) -> dict[str, np.ndarray]:
-    """Run ``cycles`` cycles of the scenario and return the arrays of one case file."""
-    scene = build_scene(load_scenario(builtin_scenario(scenario_name), overrides))
+    """Run ``cycles`` cycles of the scenario and return the arrays of one case file.
+
+    Beside the run, :data:`PERTURBED` more controllers of the same scenario are fed
+    each recorded state with :data:`NOISE_RAD` of noise on every joint, in step; the
+    largest difference of their velocities from the recorded ones is the cycle's
+    round-off floor ``dq_floor_rad_s``: how far apart two implementations that differ
+    only in round-off may be at that state (near a singularity the cascade amplifies
+    round-off by up to ~1e8)."""
+    scenario = load_scenario(builtin_scenario(scenario_name), overrides)
+    scene = build_scene(scenario)
     ctl = scene.controller
+    twins = [build_scene(scenario).controller for _ in range(PERTURBED)]
+    rng = np.random.default_rng(0)
     dt = scene.scenario.dt_s
     n_arms, n_obs = len(scene.arms), len(scene.obstacles)
     nq = max(a.nq for a in scene.arms)
@@ -56,6 +72,7 @@ def record(scenario_name: str, overrides: list[str], cycles: int) -> dict[str, n
         "q_rad": np.full((cycles, n_arms, nq), np.nan),
         "dq_rad_s": np.full((cycles, n_arms, nd), np.nan),
         "ok": np.zeros(cycles, bool),
+        "dq_floor_rad_s": np.zeros(cycles),
         "T_world_target": np.zeros((cycles, n_arms, 4, 4)),
         "twist_body": np.zeros((cycles, n_arms, 6)),
         "obstacle_centre_m": np.zeros((cycles, n_obs, 3)),
@@ -69,6 +86,13 @@ def record(scenario_name: str, overrides: list[str], cycles: int) -> dict[str, n
         targets = [tr.sample(t) for tr in scene.trajectories]
         obstacles = scene.obstacle_samples(t)
         res = ctl.step(q, targets, obstacles)
+        floor = 0.0
+        for twin in twins:
+            noisy = [qi + NOISE_RAD * rng.normal(size=qi.shape) for qi in q]
+            other = twin.step(noisy, targets, obstacles)
+            floor = max(floor, max(float(np.abs(a - b).max())
+                                   for a, b in zip(other.dq, res.dq, strict=True)))
+        out["dq_floor_rad_s"][k] = floor
         for i, (qi, dqi, tg) in enumerate(zip(q, res.dq, targets, strict=True)):
             out["q_rad"][k, i, :len(qi)] = qi
             out["dq_rad_s"][k, i, :len(dqi)] = dqi
@@ -96,7 +120,10 @@ def main() -> None:
                                 load_scenario(builtin_scenario(scenario_name),
                                               overrides).dt_s),
                             commit=np.array(commit), **arrays)
-        print(f"{name}: {cycles} cycles, {int((~arrays['ok']).sum())} not ok")
+        floor = arrays["dq_floor_rad_s"]
+        print(f"{name}: {cycles} cycles, {int((~arrays['ok']).sum())} not ok, round-off "
+              f"floor median {np.median(floor):.2g} max {floor.max():.2g} rad/s, "
+              f"{int((floor > 1e-9).sum())} cycles above 1e-9")
 
 
 if __name__ == "__main__":
