@@ -302,6 +302,13 @@ def test_split_pose_rows_match_the_reference(arms: list[ArmModel], twist: str | 
                 T.rotation, T.translation, T_des, st.J_tip_local,
                 np.zeros(6) if nu is None else nu, task.gain_per_s, task.max_linear_m_s,
                 task.max_angular_rad_s)
+            if np.linalg.norm(e_ref[3:]) > np.pi - 1e-9:
+                # A half turn: w and -w are the same rotation, and which one a log picks
+                # is decided by round-off in R^T R_des; the rotation itself must agree.
+                assert np.allclose(pin.exp3(e[3:]), pin.exp3(e_ref[3:]), atol=1e-9)
+                assert np.allclose(e[:3], e_ref[:3], atol=1e-9)
+                assert np.allclose(J[:3], J_ref[:3], atol=1e-9)
+                continue
             assert np.allclose(e, e_ref, atol=1e-9)
             assert np.allclose(J, J_ref, atol=1e-9)
             assert np.allclose(rate, rate_ref, atol=1e-9)

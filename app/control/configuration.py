@@ -29,11 +29,11 @@ from app.geometry.pairs import (
     PairIndex,
     beta_transition,
     evaluate_pairs,
-    link_placements,
 )
 from app.model.collision import CapsuleShape, tool_capsules
+from app.model.kinematics import SHAFT, StackedKinematics
 from app.model.robot import ArmModel
-from app.model.state import ArmState
+from app.model.state import ArmState, chain_tables
 from app.tasks.base import vec_norm
 from app.tasks.manipulability import manipulability_gradients
 from app.tasks.pose import PoseTask
@@ -122,7 +122,9 @@ class Configuration:
         self.columns = ArmColumns.of(arms)
         self.n_arms = len(arms)
         self.n = self.columns.n
-        self.states = [ArmState(a) for a in arms]
+        self.kinematics = StackedKinematics([chain_tables(a) for a in arms])
+        """Every arm's tool frames and Jacobians, one compiled call a cycle."""
+        self.states = [ArmState(a, self.kinematics, i) for i, a in enumerate(arms)]
         self.trocars_m = np.array(trocars_m, dtype=float).reshape(-1, 3)
         self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
         self.obstacles = list(obstacles)
@@ -161,13 +163,11 @@ class Configuration:
                 self.member[p.arm_b, k] = True
         W = self.columns.width
         k = self.n_arms
-        self._uniform = bool(k) and self.columns.uniform
-        self._nc0 = W
         self._motion = np.zeros((len(self.obstacles), 9))
         self._rotations = np.tile(np.eye(3), (len(self.obstacles), 1, 1))
         self.R_links = np.zeros((3 * k, 3, 3))
         self.o_links = np.zeros((3 * k, 3))
-        """Every arm's tool-link placements [m] (:func:`~app.geometry.pairs.link_placements`)."""
+        """Every arm's tool-link placements [m], link ``3 i + {shaft, wrist, jaw}``."""
         self.R_shaft = np.zeros((k, 3, 3))
         self.p_shaft_m = np.zeros((k, 3))
         self.J_shaft = np.zeros((k, 6, W))
@@ -202,22 +202,32 @@ class Configuration:
     # ------------------------------------------------------------------ update
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""
-        states = self.states
-        for st, qi in zip(states, q, strict=True):
-            st.update(qi)
-        # Every link placement is read out of pinocchio once a cycle: the capsules, the
+        kin = self.kinematics
+        q_stack = kin.q
+        q_copies = []
+        for i, qi in enumerate(q):
+            qa = np.array(qi, dtype=float)
+            if qa.shape != (self.arms[i].nq,):
+                raise ValueError(f"q of arm {i}: shape {qa.shape}, expected "
+                                 f"({self.arms[i].nq},)")
+            q_stack[i, :qa.shape[0]] = qa
+            q_copies.append(qa)
+        if len(q_copies) != self.n_arms:
+            raise ValueError(f"q: {len(q_copies)} arms, expected {self.n_arms}")
+        kin.update(q_stack)
+        for st, qa in zip(self.states, q_copies, strict=True):
+            st.read(qa)
+        # The shaft, wrist and jaw frames are links 3 i + {0, 1, 2}: the capsules, the
         # shaft rows (RCM, insertion) and the pairs' rows all take them from here.
-        self.R_links, self.o_links = link_placements(states)
+        k = self.n_arms
+        self.R_links = kin.R[:, :3].reshape(3 * k, 3, 3).copy()
+        self.o_links = kin.p[:, :3].reshape(3 * k, 3).copy()
         self._capsule_layout.place(self.R_links, self.o_links)
-        self.R_shaft = self.R_links[0::3].copy()
-        self.p_shaft_m = self.o_links[0::3].copy()
-        if self._uniform:
-            self.J_shaft = np.array([st.J_shaft_lwa for st in states])
-            self.q_driven = np.concatenate([st.q[:self._nc0] for st in states])
-        else:
-            for i, st in enumerate(states):
-                self.J_shaft[i, :, :st.J_shaft_lwa.shape[1]] = st.J_shaft_lwa
-            self.q_driven = np.concatenate([st.q[:st.arm.n_driven] for st in states])
+        self.R_shaft = kin.R[:, SHAFT].copy()
+        self.p_shaft_m = kin.p[:, SHAFT].copy()
+        self.J_shaft = kin.J_lwa[:, SHAFT].copy()
+        self.q_driven = np.concatenate([qa[:a.n_driven]
+                                        for qa, a in zip(q_copies, self.arms, strict=True)])
         self.q_m = q
 
     def update_pairs(self, obstacles: list[ObstacleSample],

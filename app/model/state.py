@@ -5,6 +5,14 @@ the tool-tip Jacobian in the tip frame (``LOCAL``), and world-aligned Jacobians
 of the tool links for point Jacobians (witness points, RCM point).
 All Jacobians are restricted to the arm's driven joints
 (:attr:`~app.model.robot.ArmModel.n_driven`).
+
+The numbers come from the compiled kinematics (:mod:`app.model.kinematics`), which
+pinocchio's model defines and tests check against pinocchio.  An arm state either
+owns a one-arm stack (:meth:`ArmState.update` computes it) or is row ``row`` of a
+stack shared by all arms that someone else updates once a cycle
+(:class:`~app.control.configuration.Configuration`), after which :meth:`ArmState.read`
+points it at its row.  The Jacobians are views into the stack: they hold this
+cycle's values until the next update.
 """
 
 from __future__ import annotations
@@ -12,11 +20,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from app.model.kinematics import JAW, SHAFT, TIP, WRIST, ChainTables, StackedKinematics
 from app.model.robot import ArmModel
-
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-_LOCAL = pin.ReferenceFrame.LOCAL
-_WORLD = pin.ReferenceFrame.WORLD
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -24,10 +29,21 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def chain_tables(arm: ArmModel) -> ChainTables:
+    """The compiled kinematics' tables of ``arm`` (its shaft, wrist, jaw and tip frames)."""
+    return ChainTables.of(arm.model, (arm.shaft_frame, arm.wrist_frame, arm.jaw_frame,
+                                      arm.tip_frame), arm.n_driven, arm.name)
+
+
 class ArmState:
     """Kinematics of one arm at configuration ``q`` (world frame, SI units).
 
-    Attributes set by :meth:`update`:
+    Args:
+        arm: the arm model.
+        stack, row: a stack of several arms' kinematics that is updated elsewhere, and
+            this arm's row in it (default: a stack of its own, updated by :meth:`update`).
+
+    Attributes set by :meth:`update` (or :meth:`read`):
         q: joint positions [rad] (``nq`` entries, a copy).
         T_world_tip, T_world_shaft, T_world_wrist, T_world_jaw: frame placements.
         J_tip_local: 6 x n_driven tip Jacobian in the tip frame, rows (v, omega)
@@ -38,28 +54,61 @@ class ArmState:
             those frame origins.
     """
 
-    def __init__(self, arm: ArmModel) -> None:
+    def __init__(self, arm: ArmModel, stack: StackedKinematics | None = None,
+                 row: int = 0) -> None:
         self.arm = arm
-        self.data = arm.model.createData()
+        self.stack = StackedKinematics([chain_tables(arm)]) if stack is None else stack
+        self.row = row
+        self._T: list[pin.SE3 | None] = [None] * 4
         self.q = arm.neutral()
-        self.update(self.q)
+        if stack is None:
+            self.update(self.q)
 
     def update(self, q: np.ndarray) -> None:
-        """Recompute placements and Jacobians at ``q`` [rad]."""
-        model, data, arm = self.arm.model, self.data, self.arm
-        self.q = np.array(q, dtype=float)
-        pin.computeJointJacobians(model, data, self.q)
-        pin.updateFramePlacements(model, data)
-        self.T_world_tip = data.oMf[arm.tip_frame]
-        self.T_world_shaft = data.oMf[arm.shaft_frame]
-        self.T_world_wrist = data.oMf[arm.wrist_frame]
-        self.T_world_jaw = data.oMf[arm.jaw_frame]
-        n = arm.n_driven
-        self.J_tip_local = pin.getFrameJacobian(model, data, arm.tip_frame, _LOCAL)[:, :n]
-        self.J_tip_world = pin.getFrameJacobian(model, data, arm.tip_frame, _WORLD)[:, :n]
-        self.J_shaft_lwa = pin.getFrameJacobian(model, data, arm.shaft_frame, _LWA)[:, :n]
-        self.J_wrist_lwa = pin.getFrameJacobian(model, data, arm.wrist_frame, _LWA)[:, :n]
-        self.J_jaw_lwa = pin.getFrameJacobian(model, data, arm.jaw_frame, _LWA)[:, :n]
+        """Recompute placements and Jacobians at ``q`` [rad].
+
+        In a shared stack this recomputes every arm of it (the others at the joint
+        positions they were last computed at, so their values do not change)."""
+        qa = np.array(q, dtype=float)
+        if qa.shape != (self.arm.nq,):
+            raise ValueError(f"q of {self.arm.name}: shape {qa.shape}, expected ({self.arm.nq},)")
+        self.stack.q[self.row, :len(qa)] = qa
+        self.stack.update(self.stack.q)
+        self.read(qa)
+
+    def read(self, q: np.ndarray) -> None:
+        """Point this state at its row of the (just updated) stack, computed at ``q``."""
+        s, i, n = self.stack, self.row, self.arm.n_driven
+        self.q = q
+        self.J_tip_local = s.J_tip_local[i, :, :n]
+        self.J_tip_world = s.J_tip_world[i, :, :n]
+        self.J_shaft_lwa = s.J_lwa[i, SHAFT, :, :n]
+        self.J_wrist_lwa = s.J_lwa[i, WRIST, :, :n]
+        self.J_jaw_lwa = s.J_lwa[i, JAW, :, :n]
+        self._T = [None] * 4
+
+    def _placement(self, f: int) -> pin.SE3:
+        T = self._T[f]
+        if T is None:
+            T = self._T[f] = pin.SE3(self.stack.R[self.row, f].copy(),
+                                     self.stack.p[self.row, f].copy())
+        return T
+
+    @property
+    def T_world_tip(self) -> pin.SE3:
+        return self._placement(TIP)
+
+    @property
+    def T_world_shaft(self) -> pin.SE3:
+        return self._placement(SHAFT)
+
+    @property
+    def T_world_wrist(self) -> pin.SE3:
+        return self._placement(WRIST)
+
+    @property
+    def T_world_jaw(self) -> pin.SE3:
+        return self._placement(JAW)
 
     def point_jacobian(self, J_frame_lwa: np.ndarray, origin: np.ndarray,
                        point: np.ndarray) -> np.ndarray:
@@ -78,9 +127,9 @@ class ArmState:
     @property
     def shaft_axis(self) -> np.ndarray:
         """Unit shaft direction in the world (tool_base z axis)."""
-        return self.T_world_shaft.rotation[:, 2]
+        return self.stack.R[self.row, SHAFT, :, 2]
 
     @property
     def shaft_origin(self) -> np.ndarray:
         """Shaft start (tool base, at the flange) in the world [m]."""
-        return self.T_world_shaft.translation
+        return self.stack.p[self.row, SHAFT]
