@@ -17,6 +17,7 @@ from pathlib import Path
 
 from app.errors import HqpError, ScenarioError, UsageError
 from app.resources import resolve_scenario, scenario_dir
+from app.runtime.first_start import READY_LINE
 from app.scenario import Scenario, scenario_warnings
 from app.web.stop_signals import StopRequested
 
@@ -103,8 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="with --drags: seed of the drags (default 0)")
     _add_set(bench)
 
-    sub.add_parser("compile", help="compile every numba kernel into the cache and exit "
-                                   "(once per version; later starts load them)")
+    comp = sub.add_parser("compile", help="compile every numba kernel into the cache and "
+                                          "exit (once per version; later starts load them)")
+    comp.add_argument("--jobs", type=int, default=None,
+                      help="processes compiling side by side (default: 2, or 1 on one core)")
+    comp.add_argument("--part", choices=COMPILE_PARTS, default=None, help=argparse.SUPPRESS)
+    comp.add_argument("--first", type=Path, default=None, help=argparse.SUPPRESS)
+    _add_set(comp)
 
     soak = sub.add_parser("soak", help="drag targets and obstacles from simulated clients "
                                        "against the live app; check the invariants every cycle")
@@ -142,7 +148,7 @@ def _compile_notice() -> None:
     """One line on stderr (terminal or not: nohup, ``docker logs``) when the kernels are
     about to be compiled; called once the arguments are known to be good."""
     if _COLD_CACHE:
-        print(f"first start of this version: compiling the numba kernels (~10-20 s of CPU, "
+        print(f"first start of this version: compiling the numba kernels (~45 s of CPU, "
               f"once; cached in {os.environ.get('NUMBA_CACHE_DIR')})", file=sys.stderr,
               flush=True)
 
@@ -319,21 +325,76 @@ def cmd_soak(args: argparse.Namespace) -> int:
                      args.overrides, args.json, args.control, args.reloaders)
 
 
-def cmd_compile(args: argparse.Namespace) -> int:
+COMPILE_PARTS = ("solver", "scenes")
+"""The two halves of ``compile`` that run side by side: the cascade's kernels and the
+library helpers (``solver``); every built-in scene's cycle (``scenes``), whose first
+~18 s compile the kinematics, pair and task kernels while ``solver`` compiles the
+cascade's, so the scenes find those cached when they get there."""
+
+
+def _compile_part(part: str, first: Path | None = None, overrides: list[str] | None = None
+                  ) -> None:
+    """One part of ``compile``; ``scenes`` builds ``first`` (with ``overrides``) before
+    the built-in scenes and then prints ``READY_LINE`` on stdout (a first start waits
+    for that line only, and lets the rest compile while it runs)."""
+    import numpy as np
+
     from app.resources import builtin_scenario, builtin_scenarios
     from app.scenario import load_scenario
     from app.scenario.scene import build_scene
 
-    _compile_notice()
-    wall, cpu = time.perf_counter(), time.process_time()
+    if part == "solver":
+        from app.hqp.kernels import warm_up
+        from app.limits.velocity_damper import damper_bounds
+        from app.tasks.manipulability import manipulability
+
+        warm_up(18)
+        damper_bounds(np.ones(1), np.zeros(1), 0.005, 0.02, 0.01)
+        manipulability(np.eye(6, 9))
+        return
     # Building a controller compiles (or loads) every kernel its cycle uses.  Every
     # built-in scene is built: they differ in which kernels their cycles use (the
     # position-first or 6D pose rows, mesh obstacles, a camera arm, N arms), and one
-    # scene left out means that scene compiles at its first start (seconds).
+    # scene left out means that scene compiles at its first start (seconds).  Then
+    # the joint-centering rows (a switch no shipped scene turns on): with them every
+    # kernel of the package is cached (app.runtime.first_start counts them).
+    if first is not None:
+        build_scene(load_scenario(first, overrides))
+        print(READY_LINE, flush=True)
     for name in builtin_scenarios():
         build_scene(load_scenario(builtin_scenario(name)))
+    build_scene(load_scenario(builtin_scenario("teleop"), ["tasks.joint_centering=true"]))
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    if args.part is not None:
+        _compile_part(args.part, args.first, args.overrides)
+        return 0
+    _compile_notice()
+    wall, cpu = time.perf_counter(), time.process_time()
+    jobs = args.jobs if args.jobs is not None else min(2, os.cpu_count() or 1)
+    if jobs < 1:
+        raise UsageError(f"compile: --jobs {jobs}: at least 1")
+    child_cpu = 0.0
+    if jobs == 1:
+        for part in COMPILE_PARTS:
+            _compile_part(part)
+    else:
+        import resource
+        import subprocess
+
+        procs = [subprocess.Popen([sys.executable, "-m", "app", "compile", "--part", part])
+                 for part in COMPILE_PARTS]
+        codes = [p.wait() for p in procs]
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        child_cpu = usage.ru_utime + usage.ru_stime
+        if any(codes):
+            print(f"error: compiling the kernels failed (exit codes {codes})", file=sys.stderr)
+            return 1
+        _compile_part("solver")  # loads from the cache: checks that it is complete
     print(f"numba kernels ready in {time.perf_counter() - wall:.1f} s "
-          f"({time.process_time() - cpu:.1f} s CPU); cache: {os.environ.get('NUMBA_CACHE_DIR')}")
+          f"({time.process_time() - cpu + child_cpu:.1f} s CPU); "
+          f"cache: {os.environ.get('NUMBA_CACHE_DIR')}")
     return 0
 
 

@@ -48,6 +48,9 @@ SLOW_TESTS = (
     "tests/test_stop_signals.py",
     # compiles every shipped scene into an empty cache
     "tests/test_kernel_cache.py::test_compile_leaves_no_kernel_of_a_shipped_scene_to_compile",
+    "tests/test_first_start.py::test_first_start_answers_and_shows_progress_while_compiling",
+    "tests/test_first_start.py::test_a_stop_signal_during_the_first_start_compile_stops_everything",
+    "tests/test_first_start.py::test_a_failing_compile_is_one_error",
     # long closed loops and command-line runs in subprocesses
     "tests/test_narms.py::test_three_arms_scenario_runs_from_the_command_line",
     "tests/test_obstacle_shapes.py::test_shapes_demo_runs_clean",

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 import app
+from app.runtime.first_start import compiled_count, kernel_count
 
 APP = Path(app.__file__).resolve().parent
 
@@ -115,6 +116,10 @@ def test_compile_leaves_no_kernel_of_a_shipped_scene_to_compile(tmp_path: Path) 
                               capture_output=True, text=True, timeout=1200,
                               stdin=subprocess.DEVNULL)
     assert compiled.returncode == 0, compiled.stdout + compiled.stderr
+    # Every kernel of the package is cached: the first start's progress counts them
+    # (app.runtime.first_start), and a start with one missing compiles again.
+    assert compiled_count(tmp_path / "numba") == kernel_count(), sorted(
+        p.name for p in (tmp_path / "numba").rglob("*.nbi"))
     probe = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
                            text=True, timeout=600, stdin=subprocess.DEVNULL)
     assert probe.returncode == 0, probe.stderr

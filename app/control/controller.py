@@ -64,6 +64,7 @@ from app.control.settings import (
 from app.errors import SolverError
 from app.geometry.pairs import PairBatch, PairResult
 from app.hqp import HierarchicalQP, LevelReport
+from app.hqp.kernels import warm_up as warm_up_kernels
 from app.limits.insertion import (
     INFLUENCE_M,
     LINEAR_MARGIN_M,
@@ -248,7 +249,7 @@ class HqpController:
         self.joint_limits = JointLimits(arms, self.dt_s, max_step_rad)
         # rcm and safety must be solved (else hold still); below them a failure keeps
         # the levels above (RCM, limits and dampers hold; see the module docstring).
-        self.hqp = HierarchicalQP(self.n, self.specs, hard_levels=HARD_LEVELS)
+        self.hqp = HierarchicalQP(self.n, self.specs, hard_levels=HARD_LEVELS, warm_up=False)
         self.capsule_names = CAPSULES
         self._rcm_task = next((t for t in self.hierarchy.tasks() if isinstance(t, Rcm)), None)
         self._fov_task = next((t for t in self.hierarchy.tasks()
@@ -269,14 +270,19 @@ class HqpController:
             task.max_rate_m_s = cfg.tracking_max_linear_m_s
 
     def _warm_up(self) -> None:
-        """One throw-away cycle at the neutral configuration: every compiled kernel of
-        the cycle is compiled (or loaded from numba's cache) here, never mid-control."""
+        """One throw-away cycle at the neutral configuration, then the cascade's other
+        kernels (the fallback solver's): every compiled kernel of the cycle is
+        compiled (or loaded from numba's cache) here, never mid-control."""
         q = [a.neutral() for a in self.arms]
         self.update_kinematics(q)
         targets = [TargetSample(st.T_world_tip.copy(), np.zeros(6)) for st in self.states]
         far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.obstacles]
         self.step(q, targets, far)
         self.hqp.reset()
+        # The cascade's kernels last (a throw-away cycle compiles the ones it takes):
+        # a first start compiles them in a process of their own meanwhile
+        # (app.runtime.first_start), so this finds them cached.
+        warm_up_kernels(self.n)
 
     def configure(self, tasks: TaskConfig | None = None,
                   collision: CollisionConfig | None = None) -> None:

@@ -709,6 +709,12 @@ def warm_up(n: int) -> None:
     row_violation(np.ones((2, n)), -np.ones(2), np.ones(2), step)
     max_abs(step)
     solver_bounds(-np.ones(2), np.ones(2), 1e30)
+    # The run of levels without an iterative QP, as HierarchicalQP.solve calls it.
+    offsets = np.array([0, 2], dtype=np.int64)
+    run_levels(0, np.ones((2, n)), np.ones(2), np.ones(2, dtype=np.bool_), offsets,
+               np.ones((2, n)), np.ones(2), offsets, np.full(2, 1e20), np.full(1, 1e-6),
+               -np.ones(n), np.ones(n), np.zeros(n), np.eye(n), True, True, True, 1e-7, 1e-7,
+               1e-10, 1e20, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
     # The fallback solver: a box in one coordinate, so the working set is used too.
     H = np.eye(n)
     A = np.zeros((2, n))

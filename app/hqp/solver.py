@@ -200,6 +200,8 @@ class HierarchicalQP:
             raises :class:`SolverError` (the caller holds still).  A later level's
             failure, or a time budget exhausted before it, ends the cascade with the
             solution of the levels above it and ``HqpResult.failure`` set.
+        warm_up: compile (or load) every kernel the cascade may call now
+            (:func:`app.hqp.kernels.warm_up`); a caller that does it later says False.
         time_budget_s: CPU time of the calling thread [s] after which no further
             iterative level QP is started in a cycle (a QP call itself is bounded by
             its iterations).  CPU time, not wall time: a thread preempted on a loaded
@@ -216,7 +218,7 @@ class HierarchicalQP:
                  max_iter: int = 200, max_iter_in: int = 20,
                  unconstrained_first: bool = True, skip_trivial: bool = True,
                  backend: str = "daqp", hard_levels: int | None = None,
-                 time_budget_s: float | None = None) -> None:
+                 time_budget_s: float | None = None, warm_up: bool = True) -> None:
         if backend not in ("daqp", "proxsuite"):
             raise ValueError(f"backend must be 'daqp' or 'proxsuite', got {backend!r}")
         self.hard_levels = len(specs) if hard_levels is None else int(hard_levels)
@@ -273,7 +275,8 @@ class HierarchicalQP:
         self._status = np.zeros(len(self.specs), dtype=np.int64)
         self._eye = np.eye(n)
         self._N = np.eye(n)
-        kernels.warm_up(n)
+        if warm_up:
+            kernels.warm_up(n)
 
     def reset(self) -> None:
         """Forget warm starts (after a jump of the state, e.g. a scenario reset)."""

@@ -33,7 +33,9 @@ from typing import Literal
 
 import viser
 
+from app.errors import HqpError
 from app.resources import scenario_dir
+from app.runtime import first_start
 from app.runtime.control_loop import ControlLoop, ControlSource, load_scene
 from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
@@ -52,6 +54,10 @@ SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
 STARTING_NOTICE = "**Starting:** building the scene and the controller (a few seconds)."
 """What a page opened before the scene is ready shows in the panel."""
+COMPILE_POLL_S = 0.5
+"""How often the first start's compile progress is refreshed [s]."""
+COMPILE_PRINT_S = 5.0
+"""How often it is printed on stdout [s]."""
 REPORT_PERIOD_S = 10.0
 """How often ``serve`` prints the achieved rates [s]."""
 
@@ -116,6 +122,7 @@ class LiveApp:
         passes its stop-signal check)."""
         self._old_switch_interval: float | None = None
         self.server: viser.ViserServer | None = None
+        self._compile_job: first_start.KernelCompile | None = None
         self.slot = InputSlot()
         self.loop: ControlSource | None = None
         self.view: SceneView | None = None
@@ -137,8 +144,10 @@ class LiveApp:
         Raises:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
-        scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
-        self.checkpoint()
+        cold = first_start.cache_is_cold()
+        if not cold:
+            scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
+            self.checkpoint()
         with origin_checked_serve(self.origins):
             server = viser.ViserServer(host=self.host, port=self.requested_port,
                                        label="HQP teleoperation", verbose=self.verbose)
@@ -146,6 +155,12 @@ class LiveApp:
         self.origins.port = int(server.get_port())
         try:
             starting = server.gui.add_markdown(STARTING_NOTICE)
+            if cold:
+                # A fresh install: the page answers now and shows the compile's progress
+                # (the scenario file itself was checked before serve was called).
+                self._compile_kernels(starting)
+                scene = load_scene(self.scenario_path, self.overrides)
+                self.checkpoint()
             process: ControlProcess | None = None
             if self.control == "process":
                 process = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
@@ -206,8 +221,37 @@ class LiveApp:
             raise
         return self
 
+    def _compile_kernels(self, notice: viser.GuiMarkdownHandle) -> None:
+        """Compile the kernels in children (:mod:`app.runtime.first_start`) until the
+        served scene's are cached, showing the progress in ``notice`` and on stdout;
+        stop signals are checked meanwhile.  The other scenes' kernels go on compiling
+        in the background until done or :meth:`stop`.
+
+        Raises:
+            HqpError: the compile failed (its last line of error output).
+        """
+        job = self._compile_job = first_start.KernelCompile(self.scenario_path, self.overrides)
+        printed = -COMPILE_PRINT_S
+        while True:
+            progress = job.poll()
+            notice.content = f"**Starting:** {progress.text()}"
+            if self.verbose and progress.elapsed_s - printed >= COMPILE_PRINT_S:
+                printed = progress.elapsed_s
+                print(f"{self.url} answers; {progress.text()}", flush=True)
+            if progress.failed:
+                job.kill()
+                raise HqpError(f"compiling the kernels failed: {job.error()}")
+            if progress.ready:
+                break
+            self.checkpoint()
+            time.sleep(COMPILE_POLL_S)
+        notice.content = STARTING_NOTICE
+
     def stop(self) -> None:
         """Stop the publisher, the control loop and the server; frees the port."""
+        if self._compile_job is not None:
+            self._compile_job.kill()
+            self._compile_job = None
         if self.sessions is not None:
             self.sessions.close()
             self.sessions = None
