@@ -86,7 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="time the two-arm control cycle")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
-    bench.add_argument("--cycles", type=int, default=5000, help="timed cycles (default 5000)")
+    bench.add_argument("--cycles", type=int, default=None,
+                       help="timed cycles (default 5000; with --scale, a point: 2000)")
     bench.add_argument("--scenario", dest="bench_scenario", default=None,
                        help=f"scenario to time: {SCENARIO_HELP} (default bench_worst_case; "
                             "with --drags teleop)")
@@ -95,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "after 1000 and after N (default 0: off; 100000 takes ~2 min)")
     bench.add_argument("--no-baselines", dest="baselines", action="store_false",
                        help="time our cycle only (no casadi/OSQP, proxsuite-only, DAQP)")
+    bench.add_argument("--scale", action="store_true",
+                       help="time the cycle with 1-4 arms and with 9-207 pairs "
+                            "(app.devtools.scale_bench)")
     bench.add_argument("--drags", action="store_true",
                        help="time the live control loop under the soak's random drags, "
                             "clocked by its cycles, with no server (app.devtools.drag_bench)")
@@ -288,10 +292,19 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from app.devtools.bench import run_bench
 
+    if args.cycles is None:
+        args.cycles = 2000 if args.scale else 5000
     if args.cycles < 1 or args.draggers < 1:
         print(f"error: bench needs --cycles >= 1 and --draggers >= 1, got {args.cycles} "
               f"and {args.draggers}", file=sys.stderr)
         return 2
+    if args.scale:
+        from app.devtools.scale_bench import run_scale, scale_summary
+
+        _compile_notice()
+        scale = run_scale(args.cycles)
+        print(json.dumps(scale) if args.json else scale_summary(scale))
+        return 0
     default = "teleop" if args.drags else "bench_worst_case"
     scenario = resolve_scenario(args.bench_scenario or default)
     _compile_notice()

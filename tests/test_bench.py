@@ -222,3 +222,22 @@ def test_kkt_check() -> None:
     assert kkt_satisfied(H, g, C, lo, up, x, np.array([1.0, 0.0]), np.zeros(2))
     assert not kkt_satisfied(H, g, C, lo, up, x, np.array([-1.0, 0.0]), np.zeros(2))
     assert not kkt_satisfied(H, g, C, lo, up, np.array([0.5, 0.0]), np.zeros(2), np.zeros(2))
+
+
+def test_scale_curves_cover_arms_and_pairs() -> None:
+    """``bench --scale``: 1-4 arms (their tool-tool pairs) and 9-207 pairs, every point a
+    real closed loop without a failed solve; the far-pair slope is a finite number."""
+    from app.devtools.scale_bench import run_scale, scale_summary
+
+    r = run_scale(cycles=30)
+    assert [p["arms"] for p in r["arms"]] == [1, 2, 3, 4]
+    assert [p["pairs"] for p in r["arms"]] == [0, 9, 27, 54]
+    assert [p["pairs"] for p in r["pairs"]] == [9, 15, 33, 75, 141, 207]
+    for p in r["arms"] + r["pairs"]:
+        assert p["failed_solves"] == 0
+        assert 0.0 < p["cycle_cpu_ms_median"] and p["cycle_ms_median"] <= p["cycle_ms_p99"]
+    # The spheres sit beyond every far distance: each adds 6 far pairs.
+    assert [p["far_pairs"] - p["spheres"] * 6 for p in r["pairs"]] == [r["pairs"][0][
+        "far_pairs"]] * 6
+    assert np.isfinite(r["us_per_far_pair"])
+    assert "CPU cost of a far pair" in scale_summary(r)
