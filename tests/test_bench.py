@@ -235,7 +235,7 @@ def test_scale_curves_cover_arms_and_pairs() -> None:
     assert [p["pairs"] for p in r["pairs"]] == [9, 15, 33, 75, 141, 207]
     for p in r["arms"] + r["pairs"]:
         assert p["failed_solves"] == 0
-        assert 0.0 < p["cycle_cpu_ms_median"] and p["cycle_ms_median"] <= p["cycle_ms_p99"]
+        assert p["cycle_cpu_ms_median"] > 0.0 and p["cycle_ms_median"] <= p["cycle_ms_p99"]
     # The spheres sit beyond every far distance: each adds 6 far pairs.
     assert [p["far_pairs"] - p["spheres"] * 6 for p in r["pairs"]] == [r["pairs"][0][
         "far_pairs"]] * 6

@@ -153,6 +153,8 @@ class Configuration:
             else float(p.obstacle.spec.safety_distance_m) for p in pairs])
         """Per pair the obstacle's own safety distance [m] (NaN: the configuration's)."""
         self._pair_index = PairIndex(pairs)
+        self._measure_all = np.full(self.n_pairs, np.inf)
+        """A far distance no pair is beyond: every pair measured (no coherence)."""
         self.coherence = PairCoherence(pairs, self.capsules, self.obstacles)
         self._capsule_layout = CapsuleLayout(self.capsules)
         self.member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
@@ -237,20 +239,22 @@ class Configuration:
         With ``far_m`` (the settings' :attr:`~app.control.settings.Settings.far_m`), pairs beyond
         it are measured only when they may have come closer
         (:class:`~app.geometry.pairs.PairCoherence`); without, every pair is
-        measured (finite differences of the distances need that)."""
+        measured (finite differences of the distances need that).  Capsule, sphere and
+        capsule-obstacle pairs are measured in closed form
+        (:mod:`app.geometry.closest`), the others by coal."""
         motion = self._motion
         rotations = self._rotations
         for k, (shape, ob) in enumerate(zip(self.obstacles, obstacles, strict=True)):
             shape.place(ob.centre_m, ob.rotation)
-            if far_m is not None:
-                rotations[k] = (ob.rotation if ob.rotation is not None
-                                else shape.transform.getRotation())
+            rotations[k] = (ob.rotation if ob.rotation is not None
+                            else shape.transform.getRotation())
             row = motion[k]
             row[0:3] = ob.velocity_m_s
             row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
             row[6:9] = ob.centre_m
         self.batch = evaluate_pairs(self.pairs, self.states, motion, self.columns,
-                                    self._pair_index, self.coherence, far_m, rotations,
+                                    self._pair_index, self.coherence,
+                                    self._measure_all if far_m is None else far_m, rotations,
                                     (self.R_links, self.o_links))
         return self.batch
 

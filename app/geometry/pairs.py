@@ -21,6 +21,13 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
+from app.geometry.closest import (
+    PAIR_CAPSULE_OBSTACLE,
+    PAIR_CAPSULES,
+    PAIR_COAL,
+    PAIR_SPHERE,
+    measure_pairs,
+)
 from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery
 from app.model.state import ArmState
 
@@ -427,6 +434,12 @@ class PairCoherence:
                 self.table[k, 1] = where[id(p.capsule_b)]
             elif p.obstacle_index is not None:
                 self.table[k, 2] = p.obstacle_index
+        self.kind = np.array([_pair_kind(p) for p in pairs], dtype=np.int64)
+        """Per pair, closed form or coal (:data:`app.geometry.closest.PAIR_COAL` ...)."""
+        self._capsule_radius_m = np.array([c.spec.radius_m for c in flat])
+        self._obstacle_radius_m = np.array([_radius_and_half(o.geometry)[0] for o in obstacles])
+        self._obstacle_half_m = np.array([_radius_and_half(o.geometry)[1] for o in obstacles])
+        self._rest = np.zeros(P, dtype=np.int64)
         self.reach_m = np.array([_reach_m(o.geometry) for o in obstacles])
         """Per obstacle, how far its points lie from its origin at most [m]."""
         self.ref_a = np.zeros((P, 2, 3))
@@ -456,7 +469,11 @@ class PairCoherence:
                         self.d_ref, far_m, COHERENCE_SLACK_M, self._ends, distance, need)
         pairs = self.pairs
         idx = np.flatnonzero(need)
-        for k in idx:
+        rest = self._rest
+        m = measure_pairs(idx, self.kind, self.table, self._ends, self._capsule_radius_m,
+                          centres_m, rotations, self._obstacle_radius_m, self._obstacle_half_m,
+                          distance, self.p_a, self.p_b, self.normal, rest)
+        for k in rest[:m]:
             distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
         _coherence_commit(idx, self.table, self._ends, centres_m, rotations,
                           self.ref_a, self.ref_b, self.ref_R, self.d_ref, distance)
@@ -464,6 +481,27 @@ class PairCoherence:
         p_b[:] = self.p_b
         normal[:] = self.normal
         self.measured = len(idx)
+
+
+def _pair_kind(pair: CollisionPair) -> int:
+    """Whether a pair has a closed-form distance (:mod:`app.geometry.closest`)."""
+    if pair.capsule_b is not None:
+        return PAIR_CAPSULES
+    geometry = getattr(pair.obstacle, "geometry", None)
+    if isinstance(geometry, coal.Sphere):
+        return PAIR_SPHERE
+    if isinstance(geometry, coal.Capsule):
+        return PAIR_CAPSULE_OBSTACLE
+    return PAIR_COAL
+
+
+def _radius_and_half(geometry: object) -> tuple[float, float]:
+    """Radius and half axis length of a sphere or capsule obstacle [m] (0, 0 otherwise)."""
+    if isinstance(geometry, coal.Sphere):
+        return float(geometry.radius), 0.0
+    if isinstance(geometry, coal.Capsule):
+        return float(geometry.radius), float(geometry.halfLength)
+    return 0.0, 0.0
 
 
 def _reach_m(geometry: object) -> float:
