@@ -20,8 +20,37 @@ _unit = st.floats(-1.0, 1.0, allow_nan=False)
 _vec = st.tuples(_unit, _unit, _unit)
 
 
+COAL_MIN_LENGTH_M = 0.002
+"""The shortest capsule the tools have (a laparoscope's jaw).  On shorter ones coal's
+GJK is itself off by up to ~1e-8 m (a 0.1 mm capsule: 2.5e-8 m), and only the exact
+reference below applies."""
+
+
 def _ends(centre: np.ndarray, R: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
     return centre - R[:, 2] * length / 2, centre + R[:, 2] * length / 2
+
+
+def _point_segment_m(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = b - a
+    dd = float(d @ d)
+    t = 0.0 if dd == 0.0 else min(max(float((p - a) @ d) / dd, 0.0), 1.0)
+    return float(np.linalg.norm(p - a - t * d))
+
+
+def _segment_distance_m(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray
+                        ) -> float:
+    """An independent reference: the distance from a point of segment 1 to segment 2
+    is convex in its parameter, so a golden-section search finds the minimum."""
+    lo, hi = 0.0, 1.0
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    f = lambda s: _point_segment_m(a1 + s * (b1 - a1), a2, b2)  # noqa: E731
+    for _ in range(200):
+        m1, m2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        if f(m1) <= f(m2):
+            hi = m2
+        else:
+            lo = m1
+    return min(f(0.5 * (lo + hi)), f(0.0), f(1.0))
 
 
 @settings(max_examples=400, deadline=None)
@@ -30,8 +59,10 @@ def _ends(centre: np.ndarray, R: np.ndarray, length: float) -> tuple[np.ndarray,
 def test_matches_coal_at_random_poses(r1: float, L1: float, r2: float, L2: float,
                                       w1: tuple, w2: tuple, c1: tuple, c2: tuple,
                                       sphere: bool) -> None:
-    """Capsule-capsule and capsule-sphere, apart and penetrating: distance and witness
-    points within 1e-9 m of coal's (where the segments do not touch)."""
+    """Capsule-capsule and capsule-sphere, apart and penetrating: the distance within
+    1e-12 m of an independent search, and distance and witness points within 1e-9 m
+    of coal's (where the segments do not touch and no capsule is shorter than the
+    tools' shortest)."""
     L1 = max(L1, 1e-4)
     R1, R2 = pin.exp3(3.0 * np.array(w1)), pin.exp3(3.0 * np.array(w2))
     p1, p2 = 0.05 * np.array(c1), 0.05 * np.array(c2)
@@ -48,13 +79,17 @@ def test_matches_coal_at_random_poses(r1: float, L1: float, r2: float, L2: float
         segment_closest(a1, b1, a2, b2, q1, q2)
         assert np.linalg.norm(q2 - q1) <= 1e-9
         return
+    exact = _segment_distance_m(*_ends(p1, R1, L1), *_ends(p2, R2, L2)) - r1 - r2
+    assert abs(d - exact) <= 1e-12
+    assert abs(float(n @ (p_b - p_a)) - d) <= TOL_M
+    if L1 < COAL_MIN_LENGTH_M or (not sphere and L2 < COAL_MIN_LENGTH_M):
+        return
     assert abs(d - ref.distance_m) <= TOL_M
     axes = np.abs(np.cross(R1[:, 2], R2[:, 2])).max() if not sphere else 1.0
     if axes > 1e-3:  # parallel axes: the closest points are not unique
         assert np.abs(p_a - ref.p_a).max() <= TOL_M
         assert np.abs(p_b - ref.p_b).max() <= TOL_M
         assert np.abs(n - ref.normal).max() <= 1e-6
-    assert abs(float(n @ (p_b - p_a)) - d) <= TOL_M
 
 
 def test_parallel_segments_give_the_distance_and_valid_witnesses() -> None:

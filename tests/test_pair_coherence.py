@@ -32,6 +32,10 @@ def scene_of(name: str) -> Scene:
     return _SCENES[name]
 
 
+SAME_M = 1e-9
+"""A measured distance and coal's agree to this [m]."""
+
+
 def exact_batch(ctl: HqpController):  # type: ignore[no-untyped-def]
     cfg = ctl.config
     return evaluate_pairs(cfg.pairs, cfg.states, cfg._motion, cfg.columns, cfg._pair_index)
@@ -68,9 +72,11 @@ def test_unmeasured_distances_are_tight_lower_bounds(name: str, seed: int, step_
         coherent = cfg.update_pairs(samples, far).distance_m.copy()
         measured = cfg.coherence.measured
         exact = exact_batch(ctl).distance_m
-        same = coherent == exact
+        # Measured pairs agree with coal to 1e-9 m, not bit for bit: capsule and sphere
+        # pairs are measured in closed form (app.geometry.closest).
+        same = np.abs(coherent - exact) <= SAME_M
         skipped += int(np.sum(~same))
-        assert np.all(coherent <= exact + 1e-12), (k, np.max(coherent - exact))
+        assert np.all(coherent <= exact + SAME_M), (k, np.max(coherent - exact))
         assert np.all(exact - coherent <= 2.0 * COHERENCE_SLACK_M + 1e-9)
         assert np.all(coherent[~same] > far[~same])
         assert np.all(same[exact <= far]), "a pair within its threshold went unmeasured"
