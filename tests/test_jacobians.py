@@ -430,3 +430,30 @@ def test_grasp_moves_no_tracked_frame(state: ArmState, configs: list[np.ndarray]
         for a, b in zip(before, after, strict=True):
             np.testing.assert_allclose(a.homogeneous, b.homogeneous, atol=1e-15)
     state.update(configs[0])
+
+
+@pytest.mark.parametrize("k", CONFIG_IDS)
+@pytest.mark.parametrize("ang_rad", [0.0, 5e-5, 5e-4, 2e-3, 0.05, 1.0, 3.0])
+def test_compiled_6d_pose_rows(state: ArmState, configs: list[np.ndarray], k: int,
+                               ang_rad: float) -> None:
+    """The controller's 6D rows (one compiled kernel, ``PoseTask.rows_and_error``):
+    ``-J`` against finite differences of the error they return, the error against
+    pinocchio's log6, and the rows against pinocchio's ``Jlog6 Ad(M^-1) J`` (to 1e-9,
+    to 1e-6 between 1e-4 and 3e-3 rad, where pinocchio's Jlog6 loses digits)."""
+    q = configs[k]
+    rng = np.random.default_rng(SEED + 2000 + k)
+    state.update(q)
+    w = rng.normal(size=3)
+    xi = np.concatenate([0.01 * rng.normal(size=3), ang_rad * w / np.linalg.norm(w)])
+    T_target = state.T_world_tip * pin.exp6(xi)
+    nu = rng.normal(size=6) * 0.1
+    task = PoseTask(50.0, max_linear_m_s=0.05, max_angular_rad_s=1.0)
+    J, rate, e = task.rows_and_error(state, T_target, nu)
+    M = state.T_world_tip.actInv(T_target)
+    np.testing.assert_allclose(e, pin.log6(M).vector, atol=1e-12)
+    Jlog = pin.Jlog6(M)
+    tol = 1e-6 if 1e-4 < ang_rad < 3e-3 else 1e-9
+    np.testing.assert_allclose(J, Jlog @ M.inverse().action @ state.J_tip_local, atol=tol)
+    np.testing.assert_allclose(rate, task.correction(e) + Jlog @ nu, atol=tol)
+    J_fd = fd_jacobian(state, q, lambda: task.rows_and_error(state, T_target)[2])
+    assert_jacobian_close(-J, J_fd, f"compiled 6D rows ang={ang_rad}")

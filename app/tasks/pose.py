@@ -169,6 +169,106 @@ def split_pose_rows(R: np.ndarray, p: np.ndarray, R_des: np.ndarray, p_des: np.n
             + Jlog[i, 2] * twist_body[5]
 
 
+_SERIES_6 = 0.02
+"""Below this angle [rad] (and above :data:`_TAYLOR_3`) ``Jlog6``'s ``beta`` and
+``beta' / theta`` come from their series: the closed forms cancel (``-2 / theta^4``
+against a term as large), and pinocchio, which switches to its Taylor values only at
+:data:`_TAYLOR_3`, loses up to ~1e-7 there (angles of 1e-4 to 3e-3 rad)."""
+
+
+@njit(cache=True)
+def pose_rows_6d(R: np.ndarray, p: np.ndarray, R_des: np.ndarray, p_des: np.ndarray,
+                 J_local: np.ndarray, twist_body: np.ndarray, gain_per_s: float,
+                 max_linear_m_s: float, max_angular_rad_s: float, J: np.ndarray,
+                 rate: np.ndarray, e: np.ndarray) -> None:
+    """The 6D rows (module docstring) into ``J`` (6 x n), ``rate`` (6,) and ``e`` (6,):
+    ``e = log6(M)`` with ``M = X^-1 X_des``, ``J = Jlog6(M) Ad(M^-1) J_local``, ``rate``
+    ``= K e`` (capped, :func:`cap_rates`) ``+ Jlog6(M) twist_body``.  ``log6`` and
+    ``Jlog6`` are pinocchio's formulas (its Taylor values below :data:`_TAYLOR_3`)."""
+    Rm = np.empty((3, 3))  # M = X^-1 X_des: R^T R_des, R^T (p_des - p)
+    pm = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            Rm[i, j] = R[0, i] * R_des[0, j] + R[1, i] * R_des[1, j] + R[2, i] * R_des[2, j]
+        pm[i] = (R[0, i] * (p_des[0] - p[0]) + R[1, i] * (p_des[1] - p[1])
+                 + R[2, i] * (p_des[2] - p[2]))
+    w = np.empty(3)
+    t = log3(Rm, w)
+    t2 = t * t
+    if t < _TAYLOR_3:
+        alpha = 1.0 - t2 / 12.0 - t2 * t2 / 720.0
+        beta = 1.0 / 12.0 + t2 / 720.0
+        beta_dot = 1.0 / 360.0
+    else:
+        st, ct = math.sin(t), math.cos(t)
+        alpha = t * st / (2.0 * (1.0 - ct))
+        if t < _SERIES_6:
+            t4 = t2 * t2
+            beta = 1.0 / 12.0 + t2 / 720.0 + t4 / 30240.0 + t4 * t2 / 1209600.0
+            beta_dot = 1.0 / 360.0 + t2 / 7560.0 + t4 / 201600.0 + t4 * t2 / 7983360.0
+        else:
+            inv_2_2ct = 1.0 / (2.0 * (1.0 - ct))
+            beta = 1.0 / t2 - st / t * inv_2_2ct
+            beta_dot = -2.0 / (t2 * t2) + (1.0 + st / t) / t2 * inv_2_2ct
+    wp = w[0] * pm[0] + w[1] * pm[1] + w[2] * pm[2]
+    e[0] = alpha * pm[0] - 0.5 * (w[1] * pm[2] - w[2] * pm[1]) + (beta * wp) * w[0]
+    e[1] = alpha * pm[1] - 0.5 * (w[2] * pm[0] - w[0] * pm[2]) + (beta * wp) * w[1]
+    e[2] = alpha * pm[2] - 0.5 * (w[0] * pm[1] - w[1] * pm[0]) + (beta * wp) * w[2]
+    for k in range(3):
+        e[3 + k] = w[k]
+    A = np.empty((3, 3))  # Jlog6 = [[A, C A], [0, A]], A = Jlog3
+    jlog3(t, w, A)
+    C = np.empty((3, 3))
+    for i in range(3):
+        v3 = (beta_dot * wp) * w[i] - (t2 * beta_dot + 2.0 * beta) * pm[i]
+        for j in range(3):
+            C[i, j] = v3 * w[j] + beta * w[i] * pm[j]
+        C[i, i] += wp * beta
+    C[0, 1] -= 0.5 * pm[2]
+    C[1, 0] += 0.5 * pm[2]
+    C[0, 2] += 0.5 * pm[1]
+    C[2, 0] -= 0.5 * pm[1]
+    C[1, 2] -= 0.5 * pm[0]
+    C[2, 1] += 0.5 * pm[0]
+    L = np.zeros((6, 6))
+    for i in range(3):
+        for j in range(3):
+            L[i, j] = A[i, j]
+            L[3 + i, 3 + j] = A[i, j]
+            L[i, 3 + j] = C[i, 0] * A[0, j] + C[i, 1] * A[1, j] + C[i, 2] * A[2, j]
+    # Ad(M^-1) = [[Rm^T, -Rm^T [pm]x], [0, Rm^T]]  (M^-1 = (Rm^T, -Rm^T pm))
+    Ad = np.zeros((6, 6))
+    for i in range(3):
+        for j in range(3):
+            Ad[i, j] = Rm[j, i]
+            Ad[3 + i, 3 + j] = Rm[j, i]
+    S = np.array([[0.0, -pm[2], pm[1]], [pm[2], 0.0, -pm[0]], [-pm[1], pm[0], 0.0]])
+    for i in range(3):
+        for j in range(3):
+            Ad[i, 3 + j] = -(Rm[0, i] * S[0, j] + Rm[1, i] * S[1, j] + Rm[2, i] * S[2, j])
+    G = np.empty((6, 6))  # Jlog6 Ad(M^-1)
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += L[i, k] * Ad[k, j]
+            G[i, j] = s
+    for c in range(J_local.shape[1]):
+        for i in range(6):
+            s = 0.0
+            for k in range(6):
+                s += G[i, k] * J_local[k, c]
+            J[i, c] = s
+    for k in range(6):
+        rate[k] = gain_per_s * e[k]
+    cap_rates(rate, max_linear_m_s, max_angular_rad_s)
+    for i in range(6):
+        s = 0.0
+        for k in range(6):
+            s += L[i, k] * twist_body[k]
+        rate[i] += s
+
+
 class PoseTask:
     """Tip pose task of one arm.
 
@@ -217,14 +317,18 @@ class PoseTask:
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows_for` and the error ``e`` (its angular part is the rotation
         error ``log3(R_act^T R_des)`` [rad])."""
-        M = state.T_world_tip.actInv(T_world_target)
-        e = pin.log6(M).vector
-        Jlog = pin.Jlog6(M)
-        J = Jlog @ (M.inverse().action @ state.J_tip_local)
-        corr = self.correction(e)
-        if twist_target_body is not None:
-            corr = corr + Jlog @ twist_target_body
-        return J, corr, e
+        T, T_des = state.T_world_tip, T_world_target
+        J = np.empty((6, state.J_tip_local.shape[1]))
+        rate, e = np.empty(6), np.empty(6)
+        twist = self._twist  # a writable buffer of our own (see split_rows_and_error)
+        if twist_target_body is None:
+            twist[:] = 0.0
+        else:
+            twist[:] = twist_target_body
+        pose_rows_6d(T.rotation, T.translation, T_des.rotation, T_des.translation,
+                     state.J_tip_local, twist, self.gain_per_s, self.max_linear_m_s,
+                     self.max_angular_rad_s, J, rate, e)
+        return J, rate, e
 
     def split_rows_and_error(self, state: ArmState, T_world_target: pin.SE3,
                              twist_target_body: np.ndarray | None = None
