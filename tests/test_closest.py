@@ -26,6 +26,12 @@ GJK is itself off by up to ~1e-8 m (a 0.1 mm capsule: 2.5e-8 m), and only the ex
 reference below applies."""
 
 
+COAL_MIN_ANGLE_RAD = 0.01
+"""Nearly parallel capsules: coal's own distance is off by up to ~2e-6 m (axes 6e-4 rad
+apart, 62 and 4 mm long: 2.3e-6 m), where the closed form agrees with the independent
+reference to 1e-12 m; so coal is the reference only for axes at least this far apart."""
+
+
 def _ends(centre: np.ndarray, R: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray]:
     return centre - R[:, 2] * length / 2, centre + R[:, 2] * length / 2
 
@@ -84,8 +90,10 @@ def test_matches_coal_at_random_poses(r1: float, L1: float, r2: float, L2: float
     assert abs(float(n @ (p_b - p_a)) - d) <= TOL_M
     if L1 < COAL_MIN_LENGTH_M or (not sphere and L2 < COAL_MIN_LENGTH_M):
         return
+    axes = float(np.linalg.norm(np.cross(R1[:, 2], R2[:, 2]))) if not sphere else 1.0
+    if axes < COAL_MIN_ANGLE_RAD:
+        return
     assert abs(d - ref.distance_m) <= TOL_M
-    axes = np.abs(np.cross(R1[:, 2], R2[:, 2])).max() if not sphere else 1.0
     if axes > 1e-3:  # parallel axes: the closest points are not unique
         assert np.abs(p_a - ref.p_a).max() <= TOL_M
         assert np.abs(p_b - ref.p_b).max() <= TOL_M
