@@ -34,6 +34,7 @@ Python they cost ~40 us an arm, a quarter of a teleoperation cycle.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -317,29 +318,11 @@ class PoseTask:
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows_for` and the error ``e`` (its angular part is the rotation
         error ``log3(R_act^T R_des)`` [rad])."""
-        T, T_des = state.T_world_tip, T_world_target
-        J = np.empty((6, state.J_tip_local.shape[1]))
-        rate, e = np.empty(6), np.empty(6)
-        twist = self._twist  # a writable buffer of our own (see split_rows_and_error)
-        if twist_target_body is None:
-            twist[:] = 0.0
-        else:
-            twist[:] = twist_target_body
-        pose_rows_6d(T.rotation, T.translation, T_des.rotation, T_des.translation,
-                     state.J_tip_local, twist, self.gain_per_s, self.max_linear_m_s,
-                     self.max_angular_rad_s, J, rate, e)
-        return J, rate, e
+        return self._rows(pose_rows_6d, state, T_world_target, twist_target_body)
 
-    def split_rows_and_error(self, state: ArmState, T_world_target: pin.SE3,
-                             twist_target_body: np.ndarray | None = None
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Position rows (world, 3) then orientation rows (3), their rates and the error.
-
-        Returns:
-            ``J`` (6 x 9), rates (6,) [m/s, rad/s] and ``e = (p_des - p, log3(R^T R_des))``
-            [m, rad] (module docstring); the corrective parts are capped as in
-            :meth:`rows_and_error`.
-        """
+    def _rows(self, kernel: Callable[..., None], state: ArmState, T_world_target: pin.SE3,
+              twist_target_body: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``kernel``'s rows (:func:`pose_rows_6d` or :func:`split_pose_rows`) as new arrays."""
         T, T_des = state.T_world_tip, T_world_target
         J = np.empty((6, state.J_tip_local.shape[1]))
         rate, e = np.empty(6), np.empty(6)
@@ -353,7 +336,18 @@ class PoseTask:
             twist[:] = 0.0
         else:
             twist[:] = twist_target_body
-        split_pose_rows(T.rotation, T.translation, T_des.rotation, T_des.translation,
-                        state.J_tip_local, twist, self.gain_per_s, self.max_linear_m_s,
-                        self.max_angular_rad_s, J, rate, e)
+        kernel(T.rotation, T.translation, T_des.rotation, T_des.translation, state.J_tip_local,
+               twist, self.gain_per_s, self.max_linear_m_s, self.max_angular_rad_s, J, rate, e)
         return J, rate, e
+
+    def split_rows_and_error(self, state: ArmState, T_world_target: pin.SE3,
+                             twist_target_body: np.ndarray | None = None
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position rows (world, 3) then orientation rows (3), their rates and the error.
+
+        Returns:
+            ``J`` (6 x 9), rates (6,) [m/s, rad/s] and ``e = (p_des - p, log3(R^T R_des))``
+            [m, rad] (module docstring); the corrective parts are capped as in
+            :meth:`rows_and_error`.
+        """
+        return self._rows(split_pose_rows, state, T_world_target, twist_target_body)
