@@ -61,6 +61,11 @@ SLOW_TESTS = (
     "tests/test_session.py::test_parquet_export_matches_csv",
     "tests/test_session.py::test_corrupted_session_line_is_one_line_exit_2",
     "tests/test_web_many_clients.py",
+    # a new user's first page in Chromium (also marked browser)
+    "tests/test_web_new_user.py::test_every_plot_draws_each_of_its_series_in_its_colour",
+    "tests/test_web_new_user.py::test_software_webgl_notice_is_shown_once_per_browser",
+    "tests/test_web_new_user.py::"
+    "test_status_line_stays_in_view_when_the_panel_is_scrolled_to_the_bottom",
     "tests/test_bench.py::test_cli_json_is_the_only_stdout",
     "tests/test_runner.py::test_cli_run_writes_metrics_and_plots",
     "tests/test_runner.py::test_cli_set_manipulability_off",

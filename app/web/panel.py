@@ -66,11 +66,29 @@ actual path, the scripted (desired) path is drawn beside it.
 **Without a GPU** (the browser draws WebGL in software) the page is drawn plainly:
 no reflections, no shadows, no abdominal wall, so that it still updates several
 times a second."""
-VIEW_HELP = ("*Focus* frames the site; *Endoscope* looks through the laparoscope (its "
-             "frustum is drawn in the scene). Each browser tab keeps its own view, also "
+VIEW_HELP = ("*Focus* frames the site; *Endoscope* looks through the laparoscope. Its "
+             "frustum (labelled *endoscope view*) is drawn where an arm holds the "
+             "endoscope, elsewhere on demand. Each browser tab keeps its own view, also "
              "over a reload of the same scenario.")
-TIME_SERIES_COLOURS = ("#000000", "#56b4e9")
-"""Step time and QP time (the per-arm plots use each arm's colour, :mod:`app.colours`)."""
+TIME_SERIES_COLOURS = ("#d55e00", "#56b4e9")
+"""Step time and QP time (the per-arm plots use each arm's colour, :mod:`app.colours`):
+neither is black or grey, the colours of the axes and the grid."""
+SERIES_STYLES: tuple[tuple[float, tuple[float, ...]], ...] = (
+    (2.5, ()), (2.0, (8.0, 8.0)), (2.0, (4.0, 12.0)), (2.0, (2.0, 14.0)))
+"""Line width [px] and dash pattern [px] of a plot's first, second, ... series.
+
+Series are drawn in order, each over the ones before: two arms with the same values
+(a mirror-symmetric scene: every plot of teleop and case 4) drew the first arm's
+line entirely under the second's, and its colour appeared nowhere.  The first series
+is solid and the wider, each later one dashed with shorter dashes, so every series
+shows in the gaps of those drawn over it."""
+PLOT_BELOW = 0.06
+"""The y axis starts this fraction of its span below 0 [1]: a series at 0 (a
+tracking error at rest, beta without obstacles) is drawn whole, not half cut off by
+the plot's lower edge where it also lies on the axis line."""
+PLOT_PADDING_PX = (10, 24, 0, 0)
+"""uPlot padding (top, right, bottom, left) [px]: the top tick label is not cut by
+the title."""
 ARM_PLOTS = {
     "ee": ("EE position error [mm]", "ee_mm"),
     "rcm": ("RCM error [\u00b5m]", "rcm_um"),
@@ -161,6 +179,21 @@ def nice_upper(value: float) -> float:
         if m * 10.0 ** k >= v:
             return m * 10.0 ** k
     return 10.0 ** (k + 1)
+
+
+def series_style(k: int, label: str, colour: str) -> viser.uplot.Series:
+    """The ``k``-th y series of a plot in ``colour`` (:data:`SERIES_STYLES`)."""
+    width, dash = SERIES_STYLES[min(k, len(SERIES_STYLES) - 1)]
+    series = viser.uplot.Series(label=label, stroke=colour, width=width)
+    if dash:
+        series["dash"] = dash
+    return series
+
+
+def plot_range(top: float) -> tuple[float, float]:
+    """A plot's y range for data in ``[0, top]``: from :data:`PLOT_BELOW` of the span
+    below 0 up to ``top``."""
+    return (-PLOT_BELOW * top / (1.0 - PLOT_BELOW), top)
 
 
 def scenario_titles(files: Sequence[Path]) -> dict[str, Path]:
@@ -284,6 +317,9 @@ class Panel:
         with tabs.add_tab("View"):
             self._views = gui.add_button_group("Camera", ("Focus", "Front", "Top", "Endoscope"))
             self._views.on_click(self._view_click)
+            self._frustum = gui.add_checkbox("Show endoscope frustum", False,
+                                             hint="the pyramid the Endoscope view sees")
+            self._frustum.on_update(self._frustum_changed)
             self._along_folder = gui.add_folder("Along a tool")
             self._along: Any = None
             gui.add_markdown(VIEW_HELP)
@@ -291,6 +327,9 @@ class Panel:
         with tabs.add_tab("Help"):
             gui.add_markdown(HELP_MD)
         self._plots: dict[str, viser.GuiUplotHandle] = {}
+        self._plot_values: dict[str, Any] = {}
+        """Per plot: the line above it with its series' newest values."""
+        self._plot_colours: dict[str, list[str]] = {}
         self._plot_arms: tuple[str, ...] | None = None
         """Arm names the per-arm plots have series for (rebuilt when they change)."""
         self._clients_lock = threading.RLock()
@@ -332,10 +371,14 @@ class Panel:
 
     # ----------------------------------------------------------- building
     def _build_plots(self, arm_names: Sequence[str]) -> None:
-        """(Re)create the uPlot charts: one series per arm, in the arm's colour."""
-        for h in self._plots.values():
+        """(Re)create the uPlot charts: one series per arm, in the arm's colour, each
+        under a line with the series' newest values (:meth:`_show_plot`)."""
+        for h in (*self._plots.values(), *self._plot_values.values()):
             h.remove()
         self._plots = {}
+        self._plot_values = {}
+        self._plot_colours = {}
+        self._shown = {k: v for k, v in self._shown.items() if not k.startswith("plot-")}
         x = np.zeros(1)
         specs = {key: (title, [(n, arm_colour(i).hex) for i, n in enumerate(arm_names)])
                  for key, (title, _) in ARM_PLOTS.items()}
@@ -344,14 +387,29 @@ class Panel:
         with self._plots_folder:
             for key, (title, lines) in specs.items():
                 series = (viser.uplot.Series(label="t [s]"),) + tuple(
-                    viser.uplot.Series(label=label, stroke=colour, width=1.5)
-                    for label, colour in lines)
+                    series_style(k, label, colour) for k, (label, colour) in enumerate(lines))
+                self._plot_colours[key] = [colour for _, colour in lines]
+                self._plot_values[key] = self.server.gui.add_html("")
+                top = self._plot_top(key, PLOT_FLOOR[key])
+                self._shown[f"plot-range-{key}"] = str(top)
                 self._plots[key] = self.server.gui.add_uplot(
                     (x,) + tuple(np.zeros(1) for _ in lines), series, title=title,
-                    scales={"x": viser.uplot.Scale(time=False, auto=True),
-                            "y": viser.uplot.Scale(auto=True)},
-                    legend=viser.uplot.Legend(show=True, live=False), aspect=2.2)
+                    scales=self._plot_scales(top),
+                    legend=viser.uplot.Legend(show=True, live=False), aspect=2.2,
+                    padding=PLOT_PADDING_PX)
         self._plot_arms = tuple(arm_names)
+
+    @staticmethod
+    def _plot_scales(top: float) -> dict[str, viser.uplot.Scale]:
+        return {"x": viser.uplot.Scale(time=False, auto=True),
+                "y": viser.uplot.Scale(auto=False, range=plot_range(top))}
+
+    @staticmethod
+    def _plot_top(key: str, peak: float) -> float:
+        """The upper end of a plot's y axis for data up to ``peak`` [its unit]."""
+        if key == "beta":
+            return 1.0 / (1.0 - PLOT_BELOW)  # beta 1 drawn whole too
+        return nice_upper(max(PLOT_FLOOR[key], peak))
 
     def configure(self, snap: Snapshot) -> None:
         """Align the widgets with a freshly (re)built scene."""
@@ -383,6 +441,8 @@ class Panel:
         with self._along_folder:
             self._along = self.server.gui.add_button_group("Look along", tuple(arm_names))
             self._along.on_click(self._along_click)
+        if self.camera is not None:  # built before the panel is configured
+            _assign(self._frustum, self.camera.frustum_visible)
         s = scenario_settings(scene.scenario)
         self._valid_settings = s
         self._show_settings(s)
@@ -615,6 +675,11 @@ class Panel:
     async def _view_click(self, event: viser.GuiEvent[Any]) -> None:
         if self.camera is not None:
             self.camera.go(event.client, str(self._views.value).lower())
+
+    async def _frustum_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None or self.camera is None:
+            return
+        self.camera.show_frustum(bool(self._frustum.value))
 
     async def _along_click(self, event: viser.GuiEvent[Any]) -> None:
         if self.camera is not None and self._along is not None:
@@ -912,21 +977,30 @@ class Panel:
 
     def _show_plot(self, key: str, title: str, t: np.ndarray, ys: list[np.ndarray],
                    labels: list[str]) -> None:
-        """One chart's data, its title with each series' newest value (the legend has
-        none until hovered) and a y range from 0 that round-off cannot fill."""
+        """One chart's data, the line above it with each series' newest value (the
+        legend has none until hovered) and a y range from 0 that round-off cannot fill.
+
+        Only the data changes at every refresh.  viser's uPlot component rebuilds the
+        whole chart when any other option changes (title, scales); the title used to
+        carry the newest values, so every chart was rebuilt at every refresh, and a
+        rebuilt chart showed no x range, hence no curve, until its next rebuild (seen
+        as plots without curves on a busy page, software-drawn ones above all).  The
+        y range changes only when the data outgrow it or fit in a quarter of it."""
         h = self._plots[key]
         h.data = (t, *ys)
         unit = PLOT_UNITS[key]
-        latest = ", ".join(f"{n} {float(y[-1]):.3g}{(' ' + unit) if unit else ''}"
-                           for n, y in zip(labels, ys, strict=True) if y.size)
-        text = f"{title}: {latest}" if latest else title
-        if self._shown.get(f"title-{key}") != text:
-            self._shown[f"title-{key}"] = text
-            h.title = text
-        top = nice_upper(max([PLOT_FLOOR[key]] + [float(np.max(y)) for y in ys if y.size]))
-        if key == "beta":
-            top = 1.0
-        if self._shown.get(f"range-{key}") != str(top):
-            self._shown[f"range-{key}"] = str(top)
-            h.scales = {"x": viser.uplot.Scale(time=False, auto=True),
-                        "y": viser.uplot.Scale(auto=False, range=(0.0, top))}
+        latest = " &nbsp; ".join(
+            f'<span style="color:{c}">&#9632;</span> {html.escape(n)} '
+            f"<b>{float(y[-1]):.3g}</b>{(' ' + unit) if unit else ''}"
+            for n, y, c in zip(labels, ys, self._plot_colours[key], strict=True) if y.size)
+        self._set(f"plot-values-{key}", self._plot_values[key],
+                  f'<div class="hqp-plot-values" data-plot="{key}" style="font-size:0.85em;'
+                  f'white-space:nowrap;overflow:hidden;text-overflow:ellipsis">{latest}</div>')
+        peak = max([0.0] + [float(np.max(y)) for y in ys if y.size])
+        shown = float(self._shown.get(f"plot-range-{key}", "0") or 0.0)
+        top = self._plot_top(key, peak)
+        if shown > 0.0 and 1.05 * peak <= shown and top > shown / 4.0:
+            return  # still fits and does not fit in a quarter: keep the range
+        if self._shown.get(f"plot-range-{key}") != str(top):
+            self._shown[f"plot-range-{key}"] = str(top)
+            h.scales = self._plot_scales(top)

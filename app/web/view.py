@@ -60,6 +60,16 @@ VISER_STORAGE_PREFIX = "viser-user:"
 FAST_LIGHT_NODE = "/fast_drawing_light"
 ENDOSCOPE_ASPECT = 4.0 / 3.0
 FRUSTUM_SCALE_M = 0.012
+FRUSTUM_NODE = "/endoscope"
+FRUSTUM_LABEL = "endoscope view"
+"""The frustum's label (node ``/endoscope/label``, at its far end)."""
+SOFTWARE_NOTICE_ID = "webgl-software-rendering"
+"""viser's own notice "Software WebGL rendering detected" (the id its client gives the
+notification, also the element's id; verified with viser 1.1.1)."""
+NOTICE_SEEN_KEY = "hqp-software-notice-seen"
+"""localStorage key the page script sets once viser's software notice has been shown."""
+SOFTWARE_NOTICE_S = 12.0
+"""How long viser's software notice stays up the one time a browser is shown it [s]."""
 
 PAGE_SCRIPT = """
 (function () {
@@ -78,6 +88,35 @@ PAGE_SCRIPT = """
     localStorage.setItem(%(renderer_key)s,
       /swiftshader|llvmpipe|software|softpipe/i.test(name) ? "software" : "gpu");
   } catch (e) { /* no WebGL or no storage: full drawing */ }
+  // The page's own rules: viser's "Software WebGL rendering detected" notice (top
+  // left, over the scene) is shown once per browser, for a few seconds; the status
+  // line stays at the top of the panel however far the panel is scrolled (sticky to
+  // the panel's scroll area: the panel's hidden-overflow boxes between the two clip
+  // instead, which scrolls nothing).
+  const css = document.createElement("style");
+  css.id = "hqp-page-style";
+  css.textContent =
+    ".mantine-ScrollArea-content div:has(#hqp-status) { overflow: clip !important; " +
+    "min-width: 0; } " +
+    ".mantine-ScrollArea-content div:has(> #hqp-status) { position: sticky; top: 0; " +
+    "z-index: 4; background: var(--mantine-color-body); padding-bottom: 4px; }";
+  document.head.appendChild(css);
+  const notice = %(notice_id)s, seenKey = %(seen_key)s;
+  function hideNotice() {
+    if (document.getElementById("hqp-notice-style")) { return; }
+    const hide = document.createElement("style");
+    hide.id = "hqp-notice-style";
+    hide.textContent = "#" + notice + " { display: none !important; }";
+    document.head.appendChild(hide);
+  }
+  try {
+    if (localStorage.getItem(seenKey)) {
+      hideNotice();
+    } else if (localStorage.getItem(%(renderer_key)s) === "software") {
+      localStorage.setItem(seenKey, String(Date.now()));
+      setTimeout(hideNotice, %(notice_ms)d);
+    }
+  } catch (e) { /* no storage: viser's notice as viser shows it */ }
   new MutationObserver(function () {
     if (document.title !== title) { document.title = title; }
   }).observe(document.querySelector("title") || document.head,
@@ -117,7 +156,19 @@ PAGE_SCRIPT = """
 def page_script() -> str:
     """The script :class:`CameraDirector` sends every page (see the module docstring)."""
     return PAGE_SCRIPT % {"title": json.dumps(PAGE_TITLE), "stale_ms": int(STALE_S * 1e3),
-                          "renderer_key": json.dumps(VISER_STORAGE_PREFIX + RENDERER_KEY)}
+                          "renderer_key": json.dumps(VISER_STORAGE_PREFIX + RENDERER_KEY),
+                          "notice_id": json.dumps(SOFTWARE_NOTICE_ID),
+                          "seen_key": json.dumps(NOTICE_SEEN_KEY),
+                          "notice_ms": int(SOFTWARE_NOTICE_S * 1e3)}
+
+
+def frustum_shown_by_default(scene: Scene) -> bool:
+    """Whether the endoscope frustum is drawn when a scene starts: only where an arm
+    holds the endoscope (its ``camera_frame``), which the frustum then follows.  Other
+    scenes look through a virtual laparoscope (the *Endoscope* view) whose pyramid,
+    drawn in their default view, sat unexplained over the left target; the View tab
+    shows it on demand."""
+    return any(getattr(a, "camera_frame", None) is not None for a in scene.arms)
 
 
 def _tips(snap: Snapshot) -> list[np.ndarray]:
@@ -144,6 +195,10 @@ class CameraDirector:
         self._default: CameraView | None = None
         self._stored_at: dict[int, float] = {}
         self._frustum: viser.CameraFrustumHandle | None = None
+        self._frustum_lock = threading.Lock()
+        self.frustum_visible = False
+        """Whether the endoscope frustum is drawn (the scene's default on a build,
+        :func:`frustum_shown_by_default`; :meth:`show_frustum` changes it)."""
         self._moving_scope = False
         self._scope_pose: np.ndarray | None = None
         self._software: set[int] = set()
@@ -174,15 +229,33 @@ class CameraDirector:
                 self.fast_drawing(client)
         self._moving_scope = any(getattr(a, "camera_frame", None) is not None
                                  for a in snap.scene.arms)
-        T, fov = endoscope_camera(snap.scene, snap)
-        if self._frustum is not None:
-            self._frustum.remove()
-        self._scope_pose = None
-        self._frustum = self.server.scene.add_camera_frustum(
-            "/endoscope", fov=fov, aspect=ENDOSCOPE_ASPECT, scale=FRUSTUM_SCALE_M,
-            thickness=1.5, thickness_units="screen", color=(60, 60, 60),
-            wxyz=pin.Quaternion(T.rotation).coeffs()[[3, 0, 1, 2]],
-            position=T.translation, cast_shadow=False, receive_shadow=False)
+        self.show_frustum(frustum_shown_by_default(snap.scene))
+
+    def show_frustum(self, visible: bool) -> None:
+        """Draw the endoscope frustum with its label (node :data:`FRUSTUM_NODE`) at the
+        scope's current pose, or remove it, for every client.
+
+        Removed, not hidden: a hidden camera frustum made viser's client (1.1.1,
+        Chromium with SwiftShader) draw none of the scene's labels."""
+        with self._frustum_lock:
+            self.frustum_visible = bool(visible)
+            if self._frustum is not None:
+                self._frustum.remove()
+                self._frustum = None
+            self._scope_pose = None
+            scene, snap = self._scene, self._snap
+            if not self.frustum_visible or scene is None:
+                return
+            T, fov = endoscope_camera(scene, snap)
+            self._frustum = self.server.scene.add_camera_frustum(
+                FRUSTUM_NODE, fov=fov, aspect=ENDOSCOPE_ASPECT, scale=FRUSTUM_SCALE_M,
+                thickness=1.5, thickness_units="screen", color=(60, 60, 60),
+                wxyz=pin.Quaternion(T.rotation).coeffs()[[3, 0, 1, 2]],
+                position=T.translation, cast_shadow=False, receive_shadow=False)
+            # The label at the far end, on the optical axis (+z of the camera frame).
+            self.server.scene.add_label(f"{FRUSTUM_NODE}/label", FRUSTUM_LABEL,
+                                        position=(0.0, 0.0, FRUSTUM_SCALE_M),
+                                        anchor="bottom-center", font_screen_scale=0.75)
 
     def update(self, snap: Snapshot) -> int:
         """Follow an arm's camera frame with the frustum; node properties written."""
@@ -191,11 +264,13 @@ class CameraDirector:
             return 0
         T, _ = endoscope_camera(snap.scene, snap)
         pose = np.concatenate([T.translation, pin.Quaternion(T.rotation).coeffs()[[3, 0, 1, 2]]])
-        if self._scope_pose is not None and np.allclose(pose, self._scope_pose, atol=1e-6):
-            return 0
-        self._scope_pose = pose
-        self._frustum.position = pose[:3]
-        self._frustum.wxyz = pose[3:]
+        with self._frustum_lock:
+            if self._frustum is None or (self._scope_pose is not None
+                                         and np.allclose(pose, self._scope_pose, atol=1e-6)):
+                return 0
+            self._scope_pose = pose
+            self._frustum.position = pose[:3]
+            self._frustum.wxyz = pose[3:]
         return 2
 
     # ----------------------------------------------------------- clients
