@@ -22,10 +22,10 @@ from hypothesis import strategies as st
 
 from app.cli import main
 from app.errors import ScenarioError
-from app.model.robot import ArmModel, build_arm_model, urdf_robot_kind
+from app.model.robot import ArmModel, build_arm_model, robots_dir, urdf_robot_kind
 from app.model.state import ArmState
 from app.scenario import load_scenario, parse_scenario, scenario_to_dict, scenario_warnings
-from app.scenario.scene import build_arms, build_scene
+from app.scenario.scene import build_arms, build_scene, find_initial_configuration
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
 from app.tasks import PoseTask, RcmTask
@@ -370,6 +370,151 @@ def test_package_dirs_resolve_package_meshes(tmp_path: Path) -> None:
     assert len(links) == 8 and all(m.vertices == 8 for m in links)  # the box, 8 vertices
 
 
+def test_a_link_and_a_joint_may_share_a_name(tmp_path: Path) -> None:
+    """Unitree z1's fixed joint ``gripperStator`` leads to the link ``gripperStator``:
+    frames are looked up as links (BODY frames), the joint is renamed in the model."""
+    text = (chain_urdf(np.random.default_rng(1))
+            .replace('joint name="flange_joint"', 'joint name="flange"')
+            .replace('joint name="j3"', 'joint name="link3"'))
+    path = tmp_path / "arm.urdf"
+    path.write_text(text)
+    kind = urdf_robot_kind(path)
+    assert kind.flange_frame == "flange"
+    arm = build_arm_model("s", pin.SE3.Identity(), kind)
+    assert arm.n_arm == 7
+    model = arm.model
+    tool_base = model.frames[arm.shaft_frame]
+    assert model.frames[tool_base.parentFrame].name == "flange"
+    assert model.frames[tool_base.parentFrame].type == pin.FrameType.BODY
+    assert "link3_joint" in list(model.names)
+
+
+def test_an_arm_link_named_like_a_tool_frame_is_one_line(tmp_path: Path) -> None:
+    path = _bad_arm(tmp_path, _RNG_TEXT.replace('"flange"', '"tool_tip"'),
+                    mount_frame="tool_tip")
+    assert _one_line_error(path).startswith(
+        f"{path}: arms.a.urdf: the arm URDF's link or joint 'tool_tip' has the name of a "
+        f"frame of the tool (tool_base, ")
+
+
+GRIPPER = ('<link name="gripper_stator"/><link name="gripper_mover"/><link name="finger_tip"/>'
+           '<joint name="stator_joint" type="fixed"><parent link="flange"/>'
+           '<child link="gripper_stator"/></joint>'
+           '<joint name="grip" type="revolute"><parent link="gripper_stator"/>'
+           '<child link="gripper_mover"/><axis xyz="0 1 0"/>'
+           '<limit lower="-1" upper="0" effort="1" velocity="2"/></joint>'
+           '<joint name="tip_joint" type="fixed"><parent link="link7"/>'
+           '<child link="finger_tip"/></joint>')
+
+
+def test_default_mount_is_the_link_the_gripper_hangs_on(tmp_path: Path) -> None:
+    """A gripper's moving joint does not lengthen the chain and a finger is no mount
+    (z1's ``gripperMover`` was the default, its jaw a driven joint)."""
+    path = tmp_path / "arm.urdf"
+    path.write_text(chain_urdf(np.random.default_rng(1), extra=GRIPPER))
+    kind = urdf_robot_kind(path)
+    assert kind.flange_frame == "flange"
+    assert kind.drop_joints == ("grip",) and len(kind.ready_rad) == 7
+
+
+Z1 = "z1_description/urdf/z1.urdf"
+KINOVA = "kinova_description/robots/kinova.urdf"
+Z1_MOUNT_RPY = [0.0, -math.pi / 2, math.pi]
+"""z1's flange axis is link06's x: the tool's z along it, turned half a turn about it
+(joint 6's range, +-2.79 rad, does not give that roll)."""
+KINOVA_MOUNT = {"mount_frame": "j2s6s200_link_6", "mount_rpy_rad": [math.pi, 0.0, 0.0]}
+"""The Kinova's hand points along link_6's -z (its ``end_effector`` frame's z is across
+the hand)."""
+
+
+def erd_arm(urdf: str, base: list[float], **keys: object) -> dict:
+    """An ``[arms.left]`` table of an example-robot-data arm URDF: a 10 mm circle under
+    the trocar (the brief's scenario)."""
+    return {"urdf": str(robots_dir() / urdf), "base_position_m": base,
+            "trocar_m": [-0.05, 0.0, 0.0], **keys,
+            "target": {"kind": "circle", "centre_m": [-0.01, 0.0, -0.08], "radius_m": 0.01,
+                       "period_s": 2.0, "normal": [0.0, 0.0, 1.0]}}
+
+
+def test_z1_and_kinova_default_mounts() -> None:
+    """z1: its gripper is locked, the tool mounts on link06; the Kinova's fingers are
+    fixed, the tool mounts on its end_effector frame."""
+    z1 = urdf_robot_kind(robots_dir() / Z1)
+    assert (z1.flange_frame, z1.drop_joints, len(z1.ready_rad)) == ("link06",
+                                                                   ("jointGripper",), 6)
+    kinova = urdf_robot_kind(robots_dir() / KINOVA)
+    assert (kinova.flange_frame, len(kinova.ready_rad)) == ("j2s6s200_end_effector", 6)
+    assert kinova.continuous == ("j2s6s200_joint_1", "j2s6s200_joint_4", "j2s6s200_joint_6")
+
+
+def test_a_start_blocked_by_a_joint_limit_names_the_joint_and_by_how_much(
+        tmp_path: Path) -> None:
+    """z1 with the tool along its flange axis but not turned: the tip's roll needs
+    joint 6 at pi, 0.349 rad beyond its 2.793."""
+    path = write_scenario(tmp_path, {"left": erd_arm(Z1, [-0.5, 0.0, -0.25],
+                                                     mount_rpy_rad=[0.0, math.pi / 2, 0.0])},
+                          tasks="collision_avoidance = true")
+    with pytest.raises(ScenarioError) as info:
+        build_scene(load_scenario(path))
+    message = str(info.value)
+    assert "\n" not in message
+    assert re.fullmatch(
+        rf"{re.escape(str(path))}: arms\.left: no initial configuration with the shaft through "
+        r"the trocar and the tip on the target \(RCM error \S+ m, tip error \S+ m, tip "
+        r"orientation error 0\.3\d* rad\); joint 6 \(joint6\) at its upper limit 2\.793: "
+        r"the start needs 3\.142, 0\.349 beyond it; move the base, trocar or target closer, "
+        r"or set mount_frame \(the tool's shaft runs along the z axis of the default "
+        r"'link06'\) and mount_rpy_rad, got trocar_m=\(-0\.05, 0\.0, 0\.0\)", message), message
+
+
+def test_continuous_joints_turn_past_pi_in_the_start_search(tmp_path: Path) -> None:
+    """A start with the continuous joint 7 at 3.5 rad (= -2.78), the seed at 2.9: the
+    search turns it through pi (its +-pi bound stopped it there before) and wraps it."""
+    _, table = generated_arm(tmp_path, 3, continuous=(7,))
+    path = write_scenario(tmp_path, {"gen": table})
+    scenario = load_scenario(path)
+    (arm,) = build_arms(scenario)
+    q_goal = arm.neutral()
+    q_goal[6] = 3.5
+    state = ArmState(arm)
+    state.update(q_goal)
+    trocar = state.shaft_origin + 0.18 * state.shaft_axis
+    seed = q_goal.copy()
+    seed[6] = 2.9
+    (q,) = find_initial_configuration([arm], [trocar], [state.T_world_tip.copy()], [seed],
+                                      scenario)
+    assert -math.pi <= q[6] < -2.5  # turned past pi from 2.9, wrapped
+
+
+def test_example_robot_data_package_meshes_resolve_from_its_share_folder(
+        tmp_path: Path) -> None:
+    """``package://example-robot-data/robots/...`` meshes: package_dirs is the folder
+    that holds the ``example-robot-data`` folder."""
+    share = robots_dir().parent.parent
+    assert (share / "example-robot-data").is_dir()
+    table = erd_arm("ur_description/urdf/ur10_robot.urdf", [-0.7, 0.0, -0.3],
+                    mount_frame="tool0", package_dirs=[str(share)])
+    scenario = load_scenario(write_scenario(tmp_path, {"left": table}))
+    assert not [w for w in scenario_warnings(scenario) if "mesh" in w]
+    (arm,) = build_arms(scenario)
+    assert len(meshes.arm_link_meshes(arm)) == 7
+
+
+def test_plots_of_a_single_arm_without_obstacles_do_not_warn(tmp_path: Path) -> None:
+    """No collision pair: every min distance is inf (nanmax of an all-NaN slice warned)."""
+    import warnings
+
+    from app.sim.plots import write_plots
+
+    path = write_scenario(tmp_path, {"left": XARM_LEFT}, duration_s=0.02)
+    log = run_scenario(load_scenario(path))
+    assert np.isinf(log.min_distance_m).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        paths = write_plots(log, tmp_path / "plots")
+    assert all(p.stat().st_size > 0 for p in paths)
+
+
 # ------------------------------------------------------------ tool URDFs
 
 
@@ -668,4 +813,25 @@ def test_xarm7_with_a_tool_urdf_and_a_straight_tool_hold_the_rcm(tmp_path: Path)
                                      "right": right}, duration_s=2.0)
     scene = build_scene(load_scenario(path))
     assert [a.geometry.wrist_length_m for a in scene.arms] == pytest.approx([0.01, 0.002])
+    _closed_loop(path)
+
+
+ERD_ARMS = [
+    # (id, URDF below example-robot-data's robots folder, base, keys); RCM max measured
+    # with a 2 s, 10 mm circle: ur10 0.17 um, ur3 1.35 um, z1 0.60 um, kinova 0.66 um
+    ("ur10", "ur_description/urdf/ur10_robot.urdf", [-0.7, 0.0, -0.3], {"mount_frame": "tool0"}),
+    ("ur3", "ur_description/urdf/ur3_robot.urdf", [-0.35, 0.0, -0.2], {"mount_frame": "tool0"}),
+    ("z1", Z1, [-0.5, 0.0, -0.25], {"mount_rpy_rad": Z1_MOUNT_RPY}),
+    ("kinova", KINOVA, [-0.5, 0.0, -0.25], KINOVA_MOUNT),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("urdf", "base", "keys"),
+                         [pytest.param(*case[1:], id=case[0]) for case in ERD_ARMS])
+def test_example_robot_data_arm_urdfs_circle_under_the_rcm(tmp_path: Path, urdf: str,
+                                                          base: list[float],
+                                                          keys: dict) -> None:
+    path = write_scenario(tmp_path, {"left": erd_arm(urdf, base, **keys)},
+                          tasks="collision_avoidance = true")
     _closed_loop(path)

@@ -406,11 +406,18 @@ def _arm_tool_model(kind: RobotKind, tool: ToolKind | None = None) -> pin.Model:
     if len(kind.ready_rad) != arm.nq:
         raise ModelError(f"{kind.name}: ready posture has {len(kind.ready_rad)} joints, "
                          f"the model {arm.nq}")
-    if not arm.existFrame(kind.flange_frame):
-        raise ModelError(f"{kind.name}: no frame {kind.flange_frame!r} in the model")
+    flange = body_frame(arm, kind.flange_frame, kind.name)
     tool_model = _tool_model(tool)
-    flange = arm.getFrameId(kind.flange_frame)
-    model = pin.appendModel(arm, tool_model, flange, kind.mount)
+    clash = ({f.name for f in arm.frames} & {f.name for f in tool_model.frames}) - {"universe"}
+    if clash:
+        raise ModelError(f"the arm URDF's link or joint {sorted(clash)[0]!r} has the name of a "
+                         f"frame of the tool ({', '.join(f.name for f in tool_model.frames[1:])}"
+                         f"): rename it")
+    try:
+        model = pin.appendModel(arm, tool_model, flange, kind.mount)
+    except (ValueError, RuntimeError) as exc:  # pragma: no cover - checked above
+        raise ModelError(" ".join(f"cannot mount the tool on {kind.flange_frame!r}: "
+                                  f"{exc}".split())) from None
     if model.nq != arm.nq + TOOL_JOINTS or model.nv != model.nq:
         raise ModelError(f"{kind.name}: expected {arm.nq + TOOL_JOINTS} revolute joints in "
                          f"the arm+tool model, got nq={model.nq}, nv={model.nv}")
@@ -418,11 +425,24 @@ def _arm_tool_model(kind: RobotKind, tool: ToolKind | None = None) -> pin.Model:
     return model
 
 
+def body_frame(model: pin.Model, name: str, owner: str = "the model") -> int:
+    """The id of the BODY frame (a URDF link) called ``name``: a link may share its name
+    with a joint (a JOINT or FIXED_JOINT frame), which a lookup by name alone cannot
+    tell apart.
+
+    Raises:
+        ModelError: the model has no such link.
+    """
+    if not model.existFrame(name, pin.FrameType.BODY):
+        raise ModelError(f"{owner}: no link {name!r} in the model")
+    return int(model.getFrameId(name, pin.FrameType.BODY))
+
+
 def arm_reach_m(kind: RobotKind) -> float:
     """An upper bound of the distance from the arm's first joint to the tool base [m]:
     the lengths of the chain's links (joint to joint, then to the flange and the mount)."""
     model = _arm_tool_model(kind)
-    flange = model.frames[model.getFrameId(kind.flange_frame)]
+    flange = model.frames[body_frame(model, kind.flange_frame, kind.name)]
     j = int(flange.parentJoint)
     reach = float(np.linalg.norm(flange.placement.translation)) + float(
         np.linalg.norm(kind.mount_xyz_m))
@@ -435,7 +455,7 @@ def arm_reach_m(kind: RobotKind) -> float:
 def first_joint_position(arm: ArmModel) -> np.ndarray:
     """Where the arm's first joint is in the world (its shoulder) [m]."""
     model = arm.model
-    flange = model.frames[model.getFrameId(arm.robot.flange_frame)]
+    flange = model.frames[body_frame(model, arm.robot.flange_frame, arm.robot.name)]
     j = int(flange.parentJoint)
     while j > 0 and model.parents[j] > 0:
         j = int(model.parents[j])
@@ -491,16 +511,16 @@ def build_arm_model(name: str, T_world_base: pin.SE3, robot: str | RobotKind = D
     for f in model.frames:
         if f.parentJoint == 0:
             f.placement = T_world_base * f.placement
-    link_frames = [model.getFrameId(n) for n in _link_names(kind)]
+    link_frames = [body_frame(model, n, kind.name) for n in _link_names(kind)]
     return ArmModel(
         name=name,
         robot=kind,
         model=model,
         T_world_base=T_world_base,
-        tip_frame=model.getFrameId("tool_tip"),
-        shaft_frame=model.getFrameId("tool_base"),
-        wrist_frame=model.getFrameId("tool_wrist"),
-        jaw_frame=model.getFrameId("tool_jaw"),
+        tip_frame=body_frame(model, "tool_tip", kind.name),
+        shaft_frame=body_frame(model, "tool_base", kind.name),
+        wrist_frame=body_frame(model, "tool_wrist", kind.name),
+        jaw_frame=body_frame(model, "tool_jaw", kind.name),
         link_frames=link_frames,
         q_lower=model.lowerPositionLimit.copy(),
         q_upper=model.upperPositionLimit.copy(),

@@ -177,19 +177,39 @@ class _Tree:
             link = j.parent
         return out[::-1]
 
-    def last_link(self) -> str:
-        """The leaf link at the end of the chain with the most moving joints (the first
-        in file order on a tie): the default mount frame."""
+    def last_link(self, skip_grippers: bool = True) -> str:
+        """The link at the end of the chain with the most moving joints (the first in
+        file order on a tie): the default mount frame.
+
+        With ``skip_grippers``, gripper parts (:func:`is_gripper_part`: a link whose
+        name or whose joint's name says finger, gripper, jaw or thumb) and everything
+        below them are left out, so a chain ends at the link its gripper hangs on (the
+        flange): a hand's finger is no mount.  Without any link left, the rule is
+        applied to the whole tree.
+        """
         best, best_n = self.root, -1
         stack = [(self.root, 0)]
         while stack:
             link, n = stack.pop()
-            kids = self.children.get(link, [])
+            kids = [j for j in self.children.get(link, [])
+                    if not (skip_grippers and is_gripper_part(j))]
             if not kids and n > best_n:
                 best, best_n = link, n
             for j in reversed(kids):
                 stack.append((j.child, n + (j.type in MOVING)))
+        if skip_grippers and best == self.root and self.children.get(self.root):
+            return self.last_link(skip_grippers=False)
         return best
+
+
+GRIPPER_WORDS = ("finger", "gripper", "jaw", "thumb")
+"""Words that mark a link (or its joint) as part of a gripper, case ignored."""
+
+
+def is_gripper_part(j: _Joint) -> bool:
+    """Whether joint ``j`` or its child link is named like a gripper's part."""
+    names = (j.name.lower(), j.child.lower())
+    return any(word in name for word in GRIPPER_WORDS for name in names)
 
 
 def _limit(j: _Joint) -> tuple[float, float, float]:
@@ -246,8 +266,11 @@ class UrdfArm:
             of dropped joints removed).
         mount_frame: the link the tool is mounted on.
         driven: names of the joints on the chain to it (root first).
-        dropped: moving joints off that chain (locked at 0, removed from the model).
-        continuous: driven joints that were continuous (now ``[-pi, pi]``).
+        dropped: moving joints off that chain (locked at 0, removed from the model), by
+            their names in ``xml`` (a joint named like a link is renamed there,
+            :func:`_rename_joints_named_like_links`).
+        continuous: driven joints that were continuous (now ``[-pi, pi]``), by their
+            names in ``xml``.
         middle_rad: the middle of each driven joint's range (the default ready posture).
         lower_rad, upper_rad: the driven joints' ranges.
     """
@@ -260,6 +283,30 @@ class UrdfArm:
     middle_rad: tuple[float, ...]
     lower_rad: tuple[float, ...]
     upper_rad: tuple[float, ...]
+
+
+def _rename_joints_named_like_links(tree: _Tree) -> dict[str, str]:
+    """Give every joint that shares its name with a link (z1's ``gripperStator``) a name
+    of its own in the XML (``<name>_joint``, then ``<name>_joint2`` ...): pinocchio's
+    ``appendModel`` looks frames up by name alone and refuses a name held by both a
+    link's and a joint's frame.  Links keep their names (``mount_frame``, meshes).
+
+    Returns:
+        The new name of each renamed joint.
+    """
+    taken = set(tree.links) | {j.name for j in tree.joints}
+    links = set(tree.links)
+    renamed: dict[str, str] = {}
+    for j in tree.joints:
+        if j.name not in links:
+            continue
+        new, k = f"{j.name}_joint", 2
+        while new in taken:
+            new, k = f"{j.name}_joint{k}", k + 1
+        taken.add(new)
+        j.element.set("name", new)
+        renamed[j.name] = new
+    return renamed
 
 
 def read_arm(path: Path, mount_frame: str | None) -> UrdfArm:
@@ -307,10 +354,11 @@ def read_arm(path: Path, mount_frame: str | None) -> UrdfArm:
     for j in tree.joints:
         if j.type == "continuous":
             _bound_continuous(j)
+    renamed = _rename_joints_named_like_links(tree)
     xml = ElementTree.tostring(root, encoding="unicode")
     return UrdfArm(xml=xml, mount_frame=mount, driven=tuple(j.name for j in moving),
-                   dropped=tuple(dropped),
-                   continuous=tuple(n for n in continuous if n in on_chain),
+                   dropped=tuple(renamed.get(n, n) for n in dropped),
+                   continuous=tuple(renamed.get(n, n) for n in continuous if n in on_chain),
                    middle_rad=tuple(0.5 * (lo + hi) for lo, hi, _ in limits),
                    lower_rad=tuple(lo for lo, _, _ in limits),
                    upper_rad=tuple(hi for _, hi, _ in limits))
@@ -463,12 +511,12 @@ def read_tool(path: Path, pitch: str | None, yaw: str | None, grasp: str | None,
         if j.name in (p, y):
             _limit(j)
     tip_link = tip if tip is not None else ("tool_tip" if "tool_tip" in tree.links
-                                            else tree.last_link())
+                                            else tree.last_link(skip_grippers=False))
     if tip_link not in tree.links:
         raise ModelError(f"tool_tip_frame {tip_link!r} is no link of the tool URDF")
     model = build_model(ElementTree.tostring(root, encoding="unicode"))
     jid = {n: model.getJointId(n) for n in (p, y, g) if n is not None}
-    tip_frame = model.frames[model.getFrameId(tip_link)]
+    tip_frame = model.frames[model.getFrameId(tip_link, pin.FrameType.BODY)]  # a link
 
     def on_z(M: pin.SE3, what: str, positive: bool = True) -> float:
         x, yy, z = (float(v) for v in M.translation)

@@ -11,21 +11,28 @@ shaft passes through the trocar and the tip sits on the target's start pose.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from app.control.controller import HqpController, ObstacleSample
+from app.control.controller import ArmReport, HqpController, ObstacleSample, StepResult
 from app.control.settings import CameraConfig
 from app.errors import ScenarioError
 from app.limits.insertion import trocar_arc_length
 from app.model.robot import ArmModel, build_arm_model
+from app.model.state import ArmState
 from app.scenario.arm_models import robot_of, tool_of
 from app.scenario.obstacles import ObstacleShape
 from app.scenario.spec import CameraTarget, Scenario
-from app.scenario.trajectory import ObstacleMotion, Trajectory, rotation_from_rpy
+from app.scenario.trajectory import (
+    ObstacleMotion,
+    TargetSample,
+    Trajectory,
+    rotation_from_rpy,
+)
 
 
 @dataclass
@@ -135,12 +142,86 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
     Runs the RCM and tracking levels (no collision, no manipulability) with a
     10 ms pseudo-step and gains of half a step, from ``seeds``.  A straight tool (a
     tool URDF without wrist joints) needs the RCM and the tip's position only: its
-    orientation follows the shaft.
+    orientation follows the shaft.  A continuous joint of a URDF arm (bounded to
+    ``[-pi, pi]`` for the controller) turns freely here, its result wrapped back into
+    ``[-pi, pi]`` (the same posture).
 
     Raises:
-        ScenarioError: the RCM or the tip pose did not converge below ``tol_m``
-            (the scenario's geometry is out of reach).
+        ScenarioError: the RCM or the tip pose did not converge below ``tol_m`` (the
+            scenario's geometry is out of reach); when joints stopped at their limits,
+            the message names them and, found by a second search without those limits,
+            how far beyond them the start needs them.
     """
+    ik_arms = [_turning_freely(arm, continuous_indices(arm)) for arm in arms]
+    q, res, done = _ik(ik_arms, trocars, T_world_targets, seeds, scenario, dt_s,
+                       max_iterations, tol_m)
+    q = [_wrapped(arm, qi) for arm, qi in zip(arms, q, strict=True)]
+    if done:
+        _check_insertion(arms, q, trocars, scenario)
+        return q
+    _check_insertion(arms, q, trocars, scenario)
+    worst = max(res.arms, key=lambda a: _ik_error(a, tol_m))
+    i = res.arms.index(worst)
+    arm = arms[i]
+    rot = ("" if arm.tool.straight else
+           f", tip orientation error {worst.ee_rot_error_rad:.3g} rad")
+    cause = _blocking_limits(arm, ik_arms, i, q, trocars, T_world_targets, scenario, dt_s,
+                             max_iterations, tol_m)
+    hint = "; move the base, trocar or target closer"
+    spec = scenario.arms[i] if i < len(scenario.arms) else None
+    if spec is not None and spec.urdf_path is not None and spec.mount_frame is None:
+        hint += (f", or set mount_frame (the tool's shaft runs along the z axis of the "
+                 f"default {arm.robot.flange_frame!r}) and mount_rpy_rad")
+    raise ScenarioError(
+        f"{scenario.source or scenario.name}: arms.{arm.name}: no initial configuration "
+        f"with the shaft through the trocar and the tip on the target "
+        f"(RCM error {worst.rcm_error_m:.3g} m, tip error {worst.ee_pos_error_m:.3g} m{rot}"
+        f"{'; ' + res.message if not res.ok else ''}){cause}{hint}, "
+        f"got trocar_m={tuple(round(float(x), 4) for x in trocars[i])}")
+
+
+def continuous_indices(arm: ArmModel) -> list[int]:
+    """Indices in ``q`` of the arm's continuous joints (a URDF arm's, bounded to
+    ``[-pi, pi]``)."""
+    model = arm.model
+    return [int(model.joints[model.getJointId(n)].idx_q) for n in arm.robot.continuous
+            if model.existJointName(n)]
+
+
+_FREE_TURNS_RAD = 3.0 * math.pi
+"""A continuous joint's range in the initial search: +-1.5 turns, the seed within
+``[-pi, pi]`` free to turn a full turn either way."""
+
+
+def _turning_freely(arm: ArmModel, indices: Sequence[int],
+                    bound_rad: float = _FREE_TURNS_RAD) -> ArmModel:
+    """The arm with the joints ``indices`` bounded to ``+-bound_rad`` instead (the
+    search's copy; the model is shared)."""
+    if not indices:
+        return arm
+    lower, upper = arm.q_lower.copy(), arm.q_upper.copy()
+    lower[list(indices)], upper[list(indices)] = -bound_rad, bound_rad
+    return replace(arm, q_lower=lower, q_upper=upper)
+
+
+def _wrapped(arm: ArmModel, q: np.ndarray) -> np.ndarray:
+    """``q`` with the continuous joints brought back into ``[-pi, pi]``."""
+    q = q.copy()
+    for k in continuous_indices(arm):
+        q[k] = math.remainder(float(q[k]), 2.0 * math.pi)
+    return q
+
+
+def _ik_error(a: ArmReport, tol_m: float) -> float:
+    """An arm's residual in multiples of the tolerances (the RCM and the tip's
+    position within ``tol_m``, its orientation within 1e-8 rad)."""
+    return max(a.rcm_error_m / tol_m, a.ee_pos_error_m / tol_m, a.ee_rot_error_rad / 1e-8)
+
+
+def _ik(arms: list[ArmModel], trocars: list[np.ndarray], T_world_targets: list[pin.SE3],
+        seeds: list[np.ndarray], scenario: Scenario, dt_s: float, max_iterations: int,
+        tol_m: float) -> tuple[list[np.ndarray], StepResult, bool]:
+    """The initial search's iterations: ``(q, the last step, converged)``."""
     gain = 0.5 / dt_s
     tasks = replace(scenario.tasks, manipulability=False, collision_avoidance=False,
                     insertion_limits=False,
@@ -150,8 +231,6 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
     # The IK's pseudo-step is no control period: no per-step joint cap.
     ik = HqpController(arms, trocars, [], tasks, scenario.collision, dt_s,
                        max_step_rad=math.inf)
-    from app.scenario.trajectory import TargetSample
-
     targets = [TargetSample(T, np.zeros(6)) for T in T_world_targets]
     q = [s.copy() for s in seeds]
     res = None
@@ -162,26 +241,67 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
         if all(a.rcm_error_m < tol_m and a.ee_pos_error_m < tol_m
                and (a.ee_rot_error_rad < 1e-8 or arm.tool.straight)
                for a, arm in zip(res.arms, arms, strict=True)):
-            _check_insertion(ik, q, trocars, scenario)
-            return q
+            return q, res, True
         q = ik.integrate(q, res.dq)
     assert res is not None
-    _check_insertion(ik, q, trocars, scenario)
-    worst = max(res.arms, key=lambda a: a.rcm_error_m + a.ee_pos_error_m)
-    i = res.arms.index(worst)
-    raise ScenarioError(
-        f"{scenario.source or scenario.name}: arms.{arms[i].name}: no initial configuration "
-        f"with the shaft through the trocar and the tip on the target "
-        f"(RCM error {worst.rcm_error_m:.3g} m, tip error {worst.ee_pos_error_m:.3g} m"
-        f"{'; ' + res.message if not res.ok else ''}); move the base, trocar or target closer, "
-        f"got trocar_m={tuple(round(float(x), 4) for x in trocars[i])}")
+    return q, res, False
+
+
+LIMIT_TOL_RAD = 1e-3
+"""A joint within this of a bound at the end of a failed search is "at its limit" [rad
+or m]."""
+
+
+def _blocking_limits(arm: ArmModel, ik_arms: list[ArmModel], i: int, q: list[np.ndarray],
+                     trocars: list[np.ndarray], T_world_targets: list[pin.SE3],
+                     scenario: Scenario, dt_s: float, max_iterations: int,
+                     tol_m: float) -> str:
+    """``"; <joint> at its <lower|upper> limit <x>: the start needs <y>, <d> beyond"``
+    for the driven joints of arm ``i`` that ended a failed search at a limit (the
+    needed values from a search without their limits); empty when none did."""
+    lo, hi, qi = ik_arms[i].q_lower, ik_arms[i].q_upper, q[i]
+    n = arm.n_driven
+    at = [k for k in range(n) if qi[k] - lo[k] < LIMIT_TOL_RAD or hi[k] - qi[k] < LIMIT_TOL_RAD]
+    if not at:
+        return ""
+    free = list(ik_arms)
+    free[i] = _turning_freely(ik_arms[i], at, bound_rad=1e3)
+    seeds = list(q)
+    q_free, _, done = _ik(free, trocars, T_world_targets, seeds, scenario, dt_s,
+                          max_iterations, tol_m)
+    names = _joint_names(arm)
+    parts = []
+    for k in at:
+        side, bound = ("upper", hi[k]) if hi[k] - qi[k] < LIMIT_TOL_RAD else ("lower", lo[k])
+        text = (f"{arm.driven_joint_label(k)} ({names[k]}) at its {side} limit "
+                f"{bound:.4g}")
+        need = float(q_free[i][k])
+        if done and not lo[k] <= need <= hi[k]:
+            text += f": the start needs {need:.4g}, {abs(need - bound):.3g} beyond it"
+        elif done:
+            text += ": the start needs it elsewhere in its range (try ready_rad or " \
+                    "initial_joints_rad)"
+        parts.append(text)
+    if not done:
+        parts.append("no start without those limits either")
+    return "; " + "; ".join(parts)
+
+
+def _joint_names(arm: ArmModel) -> list[str]:
+    """The driven joints' names in the model, in ``q`` order."""
+    model = arm.model
+    names = [""] * arm.nq
+    for j in range(1, model.njoints):
+        if model.joints[j].nq == 1:
+            names[model.joints[j].idx_q] = str(model.names[j])
+    return names[:arm.n_driven]
 
 
 INSERTION_TOL_M = 1e-4
 """Slack of the insertion check at the start [m] (the IK's residual is far below)."""
 
 
-def _check_insertion(ik: HqpController, q: list[np.ndarray], trocars: list[np.ndarray],
+def _check_insertion(arms: list[ArmModel], q: list[np.ndarray], trocars: list[np.ndarray],
                      scenario: Scenario) -> None:
     """The start configuration must respect the insertion limits (the IK ignores them).
 
@@ -195,9 +315,10 @@ def _check_insertion(ik: HqpController, q: list[np.ndarray], trocars: list[np.nd
     tasks = scenario.tasks
     if not tasks.insertion_limits:
         return
-    ik.update_kinematics(q)
     lo, hi = tasks.shaft_trocar_min_m, tasks.shaft_trocar_max_m
-    for state, trocar in zip(ik.states, trocars, strict=True):
+    for arm, qi, trocar in zip(arms, q, trocars, strict=True):
+        state = ArmState(arm)
+        state.update(qi)
         sigma = trocar_arc_length(state, trocar)
         if lo - INSERTION_TOL_M <= sigma <= hi + INSERTION_TOL_M:
             continue

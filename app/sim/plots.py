@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -86,9 +87,14 @@ def plot_transition(log: RunLog, path: Path) -> Path:
     axes[1].set_ylabel("EE error [mm]")
     axes[2].set_ylabel("RCM error [mm]")
     axes[3].set_ylabel("min distance [mm]")
-    top = np.nanmax(np.where(np.isfinite(log.min_distance_m), log.min_distance_m, np.nan))
-    if np.isfinite(top):
-        axes[3].set_ylim(0, min(top * 1e3 * 1.1, 3 * sc.collision.activation_distance_m * 1e3))
+    # No collision pair (a single arm, no obstacle): every distance is inf, none drawn.
+    finite = log.min_distance_m[np.isfinite(log.min_distance_m)]
+    top = float(finite.max()) if finite.size else math.inf
+    cap = 3 * sc.collision.activation_distance_m * 1e3
+    axes[3].set_ylim(0, min(top * 1e3 * 1.1, cap) if math.isfinite(top) and top > 0 else cap)
+    if not finite.size:
+        axes[3].text(0.5, 0.5, "no collision pairs", transform=axes[3].transAxes,
+                     ha="center", va="center", color="tab:gray")
     axes[3].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
