@@ -31,10 +31,6 @@ import math
 import numpy as np
 from numba import njit
 
-_FAST = {"reassoc", "contract"}
-"""LLVM may reorder sums and fuse multiply-adds in these kernels (so their loops use
-the CPU's vector units); it may not assume away NaN or infinity, which the
-cascade's checks rely on."""
 INACTIVE_HALF = 0.5e20
 """Bounds at or beyond this are infinite (half of ``INACTIVE_BOUND``)."""
 
@@ -46,7 +42,7 @@ STATUS_SCALED = 3
 (a level with ``scaled`` set, see :func:`run_levels`)."""
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def cholesky_solve(G: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> bool:
     """Solve ``G x = rhs`` for symmetric positive definite ``G`` (overwritten by its factor).
 
@@ -79,7 +75,7 @@ def cholesky_solve(G: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> bool:
     return True
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def pack_objective(J: np.ndarray, target: np.ndarray, weight: np.ndarray, A: np.ndarray,
                    r: np.ndarray, active: np.ndarray, r0: int) -> None:
     """Rows ``r0:`` of the stacked layout: ``A = sqrt(w) J``, ``r = sqrt(w) b``,
@@ -93,7 +89,7 @@ def pack_objective(J: np.ndarray, target: np.ndarray, weight: np.ndarray, A: np.
             A[r0 + i, j] = sw * J[i, j]
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: int) -> float:
     """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` (NaN propagates as +inf)."""
     worst = -np.inf
@@ -107,7 +103,7 @@ def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: in
     return worst
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
              d: np.ndarray, u: np.ndarray, own0: int, own1: int, tol: float) -> bool:
     """Does ``x`` satisfy the box, own rows ``own0:own1`` (``<= d``, zero slack) and
@@ -120,7 +116,7 @@ def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
     return not (own0 > 0 and not _max_excess(C, u, x, 0, own0) <= tol)
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def max_abs(x: np.ndarray) -> float:
     """``max |x_i|`` (0 for an empty ``x``); ``inf`` if an entry is not finite."""
     big = 0.0
@@ -139,7 +135,7 @@ STEP_BREAKS_KEPT_ROW = 2
 STEP_MOVES_HARD_TASK = 3
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                C: np.ndarray, u: np.ndarray, i0: int, A: np.ndarray, a_hard: int,
                accept_tol: float) -> int:
@@ -164,7 +160,7 @@ def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.nd
     return STEP_OK
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                  up: np.ndarray) -> bool:
     """``H``, ``g`` and ``C`` finite and no bound NaN (bounds may be infinite)."""
@@ -180,7 +176,7 @@ def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     return not (np.isnan(lo).any() or np.isnan(up).any())
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def row_violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
     """Largest violation of ``lo <= C x <= up`` (bounds at or beyond
     :data:`INACTIVE_HALF` are infinite); ``inf`` for a NaN row."""
@@ -199,7 +195,7 @@ def row_violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) 
     return worst
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def solver_bounds(lo: np.ndarray, up: np.ndarray, infinite: float
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``lo`` and ``up`` with the bounds beyond :data:`INACTIVE_HALF` set to
@@ -214,7 +210,7 @@ def solver_bounds(lo: np.ndarray, up: np.ndarray, infinite: float
     return lo_s, up_s
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def keep_bounds(C: np.ndarray, d: np.ndarray, dq: np.ndarray, u: np.ndarray, r0: int,
                 r1: int, keep_tol: float, inactive: float) -> None:
     """Kept bounds of rows ``r0:r1`` after their level: ``max(d, C dq) + keep_tol``.
@@ -233,7 +229,7 @@ def keep_bounds(C: np.ndarray, d: np.ndarray, dq: np.ndarray, u: np.ndarray, r0:
             u[i] = inactive
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarray,
                 pivot_tol: float) -> int:
     """``N <- N - X^T X`` with ``X`` an orthonormal basis of the span of ``AN[rows]``.
@@ -323,7 +319,7 @@ def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarr
     return rank
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def _weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int,
                    AN: np.ndarray) -> None:
     """``AN[:r1-r0] = A[r0:r1] @ N`` (or a copy when ``N`` is the identity)."""
@@ -340,7 +336,7 @@ def _weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: in
                 AN[i - r0, j] = s
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def finish_level(p: int, z: np.ndarray, N: np.ndarray, AN: np.ndarray, dq: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, C: np.ndarray, d: np.ndarray,
                  u: np.ndarray, in_off: np.ndarray, A: np.ndarray, obj_off: np.ndarray,
@@ -394,7 +390,7 @@ def finish_level(p: int, z: np.ndarray, N: np.ndarray, AN: np.ndarray, dq: np.nd
     return code, alpha, True
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray
                   ) -> float:
     """Largest ``alpha`` in [0, 1] with ``lower <= dq + alpha step <= upper`` (``dq`` in
@@ -408,7 +404,7 @@ def box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.
     return alpha if np.isfinite(alpha) and alpha > 0.0 else 0.0
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def _step_fraction(dq: np.ndarray, x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                    C: np.ndarray, u: np.ndarray, i0: int) -> float:
     """Largest ``alpha`` in [0, 1] with ``dq + alpha (x - dq)`` in the box and on the
@@ -430,7 +426,7 @@ def _step_fraction(dq: np.ndarray, x: np.ndarray, lower: np.ndarray, upper: np.n
     return alpha if alpha > 0.0 else 0.0
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                obj_off: np.ndarray, C: np.ndarray, d: np.ndarray, in_off: np.ndarray,
                u: np.ndarray, damping: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -518,7 +514,7 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
     return n_levels, identity
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndarray,
                      dq: np.ndarray, damping: float, G: np.ndarray, rhs: np.ndarray) -> None:
     """A level's normal equations in ``z``: ``G = AN^T AN + K_d I`` and
@@ -544,7 +540,7 @@ def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndar
         G[j, j] += damping
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, identity: bool,
              dq: np.ndarray, lower: np.ndarray, upper: np.ndarray, C_all: np.ndarray,
              d_all: np.ndarray, u_all: np.ndarray, i0: int, i1: int, damping: float,
@@ -602,7 +598,7 @@ def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, iden
     return H, g, C, lo, up, AN
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def primal_active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray,
                       x0: np.ndarray, max_iter: int) -> tuple[np.ndarray, bool, int]:
     """``min 1/2 x'Hx + g'x s.t. A x <= b`` by a primal active-set method from the
