@@ -17,7 +17,7 @@ from pathlib import Path
 
 from app.errors import HqpError, ScenarioError, UsageError
 from app.resources import resolve_scenario, scenario_dir
-from app.runtime.first_start import READY_LINE
+from app.runtime.first_start import READY_LINE, cache_dir, compiled_count, kernel_count
 from app.scenario import Scenario, scenario_warnings
 from app.web.stop_signals import StopRequested
 
@@ -140,8 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _cache_is_empty() -> bool:
     """Whether the kernel cache of this version holds no compiled kernel yet (numba
     creates the directory as soon as a kernel module is imported, so look inside)."""
-    cache = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
-    return bool(cache.name) and not (cache.is_dir() and any(cache.rglob("*.nbi")))
+    return cache_dir() is not None and compiled_count() == 0
 
 
 _COLD_CACHE = False
@@ -404,8 +403,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
         if any(codes):
             print(f"error: compiling the kernels failed (exit codes {codes})", file=sys.stderr)
             return 1
-        _compile_part("solver")  # loads from the cache: checks that it is complete
-    print(f"numba kernels ready in {time.perf_counter() - wall:.1f} s "
+    print(f"numba kernels ready ({compiled_count()} of {kernel_count()} cached) in "
+          f"{time.perf_counter() - wall:.1f} s "
           f"({time.process_time() - cpu + child_cpu:.1f} s CPU); "
           f"cache: {os.environ.get('NUMBA_CACHE_DIR')}")
     return 0

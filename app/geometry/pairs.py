@@ -437,8 +437,9 @@ class PairCoherence:
         self.kind = np.array([_pair_kind(p) for p in pairs], dtype=np.int64)
         """Per pair, closed form or coal (:data:`app.geometry.closest.PAIR_COAL` ...)."""
         self._capsule_radius_m = np.array([c.spec.radius_m for c in flat])
-        self._obstacle_radius_m = np.array([_radius_and_half(o.geometry)[0] for o in obstacles])
-        self._obstacle_half_m = np.array([_radius_and_half(o.geometry)[1] for o in obstacles])
+        sizes = np.array([_radius_and_half(o.geometry) for o in obstacles]).reshape(-1, 2)
+        self._obstacle_radius_m = sizes[:, 0].copy()
+        self._obstacle_half_m = sizes[:, 1].copy()
         self._rest = np.zeros(P, dtype=np.int64)
         self.reach_m = np.array([_reach_m(o.geometry) for o in obstacles])
         """Per obstacle, how far its points lie from its origin at most [m]."""

@@ -123,12 +123,18 @@ def jlog3(theta: float, w: np.ndarray, out: np.ndarray) -> None:
         for j in range(3):
             out[i, j] = alpha * w[i] * w[j]
         out[i, i] += diag
-    out[0, 1] -= 0.5 * w[2]
-    out[1, 0] += 0.5 * w[2]
-    out[0, 2] += 0.5 * w[1]
-    out[2, 0] -= 0.5 * w[1]
-    out[1, 2] -= 0.5 * w[0]
-    out[2, 1] += 0.5 * w[0]
+    _add_half_skew(out, w)
+
+
+@njit(cache=True)
+def _add_half_skew(M: np.ndarray, v: np.ndarray) -> None:
+    """``M += [v / 2]x`` (pinocchio's ``addSkew(0.5 v, M)``) for a 3 x 3 ``M``."""
+    M[0, 1] -= 0.5 * v[2]
+    M[1, 0] += 0.5 * v[2]
+    M[0, 2] += 0.5 * v[1]
+    M[2, 0] -= 0.5 * v[1]
+    M[1, 2] -= 0.5 * v[0]
+    M[2, 1] += 0.5 * v[0]
 
 
 @njit(cache=True)
@@ -225,12 +231,7 @@ def pose_rows_6d(R: np.ndarray, p: np.ndarray, R_des: np.ndarray, p_des: np.ndar
         for j in range(3):
             C[i, j] = v3 * w[j] + beta * w[i] * pm[j]
         C[i, i] += wp * beta
-    C[0, 1] -= 0.5 * pm[2]
-    C[1, 0] += 0.5 * pm[2]
-    C[0, 2] += 0.5 * pm[1]
-    C[2, 0] -= 0.5 * pm[1]
-    C[1, 2] -= 0.5 * pm[0]
-    C[2, 1] += 0.5 * pm[0]
+    _add_half_skew(C, pm)
     L = np.zeros((6, 6))
     for i in range(3):
         for j in range(3):
