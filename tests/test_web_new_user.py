@@ -190,14 +190,19 @@ def test_status_line_stays_in_view_when_the_panel_is_scrolled_to_the_bottom() ->
         arms = page.get_by_text("Arms", exact=True).first.bounding_box()
         assert arms is not None
         page.mouse.move(arms["x"] + 40, arms["y"] + arms["height"] / 2)
-        last = -1.0
-        for _ in range(40):
+        # Until it is at the bottom, or three wheel turns in a row moved nothing (a
+        # loaded machine may let one turn pass before it scrolls).
+        last, still = -1.0, 0
+        for _ in range(80):
             page.mouse.wheel(0, 250)
             time.sleep(0.15)
-            top = _panel_scroll(page)["top"]
-            if top == last:
+            s = _panel_scroll(page)
+            if s["top"] + s["height"] >= s["content"] - 2:
                 break
-            last = top
+            still = still + 1 if s["top"] == last else 0
+            if still >= 3:
+                break
+            last = s["top"]
         s1 = _panel_scroll(page)
         assert s1["top"] + s1["height"] >= s1["content"] - 2, f"not at the bottom: {s1}"
         page.screenshot(path="/tmp/hqp_panel_scrolled.png")
