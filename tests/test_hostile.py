@@ -224,6 +224,22 @@ def test_solver_is_bounded_on_values_the_loader_refuses(changes: dict) -> None:
             assert task.distance(st_) < RCM_TOL_M
 
 
+@pytest.mark.parametrize("offset_rad", [0.5, 1e3, -1e3, 1e300])
+def test_a_joint_state_far_outside_its_limits_moves_within_the_velocity_limits(
+        offset_rad: float) -> None:
+    """A corrupted or hostile joint state far outside the limits: every joint velocity
+    stays within its limit (eq. 17's midpoint rule asked 2.5e5 rad/s at 1000 rad off)."""
+    ctl, q, trajectories = _direct_controller()
+    bad = [qi.copy() for qi in q]
+    bad[0][1] += offset_rad
+    obstacles = [ObstacleSample(np.array([-0.03427, 0.01763, -0.08]), np.zeros(3))]
+    res = ctl.step(bad, [tr.sample(0.0) for tr in trajectories], obstacles)
+    dq = np.concatenate(res.dq)
+    assert np.all(np.isfinite(dq))
+    assert np.all(np.abs(dq) <= ctl.joint_limits.v_max * (1 + 1e-12)), \
+        (np.abs(dq) / ctl.joint_limits.v_max).max()
+
+
 # ------------------------------------------------------------ insertion range at start
 def _with_left_target(tmp_path: Path, position: str) -> Path:
     text = scenario_path("teleop").read_text().replace(

@@ -188,24 +188,30 @@ def test_bounds_at_the_limit_vanish_towards_it() -> None:
 
 
 @pytest.mark.parametrize("side", ["below", "above"])
-def test_bounds_far_outside_use_the_midpoint(side: str) -> None:
-    """Far outside (the position bound asks more than ``v_max``): both bounds meet at
-    the midpoint of the position bound and the velocity limit, pointing back in."""
+def test_bounds_far_outside_return_at_the_velocity_limit(side: str) -> None:
+    """Far outside (the position bound asks more than ``v_max``): eq. 17's midpoint of
+    the position bound and the velocity limit would exceed ``v_max``; both bounds sit
+    at the velocity limit instead, pointing back in (the velocity limit is hard)."""
     dt, gain = 1e-3, 0.5
     rng = np.random.default_rng(12)
     excess = rng.uniform(0.01, 0.2, N_JOINTS)  # >> v_max dt / gain ~ 6 mrad
-    if side == "below":
-        q = Q_LOWER - excess
-        pos_bound = gain * (Q_LOWER - q) / dt  # > v_max
-        expected = 0.5 * (pos_bound + V_MAX)
-    else:
-        q = Q_UPPER + excess
-        pos_bound = gain * (Q_UPPER - q) / dt  # < -v_max
-        expected = 0.5 * (pos_bound - V_MAX)
+    q = Q_LOWER - excess if side == "below" else Q_UPPER + excess
     lower, upper = joint_velocity_bounds(q, Q_LOWER, Q_UPPER, V_MAX, dt, gain)
     np.testing.assert_array_equal(lower, upper)
-    np.testing.assert_allclose(lower, expected, rtol=1e-12)
-    assert np.all(np.sign(lower) == (1.0 if side == "below" else -1.0))
+    np.testing.assert_array_equal(lower, V_MAX if side == "below" else -V_MAX)
+
+
+@pytest.mark.parametrize("offset_rad", [1.0, 1e3, -1e3, 1e300, -1e300])
+def test_no_state_asks_more_than_the_velocity_limit(offset_rad: float) -> None:
+    """However far outside (a corrupted or hostile state), the box stays within
+    ``[-v_max, v_max]`` (the paper's midpoint gave 2.5e5 rad/s at 1000 rad off)."""
+    for dt in (1e-4, 1e-3, 2e-2):
+        for gain in (0.1, 1.0):
+            q = 0.5 * (Q_LOWER + Q_UPPER) + offset_rad
+            lower, upper = joint_velocity_bounds(q, Q_LOWER, Q_UPPER, V_MAX, dt, gain)
+            assert np.all(np.abs(lower) <= V_MAX) and np.all(np.abs(upper) <= V_MAX)
+            assert np.all(lower <= upper)
+            np.testing.assert_array_equal(lower, -np.sign(offset_rad) * V_MAX)
 
 
 def test_bounds_slightly_outside_push_back() -> None:

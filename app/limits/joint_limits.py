@@ -16,6 +16,13 @@ then ``lower <= 0 <= upper``), and otherwise both bounds meet at their midpoint,
 which is exactly the minimiser of ``w+^2 + w-^2``.  We therefore solve the top
 level analytically and hand every QP level the relaxed box as hard bounds --
 the higher level's optimal slack kept, as eq. 4 asks.
+
+One departure from eq. 17: the velocity limit is never relaxed, only the
+position limit.  Far outside its range (the position bound asks more than
+``v_max``) the paper's midpoint lies beyond ``v_max`` and grows without bound
+with the distance: a joint state 1000 rad off gave 2.5e5 rad/s.  The midpoint is
+therefore clamped into ``[-v_max, v_max]``: such a joint returns towards its
+range at its velocity limit, and no state, however corrupted, asks more.
 """
 
 from __future__ import annotations
@@ -104,8 +111,9 @@ def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarr
             to_upper = _max(to_upper - ulp / dt_s, 0.0)
         lo = _max(to_lower, -v_max[i])
         up = _min(to_upper, v_max[i])
-        if lo > up:  # the slack-optimal relaxation: both bounds at the midpoint
-            lo = up = 0.5 * (lo + up)
+        if lo > up:  # the slack-optimal relaxation: both bounds at the midpoint,
+            # within the velocity limit (module docstring)
+            lo = up = _min(_max(0.5 * (lo + up), -v_max[i]), v_max[i])
         lower[i] = lo
         upper[i] = up
     return lower, upper
