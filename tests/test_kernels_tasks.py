@@ -155,7 +155,8 @@ def test_evaluate_pairs_matches_per_pair(arms: list[ArmModel]) -> None:
 
 # ----------------------------------------------------------------- limit bounds
 def _reference_joint_bounds(q, q_lower, q_upper, v_max, dt_s, gain):  # type: ignore[no-untyped-def]
-    """The module docstring's bounds with numpy ufuncs (margin, clamp, midpoint rule)."""
+    """The module docstring's bounds with numpy ufuncs (margin, clamp, midpoint rule within
+    the velocity limit)."""
     ulp = 4.0 * np.finfo(float).eps * (np.abs(q) + np.maximum(np.abs(q_lower), np.abs(q_upper)))
     to_lower = gain * (np.subtract(q_lower, q)) / dt_s
     to_upper = gain * (np.subtract(q_upper, q)) / dt_s
@@ -163,7 +164,7 @@ def _reference_joint_bounds(q, q_lower, q_upper, v_max, dt_s, gain):  # type: ig
     to_upper = np.where(to_upper > 0.0, np.maximum(to_upper - ulp / dt_s, 0.0), to_upper)
     lower = np.maximum(to_lower, np.negative(v_max))
     upper = np.minimum(to_upper, v_max)
-    mid = 0.5 * (lower + upper)
+    mid = np.minimum(np.maximum(0.5 * (lower + upper), np.negative(v_max)), v_max)
     bad = lower > upper
     return np.where(bad, mid, lower), np.where(bad, mid, upper)
 
