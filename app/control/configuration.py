@@ -195,6 +195,13 @@ class Configuration:
         """1 for an arm whose tip tracks its target, 0 for one driven by another task
         (a camera arm, :mod:`app.tasks.field_of_view`): its pose rows get weight 0."""
 
+    @property
+    def pair_batch(self) -> PairBatch:
+        """This cycle's pair distances and rows (:meth:`update_pairs` must have run)."""
+        if self.batch is None:
+            raise RuntimeError("the pairs are read before update_pairs ran")
+        return self.batch
+
     def trocar_arc_lengths(self) -> np.ndarray:
         """Each trocar's arc length along its shaft from the tool base [m], all arms in
         one call on this cycle's shaft frames (the quantity of
@@ -281,9 +288,8 @@ class Configuration:
     def update_gains(self, tasks: TaskConfig, settings: Settings) -> None:
         """The transition gains ``beta`` per pair and per arm, and the arms' smallest
         distances and safety margins (the pairs must be current)."""
-        assert self.batch is not None
         self.betas, self.beta_arm, self.min_distance_m, self.min_margin_m = transition_gains(
-            self.batch.distance_m, settings.pair_on, self.member, tasks.collision_avoidance,
+            self.pair_batch.distance_m, settings.pair_on, self.member, tasks.collision_avoidance,
             settings.safety_m, settings.activation_m)
 
     def update(self, q: list[np.ndarray], targets: list[TargetSample],

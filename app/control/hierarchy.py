@@ -15,11 +15,16 @@ entry in the level list (:func:`app.control.controller.default_levels`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from app.hqp import LevelProblem, LevelSpec, StackedRows
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, Limit, Task, TaskRows
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 
 @dataclass
@@ -46,12 +51,21 @@ class Level:
 
 
 @dataclass
-class _Rows:
-    """Where one task's (or limit's) rows sit in its level's matrices."""
+class _TaskRows:
+    """Where one task's rows sit in its level's matrices: ``J``, ``b``, ``w`` views."""
 
-    item: Task | Limit
+    item: Task
     rows: slice
-    views: tuple[np.ndarray, ...]
+    views: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@dataclass
+class _LimitRows:
+    """Where one limit's rows sit in its level's matrices: ``C``, ``d`` views."""
+
+    item: Limit
+    rows: slice
+    views: tuple[np.ndarray, np.ndarray]
 
 
 class Hierarchy:
@@ -62,13 +76,13 @@ class Hierarchy:
         cfg: the configuration whose arms and pairs fix every row count.
     """
 
-    def __init__(self, levels: list[Level], cfg) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, levels: list[Level], cfg: Configuration) -> None:
         self.levels = levels
         n = cfg.n
         self.specs: list[LevelSpec] = []
         self.problems: list[LevelProblem] = []
-        self._fills: list[_Rows] = []
-        self._limit_fills: list[_Rows] = []
+        self._fills: list[_TaskRows] = []
+        self._limit_fills: list[_LimitRows] = []
         self.slices: dict[str, slice] = {}
         """Rows of each task and limit in its level, by name."""
         rows_of = [[t.n_rows(cfg) for t in level.tasks] for level in levels]
@@ -88,13 +102,13 @@ class Hierarchy:
             r = 0
             for task, rows in zip(level.tasks, m, strict=True):
                 s = slice(r, r + rows)
-                self._fills.append(_Rows(task, s, (J[s], b[s], w[s])))
+                self._fills.append(_TaskRows(task, s, (J[s], b[s], w[s])))
                 self.slices[task.name] = s
                 r += rows
             r = 0
             for lim, rows in zip(level.limits, mi, strict=True):
                 s = slice(r, r + rows)
-                self._limit_fills.append(_Rows(lim, s, (C[s], d[s])))
+                self._limit_fills.append(_LimitRows(lim, s, (C[s], d[s])))
                 self.slices[lim.name] = s
                 r += rows
             self.specs.append(LevelSpec(level.name, sum(m), sum(mi), damping=level.damping,
@@ -111,17 +125,20 @@ class Hierarchy:
         """Every task and limit, level by level."""
         return [f.item for f in self._fills] + [f.item for f in self._limit_fills]
 
-    def assemble(self, cfg, settings) -> list[LevelProblem]:  # type: ignore[no-untyped-def]
+    def assemble(self, cfg: Configuration, settings: Settings) -> list[LevelProblem]:
         """Every task's and limit's rows for this cycle (the configuration must be current)."""
         for f in self._fills:
-            f.item.fill(cfg, settings, *f.views)  # type: ignore[arg-type]
-        for f in self._limit_fills:
-            f.item.fill(cfg, settings, *f.views)  # type: ignore[arg-type]
+            f.item.fill(cfg, settings, *f.views)
+        for g in self._limit_fills:
+            g.item.fill(cfg, settings, *g.views)
         return self.problems
 
     def rows_of(self, name: str) -> tuple[np.ndarray, ...]:
         """The current rows (views) of the task or limit called ``name``."""
-        for f in self._fills + self._limit_fills:
+        for f in self._fills:
             if f.item.name == name:
                 return f.views
+        for g in self._limit_fills:
+            if g.item.name == name:
+                return g.views
         raise KeyError(name)

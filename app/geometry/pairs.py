@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import coal
 import numpy as np
@@ -30,6 +30,9 @@ from app.geometry.closest import (
 )
 from app.model.collision import CapsuleShape, DistanceFunctor, DistanceQuery
 from app.model.state import ArmState
+
+if TYPE_CHECKING:
+    from app.control.configuration import ArmColumns
 
 
 @njit(cache=True)
@@ -300,7 +303,7 @@ class PairIndex:
 
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
-                   obstacles: list | np.ndarray, columns: object | None = None,
+                   obstacles: list | np.ndarray, columns: ArmColumns | None = None,
                    index: PairIndex | None = None,
                    coherence: PairCoherence | None = None,
                    far_m: np.ndarray | None = None,
@@ -348,9 +351,9 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
         n_total, W = int(ncol.sum()), int(ncol.max(initial=0))
         uniform = bool(np.all(ncol == W))
     else:  # the controller's case: no reductions over tiny arrays (~1 us each)
-        col0, ncol = columns.col0, columns.ncol  # type: ignore[attr-defined]
-        n_total, W = columns.n, columns.width  # type: ignore[attr-defined]
-        uniform = columns.uniform  # type: ignore[attr-defined]
+        col0, ncol = columns.col0, columns.ncol
+        n_total, W = columns.n, columns.width
+        uniform = columns.uniform
     J = np.zeros((P, n_total))
     d_dot_ext = np.zeros(P)
     if P == 0:
@@ -505,7 +508,7 @@ def _radius_and_half(geometry: object) -> tuple[float, float]:
     return 0.0, 0.0
 
 
-def _reach_m(geometry: object) -> float:
+def _reach_m(geometry: coal.CollisionGeometry) -> float:
     """Largest distance of a coal shape's points from its origin [m]."""
     if isinstance(geometry, coal.Sphere):
         return float(geometry.radius)
@@ -517,8 +520,8 @@ def _reach_m(geometry: object) -> float:
         pts = np.asarray(geometry.points(), dtype=float).reshape(-1, 3)
         return float(np.max(np.linalg.norm(pts, axis=1))) if len(pts) else 0.0
     # Anything else: its bounding sphere (coal computes it for every geometry).
-    geometry.computeLocalAABB()  # type: ignore[attr-defined]
-    return float(geometry.aabb_radius + np.linalg.norm(geometry.aabb_center))  # type: ignore[attr-defined]
+    geometry.computeLocalAABB()
+    return float(geometry.aabb_radius + np.linalg.norm(geometry.aabb_center))
 
 
 @njit(cache=True)

@@ -32,11 +32,17 @@ within the bounds (or, if it already lies outside, no farther out) to
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
 from app.model.state import ArmState
 from app.tasks.base import INACTIVE_BOUND, Limit
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 INFLUENCE_M = 0.02
 """The rows switch on within this distance of a bound [m]."""
@@ -136,10 +142,10 @@ class InsertionLimits(Limit):
 
     name = "insertion"
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         return 2 * cfg.n_arms
 
-    def fill(self, cfg, settings, C: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, C: np.ndarray,
              d: np.ndarray) -> None:
         t = settings.tasks
         _insertion_level(cfg.R_shaft, cfg.p_shaft_m, cfg.J_shaft, cfg.trocars_m,
@@ -147,7 +153,7 @@ class InsertionLimits(Limit):
                          t.shaft_trocar_min_m, t.shaft_trocar_max_m,
                          settings.insertion_rate_per_s, INFLUENCE_M, INACTIVE_BOUND, C, d)
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Per arm ``(-sigma, sigma)`` [m] (the rows are ``-J_sigma``, ``J_sigma``)."""
         out = []
         for st, trocar in zip(cfg.states, cfg.trocars_m, strict=True):

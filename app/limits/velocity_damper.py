@@ -15,12 +15,18 @@ discrete time ``d`` then converges to ``d_s`` from above at the rate
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
 from app.limits.joint_limits import broadcast_flat, same_1d
 from app.tasks.avoidance import MAX_SEPARATION_M_S
 from app.tasks.base import INACTIVE_BOUND, Limit
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 
 def damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: float,
@@ -91,18 +97,18 @@ class VelocityDamper(Limit):
 
     name = "velocity_damper"
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         return cfg.n_pairs
 
-    def fill(self, cfg, settings, C: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, C: np.ndarray,
              d: np.ndarray) -> None:
         if not cfg.n_pairs:
             return
-        batch = cfg.batch
+        batch = cfg.pair_batch
         _damper_rows(batch.J, batch.distance_m, batch.d_dot_ext, settings.pair_on,
                      settings.tasks.collision_damper, settings.safety_m,
                      settings.influence_m, settings.damper_xi_m_s, MAX_SEPARATION_M_S, C, d)
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Minus every pair's distance [m] (the rows are ``-J``)."""
-        return -cfg.batch.distance_m
+        return -cfg.pair_batch.distance_m

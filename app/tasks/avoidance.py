@@ -10,10 +10,16 @@ safety distance).  The requested separation rate is clipped to
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
 from app.tasks.base import Task
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 MAX_SEPARATION_M_S = 2.0
 """No collision row asks a pair to separate faster than this [m/s] (twice the fastest
@@ -38,18 +44,18 @@ class CollisionAvoidance(Task):
 
     name = "collision"
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         return cfg.n_pairs
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
-        batch = cfg.batch
+        batch = cfg.pair_batch
         if cfg.n_pairs:
             _avoidance_rows(batch.J, batch.distance_m, batch.d_dot_ext, cfg.betas,
                             settings.activation_m,
                             settings.collision_rate_per_s, settings.tasks.collision_weight,
                             J, b, w)
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Every pair's distance [m]."""
-        return cfg.batch.distance_m.copy()
+        return cfg.pair_batch.distance_m.copy()

@@ -1,11 +1,17 @@
-"""Small containers shared by tasks and limits."""
+"""The task and limit interfaces of the hierarchy, and the row containers they share."""
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 MAX_RATE_PER_STEP = 0.5
 """Largest fraction of an error a task may remove in one control period."""
@@ -70,7 +76,7 @@ INACTIVE_BOUND = 1e20
 DAQP path maps bounds beyond half of it to DAQP's infinity (:mod:`app.hqp.solver`)."""
 
 
-class Task:
+class Task(ABC):
     """An objective of the hierarchy: weighted least-squares rows ``w_i (J_i dq - b_i)^2``.
 
     A task declares how many rows it has (:meth:`n_rows`, from the arms and pairs
@@ -85,21 +91,21 @@ class Task:
 
     name = "task"
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    @abstractmethod
+    def n_rows(self, cfg: Configuration) -> int:
         """Rows of this task for the configuration's arms and pairs."""
-        raise NotImplementedError
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    @abstractmethod
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
         """Write this cycle's rows: ``J`` (m, n), target rates ``b`` (m,), weights ``w`` (m,)."""
-        raise NotImplementedError
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    @abstractmethod
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """The task quantity ``s`` at the configuration's state (``J = ds/dq``)."""
-        raise NotImplementedError
 
 
-class Limit:
+class Limit(ABC):
     """An inequality of the hierarchy: rows ``C dq <= d`` (relaxed with slack in its level).
 
     Same contract as :class:`Task`; :meth:`value` is ``s(q)`` with ``C = ds/dq``.
@@ -108,12 +114,15 @@ class Limit:
 
     name = "limit"
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
-        raise NotImplementedError
+    @abstractmethod
+    def n_rows(self, cfg: Configuration) -> int:
+        """Rows of this limit for the configuration's arms and pairs."""
 
-    def fill(self, cfg, settings, C: np.ndarray,  # type: ignore[no-untyped-def]
+    @abstractmethod
+    def fill(self, cfg: Configuration, settings: Settings, C: np.ndarray,
              d: np.ndarray) -> None:
-        raise NotImplementedError
+        """Write this cycle's rows: ``C`` (m, n) and bounds ``d`` (m,)."""
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
-        raise NotImplementedError
+    @abstractmethod
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
+        """The limited quantity ``s`` at the configuration's state (``C = ds/dq``)."""

@@ -40,12 +40,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from app.control.settings import CameraConfig
 from app.tasks.base import Task, discrete_rate_per_s
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 MAX_TURN_RATE = 0.5
 """Largest pointing and roll correction rate [1/s, about rad/s]."""
@@ -149,19 +154,19 @@ class FieldOfView(Task):
         self.cameras = list(cameras)
         self.reports: list[CameraReport] = []
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         for cam in self.cameras:
             if cfg.arms[cam.arm].T_tip_camera is None:
                 raise ValueError(f"arm {cfg.arms[cam.arm].name} carries no camera")
         return 4 * len(self.cameras)
 
-    def columns(self, cfg) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def columns(self, cfg: Configuration) -> np.ndarray:
         """The columns the rows act on: the camera arms' own."""
         return np.concatenate([np.arange(cfg.columns.block(c.arm).start,
                                          cfg.columns.block(c.arm).stop) for c in self.cameras])
 
     @staticmethod
-    def camera_pose(cfg,  # type: ignore[no-untyped-def]
+    def camera_pose(cfg: Configuration,
                     cam: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rotation, lens position [m] and world-aligned lens Jacobian of a camera."""
         st = cfg.states[cam.arm]
@@ -170,7 +175,7 @@ class FieldOfView(Task):
         J = np.vstack([Rt @ st.J_tip_local[:3], Rt @ st.J_tip_local[3:]])
         return T.rotation, T.translation, J
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
         reports = []
         for k, cam in enumerate(self.cameras):
@@ -187,7 +192,7 @@ class FieldOfView(Task):
                                         bool(np.all(angles <= 0.5 * cam.fov_rad))))
         self.reports = reports
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Per camera ``(u_C.x, u_C.y, d [m], x_C . e_z)``."""
         out = []
         for cam in self.cameras:

@@ -10,7 +10,7 @@ whatever freedom the avoidance leaves.
 
 from __future__ import annotations
 
-from app.tasks.tracking import Tracking
+from app.tasks.tracking import Tracking, Weighting
 
 
 class Hold(Tracking):
@@ -18,4 +18,4 @@ class Hold(Tracking):
     (the same rows and value as :class:`~app.tasks.tracking.Tracking`)."""
 
     name = "hold"
-    weighting = 1
+    weighting = Weighting.HELD

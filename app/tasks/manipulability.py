@@ -26,11 +26,16 @@ expands with the right sign and is what we implement, with the target rate
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from app.tasks.base import Task
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 
 def manipulability(J: np.ndarray) -> float:
@@ -181,10 +186,10 @@ class Manipulability(Task):
 
     name = "manipulability"
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         return cfg.n_arms
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
         tasks = settings.tasks
         _manipulability_rows(cfg.manip_grad, cfg.manipulability, cfg.columns.col0,
@@ -192,6 +197,6 @@ class Manipulability(Task):
                              tasks.manipulability_gain_per_s, tasks.manipulability_weight,
                              cfg.tracked, J, b, w)
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Every arm's manipulability (unitless); 0 for an arm without the row (a camera)."""
         return cfg.manipulability * (cfg.tracked > 0.0)

@@ -13,10 +13,16 @@ so the paper's hierarchy is unchanged).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
 from app.tasks.base import Task
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 
 @njit(cache=True)
@@ -37,18 +43,18 @@ class JointCentering(Task):
         self._middle = np.zeros(0)
         self._half = np.ones(0)
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         lower = np.concatenate([a.q_lower[:a.n_driven] for a in cfg.arms])
         upper = np.concatenate([a.q_upper[:a.n_driven] for a in cfg.arms])
         self._middle = 0.5 * (lower + upper)
         self._half = np.maximum(0.5 * (upper - lower), 1e-6)
         return cfg.n
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
         _centering_rows(cfg.q_driven, self._middle, self._half, settings.centering_rate_per_s,
                         settings.tasks.joint_centering_weight, J, b, w)
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Normalised joint offsets from the middle of their ranges (unitless)."""
         return (cfg.q_driven - self._middle) / self._half

@@ -33,12 +33,17 @@ kept, tested and selectable with ``tasks.rcm_rows = 1``.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from app.model.state import ArmState
 from app.tasks.base import Task, TaskRows, vec_norm
+
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
 
 @njit(cache=True)
@@ -187,10 +192,10 @@ class Rcm(Task):
         self.rows = rows
         self.error_m = np.zeros(0)
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         return self.rows * cfg.n_arms
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
         if self.error_m.shape != (cfg.n_arms,):
             self.error_m = np.zeros(cfg.n_arms)
@@ -199,7 +204,7 @@ class Rcm(Task):
                    settings.tasks.tracking_max_linear_m_s, self.rows, J, b, self.error_m)
         w[:] = 1.0
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Per arm the trocar's (x, y) in the shaft frame (2 rows) or its distance to
         the shaft line (1 row) [m]."""
         out = []

@@ -10,19 +10,42 @@ an obstacle approaches: the paper's smooth priority transition.
 
 from __future__ import annotations
 
+from enum import IntEnum
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pinocchio as pin
 from numba import njit
 
 from app.tasks.base import Task
 
+if TYPE_CHECKING:
+    from app.control.configuration import Configuration
+    from app.control.settings import Settings
 
-def pose_rows_per_arm(cfg) -> int:  # type: ignore[no-untyped-def]
+
+class Weighting(IntEnum):
+    """How :func:`tracked_rows` weights each arm's rows (times ``tracked[i]``)."""
+
+    BLENDED = 0
+    """``1 - beta_arm``: the paper's smooth hand-over to collision avoidance."""
+    HELD = 1
+    """1 for an arm an obstacle holds (``beta_arm >= 1``), else 0 (:mod:`app.tasks.hold`)."""
+    FULL = 2
+    """1 for every arm (:mod:`app.tasks.orientation`)."""
+
+
+_BLENDED = int(Weighting.BLENDED)
+_HELD = int(Weighting.HELD)
+
+
+def pose_rows_per_arm(cfg: Configuration) -> int:
     """Tracked rows per arm: 3 (position first) or 6 (6D)."""
     return 3 if cfg.position_first else 6
 
 
-def pose_value(cfg, first: int, rows: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+def pose_value(cfg: Configuration, first: int, rows: int) -> np.ndarray:
     """The quantity whose Jacobian the pose rows ``first : first + rows`` carry, per arm:
     the tip position in the world [m] (position-first rows 0-2), ``-log3(R^T R_des)``
     (position-first rows 3-5) or ``-log6(X^-1 X_des)`` (6D) [m, rad]
@@ -42,15 +65,14 @@ def pose_value(cfg, first: int, rows: int) -> np.ndarray:  # type: ignore[no-unt
 def tracked_rows(J_pose: np.ndarray, rate_pose: np.ndarray, first: int, rows: int,
                  col0: np.ndarray, ncol: np.ndarray, beta_arm: np.ndarray, tracked: np.ndarray,
                  weighting: int, J: np.ndarray, b: np.ndarray, w: np.ndarray) -> None:
-    """Pose rows ``first : first + rows`` of every arm into its rows and columns, with
-    weight ``1 - beta_arm`` (``weighting`` 0: tracking), 1 where ``beta_arm >= 1``
-    else 0 (1: hold), or 1 (2: orientation); times ``tracked[i]`` (0 for an arm that
+    """Pose rows ``first : first + rows`` of every arm into its rows and columns, weighted
+    as ``weighting`` (a :class:`Weighting`) says, times ``tracked[i]`` (0 for an arm that
     another task drives)."""
     for i in range(J_pose.shape[0]):
         c0 = col0[i]
-        if weighting == 0:
+        if weighting == _BLENDED:
             wi = 1.0 - beta_arm[i]
-        elif weighting == 1:
+        elif weighting == _HELD:
             wi = 1.0 if beta_arm[i] >= 1.0 else 0.0
         else:
             wi = 1.0
@@ -66,16 +88,16 @@ class Tracking(Task):
     """Every arm's tracked tip rows, weight ``1 - beta_arm``."""
 
     name = "tracking"
-    weighting = 0
-    """How :func:`tracked_rows` weights the rows (0: ``1 - beta_arm``)."""
+    weighting = Weighting.BLENDED
+    """How :func:`tracked_rows` weights the rows."""
 
-    def n_rows(self, cfg) -> int:  # type: ignore[no-untyped-def]
+    def n_rows(self, cfg: Configuration) -> int:
         return pose_rows_per_arm(cfg) * cfg.n_arms
 
-    def fill(self, cfg, settings, J: np.ndarray, b: np.ndarray,  # type: ignore[no-untyped-def]
+    def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
         tracked_rows(cfg.J_pose, cfg.rate_pose, 0, pose_rows_per_arm(cfg), cfg.columns.col0,
-                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, self.weighting, J, b, w)
+                     cfg.columns.ncol, cfg.beta_arm, cfg.tracked, int(self.weighting), J, b, w)
 
-    def value(self, cfg, settings) -> np.ndarray:  # type: ignore[no-untyped-def]
+    def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         return pose_value(cfg, 0, pose_rows_per_arm(cfg))
