@@ -1,0 +1,360 @@
+"""What a soak run does and what it measured: its configuration, its report and the
+measurements of processes and of the machine (memory, CPU time, the host's steal)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from app.resources import builtin_scenario
+from app.runtime.invariants import RCM_LIMIT_M, InvariantSummary
+
+DEFAULT_SCENARIO = builtin_scenario("teleop")
+DEFAULT_CLIENTS = 3
+DEFAULT_DRAGGERS = 2
+SAMPLE_PERIOD_S = 1.0
+"""Period of the rate and counter samples [s] (the rate windows)."""
+HIGH_STEAL = 0.1
+"""A rate window in which the host took at least this share of the machine's CPU time
+(``/proc/stat``'s steal column) is reported apart: the rate goal is for the others."""
+SLOW_WINDOW_FRACTION = 0.9
+"""A rate window below this fraction of the target rate is counted as slow (900 Hz
+of 1 kHz)."""
+
+
+@dataclass(frozen=True)
+class SoakConfig:
+    """What a soak run does.
+
+    Attributes:
+        duration_s: length of the run, both phases [s].
+        clients: websocket clients connected during the loaded phase.
+        draggers: how many of them drag (the others only watch).
+        seed: seed of the drag generators.
+        scenario: scenario file served.
+        overrides: ``--set`` overrides.
+        control: where the control loop runs (see :class:`~app.web.server.LiveApp`).
+        reloaders: how many of the clients that do not drag leave and reconnect in a
+            loop (a page reloaded over and over).
+    """
+
+    duration_s: float
+    clients: int = DEFAULT_CLIENTS
+    draggers: int = DEFAULT_DRAGGERS
+    seed: int = 0
+    scenario: Path = DEFAULT_SCENARIO
+    overrides: tuple[str, ...] = ()
+    control: Literal["process", "thread"] = "process"
+    reloaders: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
+            raise ValueError("the duration must be positive")
+        if self.clients < 1:
+            raise ValueError("at least one client is needed")
+        if not 0 <= self.draggers <= self.clients:
+            raise ValueError("draggers must be between 0 and the number of clients")
+        if not 0 <= self.reloaders <= self.clients - self.draggers:
+            raise ValueError("reloaders must be between 0 and the clients that do not drag")
+
+
+@dataclass
+class SoakReport:
+    """The outcome of a soak run (see :meth:`lines` and :meth:`to_dict`).
+
+    Rates are over windows of :data:`SAMPLE_PERIOD_S` (longer only when the
+    loop publishes no statistics for that long), timed by the control loop's own
+    clock stamps; ``baseline_hz`` is the mean over the first phase
+    (one idle client), the others over the loaded phase.  Memory is VmRSS [kB];
+    ``load_average`` is the machine's 1-minute load at start and end (other
+    work on the machine slows the loop).
+    """
+
+    config: SoakConfig
+    wall_s: float = 0.0
+    target_hz: float = 0.0
+    baseline_hz: float = math.nan
+    rate_mean_hz: float = math.nan
+    rate_min_hz: float = math.nan
+    rate_max_hz: float = math.nan
+    windows: int = 0
+    slowest_windows: list[dict[str, float | str]] = field(default_factory=list)
+    """The loaded phase's slowest rate windows, slowest first: their rate [Hz], the
+    largest controller step [ms] and the worst wake-up lateness [ms] the loop saw
+    in them, when they ended [s since start] and the slowest step's trace
+    (:attr:`app.runtime.snapshot.LoopStats.slowest_step`: wall against CPU time, phases,
+    QP solves) -- to tell a slow solve from a preempted thread or a late wake-up."""
+    step_ms_max: float = math.nan
+    """Largest controller step time seen in any loaded window [ms]."""
+    window_trace: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """Every loaded window, in order: (end [s since start], rate [Hz], largest
+    controller step [ms], the host's steal share of the machine's CPU time in it
+    (:func:`cpu_steal`; NaN where ``/proc/stat`` has no steal column)) -- a stall is
+    found by its time and its step, and told apart from the host taking the CPU."""
+    invariants: InvariantSummary | None = None
+    drags: dict[str, int] = field(default_factory=dict)
+    updates_sent: int = 0
+    client_non_finite: int = 0
+    client_disconnects: int = 0
+    publisher_errors: int = 0
+    rss_server_kb: tuple[int, int] = (0, 0)
+    rss_control_kb: tuple[int, int] = (0, 0)
+    control_pid: int = 0
+    control_priority: str = ""
+    """The control thread's scheduling priority (:attr:`LoopStats.priority`)."""
+    load_average: tuple[float, float] = (math.nan, math.nan)
+    control_cpu_ms_per_cycle: tuple[float, float] = (math.nan, math.nan)
+    """CPU time of the control process per control cycle [ms], (idle phase, loaded
+    phase): all its threads, the control thread's sleep excluded.  With the loop
+    in a thread (``control="thread"``) it is the server's process."""
+    server_cpu_cores: tuple[float, float] = (math.nan, math.nan)
+    """CPU time of the server process (viser, the publisher and the simulated
+    clients) per wall second, (idle, loaded) [cores]; with the loop in a thread it
+    includes the loop."""
+    steal_mean: float = math.nan
+    """The host's steal share of the machine's CPU time over the loaded phase."""
+    free_drags: int = 0
+    """Target drags of a tool that was free when they started."""
+    free_drags_landed: int = 0
+    """... of which the loop's target reached the drag's last pose in time."""
+    reloads: int = 0
+    """Connections opened (and closed again) by the reloading clients."""
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """Every invariant held and the app kept running and serving."""
+        return not self.problems and self.invariants is not None and self.invariants.ok
+
+    @property
+    def slow_windows(self) -> int:
+        """Loaded windows below :data:`SLOW_WINDOW_FRACTION` of the target rate."""
+        floor = SLOW_WINDOW_FRACTION * self.target_hz
+        return sum(1 for w in self.window_trace if w[1] < floor)
+
+    @property
+    def min_low_steal_hz(self) -> float:
+        """The slowest loaded window whose steal share is below :data:`HIGH_STEAL`."""
+        rates = [w[1] for w in self.window_trace if not w[3] >= HIGH_STEAL]
+        return float(min(rates)) if rates else math.nan
+
+    @property
+    def high_steal_windows(self) -> list[tuple[float, float, float, float]]:
+        """The loaded windows in which the host took at least :data:`HIGH_STEAL`."""
+        return [w for w in self.window_trace if w[3] >= HIGH_STEAL]
+
+    @property
+    def rate_ratio(self) -> float:
+        """Loaded mean rate over the one-idle-client rate."""
+        if not (self.baseline_hz > 0.0 and math.isfinite(self.rate_mean_hz)):
+            return math.nan
+        return self.rate_mean_hz / self.baseline_hz
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as JSON-ready values (``None`` for infinities and NaNs)."""
+        inv = self.invariants
+        out: dict[str, Any] = {
+            "ok": self.ok,
+            "minutes": self.config.duration_s / 60.0,
+            "wall_s": self.wall_s,
+            "scenario": self.config.scenario.name,
+            "clients": self.config.clients,
+            "draggers": self.config.draggers,
+            "seed": self.config.seed,
+            "control": self.config.control,
+            "control_priority": self.control_priority,
+            "cycles": inv.cycles if inv else 0,
+            "target_hz": self.target_hz,
+            "rate_hz": {"mean": self.rate_mean_hz, "min": self.rate_min_hz,
+                        "max": self.rate_max_hz, "windows": self.windows,
+                        "baseline_one_idle_client": self.baseline_hz,
+                        "loaded_over_baseline": self.rate_ratio,
+                        "slowest_windows": list(self.slowest_windows),
+                        "below_90_percent_of_target": self.slow_windows,
+                        "min_low_steal": self.min_low_steal_hz,
+                        "high_steal_windows": {
+                            "columns": ["t_s", "rate_hz", "step_ms_max", "steal"],
+                            "rows": [list(w) for w in self.high_steal_windows]},
+                        "per_window": {"columns": ["t_s", "rate_hz", "step_ms_max", "steal"],
+                                       "rows": [list(w) for w in self.window_trace]}},
+            "steal": {"mean": self.steal_mean, "high_steal_threshold": HIGH_STEAL},
+            "step_ms_max": self.step_ms_max,
+            "invariants": None if inv is None else {
+                k: v for k, v in inv._asdict().items() if k != "wall_s"},
+            "rcm_limit_m": RCM_LIMIT_M,
+            "drags": dict(self.drags),
+            "updates_sent": self.updates_sent,
+            "client_non_finite": self.client_non_finite,
+            "client_disconnects": self.client_disconnects,
+            "publisher_errors": self.publisher_errors,
+            "reloaders": self.config.reloaders,
+            "reloads": self.reloads,
+            "free_tool_drags": {"started": self.free_drags, "landed": self.free_drags_landed},
+            "rss_kb": {"server": {"start": self.rss_server_kb[0], "end": self.rss_server_kb[1]},
+                       "control": {"pid": self.control_pid, "start": self.rss_control_kb[0],
+                                   "end": self.rss_control_kb[1]}},
+            "load_average_1min": {"start": self.load_average[0], "end": self.load_average[1]},
+            "cpu": {"control_ms_per_cycle": {"idle": self.control_cpu_ms_per_cycle[0],
+                                             "loaded": self.control_cpu_ms_per_cycle[1]},
+                    "server_cores": {"idle": self.server_cpu_cores[0],
+                                     "loaded": self.server_cpu_cores[1]}},
+            "problems": list(self.problems),
+        }
+        return _json_safe(out)
+
+    def lines(self) -> list[str]:
+        """The human-readable summary."""
+        c = self.config
+        inv = self.invariants
+        where = "in its own process" if c.control == "process" else "in a thread"
+        out = [f"soak: {c.duration_s / 60.0:.2f} min ({self.wall_s:.0f} s wall), "
+               f"{c.scenario.name}, {c.clients} client(s), {c.draggers} dragging, seed {c.seed}, "
+               f"control loop {where}"
+               + (f" at {self.control_priority}" if self.control_priority else "")]
+        if inv is not None:
+            out.append(f"cycles {inv.cycles:,}; rate over 1 s windows: mean "
+                       f"{self.rate_mean_hz:.1f} Hz, min {self.rate_min_hz:.1f} Hz, max "
+                       f"{self.rate_max_hz:.1f} Hz of {self.target_hz:.0f} Hz "
+                       f"({self.windows} windows, {self.slow_windows} below "
+                       f"{SLOW_WINDOW_FRACTION * self.target_hz:.0f} Hz); one idle client "
+                       f"{self.baseline_hz:.1f} Hz, loaded/idle {self.rate_ratio:.3f}")
+            if self.slowest_windows:
+                w = self.slowest_windows[0]
+                out.append(f"slowest window at {w['t_s']:.0f} s: {w['rate_hz']:.1f} Hz, max step "
+                           f"{w['step_ms_max']:.3f} ms, max wake-up lateness "
+                           f"{w['wake_late_ms_max']:.3f} ms; max step overall "
+                           f"{self.step_ms_max:.3f} ms")
+                if w.get("slowest_step"):
+                    out.append(f"  its slowest step: {w['slowest_step']}")
+            dmin = inv.min_distance_m
+            out.append(f"max RCM error {inv.max_rcm_error_m * 1e3:.5f} mm "
+                       f"(limit {RCM_LIMIT_M * 1e3:.1f} mm); min distance "
+                       f"{'-' if not math.isfinite(dmin) else f'{dmin * 1e3:.2f} mm'}; "
+                       f"contact cycles {inv.contact_cycles:,}; failed solves "
+                       f"{inv.failed_solves:,}"
+                       + (f" (first: {inv.first_failure})" if inv.first_failure else ""))
+            out.append(f"non-finite values {inv.non_finite}, joint-limit violations "
+                       f"{inv.limit_violations} (max excess {inv.max_limit_excess_rad:.3g} rad), "
+                       f"RCM violations {inv.rcm_violations}, unreported contacts "
+                       f"{inv.unreported_contacts}"
+                       + (f"; first: {inv.first_violation}" if inv.first_violation else ""))
+        kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.drags.items()))
+        out.append(f"drags {sum(self.drags.values()):,} ({kinds}); updates sent "
+                   f"{self.updates_sent:,}; client non-finite {self.client_non_finite}, "
+                   f"disconnects {self.client_disconnects}; publisher errors "
+                   f"{self.publisher_errors}")
+        high = self.high_steal_windows
+        out.append(f"host steal: {100 * self.steal_mean:.1f} % of the CPU time; "
+                   f"{len(high)} window(s) at >= {100 * HIGH_STEAL:.0f} % steal (reported apart); "
+                   f"slowest window below that {self.min_low_steal_hz:.1f} Hz")
+        out.append(f"drags of a free tool {self.free_drags:,}, landed "
+                   f"{self.free_drags_landed:,}; reloads {self.reloads:,} by "
+                   f"{c.reloaders} reloading client(s)")
+        s0, s1 = self.rss_server_kb
+        c0, c1 = self.rss_control_kb
+        out.append(f"memory (VmRSS): server {s0 / 1024:.1f} -> {s1 / 1024:.1f} MB, control "
+                   f"process {c0 / 1024:.1f} -> {c1 / 1024:.1f} MB; machine load "
+                   f"{self.load_average[0]:.2f} -> {self.load_average[1]:.2f} (1 min)")
+        (ci, cl), (si, sl) = self.control_cpu_ms_per_cycle, self.server_cpu_cores
+        out.append(f"CPU: control process {ci:.3f} ms a cycle with one idle client, {cl:.3f} "
+                   f"loaded; server process {si:.2f} / {sl:.2f} of a core")
+        for p in self.problems:
+            out.append(f"problem: {p}")
+        out.append("result: PASS, all invariants held" if self.ok else "result: FAIL")
+        return out
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def rss_kb(pid: int) -> int:
+    """Resident set size of process ``pid`` [kB] (``VmRSS`` of ``/proc/<pid>/status``),
+    0 if unavailable."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def cpu_s(pid: int) -> float:
+    """CPU time process ``pid`` has used [s] (user + system, all its threads, from
+    ``/proc/<pid>/stat``), NaN if unavailable."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def cpu_steal() -> tuple[int, int]:
+    """The machine's (steal, total) CPU time in clock ticks from ``/proc/stat`` (the
+    ``cpu`` line; steal is the 8th value: time the hypervisor ran something else
+    while this VM wanted the CPU); (0, 0) where it cannot be read."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return 0, 0
+    if not fields or fields[0] != "cpu" or len(fields) < 9:
+        return 0, 0
+    values = [int(v) for v in fields[1:9]]
+    return values[7], sum(values)
+
+
+def steal_share(a: tuple[int, int], b: tuple[int, int]) -> float:
+    total = b[1] - a[1]
+    return (b[0] - a[0]) / total if total > 0 else math.nan
+
+
+def rates_of(samples: Sequence[tuple[float, int]]) -> list[float]:
+    """Cycle rates [Hz] between consecutive (clock [s], cycles) samples."""
+    out = []
+    for (t0, n0), (t1, n1) in zip(samples, samples[1:], strict=False):
+        if t1 > t0:
+            out.append((n1 - n0) / (t1 - t0))
+    return out
+
+
+def fill_slowest(report: SoakReport, rates: list[float],
+                 window_stats: list[tuple[float, float, float, str, tuple[int, int]]],
+                 keep: int = 5) -> None:
+    """Fill ``report.slowest_windows`` and ``step_ms_max`` from the loaded phase.
+
+    ``window_stats[k]`` was sampled at the end of rate window ``k - 1``; the loop's
+    own step maximum covers about the last second, i.e. that window.  (Samples
+    that repeated a clock stamp were dropped from the rates, so the pairing is
+    approximate by a window at most.)
+    """
+    ends = window_stats[1:len(rates) + 1]
+    if not ends:
+        return
+    report.step_ms_max = float(max(end[1] for end in ends))
+    starts = window_stats[:len(ends)]
+    report.window_trace = [
+        (round(float(end[0]), 3), round(float(rate), 1), round(float(end[1]), 3),
+         round(steal_share(start[4], end[4]), 4))
+        for start, end, rate in zip(starts, ends, rates, strict=False)]
+    if len(window_stats) > 1:
+        report.steal_mean = steal_share(window_stats[0][4], window_stats[-1][4])
+    order = np.argsort(rates[:len(ends)])[:keep]
+    report.slowest_windows = [
+        {"t_s": ends[k][0], "rate_hz": float(rates[k]), "step_ms_max": ends[k][1],
+         "wake_late_ms_max": ends[k][2], "slowest_step": ends[k][3]} for k in order]
