@@ -38,16 +38,14 @@ Only what changed is written, inside the publisher's ``server.atomic()``.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Coroutine
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 import viser
 
 from app.colours import arm_colour
-from app.model.collision import tool_capsules
 from app.model.robot import ArmModel
 from app.runtime.inputs import (
     InputSlot,
@@ -60,19 +58,32 @@ from app.runtime.inputs import (
 from app.runtime.snapshot import Snapshot
 from app.runtime.teleop import scaled_target
 from app.scenario.scene import Scene
-from app.scenario.spec import CircleTarget
+from app.scenario.spec import CameraTarget
 from app.scenario.trajectory import rotation_from_rpy
 from app.scenario.viewing import obstacle_extent_m
 from app.web import meshes
 from app.web.access import OperatorRoles
+from app.web.scene_arms import (
+    GOAL_SHOWN_M,
+    JOINT_EPS_RAD,
+    PATH_SAMPLES,
+    TIP_ACCENT_RADIUS_M,
+    TIP_EPS_M,
+    TRAIL_PERIOD_S,
+    TRAIL_POINTS,
+    ArmBuilder,
+    ArmNodes,
+    draw_chain,
+    update_goal,
+    update_trail,
+    wxyz_of,
+)
+from app.web.scene_pairs import PairDrawing, beta_rgb
 
-JOINT_EPS_RAD = 1e-6
-"""Joint motion below this is not redrawn [rad]."""
-TIP_EPS_M = 1e-7
-"""Tip motion below this is not redrawn [m]."""
-PATH_SAMPLES = 240
-TIP_ACCENT_RADIUS_M = 0.0012
-"""Sphere in the arm's colour (:mod:`app.colours`) at each tool tip [m]."""
+__all__ = ["GOAL_SHOWN_M", "JOINT_EPS_RAD", "MOTION_SCALES", "OBSTACLE_GIZMO_SCALE_M",
+           "PATH_SAMPLES", "TARGET_GIZMO_SCALE_M", "TIP_ACCENT_RADIUS_M", "TIP_EPS_M",
+           "TRAIL_PERIOD_S", "TRAIL_POINTS", "WALL_NODE", "SceneView", "beta_rgb", "wxyz_of"]
+
 TARGET_ACCENT_RADIUS_M = 0.0025
 """Sphere in the arm's colour at the centre of each target gizmo [m]."""
 OBSTACLE_RGB = meshes.OBSTACLE_RGB
@@ -87,59 +98,10 @@ OBSTACLE_GIZMO_SCALE_M = 0.018
 OBSTACLE_GIZMO_LIFT_M = 0.0
 MOTION_SCALES = {"1:1": 1.0, "1:2": 2.0, "1:3": 3.0, "1:5": 5.0}
 """Motion scaling: hand (gizmo) motion : tip-target motion."""
-GOAL_SHOWN_M = 5e-4
-"""The applied target is drawn apart from its gizmo when they differ by more [m]."""
-TRAIL_POINTS = 150
-"""Tip positions kept in each arm's trail (``/<arm>/trail``)."""
-TRAIL_PERIOD_S = 0.1
-"""Simulated time between two trail points [s]."""
 LABEL_RGB = (30, 30, 30)
 IDENTITY_WXYZ = np.array([1.0, 0.0, 0.0, 0.0])
 UNIT_TOL = 1e-6
 """A gizmo quaternion farther than this from unit is written back normalised."""
-
-
-def wxyz_of(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    q = pin.Quaternion(R)
-    return np.array([q.w, q.x, q.y, q.z])
-
-
-def beta_rgb(beta: np.ndarray) -> np.ndarray:
-    """Colours (N, 3) uint8 for transition gains in [0, 1]: green, yellow, red."""
-    b = np.clip(np.asarray(beta, float), 0.0, 1.0)[:, None]
-    green, yellow, red = (np.array(c, float) for c in ((40, 200, 90), (250, 200, 40),
-                                                       (230, 40, 40)))
-    lo = green + (yellow - green) * np.clip(2.0 * b, 0.0, 1.0)
-    out = np.where(b < 0.5, lo, yellow + (red - yellow) * np.clip(2.0 * b - 1.0, 0.0, 1.0))
-    return out.astype(np.uint8)
-
-
-@dataclass
-class _ArmNodes:
-    """Handles of one arm and the state last drawn."""
-
-    arm: ArmModel
-    data: pin.Data
-    joints: list[tuple[int, int, viser.FrameHandle]]  # (joint id, q index, node)
-    grasp_joint: int
-    jaw_b: viser.FrameHandle
-    tip: viser.FrameHandle
-    target: viser.TransformControlsHandle
-    goal: viser.FrameHandle
-    trail: viser.LineSegmentsHandle
-    capsules: list[viser.MeshHandle]
-    moving_target: bool
-    last_q: np.ndarray
-    last_tip: np.ndarray = field(default_factory=lambda: np.full(7, np.nan))
-    trail_pts: list[np.ndarray] = field(default_factory=list)
-    trail_t: float = -1.0
-    goal_shown: bool = False
-
-
-def _arm_index(snap: Snapshot, nodes: _ArmNodes) -> int:
-    """Index of ``nodes``' arm in ``snap``."""
-    return [a.name for a in snap.scene.arms].index(nodes.arm.name)
 
 
 class SceneView:
@@ -159,7 +121,7 @@ class SceneView:
         self.epoch = -1
         self._resets = -1
         self._handles: list[viser.SceneNodeHandle] = []
-        self._arms: list[_ArmNodes] = []
+        self._arms: list[ArmNodes] = []
         self._gizmos: list[viser.TransformControlsHandle] = []
         self._valid: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._spheres: list[viser.SceneNodeHandle] = []
@@ -167,8 +129,7 @@ class SceneView:
         self._moving_obstacles: list[bool] = []
         self._obstacle_turns: list[bool] = []
         """Per obstacle: not a sphere, so its gizmo and node turn."""
-        self._pairs: viser.LineSegmentsHandle | None = None
-        self._pair_state: tuple[int, bytes] = (-1, b"")
+        self._pairs: PairDrawing | None = None
         self._sphere_last: list[np.ndarray] = []
         self.capsules_visible = False
         self.writes = 0
@@ -180,10 +141,15 @@ class SceneView:
         """The one handle shown and grabbable (an arm or obstacle name), or ``all``."""
         self._targets: list[tuple[np.ndarray, np.ndarray]] = []
         """Per tool: the target last applied (position [m], unit wxyz)."""
-        self._pair_label: viser.LabelHandle | None = None
-        self._label_text = ""
         self.on_build: list[Callable[[Snapshot], None]] = []
         """Called after every (re)build with its snapshot (the camera reframes)."""
+        self.on_visibility: list[Callable[[], None]] = []
+        """Called whenever the scene has sent every page the visibility of its handles
+        (a build, the Active handle): per-page overrides are sent again
+        (:class:`app.web.near_camera.NearCameraGuard`)."""
+        self._untracked: set[int] = set()
+        """Arms whose target no task tracks (an endoscope holder steered by the
+        field-of-view task): their gizmo would move nothing, so none is shown."""
         self.on_frame: list[Callable[[Snapshot], int]] = []
         """Called every frame inside the publisher's ``atomic()``; each returns the node
         properties it wrote (the endoscope frustum follows a camera frame)."""
@@ -197,7 +163,7 @@ class SceneView:
             if not any("/".join(parts[:k]) in names for k in range(2, len(parts))):
                 h.remove()
         self._handles, self._arms, self._gizmos, self._spheres = [], [], [], []
-        self._sphere_last, self._pairs, self._pair_state = [], None, (-1, b"")
+        self._sphere_last, self._pairs = [], None
         self._valid = {}
         scene = snap.scene
         self.roles.reset([a.name for a in scene.arms])
@@ -205,6 +171,8 @@ class SceneView:
                          for a in snap.arms]
         self.clutch = [True] * len(scene.arms)
         self.active = "all"
+        self._untracked = {i for i, t in enumerate(scene.trajectories)
+                           if isinstance(t.spec, CameraTarget)}
         sc = self.server.scene
         trocars = [np.asarray(a.trocar_m, float) for a in scene.scenario.arms]
         base_z = min(float(a.T_world_base.translation[2]) for a in scene.arms)
@@ -214,145 +182,23 @@ class SceneView:
         self._keep(sc.add_mesh_simple(WALL_NODE, wall.vertices, wall.faces,
                                       color=wall.rgb, opacity=0.12, side="double",
                                       cast_shadow=False, receive_shadow=False))
+        builder = ArmBuilder(sc, self._keep)
         for i, arm in enumerate(scene.arms):
-            self._arms.append(self._build_arm(i, arm, scene, snap, trocars[i]))
+            self._arms.append(builder.build(
+                i, arm, scene, snap, trocars[i], self.capsules_visible,
+                functools.partial(self._add_target_gizmo, i, arm, snap, trocars[i])))
         self._build_obstacles(scene, snap)
         if scene.controller.n_pairs:
-            self._pairs = sc.add_line_segments(
-                "/collision/pairs", np.zeros((1, 2, 3), np.float32), (0, 0, 0),
-                thickness=5.0, thickness_units="screen", visible=False)
-            self._keep(self._pairs)
-            self._pair_label = sc.add_label("/collision/label", "", visible=False,
-                                            anchor="bottom-center", font_screen_scale=0.9)
-            self._keep(self._pair_label)
+            self._pairs = PairDrawing(sc, self._keep)
         self.epoch = snap.epoch
         self._resets = snap.resets
         for cb in self.on_build:
             cb(snap)
+        self._visibility_sent()
 
     def _keep(self, handle: viser.SceneNodeHandle) -> viser.SceneNodeHandle:
         self._handles.append(handle)
         return handle
-
-    def _build_arm(self, i: int, arm: ArmModel, scene: Scene, snap: Snapshot,
-                   trocar_m: np.ndarray) -> _ArmNodes:
-        sc = self.server.scene
-        model = arm.model
-        data = model.createData()
-        q = np.asarray(snap.arms[i].q, float)
-        pin.forwardKinematics(model, data, q)
-        pin.updateFramePlacements(model, data)
-        root = f"/{arm.name}"
-        colour = arm_colour(i)
-        self._keep(sc.add_frame(root, show_axes=False))
-        # Joints attached to the universe are placed relative to /<arm> (the identity).
-        path = {0: root}
-        joints: list[tuple[int, int, viser.FrameHandle]] = []
-        body = {f.parentJoint: f.name for f in reversed(list(model.frames))
-                if f.type == pin.FrameType.BODY and f.placement.isIdentity()}
-        for j in range(1, model.njoints):
-            name = body.get(j, model.names[j])
-            node_path = f"{path[model.parents[j]]}/{name}"
-            path[j] = node_path
-            M = data.liMi[j]
-            node = sc.add_frame(node_path, show_axes=False, wxyz=wxyz_of(M.rotation),
-                                position=M.translation)
-            self._keep(node)
-            joints.append((j, int(model.joints[j].idx_q), node))
-        self._add_link_meshes(arm, path, body)
-        g = arm.geometry
-        shaft = model.frames[arm.shaft_frame]
-        base_path = f"{path[shaft.parentJoint]}/tool_base"
-        self._keep(sc.add_frame(base_path, show_axes=False,
-                                wxyz=wxyz_of(shaft.placement.rotation),
-                                position=shaft.placement.translation))
-        for part, mesh in (("housing", meshes.housing_mesh(colour.rgb)),
-                           ("shaft", meshes.shaft_mesh(g))):
-            self._add_mesh(f"{base_path}/{part}", mesh)
-        wrist_path = path[model.frames[arm.wrist_frame].parentJoint]
-        jaw_path = path[model.frames[arm.jaw_frame].parentJoint]
-        grasp_joint = next(j for j, iq, _ in joints if iq == arm.grasp_index)
-        self._add_mesh(f"{wrist_path}/wrist", meshes.wrist_mesh(g))
-        self._add_mesh(f"{path[grasp_joint]}/jaw", meshes.jaw_mesh(g, +1))
-        jaw_b = sc.add_frame(f"{jaw_path}/tool_jaw_b", show_axes=False,
-                             wxyz=self._mirror_wxyz(model, data, grasp_joint),
-                             position=data.liMi[grasp_joint].translation)
-        self._keep(jaw_b)
-        self._add_mesh(f"{jaw_path}/tool_jaw_b/jaw", meshes.jaw_mesh(g, -1))
-        capsule_parent = {"shaft": base_path, "wrist": wrist_path, "jaw": jaw_path}
-        capsules = []
-        for spec in tool_capsules(g):
-            mesh = meshes.capsule_mesh(spec)
-            h = sc.add_mesh_simple(f"{capsule_parent[spec.frame]}/capsule_{spec.name}",
-                                   mesh.vertices, mesh.faces, color=mesh.rgb, opacity=0.45,
-                                   cast_shadow=False, receive_shadow=False,
-                                   visible=self.capsules_visible)
-            self._keep(h)
-            capsules.append(h)
-        T_tip = snap.arms[i].T_world_tip
-        tip = sc.add_frame(f"{root}/tool_tip", axes_length=0.012, axes_radius=0.0007,
-                           wxyz=wxyz_of(T_tip.rotation), position=T_tip.translation)
-        self._keep(tip)
-        self._keep(sc.add_icosphere(f"{root}/tool_tip/accent", radius=TIP_ACCENT_RADIUS_M,
-                                    color=colour.rgb, subdivisions=2, cast_shadow=False))
-        # Trocar, oriented along the shaft at the start.
-        axis = data.oMf[arm.shaft_frame].rotation[:, 2]
-        self._add_mesh(f"{root}/trocar", meshes.trocar_mesh(axis), position=trocar_m)
-        self._keep(sc.add_label(f"{root}/trocar/label", f"{arm.name} trocar",
-                                position=(0.0, 0.0, 0.012), anchor="bottom-center",
-                                font_screen_scale=0.75))
-        target = self._add_target_gizmo(i, arm, snap, trocar_m)
-        T_t = snap.arms[i].T_world_target
-        goal = sc.add_frame(f"{root}/goal", axes_length=0.008, axes_radius=0.0006,
-                            position=T_t.translation, wxyz=wxyz_of(T_t.rotation), visible=False)
-        self._keep(goal)
-        self._keep(sc.add_icosphere(f"{root}/goal/accent", radius=0.0016, color=colour.rgb,
-                                    subdivisions=2, cast_shadow=False))
-        trail = sc.add_line_segments(f"{root}/trail", np.zeros((1, 2, 3), np.float32),
-                                     colour.rgb, thickness=2.5, thickness_units="screen",
-                                     visible=False)
-        self._keep(trail)
-        traj = scene.trajectories[i]
-        moving = isinstance(traj.spec, CircleTarget)
-        if moving:
-            assert isinstance(traj.spec, CircleTarget)
-            ts = np.linspace(0.0, traj.spec.period_s, PATH_SAMPLES + 1)
-            pts = np.array([traj.sample(float(t)).T_world_target.translation for t in ts])
-            segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-            self._keep(sc.add_line_segments(f"{root}/path", segs, colour.rgb,
-                                            thickness=2.0, thickness_units="screen"))
-        return _ArmNodes(arm, data, joints, grasp_joint, jaw_b, tip, target, goal, trail,
-                         capsules, moving, q.copy())
-
-    def _add_link_meshes(self, arm: ArmModel, path: dict[int, str], body: dict[int, str]) -> None:
-        """The visual mesh of each of the arm's links (:attr:`ArmModel.link_frames`),
-        attached to that link's frame: the joint node when the link is the joint's
-        body, otherwise a fixed frame below the joint node at the link's placement."""
-        model = self.server.scene
-        frames = {arm.model.frames[f].name: arm.model.frames[f] for f in arm.link_frames}
-        for link in meshes.arm_link_meshes(arm):
-            f = frames[link.frame]
-            j = int(f.parentJoint)
-            if j and body.get(j) == link.frame:
-                parent = path[j]
-            else:
-                parent = f"{path[j]}/{link.frame}"
-                self._keep(model.add_frame(parent, show_axes=False,
-                                           wxyz=wxyz_of(f.placement.rotation),
-                                           position=f.placement.translation))
-            self._keep(model.add_glb(f"{parent}/visual", link.glb))
-
-    def _add_mesh(self, name: str, mesh: meshes.MeshData,
-                  position: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
-        self._keep(self.server.scene.add_mesh_simple(name, mesh.vertices, mesh.faces,
-                                                     color=mesh.rgb, position=position))
-
-    @staticmethod
-    def _mirror_wxyz(model: pin.Model, data: pin.Data, grasp_joint: int) -> np.ndarray:
-        """Orientation of the second jaw: the grasp joint's rotation, reversed."""
-        P = model.jointPlacements[grasp_joint].rotation
-        R = data.liMi[grasp_joint].rotation
-        return wxyz_of(P @ (P.T @ R).T)
 
     def _add_target_gizmo(self, i: int, arm: ArmModel, snap: Snapshot,
                           trocar_m: np.ndarray) -> viser.TransformControlsHandle:
@@ -360,7 +206,7 @@ class SceneView:
         gizmo = self.server.scene.add_transform_controls(
             f"/{arm.name}/target", scale=TARGET_GIZMO_SCALE_M, line_width=3.0, depth_test=False,
             disable_sliders=True, opacity=0.95, wxyz=wxyz_of(T.rotation),
-            position=T.translation)
+            position=T.translation, visible=i not in self._untracked)
         self._keep(gizmo)
         self._keep(self.server.scene.add_label(
             f"/{arm.name}/target/label", f"{arm.name} target", position=(0.0, 0.0, -0.006),
@@ -518,10 +364,32 @@ class SceneView:
     def set_active(self, name: str) -> None:
         """Show only the handle of ``name`` (an arm or obstacle name), or every one (``all``)."""
         self.active = name
-        for a in self._arms:
-            a.target.visible = name in ("all", a.arm.name)
+        for i, a in enumerate(self._arms):
+            a.target.visible = i not in self._untracked and name in ("all", a.arm.name)
         for g in self._gizmos:
             g.visible = name in ("all", g.name.rsplit("/", 1)[-1])
+        self._visibility_sent()
+
+    def _visibility_sent(self) -> None:
+        for cb in self.on_visibility:
+            cb()
+
+    def steered_arms(self) -> list[str]:
+        """The arms a user steers with a gizmo (all but those whose target no task
+        tracks)."""
+        return [a.arm.name for i, a in enumerate(self._arms) if i not in self._untracked]
+
+    def handles(self) -> list[tuple[str, np.ndarray, bool]]:
+        """Every gizmo: its node name, its position [m] and whether it is shown."""
+        out = []
+        for i, a in enumerate(self._arms):
+            p = self._valid.get(a.target.name, (np.asarray(a.target.position), None))[0]
+            out.append((a.target.name, p, i not in self._untracked
+                        and self.active in ("all", a.arm.name)))
+        for g in self._gizmos:
+            p = self._valid.get(g.name, (np.asarray(g.position), None))[0]
+            out.append((g.name, p, self.active in ("all", g.name.rsplit("/", 1)[-1])))
+        return out
 
     def target_of(self, arm: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The target last applied to arm ``arm``: position [m], unit wxyz."""
@@ -569,35 +437,16 @@ class SceneView:
                     self._gizmos[k].wxyz = wxyz
                     writes += 1
                 self._remember(self._gizmos[k], c, wxyz)
-        writes += self._update_pairs(snap)
+        if self._pairs is not None:
+            writes += self._pairs.update(snap)
         for cb in self.on_frame:
             writes += cb(snap)
         self.writes += writes
         return writes
 
-    def _update_arm(self, i: int, nodes: _ArmNodes, snap: Snapshot, reset: bool) -> int:
+    def _update_arm(self, i: int, nodes: ArmNodes, snap: Snapshot, reset: bool) -> int:
         a = snap.arms[i]
-        q = a.q
-        writes = 0
-        moved = np.abs(q - nodes.last_q) > JOINT_EPS_RAD
-        if moved.any():
-            model, data = nodes.arm.model, nodes.data
-            pin.forwardKinematics(model, data, q)
-            for j, iq, node in nodes.joints:
-                if moved[iq]:
-                    node.wxyz = wxyz_of(data.liMi[j].rotation)
-                    writes += 1
-            if moved[nodes.arm.grasp_index]:
-                nodes.jaw_b.wxyz = self._mirror_wxyz(model, data, nodes.grasp_joint)
-                writes += 1
-            nodes.last_q = q.copy()
-        T = a.T_world_tip
-        tip = np.concatenate([T.translation, wxyz_of(T.rotation)])
-        if not np.all(np.abs(tip - nodes.last_tip) < TIP_EPS_M):
-            nodes.tip.position = tip[:3]
-            nodes.tip.wxyz = tip[3:]
-            nodes.last_tip = tip
-            writes += 2
+        writes = draw_chain(nodes, a)
         scripted = nodes.moving_target and not a.user_target and not self.slot.has_target(i)
         if reset or scripted:
             wxyz = wxyz_of(a.T_world_target.rotation)
@@ -607,98 +456,6 @@ class SceneView:
             if i < len(self._targets):
                 self._targets[i] = (a.T_world_target.translation.copy(), wxyz)
             writes += 2
-        writes += self._update_goal(nodes, a, self._valid.get(nodes.target.name))
-        writes += self._update_trail(nodes, snap, reset)
-        return writes
-
-    @staticmethod
-    def _update_goal(nodes: _ArmNodes, a: Any, shown: tuple[np.ndarray, np.ndarray] | None
-                     ) -> int:
-        """Draw the applied target apart from its gizmo when they differ."""
-        T = a.T_world_target
-        apart = shown is not None and (
-            float(np.linalg.norm(shown[0] - T.translation)) > GOAL_SHOWN_M
-            or float(np.abs(shown[1] - wxyz_of(T.rotation)).max()) > 1e-3)
-        writes = 0
-        if apart:
-            nodes.goal.position = T.translation
-            nodes.goal.wxyz = wxyz_of(T.rotation)
-            writes += 2
-        if apart != nodes.goal_shown:
-            nodes.goal.visible = apart
-            nodes.goal_shown = apart
-            writes += 1
-        return writes
-
-    @staticmethod
-    def _update_trail(nodes: _ArmNodes, snap: Snapshot, reset: bool) -> int:
-        """Append the tip to its trail every :data:`TRAIL_PERIOD_S` of simulated time."""
-        t = snap.sim_time_s
-        if reset or t < nodes.trail_t:
-            nodes.trail_pts.clear()
-            nodes.trail_t = -1.0
-        if nodes.trail_t >= 0.0 and t - nodes.trail_t < TRAIL_PERIOD_S:
-            return 0
-        nodes.trail_t = t
-        p = snap.arms[_arm_index(snap, nodes)].T_world_tip.translation
-        if nodes.trail_pts and float(np.linalg.norm(p - nodes.trail_pts[-1])) < 2e-4:
-            return 0
-        nodes.trail_pts.append(p.copy())
-        del nodes.trail_pts[:-TRAIL_POINTS]
-        if len(nodes.trail_pts) < 2:
-            return 0
-        pts = np.array(nodes.trail_pts, np.float32)
-        nodes.trail.points = np.stack([pts[:-1], pts[1:]], axis=1)
-        if not nodes.trail.visible:
-            nodes.trail.visible = True
-        return 1
-
-    def _update_pairs(self, snap: Snapshot) -> int:
-        if self._pairs is None:
-            return 0
-        active = [k for k, b in enumerate(snap.betas) if b > 0.0]
-        writes = self._update_pair_label(snap, active)
-        if not active:
-            if self._pair_state[0] != 0:
-                self._pairs.visible = False
-                self._pair_state = (0, b"")
-                return writes + 1
-            return writes
-        pts = np.stack([snap.pairs.p_a[active], snap.pairs.p_b[active]], axis=1).astype(np.float32)
-        key = (len(active), pts.tobytes())
-        if key == self._pair_state:
-            return 0
-        colours = np.repeat(beta_rgb(snap.betas[active])[:, None, :], 2, axis=1)
-        self._pairs.points = pts
-        self._pairs.colors = colours
-        writes += 2
-        if self._pair_state[0] <= 0:
-            self._pairs.visible = True
-            writes += 1
-        self._pair_state = key
-        return writes
-
-    def _update_pair_label(self, snap: Snapshot, active: list[int]) -> int:
-        """The nearest active pair's distance [mm] at the middle of its segment."""
-        label = self._pair_label
-        if label is None:
-            return 0
-        if not active:
-            if self._label_text:
-                self._label_text = ""
-                label.visible = False
-                return 1
-            return 0
-        k = min(active, key=lambda j: float(snap.pairs.distance_m[j]))
-        text = f"{snap.pairs.distance_m[k] * 1e3:.1f} mm"
-        mid = 0.5 * (snap.pairs.p_a[k] + snap.pairs.p_b[k])
-        label.position = mid
-        writes = 1
-        if text != self._label_text:
-            if not self._label_text:
-                label.visible = True
-                writes += 1
-            label.text = text
-            self._label_text = text
-            writes += 1
+        writes += update_goal(nodes, a, self._valid.get(nodes.target.name))
+        writes += update_trail(nodes, snap, reset)
         return writes
