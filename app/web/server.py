@@ -41,6 +41,7 @@ from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
 from app.web import meshes
 from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
+from app.web.near_camera import NearCameraGuard
 from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
@@ -130,6 +131,7 @@ class LiveApp:
         self.publisher: ScenePublisher | None = None
         self.sessions: SessionControls | None = None
         self.camera: CameraDirector | None = None
+        self.guard: NearCameraGuard | None = None
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -182,6 +184,11 @@ class LiveApp:
             self.view = SceneView(server, self.slot, self.roles)
             self.view.on_build.append(self.camera.build)
             self.view.on_frame.append(self.camera.update)
+            self.guard = NearCameraGuard(server, (self.view.handles, self.camera.handles))
+            self.view.on_visibility.append(self.guard.invalidate)
+            self.camera.on_visibility.append(self.guard.invalidate)
+            guard = self.guard
+            self.view.on_frame.append(lambda _snap: guard.update())
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
                                self.view.set_capsules_visible, self.scenario_path, self.roles,
                                self.view, self.camera)
