@@ -34,16 +34,16 @@ SOAK_S = 12.0
 def stepped() -> tuple[ControlLoop, list[np.ndarray], StepResult]:
     """A teleop control loop, its joint state and one step result at that state."""
     loop = ControlLoop(load_scene(scenario_path("teleop"), ()), InputSlot())
-    c = loop._controller
-    q = [qi.copy() for qi in loop._q]
-    res = c.step(q, loop._targets(0.0), loop._obstacle_samples())
+    c = loop.controller
+    q = [qi.copy() for qi in loop.joints]
+    res = c.step(q, loop.driver.targets(0.0), loop.driver.obstacle_samples())
     assert res.ok
     return loop, q, res
 
 
 def monitor_for(loop: ControlLoop) -> InvariantMonitor:
-    c = loop._controller
-    return InvariantMonitor(loop._scene.arms, c.settings.safety_m, [p.label for p in c.pairs])
+    c = loop.controller
+    return InvariantMonitor(loop.scene.arms, c.settings.safety_m, [p.label for p in c.pairs])
 
 
 def with_arm(res: StepResult, i: int, **changes: float) -> StepResult:
@@ -66,7 +66,7 @@ def test_clean_cycles_hold(stepped: tuple[ControlLoop, list[np.ndarray], StepRes
 def test_each_violation_is_counted(
         stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
     loop, q, res = stepped
-    arm = loop._scene.arms[1]
+    arm = loop.scene.arms[1]
     m = monitor_for(loop)
 
     bad_q = [qi.copy() for qi in q]
@@ -108,7 +108,7 @@ def test_contacts_must_be_reported(
         stepped: tuple[ControlLoop, list[np.ndarray], StepResult]) -> None:
     loop, q, res = stepped
     m = monitor_for(loop)
-    labels = [p.label for p in loop._controller.pairs]
+    labels = [p.label for p in loop.controller.pairs]
     k = labels.index("left.jaw|ball")
     dist = res.batch.distance_m.copy()
     dist[k] = 0.001  # below the 5 mm safety distance
@@ -127,9 +127,9 @@ def test_contacts_are_judged_by_each_pairs_own_safety_distance() -> None:
     the rest.  4 mm from a bowel loop is no contact (the controller does not report
     one and the monitor must not ask for it); 6 mm from the vessel is one."""
     loop = ControlLoop(load_scene(scenario_path("anatomy"), ()), InputSlot())
-    c = loop._controller
-    q = [qi.copy() for qi in loop._q]
-    res = c.step(q, loop._targets(0.0), loop._obstacle_samples())
+    c = loop.controller
+    q = [qi.copy() for qi in loop.joints]
+    res = c.step(q, loop.driver.targets(0.0), loop.driver.obstacle_samples())
     labels = [p.label for p in c.pairs]
     m = monitor_for(loop)
     bowel, vessel = labels.index("left.jaw|bowel1"), labels.index("left.jaw|vessel")
@@ -145,7 +145,7 @@ def test_contacts_are_judged_by_each_pairs_own_safety_distance() -> None:
     s = m.summary()
     assert s.unreported_contacts == 1 and "left.jaw|vessel" in s.first_violation
     with pytest.raises(ValueError, match="safety distances for"):
-        m.configure(loop._scene.arms, np.zeros(3), labels)
+        m.configure(loop.scene.arms, np.zeros(3), labels)
 
 
 def test_configure_keeps_the_counters(
@@ -153,8 +153,8 @@ def test_configure_keeps_the_counters(
     loop, q, res = stepped
     m = monitor_for(loop)
     m.observe(q, with_arm(res, 0, rcm_error_m=2 * RCM_LIMIT_M))
-    c = loop._controller
-    m.configure(loop._scene.arms, 0.002, [p.label for p in c.pairs])
+    c = loop.controller
+    m.configure(loop.scene.arms, 0.002, [p.label for p in c.pairs])
     assert m.observe(q, res)
     assert m.summary().cycles == 2 and m.summary().rcm_violations == 1
 
