@@ -14,6 +14,9 @@ HEARTBEAT_PERIOD_S = 0.5
 """The server rewrites the status line's heartbeat this often [s]."""
 STALE_S = 2.5
 """The page shows "Disconnected" when the heartbeat is older than this [s]."""
+LOADING_STALE_S = 30.0
+"""... and while the status line says ``loading`` (a scene switch: the new scene's
+nodes and meshes keep the server and the page busy for seconds) [s]."""
 RENDERER_KEY = "hqp-renderer"
 """localStorage key the page script writes: ``software`` or ``gpu``."""
 VISER_STORAGE_PREFIX = "viser-user:"
@@ -32,7 +35,7 @@ PAGE_SCRIPT = """
   if (window.__hqpPage) { return; }
   window.__hqpPage = true;
   const title = %(title)s;
-  const stale = %(stale_ms)d;
+  const stale = %(stale_ms)d, loadingStale = %(loading_stale_ms)d;
   document.title = title;
   // Which renderer draws this page: a software WebGL (SwiftShader, llvmpipe) draws the
   // scene at a few frames per second at best, and every status change waits for a frame.
@@ -91,7 +94,8 @@ PAGE_SCRIPT = """
     const b = el.getAttribute("data-beat");
     if (b !== beat) { beat = b; seen = Date.now(); }
     let off = document.getElementById("hqp-offline");
-    if (Date.now() - seen > stale) {
+    const limit = el.getAttribute("data-state") === "loading" ? loadingStale : stale;
+    if (Date.now() - seen > limit) {
       if (!off) {
         off = document.createElement("div");
         off.id = "hqp-offline";
@@ -112,6 +116,7 @@ PAGE_SCRIPT = """
 def page_script() -> str:
     """The script :class:`~app.web.view.CameraDirector` sends every page (see above)."""
     return PAGE_SCRIPT % {"title": json.dumps(PAGE_TITLE), "stale_ms": int(STALE_S * 1e3),
+                          "loading_stale_ms": int(LOADING_STALE_S * 1e3),
                           "renderer_key": json.dumps(VISER_STORAGE_PREFIX + RENDERER_KEY),
                           "notice_id": json.dumps(SOFTWARE_NOTICE_ID),
                           "seen_key": json.dumps(NOTICE_SEEN_KEY),

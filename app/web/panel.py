@@ -363,16 +363,16 @@ class Panel:
             self._shown[key] = text
             handle.content = text
 
-    def update_status(self, status: Status) -> None:
+    def update_status(self, status: Status, beat: bool = False) -> None:
         """Show the status line (written when it changes, and every
-        :data:`HEARTBEAT_PERIOD_S` with a new heartbeat)."""
+        :data:`HEARTBEAT_PERIOD_S` with a new heartbeat; ``beat``: a new one now)."""
         if self._ended and status.state in ("paused", "tracking", "avoiding"):
             snap = self._snap
             t = snap.sim_time_s if snap is not None else 0.0
             status = Status("info", f"ENDED at t = {t:.1f} s: the scripted case is over; "
                             "Reset replays it, Play continues past its end", "ended")
         now = time.monotonic()
-        if now - self._beat_t >= HEARTBEAT_PERIOD_S:
+        if beat or now - self._beat_t >= HEARTBEAT_PERIOD_S:
             self._beat_t = now
             self._beat += 1
         self._status_now = status

@@ -22,7 +22,7 @@ from app.runtime.inputs import InputSlot
 from app.runtime.pacing import Pacer, RateMeter
 from app.web.panel import Panel, PublisherStats
 from app.web.scene import SceneView
-from app.web.status import ReachMonitor, compose_status
+from app.web.status import ReachMonitor, Status, compose_status
 
 DEFAULT_RATE_HZ = 30.0
 NUMBERS_PERIOD_S = 0.2
@@ -81,6 +81,19 @@ class ScenePublisher:
         self._writes = 0.9 * self._writes + 0.1 * writes
         self.frames += 1
 
+    def _announce_switch(self) -> None:
+        """Before a new scene is drawn (its build sends every node and its meshes, which
+        takes seconds for the anatomy scene, with no heartbeat meanwhile), the status
+        line says it is loading, with a fresh heartbeat: the page then allows the
+        longer silence of a load (:data:`app.web.page.LOADING_STALE_S`) instead of
+        calling the server disconnected."""
+        snap = self.loop.snapshot
+        if self.view.epoch < 0 or snap.epoch == self.view.epoch:
+            return
+        with self.server.atomic():
+            self.panel.update_status(Status(
+                "info", f"Loading {snap.scene.scenario.name} ...", "loading"), beat=True)
+
     def _run(self) -> None:
         pacer = Pacer(1.0 / self.rate_hz)
         monitor = ReachMonitor()
@@ -88,6 +101,7 @@ class ScenePublisher:
         while not self._stop.is_set():
             t0 = time.perf_counter()
             try:
+                self._announce_switch()
                 self.publish_once()
                 snap = self.loop.snapshot
                 unreachable = monitor.update(snap)
