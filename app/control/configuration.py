@@ -77,7 +77,6 @@ class ArmColumns:
         return slice(c0, c0 + int(self.ncol[i]))
 
 
-@njit(cache=True)
 def transition_gains(dist_m: np.ndarray, pair_on: np.ndarray, member: np.ndarray, avoid: bool,
                      safety_m: np.ndarray, activation_m: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -86,21 +85,33 @@ def transition_gains(dist_m: np.ndarray, pair_on: np.ndarray, member: np.ndarray
     smallest distance [m] and the smallest margin above the pair's safety distance
     [m] of its pairs (``member[i, p]``: pair ``p`` involves arm ``i``)."""
     k, P = member.shape
-    betas = np.zeros(P)
-    if avoid:
-        for p in range(P):
-            if pair_on[p]:
-                betas[p] = beta_transition(dist_m[p], safety_m[p], activation_m[p])
-    beta_arm = np.zeros(k)
-    min_dist = np.full(k, np.inf)
-    min_margin = np.full(k, np.inf)
+    betas, beta_arm = np.zeros(P), np.zeros(k)
+    min_dist, min_margin = np.zeros(k), np.zeros(k)
+    _transition_gains_into(dist_m, pair_on, member, avoid, safety_m, activation_m, betas,
+                           beta_arm, min_dist, min_margin)
+    return betas, beta_arm, min_dist, min_margin
+
+
+@njit(cache=True)
+def _transition_gains_into(dist_m: np.ndarray, pair_on: np.ndarray, member: np.ndarray,
+                           avoid: bool, safety_m: np.ndarray, activation_m: np.ndarray,
+                           betas: np.ndarray, beta_arm: np.ndarray, min_dist: np.ndarray,
+                           min_margin: np.ndarray) -> None:
+    """:func:`transition_gains` into the given arrays."""
+    k, P = member.shape
+    for p in range(P):
+        betas[p] = 0.0
+        if avoid and pair_on[p]:
+            betas[p] = beta_transition(dist_m[p], safety_m[p], activation_m[p])
     for i in range(k):
+        beta_arm[i] = 0.0
+        min_dist[i] = np.inf
+        min_margin[i] = np.inf
         for p in range(P):
             if member[i, p]:
                 beta_arm[i] = max(beta_arm[i], betas[p])
                 min_dist[i] = min(min_dist[i], dist_m[p])
                 min_margin[i] = min(min_margin[i], dist_m[p] - safety_m[p])
-    return betas, beta_arm, min_dist, min_margin
 
 
 class Configuration:
@@ -191,6 +202,11 @@ class Configuration:
         self.min_distance_m = np.full(k, np.inf)
         self.min_margin_m = np.full(k, np.inf)
         self.targets: list[TargetSample] = []
+        self.R_des = np.tile(np.eye(3), (k, 1, 1))
+        self.p_des = np.zeros((k, 3))
+        self.twist_des = np.zeros((k, 6))
+        """The targets' rotations, positions [m] and body twists [m/s, rad/s]
+        (:meth:`set_targets`)."""
         self.tracked = np.ones(k)
         """1 for an arm whose tip tracks its target, 0 for one driven by another task
         (a camera arm, :mod:`app.tasks.field_of_view`): its pose rows get weight 0."""
@@ -264,6 +280,20 @@ class Configuration:
                                     self._measure_all if far_m is None else far_m, rotations,
                                     (self.R_links, self.o_links))
         return self.batch
+
+    def set_targets(self, targets: list[TargetSample]) -> None:
+        """This cycle's targets, also as the arrays the compiled assembly reads."""
+        if len(targets) != self.n_arms:
+            raise ValueError(f"targets: {len(targets)} arms, expected {self.n_arms}")
+        self.targets = targets
+        for i, tg in enumerate(targets):
+            T = tg.T_world_target
+            self.R_des[i] = T.rotation
+            self.p_des[i] = T.translation
+            if tg.twist_body is None:
+                self.twist_des[i] = 0.0
+            else:
+                self.twist_des[i] = tg.twist_body
 
     def update_pose(self, targets: list[TargetSample], pose: PoseTask) -> None:
         """Tip-pose rows and errors of every arm with the gains of ``pose``."""

@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.control.assembly import CompiledAssembly
 from app.control.configuration import Configuration
 from app.control.hierarchy import Hierarchy, Level
 from app.control.settings import (
@@ -241,6 +242,8 @@ class HqpController:
         self.hierarchy = Hierarchy(levels if levels is not None
                                    else default_levels(tasks, self.cameras), cfg)
         self.specs = self.hierarchy.specs
+        self.assembly = CompiledAssembly(self.hierarchy, cfg)
+        """The hierarchy's rows, the pose rows, manipulability and gains in one call."""
         # A joint moves at most MAX_STEP_RAD per period: the Euler step's second-order
         # error (the shaft turning about the trocar by w dt leaves the RCM by about
         # (w dt)^2 r / 2) then stays far below 0.1 mm at long periods.  At 1 ms the cap
@@ -268,6 +271,8 @@ class HqpController:
         for task in self.rcm:
             task.gain_per_s = self.settings.rcm_rate_per_s
             task.max_rate_m_s = cfg.tracking_max_linear_m_s
+        self.assembly.configure(self.settings, cfg.tracking_max_linear_m_s,
+                                cfg.tracking_max_angular_rad_s)
 
     def _warm_up(self) -> None:
         """One throw-away cycle at the neutral configuration, then the cascade's other
@@ -331,10 +336,9 @@ class HqpController:
         t1 = time.perf_counter()
         batch = cfg.update_pairs(obstacles, settings.far_m if self.coherent_pairs else None)
         t2 = time.perf_counter()
-        cfg.update_pose(targets, self.pose)
-        cfg.update_manipulability()
-        cfg.update_gains(self.tasks, settings)
-        problems = self.hierarchy.assemble(cfg, settings)
+        cfg.set_targets(targets)
+        self.assembly.run(cfg, settings)
+        problems = self.hierarchy.problems
         t3 = time.perf_counter()
 
         lower, upper = self.joint_limits.bounds(cfg.q_driven, self.tasks.joint_limit_gain)
@@ -376,7 +380,7 @@ class HqpController:
         contacts = ([self.pairs[j].label for j in np.flatnonzero(dist < settings.safety_m)]
                     if self.n_pairs and float(cfg.min_margin_m.min()) < 0.0 else [])
         return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
-                          batch, cfg.betas, ok, message, levels, phases, contacts,
+                          batch, cfg.betas.copy(), ok, message, levels, phases, contacts,
                           self._fov_task.reports if self._fov_task is not None else [])
 
     def _keep_insertion(self, q: list[np.ndarray], dq_all: np.ndarray, batch: PairBatch,

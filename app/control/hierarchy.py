@@ -121,6 +121,13 @@ class Hierarchy:
     def names(self) -> list[str]:
         return [lv.name for lv in self.levels]
 
+    def fills(self) -> list[tuple[Task | Limit, tuple[np.ndarray, ...], bool]]:
+        """Every task and limit with its row views and whether it is a limit, in the
+        order :meth:`assemble` fills them."""
+        out: list[tuple[Task | Limit, tuple[np.ndarray, ...], bool]] = [
+            (f.item, f.views, False) for f in self._fills]
+        return out + [(g.item, g.views, True) for g in self._limit_fills]
+
     def tasks(self) -> list[Task | Limit]:
         """Every task and limit, level by level."""
         return [f.item for f in self._fills] + [f.item for f in self._limit_fills]

@@ -55,6 +55,16 @@ class JointCentering(Task):
         _centering_rows(cfg.q_driven, self._middle, self._half, settings.centering_rate_per_s,
                         settings.tasks.joint_centering_weight, J, b, w)
 
+    @property
+    def middle(self) -> np.ndarray:
+        """Middle of every driven joint's range [rad or m] (set by :meth:`n_rows`)."""
+        return self._middle
+
+    @property
+    def half(self) -> np.ndarray:
+        """Half of every driven joint's range [rad or m] (at least 1e-6)."""
+        return self._half
+
     def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Normalised joint offsets from the middle of their ranges (unitless)."""
         return (cfg.q_driven - self._middle) / self._half

@@ -1,0 +1,128 @@
+"""The compiled assembly (:mod:`app.control.assembly`) writes exactly what the tasks'
+own fills and the configuration's updates write, bit for bit, in every kind of scene.
+
+Each scene runs closed loop for a while (so pairs come near, betas leave 0 and the
+limits come into play) and at sampled cycles, and at random joint states around them,
+the rows are built both ways from the same kinematics and pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.control.assembly import CompiledAssembly, plan_of
+from app.control.controller import HqpController
+from app.control.hierarchy import Hierarchy
+from app.scenario import load_scenario
+from app.scenario.scene import build_scene
+from app.tasks.field_of_view import FieldOfView
+from app.tasks.hold import Hold
+from tests.support import scenario_path
+
+SCENES = [
+    ("bench_worst_case", []),
+    ("case3_dynamic_obstacle", ["tasks.tracking=6d"]),
+    ("mixed_arms", ["tasks.joint_centering=true"]),
+    ("anatomy_camera", []),
+    ("case4_two_tools", ["tasks.manipulability=false", "tasks.insertion_limits=false",
+                         "tasks.collision_avoidance=false"]),
+]
+
+
+def _python_rows(ctl: HqpController) -> dict[str, np.ndarray]:
+    """The rows and configuration outputs as the tasks' Python fills build them."""
+    cfg, st = ctl.config, ctl.hierarchy.stacked
+    cfg.update_pose(cfg.targets, ctl.pose)
+    cfg.update_manipulability()
+    cfg.update_gains(ctl.tasks, ctl.settings)
+    ctl.hierarchy.assemble(cfg, ctl.settings)
+    return _outputs(ctl) | {"J": st.J.copy(), "b": st.target.copy(), "w": st.weight.copy(),
+                            "C": st.C.copy(), "d": st.d.copy()}
+
+
+def _compiled_rows(ctl: HqpController) -> dict[str, np.ndarray]:
+    st = ctl.hierarchy.stacked
+    for a in (st.J, st.target, st.weight, st.C, st.d):
+        a[...] = np.nan  # every entry the Python side writes must be written again
+    ctl.assembly.run(ctl.config, ctl.settings)
+    return _outputs(ctl) | {"J": st.J.copy(), "b": st.target.copy(), "w": st.weight.copy(),
+                            "C": st.C.copy(), "d": st.d.copy()}
+
+
+def _outputs(ctl: HqpController) -> dict[str, np.ndarray]:
+    cfg = ctl.config
+    out = {name: np.array(getattr(cfg, name), copy=True) for name in (
+        "J_pose", "rate_pose", "ee_pos_error_m", "ee_rot_error_rad", "manipulability",
+        "manip_grad", "betas", "beta_arm", "min_distance_m", "min_margin_m")}
+    rcm = ctl._rcm_task
+    if rcm is not None:
+        out["rcm_error_m"] = rcm.error_m.copy()
+    return out
+
+
+def _compare(ctl: HqpController, where: str) -> None:
+    ref = _python_rows(ctl)
+    got = _compiled_rows(ctl)
+    # Entries neither side writes keep the level's zeros (NaN after the compiled run):
+    # put the zeros back, in the comparison and in the controller's own rows.
+    st = ctl.hierarchy.stacked
+    for name, a in (("J", st.J), ("b", st.target), ("w", st.weight), ("C", st.C)):
+        got[name][np.isnan(got[name])] = 0.0
+        a[np.isnan(a)] = 0.0
+    assert not np.isnan(st.d).any()
+    for name, value in ref.items():
+        if name in ("ee_pos_error_m", "ee_rot_error_rad"):
+            # Reported errors, not rows: the Python side's norm is numpy's dot product,
+            # the kernel's a plain sum of squares (they may differ in the last bit).
+            np.testing.assert_allclose(got[name], value, rtol=4e-16, atol=0.0,
+                                       err_msg=f"{name} at {where}")
+        else:
+            np.testing.assert_array_equal(got[name], value, err_msg=f"{name} at {where}")
+
+
+@pytest.mark.parametrize(("name", "overrides"), SCENES, ids=[s[0] for s in SCENES])
+def test_compiled_rows_are_the_tasks_rows_bit_for_bit(name: str, overrides: list[str]) -> None:
+    scene = build_scene(load_scenario(scenario_path(name), overrides))
+    ctl = scene.controller
+    rng = np.random.default_rng(7)
+    q = [qi.copy() for qi in scene.q0]
+    compared = 0
+    for k in range(600):
+        t = k * ctl.dt_s
+        targets = [tr.sample(t) for tr in scene.trajectories]
+        obstacles = scene.obstacle_samples(t)
+        res = ctl.step(q, targets, obstacles)
+        if k % 100 == 0:
+            _compare(ctl, f"{name} cycle {k}")
+            # A random state around this one (limits and pairs somewhere else).
+            q_random = [qi + np.concatenate([rng.normal(0.0, 0.2, len(d)),
+                                             np.zeros(len(qi) - len(d))])
+                        for qi, d in zip(q, res.dq, strict=True)]
+            ctl.config.update_kinematics(q_random)
+            ctl.config.update_pairs(obstacles)
+            ctl.config.set_targets(targets)
+            _compare(ctl, f"{name} random state near cycle {k}")
+            compared += 2
+        q = ctl.integrate(q, res.dq)
+    assert compared == 12
+
+
+def test_the_plan_leaves_unknown_tasks_to_python() -> None:
+    """A camera's field-of-view task and a subclass of a built-in task are filled by
+    their own Python code; every other built-in one by the kernel."""
+
+    class MyHold(Hold):
+        name = "my_hold"
+
+    scene = build_scene(load_scenario(scenario_path("anatomy_camera")))
+    ctl = scene.controller
+    plan, python = plan_of(ctl.hierarchy, ctl.config)
+    assert [type(item) for item, _ in python] == [FieldOfView]
+    assert len(plan) == len(ctl.hierarchy.fills()) - 1
+    levels = ctl.hierarchy.levels
+    levels[3].tasks = [MyHold()]
+    hierarchy = Hierarchy(levels, ctl.config)
+    plan, python = plan_of(hierarchy, ctl.config)
+    assert sorted(type(item).__name__ for item, _ in python) == ["FieldOfView", "MyHold"]
+    CompiledAssembly(hierarchy, ctl.config)  # builds with a user's task in the plan
