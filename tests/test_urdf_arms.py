@@ -22,8 +22,15 @@ from hypothesis import strategies as st
 
 from app.cli import main
 from app.errors import ScenarioError
-from app.model.robot import ArmModel, build_arm_model, robots_dir, urdf_robot_kind
+from app.model.robot import (
+    ArmModel,
+    RobotKind,
+    build_arm_model,
+    robots_dir,
+    urdf_robot_kind,
+)
 from app.model.state import ArmState
+from app.model.urdf import read_arm
 from app.scenario import load_scenario, parse_scenario, scenario_to_dict, scenario_warnings
 from app.scenario.scene import build_arms, build_scene, find_initial_configuration
 from app.sim.metrics import compute_metrics
@@ -311,16 +318,120 @@ def test_urdf_arm_scenario_round_trips_and_builds(tmp_path: Path) -> None:
         load_scenario(path, ["arms.gen.initial_joints_rad=[0, 0, 0, 0, 0, 0]"])
 
 
-def test_default_ready_posture_is_mid_range_and_default_mount_is_the_last_link(
+def _tool_at_ready(kind: RobotKind) -> ArmState:
+    arm = build_arm_model("r", pin.SE3.Identity(), kind)
+    state = ArmState(arm)
+    state.update(arm.neutral())
+    return state
+
+
+def test_default_ready_posture_points_the_tool_down_inside_the_ranges(tmp_path: Path) -> None:
+    """Without ready_rad the seed of the start search has the tool pointing down ahead of
+    the arm, its x axis along the base's x (the start targets' roll), every joint in
+    its range; a chain that cannot point the tool down keeps the middle of the ranges."""
+    path = tmp_path / "arm.urdf"
+    text = chain_urdf(np.random.default_rng(1))
+    for lower, upper in ((-2.8, 2.8), (-1.0, 2.0)):
+        path.write_text(text.replace('lower="-2.8" upper="2.8"',
+                                     f'lower="{lower}" upper="{upper}"'))
+        kind = urdf_robot_kind(path)
+        assert kind.flange_frame == "flange" and len(kind.ready_rad) == 7
+        assert all(lower <= q <= upper for q in kind.ready_rad)
+        state = _tool_at_ready(kind)
+        np.testing.assert_allclose(state.shaft_axis, [0.0, 0.0, -1.0], atol=1e-5)
+        np.testing.assert_allclose(state.T_world_shaft.rotation[:, 0], [1.0, 0.0, 0.0],
+                                   atol=1e-5)
+        assert state.shaft_origin[0] > 0.1  # ahead of the arm
+    path.write_text(text.replace('lower="-2.8" upper="2.8"', 'lower="0.1" upper="0.2"'))
+    assert urdf_robot_kind(path).ready_rad == pytest.approx((0.15,) * 7)
+
+
+def test_an_explicit_mount_frame_keeps_its_z_axis_and_rolls_to_the_base_x(
         tmp_path: Path) -> None:
+    """With mount_frame the shaft runs along that link's z axis (the ready posture
+    points it down and turns its x axis towards the base's x)."""
     path = tmp_path / "arm.urdf"
     path.write_text(chain_urdf(np.random.default_rng(1)))
+    kind = urdf_robot_kind(path, "flange")
+    assert kind.mount_rpy_rad == (0.0, 0.0, 0.0) and kind.mount_reason == ""
+    state = _tool_at_ready(kind)
+    np.testing.assert_allclose(state.shaft_axis, [0.0, 0.0, -1.0], atol=1e-5)
+    assert state.T_world_shaft.rotation[0, 0] > 0.95  # as near the base's x as it gets
+
+
+def wrist_urdf(axis6: str, hung: str, j6_xyz: str | None = None) -> str:
+    """A generated 6-joint chain whose last joint turns about ``axis6`` (placed at
+    ``j6_xyz`` in link5 when given), with ``hung`` (links and joints on link6) instead
+    of the flange."""
+    text = chain_urdf(np.random.default_rng(5), n=6)
+    text = re.sub(r'(<joint name="j6".*?<axis xyz=")[^"]*', rf"\g<1>{axis6}", text, flags=re.S)
+    if j6_xyz is not None:
+        text = re.sub(r'(<joint name="j6".*?<origin xyz=")[^"]*', rf"\g<1>{j6_xyz}", text,
+                      flags=re.S)
+    text = re.sub(r'<link name="flange"/>\s*<joint name="flange_joint".*?</joint>', "", text,
+                  flags=re.S)
+    return text.replace("</robot>", hung + "</robot>")
+
+
+def _fixed(name: str, child: str, xyz: str, rpy: str = "0 0 0", parent: str = "link6") -> str:
+    return (f'<link name="{child}"/><joint name="{name}" type="fixed"><parent link="{parent}"/>'
+            f'<child link="{child}"/><origin xyz="{xyz}" rpy="{rpy}"/></joint>')
+
+
+MOUNT_RULES = [
+    # (id, last joint axis, what hangs on link6, j6 origin, frame, the shaft in link6)
+    ("roll-wrist", "0 0 1", _fixed("fj", "flange", "0 0 0.08", "0 1.5707963267948966 0"),
+     None, "flange", [0, 0, 1]),
+    ("roll-wrist-backwards", "0 0 1", _fixed("fj", "flange", "0 0 -0.08"), None, "flange",
+     [0, 0, -1]),
+    ("pitch-wrist", "0 1 0", _fixed("fj", "tool_flange", "0 0 -0.06"), None, "tool_flange",
+     [0, 0, -1]),
+    ("nothing-hung", "0 0 1", "", "0 0 0.1", "link6", [0, 0, 1]),
+    ("joint-in-front", "0 0 1", "", "0 0 -0.1", "link6", [0, 0, -1]),
+    ("gripper", "1 0 0", _fixed("stator", "gripper_stator", "0.05 0 0") +
+     '<link name="mover"/><joint name="grip" type="revolute"><parent link="gripper_stator"/>'
+     '<child link="mover"/><axis xyz="0 1 0"/><limit lower="-1" upper="0" effort="1" velocity="1"/>'
+     '</joint>', None, "link6", [1, 0, 0]),
+    ("two-flanges", "0 1 0", _fixed("ee", "ee_link", "0 0.08 0", "0 0 1.5707963267948966") +
+     _fixed("t0", "tool0", "0 0.08 0", "-1.5707963267948966 0 0"), None, "tool0", [0, 1, 0]),
+]
+
+
+@pytest.mark.parametrize(("axis", "hung", "j6_xyz", "frame", "shaft"),
+                         [pytest.param(*case[1:], id=case[0]) for case in MOUNT_RULES])
+def test_default_mount_frame_and_shaft_direction(tmp_path: Path, axis: str, hung: str,
+                                                 j6_xyz: str | None, frame: str,
+                                                 shaft: list[float]) -> None:
+    """Without mount_frame: the link hung on the last driven joint farthest along the
+    approach (a gripper left out; on a tie the one whose z runs along it), the shaft
+    along the joint's axis away from the arm, or towards the links hung on it when
+    they lie off the axis."""
+    path = tmp_path / "arm.urdf"
+    path.write_text(wrist_urdf(axis, hung, j6_xyz))
     kind = urdf_robot_kind(path)
-    assert kind.flange_frame == "flange"
-    assert kind.ready_rad == (0.0,) * 7
-    path.write_text(chain_urdf(np.random.default_rng(1)).replace(
-        'lower="-2.8" upper="2.8"', 'lower="-1.0" upper="2.0"'))
-    assert urdf_robot_kind(path).ready_rad == (0.5,) * 7
+    assert kind.flange_frame == frame and len(kind.ready_rad) == 6
+    assert frame in kind.mount_reason and "j6" in kind.mount_reason
+    arm = build_arm_model("w", pin.SE3.Identity(), kind)
+    data = arm.model.createData()
+    pin.framesForwardKinematics(arm.model, data, arm.neutral())
+    link6 = data.oMf[arm.model.getFrameId("link6", pin.FrameType.BODY)]
+    np.testing.assert_allclose(link6.rotation.T @ data.oMf[arm.shaft_frame].rotation[:, 2],
+                               shaft, atol=1e-9)
+    # The ready posture points that shaft down.
+    np.testing.assert_allclose(data.oMf[arm.shaft_frame].rotation[:, 2], [0, 0, -1], atol=1e-5)
+    if frame == "tool0":
+        assert kind.mount_rpy_rad[:2] == pytest.approx((0.0, 0.0), abs=1e-12)
+
+
+def test_a_default_mount_with_too_few_joints_says_why_and_what_to_set(tmp_path: Path) -> None:
+    path = _bad_arm(tmp_path, chain_urdf(np.random.default_rng(0), n=5))
+    message = _one_line_error(path)
+    assert message.startswith(
+        f"{path}: arms.a.urdf: the chain to 'flange' has 5 driven joints; an arm needs at "
+        f"least 6 (the RCM and the tip's 6D pose): the default mount_frame 'flange' (hung on "
+        f"the last driven joint 'j5' of the chain with the most driven joints"), message
+    assert "set mount_frame to a link of a chain with more driven joints (e.g. link4, " \
+        "link5, flange)" in message, message
 
 
 def test_a_gripper_branch_is_locked_and_dropped(tmp_path: Path) -> None:
@@ -449,10 +560,13 @@ def test_z1_and_kinova_default_mounts() -> None:
 
 def test_a_start_blocked_by_a_joint_limit_names_the_joint_and_by_how_much(
         tmp_path: Path) -> None:
-    """z1 with the tool along its flange axis but not turned: the tip's roll needs
-    joint 6 at pi, 0.349 rad beyond its 2.793."""
+    """z1 with the tool along its flange axis but not turned, from the middle of its
+    joint ranges: the tip's roll needs joint 6 at pi, 0.349 rad beyond its 2.793."""
+    middle = read_arm(robots_dir() / Z1, "link06").middle_rad
     path = write_scenario(tmp_path, {"left": erd_arm(Z1, [-0.5, 0.0, -0.25],
-                                                     mount_rpy_rad=[0.0, math.pi / 2, 0.0])},
+                                                     mount_frame="link06",
+                                                     mount_rpy_rad=[0.0, math.pi / 2, 0.0],
+                                                     ready_rad=list(middle))},
                           tasks="collision_avoidance = true")
     with pytest.raises(ScenarioError) as info:
         build_scene(load_scenario(path))
@@ -463,8 +577,7 @@ def test_a_start_blocked_by_a_joint_limit_names_the_joint_and_by_how_much(
         r"the trocar and the tip on the target \(RCM error \S+ m, tip error \S+ m, tip "
         r"orientation error 0\.3\d* rad\); joint 6 \(joint6\) at its upper limit 2\.793: "
         r"the start needs 3\.142, 0\.349 beyond it; move the base, trocar or target closer, "
-        r"or set mount_frame \(the tool's shaft runs along the z axis of the default "
-        r"'link06'\) and mount_rpy_rad, got trocar_m=\(-0\.05, 0\.0, 0\.0\)", message), message
+        r"got trocar_m=\(-0\.05, 0\.0, 0\.0\)", message), message
 
 
 def test_continuous_joints_turn_past_pi_in_the_start_search(tmp_path: Path) -> None:
