@@ -133,7 +133,8 @@ class SessionWriter:
         self._queue.append(("header", {
             "format": FORMAT, "version": VERSION, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "dt_s": scenario.dt_s, "sample_every": self.sample_every,
-            "scenario": scenario_to_dict(scenario), "files": mesh_files(scenario)}))
+            "scenario": scenario_to_dict(scenario), "files": mesh_files(scenario),
+            "urdfs": urdf_files(scenario)}))
         self._thread = threading.Thread(target=self._run, name="hqp-session-writer",
                                         daemon=True)
         self._thread.start()
@@ -171,7 +172,7 @@ class SessionWriter:
             n, sc = payload
             return ({"e": "scene", "n": n, "ok": False} if sc is None else
                     {"e": "scene", "n": n, "ok": True, "scenario": scenario_to_dict(sc),
-                     "files": mesh_files(sc)})
+                     "files": mesh_files(sc), "urdfs": urdf_files(sc)})
         if kind == "q":
             n, k, q = payload
             return {"e": "q", "n": n, "k": k, "q_rad": q}
@@ -205,6 +206,49 @@ def mesh_files(scenario: Scenario) -> dict[str, str]:
             if o.shape == "mesh" and o.file is not None and o.mesh_path is not None}
 
 
+def urdf_files(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """The arm and tool URDFs of every URDF arm, by arm name: ``urdf`` and ``tool_urdf``
+    (the file's bytes, base64) and ``package_dirs`` (the folders as absolute paths), so
+    a session replays with the URDFs it was recorded with, wherever it is read."""
+    out: dict[str, dict[str, Any]] = {}
+    for arm in scenario.arms:
+        entry: dict[str, Any] = {}
+        for key, path in (("urdf", arm.urdf_path), ("tool_urdf", arm.tool_urdf_path)):
+            if path is not None:
+                entry[key] = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+        if arm.package_paths:
+            entry["package_dirs"] = [str(p) for p in arm.package_paths]
+        if entry:
+            out[arm.name] = entry
+    return out
+
+
+def _put_urdfs(doc: dict[str, Any], urdfs: object, folder: Path, where: str) -> None:
+    """Write the recorded URDFs (:func:`urdf_files`) into ``folder`` and point the arms
+    of ``doc`` at them; package folders missing here are left out (they only find the
+    meshes drawn)."""
+    if not isinstance(urdfs, dict):
+        raise SessionError(f"{where}: 'urdfs' is not a table")
+    arms = doc.get("arms")
+    for name, entry in urdfs.items():
+        table = arms.get(name) if isinstance(arms, dict) else None
+        if not isinstance(table, dict) or not isinstance(entry, dict):
+            raise SessionError(f"{where}: urdfs.{name}: no such arm in the recorded scenario")
+        for key in ("urdf", "tool_urdf"):
+            if key not in entry:
+                continue
+            local = f"{name}_{key}.urdf"
+            try:
+                (folder / local).write_bytes(base64.b64decode(str(entry[key]), validate=True))
+            except ValueError:
+                raise SessionError(f"{where}: urdfs.{name}.{key}: not base64") from None
+            table[key] = local
+        dirs = [d for d in entry.get("package_dirs") or [] if Path(str(d)).is_dir()]
+        table.pop("package_dirs", None)
+        if dirs:
+            table["package_dirs"] = [str(d) for d in dirs]
+
+
 # ---------------------------------------------------------------- reading
 
 
@@ -231,16 +275,21 @@ class Session:
     final_q_rad: list[np.ndarray] | None = None
 
 
-def _parse_scenario_dict(doc: object, where: str, files: object = None) -> Scenario:
-    """The recorded scenario; its mesh files (``files``) are written to a temporary
-    folder, which becomes the scenario's folder."""
+def _parse_scenario_dict(doc: object, where: str, files: object = None,
+                         urdfs: object = None) -> Scenario:
+    """The recorded scenario; its mesh files (``files``) and URDFs (``urdfs``) are
+    written to a temporary folder, which becomes the scenario's folder."""
     if not isinstance(doc, dict):
         raise SessionError(f"{where}: 'scenario' is not a table")
     source = None
+    if files or urdfs:
+        folder = Path(tempfile.mkdtemp(prefix="hqp-session-"))
+        source = folder / "session.toml"
+    if urdfs:
+        _put_urdfs(doc, urdfs, folder, where)
     if files:
         if not isinstance(files, dict):
             raise SessionError(f"{where}: 'files' is not a table")
-        folder = Path(tempfile.mkdtemp(prefix="hqp-session-"))
         names: dict[str, str] = {}
         for k, (name, data) in enumerate(files.items()):
             local = f"mesh{k}{Path(str(name)).suffix}"
@@ -252,7 +301,6 @@ def _parse_scenario_dict(doc: object, where: str, files: object = None) -> Scena
         for ob in (doc.get("obstacles") or {}).values():
             if isinstance(ob, dict) and ob.get("file") in names:
                 ob["file"] = names[ob["file"]]
-        source = folder / "session.toml"
     try:
         return parse_scenario(doc, source)
     except ScenarioError as exc:
@@ -301,7 +349,8 @@ def read_session(path: str | Path) -> Session:
             if obj.get("version") != VERSION:
                 raise SessionError(f"{where}: session format version {obj.get('version')!r} "
                                    f"is not supported (this version reads {VERSION})")
-            scenario = _parse_scenario_dict(obj.get("scenario"), where, obj.get("files"))
+            scenario = _parse_scenario_dict(obj.get("scenario"), where, obj.get("files"),
+                                            obj.get("urdfs"))
             session = Session(path, scenario, float(scenario.dt_s))
             continue
         kind = obj.get("e")
@@ -316,7 +365,7 @@ def read_session(path: str | Path) -> Session:
             elif kind == "scene":
                 if obj.get("ok") is True:
                     obj["parsed"] = _parse_scenario_dict(obj.get("scenario"), where,
-                                                         obj.get("files"))
+                                                         obj.get("files"), obj.get("urdfs"))
                 elif obj.get("ok") is not False:
                     raise ValueError("'ok' must be true or false")
                 session.events.append(obj)
