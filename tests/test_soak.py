@@ -182,6 +182,14 @@ def test_short_soak_holds_the_invariants() -> None:
     assert report.client_non_finite == 0 and report.client_disconnects == 0
     assert report.rss_server_kb[0] > 0 and report.rss_control_kb[1] > 0
     assert report.control_pid > 0 and rss_kb(report.control_pid) == 0  # it has exited
+    # the clients ran in a process of their own, which has exited too; the server's
+    # memory was sampled with every rate window
+    assert report.config.clients_process
+    assert report.clients_pid not in (0, os.getpid()) and rss_kb(report.clients_pid) == 0
+    assert len(report.memory_trace) >= report.windows
+    assert all(row[1] > 0 and row[2] > 0 for row in report.memory_trace)
+    assert report.rss_server_warm_kb > 0 and report.to_dict()["rss_kb"]["server"]["flat"] in (
+        True, False)
     assert report.ok and report.lines()[-1].startswith("result: PASS")
     # every loaded window is traced, in time order, with its largest step
     trace = report.window_trace
@@ -270,3 +278,13 @@ def test_reloading_clients_and_free_tool_drags() -> None:
 def test_soak_refuses_more_reloaders_than_idle_clients() -> None:
     with pytest.raises(ValueError, match="reloaders"):
         SoakConfig(10.0, clients=4, draggers=3, reloaders=2)
+
+
+def test_soak_with_the_clients_in_the_server_process() -> None:
+    """``clients_process=False``: the same run with the clients on the server's threads."""
+    report = run_soak(SoakConfig(SOAK_S, clients=3, draggers=1, seed=5, reloaders=1,
+                                 clients_process=False))
+    assert report.ok, report.lines()
+    assert report.clients_pid == os.getpid()
+    assert sum(report.drags.values()) > 0 and report.reloads >= 1
+    assert any("with the simulated clients in it" in line for line in report.lines())

@@ -17,9 +17,17 @@ control loop, in its child process by default; see :mod:`app.runtime.invariants`
 this module samples their counters and the cycle count once per second, then
 prints the summary: cycles, achieved rate (mean and minimum over 1 s windows,
 and relative to a first phase with one idle client), the invariant counters,
-and the resident memory of the server and of the control process at start and
-end.  It also checks at the end that the page is still served and that a new
-client connects and receives only finite values.
+and the resident memory of the server and of the control process over time.  It
+also checks at the end that the page is still served and that a new client
+connects and receives only finite values.
+
+The simulated clients run in a child process of their own
+(:mod:`app.devtools.soak_fleet`), so the server's memory is the server's alone; it
+is sampled once per second with the rates and reported when every client is
+connected, at the end of the loaded phase's warm-up and at the end: flat means
+no growth after the warm-up beyond :data:`~app.devtools.soak_report.MEMORY_TOLERANCE`
+(at least :data:`~app.devtools.soak_report.MEMORY_TOLERANCE_MIN_KB`); a loaded phase of
+a minute or more fails when it is not flat.
 
 With ``reloaders`` (``--reloaders``), that many of the clients leave and come back
 in a loop, as a page that is reloaded does (a new connection each time, the scene
@@ -39,7 +47,6 @@ import json
 import math
 import os
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -47,12 +54,14 @@ from typing import Literal
 
 import numpy as np
 
+from app.devtools.soak_fleet import ChildFleet, Fleet
 from app.devtools.soak_landing import LAND_TOL_M, LAND_WITHIN_S, LandCheck
 from app.devtools.soak_report import (
     DEFAULT_CLIENTS,
     DEFAULT_DRAGGERS,
     DEFAULT_SCENARIO,
     HIGH_STEAL,
+    MEMORY_JUDGED_S,
     SAMPLE_PERIOD_S,
     SLOW_WINDOW_FRACTION,
     SoakConfig,
@@ -64,13 +73,10 @@ from app.devtools.soak_report import (
     rss_kb,
 )
 from app.devtools.soak_users import (
-    CONNECT_TIMEOUT_S,
     DRAG_DURATION_S,
     DRAG_RATE_HZ,
     PAUSE_S,
-    Dragger,
     DragLayout,
-    Reloader,
     connect,
     drag_goal,
     drag_pose,
@@ -100,6 +106,14 @@ def _page_served(host: str, port: int) -> bool:
         return False
 
 
+def _fleet(config: SoakConfig, url: str, layout: DragLayout, lands: LandCheck
+           ) -> Fleet | ChildFleet:
+    """The run's simulated clients, in a process of their own unless configured not to."""
+    make = ChildFleet if config.clients_process else Fleet
+    return make(url, layout, config.clients, config.draggers, config.reloaders, config.seed,
+                lands)
+
+
 def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport:
     """Run one soak and return its report (see the module docstring).
 
@@ -114,10 +128,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
     report = SoakReport(config)
     app = LiveApp(config.scenario, host="127.0.0.1", port=0, overrides=config.overrides,
                   control=config.control)
-    clients: list[WireClient] = []
-    draggers: list[Dragger] = []
-    reloaders: list[Reloader] = []
-    stop = threading.Event()
+    fleet: Fleet | ChildFleet | None = None
+    fresh: WireClient | None = None
     t_start = time.monotonic()
     load_start = os.getloadavg()[0]
     app.start()
@@ -131,15 +143,21 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         pid = getattr(loop, "pid", None)
         report.control_pid = int(pid) if pid is not None else os.getpid()
         report.target_hz = 1.0 / float(scene.scenario.dt_s)
-        clients.append(connect(app.url, layout.arms))
+        lands = LandCheck(app)
+        fleet = _fleet(config, app.url, layout, lands)
+        report.clients_pid = fleet.pid if isinstance(fleet, ChildFleet) else os.getpid()
+        fleet.connect_first()
 
         # t, step, wake, trace, (steal, total) ticks
         window_stats: list[tuple[float, float, float, str, tuple[int, int]]] = []
 
         def sample() -> tuple[float, int]:
             stats = loop.snapshot.stats
-            window_stats.append((time.monotonic() - t_start, stats.step_ms_max,
-                                 stats.wake_late_ms_max, stats.slowest_step, cpu_steal()))
+            now = time.monotonic() - t_start
+            window_stats.append((now, stats.step_ms_max, stats.wake_late_ms_max,
+                                 stats.slowest_step, cpu_steal()))
+            report.memory_trace.append((round(now, 3), rss_kb(os.getpid()),
+                                        rss_kb(report.control_pid), rss_kb(report.clients_pid)))
             inv = stats.invariants
             return inv.wall_s, inv.cycles
 
@@ -164,10 +182,12 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
                     say(f"  {time.monotonic() - t_start:6.0f} s: {inv.cycles:,} cycles, "
                         f"{np.mean(rates) if rates else math.nan:.1f} Hz last minute, "
                         f"max RCM {inv.max_rcm_error_m * 1e3:.4f} mm, "
-                        f"violations {inv.violations}")
+                        f"violations {inv.violations}, server "
+                        f"{rss_kb(os.getpid()) / 1024:.0f} MB")
 
         # Phase 1: one idle client (the reference rate).
         baseline_s = min(BASELINE_MAX_S, BASELINE_FRACTION * config.duration_s)
+
         def cpu_mark() -> tuple[float, float, float]:
             return time.monotonic(), cpu_s(report.control_pid), cpu_s(os.getpid())
 
@@ -180,7 +200,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             return per_cycle, (now[2] - start[2]) / max(now[0] - start[0], 1e-9)
 
         base: list[tuple[float, int]] = []
-        say(f"phase 1: one idle client for {baseline_s:.0f} s")
+        where = "in their own process" if config.clients_process else "in the server's process"
+        say(f"phase 1: one idle client for {baseline_s:.0f} s (the clients run {where})")
         cpu_idle = cpu_mark()
         run_phase(time.monotonic() + baseline_s, base)
         idle_use = cpu_use(cpu_idle, base)
@@ -188,28 +209,19 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.baseline_hz = float(np.mean(base_rates)) if base_rates else math.nan
 
         # Phase 2: every client connected, the draggers dragging, the reloaders reloading.
-        while len(clients) < config.clients - config.reloaders:
-            clients.append(connect(app.url, layout.arms))
+        fleet.load()
         rss_start_server = rss_kb(os.getpid())
-        lands = LandCheck(app)
-        for k in range(config.draggers):
-            d = Dragger(clients[k], layout, np.random.default_rng([config.seed, k]), stop,
-                        lands, key=k)
-            draggers.append(d)
-            d.start()
-        for k in range(config.reloaders):
-            r = Reloader(app.url, layout.arms, np.random.default_rng([config.seed, 1000 + k]),
-                         stop)
-            reloaders.append(r)
-            r.start()
+        report.loaded_from_s = time.monotonic() - t_start
         report.rss_server_kb = (rss_start_server, 0)
         report.rss_control_kb = (rss_kb(report.control_pid), 0)
         loaded: list[tuple[float, int]] = []
         first_loaded = len(window_stats)
-        say(f"phase 2: {config.clients} client(s), {config.draggers} dragging, for "
-            f"{config.duration_s - baseline_s:.0f} s")
+        loaded_s = config.duration_s - baseline_s
+        say(f"phase 2: {config.clients} client(s), {config.draggers} dragging, "
+            f"{config.reloaders} reloading, for {loaded_s:.0f} s")
         cpu_loaded = cpu_mark()
-        run_phase(t_start + config.duration_s, loaded)
+        run_phase(time.monotonic() + loaded_s, loaded)
+        report.loaded_until_s = time.monotonic() - t_start
         loaded_use = cpu_use(cpu_loaded, loaded)
         report.control_cpu_ms_per_cycle = (idle_use[0], loaded_use[0])
         report.server_cpu_cores = (idle_use[1], loaded_use[1])
@@ -222,11 +234,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         fill_slowest(report, rates, window_stats[first_loaded:])
 
         # Wind down: stop dragging, let the counters catch up, check the app still serves.
-        stop.set()
-        for d in draggers:
-            d.join(10.0)
-        for r in reloaders:
-            r.join(CONNECT_TIMEOUT_S)
+        users = fleet.stop()
         time.sleep(SETTLE_S)
         settle_from = time.monotonic()
         while (loop.snapshot.stats.invariants.wall_s < settle_from
@@ -241,31 +249,28 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             report.problems.append("the page is no longer served over HTTP")
         try:
             fresh = connect(app.url, layout.arms)
-            clients.append(fresh)
             time.sleep(0.2)
         except (OSError, RuntimeError) as exc:
             report.problems.append(f"a new client cannot connect: {exc}")
-        for d in draggers:
-            for kind, n in d.drags.items():
-                report.drags[kind] = report.drags.get(kind, 0) + n
-            report.updates_sent += d.updates
-            if d.error:
-                report.problems.append(f"a dragging client failed: {d.error}")
+        report.drags = dict(users.drags)
+        report.updates_sent = users.updates_sent
+        report.reloads = users.reloads
+        report.problems += users.errors
         report.free_drags, report.free_drags_landed = lands.started, lands.landed
         if lands.missed:
             report.problems.append(f"{lands.started - lands.landed} drag(s) of a free tool did "
                                    f"not land; first: {lands.missed[0]}")
-        for r in reloaders:
-            report.reloads += r.reloads
-            report.client_non_finite += r.non_finite
-            if r.error:
-                report.problems.append(f"a reloading client failed: {r.error}")
-        report.client_non_finite += sum(len(c.non_finite) for c in clients)
-        report.client_disconnects = sum(1 for c in clients if c.closed)
+        first_non_finite = users.first_non_finite
+        report.client_non_finite = users.non_finite
+        report.client_disconnects = users.disconnects
+        if fresh is not None:
+            report.client_non_finite += len(fresh.non_finite)
+            report.client_disconnects += int(fresh.closed)
+            first_non_finite = first_non_finite or (
+                str(fresh.non_finite[0]) if fresh.non_finite else "")
         if report.client_non_finite:
-            first = next(c.non_finite[0] for c in clients if c.non_finite)
             report.problems.append(f"clients received {report.client_non_finite} non-finite "
-                                   f"value(s), first in {first}")
+                                   f"value(s), first in {first_non_finite}")
         if report.client_disconnects:
             report.problems.append(f"{report.client_disconnects} client(s) were disconnected")
         assert app.publisher is not None
@@ -274,14 +279,16 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             report.problems.append(f"the scene publisher failed {report.publisher_errors} time(s)")
         if report.invariants.cycles == 0:
             report.problems.append("the control loop ran no cycle")
+        if (report.loaded_until_s - report.loaded_from_s >= MEMORY_JUDGED_S
+                and not report.memory_flat):
+            report.problems.append(
+                f"the server's memory grew {report.memory_growth_kb / 1024:.1f} MB after the "
+                f"warm-up (tolerance {report.memory_tolerance_kb / 1024:.1f} MB)")
     finally:
-        stop.set()
-        for d in draggers:
-            d.join(10.0)
-        for r in reloaders:
-            r.join(CONNECT_TIMEOUT_S)
-        for c in clients:
-            c.close()
+        if fleet is not None:
+            fleet.close()
+        if fresh is not None:
+            fresh.close()
         app.stop()
         report.wall_s = time.monotonic() - t_start
         report.load_average = (load_start, os.getloadavg()[0])

@@ -26,6 +26,18 @@ HIGH_STEAL = 0.1
 SLOW_WINDOW_FRACTION = 0.9
 """A rate window below this fraction of the target rate is counted as slow (900 Hz
 of 1 kHz)."""
+WARMUP_FRACTION = 0.25
+WARMUP_MAX_S = 60.0
+"""The loaded phase's first this share, at most this long [s], is its warm-up: the
+server's memory grows while 30 clients connect, viser sends them the scene and the
+allocator's arenas fill; "flat" is judged from its end."""
+MEMORY_TOLERANCE = 0.05
+MEMORY_TOLERANCE_MIN_KB = 16 * 1024
+"""The server's memory is flat when it grows after the warm-up by at most this share
+of its after-warm-up figure, and at least this much is allowed [kB]."""
+MEMORY_JUDGED_S = 60.0
+"""A loaded phase at least this long [s] fails when the server's memory is not flat
+(a shorter one reports it only)."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +45,8 @@ class SoakConfig:
     """What a soak run does.
 
     Attributes:
-        duration_s: length of the run, both phases [s].
+        duration_s: length of the run, both phases [s]; the loaded phase is counted
+            from when its clients are connected.
         clients: websocket clients connected during the loaded phase.
         draggers: how many of them drag (the others only watch).
         seed: seed of the drag generators.
@@ -42,6 +55,10 @@ class SoakConfig:
         control: where the control loop runs (see :class:`~app.web.server.LiveApp`).
         reloaders: how many of the clients that do not drag leave and reconnect in a
             loop (a page reloaded over and over).
+        clients_process: the simulated clients run in a child process of their own
+            (:class:`~app.devtools.soak_fleet.ChildFleet`), so that the server's memory
+            and CPU figures are the server's alone; ``False``: on threads of the
+            server's process.
     """
 
     duration_s: float
@@ -52,6 +69,7 @@ class SoakConfig:
     overrides: tuple[str, ...] = ()
     control: Literal["process", "thread"] = "process"
     reloaders: int = 0
+    clients_process: bool = True
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
@@ -104,7 +122,18 @@ class SoakReport:
     client_disconnects: int = 0
     publisher_errors: int = 0
     rss_server_kb: tuple[int, int] = (0, 0)
+    """The server's memory when every client is connected, and at the end [kB]."""
     rss_control_kb: tuple[int, int] = (0, 0)
+    memory_trace: list[tuple[float, int, int, int]] = field(default_factory=list)
+    """Every sample of both phases: (time [s since start], the server's, the control
+    process's and the clients' process's VmRSS [kB]; 0 where there is no such process)."""
+    loaded_from_s: float = math.nan
+    """When the loaded phase began [s since start]."""
+    loaded_until_s: float = math.nan
+    """... and when it ended."""
+    clients_pid: int = 0
+    """The process the simulated clients ran in (the server's with
+    ``clients_process=False``)."""
     control_pid: int = 0
     control_priority: str = ""
     """The control thread's scheduling priority (:attr:`LoopStats.priority`)."""
@@ -114,9 +143,9 @@ class SoakReport:
     phase): all its threads, the control thread's sleep excluded.  With the loop
     in a thread (``control="thread"``) it is the server's process."""
     server_cpu_cores: tuple[float, float] = (math.nan, math.nan)
-    """CPU time of the server process (viser, the publisher and the simulated
-    clients) per wall second, (idle, loaded) [cores]; with the loop in a thread it
-    includes the loop."""
+    """CPU time of the server process (viser, the publisher, and the simulated clients
+    when they run in it) per wall second, (idle, loaded) [cores]; with the loop in a
+    thread it includes the loop."""
     steal_mean: float = math.nan
     """The host's steal share of the machine's CPU time over the loaded phase."""
     free_drags: int = 0
@@ -148,6 +177,46 @@ class SoakReport:
     def high_steal_windows(self) -> list[tuple[float, float, float, float]]:
         """The loaded windows in which the host took at least :data:`HIGH_STEAL`."""
         return [w for w in self.window_trace if w[3] >= HIGH_STEAL]
+
+    @property
+    def warmup_s(self) -> float:
+        """Length of the loaded phase's warm-up [s] (:data:`WARMUP_FRACTION`)."""
+        loaded = self.loaded_until_s - self.loaded_from_s
+        return min(WARMUP_MAX_S, WARMUP_FRACTION * loaded) if loaded > 0 else math.nan
+
+    @property
+    def rss_server_warm_kb(self) -> int:
+        """The server's memory at the end of the warm-up [kB] (0 before any sample)."""
+        end = self.loaded_from_s + self.warmup_s
+        after = [s[1] for s in self.memory_trace if s[0] >= end]
+        return after[0] if after else 0
+
+    @property
+    def memory_tolerance_kb(self) -> float:
+        """Growth after the warm-up still called flat [kB]."""
+        return max(MEMORY_TOLERANCE_MIN_KB, MEMORY_TOLERANCE * self.rss_server_warm_kb)
+
+    @property
+    def memory_growth_kb(self) -> int:
+        """The server's memory at the end less at the end of the warm-up [kB]."""
+        warm = self.rss_server_warm_kb
+        return self.rss_server_kb[1] - warm if warm else 0
+
+    @property
+    def memory_flat(self) -> bool:
+        """No growth of the server's memory after the warm-up beyond the tolerance."""
+        return bool(self.rss_server_warm_kb) and (
+            self.memory_growth_kb <= self.memory_tolerance_kb)
+
+    @property
+    def memory_slope_kb_min(self) -> float:
+        """Least-squares slope of the server's memory after the warm-up [kB/min]."""
+        end = self.loaded_from_s + self.warmup_s
+        pts = [(s[0], s[1]) for s in self.memory_trace if s[0] >= end and s[1] > 0]
+        if len(pts) < 3:
+            return math.nan
+        x, y = np.array(pts, float).T
+        return float(np.polyfit(x / 60.0, y, 1)[0])
 
     @property
     def rate_ratio(self) -> float:
@@ -196,9 +265,21 @@ class SoakReport:
             "reloaders": self.config.reloaders,
             "reloads": self.reloads,
             "free_tool_drags": {"started": self.free_drags, "landed": self.free_drags_landed},
-            "rss_kb": {"server": {"start": self.rss_server_kb[0], "end": self.rss_server_kb[1]},
+            "rss_kb": {"server": {"start": self.rss_server_kb[0],
+                                  "after_warmup": self.rss_server_warm_kb,
+                                  "end": self.rss_server_kb[1],
+                                  "warmup_s": self.warmup_s,
+                                  "growth_after_warmup": self.memory_growth_kb,
+                                  "tolerance": self.memory_tolerance_kb,
+                                  "flat": self.memory_flat,
+                                  "slope_per_min_after_warmup": self.memory_slope_kb_min},
                        "control": {"pid": self.control_pid, "start": self.rss_control_kb[0],
-                                   "end": self.rss_control_kb[1]}},
+                                   "end": self.rss_control_kb[1]},
+                       "clients": {"pid": self.clients_pid,
+                                   "own_process": self.config.clients_process},
+                       "loaded_from_s": self.loaded_from_s,
+                       "trace": {"columns": ["t_s", "server", "control", "clients"],
+                                 "rows": [list(s) for s in self.memory_trace]}},
             "load_average_1min": {"start": self.load_average[0], "end": self.load_average[1]},
             "cpu": {"control_ms_per_cycle": {"idle": self.control_cpu_ms_per_cycle[0],
                                              "loaded": self.control_cpu_ms_per_cycle[1]},
@@ -258,8 +339,16 @@ class SoakReport:
                    f"{c.reloaders} reloading client(s)")
         s0, s1 = self.rss_server_kb
         c0, c1 = self.rss_control_kb
-        out.append(f"memory (VmRSS): server {s0 / 1024:.1f} -> {s1 / 1024:.1f} MB, control "
-                   f"process {c0 / 1024:.1f} -> {c1 / 1024:.1f} MB; machine load "
+        alone = "alone, the clients in their own process" if c.clients_process else (
+            "with the simulated clients in it")
+        out.append(f"memory (VmRSS): server ({alone}) {s0 / 1024:.1f} MB with every client "
+                   f"connected, {self.rss_server_warm_kb / 1024:.1f} MB after "
+                   f"{self.warmup_s:.0f} s of warm-up, {s1 / 1024:.1f} MB at the end: "
+                   + ("flat" if self.memory_flat else "NOT flat")
+                   + f" ({self.memory_growth_kb / 1024:+.1f} MB after the warm-up, tolerance "
+                   f"{self.memory_tolerance_kb / 1024:.1f} MB; "
+                   f"{self.memory_slope_kb_min / 1024:+.2f} MB/min); control process "
+                   f"{c0 / 1024:.1f} -> {c1 / 1024:.1f} MB; machine load "
                    f"{self.load_average[0]:.2f} -> {self.load_average[1]:.2f} (1 min)")
         (ci, cl), (si, sl) = self.control_cpu_ms_per_cycle, self.server_cpu_cores
         out.append(f"CPU: control process {ci:.3f} ms a cycle with one idle client, {cl:.3f} "
