@@ -357,11 +357,9 @@ def _compile_part(part: str, first: Path | None = None, overrides: list[str] | N
 
     if part == "solver":
         from app.hqp.kernels import warm_up
-        from app.limits.velocity_damper import damper_bounds
         from app.tasks.manipulability import manipulability
 
         warm_up(18)
-        damper_bounds(np.ones(1), np.zeros(1), 0.005, 0.02, 0.01)
         manipulability(np.eye(6, 9))
         return
     # Building a controller compiles (or loads) every kernel its cycle uses.  Every

@@ -8,11 +8,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.limits.insertion import insertion_rows, trocar_arc_jacobian, trocar_arc_length
+from app.limits.insertion import (
+    INFLUENCE_M,
+    insertion_rows_into,
+    trocar_arc_jacobian,
+    trocar_arc_length,
+)
 from app.model.state import ArmState
 from app.scenario import load_scenario
 from app.scenario.scene import build_scene
 from app.scenario.trajectory import TargetSample
+from app.tasks.base import INACTIVE_BOUND
 from tests.support import PANDA_DRIVEN, random_configuration, scenario_path
 
 
@@ -49,12 +55,20 @@ def test_rows_inactive_in_the_middle_and_active_near_a_bound() -> None:
     trocar = np.array(scene.scenario.arms[0].trocar_m)
     sigma = trocar_arc_length(st, trocar)
     assert 0.05 < sigma < 0.25
-    assert insertion_rows(st, trocar, 0.03, 0.27, 20.0) is None
-    rows = insertion_rows(st, trocar, 0.03, sigma + 0.01, 20.0)
-    assert rows is not None
-    C, d = rows
-    assert d[0] > 1e19 and abs(d[1] - 20.0 * 0.01) < 1e-12
+    n = st.J_shaft_lwa.shape[1]
+
+    def rows(sigma_max_m: float) -> tuple[np.ndarray, np.ndarray]:
+        C, d = np.full((2, n), np.nan), np.full(2, np.nan)
+        insertion_rows_into(st.shaft_axis, st.shaft_origin, st.J_shaft_lwa, trocar, 0.03,
+                            sigma_max_m, 20.0, INFLUENCE_M, INACTIVE_BOUND, C, d)
+        return C, d
+
+    _, d = rows(0.27)
+    assert np.all(d == INACTIVE_BOUND)
+    C, d = rows(sigma + 0.01)
+    assert d[0] == INACTIVE_BOUND and abs(d[1] - 20.0 * 0.01) < 1e-12
     np.testing.assert_array_equal(C[0], -C[1])
+    np.testing.assert_array_equal(C[1], trocar_arc_jacobian(st, trocar))
 
 
 def test_deep_target_cannot_push_the_flange_into_the_body() -> None:

@@ -26,11 +26,13 @@ from app.geometry.pairs import (
     link_placements,
     place_capsules,
 )
-from app.limits import damper_bound, damper_bounds, joint_velocity_bounds
+from app.limits import damper_bound, joint_velocity_bounds
+from app.limits.velocity_damper import _damper_rows
 from app.model.collision import CapsuleShape, tool_capsules
 from app.model.robot import ArmModel
 from app.model.state import ArmState
 from app.scenario.obstacles import SphereShape
+from app.tasks.avoidance import MAX_SEPARATION_M_S
 from app.tasks.base import INACTIVE_BOUND
 from app.tasks.manipulability import (
     manipulability,
@@ -195,25 +197,31 @@ def test_joint_velocity_bounds_match_formula() -> None:
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-def test_damper_bounds_match_formula() -> None:
-    """The array kernel equals ``np.where(d < d_i, xi (d - d_s) / (d_i - d_s) + ext,
-    INACTIVE_BOUND)`` (NaN distances inactive, ``d_i = d_s`` without an exception,
-    broadcasting), and :func:`damper_bound` element by element for finite distances."""
+def test_damper_rows_match_formula() -> None:
+    """The velocity damper's rows are ``C = -J`` and ``d = max(xi (d - d_s) / (d_i - d_s)
+    + ext, -MAX_SEPARATION_M_S)`` inside ``d_i`` for a pair with rows, else
+    ``INACTIVE_BOUND`` (NaN distances inactive, ``d_i = d_s`` without an exception)."""
     rng = np.random.default_rng(SEED + 5)
-    d = rng.uniform(-0.01, 0.05, 200)
-    ext = rng.normal(size=200) * 0.02
+    P, n = 200, 18
+    d = rng.uniform(-0.01, 0.05, P)
+    ext = rng.normal(size=P) * 0.02
     d[:3] = [np.nan, np.inf, -np.inf]
+    J = rng.normal(size=(P, n))
     for safety, influence, xi in [(0.005, 0.02, 0.01), (0.005, 0.005, 0.01), (0.0, 0.03, 0.5)]:
-        for dist, rate in [(d, ext), (d, 0.0), (d.reshape(20, 10), ext[:10])]:
-            active = xi * (dist - safety) / (influence - safety) + rate
-            ref = np.where(dist < influence, active, INACTIVE_BOUND)
-            got = damper_bounds(dist, rate, safety, influence, xi)
-            assert got.shape == ref.shape
-            np.testing.assert_array_equal(got, ref)
-        got = damper_bounds(d, ext, safety, influence, xi)
-        for k in range(3, len(d)):
-            assert damper_bound(d[k], ext[k], safety, influence, xi) == got[k] or (
-                np.isnan(got[k]) and np.isnan(damper_bound(d[k], ext[k], safety, influence, xi)))
+        for on in (True, False):
+            pair_on = rng.random(P) < 0.8
+            C, bound = np.full((P, n), np.nan), np.full(P, np.nan)
+            _damper_rows(J, d, ext, pair_on, on, np.full(P, safety), np.full(P, influence),
+                         xi, MAX_SEPARATION_M_S, C, bound)
+            active = np.maximum(xi * (d - safety) / (influence - safety) + ext,
+                                -MAX_SEPARATION_M_S)
+            ref = np.where(on & pair_on & (d < influence), active, INACTIVE_BOUND)
+            np.testing.assert_array_equal(bound, ref)
+            np.testing.assert_array_equal(C, -J)
+            for k in range(3, P):
+                if on and pair_on[k] and d[k] < influence:
+                    assert max(damper_bound(d[k], ext[k], safety, influence, xi),
+                               -MAX_SEPARATION_M_S) == bound[k]
 
 
 # ------------------------------------------------------------------ pose rows

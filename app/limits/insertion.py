@@ -90,34 +90,14 @@ def trocar_arc_length(state: ArmState, trocar_m: np.ndarray) -> float:
 
 
 def trocar_arc_jacobian(state: ArmState, trocar_m: np.ndarray) -> np.ndarray:
-    """``d sigma / dq`` over the arm's driven joints (9,)."""
-    C, _ = _rows(state, trocar_m, 0.0, 0.0, 0.0, 0.0)
-    return C[1]
-
-
-def _rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float, sigma_max_m: float,
-          gain_per_s: float, influence_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """``d sigma / dq`` over the arm's driven joints (n_driven,): the upper row of
+    :func:`insertion_rows_into`."""
     n = state.J_shaft_lwa.shape[1]
     C, d = np.empty((2, n)), np.empty(2)
     insertion_rows_into(state.shaft_axis, state.shaft_origin, state.J_shaft_lwa,
-                        np.asarray(trocar_m, dtype=float), sigma_min_m, sigma_max_m, gain_per_s,
-                        influence_m, INACTIVE_BOUND, C, d)
-    return C, d
-
-
-def insertion_rows(state: ArmState, trocar_m: np.ndarray, sigma_min_m: float,
-                   sigma_max_m: float, gain_per_s: float, influence_m: float = INFLUENCE_M
-                   ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Two inequality rows ``C dq <= d`` (lower bound first) over the arm's driven
-    joints (9 for a Panda arm with the tool, 8 for a UR5).
-
-    Returns ``None`` when the trocar is farther than ``influence_m`` from both
-    bounds (both rows inactive).
-    """
-    C, d = _rows(state, trocar_m, sigma_min_m, sigma_max_m, gain_per_s, influence_m)
-    if d[0] >= INACTIVE_BOUND and d[1] >= INACTIVE_BOUND:
-        return None
-    return C, d
+                        np.asarray(trocar_m, dtype=float), 0.0, 0.0, 0.0, 0.0,
+                        INACTIVE_BOUND, C, d)
+    return C[1]
 
 
 @njit(cache=True)

@@ -20,24 +20,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from app.limits.joint_limits import broadcast_flat, same_1d
 from app.tasks.avoidance import MAX_SEPARATION_M_S
 from app.tasks.base import INACTIVE_BOUND, Limit
 
 if TYPE_CHECKING:
     from app.control.configuration import Configuration
     from app.control.settings import Settings
-
-
-def damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: float,
-                  influence_m: float, xi_m_s: float) -> np.ndarray:
-    """:func:`damper_bound` for arrays of pairs (one row each; the two arrays broadcast)."""
-    if same_1d(distance_m, d_dot_ext):  # the controller's case: no copies
-        return _damper_bounds(distance_m, d_dot_ext, float(safety_m), float(influence_m),
-                              float(xi_m_s))
-    (distance_m, d_dot_ext), shape = broadcast_flat(distance_m, d_dot_ext)
-    return _damper_bounds(distance_m, d_dot_ext, float(safety_m), float(influence_m),
-                          float(xi_m_s)).reshape(shape)
 
 
 def damper_bound(distance_m: float, d_dot_ext: float, safety_m: float, influence_m: float,
@@ -54,23 +42,6 @@ def _active_bound(distance_m: float, d_dot_ext: float, safety_m: float, influenc
                   xi_m_s: float) -> float:
     """The damper row's bound [m/s] inside the influence distance (module docstring)."""
     return xi_m_s * (distance_m - safety_m) / (influence_m - safety_m) + d_dot_ext
-
-
-@njit(cache=True, error_model="numpy")
-def _damper_bounds(distance_m: np.ndarray, d_dot_ext: np.ndarray, safety_m: float,
-                   influence_m: float, xi_m_s: float) -> np.ndarray:
-    """Kernel of :func:`damper_bounds`: equal-length 1-D float64 arrays [m], [m/s].
-
-    Callable from other kernels.  A NaN distance is not below ``d_i`` and gets
-    :data:`INACTIVE_BOUND`, as the array version always did.
-    """
-    out = np.empty(distance_m.shape[0])
-    for k in range(distance_m.shape[0]):
-        if distance_m[k] < influence_m:
-            out[k] = _active_bound(distance_m[k], d_dot_ext[k], safety_m, influence_m, xi_m_s)
-        else:
-            out[k] = INACTIVE_BOUND
-    return out
 
 
 @njit(cache=True, error_model="numpy")
