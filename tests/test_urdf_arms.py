@@ -57,15 +57,16 @@ def _unit(rng: np.random.Generator) -> np.ndarray:
 
 
 def chain_urdf(rng: np.random.Generator, n: int = 7, *, mesh: str | None = None,
-               continuous: tuple[int, ...] = (), mimic: int | None = None,
-               extra: str = "") -> str:
+               continuous: tuple[int, ...] = (), prismatic: tuple[int, ...] = (),
+               mimic: int | None = None, extra: str = "") -> str:
     """A serial arm of ``n`` revolute joints: link offsets of 0.10-0.22 m in random
     directions, random unit axes, limits +-2.8 rad, 2-3 rad/s; links ``link0`` (the
     root) .. ``link<n>`` and a fixed ``flange`` on the last (random orientation).
 
     ``mesh``: every link's visual is that mesh file, its collision a cylinder;
     ``continuous``: those joints (1-based) are continuous; ``mimic``: that joint
-    mimics the one before it; ``extra``: XML appended inside ``<robot>``.
+    mimics the one before it; ``prismatic``: those joints slide along their axis
+    (+-0.1 m, 0.2-0.3 m/s); ``extra``: XML appended inside ``<robot>``.
     """
     parts = ['<?xml version="1.0"?>', '<robot name="generated">']
     for i in range(n + 1):
@@ -78,9 +79,12 @@ def chain_urdf(rng: np.random.Generator, n: int = 7, *, mesh: str | None = None,
     for i in range(1, n + 1):
         offset = rng.uniform(0.10, 0.22) * _unit(rng) if i > 1 else np.array([0, 0, 0.15])
         axis = _unit(rng)
-        kind = "continuous" if i in continuous else "revolute"
+        kind = ("continuous" if i in continuous else "prismatic" if i in prismatic
+                else "revolute")
         limit = (f'<limit effort="10" velocity="{rng.uniform(2.0, 3.0):.3f}"/>'
                  if kind == "continuous" else
+                 f'<limit lower="-0.1" upper="0.1" effort="10" '
+                 f'velocity="{rng.uniform(0.2, 0.3):.3f}"/>' if kind == "prismatic" else
                  f'<limit lower="-2.8" upper="2.8" effort="10" '
                  f'velocity="{rng.uniform(2.0, 3.0):.3f}"/>')
         mim = f'<mimic joint="j{i - 1}" multiplier="1"/>' if mimic == i else ""
@@ -116,14 +120,16 @@ def generated_arm(tmp_path: Path, seed: int, **kwargs: object) -> tuple[Path, di
 
     The ready posture is random; the trocar sits 0.18 m down the straight tool's shaft
     at that posture and the circle lies around the tip, normal to the shaft, so the
-    start is in reach whatever the chain.  Chains whose RCM + pose Jacobian is near
+    start is in reach whatever the chain (with prismatic joints, the tip keeps its
+    orientation at the ready posture).  Chains whose RCM + pose Jacobian is near
     singular there are skipped (the next seed is tried).
     """
     rng = np.random.default_rng(seed)
     for _ in range(50):
         path = tmp_path / f"arm_{seed}.urdf"
         path.write_text(chain_urdf(rng, **kwargs))  # type: ignore[arg-type]
-        ready = tuple(float(x) for x in rng.uniform(-1.2, 1.2, size=7))
+        ready = tuple(float(x) * (0.05 / 1.2 if k + 1 in kwargs.get("prismatic", ()) else 1.0)
+                      for k, x in enumerate(rng.uniform(-1.2, 1.2, size=7)))
         kind = urdf_robot_kind(path, "flange", ready_rad=ready)
         arm = build_arm_model("gen", pin.SE3.Identity(), kind)
         state = ArmState(arm)
@@ -136,6 +142,9 @@ def generated_arm(tmp_path: Path, seed: int, **kwargs: object) -> tuple[Path, di
                      "base_position_m": [0.0, 0.0, 0.0], "trocar_m": trocar.tolist(),
                      "target": {"kind": "circle", "centre_m": tip.tolist(),
                                 "radius_m": 0.01, "period_s": 2.0, "normal": s.tolist()}}
+            if kwargs.get("prismatic"):  # less roll to spare: the ready tip's orientation
+                table["target"]["rpy_rad"] = pin.rpy.matrixToRpy(
+                    state.T_world_tip.rotation).tolist()
             return path, table
     raise AssertionError(f"seed {seed}: no well-conditioned chain in 50 draws")
 
@@ -276,6 +285,26 @@ def test_generated_chain_jacobians_match_finite_differences(tmp_path: Path, seed
     # The continuous joint is bounded to +-pi; the others keep the URDF's +-2.8.
     assert (arm.q_lower[6], arm.q_upper[6]) == (-math.pi, math.pi)
     np.testing.assert_allclose(arm.q_upper[:6], 2.8)
+    check_jacobians(arm, rng, configs=2)
+
+
+@settings(max_examples=5, deadline=None, suppress_health_check=FIXTURE)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_chain_with_prismatic_joints_has_the_jacobians_of_its_kinematics(
+        tmp_path: Path, seed: int) -> None:
+    """Prismatic joints in the chain (joints 3 and 6 slide): the same Jacobian checks;
+    their ranges and speeds [m, m/s] are the URDF's."""
+    rng = np.random.default_rng(seed)
+    path = tmp_path / f"slide_{seed}.urdf"
+    path.write_text(chain_urdf(rng, prismatic=(3, 6)))
+    kind = urdf_robot_kind(path, "flange")
+    arm = build_arm_model("p", pin.SE3(np.eye(3), rng.uniform(-0.5, 0.5, size=3)), kind)
+    assert (arm.n_arm, arm.n_driven) == (7, 9)
+    names = [str(arm.model.names[j]) for j in range(1, arm.model.njoints)]
+    assert [arm.model.joints[arm.model.getJointId(n)].shortname() for n in ("j3", "j6")
+            if n in names] == ["JointModelPrismaticUnaligned"] * 2
+    np.testing.assert_allclose(arm.q_upper[[2, 5]], 0.1)
+    assert all(0.2 <= v <= 0.3 for v in arm.v_max[[2, 5]])
     check_jacobians(arm, rng, configs=2)
 
 
@@ -530,9 +559,6 @@ def test_default_mount_is_the_link_the_gripper_hangs_on(tmp_path: Path) -> None:
 
 Z1 = "z1_description/urdf/z1.urdf"
 KINOVA = "kinova_description/robots/kinova.urdf"
-Z1_MOUNT_RPY = [0.0, -math.pi / 2, math.pi]
-"""z1's flange axis is link06's x: the tool's z along it, turned half a turn about it
-(joint 6's range, +-2.79 rad, does not give that roll)."""
 KINOVA_MOUNT = {"mount_frame": "j2s6s200_link_6", "mount_rpy_rad": [math.pi, 0.0, 0.0]}
 """The Kinova's hand points along link_6's -z (its ``end_effector`` frame's z is across
 the hand)."""
@@ -911,6 +937,14 @@ def test_generated_7dof_urdf_circles_under_the_rcm(tmp_path: Path, seed: int) ->
     _closed_loop(write_scenario(tmp_path, {"gen": table}, duration_s=2.0))
 
 
+def test_generated_urdf_with_prismatic_joints_circles_under_the_rcm(tmp_path: Path) -> None:
+    """A chain whose joints 2 and 5 slide: the closed loop holds the RCM within 0.1 mm,
+    no failed solve, no joint-limit violation."""
+    _, table = generated_arm(tmp_path, 3, prismatic=(2, 5))
+    metrics = _closed_loop(write_scenario(tmp_path, {"gen": table}, duration_s=2.0))
+    assert metrics["gen"]["rcm_error_m"]["max"] <= RCM_MAX_M
+
+
 def test_xarm7_with_a_tool_urdf_and_a_straight_tool_hold_the_rcm(tmp_path: Path) -> None:
     (tmp_path / "tool.urdf").write_text(TOOL_WRIST.format(shaft=0.25))
     (tmp_path / "rod.urdf").write_text(TOOL_STRAIGHT)
@@ -930,12 +964,15 @@ def test_xarm7_with_a_tool_urdf_and_a_straight_tool_hold_the_rcm(tmp_path: Path)
 
 
 ERD_ARMS = [
-    # (id, URDF below example-robot-data's robots folder, base, keys); RCM max measured
-    # with a 2 s, 10 mm circle: ur10 0.17 um, ur3 1.35 um, z1 0.60 um, kinova 0.66 um
-    ("ur10", "ur_description/urdf/ur10_robot.urdf", [-0.7, 0.0, -0.3], {"mount_frame": "tool0"}),
-    ("ur3", "ur_description/urdf/ur3_robot.urdf", [-0.35, 0.0, -0.2], {"mount_frame": "tool0"}),
-    ("z1", Z1, [-0.5, 0.0, -0.25], {"mount_rpy_rad": Z1_MOUNT_RPY}),
-    ("kinova", KINOVA, [-0.5, 0.0, -0.25], KINOVA_MOUNT),
+    # (id, URDF below example-robot-data's robots folder, base, keys): no mount keys but
+    # for kinova-link6; RCM max measured with a 2 s, 10 mm circle (python -m app run)
+    ("ur10", "ur_description/urdf/ur10_robot.urdf", [-0.7, 0.0, -0.3], {}),
+    ("ur3", "ur_description/urdf/ur3_robot.urdf", [-0.35, 0.0, -0.2], {}),
+    ("ur5-gripper", "ur_description/urdf/ur5_gripper.urdf", [-0.5, 0.0, -0.25], {}),
+    ("panda", "panda_description/urdf/panda.urdf", [-0.5, 0.0, -0.25], {}),
+    ("z1", Z1, [-0.5, 0.0, -0.25], {}),
+    ("kinova", KINOVA, [-0.5, 0.0, -0.25], {}),
+    ("kinova-link6", KINOVA, [-0.5, 0.0, -0.25], KINOVA_MOUNT),
 ]
 
 
