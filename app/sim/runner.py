@@ -1,5 +1,9 @@
 """Closed-loop headless runs: the controller stepped over a scenario, with a log.
 
+The cycles are those of the live loop (:class:`app.runtime.cycle.CycleDriver`, which
+session replays, the drag bench and the soak run through
+:class:`~app.runtime.control_loop.ControlLoop`), run back to back.
+
 Time convention: cycle ``k`` reads the state ``q_k`` at ``t_k = k dt`` and the
 targets and obstacles at ``t_k``, and integrates to ``q_{k+1}``.  The errors a
 cycle reports are those of its *input* state, i.e. of the previous step against
@@ -18,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.control.controller import HqpController, StepResult
+from app.runtime.cycle import CycleDriver
 from app.scenario.scene import Scene, build_scene
 from app.scenario.spec import Scenario
 
@@ -169,7 +174,11 @@ class StepRecorder:
 
 
 def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) -> RunLog:
-    """Run ``steps`` control cycles (default: the scenario's duration)."""
+    """Run ``steps`` control cycles (default: the scenario's duration).
+
+    The cycles are the live loop's own (:class:`~app.runtime.cycle.CycleDriver`),
+    unpaced, without inputs: the scenario's targets and obstacle motions.
+    """
     sc = scene.scenario
     ctl = scene.controller
     steps = sc.steps if steps is None else steps
@@ -178,28 +187,21 @@ def run_scene(scene: Scene, steps: int | None = None, progress: bool = False) ->
     recorder = StepRecorder(log, ctl)
     phases: dict[str, list[float]] = {}
     bar = _Progress(steps, sc.name, progress)
-    q = [qi.copy() for qi in scene.q0]
+    driver = CycleDriver(scene, ctl)
     for k in range(steps + 1):
-        t = k * sc.dt_s
-        targets = [tr.sample(t) for tr in scene.trajectories]
-        obstacles = scene.obstacle_samples(t)
-        t0 = time.perf_counter()
-        res = ctl.step(q, targets, obstacles)
-        q_next = ctl.integrate(q, res.dq)
-        cycle_ms = (time.perf_counter() - t0) * 1e3
+        t, q, targets, obstacles, res, step_s, _ = driver.step()
         if k >= 1:
             recorder.record(k - 1, res, q, [st.T_world_tip for st in ctl.states],
                             [tg.T_world_target for tg in targets],
                             [ob.centre_m for ob in obstacles])
         if k == steps:
             break
-        log.cycle_ms[k] = cycle_ms
+        log.cycle_ms[k] = step_s * 1e3
         log.ok[k] = res.ok
         if not res.ok and len(log.messages) < 20:
             log.messages.append(f"t={t:.3f} s: {res.message}")
         for name, us in res.phases_us.items():
             phases.setdefault(name, []).append(us)
-        q = q_next
         if k % 100 == 0:
             bar.update(k)
     bar.update(steps)
