@@ -711,6 +711,37 @@ def test_tool_urdf_with_named_joints_builds_the_tool_layout(tmp_path: Path) -> N
     check_jacobians(arm, np.random.default_rng(11), configs=2)
 
 
+def test_tool_urdf_visual_meshes_are_placed_on_the_tool_frames(tmp_path: Path) -> None:
+    """A tool URDF's visual meshes, for a viewer: each on the app frame its link moves
+    with, placed in it as at every joint's 0, the file found (or None)."""
+    import trimesh
+
+    (tmp_path / "meshes").mkdir()
+    trimesh.creation.box(extents=(0.01, 0.01, 0.2)).export(tmp_path / "meshes" / "tube.stl")
+    visual = ('<visual><origin xyz="0 0 0.1" rpy="0 0 0.5"/><geometry>'
+              '<mesh filename="{}" scale="0.001 0.001 0.001"/></geometry></visual>')
+    text = TOOL_WRIST.format(shaft=0.25)
+    for link, mesh in (("tube", "meshes/tube.stl"), ("knuckle", "package://t/knuckle.stl"),
+                       ("jaw_a", "meshes/tube.stl")):
+        text = text.replace(f'<link name="{link}"/>',
+                            f'<link name="{link}">{visual.format(mesh)}</link>')
+    (tmp_path / "tool.urdf").write_text(text)
+    path = write_scenario(tmp_path, {"left": {**XARM_LEFT, "tool_urdf": "tool.urdf",
+                                              **TOOL_KEYS}})
+    (arm,) = build_arms(load_scenario(path))
+    tube, knuckle, jaw = arm.tool.visuals
+    found = str((tmp_path / "meshes" / "tube.stl").resolve())
+    assert (tube.frame, tube.link, tube.path) == ("tool_base", "tube", found)
+    assert (knuckle.frame, knuckle.path, knuckle.filename) == ("tool_wrist", None,
+                                                                "package://t/knuckle.stl")
+    assert (jaw.frame, jaw.path) == ("tool_jaw_a", found)
+    # tube hangs 0.05 m along the mount's z; the visual 0.1 m further, turned 0.5 rad.
+    np.testing.assert_allclose(tube.xyz_m, [0.0, 0.0, 0.15], atol=1e-12)
+    np.testing.assert_allclose(tube.rpy_rad, [0.0, 0.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(knuckle.xyz_m, [0.0, 0.0, 0.1], atol=1e-12)
+    assert tube.scale == (0.001, 0.001, 0.001)
+
+
 def test_straight_tool_has_its_wrist_locked(tmp_path: Path) -> None:
     (tmp_path / "rod.urdf").write_text(TOOL_STRAIGHT)
     path = write_scenario(tmp_path, {"left": {**XARM_LEFT, "tool_urdf": "rod.urdf"}})

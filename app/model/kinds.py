@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.errors import ModelError
+from app.model.urdf_tool import ToolVisual
 
 TOOL_URDF_NAME = "surgical_tool.urdf"
 """The instrument's URDF, a package data file (:func:`app.resources.assets_dir`)."""
@@ -128,6 +129,9 @@ class ToolKind:
     """A tool URDF without pitch and yaw joints (locked in the model): the tip's
     orientation follows the shaft, so only the RCM and the tip's position are held
     (``tasks.tracking = "position_first"``)."""
+    visuals: tuple[ToolVisual, ...] = ()
+    """A scenario's tool URDF: its visual meshes on the tool frames (for a viewer to
+    draw instead of the capsules); empty for the shipped tools."""
 
 
 TOOLS: dict[str, ToolKind] = {

@@ -41,7 +41,7 @@ from xml.etree import ElementTree
 from app.errors import ModelError
 from app.model.mount import DefaultMount, default_mount
 from app.model.urdf_meshes import resolve_mesh, resolve_visuals, visual_links
-from app.model.urdf_tool import UrdfTool, read_tool
+from app.model.urdf_tool import ToolVisual, UrdfTool, read_tool
 from app.model.urdf_tree import (
     AXIS_TOL_M,
     CONTINUOUS_BOUND_RAD,
@@ -170,5 +170,6 @@ def read_arm(path: Path, mount_frame: str | None) -> UrdfArm:
 
 
 __all__ = ["AXIS_TOL_M", "CONTINUOUS_BOUND_RAD", "GRIPPER_WORDS", "MAX_URDF_BYTES", "MOVING",
-           "REFUSED", "UrdfArm", "UrdfTool", "build_model", "is_gripper_part", "read_arm",
-           "read_tool", "read_urdf", "resolve_mesh", "resolve_visuals", "visual_links"]
+           "REFUSED", "ToolVisual", "UrdfArm", "UrdfTool", "build_model", "is_gripper_part",
+           "read_arm", "read_tool", "read_urdf", "resolve_mesh", "resolve_visuals",
+           "visual_links"]

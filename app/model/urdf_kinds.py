@@ -118,26 +118,31 @@ def _urdf_robot_kind(path: Path, digest: str, mount_frame: str | None,
 
 def urdf_tool_kind(path: Path, pitch_joint: str | None = None, yaw_joint: str | None = None,
                    grasp_joint: str | None = None, tip_frame: str | None = None,
-                   radius_m: float = ToolGeometry.shaft_radius_m) -> ToolKind:
+                   radius_m: float = ToolGeometry.shaft_radius_m,
+                   package_dirs: Sequence[Path] = ()) -> ToolKind:
     """The tool of a scenario's own URDF (``arms.<name>.tool_urdf``), in the app's tool
-    layout (:func:`app.model.urdf.read_tool`); its capsules have radius ``radius_m``.
+    layout (:func:`app.model.urdf.read_tool`); its capsules have radius ``radius_m``,
+    its visual meshes are found in ``package_dirs`` (then its folder).
 
     Raises:
         ModelError: one line naming the fault.
     """
     path = Path(path).resolve()
     return _urdf_tool_kind(path, _digest(path), pitch_joint, yaw_joint, grasp_joint,
-                           tip_frame, float(radius_m))
+                           tip_frame, float(radius_m),
+                           tuple(str(Path(d).resolve()) for d in package_dirs))
 
 
 @functools.lru_cache(maxsize=64)
 def _urdf_tool_kind(path: Path, digest: str, pitch: str | None, yaw: str | None,
-                    grasp: str | None, tip: str | None, radius_m: float) -> ToolKind:
-    tool = urdf_files.read_tool(path, pitch, yaw, grasp, tip)
+                    grasp: str | None, tip: str | None, radius_m: float,
+                    package_dirs: tuple[str, ...] = ()) -> ToolKind:
+    tool = urdf_files.read_tool(path, pitch, yaw, grasp, tip, [Path(d) for d in package_dirs])
     geometry = ToolGeometry(shaft_length_m=tool.shaft_length_m, shaft_radius_m=radius_m,
                             wrist_length_m=tool.wrist_length_m,
                             jaw_length_m=tool.jaw_length_m, jaw_radius_m=radius_m)
-    return ToolKind(str(path), str(path), geometry, xml=tool.xml, straight=not tool.wrist)
+    return ToolKind(str(path), str(path), geometry, xml=tool.xml, straight=not tool.wrist,
+                    visuals=tool.visuals)
 
 
 def arm_urdf_text(kind: RobotKind) -> str:

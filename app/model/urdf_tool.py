@@ -10,6 +10,7 @@ position only).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree
@@ -18,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.errors import ModelError
+from app.model.urdf_meshes import resolve_mesh
 from app.model.urdf_tree import (
     AXIS_TOL_M,
     MOVING,
@@ -41,6 +43,8 @@ class UrdfTool:
         shaft_length_m, wrist_length_m, jaw_length_m: base to pitch axis, pitch to yaw
             axis, yaw axis to tip, along the frames' z axes [m].
         wrist: the tool has pitch and yaw joints.
+        visuals: the file's visual meshes, placed on the app's tool frames
+            (:class:`ToolVisual`), for a viewer to draw instead of the capsules.
     """
 
     xml: str
@@ -48,6 +52,33 @@ class UrdfTool:
     wrist_length_m: float
     jaw_length_m: float
     wrist: bool
+    visuals: tuple[ToolVisual, ...] = ()
+
+
+@dataclass(frozen=True)
+class ToolVisual:
+    """One visual mesh of a tool URDF on the app's tool layout.
+
+    Attributes:
+        frame: the app frame it moves with: ``tool_base`` (the shaft), ``tool_wrist``
+            (after the pitch joint), ``tool_jaw`` (after the yaw joint) or
+            ``tool_jaw_a`` (the grasping jaw; a viewer mirrors it for the other jaw
+            when the file has a single one).
+        link: the tool file's link that carries it.
+        filename: the mesh reference as written in the file.
+        path: the mesh file on disk (:func:`app.model.urdf_meshes.resolve_mesh`), or
+            ``None`` when it is not found (then it cannot be drawn).
+        xyz_m, rpy_rad: its placement in ``frame``.
+        scale: the ``<mesh scale>`` factors.
+    """
+
+    frame: str
+    link: str
+    filename: str
+    path: str | None
+    xyz_m: tuple[float, float, float]
+    rpy_rad: tuple[float, float, float]
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 _LOCKED_WRIST_M = 0.002
@@ -55,9 +86,10 @@ _LOCKED_WRIST_M = 0.002
 
 
 def read_tool(path: Path, pitch: str | None, yaw: str | None, grasp: str | None,
-              tip: str | None) -> UrdfTool:
+              tip: str | None, package_dirs: Sequence[Path] = ()) -> UrdfTool:
     """Read a tool URDF whose root link mounts on the flange (shaft along its z axis).
 
+    ``package_dirs`` resolve its ``package://`` meshes (then its own folder).
     ``pitch``, ``yaw``, ``grasp`` name its joints (default: ``tool_pitch``, ``tool_yaw``,
     ``tool_grasp`` when the file has them); ``tip`` its tip link (default ``tool_tip``
     when present, else the last link).  A tool without pitch and yaw is straight (RCM
@@ -177,7 +209,49 @@ def read_tool(path: Path, pitch: str | None, yaw: str | None, grasp: str | None,
         yaw=_origin(M_yaw), yaw_axis=yaw_axis, yaw_limit=_limit_xml(lim(y)),
         grasp=_origin(M_grasp), grasp_axis=grasp_axis, grasp_limit=_limit_xml(lim(g)),
         tip=_origin(M_tip))
-    return UrdfTool(xml, shaft, wrist, jaw, p is not None)
+    frames = {0: "tool_base", **{jid[n]: f for n, f in ((p, "tool_wrist"), (y, "tool_jaw"),
+                                                        (g, "tool_jaw_a")) if n is not None}}
+    visuals = _visuals(root, model, frames, path.parent, package_dirs)
+    return UrdfTool(xml, shaft, wrist, jaw, p is not None, visuals)
+
+
+def _three(text: str | None, default: tuple[float, float, float]) -> tuple[float, float, float]:
+    try:
+        v = tuple(float(x) for x in (text or "").split())
+    except ValueError:
+        return default
+    return (v[0], v[1], v[2]) if len(v) == 3 else default
+
+
+def _visuals(root: ElementTree.Element, model: pin.Model, frames: dict[int, str],
+             folder: Path, package_dirs: Sequence[Path]) -> tuple[ToolVisual, ...]:
+    """The file's ``<visual>`` meshes on the app frames ``frames`` (by the joint the
+    link moves with), placed as at every joint's 0."""
+    out = []
+    for link in root.findall("link"):
+        name = link.get("name", "")
+        if not model.existFrame(name, pin.FrameType.BODY):
+            continue
+        f = model.frames[model.getFrameId(name, pin.FrameType.BODY)]
+        for visual in link.findall("visual"):
+            mesh = visual.find("geometry/mesh")
+            if mesh is None:
+                continue
+            origin = visual.find("origin")
+            M = pin.SE3(pin.rpy.rpyToMatrix(*_three(
+                origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0))),
+                np.asarray(_three(origin.get("xyz") if origin is not None else None,
+                                  (0.0, 0.0, 0.0))))
+            T = f.placement * M
+            filename = mesh.get("filename", "")
+            found = resolve_mesh(filename, folder, package_dirs)
+            xyz = tuple(float(x) for x in T.translation)
+            rpy = tuple(float(x) for x in pin.rpy.matrixToRpy(T.rotation))
+            out.append(ToolVisual(frames.get(int(f.parentJoint), "tool_base"), name, filename,
+                                  None if found is None else str(found),
+                                  (xyz[0], xyz[1], xyz[2]), (rpy[0], rpy[1], rpy[2]),
+                                  _three(mesh.get("scale"), (1.0, 1.0, 1.0))))
+    return tuple(out)
 
 
 def _origin(M: pin.SE3) -> str:

@@ -42,4 +42,4 @@ def tool_of(spec: ArmSpec) -> ToolKind:
     radius = ToolGeometry.shaft_radius_m if spec.tool_radius_m is None else spec.tool_radius_m
     return urdf_tool_kind(Path(spec.tool_urdf_path), spec.tool_pitch_joint,
                           spec.tool_yaw_joint, spec.tool_grasp_joint, spec.tool_tip_frame,
-                          radius)
+                          radius, spec.package_paths or ())
