@@ -606,6 +606,34 @@ def test_a_start_blocked_by_a_joint_limit_names_the_joint_and_by_how_much(
         r"got trocar_m=\(-0\.05, 0\.0, 0\.0\)", message), message
 
 
+def test_the_default_ready_posture_starts_inside_the_insertion_range(tmp_path: Path) -> None:
+    """z1 without mount keys: from the tool-down ready posture the start search ends
+    with the trocar on the shaft inside [shaft_trocar_min_m, shaft_trocar_max_m]; with
+    the former defaults (the tool along link06's z, the middle of the joint ranges as
+    the seed) it ended on the flipped branch (the tool coming up through the trocar),
+    which is refused in one line."""
+    from app.limits.insertion import trocar_arc_length
+
+    path = write_scenario(tmp_path, {"left": erd_arm(Z1, [-0.5, 0.0, -0.25])},
+                          tasks="collision_avoidance = true")
+    scenario = load_scenario(path)
+    scene = build_scene(scenario)
+    state = ArmState(scene.arms[0])
+    state.update(scene.q0[0])
+    sigma = trocar_arc_length(state, np.array([-0.05, 0.0, 0.0]))
+    tasks = scenario.tasks
+    assert tasks.shaft_trocar_min_m <= sigma <= tasks.shaft_trocar_max_m
+    assert state.shaft_axis[2] < -0.5  # down through the trocar
+    middle = read_arm(robots_dir() / Z1, None).middle_rad
+    with pytest.raises(ScenarioError) as info:
+        build_scene(load_scenario(path, [f"arms.left.ready_rad={list(middle)}",
+                                         'arms.left.mount_frame="link06"']))
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(
+        f"{path}: arms.left.target: the start target needs the trocar "), message
+    assert "outside the insertion range [0.03, 0.27] m" in message, message
+
+
 def test_continuous_joints_turn_past_pi_in_the_start_search(tmp_path: Path) -> None:
     """A start with the continuous joint 7 at 3.5 rad (= -2.78), the seed at 2.9: the
     search turns it through pi (its +-pi bound stopped it there before) and wraps it."""
