@@ -21,7 +21,7 @@ from app.devtools.wire_client import WireClient
 from app.resources import scenario_dir
 from app.scenario.viewing import CameraView, project
 from app.web import LiveApp
-from app.web.scene import OBSTACLE_GIZMO_SCALE_M, TARGET_GIZMO_SCALE_M
+from app.web.scene import IDLE_GIZMO_FACTOR, OBSTACLE_GIZMO_SCALE_M, TARGET_GIZMO_SCALE_M
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
 from tests.test_web_browser import CHROMIUM, TIMEOUT_MS, require_chromium
@@ -142,7 +142,9 @@ def test_drag_sphere_and_target_and_type_a_distance() -> None:
         # 1. The sphere's gizmo, with both tools nearby: the sphere moves, no target does.
         targets0 = [a.T_world_target.translation.copy() for a in snap.arms]
         ball0 = snap.obstacle_centres_m[0].copy()
-        start = pixel(page, app, arrow_point(ball0, np.eye(3), 2, OBSTACLE_GIZMO_SCALE_M))
+        # (drawn smaller while every handle is active: the targets are the handles in use)
+        start = pixel(page, app, arrow_point(ball0, np.eye(3), 2,
+                                             OBSTACLE_GIZMO_SCALE_M * IDLE_GIZMO_FACTOR))
         drag(page, start, (0.0, -40.0))
         assert poll_until(lambda: np.linalg.norm(loop.snapshot.obstacle_centres_m[0] - ball0)
                           > 2e-3, BAIL_OUT_S), "the sphere did not move"

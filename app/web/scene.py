@@ -43,6 +43,7 @@ from collections.abc import Callable, Coroutine
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 import viser
 
 from app.colours import arm_colour
@@ -63,6 +64,7 @@ from app.scenario.trajectory import rotation_from_rpy
 from app.scenario.viewing import obstacle_extent_m
 from app.web import meshes
 from app.web.access import OperatorRoles
+from app.web.declutter import Label
 from app.web.scene_arms import (
     GOAL_SHOWN_M,
     JOINT_EPS_RAD,
@@ -96,6 +98,17 @@ WALL_NODE = "/body/abdominal_wall"
 OBSTACLE_GIZMO_SCALE_M = 0.018
 """Arrow length of an obstacle gizmo [m]."""
 OBSTACLE_GIZMO_LIFT_M = 0.0
+IDLE_GIZMO_FACTOR = 0.6
+"""With Active handle "all", an obstacle's gizmo is drawn this much smaller ...
+(the instruments' targets are the handles in use; an obstacle's is full size once it
+is the active handle)."""
+IDLE_GIZMO_OPACITY = 0.4
+"""... and this opaque."""
+GIZMO_OPACITY = 0.95
+TARGET_LABEL_Z_M = -0.006
+"""A target's label below its gizmo's centre, in the gizmo's frame [m]."""
+TROCAR_LABEL_Z_M = 0.012
+"""A trocar's label above the trocar [m]."""
 MOTION_SCALES = {"1:1": 1.0, "1:2": 2.0, "1:3": 3.0, "1:5": 5.0}
 """Motion scaling: hand (gizmo) motion : tip-target motion."""
 LABEL_RGB = (30, 30, 30)
@@ -146,8 +159,11 @@ class SceneView:
         self.on_visibility: list[Callable[[], None]] = []
         """Called whenever the scene has sent every page the visibility of its handles
         (a build, the Active handle): per-page overrides are sent again
-        (:class:`app.web.near_camera.NearCameraGuard`)."""
+        (:class:`app.web.declutter.PageDeclutter`)."""
         self._untracked: set[int] = set()
+        self._trocars: list[np.ndarray] = []
+        self._obstacle_labels: list[tuple[str, str, float]] = []
+        """Per obstacle: its label's node, text and offset below its centre [m]."""
         """Arms whose target no task tracks (an endoscope holder steered by the
         field-of-view task): their gizmo would move nothing, so none is shown."""
         self.on_frame: list[Callable[[Snapshot], int]] = []
@@ -175,6 +191,7 @@ class SceneView:
                            if isinstance(t.spec, CameraTarget)}
         sc = self.server.scene
         trocars = [np.asarray(a.trocar_m, float) for a in scene.scenario.arms]
+        self._trocars = trocars
         base_z = min(float(a.T_world_base.translation[2]) for a in scene.arms)
         self._keep(sc.add_grid("/floor", 2.4, 1.6, cell_size=0.1, section_size=0.5,
                                position=(0.0, 0.0, base_z), shadow_opacity=0.2))
@@ -209,7 +226,8 @@ class SceneView:
             position=T.translation, visible=i not in self._untracked)
         self._keep(gizmo)
         self._keep(self.server.scene.add_label(
-            f"/{arm.name}/target/label", f"{arm.name} target", position=(0.0, 0.0, -0.006),
+            f"/{arm.name}/target/label", f"{arm.name} target",
+            position=(0.0, 0.0, TARGET_LABEL_Z_M),
             anchor="top-center", font_screen_scale=0.75))
         # The arm's colour at the gizmo's centre, like the accent at its tool tip.
         self._keep(self.server.scene.add_icosphere(
@@ -277,6 +295,7 @@ class SceneView:
     def _build_obstacles(self, scene: Scene, snap: Snapshot) -> None:
         sc = self.server.scene
         self._moving_obstacles, self._obstacle_turns = [], []
+        self._obstacle_labels = []
         for k, spec in enumerate(scene.scenario.obstacles):
             centre = snap.obstacle_centres_m[k]
             R = (snap.obstacle_rotations[k] if k < len(snap.obstacle_rotations)
@@ -284,9 +303,9 @@ class SceneView:
             wxyz = wxyz_of(R)
             sphere = spec.shape == "sphere"
             gizmo = sc.add_transform_controls(
-                f"/obstacles/{spec.name}", scale=OBSTACLE_GIZMO_SCALE_M, line_width=3.0,
-                disable_rotations=sphere, disable_sliders=True,
-                depth_test=False, opacity=0.95, position=centre,
+                f"/obstacles/{spec.name}", scale=OBSTACLE_GIZMO_SCALE_M * IDLE_GIZMO_FACTOR,
+                line_width=3.0, disable_rotations=sphere, disable_sliders=True,
+                depth_test=False, opacity=IDLE_GIZMO_OPACITY, position=centre,
                 wxyz=IDENTITY_WXYZ if sphere else wxyz)
             self._keep(gizmo)
             self._gizmos.append(gizmo)
@@ -304,9 +323,11 @@ class SceneView:
                                                   side="double", cast_shadow=False,
                                                   receive_shadow=False))
             self._keep(node)
+            below = -obstacle_extent_m(spec) - 0.003
             self._keep(sc.add_label(f"{name}/label", f"obstacle {spec.name}",
-                                    position=(0.0, 0.0, -obstacle_extent_m(spec) - 0.003),
+                                    position=(0.0, 0.0, below),
                                     anchor="top-center", font_screen_scale=0.75))
+            self._obstacle_labels.append((f"{name}/label", f"obstacle {spec.name}", below))
             self._spheres.append(node)
             self._sphere_last.append(np.concatenate([centre, wxyz]))
             self._moving_obstacles.append(spec.motion != "static")
@@ -367,7 +388,12 @@ class SceneView:
         for i, a in enumerate(self._arms):
             a.target.visible = i not in self._untracked and name in ("all", a.arm.name)
         for g in self._gizmos:
-            g.visible = name in ("all", g.name.rsplit("/", 1)[-1])
+            mine = name == g.name.rsplit("/", 1)[-1]
+            g.visible = name == "all" or mine
+            # The obstacles' handles are secondary: smaller and faded beside the
+            # instruments' targets, full size once chosen.
+            g.scale = OBSTACLE_GIZMO_SCALE_M * (1.0 if mine else IDLE_GIZMO_FACTOR)
+            g.opacity = GIZMO_OPACITY if mine else IDLE_GIZMO_OPACITY
         self._visibility_sent()
 
     def _visibility_sent(self) -> None:
@@ -378,6 +404,37 @@ class SceneView:
         """The arms a user steers with a gizmo (all but those whose target no task
         tracks)."""
         return [a.arm.name for i, a in enumerate(self._arms) if i not in self._untracked]
+
+    def labels(self) -> list[Label]:
+        """The labels of the nearest pair's distance and the targets (first), trocars
+        and obstacles where they are drawn,
+        for the per-page layout (:class:`app.web.declutter.PageDeclutter`)."""
+        out = []
+        pairs = self._pairs
+        if pairs is not None and pairs.label_text:
+            out.append(Label("/collision/label", pairs.label_at, pairs.label_text,
+                             "bottom-center", 0, True))
+        for i, a in enumerate(self._arms):
+            name = a.arm.name
+            pos, wxyz = self._valid.get(a.target.name, (None, None))
+            if pos is not None and wxyz is not None:
+                R = pin.Quaternion(float(wxyz[0]), float(wxyz[1]), float(wxyz[2]),
+                                   float(wxyz[3])).toRotationMatrix()
+                out.append(Label(f"/{name}/target/label", pos + TARGET_LABEL_Z_M * R[:, 2],
+                                 f"{name} target", "top-center", 0,
+                                 i not in self._untracked and self.active in ("all", name)))
+            if i < len(self._trocars):
+                out.append(Label(f"/{name}/trocar/label",
+                                 self._trocars[i] + np.array([0.0, 0.0, TROCAR_LABEL_Z_M]),
+                                 f"{name} trocar", "bottom-center", 1, True))
+        for k, (node, text, below) in enumerate(self._obstacle_labels):
+            if k < len(self._sphere_last):
+                last = self._sphere_last[k]
+                R = pin.Quaternion(*(float(v) for v in last[3:])).toRotationMatrix() \
+                    if self._obstacle_turns[k] else np.eye(3)
+                out.append(Label(node, last[:3] + below * R[:, 2], text, "top-center", 2,
+                                 True))
+        return out
 
     def handles(self) -> list[tuple[str, np.ndarray, bool]]:
         """Every gizmo: its node name, its position [m] and whether it is shown."""

@@ -39,6 +39,8 @@ class PairDrawing:
                                         anchor="bottom-center", font_screen_scale=0.9))
         self._state: tuple[int, bytes] = (-1, b"")
         self._label_text = ""
+        self.label_at = np.zeros(3)
+        """Where the distance label is drawn [m] (meaningful while it has a text)."""
 
     def update(self, snap: Snapshot) -> int:
         """Draw ``snap``'s active pairs; node properties written."""
@@ -64,6 +66,11 @@ class PairDrawing:
         self._state = key
         return writes
 
+    @property
+    def label_text(self) -> str:
+        """The distance label's text, empty while it is hidden."""
+        return self._label_text
+
     def _update_label(self, snap: Snapshot, active: list[int]) -> int:
         """The nearest active pair's distance [mm] at the middle of its segment."""
         label = self._label
@@ -77,6 +84,7 @@ class PairDrawing:
         text = f"{snap.pairs.distance_m[k] * 1e3:.1f} mm"
         mid = 0.5 * (snap.pairs.p_a[k] + snap.pairs.p_b[k])
         label.position = mid
+        self.label_at = mid
         writes = 1
         if text != self._label_text:
             if not self._label_text:

@@ -41,7 +41,7 @@ from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
 from app.web import meshes
 from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
-from app.web.near_camera import NearCameraGuard
+from app.web.declutter import PageDeclutter
 from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
@@ -131,7 +131,7 @@ class LiveApp:
         self.publisher: ScenePublisher | None = None
         self.sessions: SessionControls | None = None
         self.camera: CameraDirector | None = None
-        self.guard: NearCameraGuard | None = None
+        self.declutter: PageDeclutter | None = None
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -184,11 +184,12 @@ class LiveApp:
             self.view = SceneView(server, self.slot, self.roles)
             self.view.on_build.append(self.camera.build)
             self.view.on_frame.append(self.camera.update)
-            self.guard = NearCameraGuard(server, (self.view.handles, self.camera.handles))
-            self.view.on_visibility.append(self.guard.invalidate)
-            self.camera.on_visibility.append(self.guard.invalidate)
-            guard = self.guard
-            self.view.on_frame.append(lambda _snap: guard.update())
+            declutter = self.declutter = PageDeclutter(
+                server, (self.view.handles, self.camera.handles),
+                (self.view.labels, self.camera.labels))
+            self.view.on_visibility.append(declutter.invalidate)
+            self.camera.on_visibility.append(declutter.invalidate)
+            self.view.on_frame.append(lambda _snap: declutter.update())
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
                                self.view.set_capsules_visible, self.scenario_path, self.roles,
                                self.view, self.camera)

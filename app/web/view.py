@@ -36,6 +36,7 @@ from app.scenario.viewing import (
     frame_site_above,
     tool_direction,
 )
+from app.web.declutter import Label
 from app.web.page import (
     HEARTBEAT_PERIOD_S,
     NOTICE_SEEN_KEY,
@@ -168,9 +169,20 @@ class CameraDirector:
         for cb in self.on_visibility:
             cb()
 
+    def labels(self) -> list[Label]:
+        """The frustum's label, placed after the scene's own (:mod:`app.web.declutter`)."""
+        frustum = self._frustum
+        if frustum is None:
+            return []
+        w, x, y, z = (float(v) for v in frustum.wxyz)
+        R = pin.Quaternion(w, x, y, z).toRotationMatrix()
+        return [Label(f"{FRUSTUM_NODE}/label",
+                      np.asarray(frustum.position, float) + FRUSTUM_SCALE_M * R[:, 2],
+                      FRUSTUM_LABEL, "bottom-center", 3, True)]
+
     def handles(self) -> list[tuple[str, np.ndarray, bool]]:
         """The frustum (with its label), which sits at the lens: hidden on a page whose
-        camera is there (:class:`app.web.near_camera.NearCameraGuard`)."""
+        camera is there (:class:`app.web.declutter.PageDeclutter`)."""
         frustum = self._frustum
         if frustum is None:
             return []
