@@ -114,6 +114,24 @@ def _transition_gains_into(dist_m: np.ndarray, pair_on: np.ndarray, member: np.n
                 min_margin[i] = min(min_margin[i], dist_m[p] - safety_m[p])
 
 
+@njit(cache=True)
+def _tool_frames(R: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, q: np.ndarray,
+                 col0: np.ndarray, ncol: np.ndarray, R_links: np.ndarray, o_links: np.ndarray,
+                 R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarray,
+                 q_driven: np.ndarray) -> None:
+    """The stacked kinematics' tool links (``3 i + {shaft, wrist, jaw}``), shaft frames
+    and Jacobians, and the driven joints of every arm in the stacked ``dq``'s order."""
+    for i in range(R.shape[0]):
+        for f in range(3):
+            R_links[3 * i + f] = R[i, f]
+            o_links[3 * i + f] = p[i, f]
+        R_shaft[i] = R[i, SHAFT]
+        p_shaft[i] = p[i, SHAFT]
+        J_shaft[i] = J_lwa[i, SHAFT]
+        for j in range(ncol[i]):
+            q_driven[col0[i] + j] = q[i, j]
+
+
 class Configuration:
     """Kinematics, tip-pose rows, manipulability and collision pairs of all arms.
 
@@ -244,15 +262,10 @@ class Configuration:
             st.read(qa)
         # The shaft, wrist and jaw frames are links 3 i + {0, 1, 2}: the capsules, the
         # shaft rows (RCM, insertion) and the pairs' rows all take them from here.
-        k = self.n_arms
-        self.R_links = kin.R[:, :3].reshape(3 * k, 3, 3).copy()
-        self.o_links = kin.p[:, :3].reshape(3 * k, 3).copy()
+        _tool_frames(kin.R, kin.p, kin.J_lwa, q_stack, self.columns.col0, self.columns.ncol,
+                     self.R_links, self.o_links, self.R_shaft, self.p_shaft_m, self.J_shaft,
+                     self.q_driven)
         self._capsule_layout.place(self.R_links, self.o_links)
-        self.R_shaft = kin.R[:, SHAFT].copy()
-        self.p_shaft_m = kin.p[:, SHAFT].copy()
-        self.J_shaft = kin.J_lwa[:, SHAFT].copy()
-        self.q_driven = np.concatenate([qa[:a.n_driven]
-                                        for qa, a in zip(q_copies, self.arms, strict=True)])
         self.q_m = q
 
     def update_pairs(self, obstacles: list[ObstacleSample],
