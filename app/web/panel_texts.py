@@ -50,7 +50,7 @@ def status_html(status: Status, beat: int) -> str:
     colour = STATUS_COLOURS[status.level]
     return (f'<div id="hqp-status" data-state="{status.state}" data-beat="{beat}" '
             f'style="padding:6px 10px;border-radius:6px;background:{colour};color:white;'
-            f"font-size:0.9em;height:{STATUS_HEIGHT_EM}em;box-sizing:border-box;"
+            f"font-size:max(12px,0.9em);height:{STATUS_HEIGHT_EM}em;box-sizing:border-box;"
             f"overflow:hidden;display:-webkit-box;-webkit-line-clamp:3;"
             f'-webkit-box-orient:vertical;line-height:1.25em" '
             f'title="{html.escape(status.text)}">'
