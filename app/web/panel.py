@@ -71,6 +71,7 @@ from app.web.panel_texts import (
     status_html,
 )
 from app.web.panel_tools import ENTRY_DIGITS_DEG, ENTRY_DIGITS_MM, ENTRY_TOL, ToolsTab
+from app.web.pip import ScopePicture
 from app.web.scene import SceneView
 from app.web.status import Status
 from app.web.view import HEARTBEAT_PERIOD_S, PAGE_TITLE, CameraDirector
@@ -115,6 +116,8 @@ class Panel:
         self._beat = 0
         self._beat_t = 0.0
         self._status_now = Status("info", "Starting ...", "loading")
+        self.pip: ScopePicture | None = None
+        """The endoscope's picture in the pages' corner (set by the server)."""
         self.clients = ClientControls(server, slot, self.roles)
         """Each client's own "Your control" folder."""
         gui = server.gui
@@ -187,6 +190,10 @@ class Panel:
         self._frustum = gui.add_checkbox("Show endoscope frustum", False,
                                          hint="the pyramid the Endoscope view sees")
         self._frustum.on_update(self._frustum_changed)
+        self._pip = gui.add_checkbox("Endoscope picture", False,
+                                     hint="a live picture from the endoscope in the "
+                                          "canvas' lower left corner")
+        self._pip.on_update(self._pip_changed)
         self._along_folder = gui.add_folder("Along a tool")
         self._along: Any = None
         gui.add_markdown(VIEW_HELP)
@@ -214,6 +221,8 @@ class Panel:
             self._along.on_click(self._along_click)
         if self.camera is not None:  # built before the panel is configured
             assign(self._frustum, self.camera.frustum_visible)
+        if self.pip is not None:
+            assign(self._pip, self.pip.enabled)
         s = scenario_settings(scene.scenario)
         self._valid_settings = s
         self._show_settings(s)
@@ -343,6 +352,11 @@ class Panel:
         if event.client_id is None or self.camera is None:
             return
         self.camera.show_frustum(bool(self._frustum.value))
+
+    async def _pip_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None or self.pip is None:
+            return
+        self.pip.set_enabled(bool(self._pip.value))
 
     async def _along_click(self, event: viser.GuiEvent[Any]) -> None:
         if self.camera is not None and self._along is not None:

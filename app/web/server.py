@@ -44,12 +44,13 @@ from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
 from app.web.declutter import PageDeclutter
 from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
+from app.web.pip import ScopePicture
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
 from app.web.session_controls import SessionControls
 from app.web.status import Status
 from app.web.stop_signals import StopRequested, StopSignals
-from app.web.view import CameraDirector
+from app.web.view import CameraDirector, frustum_shown_by_default
 
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
@@ -132,6 +133,7 @@ class LiveApp:
         self.sessions: SessionControls | None = None
         self.camera: CameraDirector | None = None
         self.declutter: PageDeclutter | None = None
+        self.pip: ScopePicture | None = None
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -190,11 +192,16 @@ class LiveApp:
             self.view.on_visibility.append(declutter.invalidate)
             self.camera.on_visibility.append(declutter.invalidate)
             self.view.on_frame.append(lambda _snap: declutter.update())
+            pip = self.pip = ScopePicture(server, self.camera.scene_and_snapshot)
+            self.view.on_build.append(
+                lambda snap: pip.set_enabled(frustum_shown_by_default(snap.scene)))
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
                                self.view.set_capsules_visible, self.scenario_path, self.roles,
                                self.view, self.camera)
+            self.panel.pip = pip
             panel, roles, camera = self.panel, self.roles, self.camera
             server.on_client_connect(panel.add_client_controls)
+            server.on_client_connect(pip.on_connect)
             server.on_client_connect(camera.on_connect)
 
             def _gone(client: viser.ClientHandle) -> None:

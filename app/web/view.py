@@ -169,6 +169,11 @@ class CameraDirector:
         for cb in self.on_visibility:
             cb()
 
+    def scene_and_snapshot(self) -> tuple[Scene, Snapshot] | None:
+        """The running scene and the newest snapshot drawn (``None`` before a build)."""
+        scene, snap = self._scene, self._snap
+        return None if scene is None or snap is None else (scene, snap)
+
     def labels(self) -> list[Label]:
         """The frustum's label, placed after the scene's own (:mod:`app.web.declutter`)."""
         frustum = self._frustum
