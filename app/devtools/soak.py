@@ -188,16 +188,19 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         # Phase 1: one idle client (the reference rate).
         baseline_s = min(BASELINE_MAX_S, BASELINE_FRACTION * config.duration_s)
 
-        def cpu_mark() -> tuple[float, float, float]:
-            return time.monotonic(), cpu_s(report.control_pid), cpu_s(os.getpid())
+        def cpu_mark() -> tuple[float, float, float, float]:
+            return (time.monotonic(), cpu_s(report.control_pid), cpu_s(os.getpid()),
+                    cpu_s(report.clients_pid))
 
-        def cpu_use(start: tuple[float, float, float], samples: list[tuple[float, int]]
-                    ) -> tuple[float, float]:
-            """(control CPU per cycle [ms], server CPU per wall second) since ``start``."""
+        def cpu_use(start: tuple[float, float, float, float], samples: list[tuple[float, int]]
+                    ) -> tuple[float, float, float]:
+            """(control CPU per cycle [ms], server and clients' CPU per wall second)
+            since ``start``."""
             now = cpu_mark()
             cycles = samples[-1][1] - samples[0][1] if len(samples) > 1 else 0
             per_cycle = (now[1] - start[1]) * 1e3 / cycles if cycles > 0 else math.nan
-            return per_cycle, (now[2] - start[2]) / max(now[0] - start[0], 1e-9)
+            wall = max(now[0] - start[0], 1e-9)
+            return per_cycle, (now[2] - start[2]) / wall, (now[3] - start[3]) / wall
 
         base: list[tuple[float, int]] = []
         where = "in their own process" if config.clients_process else "in the server's process"
@@ -225,6 +228,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         loaded_use = cpu_use(cpu_loaded, loaded)
         report.control_cpu_ms_per_cycle = (idle_use[0], loaded_use[0])
         report.server_cpu_cores = (idle_use[1], loaded_use[1])
+        report.clients_cpu_cores = (idle_use[2], loaded_use[2])
         rates = rates_of(loaded)
         if rates:
             report.rate_mean_hz = float(np.mean(rates))

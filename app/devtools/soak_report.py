@@ -146,6 +146,10 @@ class SoakReport:
     """CPU time of the server process (viser, the publisher, and the simulated clients
     when they run in it) per wall second, (idle, loaded) [cores]; with the loop in a
     thread it includes the loop."""
+    clients_cpu_cores: tuple[float, float] = (math.nan, math.nan)
+    """CPU time of the clients' process per wall second, (idle, loaded) [cores] (the
+    server's own figure with ``clients_process=False``): near a whole core, the
+    clients read the scene slower than it is sent."""
     steal_mean: float = math.nan
     """The host's steal share of the machine's CPU time over the loaded phase."""
     free_drags: int = 0
@@ -284,7 +288,9 @@ class SoakReport:
             "cpu": {"control_ms_per_cycle": {"idle": self.control_cpu_ms_per_cycle[0],
                                              "loaded": self.control_cpu_ms_per_cycle[1]},
                     "server_cores": {"idle": self.server_cpu_cores[0],
-                                     "loaded": self.server_cpu_cores[1]}},
+                                     "loaded": self.server_cpu_cores[1]},
+                    "clients_cores": {"idle": self.clients_cpu_cores[0],
+                                      "loaded": self.clients_cpu_cores[1]}},
             "problems": list(self.problems),
         }
         return _json_safe(out)
@@ -352,7 +358,9 @@ class SoakReport:
                    f"{self.load_average[0]:.2f} -> {self.load_average[1]:.2f} (1 min)")
         (ci, cl), (si, sl) = self.control_cpu_ms_per_cycle, self.server_cpu_cores
         out.append(f"CPU: control process {ci:.3f} ms a cycle with one idle client, {cl:.3f} "
-                   f"loaded; server process {si:.2f} / {sl:.2f} of a core")
+                   f"loaded; server process {si:.2f} / {sl:.2f} of a core"
+                   + (f", clients' process {self.clients_cpu_cores[0]:.2f} / "
+                      f"{self.clients_cpu_cores[1]:.2f}" if c.clients_process else ""))
         for p in self.problems:
             out.append(f"problem: {p}")
         out.append("result: PASS, all invariants held" if self.ok else "result: FAIL")
