@@ -214,6 +214,7 @@ class Panel:
         self.tools.snap = snap
         steered = self.view.steered_arms() if self.view is not None else arm_names
         self.tools.configure(steered or arm_names, [o.name for o in sc.obstacles])
+        self.tools.show_frame()
         if self._along is not None:
             self._along.remove()
         with self._along_folder:
@@ -345,8 +346,12 @@ class Panel:
         return on_grasp
 
     async def _view_click(self, event: viser.GuiEvent[Any]) -> None:
+        name = str(self._views.value).lower()
         if self.camera is not None:
-            self.camera.go(event.client, str(self._views.value).lower())
+            self.camera.go(event.client, name)
+        if name == "endoscope" and self.roles.may_move_shared(event.client_id):
+            # Moving in what the endoscope shows: the gizmos take the camera's axes.
+            self.tools.use_frame("camera")
 
     async def _frustum_changed(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None or self.camera is None:

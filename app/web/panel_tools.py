@@ -15,7 +15,7 @@ from app.runtime.snapshot import Snapshot
 from app.scenario.trajectory import rotation_from_rpy
 from app.web.access import OperatorRoles
 from app.web.panel_common import assign, rotation_of_wxyz, rpy_of_wxyz
-from app.web.scene import MOTION_SCALES, SceneView
+from app.web.scene import GIZMO_FRAMES, MOTION_SCALES, SceneView
 
 ENTRY_DIGITS_MM = 2
 """Decimals of the target position fields [mm]."""
@@ -59,6 +59,10 @@ class ToolsTab:
                                         hint="only this gizmo is shown and can be grabbed")
         self._scale = gui.add_dropdown("Motion scale", tuple(MOTION_SCALES), initial_value="1:1",
                                        hint="hand : tip motion of every tool gizmo")
+        self._frame = gui.add_dropdown("Gizmo frame", GIZMO_FRAMES, initial_value="tool",
+                                       hint="the axes of the target gizmos: the tool's, the "
+                                            "world's or the endoscope camera's (chosen by "
+                                            "the Endoscope view)")
         self._clutch_folder = gui.add_folder("Clutch (engaged: the gizmo moves the target)")
         self._clutches: list[Any] = []
         with gui.add_folder("Target of a tool"):
@@ -75,6 +79,7 @@ class ToolsTab:
             self._entry_rpy.precision = ENTRY_DIGITS_DEG
             self._entry = form
         self._active.on_update(self._active_changed)
+        self._frame.on_update(self._frame_changed)
         self._scale.on_update(self._scale_changed)
         self._tool.on_update(self._tool_changed)
         self._recover.on_click(self._recover_click)
@@ -107,6 +112,28 @@ class ToolsTab:
         if event.client_id is None or self.view is None:
             return
         self.view.set_active(str(self._active.value))
+
+    async def _frame_changed(self, event: viser.GuiEvent[Any]) -> None:
+        if event.client_id is None or self.view is None:
+            return
+        frame = str(self._frame.value)
+        if frame not in GIZMO_FRAMES or not self.roles.may_move_shared(event.client_id):
+            assign(self._frame, self.view.gizmo_frame)
+            return
+        self.view.set_gizmo_frame(frame)
+
+    def use_frame(self, frame: str) -> None:
+        """Draw the target gizmos in ``frame`` and show it (the Endoscope view chooses
+        the camera's)."""
+        if self.view is None or frame not in GIZMO_FRAMES:
+            return
+        self.view.set_gizmo_frame(frame)
+        assign(self._frame, frame)
+
+    def show_frame(self) -> None:
+        """Show the frame the gizmos are drawn in."""
+        if self.view is not None:
+            assign(self._frame, self.view.gizmo_frame)
 
     async def _scale_changed(self, event: viser.GuiEvent[Any]) -> None:
         if event.client_id is None or self.view is None:

@@ -61,7 +61,7 @@ from app.runtime.teleop import scaled_target
 from app.scenario.scene import Scene
 from app.scenario.spec import CameraTarget
 from app.scenario.trajectory import rotation_from_rpy
-from app.scenario.viewing import obstacle_extent_m
+from app.scenario.viewing import endoscope_camera, obstacle_extent_m
 from app.web import meshes
 from app.web.access import OperatorRoles
 from app.web.declutter import Label
@@ -109,6 +109,10 @@ TARGET_LABEL_Z_M = -0.006
 """A target's label below its gizmo's centre, in the gizmo's frame [m]."""
 TROCAR_LABEL_Z_M = 0.012
 """A trocar's label above the trocar [m]."""
+GIZMO_FRAMES = ("tool", "world", "camera")
+"""The frames a target gizmo's arrows and rings can be drawn in: the target's own
+(``tool``), the world's, or the endoscope camera's (a drag to the right of the
+endoscope picture moves the target to the right in it)."""
 MOTION_SCALES = {"1:1": 1.0, "1:2": 2.0, "1:3": 3.0, "1:5": 5.0}
 """Motion scaling: hand (gizmo) motion : tip-target motion."""
 LABEL_RGB = (30, 30, 30)
@@ -166,6 +170,13 @@ class SceneView:
         """Per obstacle: its label's node, text and offset below its centre [m]."""
         """Arms whose target no task tracks (an endoscope holder steered by the
         field-of-view task): their gizmo would move nothing, so none is shown."""
+        self.gizmo_frame = "tool"
+        """The frame of the target gizmos (:data:`GIZMO_FRAMES`)."""
+        self._snap: Snapshot | None = None
+        self._frame_R: np.ndarray | None = None
+        """The camera rotation the gizmos were last turned to (``camera`` frame)."""
+        self._dragging: set[str] = set()
+        """Gizmos a page is dragging now (left as they are until the drag ends)."""
         self.on_frame: list[Callable[[Snapshot], int]] = []
         """Called every frame inside the publisher's ``atomic()``; each returns the node
         properties it wrote (the endoscope frustum follows a camera frame)."""
@@ -182,6 +193,8 @@ class SceneView:
         self._sphere_last, self._pairs = [], None
         self._valid = {}
         scene = snap.scene
+        self._snap = snap
+        self._dragging = set()
         self.roles.reset([a.name for a in scene.arms])
         self._targets = [(a.T_world_target.translation.copy(), wxyz_of(a.T_world_target.rotation))
                          for a in snap.arms]
@@ -222,7 +235,7 @@ class SceneView:
         T = snap.arms[i].T_world_target
         gizmo = self.server.scene.add_transform_controls(
             f"/{arm.name}/target", scale=TARGET_GIZMO_SCALE_M, line_width=3.0, depth_test=False,
-            disable_sliders=True, opacity=0.95, wxyz=wxyz_of(T.rotation),
+            disable_sliders=True, opacity=0.95, wxyz=self._frame_wxyz(wxyz_of(T.rotation)),
             position=T.translation, visible=i not in self._untracked)
         self._keep(gizmo)
         self._keep(self.server.scene.add_label(
@@ -233,7 +246,7 @@ class SceneView:
         self._keep(self.server.scene.add_icosphere(
             f"/{arm.name}/target/accent", radius=TARGET_ACCENT_RADIUS_M,
             color=arm_colour(i).rgb, opacity=0.8, subdivisions=2, cast_shadow=False))
-        self._remember(gizmo, T.translation, wxyz_of(T.rotation))
+        self._remember(gizmo, T.translation, self._frame_wxyz(wxyz_of(T.rotation)))
         slot, name = self.slot, arm.name
 
         @gizmo.on_update
@@ -241,13 +254,17 @@ class SceneView:
             if not self.roles.may_move_tool(i, event.client_id):
                 self._restore(gizmo)  # another client holds this tool, or no code yet
                 return
+            phase = getattr(event, "phase", "update")
+            if phase == "start":
+                self._dragging.add(gizmo.name)
             try:
                 shown = validate_pose(event.target.position, event.target.wxyz, trocar_m)
                 prev = self._valid.get(gizmo.name)
                 if i < len(self.clutch) and not self.clutch[i]:
                     pose = None  # clutch released: the gizmo moves alone
                 elif prev is None or i >= len(self._targets):
-                    pose = shown
+                    pose = shown if self.gizmo_frame == "tool" else validate_pose(
+                        shown.position_m, self._targets[i][1], trocar_m)
                 else:
                     pos, wxyz = scaled_target(self._targets[i], prev, (shown.position_m,
                                                                        shown.wxyz),
@@ -260,12 +277,68 @@ class SceneView:
             if pose is not None:
                 slot.set_target(i, pose)
                 self._targets[i] = (pose.position_m.copy(), pose.wxyz.copy())
+            if phase == "end":
+                self._dragging.discard(gizmo.name)
+                if self.gizmo_frame != "tool" and i < len(self._targets):
+                    # A ring turned the gizmo with the target: back to its frame.
+                    self._restore(gizmo, shown.position_m,
+                                  self._frame_wxyz(self._targets[i][1]))
+                    return
             if not np.allclose(shown.wxyz, event.target.wxyz, rtol=0.0, atol=UNIT_TOL):
                 self._restore(gizmo, shown.position_m, shown.wxyz)  # show it unit
             else:
                 self._remember(gizmo, shown.position_m, shown.wxyz)
 
         return gizmo
+
+    def camera_rotation(self) -> np.ndarray | None:
+        """The endoscope camera's rotation in the world (its optical axis +z), as the
+        *Endoscope* view and the corner picture have it."""
+        snap = self._snap
+        if snap is None:
+            return None
+        return np.asarray(endoscope_camera(snap.scene, snap)[0].rotation, float)
+
+    def _frame_wxyz(self, target_wxyz: np.ndarray) -> np.ndarray:
+        """The orientation a target gizmo is drawn with for a target of orientation
+        ``target_wxyz`` (:attr:`gizmo_frame`)."""
+        if self.gizmo_frame == "world":
+            return IDENTITY_WXYZ.copy()
+        if self.gizmo_frame == "camera":
+            R = self.camera_rotation()
+            if R is not None:
+                return wxyz_of(R)
+        return np.asarray(target_wxyz, float).copy()
+
+    def set_gizmo_frame(self, frame: str) -> None:
+        """Draw every target gizmo in ``frame`` (:data:`GIZMO_FRAMES`)."""
+        if frame not in GIZMO_FRAMES:
+            return
+        self.gizmo_frame = frame
+        self._frame_R = self.camera_rotation() if frame == "camera" else None
+        for i, a in enumerate(self._arms):
+            pos = self._valid.get(a.target.name, (None, None))[0]
+            if pos is not None and i < len(self._targets):
+                self._restore(a.target, pos, self._frame_wxyz(self._targets[i][1]))
+
+    def _follow_camera(self) -> int:
+        """In the ``camera`` frame, turn the gizmos with the endoscope (an arm holding it
+        moves it), except those being dragged; node properties written."""
+        if self.gizmo_frame != "camera":
+            return 0
+        R = self.camera_rotation()
+        if R is None or (self._frame_R is not None
+                         and float(np.abs(R - self._frame_R).max()) < 0.02):
+            return 0
+        self._frame_R = R
+        writes = 0
+        for i, a in enumerate(self._arms):
+            pos = self._valid.get(a.target.name, (None, None))[0]
+            if a.target.name in self._dragging or pos is None or i >= len(self._targets):
+                continue
+            self._restore(a.target, pos, self._frame_wxyz(self._targets[i][1]))
+            writes += 1
+        return writes
 
     def _remember(self, gizmo: viser.TransformControlsHandle, position: np.ndarray,
                   wxyz: np.ndarray) -> None:
@@ -459,7 +532,7 @@ class SceneView:
             return
         self.slot.set_target(arm, pose)
         self._targets[arm] = (pose.position_m.copy(), pose.wxyz.copy())
-        self._restore(self._arms[arm].target, pose.position_m, pose.wxyz)
+        self._restore(self._arms[arm].target, pose.position_m, self._frame_wxyz(pose.wxyz))
 
     def update(self, snap: Snapshot) -> int:
         """Draw ``snap``; returns the number of node properties written.
@@ -468,7 +541,8 @@ class SceneView:
         """
         if snap.epoch != self.epoch:
             self.build(snap)
-        writes = 0
+        self._snap = snap
+        writes = self._follow_camera()
         reset = snap.resets != self._resets
         self._resets = snap.resets
         for i, nodes in enumerate(self._arms):
@@ -507,12 +581,17 @@ class SceneView:
         scripted = nodes.moving_target and not a.user_target and not self.slot.has_target(i)
         if reset or scripted:
             wxyz = wxyz_of(a.T_world_target.rotation)
+            shown = self._frame_wxyz(wxyz)
             nodes.target.position = a.T_world_target.translation
-            nodes.target.wxyz = wxyz
-            self._remember(nodes.target, a.T_world_target.translation, wxyz)
+            nodes.target.wxyz = shown
+            self._remember(nodes.target, a.T_world_target.translation, shown)
             if i < len(self._targets):
                 self._targets[i] = (a.T_world_target.translation.copy(), wxyz)
             writes += 2
-        writes += update_goal(nodes, a, self._valid.get(nodes.target.name))
+        gizmo = self._valid.get(nodes.target.name)
+        if gizmo is not None and self.gizmo_frame != "tool":
+            # Drawn in another frame: only its position says where the target is.
+            gizmo = (gizmo[0], wxyz_of(a.T_world_target.rotation))
+        writes += update_goal(nodes, a, gizmo)
         writes += update_trail(nodes, snap, reset)
         return writes
