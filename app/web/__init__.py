@@ -3,9 +3,13 @@
 It wires the UI to the control loop of :mod:`app.runtime`; modules, one job each:
 
 - :mod:`app.web.server`         :class:`LiveApp` and ``serve`` for the CLI;
-- :mod:`app.web.scene`          scene nodes and the per-frame publish;
+- :mod:`app.web.scene`          scene nodes and the per-frame publish (an arm's nodes in
+  :mod:`app.web.scene_arms`, the collision pairs in :mod:`app.web.scene_pairs`);
 - :mod:`app.web.meshes`         arm, tool, trocar and wall meshes;
-- :mod:`app.web.panel`          the GUI panel;
+- :mod:`app.web.panel`          the GUI panel (its tabs and texts in ``panel_*``);
+- :mod:`app.web.declutter`      per page: handles at its camera hidden, labels laid out;
+- :mod:`app.web.pip`            the endoscope's picture in the canvas' corner;
+- :mod:`app.web.page`           the script every page runs;
 - :mod:`app.web.status`         the status line (failed solves, unreachable targets);
 - :mod:`app.web.publisher`      the display-rate publisher thread;
 - :mod:`app.web.view`           cameras: first framing, view buttons, stored views;

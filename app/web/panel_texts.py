@@ -17,7 +17,9 @@ from app.web.status import Status
 HELP_MD = """**Mouse**: left-drag orbits, right-drag (or Shift + left) pans, the wheel zooms.
 **Gizmos**: drag an arrow to move along it, a ring to turn. Each tool's target is
 labelled and has a dot in the arm's colour; the obstacles' gizmos are labelled too.
-*Tools* tab: make one handle the only active one, scale hand motion (1:1 to 1:5),
+*Tools* tab: make one handle the only active one, draw the gizmos in the tool's,
+the world's or the endoscope camera's frame (the Endoscope view picks the camera's),
+scale hand motion (1:1 to 1:5),
 release a tool's clutch to reposition its gizmo without moving the target, snap a
 target to its tip, send it home or type a pose.
 
@@ -33,7 +35,9 @@ actual path, the scripted (desired) path is drawn beside it.
 **Without a GPU** (the browser draws WebGL in software) the page is drawn plainly:
 no reflections, no shadows, no abdominal wall, so that it still updates several
 times a second."""
-VIEW_HELP = ("*Focus* frames the site; *Endoscope* looks through the laparoscope. Its "
+VIEW_HELP = ("*Focus* frames the site; *Endoscope* looks through the laparoscope (and "
+             "puts the gizmos in its frame); *Endoscope picture* shows what it sees in the "
+             "canvas' lower left corner. Its "
              "frustum (labelled *endoscope view*) is drawn where an arm holds the "
              "endoscope, elsewhere on demand. Each browser tab keeps its own view, also "
              "over a reload of the same scenario.")
