@@ -36,6 +36,7 @@ from app.scenario.trajectory import TargetSample
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
 from app.tasks.base import MAX_RATE_PER_STEP, discrete_rate_per_s
+from app.tasks.rcm import rcm_error_m
 from app.web.status import compose_status
 from tests.support import ROOT, scenario_path
 
@@ -220,8 +221,8 @@ def test_solver_is_bounded_on_values_the_loader_refuses(changes: dict) -> None:
         assert all(np.all(np.isfinite(d)) for d in res.dq)
         q = ctl.integrate(q, res.dq)
         ctl.update_kinematics(q)
-        for task, st_ in zip(ctl.rcm, ctl.states, strict=True):
-            assert task.distance(st_) < RCM_TOL_M
+        for trocar, st_ in zip(ctl.config.trocars_m, ctl.states, strict=True):
+            assert rcm_error_m(st_, trocar) < RCM_TOL_M
 
 
 @pytest.mark.parametrize("offset_rad", [0.5, 1e3, -1e3, 1e300])
@@ -264,8 +265,8 @@ def test_start_inside_insertion_range() -> None:
     scene = build_scene(load_scenario(scenario_path("teleop")))
     ctl, tasks = scene.controller, scene.scenario.tasks
     ctl.update_kinematics(scene.q0)
-    for st_, task in zip(ctl.states, ctl.rcm, strict=True):
-        assert (tasks.shaft_trocar_min_m <= trocar_arc_length(st_, task.trocar_m)
+    for st_, trocar in zip(ctl.states, ctl.config.trocars_m, strict=True):
+        assert (tasks.shaft_trocar_min_m <= trocar_arc_length(st_, trocar)
                 <= tasks.shaft_trocar_max_m)
 
 

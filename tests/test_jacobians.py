@@ -28,7 +28,15 @@ from app.model.state import ArmState
 from app.scenario import load_scenario
 from app.scenario.obstacles import SphereShape
 from app.scenario.scene import Scene, build_scene
-from app.tasks import CollisionPair, PoseTask, RcmTask, manipulability, manipulability_gradient
+from app.tasks import (
+    CollisionPair,
+    PoseTask,
+    manipulability,
+    manipulability_gradient,
+    rcm_error_m,
+    rcm_residual,
+    rcm_rows,
+)
 from tests.support import PANDA_DRIVEN, random_configuration, scenario_path
 
 H = 1e-6
@@ -106,11 +114,10 @@ def test_rcm_jacobian(state: ArmState, configs: list[np.ndarray], k: int, rows: 
     state.update(q)
     s, o = state.shaft_axis, state.shaft_origin
     trocar = o + rng.uniform(0.1, 0.3) * s + offset_m * _unit_normal_to(s, rng)
-    task = RcmTask(trocar, gain_per_s=10.0, rows=rows)
-    assert task.distance(state) == pytest.approx(offset_m, rel=1e-9)
-    J = task.jacobian(state)
+    assert rcm_error_m(state, trocar) == pytest.approx(offset_m, rel=1e-9)
+    J, _ = rcm_rows(state, trocar, rows, gain_per_s=10.0)
     assert J.shape == (rows, PANDA_DRIVEN)
-    J_fd = fd_jacobian(state, q, lambda: task.error(state))
+    J_fd = fd_jacobian(state, q, lambda: rcm_residual(state, trocar, rows))
     assert_jacobian_close(J, J_fd, f"RCM rows={rows} offset={offset_m}")
 
 
@@ -121,8 +128,8 @@ def test_rcm_vector_form_norm_is_distance(state: ArmState, configs: list[np.ndar
         state.update(q)
         s, o = state.shaft_axis, state.shaft_origin
         trocar = o + 0.2 * s + 0.01 * _unit_normal_to(s, rng)
-        one = RcmTask(trocar, 1.0, rows=1).error(state)
-        two = RcmTask(trocar, 1.0, rows=2).error(state)
+        one = rcm_residual(state, trocar, rows=1)
+        two = rcm_residual(state, trocar, rows=2)
         assert float(np.linalg.norm(two)) == pytest.approx(float(one[0]), rel=1e-9)
 
 

@@ -163,15 +163,14 @@ def test_joint_centering_moves_joints_towards_the_middle_only_in_free_directions
     far = [ObstacleSample(np.full(3, 10.0), np.zeros(3)) for _ in obstacles]
     tasks = dataclasses.replace(ctl.tasks, manipulability=False,
                                 joint_centering_weight=1e-2, joint_centering_gain_per_s=5.0)
-    trocars = [t.trocar_m for t in ctl.rcm]
+    trocars = [t.copy() for t in ctl.config.trocars_m]
     ctl = HqpController(ctl.arms, trocars, [SphereShape(0.01)] * len(far), tasks,
                         CollisionConfig(), 0.001)
     ctl.update_kinematics(q)
     # Start with the trocar on the shaft and the targets at the tips.
     tips = [TargetSample(st.T_world_tip.copy(), np.zeros(6)) for st in ctl.states]
     for i, st in enumerate(ctl.states):
-        ctl.rcm[i].trocar_m[:] = st.T_world_shaft.act(np.array([0.0, 0.0, 0.15]))
-        ctl.config.trocars_m[i] = ctl.rcm[i].trocar_m
+        ctl.config.trocars_m[i] = st.T_world_shaft.act(np.array([0.0, 0.0, 0.15]))
     middle = np.concatenate([0.5 * (a.q_lower + a.q_upper)[:a.n_driven] for a in ctl.arms])
     half = np.concatenate([0.5 * (a.q_upper - a.q_lower)[:a.n_driven] for a in ctl.arms])
 

@@ -35,7 +35,7 @@ from app.scenario import load_scenario, parse_scenario, scenario_to_dict, scenar
 from app.scenario.scene import build_arms, build_scene, find_initial_configuration
 from app.sim.metrics import compute_metrics
 from app.sim.runner import run_scenario
-from app.tasks import PoseTask, RcmTask
+from app.tasks import PoseTask, rcm_residual, rcm_rows
 from app.web import meshes
 from tests.support import scenario_path
 
@@ -108,7 +108,7 @@ def _well_conditioned(arm: ArmModel, trocar: np.ndarray) -> float:
     arm's ready posture, normalised by the largest."""
     state = ArmState(arm)
     state.update(arm.neutral())
-    J = np.vstack([RcmTask(trocar, 1.0, rows=2).jacobian(state),
+    J = np.vstack([rcm_rows(state, trocar, rows=2)[0],
                    PoseTask.jacobian(state, state.T_world_tip)])
     s = np.linalg.svd(J, compute_uv=False)
     return float(s[-1] / s[0])
@@ -247,8 +247,8 @@ def check_jacobians(arm: ArmModel, rng: np.random.Generator, configs: int = 4) -
         normal = np.cross(s, _unit(rng))
         trocar = o + 0.2 * s + 0.01 * normal / np.linalg.norm(normal)
         for rows in (1, 2):
-            task = RcmTask(trocar, gain_per_s=10.0, rows=rows)
-            _close(task.jacobian(state), _fd_columns(state, q, lambda t=task: t.error(state)),
+            _close(rcm_rows(state, trocar, rows, gain_per_s=10.0)[0],
+                   _fd_columns(state, q, lambda r=rows, t=trocar: rcm_residual(state, t, r)),
                    f"{arm.name} RCM rows={rows}")
         T_target = state.T_world_tip * pin.exp6(np.r_[0.01 * _unit(rng), 0.1 * _unit(rng)])
         _close(-PoseTask.jacobian(state, T_target),

@@ -85,7 +85,7 @@ from app.tasks.manipulability import Manipulability
 from app.tasks.orientation import Orientation
 from app.tasks.pose import PoseTask
 from app.tasks.posture import JointCentering
-from app.tasks.rcm import Rcm, RcmTask
+from app.tasks.rcm import Rcm, rcm_error_m
 from app.tasks.tracking import Tracking
 
 __all__ = ["MAX_STEP_RAD", "ArmReport", "HqpController", "ObstacleSample", "StepResult",
@@ -231,8 +231,6 @@ class HqpController:
         self.obstacles = shapes
         self.pairs = cfg.pairs
         self.n_pairs = cfg.n_pairs
-        self.rcm = [RcmTask(t, tasks.rcm_gain_per_s, tasks.rcm_rows,
-                            tasks.tracking_max_linear_m_s) for t in cfg.trocars_m]
         self.rcm_rows = tasks.rcm_rows
         self.tracking_mode = tasks.tracking
         self.joint_centering = tasks.joint_centering
@@ -268,9 +266,6 @@ class HqpController:
         cfg = self.tasks
         self.pose = PoseTask(self.settings.tracking_rate_per_s, cfg.tracking_max_linear_m_s,
                              cfg.tracking_max_angular_rad_s)
-        for task in self.rcm:
-            task.gain_per_s = self.settings.rcm_rate_per_s
-            task.max_rate_m_s = cfg.tracking_max_linear_m_s
         self.assembly.configure(self.settings, cfg.tracking_max_linear_m_s,
                                 cfg.tracking_max_angular_rad_s)
 
@@ -361,8 +356,8 @@ class HqpController:
         t4 = time.perf_counter()
 
         rcm_error = (self._rcm_task.error_m if self._rcm_task is not None
-                     else np.array([t.distance(st) for t, st in zip(self.rcm, self.states,
-                                                                   strict=True)]))
+                     else np.array([rcm_error_m(st, t) for st, t in zip(
+                         self.states, self.config.trocars_m, strict=True)]))
         reports = [
             ArmReport(float(cfg.ee_pos_error_m[i]), float(cfg.ee_rot_error_rad[i]),
                       float(rcm_error[i]), float(cfg.manipulability[i]),

@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from app.model.state import ArmState
-from app.tasks.base import Task, TaskRows, vec_norm
+from app.tasks.base import Task, vec_norm
 
 if TYPE_CHECKING:
     from app.control.configuration import Configuration
@@ -56,7 +56,8 @@ def rcm_rows_into(R: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar: np.nd
         R, p: shaft frame rotation and origin in the world.
         J_lwa: 6 x n world-aligned Jacobian of the shaft frame.
         trocar: trocar point [m].
-        gain_per_s, max_rate_m_s, rows: as :class:`RcmTask`.
+        gain_per_s, max_rate_m_s: convergence rate [1/s] and cap on the corrective
+            rate [m/s]; rows: 1 (distance form) or 2 (vector form).
 
     Returns:
         The RCM error ``delta`` [m] (trocar to shaft line).
@@ -105,65 +106,40 @@ def rcm_rows_into(R: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar: np.nd
     return delta
 
 
-class RcmTask:
-    """RCM task of one arm.
-
-    Args:
-        trocar_m: trocar point in the world [m].
-        gain_per_s: convergence rate of the RCM error [1/s].
-        rows: 1 (distance form) or 2 (vector form).
-        max_rate_m_s: cap on the corrective rate ``|gain * error|`` [m/s]; only a
-            far-off start (the initial IK) ever reaches it.
-    """
-
-    def __init__(self, trocar_m: np.ndarray, gain_per_s: float, rows: int = 2,
-                 max_rate_m_s: float = 0.05) -> None:
-        if rows not in (1, 2):
-            raise ValueError("rows must be 1 or 2")
-        self.trocar_m = np.asarray(trocar_m, dtype=float)
-        self.gain_per_s = float(gain_per_s)
-        self.rows = rows
-        self.max_rate_m_s = float(max_rate_m_s)
-
-    def error_vector(self, state: ArmState) -> np.ndarray:
-        """``e = p_t - p_rcm`` in the world [m] (normal to the shaft)."""
-        s = state.shaft_axis
-        r = self.trocar_m - state.shaft_origin
-        return r - s * float(s @ r)
-
-    def distance(self, state: ArmState) -> float:
-        """RCM error: distance from the trocar to the shaft line [m]."""
-        return vec_norm(self.error_vector(state))
-
-    def local_offset(self, state: ArmState) -> np.ndarray:
-        """Trocar in the shaft frame, (x, y) components [m]."""
-        T = state.T_world_shaft
-        return (T.rotation.T @ (self.trocar_m - T.translation))[:2]
-
-    def error(self, state: ArmState) -> np.ndarray:
-        """Residual driven to zero: ``[delta]`` (1 row) or ``[x, y]`` (2 rows) [m]."""
-        if self.rows == 1:
-            return np.array([self.distance(state)])
-        return self.local_offset(state)
-
-    def jacobian(self, state: ArmState) -> np.ndarray:
-        """``d error / dq`` over the arm's driven joints, (rows x n_driven)."""
-        return self.rows_for(state)[0]
-
-    def rows_for(self, state: ArmState) -> tuple[np.ndarray, np.ndarray]:
-        """Jacobian and target rate ``-gain * error`` (capped) [m/s] (:func:`rcm_rows_into`)."""
-        J = np.empty((self.rows, state.J_shaft_lwa.shape[1]))
-        rate = np.empty(self.rows)
-        T = state.T_world_shaft
-        rcm_rows_into(T.rotation, T.translation, state.J_shaft_lwa, self.trocar_m,
-                      self.gain_per_s, self.max_rate_m_s, self.rows, J, rate)
-        return J, rate
+def rcm_error_vector(state: ArmState, trocar_m: np.ndarray) -> np.ndarray:
+    """``e = p_t - p_rcm`` in the world [m] (normal to the shaft)."""
+    s = state.shaft_axis
+    r = np.asarray(trocar_m, dtype=float) - state.shaft_origin
+    return r - s * float(s @ r)
 
 
-def rcm_rows(task: RcmTask, state: ArmState, weight: float) -> TaskRows:
-    """The RCM task as weighted rows over the arm's own columns."""
-    J, target = task.rows_for(state)
-    return TaskRows(J, target, np.full(len(target), weight))
+def rcm_error_m(state: ArmState, trocar_m: np.ndarray) -> float:
+    """RCM error: distance from the trocar to the shaft line [m]."""
+    return vec_norm(rcm_error_vector(state, trocar_m))
+
+
+def rcm_residual(state: ArmState, trocar_m: np.ndarray, rows: int = 2) -> np.ndarray:
+    """The residual the RCM rows drive to zero: ``[delta]`` (1 row) or the trocar's
+    ``(x, y)`` in the shaft frame (2 rows) [m]."""
+    if rows == 1:
+        return np.array([rcm_error_m(state, trocar_m)])
+    T = state.T_world_shaft
+    return (T.rotation.T @ (np.asarray(trocar_m, dtype=float) - T.translation))[:2]
+
+
+def rcm_rows(state: ArmState, trocar_m: np.ndarray, rows: int = 2, gain_per_s: float = 1.0,
+             max_rate_m_s: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+    """One arm's RCM rows over its driven joints, ``d residual / dq`` (rows x n_driven),
+    and their target rate ``-gain * residual`` (capped at ``max_rate_m_s``) [m/s]: the
+    rows :class:`Rcm` writes for that arm (:func:`rcm_rows_into`), as new arrays."""
+    if rows not in (1, 2):
+        raise ValueError("rows must be 1 or 2")
+    J = np.empty((rows, state.J_shaft_lwa.shape[1]))
+    rate = np.empty(rows)
+    T = state.T_world_shaft
+    rcm_rows_into(T.rotation, T.translation, state.J_shaft_lwa,
+                  np.asarray(trocar_m, dtype=float), gain_per_s, max_rate_m_s, rows, J, rate)
+    return J, rate
 
 
 @njit(cache=True)
@@ -207,8 +183,5 @@ class Rcm(Task):
     def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Per arm the trocar's (x, y) in the shaft frame (2 rows) or its distance to
         the shaft line (1 row) [m]."""
-        out = []
-        for st, trocar in zip(cfg.states, cfg.trocars_m, strict=True):
-            task = RcmTask(trocar, 1.0, self.rows)
-            out.append(task.error(st))
-        return np.concatenate(out)
+        return np.concatenate([rcm_residual(st, trocar, self.rows)
+                               for st, trocar in zip(cfg.states, cfg.trocars_m, strict=True)])
