@@ -136,6 +136,7 @@ class Dragger(SimulatedUser):
                if name.endswith("/target") and name.split("/")[1] in self.layout.arms else -1)
         claimed = (self.lands is not None and arm >= 0
                    and self.lands.claim(arm, self.key, server_client_id(self.client)))
+        last: np.ndarray | None = None
         try:
             last = self._send_drag(name, goal_p, goal_q)
         finally:
