@@ -11,7 +11,6 @@ an obstacle approaches: the paper's smooth priority transition.
 from __future__ import annotations
 
 from enum import IntEnum
-
 from typing import TYPE_CHECKING
 
 import numpy as np
