@@ -168,10 +168,9 @@ def find_initial_configuration(arms: list[ArmModel], trocars: list[np.ndarray],
     cause = _blocking_limits(arm, ik_arms, i, q, trocars, T_world_targets, scenario, dt_s,
                              max_iterations, tol_m)
     hint = "; move the base, trocar or target closer"
-    spec = scenario.arms[i] if i < len(scenario.arms) else None
-    if spec is not None and spec.urdf_path is not None and spec.mount_frame is None:
-        hint += (f", or set mount_frame (the tool's shaft runs along the z axis of the "
-                 f"default {arm.robot.flange_frame!r}) and mount_rpy_rad")
+    advice = arm.robot.mount_advice(arm.name)
+    if advice:
+        hint += f", or: {advice}"
     raise ScenarioError(
         f"{scenario.source or scenario.name}: arms.{arm.name}: no initial configuration "
         f"with the shaft through the trocar and the tip on the target "
@@ -330,7 +329,8 @@ def _check_insertion(arms: list[ArmModel], q: list[np.ndarray], trocars: list[np
         raise ScenarioError(
             f"{scenario.source or scenario.name}: arms.{state.arm.name}.target: the start "
             f"target needs the trocar {sigma:.3f} m along the shaft, outside the insertion "
-            f"range [{lo:g}, {hi:g}] m (tasks.shaft_trocar_min_m, shaft_trocar_max_m): {how}")
+            f"range [{lo:g}, {hi:g}] m (tasks.shaft_trocar_min_m, shaft_trocar_max_m): {how}"
+            + (f"; {advice}" if (advice := state.arm.robot.mount_advice(state.arm.name)) else ""))
 
 
 __all__ = ["Scene", "build_arms", "build_scene", "camera_configs",
