@@ -58,6 +58,10 @@ def _outputs(ctl: HqpController) -> dict[str, np.ndarray]:
     rcm = ctl._rcm_task
     if rcm is not None:
         out["rcm_error_m"] = rcm.error_m.copy()
+    fov = ctl._fov_task
+    if fov is not None:
+        out["fov_angles"] = fov.angles.copy()
+        out["fov_distance_m"] = fov.distance_m.copy()
     return out
 
 
@@ -109,8 +113,8 @@ def test_compiled_rows_are_the_tasks_rows_bit_for_bit(name: str, overrides: list
 
 
 def test_the_plan_leaves_unknown_tasks_to_python() -> None:
-    """A camera's field-of-view task and a subclass of a built-in task are filled by
-    their own Python code; every other built-in one by the kernel."""
+    """A subclass of a built-in task is filled by its own Python code; every built-in
+    one, a camera's field of view included, by the kernel."""
 
     class MyHold(Hold):
         name = "my_hold"
@@ -118,11 +122,12 @@ def test_the_plan_leaves_unknown_tasks_to_python() -> None:
     scene = build_scene(load_scenario(scenario_path("anatomy_camera")))
     ctl = scene.controller
     plan, python = plan_of(ctl.hierarchy, ctl.config)
-    assert [type(item) for item, _ in python] == [FieldOfView]
-    assert len(plan) == len(ctl.hierarchy.fills()) - 1
+    assert python == []
+    assert len(plan) == len(ctl.hierarchy.fills())
+    assert any(type(item) is FieldOfView for item, _, _ in ctl.hierarchy.fills())
     levels = ctl.hierarchy.levels
     levels[3].tasks = [MyHold()]
     hierarchy = Hierarchy(levels, ctl.config)
     plan, python = plan_of(hierarchy, ctl.config)
-    assert sorted(type(item).__name__ for item, _ in python) == ["FieldOfView", "MyHold"]
+    assert [type(item).__name__ for item, _ in python] == ["MyHold"]
     CompiledAssembly(hierarchy, ctl.config)  # builds with a user's task in the plan

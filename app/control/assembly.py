@@ -10,8 +10,8 @@ task's module) in the order :class:`~app.control.hierarchy.Hierarchy` fills them
 
 Which tasks it fills is a *plan*, one row per task or limit, read from the hierarchy
 (:func:`plan_of`): the built-in tasks and limits have a code (:data:`KINDS`); any other
-(the field-of-view task of a camera arm, a task of a user's own hierarchy) keeps its
-Python :meth:`~app.tasks.base.Task.fill`, run after the kernel in hierarchy order.
+(a task of a user's own hierarchy, a subclass of a built-in one) keeps its Python
+:meth:`~app.tasks.base.Task.fill`, run after the kernel in hierarchy order.
 The rows are bit-identical to :meth:`Hierarchy.assemble`'s
 (``tests/test_assembly.py``).
 
@@ -35,6 +35,7 @@ from app.limits.velocity_damper import VelocityDamper, _damper_rows
 from app.model.kinematics import SHAFT, TIP
 from app.tasks.avoidance import MAX_SEPARATION_M_S, CollisionAvoidance, _avoidance_rows
 from app.tasks.base import INACTIVE_BOUND, Limit, Task
+from app.tasks.field_of_view import FieldOfView, fov_level
 from app.tasks.hold import Hold
 from app.tasks.manipulability import (
     Manipulability,
@@ -52,12 +53,12 @@ if TYPE_CHECKING:
     from app.control.hierarchy import Hierarchy
     from app.control.settings import Settings
 
-RCM, TRACKED, COLLISION, MANIPULABILITY, CENTERING, DAMPER, INSERTION = range(7)
+RCM, TRACKED, COLLISION, MANIPULABILITY, CENTERING, DAMPER, INSERTION, FIELD_OF_VIEW = range(8)
 """Codes of the built-in tasks and limits in a plan (:func:`plan_of`)."""
 KINDS: dict[type, int] = {Rcm: RCM, Tracking: TRACKED, Hold: TRACKED, Orientation: TRACKED,
                           CollisionAvoidance: COLLISION, Manipulability: MANIPULABILITY,
                           JointCentering: CENTERING, VelocityDamper: DAMPER,
-                          InsertionLimits: INSERTION}
+                          InsertionLimits: INSERTION, FieldOfView: FIELD_OF_VIEW}
 """Task and limit classes the kernel fills (exact classes: a subclass of one of them
 may fill differently, so it keeps its own Python fill)."""
 
@@ -150,6 +151,13 @@ class CompiledAssembly:
             rcm.error_m = np.zeros(k)
         self._rcm_error = rcm.error_m if rcm is not None else np.zeros(k)
         self._position_first = cfg.position_first
+        fov = next((t for t in hierarchy.tasks() if type(t) is FieldOfView), None)
+        self.fov = fov
+        empty_i, empty_f = np.zeros(0, np.int64), np.zeros(0)
+        self._fov_arrays = ((fov.cam_arm, fov.follow, fov.n_follow, fov.R_tip_camera,
+                             fov.params, fov.angles, fov.distance_m) if fov is not None else
+                            (empty_i, np.zeros((0, 1), np.int64), empty_i,
+                             np.zeros((0, 3, 3)), np.zeros((0, 6)), np.zeros((0, 1)), empty_f))
 
     def configure(self, settings: Settings, max_linear_m_s: float,
                   max_angular_rad_s: float) -> None:
@@ -169,6 +177,8 @@ class CompiledAssembly:
         s[_SIGMA_MIN] = t.shaft_trocar_min_m
         s[_SIGMA_MAX] = t.shaft_trocar_max_m
         s[_INSERTION_RATE] = settings.insertion_rate_per_s
+        if self.fov is not None:
+            self.fov.configure(settings.dt_s)
         f = self.flags
         f[_POSITION_FIRST] = self._position_first
         f[_AVOID] = t.collision_avoidance
@@ -191,7 +201,9 @@ class CompiledAssembly:
                   cfg.J_pose, cfg.rate_pose, self.e_pose, cfg.ee_pos_error_m,
                   cfg.ee_rot_error_rad, cfg.manipulability, cfg.manip_grad, cfg.betas,
                   cfg.beta_arm, cfg.min_distance_m, cfg.min_margin_m, self._rcm_error,
-                  st.J, st.target, st.weight, st.C, st.d)
+                  *self._fov_arrays, st.J, st.target, st.weight, st.C, st.d)
+        if self.fov is not None:
+            self.fov.collect_reports()
         for item, views in self.python:
             item.fill(cfg, settings, *views)
 
@@ -208,8 +220,10 @@ def _assemble(plan: np.ndarray, scalars: np.ndarray, flags: np.ndarray, R: np.nd
               e_pose: np.ndarray, ee_pos_error_m: np.ndarray, ee_rot_error_rad: np.ndarray,
               manip: np.ndarray, manip_grad: np.ndarray, betas: np.ndarray,
               beta_arm: np.ndarray, min_dist_m: np.ndarray, min_margin_m: np.ndarray,
-              rcm_error_m: np.ndarray, J: np.ndarray, b: np.ndarray, w: np.ndarray,
-              C: np.ndarray, d: np.ndarray) -> None:
+              rcm_error_m: np.ndarray, cam_arm: np.ndarray, follow: np.ndarray,
+              n_follow: np.ndarray, R_tip_camera: np.ndarray, fov_params: np.ndarray,
+              fov_angles: np.ndarray, fov_distance_m: np.ndarray, J: np.ndarray,
+              b: np.ndarray, w: np.ndarray, C: np.ndarray, d: np.ndarray) -> None:
     """The work of :meth:`CompiledAssembly.run` (module docstring)."""
     k = R.shape[0]
     # Tip-pose rows and errors (Configuration.update_pose).
@@ -272,3 +286,7 @@ def _assemble(plan: np.ndarray, scalars: np.ndarray, flags: np.ndarray, R: np.nd
                              flags[_INSERTION_ON] != 0, scalars[_SIGMA_MIN],
                              scalars[_SIGMA_MAX], scalars[_INSERTION_RATE], INFLUENCE_M,
                              INACTIVE_BOUND, C[r0:r1], d[r0:r1])
+        elif kind == FIELD_OF_VIEW:
+            fov_level(R, p, J_tip_local, col0, ncol, beta_arm, cam_arm, follow, n_follow,
+                      R_tip_camera, fov_params, J[r0:r1], b[r0:r1], w[r0:r1], fov_angles,
+                      fov_distance_m)

@@ -145,6 +145,47 @@ def _fov_rows(R: np.ndarray, o: np.ndarray, J_lwa: np.ndarray, tips: np.ndarray,
     return d
 
 
+@njit(cache=True)
+def fov_level(R: np.ndarray, p: np.ndarray, J_tip_local: np.ndarray, col0: np.ndarray,
+              ncol: np.ndarray, beta_arm: np.ndarray, cam_arm: np.ndarray,
+              follow: np.ndarray, n_follow: np.ndarray, R_tip_camera: np.ndarray,
+              params: np.ndarray, J: np.ndarray, b: np.ndarray, w: np.ndarray,
+              angles: np.ndarray, distance_m: np.ndarray) -> None:
+    """:func:`_fov_rows` of every camera from the stacked kinematics (``R``, ``p``: frame
+    placements, tip frame :data:`~app.model.kinematics.TIP`; ``J_tip_local`` the tips'
+    LOCAL Jacobians), camera ``c`` in rows ``4 c : 4 c + 4``.
+
+    ``follow[c, :n_follow[c]]``: the arms whose tips camera ``c`` follows;
+    ``R_tip_camera[c]``: the camera's rotation in its tip frame (the lens sits at the
+    tip); ``params[c]``: band (min, max) [m], dead zone, half field of view, margin
+    [rad] and the discrete gain [1/s]; ``angles[c]``, ``distance_m[c]`` out."""
+    for c in range(cam_arm.shape[0]):
+        a = cam_arm[c]
+        nc = ncol[a]
+        Rt = R[a, 3]
+        Rc = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                Rc[i, j] = Rt[i, 0] * R_tip_camera[c, 0, j] + Rt[i, 1] * R_tip_camera[c, 1, j] \
+                    + Rt[i, 2] * R_tip_camera[c, 2, j]
+        J_lwa = np.empty((6, nc))
+        for j in range(nc):
+            for i in range(3):
+                J_lwa[i, j] = (Rt[i, 0] * J_tip_local[a, 0, j] + Rt[i, 1] * J_tip_local[a, 1, j]
+                               + Rt[i, 2] * J_tip_local[a, 2, j])
+                J_lwa[3 + i, j] = (Rt[i, 0] * J_tip_local[a, 3, j]
+                                   + Rt[i, 1] * J_tip_local[a, 4, j]
+                                   + Rt[i, 2] * J_tip_local[a, 5, j])
+        nf = n_follow[c]
+        tips = np.empty((nf, 3))
+        for i in range(nf):
+            tips[i] = p[follow[c, i], 3]
+        P = params[c]
+        distance_m[c] = _fov_rows(Rc, p[a, 3], J_lwa, tips, P[0], P[1], P[2], P[3], P[4],
+                                  P[5], 1.0 - beta_arm[a], col0[a], J[4 * c:4 * c + 4],
+                                  b[4 * c:4 * c + 4], w[4 * c:4 * c + 4], angles[c, :nf])
+
+
 class FieldOfView(Task):
     """Four rows per camera arm (module docstring), in that arm's columns only."""
 
@@ -153,11 +194,45 @@ class FieldOfView(Task):
     def __init__(self, cameras: list[CameraConfig]) -> None:
         self.cameras = list(cameras)
         self.reports: list[CameraReport] = []
+        c = len(self.cameras)
+        width = max((len(cam.follow) for cam in self.cameras), default=1)
+        self.cam_arm = np.array([cam.arm for cam in self.cameras], dtype=np.int64)
+        self.follow = np.zeros((c, width), dtype=np.int64)
+        self.n_follow = np.array([len(cam.follow) for cam in self.cameras], dtype=np.int64)
+        for k, cam in enumerate(self.cameras):
+            self.follow[k, :len(cam.follow)] = cam.follow
+        self.R_tip_camera = np.tile(np.eye(3), (c, 1, 1))
+        self.params = np.zeros((c, 6))
+        """Per camera the band [m], dead zone, half field of view, margin [rad] and the
+        discrete gain [1/s] (:meth:`configure`)."""
+        self.angles = np.zeros((c, width))
+        self.distance_m = np.zeros(c)
+        self._dt_s = float("nan")
+
+    def configure(self, dt_s: float) -> None:
+        """The kernel's parameters at the control period ``dt_s`` [s]."""
+        for k, cam in enumerate(self.cameras):
+            self.params[k] = (cam.distance_m[0], cam.distance_m[1], cam.dead_zone_rad,
+                              0.5 * cam.fov_rad, cam.margin_rad,
+                              discrete_rate_per_s(cam.gain_per_s, dt_s))
+        self._dt_s = dt_s
+
+    def collect_reports(self) -> None:
+        """:attr:`reports` from the last fill's angles and distances."""
+        self.reports = [
+            CameraReport(cam.arm, self.angles[k, :len(cam.follow)].copy(),
+                         float(self.distance_m[k]),
+                         bool(np.all(self.angles[k, :len(cam.follow)] <= 0.5 * cam.fov_rad)))
+            for k, cam in enumerate(self.cameras)]
 
     def n_rows(self, cfg: Configuration) -> int:
-        for cam in self.cameras:
-            if cfg.arms[cam.arm].T_tip_camera is None:
+        for k, cam in enumerate(self.cameras):
+            T = cfg.arms[cam.arm].T_tip_camera
+            if T is None:
                 raise ValueError(f"arm {cfg.arms[cam.arm].name} carries no camera")
+            if np.any(T.translation != 0.0):
+                raise ValueError(f"arm {cfg.arms[cam.arm].name}: the lens must sit at the tip")
+            self.R_tip_camera[k] = T.rotation
         return 4 * len(self.cameras)
 
     def columns(self, cfg: Configuration) -> np.ndarray:
@@ -177,20 +252,13 @@ class FieldOfView(Task):
 
     def fill(self, cfg: Configuration, settings: Settings, J: np.ndarray, b: np.ndarray,
              w: np.ndarray) -> None:
-        reports = []
-        for k, cam in enumerate(self.cameras):
-            R, o, J_lwa = self.camera_pose(cfg, cam)
-            tips = np.array([cfg.states[i].T_world_tip.translation for i in cam.follow])
-            angles = np.zeros(len(cam.follow))
-            rows = slice(4 * k, 4 * k + 4)
-            d = _fov_rows(R, o, J_lwa, tips, cam.distance_m[0], cam.distance_m[1],
-                          cam.dead_zone_rad, 0.5 * cam.fov_rad, cam.margin_rad,
-                          discrete_rate_per_s(cam.gain_per_s, settings.dt_s),
-                          1.0 - float(cfg.beta_arm[cam.arm]),
-                          int(cfg.columns.col0[cam.arm]), J[rows], b[rows], w[rows], angles)
-            reports.append(CameraReport(cam.arm, angles, d,
-                                        bool(np.all(angles <= 0.5 * cam.fov_rad))))
-        self.reports = reports
+        if self._dt_s != settings.dt_s:
+            self.configure(settings.dt_s)
+        kin = cfg.kinematics
+        fov_level(kin.R, kin.p, kin.J_tip_local, cfg.columns.col0, cfg.columns.ncol,
+                  cfg.beta_arm, self.cam_arm, self.follow, self.n_follow, self.R_tip_camera,
+                  self.params, J, b, w, self.angles, self.distance_m)
+        self.collect_reports()
 
     def value(self, cfg: Configuration, settings: Settings) -> np.ndarray:
         """Per camera ``(u_C.x, u_C.y, d [m], x_C . e_z)``."""
