@@ -56,6 +56,7 @@ import numpy as np
 
 from app.devtools.soak_fleet import ChildFleet, Fleet
 from app.devtools.soak_landing import LAND_TOL_M, LAND_WITHIN_S, LandCheck
+from app.devtools.soak_measure import cpu_s, cpu_steal, fill_slowest, rates_of, rss_kb
 from app.devtools.soak_report import (
     DEFAULT_CLIENTS,
     DEFAULT_DRAGGERS,
@@ -66,11 +67,6 @@ from app.devtools.soak_report import (
     SLOW_WINDOW_FRACTION,
     SoakConfig,
     SoakReport,
-    cpu_s,
-    cpu_steal,
-    fill_slowest,
-    rates_of,
-    rss_kb,
 )
 from app.devtools.soak_users import (
     DRAG_DURATION_S,
