@@ -1,5 +1,6 @@
 """The compiled assembly (:mod:`app.control.assembly`) writes exactly what the tasks'
-own fills and the configuration's updates write, bit for bit, in every kind of scene.
+own fills write, on pose rows, manipulability and gains from the per-arm kernels and
+their Python wrappers, bit for bit, in every kind of scene.
 
 Each scene runs closed loop for a while (so pairs come near, betas leave 0 and the
 limits come into play) and at sampled cycles, and at random joint states around them,
@@ -12,12 +13,15 @@ import numpy as np
 import pytest
 
 from app.control.assembly import CompiledAssembly, plan_of
+from app.control.configuration import transition_gains
 from app.control.controller import HqpController
 from app.control.hierarchy import Hierarchy
 from app.scenario import load_scenario
 from app.scenario.scene import build_scene
 from app.tasks.field_of_view import FieldOfView
 from app.tasks.hold import Hold
+from app.tasks.manipulability import manipulability_gradients
+from app.tasks.pose import PoseTask
 from tests.support import scenario_path
 
 SCENES = [
@@ -31,12 +35,27 @@ SCENES = [
 
 
 def _python_rows(ctl: HqpController) -> dict[str, np.ndarray]:
-    """The rows and configuration outputs as the tasks' Python fills build them."""
-    cfg, st = ctl.config, ctl.hierarchy.stacked
-    cfg.update_pose(cfg.targets, ctl.pose)
-    cfg.update_manipulability()
-    cfg.update_gains(ctl.tasks, ctl.settings)
-    ctl.hierarchy.assemble(cfg, ctl.settings)
+    """The rows and configuration outputs as the per-arm wrappers and the tasks' Python
+    fills build them."""
+    cfg, st, settings = ctl.config, ctl.hierarchy.stacked, ctl.settings
+    t = ctl.tasks
+    pose = PoseTask(settings.tracking_rate_per_s, t.tracking_max_linear_m_s,
+                    t.tracking_max_angular_rad_s)
+    rows = pose.split_rows_and_error if cfg.position_first else pose.rows_and_error
+    S = np.zeros_like(cfg.manip_grad[:, None, :].repeat(6, axis=1))
+    for i, (state, tg) in enumerate(zip(cfg.states, cfg.targets, strict=True)):
+        nc = int(cfg.columns.ncol[i])
+        cfg.J_pose[i, :, :nc], cfg.rate_pose[i], e = rows(state, tg.T_world_target,
+                                                          tg.twist_body)
+        cfg.ee_pos_error_m[i] = np.linalg.norm(tg.T_world_target.translation
+                                               - state.T_world_tip.translation)
+        cfg.ee_rot_error_rad[i] = np.linalg.norm(e[3:])
+        S[i, :, :nc] = state.J_tip_world
+    cfg.manipulability[:], cfg.manip_grad[:] = manipulability_gradients(S)
+    cfg.betas[:], cfg.beta_arm[:], cfg.min_distance_m[:], cfg.min_margin_m[:] = \
+        transition_gains(cfg.pair_batch.distance_m, settings.pair_on, cfg.member,
+                         t.collision_avoidance, settings.safety_m, settings.activation_m)
+    ctl.hierarchy.assemble(cfg, settings)
     return _outputs(ctl) | {"J": st.J.copy(), "b": st.target.copy(), "w": st.weight.copy(),
                             "C": st.C.copy(), "d": st.d.copy()}
 
@@ -77,8 +96,8 @@ def _compare(ctl: HqpController, where: str) -> None:
     assert not np.isnan(st.d).any()
     for name, value in ref.items():
         if name in ("ee_pos_error_m", "ee_rot_error_rad"):
-            # Reported errors, not rows: the Python side's norm is numpy's dot product,
-            # the kernel's a plain sum of squares (they may differ in the last bit).
+            # Reported errors, not rows: numpy's norm and the kernel's plain sum of
+            # squares may differ in the last bit.
             np.testing.assert_allclose(got[name], value, rtol=4e-16, atol=0.0,
                                        err_msg=f"{name} at {where}")
         else:

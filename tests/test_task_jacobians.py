@@ -76,7 +76,8 @@ def _scene(robots: tuple[str, ...], tracking: str, seed: int,  # type: ignore[no
 
 
 def _update(ctl: HqpController, q, targets, obstacles) -> None:  # type: ignore[no-untyped-def]
-    ctl.config.update(q, targets, obstacles, ctl.pose, ctl.settings)
+    ctl.config.update(q, targets, obstacles)
+    ctl.assembly.run(ctl.config, ctl.settings)
 
 
 @pytest.mark.parametrize(("robots", "camera"), [
@@ -90,7 +91,6 @@ def test_every_task_row_is_the_jacobian_of_its_value(robots: tuple[str, ...], ca
     view) is compared on those columns, and its other columns must be zero."""
     ctl, q, targets, obstacles = _scene(robots, tracking, seed, camera)
     _update(ctl, q, targets, obstacles)
-    ctl.hierarchy.assemble(ctl.config, ctl.settings)
     names = [t.name for t in ctl.hierarchy.tasks()]
     assert {"rcm", "tracking", "collision", "hold", "manipulability", "joint_centering",
             "velocity_damper", "insertion"} <= set(names)

@@ -226,7 +226,7 @@ def _assemble(plan: np.ndarray, scalars: np.ndarray, flags: np.ndarray, R: np.nd
               b: np.ndarray, w: np.ndarray, C: np.ndarray, d: np.ndarray) -> None:
     """The work of :meth:`CompiledAssembly.run` (module docstring)."""
     k = R.shape[0]
-    # Tip-pose rows and errors (Configuration.update_pose).
+    # Tip-pose rows and errors [m, rad].
     for i in range(k):
         nc = ncol[i]
         if flags[_POSITION_FIRST]:
@@ -243,11 +243,11 @@ def _assemble(plan: np.ndarray, scalars: np.ndarray, flags: np.ndarray, R: np.nd
         ee_pos_error_m[i] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         e = e_pose[i]
         ee_rot_error_rad[i] = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
-    # Manipulability and its gradient (Configuration.update_manipulability).
+    # Manipulability and its gradient.
     m, grad = _manipulability_gradients(J_tip_world)
     manip[:] = m
     manip_grad[:] = grad
-    # Transition gains (Configuration.update_gains).
+    # Transition gains, each arm's smallest distance and margin [m].
     _transition_gains_into(dist_m, pair_on, member, flags[_AVOID] != 0, safety_m,
                            activation_m, betas, beta_arm, min_dist_m, min_margin_m)
     P = dist_m.shape[0]

@@ -2,11 +2,12 @@
 
 :class:`Configuration` owns the arms' pinocchio data, the collision shapes and
 pairs, and the column layout (:class:`ArmColumns`).  :meth:`Configuration.update`
-refreshes, once per cycle and in this order, everything the tasks and limits of
-the hierarchy read: forward kinematics and frame Jacobians, the shaft frames,
-the tip-pose rows, the manipulability and its gradient, every collision pair's
-distance, witness points and Jacobian row, and the transition gains ``beta``.
-Tasks (:mod:`app.tasks`, :mod:`app.limits`) only turn these into rows.
+refreshes, once per cycle and in this order, the inputs of the hierarchy's rows:
+forward kinematics and frame Jacobians, the shaft frames, every collision pair's
+distance, witness points and Jacobian row, and the targets.  The tip-pose rows,
+the manipulability and its gradient and the transition gains ``beta`` live here
+too; the compiled assembly (:mod:`app.control.assembly`) writes them with the
+level rows.  Tasks (:mod:`app.tasks`, :mod:`app.limits`) only turn these into rows.
 
 Stacked per-arm arrays have a fixed width ``W`` = the largest number of driven
 joints of any arm; an arm with fewer driven joints has zero columns at the end
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from app.control.settings import ObstacleSample, Settings, TargetSample, TaskConfig
+from app.control.settings import ObstacleSample, TargetSample
 from app.geometry.pairs import (
     CapsuleLayout,
     CollisionPair,
@@ -34,9 +35,6 @@ from app.model.collision import CapsuleShape, tool_capsules
 from app.model.kinematics import SHAFT, StackedKinematics
 from app.model.robot import ArmModel
 from app.model.state import ArmState, chain_tables
-from app.tasks.base import vec_norm
-from app.tasks.manipulability import manipulability_gradients
-from app.tasks.pose import PoseTask
 
 
 @dataclass(frozen=True)
@@ -205,7 +203,7 @@ class Configuration:
         """World-aligned shaft-frame Jacobians, zero-padded to width ``W``."""
         self.J_pose = np.zeros((k, 6, W))
         """Tip-pose rows per arm: position then orientation rows (position first), or
-        the 6D logarithm rows (:class:`~app.tasks.pose.PoseTask`)."""
+        the 6D logarithm rows (:mod:`app.tasks.pose`), written by the compiled assembly."""
         self.rate_pose = np.zeros((k, 6))
         self.ee_pos_error_m = np.zeros(k)
         self.ee_rot_error_rad = np.zeros(k)
@@ -308,38 +306,12 @@ class Configuration:
             else:
                 self.twist_des[i] = tg.twist_body
 
-    def update_pose(self, targets: list[TargetSample], pose: PoseTask) -> None:
-        """Tip-pose rows and errors of every arm with the gains of ``pose``."""
-        rows = pose.split_rows_and_error if self.position_first else pose.rows_and_error
-        self.targets = targets
-        for i, (st, tg) in enumerate(zip(self.states, targets, strict=True)):
-            nc = int(self.columns.ncol[i])
-            self.J_pose[i, :, :nc], self.rate_pose[i], e = rows(st, tg.T_world_target,
-                                                                tg.twist_body)
-            self.ee_pos_error_m[i] = vec_norm(tg.T_world_target.translation
-                                              - st.T_world_tip.translation)
-            self.ee_rot_error_rad[i] = vec_norm(e[3:])
-
-    def update_manipulability(self) -> None:
-        """Manipulability of every arm's tip and its gradient over the driven joints."""
-        for i, st in enumerate(self.states):
-            self._S[i, :, :int(self.columns.ncol[i])] = st.J_tip_world
-        # Zero columns at the end are joints without a screw: they add nothing to
-        # J J^T and get a zero gradient.
-        self.manipulability, self.manip_grad = manipulability_gradients(self._S)
-
-    def update_gains(self, tasks: TaskConfig, settings: Settings) -> None:
-        """The transition gains ``beta`` per pair and per arm, and the arms' smallest
-        distances and safety margins (the pairs must be current)."""
-        self.betas, self.beta_arm, self.min_distance_m, self.min_margin_m = transition_gains(
-            self.pair_batch.distance_m, settings.pair_on, self.member, tasks.collision_avoidance,
-            settings.safety_m, settings.activation_m)
-
     def update(self, q: list[np.ndarray], targets: list[TargetSample],
-               obstacles: list[ObstacleSample], pose: PoseTask, settings: Settings) -> None:
-        """Everything above at joint positions ``q`` (one vector per arm) [rad]."""
+               obstacles: list[ObstacleSample]) -> None:
+        """The inputs of a cycle's rows at joint positions ``q`` (one vector per arm)
+        [rad]: kinematics, every pair (all measured) and the targets.  The pose rows,
+        manipulability, gains and level rows follow from them in one compiled call
+        (:class:`app.control.assembly.CompiledAssembly`)."""
         self.update_kinematics(q)
         self.update_pairs(obstacles)
-        self.update_pose(targets, pose)
-        self.update_manipulability()
-        self.update_gains(settings.tasks, settings)
+        self.set_targets(targets)

@@ -83,7 +83,6 @@ from app.tasks.field_of_view import CameraReport, FieldOfView
 from app.tasks.hold import Hold
 from app.tasks.manipulability import Manipulability
 from app.tasks.orientation import Orientation
-from app.tasks.pose import PoseTask
 from app.tasks.posture import JointCentering
 from app.tasks.rcm import Rcm, rcm_error_m
 from app.tasks.tracking import Tracking
@@ -264,8 +263,6 @@ class HqpController:
         self.settings = Settings.derive(self.tasks, self.collision, self.dt_s,
                                         self.config.is_tool_tool, self.config.own_safety_m)
         cfg = self.tasks
-        self.pose = PoseTask(self.settings.tracking_rate_per_s, cfg.tracking_max_linear_m_s,
-                             cfg.tracking_max_angular_rad_s)
         self.assembly.configure(self.settings, cfg.tracking_max_linear_m_s,
                                 cfg.tracking_max_angular_rad_s)
 

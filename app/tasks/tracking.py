@@ -1,7 +1,7 @@
 """Tip tracking at the blended level: weight ``1 - beta_arm`` per arm.
 
 The rows are each arm's tip-pose rows (:class:`app.tasks.pose.PoseTask`, built
-by :meth:`app.control.configuration.Configuration.update_pose`): the tip *position* (3
+by the compiled assembly, :mod:`app.control.assembly`): the tip *position* (3
 rows, ``tasks.tracking = "position_first"``) or the paper's 6D pose (6 rows,
 ``"6d"``).  Their weight ``1 - beta_arm`` (``beta_arm`` the largest transition
 gain of the arm's collision pairs) hands the arm over to collision avoidance as
