@@ -15,7 +15,7 @@ Scene names (contract in docs/design.md):
   ``/<arm>/tool_tip/accent``, ``/<arm>/target/accent`` and the tool's housing are
   drawn in the arm's colour (:mod:`app.colours`).
 - ``/obstacles/<name>``: obstacle gizmos (translation only for a sphere, translation
-  and rotation for the other shapes); the obstacles themselves are
+  and rotation for the other shapes; :mod:`app.web.scene_obstacles`); the obstacles are
   ``/obstacle_spheres/<name>`` at the controller's pose (the name predates the other
   shapes and is kept: clients and tests find obstacles by it), a capsule, box or mesh
   as ``.../shape`` under it, and a non-convex mesh's hull (what the controller
@@ -39,8 +39,7 @@ Only what changed is written, inside the publisher's ``server.atomic()``.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Coroutine
-from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -52,16 +51,12 @@ from app.runtime.inputs import (
     InputSlot,
     InvalidInput,
     PoseInput,
-    validate_orientation,
-    validate_point,
     validate_pose,
 )
 from app.runtime.snapshot import Snapshot
 from app.runtime.teleop import scaled_target
-from app.scenario.scene import Scene
 from app.scenario.spec import CameraTarget
-from app.scenario.trajectory import rotation_from_rpy
-from app.scenario.viewing import endoscope_camera, obstacle_extent_m
+from app.scenario.viewing import endoscope_camera
 from app.web import meshes
 from app.web.access import OperatorRoles
 from app.web.declutter import Label
@@ -80,31 +75,33 @@ from app.web.scene_arms import (
     update_trail,
     wxyz_of,
 )
+from app.web.scene_obstacles import (
+    GIZMO_OPACITY,
+    IDENTITY_WXYZ,
+    IDLE_GIZMO_FACTOR,
+    IDLE_GIZMO_OPACITY,
+    OBSTACLE_GIZMO_SCALE_M,
+    OBSTACLE_RGB,
+    UNIT_TOL,
+    GizmoPoses,
+    ObstacleNodes,
+)
 from app.web.scene_pairs import PairDrawing, beta_rgb
 
-__all__ = ["GOAL_SHOWN_M", "JOINT_EPS_RAD", "MOTION_SCALES", "OBSTACLE_GIZMO_SCALE_M",
+__all__ = ["GIZMO_OPACITY", "GOAL_SHOWN_M", "IDLE_GIZMO_FACTOR", "IDLE_GIZMO_OPACITY",
+           "JOINT_EPS_RAD", "MOTION_SCALES", "OBSTACLE_GIZMO_SCALE_M", "OBSTACLE_RGB",
            "PATH_SAMPLES", "TARGET_GIZMO_SCALE_M", "TIP_ACCENT_RADIUS_M", "TIP_EPS_M",
            "TRAIL_PERIOD_S", "TRAIL_POINTS", "WALL_NODE", "SceneView", "beta_rgb", "wxyz_of"]
 
 TARGET_ACCENT_RADIUS_M = 0.0025
 """Sphere in the arm's colour at the centre of each target gizmo [m]."""
-OBSTACLE_RGB = meshes.OBSTACLE_RGB
 TARGET_GIZMO_SCALE_M = 0.022
 """Arrow length of a target gizmo [m]: a few cm at the site, smaller than the
 targets' spacing so two gizmos never cover each other."""
 WALL_NODE = "/body/abdominal_wall"
 """The abdominal wall surface (hidden on pages drawn without a GPU, see
 :meth:`app.web.view.CameraDirector.fast_drawing`)."""
-OBSTACLE_GIZMO_SCALE_M = 0.018
-"""Arrow length of an obstacle gizmo [m]."""
 OBSTACLE_GIZMO_LIFT_M = 0.0
-IDLE_GIZMO_FACTOR = 0.6
-"""With Active handle "all", an obstacle's gizmo is drawn this much smaller ...
-(the instruments' targets are the handles in use; an obstacle's is full size once it
-is the active handle)."""
-IDLE_GIZMO_OPACITY = 0.4
-"""... and this opaque."""
-GIZMO_OPACITY = 0.95
 TARGET_LABEL_Z_M = -0.006
 """A target's label below its gizmo's centre, in the gizmo's frame [m]."""
 TROCAR_LABEL_Z_M = 0.012
@@ -116,9 +113,6 @@ endoscope picture moves the target to the right in it)."""
 MOTION_SCALES = {"1:1": 1.0, "1:2": 2.0, "1:3": 3.0, "1:5": 5.0}
 """Motion scaling: hand (gizmo) motion : tip-target motion."""
 LABEL_RGB = (30, 30, 30)
-IDENTITY_WXYZ = np.array([1.0, 0.0, 0.0, 0.0])
-UNIT_TOL = 1e-6
-"""A gizmo quaternion farther than this from unit is written back normalised."""
 
 
 class SceneView:
@@ -139,15 +133,12 @@ class SceneView:
         self._resets = -1
         self._handles: list[viser.SceneNodeHandle] = []
         self._arms: list[ArmNodes] = []
-        self._gizmos: list[viser.TransformControlsHandle] = []
-        self._valid: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._spheres: list[viser.SceneNodeHandle] = []
-        """Per obstacle, the node drawn at its pose (``/obstacle_spheres/<name>``)."""
-        self._moving_obstacles: list[bool] = []
-        self._obstacle_turns: list[bool] = []
+        self.poses = GizmoPoses()
+        self._valid = self.poses.valid
+        """Each gizmo's newest valid pose, by node name."""
+        self._obstacles = ObstacleNodes(server.scene, slot, self.roles, self._keep, self.poses)
         """Per obstacle: not a sphere, so its gizmo and node turn."""
         self._pairs: PairDrawing | None = None
-        self._sphere_last: list[np.ndarray] = []
         self.capsules_visible = False
         self.writes = 0
         self.motion_scale = 1.0
@@ -166,7 +157,6 @@ class SceneView:
         (:class:`app.web.declutter.PageDeclutter`)."""
         self._untracked: set[int] = set()
         self._trocars: list[np.ndarray] = []
-        self._obstacle_labels: list[tuple[str, str, float]] = []
         """Per obstacle: its label's node, text and offset below its centre [m]."""
         """Arms whose target no task tracks (an endoscope holder steered by the
         field-of-view task): their gizmo would move nothing, so none is shown."""
@@ -189,9 +179,10 @@ class SceneView:
             parts = h.name.split("/")
             if not any("/".join(parts[:k]) in names for k in range(2, len(parts))):
                 h.remove()
-        self._handles, self._arms, self._gizmos, self._spheres = [], [], [], []
-        self._sphere_last, self._pairs = [], None
-        self._valid = {}
+        self._handles, self._arms, self._pairs = [], [], None
+        self._valid.clear()
+        self._obstacles = ObstacleNodes(self.server.scene, self.slot, self.roles, self._keep,
+                                        self.poses)
         scene = snap.scene
         self._snap = snap
         self._dragging = set()
@@ -217,7 +208,7 @@ class SceneView:
             self._arms.append(builder.build(
                 i, arm, scene, snap, trocars[i], self.capsules_visible,
                 functools.partial(self._add_target_gizmo, i, arm, snap, trocars[i])))
-        self._build_obstacles(scene, snap)
+        self._obstacles.build(scene, snap)
         if scene.controller.n_pairs:
             self._pairs = PairDrawing(sc, self._keep)
         self.epoch = snap.epoch
@@ -342,101 +333,11 @@ class SceneView:
 
     def _remember(self, gizmo: viser.TransformControlsHandle, position: np.ndarray,
                   wxyz: np.ndarray) -> None:
-        """Record the gizmo's newest valid pose (what a rejected update reverts to)."""
-        self._valid[gizmo.name] = (np.array(position, float), np.array(wxyz, float))
+        self.poses.remember(gizmo, position, wxyz)
 
     def _restore(self, gizmo: viser.TransformControlsHandle, position: np.ndarray | None = None,
                  wxyz: np.ndarray | None = None) -> None:
-        """Put ``gizmo`` back at a valid pose (default: its last valid one), for every client.
-
-        Called from the gizmo's own callback: viser has already stored the
-        client's values as sent (any length, NaN ...) and, after the callbacks,
-        echoes the stored pose to the other clients and to later joiners.  The
-        stored arrays are replaced first so the setters compare well-formed
-        values and broadcast the valid pose instead.
-        """
-        if position is None or wxyz is None:
-            if gizmo.name not in self._valid:  # a gizmo of a scene already replaced
-                return
-            position, wxyz = self._valid[gizmo.name]
-        self._remember(gizmo, position, wxyz)
-        gizmo._impl.position = np.full(3, np.nan)  # viser internals, see above
-        gizmo._impl.wxyz = np.full(4, np.nan)
-        gizmo.position = self._valid[gizmo.name][0]
-        gizmo.wxyz = self._valid[gizmo.name][1]
-
-    def _build_obstacles(self, scene: Scene, snap: Snapshot) -> None:
-        sc = self.server.scene
-        self._moving_obstacles, self._obstacle_turns = [], []
-        self._obstacle_labels = []
-        for k, spec in enumerate(scene.scenario.obstacles):
-            centre = snap.obstacle_centres_m[k]
-            R = (snap.obstacle_rotations[k] if k < len(snap.obstacle_rotations)
-                 else rotation_from_rpy(spec.rpy_rad))
-            wxyz = wxyz_of(R)
-            sphere = spec.shape == "sphere"
-            gizmo = sc.add_transform_controls(
-                f"/obstacles/{spec.name}", scale=OBSTACLE_GIZMO_SCALE_M * IDLE_GIZMO_FACTOR,
-                line_width=3.0, disable_rotations=sphere, disable_sliders=True,
-                depth_test=False, opacity=IDLE_GIZMO_OPACITY, position=centre,
-                wxyz=IDENTITY_WXYZ if sphere else wxyz)
-            self._keep(gizmo)
-            self._gizmos.append(gizmo)
-            self._remember(gizmo, centre, IDENTITY_WXYZ if sphere else wxyz)
-            name = f"/obstacle_spheres/{spec.name}"
-            node: viser.SceneNodeHandle
-            if sphere:
-                node = sc.add_icosphere(name, radius=spec.radius_m, color=OBSTACLE_RGB,
-                                        subdivisions=3, position=centre)
-            else:
-                node = sc.add_frame(name, show_axes=False, position=centre, wxyz=wxyz)
-                for part, mesh, opacity in meshes.obstacle_meshes(spec):
-                    self._keep(sc.add_mesh_simple(f"{name}/{part}", mesh.vertices, mesh.faces,
-                                                  color=mesh.rgb, opacity=opacity,
-                                                  side="double", cast_shadow=False,
-                                                  receive_shadow=False))
-            self._keep(node)
-            below = -obstacle_extent_m(spec) - 0.003
-            self._keep(sc.add_label(f"{name}/label", f"obstacle {spec.name}",
-                                    position=(0.0, 0.0, below),
-                                    anchor="top-center", font_screen_scale=0.75))
-            self._obstacle_labels.append((f"{name}/label", f"obstacle {spec.name}", below))
-            self._spheres.append(node)
-            self._sphere_last.append(np.concatenate([centre, wxyz]))
-            self._moving_obstacles.append(spec.motion != "static")
-            self._obstacle_turns.append(not sphere)
-            gizmo.on_update(self._obstacle_callback(k, spec.name, sphere))
-
-    def _obstacle_callback(self, index: int, label: str, sphere: bool
-                           ) -> Callable[[viser.TransformControlsEvent], Coroutine[Any, Any, None]]:
-        """The gizmo callback of obstacle ``index``: a sphere only moves (its gizmo is put
-        back to the identity orientation), any other shape moves and turns."""
-        slot = self.slot
-
-        async def on_update(event: viser.TransformControlsEvent) -> None:
-            gizmo = event.target
-            if not self.roles.may_move_shared(event.client_id):
-                self._restore(gizmo)
-                return
-            try:
-                centre = validate_point(gizmo.position)
-                wxyz = validate_orientation(gizmo.wxyz)
-            except InvalidInput as exc:
-                slot.notify(f"obstacle {label} rejected: {exc}")
-                self._restore(gizmo)
-                return
-            if sphere:
-                slot.set_obstacle(index, centre)
-                shown = IDENTITY_WXYZ  # it does not rotate
-            else:
-                slot.set_obstacle(index, centre, wxyz)
-                shown = wxyz
-            if not np.allclose(gizmo.wxyz, shown, rtol=0.0, atol=UNIT_TOL):
-                self._restore(gizmo, centre, shown)  # identity, or shown unit
-            else:
-                self._remember(gizmo, centre, shown)
-
-        return on_update
+        self.poses.restore(gizmo, position, wxyz)
 
     # ------------------------------------------------------------- drawing
     def set_capsules_visible(self, visible: bool) -> None:
@@ -460,13 +361,7 @@ class SceneView:
         self.active = name
         for i, a in enumerate(self._arms):
             a.target.visible = i not in self._untracked and name in ("all", a.arm.name)
-        for g in self._gizmos:
-            mine = name == g.name.rsplit("/", 1)[-1]
-            g.visible = name == "all" or mine
-            # The obstacles' handles are secondary: smaller and faded beside the
-            # instruments' targets, full size once chosen.
-            g.scale = OBSTACLE_GIZMO_SCALE_M * (1.0 if mine else IDLE_GIZMO_FACTOR)
-            g.opacity = GIZMO_OPACITY if mine else IDLE_GIZMO_OPACITY
+        self._obstacles.set_active(name)
         self._visibility_sent()
 
     def _visibility_sent(self) -> None:
@@ -500,13 +395,7 @@ class SceneView:
                 out.append(Label(f"/{name}/trocar/label",
                                  self._trocars[i] + np.array([0.0, 0.0, TROCAR_LABEL_Z_M]),
                                  f"{name} trocar", "bottom-center", 1, True))
-        for k, (node, text, below) in enumerate(self._obstacle_labels):
-            if k < len(self._sphere_last):
-                last = self._sphere_last[k]
-                R = pin.Quaternion(*(float(v) for v in last[3:])).toRotationMatrix() \
-                    if self._obstacle_turns[k] else np.eye(3)
-                out.append(Label(node, last[:3] + below * R[:, 2], text, "top-center", 2,
-                                 True))
+        out += self._obstacles.labels()
         return out
 
     def handles(self) -> list[tuple[str, np.ndarray, bool]]:
@@ -516,10 +405,12 @@ class SceneView:
             p = self._valid.get(a.target.name, (np.asarray(a.target.position), None))[0]
             out.append((a.target.name, p, i not in self._untracked
                         and self.active in ("all", a.arm.name)))
-        for g in self._gizmos:
-            p = self._valid.get(g.name, (np.asarray(g.position), None))[0]
-            out.append((g.name, p, self.active in ("all", g.name.rsplit("/", 1)[-1])))
-        return out
+        return out + self._obstacles.handles(self.active)
+
+    @property
+    def _gizmos(self) -> list[viser.TransformControlsHandle]:
+        """The obstacles' gizmos."""
+        return self._obstacles.gizmos
 
     def target_of(self, arm: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The target last applied to arm ``arm``: position [m], unit wxyz."""
@@ -547,27 +438,7 @@ class SceneView:
         self._resets = snap.resets
         for i, nodes in enumerate(self._arms):
             writes += self._update_arm(i, nodes, snap, reset)
-        for k, node in enumerate(self._spheres):
-            c = snap.obstacle_centres_m[k]
-            last = self._sphere_last[k]
-            if not np.array_equal(c, last[:3]):
-                node.position = c
-                last[:3] = c
-                writes += 1
-            turns = self._obstacle_turns[k] and k < len(snap.obstacle_rotations)
-            wxyz = wxyz_of(snap.obstacle_rotations[k]) if turns else IDENTITY_WXYZ
-            if turns and not np.array_equal(wxyz, last[3:]):
-                node.wxyz = wxyz
-                last[3:] = wxyz
-                writes += 1
-            follows = self._moving_obstacles[k] and not snap.obstacle_user[k]
-            if reset or (follows and not self.slot.has_obstacle(k)):
-                self._gizmos[k].position = c
-                writes += 1
-                if turns:
-                    self._gizmos[k].wxyz = wxyz
-                    writes += 1
-                self._remember(self._gizmos[k], c, wxyz)
+        writes += self._obstacles.update(snap, reset)
         if self._pairs is not None:
             writes += self._pairs.update(snap)
         for cb in self.on_frame:
