@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from app.web.panel_common import rotation_of_wxyz
 from app.web.scene import TARGET_GIZMO_SCALE_M
 from tests.support import poll as poll_until
 from tests.support import running_app
@@ -55,15 +56,16 @@ def test_endoscope_view_with_all_handles_lets_each_target_be_dragged() -> None:
         page.screenshot(path="/tmp/hqp_anatomy_endoscope.png")
         for arm in ("left", "right"):
             i = names.index(arm)
-            T = loop.snapshot.arms[i].T_world_target
-            p0 = T.translation.copy()
-            # The arrow that points most across the view (a drag along it moves the target).
+            p0 = loop.snapshot.arms[i].T_world_target.translation.copy()
+            # The gizmo as drawn (the Endoscope view puts it in the camera's frame), and
+            # its arrow most across the view (a drag along it moves the target).
+            R = rotation_of_wxyz(app.view._valid[f"/{arm}/target"][1])
             view, _, _ = browser_view(app)
             sight = view.look_at_m - view.position_m
             sight /= np.linalg.norm(sight)
-            axis = int(np.argmin([abs(float(T.rotation[:, k] @ sight)) for k in range(3)]))
-            start = pixel(page, app, arrow_point(p0, T.rotation, axis, TARGET_GIZMO_SCALE_M))
-            tip = pixel(page, app, p0 + TARGET_GIZMO_SCALE_M * T.rotation[:, axis])
+            axis = int(np.argmin([abs(float(R[:, k] @ sight)) for k in range(3)]))
+            start = pixel(page, app, arrow_point(p0, R, axis, TARGET_GIZMO_SCALE_M))
+            tip = pixel(page, app, p0 + TARGET_GIZMO_SCALE_M * R[:, axis])
             centre = pixel(page, app, p0)
             d = np.array(tip) - np.array(centre)
             d = 40.0 * d / max(float(np.linalg.norm(d)), 1e-9)

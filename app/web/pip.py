@@ -5,11 +5,14 @@ viser has no second viewport, but a page can render the scene from any camera po
 on request (``ClientHandle.get_render``: the page draws one extra frame off screen
 and sends it back).  Per page, a thread asks it for a small frame from the
 endoscope's pose and field of view (:func:`app.scenario.viewing.endoscope_camera`)
-every :data:`PIP_PERIOD_S` and shows it in that page's own HTML element, fixed to
-the bottom-left corner of the canvas (``#hqp-pip``).  The page draws the frame, so a
+every :data:`PIP_PERIOD_S` (longer on a slow page, :data:`PIP_DUTY`) and shows it in
+that page's own HTML element, fixed to the bottom-left corner of the canvas
+(``#hqp-pip``).  The page draws the frame, so a
 page without a GPU pays one more small software-drawn frame per period; the picture
-is then as current as the page's own drawing.  On by default where an arm holds the
-endoscope (the view it gives moves), elsewhere from the View tab.
+is then as current as the page's own drawing.  Off until switched on in the View tab
+(for every page): a page without a GPU takes seconds per picture under load, and
+with the picture on by default it answered drags and the server's questions late
+(measured in headless Chromium, anatomy scene, on two shared cores).
 """
 
 from __future__ import annotations
@@ -31,7 +34,14 @@ PIP_SIZE_PX = (200, 150)
 """The picture's width and height [px] (the endoscope's 4:3)."""
 PIP_PERIOD_S = 0.5
 """A page is asked for a new picture this often [s] (after the last one arrived)."""
-PIP_TIMEOUT_S = 10.0
+PIP_DUTY = 4.0
+"""... and at least this many times as long as the page took to draw the last one: a
+page without a GPU (seconds per frame under load) spends at most a fifth of its time
+on the picture, and keeps answering drags and the server's questions."""
+PIP_START_S = 8.0
+"""A new page is left alone this long first (its first frames, its view and renderer
+questions) [s]."""
+PIP_TIMEOUT_S = 30.0
 """A page that sends no picture within this long is asked again [s]."""
 PIP_ID = "hqp-pip"
 
@@ -104,6 +114,9 @@ class ScopePicture:
         cid = client.client_id
         element = client.gui.add_html(pip_html(None, False), order=-1000.0)
         shown_on = False
+        t_start = time.monotonic() + PIP_START_S
+        while cid in self.server.get_clients() and time.monotonic() < t_start:
+            time.sleep(0.2)
         while cid in self.server.get_clients():
             with self._wake:
                 if not self.enabled:
@@ -118,6 +131,7 @@ class ScopePicture:
                 continue
             wxyz, position, fov = pose
             w, h = PIP_SIZE_PX
+            t0 = time.monotonic()
             try:
                 image = client.get_render(h, w, wxyz=wxyz, position=position, fov=fov,
                                           transport_format="jpeg", timeout=PIP_TIMEOUT_S)
@@ -137,4 +151,4 @@ class ScopePicture:
             element.content = pip_html(_jpeg(image), True)
             shown_on = True
             self.frames[cid] = self.frames.get(cid, 0) + 1
-            time.sleep(PIP_PERIOD_S)
+            time.sleep(max(PIP_PERIOD_S, PIP_DUTY * (time.monotonic() - t0)))

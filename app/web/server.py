@@ -50,7 +50,7 @@ from app.web.scene import SceneView
 from app.web.session_controls import SessionControls
 from app.web.status import Status
 from app.web.stop_signals import StopRequested, StopSignals
-from app.web.view import CameraDirector, frustum_shown_by_default
+from app.web.view import CameraDirector
 
 SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval while the app runs [s] (CPython's default is 0.005)."""
@@ -193,8 +193,6 @@ class LiveApp:
             self.camera.on_visibility.append(declutter.invalidate)
             self.view.on_frame.append(lambda _snap: declutter.update())
             pip = self.pip = ScopePicture(server, self.camera.scene_and_snapshot)
-            self.view.on_build.append(
-                lambda snap: pip.set_enabled(frustum_shown_by_default(snap.scene)))
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
                                self.view.set_capsules_visible, self.scenario_path, self.roles,
                                self.view, self.camera)
