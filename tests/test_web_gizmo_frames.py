@@ -37,9 +37,14 @@ def _choose_frame(page: Any, frame: str) -> None:
     _tab(page, "Control")
 
 
+CLEAR_PX = 200.0
+"""A grab point at least this far from another target's gizmo centre [px] (its rings
+reach ~120 px from it in the default view)."""
+
+
 def _drag_an_arrow(page: Any, app: Any, arm: int) -> tuple[np.ndarray, np.ndarray]:
-    """Drag the arrow of ``arm``'s gizmo that lies most across the view, 40 px along
-    it; the axis (world) and the target's motion [m]."""
+    """Drag an arrow of ``arm``'s gizmo that lies across the view, 40 px along it; the
+    axis (world) and the target's motion [m]."""
     loop = app.loop
     name = f"/{loop.snapshot.scene.arms[arm].name}/target"
     p0, wxyz = app.view._valid[name]
@@ -55,7 +60,20 @@ def _drag_an_arrow(page: Any, app: Any, arm: int) -> tuple[np.ndarray, np.ndarra
     view, _, _ = browser_view(app)
     sight = view.look_at_m - view.position_m
     sight /= np.linalg.norm(sight)
-    k = int(np.argmin([abs(float(R[:, j] @ sight)) for j in range(3)]))
+    # Of the arrows lying across the view, one whose grab point is clear of the other
+    # targets' gizmos (an arrow can reach into another gizmo's rings, which then take
+    # the click: a turn of the other target, no motion of this one).
+    others = [np.array(pixel(page, app, app.view._valid[f"/{a.name}/target"][0]))
+              for i, a in enumerate(loop.snapshot.scene.arms) if i != arm
+              and f"/{a.name}/target" in app.view._valid]
+
+    def clearance(j: int) -> float:
+        grab = np.array(pixel(page, app, arrow_point(p0, R, j, TARGET_GIZMO_SCALE_M)))
+        return min((float(np.linalg.norm(grab - o)) for o in others), default=np.inf)
+
+    order = sorted(range(3), key=lambda j: abs(float(R[:, j] @ sight)))
+    k = next((j for j in order if abs(float(R[:, j] @ sight)) < 0.8
+              and clearance(j) > CLEAR_PX), order[0])
     start = pixel(page, app, arrow_point(p0, R, k, TARGET_GIZMO_SCALE_M))
     d = np.array(pixel(page, app, p0 + TARGET_GIZMO_SCALE_M * R[:, k])) - np.array(
         pixel(page, app, p0))
