@@ -9,7 +9,7 @@
 # Layers: the dependency list is read from pyproject.toml into requirements.txt
 # and installed before any source is copied; its layer is rebuilt only when that
 # list changes, so a source edit (or another pyproject.toml edit) rebuilds only
-# the wheel, its install and the kernel cache.  tests/test_docker.py builds and
+# the wheel, its install and the kernel cache.  tests/project/test_docker.py builds and
 # runs this image.
 
 # ---- [project] dependencies of pyproject.toml (this stage is not part of the image)

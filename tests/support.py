@@ -22,7 +22,7 @@ SCENARIOS = ROOT / "scenarios"
 
 PANDA_DRIVEN = 9
 """Driven joints of a Panda arm with the tool (7 + pitch + yaw); the product reads it
-from the model (``ArmModel.n_driven``), and ``tests/test_narms.py`` checks the two agree."""
+from the model (``ArmModel.n_driven``), and ``tests/sim/test_narms.py`` checks the two agree."""
 PANDA_GRASP = 9
 """Index of a Panda arm's grasp in ``q`` (``ArmModel.grasp_index``)."""
 

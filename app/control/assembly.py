@@ -13,7 +13,7 @@ Which tasks it fills is a *plan*, one row per task or limit, read from the hiera
 (a task of a user's own hierarchy, a subclass of a built-in one) keeps its Python
 :meth:`~app.tasks.base.Task.fill`, run after the kernel in hierarchy order.
 The rows are bit-identical to :meth:`Hierarchy.assemble`'s
-(``tests/test_assembly.py``).
+(``tests/core/test_assembly.py``).
 
 Inputs and outputs are the configuration's own arrays
 (:class:`~app.control.configuration.Configuration`): the kernel writes the pose rows,

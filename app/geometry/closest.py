@@ -11,7 +11,7 @@ The closest points of two segments follow Ericson (Real-Time Collision Detection
 5.1.9): minimise ``|a1 + s d1 - a2 - t d2|`` over ``s, t`` in ``[0, 1]``, clamping ``s``
 and recomputing ``t``.  For parallel segments the closest points are not unique; any
 pair of them gives the distance, and this kernel takes ``s = 0`` (as the book does).
-``tests/test_closest.py`` holds distances and witness points to coal's within 1e-9 m
+``tests/core/test_closest.py`` holds distances and witness points to coal's within 1e-9 m
 at random poses, penetrating ones included.
 """
 

@@ -88,7 +88,7 @@ ROBOTS: dict[str, RobotKind] = {
                      (0.0, -1.571, 1.571, -1.571, -1.571, 0.0)),
     # Elbow up, wrist down: the flange (link_eef, on link7) 0.40 m ahead of and 0.40 m
     # above the base, its z axis at the floor (found with pinocchio, checked in
-    # tests/test_urdf_arms.py); joints 3, 5 and 7 at 0.
+    # tests/core/test_urdf_arms.py); joints 3, 5 and 7 at 0.
     "xarm7": RobotKind("xarm7", "xarm_description/urdf/xarm7.urdf", "link_eef",
                        (0.0, -0.2470, 0.0, 0.9095, 0.0, 1.1565, 0.0)),
 }

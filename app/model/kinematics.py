@@ -7,7 +7,7 @@ parent joint's frame and its index in ``q``; for the four tool frames the cycle 
 :func:`_forward` then does what ``pinocchio.computeJointJacobians`` +
 ``updateFramePlacements`` + ``getFrameJacobian`` do for those frames, in the same
 order of operations, for all arms at once and without allocating.
-``tests/test_kinematics.py`` holds it to pinocchio within 1e-12 for every arm model at
+``tests/core/test_kinematics.py`` holds it to pinocchio within 1e-12 for every arm model at
 random configurations.
 
 Supported joints: revolute and prismatic about a joint-frame axis (``RX``, ``RY``,

@@ -6,7 +6,7 @@ CPU.  ``python -m app`` binds its port first and shows the progress in the page
 while :class:`KernelCompile` runs ``python -m app compile`` in two child processes;
 progress is the number of kernels in the cache (one index file each) out of the
 package's kernels (:func:`kernel_count`).  ``python -m app compile`` compiles every
-one of them (``tests/test_first_start.py`` checks it), so a kernel never compiles
+one of them (``tests/runtime/test_first_start.py`` checks it), so a kernel never compiles
 in the middle of control.
 """
 

@@ -85,7 +85,7 @@ class Task(ABC):
     controller's settings.  Its rows are views into its level's matrices, which the
     level zeroes once: a task writes every entry it may ever write, each cycle.
     :meth:`value` is the task quantity ``s(q)`` whose Jacobian the rows carry
-    (``J = ds/dq``); ``tests/test_task_jacobians.py`` checks every task's rows
+    (``J = ds/dq``); ``tests/core/test_task_jacobians.py`` checks every task's rows
     against finite differences of it.
     """
 

@@ -8,7 +8,7 @@ screw axes.  For a serial chain the derivative of a screw axis is a Lie bracket:
     dS_j/dq_i = [S_i, S_j] = (w_i x v_j + v_i x w_j,  w_i x w_j)   for i < j, else 0
 
 and ``dm/dq_i = m tr(J^+ dJ/dq_i)`` (Yoshikawa).  This costs a few 3xn
-products instead of 2n forward kinematics; ``tests/test_jacobians.py`` checks it
+products instead of 2n forward kinematics; ``tests/core/test_jacobians.py`` checks it
 against central finite differences.
 
 Numerics: ``J J^T`` is symmetric positive semi-definite, and positive definite

@@ -14,7 +14,7 @@ velocity of the *body-fixed* shaft point currently at ``p_rcm`` matters::
 With ``s`` of unit length there is one projector ``I - s s^T``, not two: the
 public implementation that divides by ``|s|^2`` twice gets a wrongly scaled
 Jacobian whenever ``s`` is not normalised (see docs/design.md); ours is checked
-against finite differences in ``tests/test_jacobians.py``.
+against finite differences in ``tests/core/test_jacobians.py``.
 
 *Vector form (2 rows).*  The trocar expressed in the shaft frame,
 ``p_loc = R^T (p_t - p_a)``, has ``(x, y) = 0`` exactly when the RCM holds, and

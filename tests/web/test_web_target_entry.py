@@ -21,8 +21,8 @@ import pytest
 from app.web.scene import TARGET_GIZMO_SCALE_M
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
-from tests.test_web_browser import require_chromium
-from tests.test_web_first_minute import arrow_point, browser_page, drag, pixel
+from tests.web.test_web_browser import require_chromium
+from tests.web.test_web_first_minute import arrow_point, browser_page, drag, pixel
 
 BAIL_OUT_S = 90.0
 FIELD_MM = 0.01

@@ -20,7 +20,7 @@ import pytest
 from app.devtools.wire_client import WireClient
 from app.runtime.first_start import KernelCompile, compiled_count, kernel_count
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 STOP_S = 5.0
 
 

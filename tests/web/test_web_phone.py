@@ -17,8 +17,8 @@ import pytest
 
 from tests.support import poll as poll_until
 from tests.support import running_app
-from tests.test_web_browser import require_chromium
-from tests.test_web_first_minute import browser_page
+from tests.web.test_web_browser import require_chromium
+from tests.web.test_web_first_minute import browser_page
 
 BAIL_OUT_S = 90.0
 PHONE = (390, 844)

@@ -22,8 +22,8 @@ from app.devtools.wire_client import Message, WireClient
 from app.web.panel import ARM_PLOTS, TIME_SERIES_COLOURS
 from tests.support import poll as poll_until
 from tests.support import running_app
-from tests.test_web_browser import require_chromium
-from tests.test_web_first_minute import H, W, browser_page
+from tests.web.test_web_browser import require_chromium
+from tests.web.test_web_first_minute import H, W, browser_page
 
 BAIL_OUT_S = 90.0
 COLOUR_TOL = 40

@@ -40,7 +40,7 @@ from app.web import meshes
 from tests.support import scenario_path
 
 H = 1e-6
-"""Finite-difference step [rad] (tests/test_jacobians.py: its error analysis)."""
+"""Finite-difference step [rad] (tests/core/test_jacobians.py: its error analysis)."""
 RTOL = 1e-5
 FIXTURE = [HealthCheck.function_scoped_fixture]
 """tmp_path is shared by a property's examples: each writes its own file names."""

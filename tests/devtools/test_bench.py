@@ -22,7 +22,7 @@ from app.devtools.bench import run_bench
 from app.hqp import HierarchicalQP, LevelProblem, LevelSpec
 from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "bench_worst_case.toml"
 HAS_CASADI = importlib.util.find_spec("casadi") is not None
 HAS_DAQP = importlib.util.find_spec("daqp") is not None

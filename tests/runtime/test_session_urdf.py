@@ -17,7 +17,7 @@ from app.runtime.replay import replay_session
 from app.runtime.session import SessionWriter, read_session
 from app.scenario import load_scenario
 from app.scenario.scene import build_scene
-from tests.test_urdf_arms import TOOL_KEYS, TOOL_WRIST, generated_arm, write_scenario
+from tests.core.test_urdf_arms import TOOL_KEYS, TOOL_WRIST, generated_arm, write_scenario
 
 REPLAY_TOL_RAD = 1e-9
 

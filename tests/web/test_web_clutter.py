@@ -18,9 +18,9 @@ import pytest
 from app.scenario.viewing import project
 from tests.support import poll as poll_until
 from tests.support import running_app
-from tests.test_web_browser import TIMEOUT_MS, require_chromium
-from tests.test_web_first_minute import browser_page, browser_view
-from tests.test_web_handles import _endoscope_view, _tab
+from tests.web.test_web_browser import TIMEOUT_MS, require_chromium
+from tests.web.test_web_first_minute import browser_page, browser_view
+from tests.web.test_web_handles import _endoscope_view, _tab
 
 BAIL_OUT_S = 90.0
 TEXT_PX = (5.0, 11.0)

@@ -20,7 +20,7 @@ from app.web.access import (
     new_access_code,
 )
 from tests.support import connect_client, poll, running_app
-from tests.test_access import NAMES, Clock, _has_label
+from tests.web.test_access import NAMES, Clock, _has_label
 
 BAIL_OUT_S = 60.0
 CODE = "K7QX-M3PA"

@@ -18,7 +18,7 @@ import pytest
 
 from app.devtools.wire_client import WireClient
 from tests.support import connect_client, poll, running_app
-from tests.test_access import NAMES
+from tests.web.test_access import NAMES
 
 BAIL_OUT_S = 60.0
 FREED_WITHIN_S = 1.5

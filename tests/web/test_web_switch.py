@@ -18,8 +18,8 @@ import pytest
 
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
-from tests.test_web_browser import TIMEOUT_MS, require_chromium
-from tests.test_web_first_minute import browser_page
+from tests.web.test_web_browser import TIMEOUT_MS, require_chromium
+from tests.web.test_web_first_minute import browser_page
 
 BAIL_OUT_S = 120.0
 STALE_TOL_M = 1e-3

@@ -29,7 +29,7 @@ from app.scenario.obstacles import ObstacleShape, SphereShape
 from app.scenario.scene import Scene
 from app.scenario.trajectory import rotation_from_rpy
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 H = 1e-6
 """Finite-difference step [m] and [rad]."""
 SEED = 20261216

@@ -1,6 +1,6 @@
 """The per-page rules of :mod:`app.web.declutter` as functions: which handles are at a
 camera, which labels would cover others (the browser tests check what pages show:
-``tests/test_web_handles.py``, ``tests/test_web_clutter.py``)."""
+``tests/web/test_web_handles.py``, ``tests/web/test_web_clutter.py``)."""
 
 from __future__ import annotations
 

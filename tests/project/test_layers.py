@@ -11,7 +11,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1] / "app"
+ROOT = Path(__file__).resolve().parents[2] / "app"
 
 LAYERS: list[tuple[str, ...]] = [
     # 0: leaves every layer may use

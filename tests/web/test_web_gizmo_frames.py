@@ -20,9 +20,9 @@ from app.web.panel_common import rotation_of_wxyz
 from app.web.scene import TARGET_GIZMO_SCALE_M
 from tests.support import poll as poll_until
 from tests.support import running_app
-from tests.test_web_browser import TIMEOUT_MS, require_chromium
-from tests.test_web_first_minute import arrow_point, browser_page, browser_view, drag, pixel
-from tests.test_web_handles import _endoscope_view, _tab
+from tests.web.test_web_browser import TIMEOUT_MS, require_chromium
+from tests.web.test_web_first_minute import arrow_point, browser_page, browser_view, drag, pixel
+from tests.web.test_web_handles import _endoscope_view, _tab
 
 BAIL_OUT_S = 90.0
 MOVED_M = 2e-3

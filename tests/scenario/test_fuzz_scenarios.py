@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from app.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BASE = tomllib.loads((ROOT / "scenarios" / "case2_static_obstacle.toml").read_text())
 
 HOSTILE = st.one_of(

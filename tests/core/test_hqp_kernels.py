@@ -175,7 +175,7 @@ def test_degenerate_level_recorded_live_is_solved_within_the_relaxed_margin() ->
     from app.hqp import HierarchicalQP, LevelSpec
     from app.hqp.solver import _RELAXED_TOL
 
-    data = np.load(Path(__file__).parent / "data" / "degenerate_tracking_qp.npz")
+    data = np.load(Path(__file__).parents[1] / "data" / "degenerate_tracking_qp.npz")
     H, g, C, lo, up = (data[k] for k in ("H", "g", "C", "lo", "up"))
     assert np.all(lo <= 0.0) and np.all(up >= 0.0)  # z = 0 is feasible
     n, m_kept = H.shape[0], C.shape[0] - H.shape[0]
@@ -215,7 +215,7 @@ def test_degenerate_deep_levels_recorded_in_a_soak_are_solved_exactly() -> None:
 
     from app.hqp import HierarchicalQP, LevelSpec
 
-    data = np.load(Path(__file__).parent / "data" / "degenerate_orientation_qps.npz")
+    data = np.load(Path(__file__).parents[1] / "data" / "degenerate_orientation_qps.npz")
     k = 0
     while f"H{k}" in data:
         H, g, C, lo, up = (data[f"{key}{k}"] for key in ("H", "g", "C", "lo", "up"))
@@ -235,7 +235,7 @@ def test_a_wrong_daqp_success_is_not_taken() -> None:
     setting has claimed success at a point 2.6 rad/s outside the box.  The cascade
     checks the answer and takes the next method's; the level is solved to a KKT
     point."""
-    data = np.load(Path(__file__).parent / "data" / "daqp_wrong_success_level.npz")
+    data = np.load(Path(__file__).parents[1] / "data" / "daqp_wrong_success_level.npz")
     H, g, C, lo, up = (data[k] for k in ("H", "g", "C", "lo", "up"))
     n = H.shape[0]
     specs = [LevelSpec("safety", 0, C.shape[0] - n), LevelSpec("orientation", 6)]

@@ -18,9 +18,9 @@ import pytest
 
 from tests.support import poll as poll_until
 from tests.support import running_app
-from tests.test_web_browser import TIMEOUT_MS, require_chromium
-from tests.test_web_first_minute import browser_page, drag
-from tests.test_web_handles import _tab
+from tests.web.test_web_browser import TIMEOUT_MS, require_chromium
+from tests.web.test_web_first_minute import browser_page, drag
+from tests.web.test_web_handles import _tab
 
 BAIL_OUT_S = 90.0
 

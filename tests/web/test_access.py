@@ -99,7 +99,7 @@ def test_loopback_binds_need_no_code(host: str, loop: bool) -> None:
     code = access_code_for(host, None)
     assert (code is None) is loop
     if code is not None:
-        assert len(code.replace("-", "")) == 8  # tests/test_access_guessing.py: its alphabet
+        assert len(code.replace("-", "")) == 8  # tests/web/test_access_guessing.py: its alphabet
     assert access_code_for(host, "s3cret") == "s3cret"  # the environment wins
 
 

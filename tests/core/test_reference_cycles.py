@@ -28,7 +28,7 @@ from app.resources import builtin_scenario
 from app.scenario import load_scenario
 from app.scenario.scene import build_scene
 
-DATA = Path(__file__).resolve().parent / "data" / "reference"
+DATA = Path(__file__).resolve().parents[1] / "data" / "reference"
 CASES = sorted(p.stem for p in DATA.glob("*.npz"))
 DQ_TOL_RAD_S = 1e-9
 FLOOR_FACTOR = 10.0

@@ -1,7 +1,7 @@
 """The first minute of a newcomer, in a real Chromium with real mouse and keyboard input.
 
 Skips with one line when Debian's chromium is absent (fails in CI, like
-``tests/test_web_browser.py``).  The framing checks also run headless over the
+``tests/web/test_web_browser.py``).  The framing checks also run headless over the
 protocol client for every shipped scenario but the benchmark scenes.
 Timeouts are bail-outs, except the 0.5 s of the contact status, which is the
 requirement itself.
@@ -24,7 +24,7 @@ from app.web import LiveApp
 from app.web.scene import IDLE_GIZMO_FACTOR, OBSTACLE_GIZMO_SCALE_M, TARGET_GIZMO_SCALE_M
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
-from tests.test_web_browser import CHROMIUM, TIMEOUT_MS, require_chromium
+from tests.web.test_web_browser import CHROMIUM, TIMEOUT_MS, require_chromium
 
 BAIL_OUT_S = 90.0
 W, H = 1280, 800

@@ -21,8 +21,8 @@ import pytest
 
 from app.web.stop_signals import StopRequested, StopSignals
 from tests.support import ROOT, poll
-from tests.test_web_fuzz import status_text
-from tests.test_web_server import free_port, port_bindable, port_refuses
+from tests.web.test_web_fuzz import status_text
+from tests.web.test_web_server import free_port, port_bindable, port_refuses
 
 END_WITHIN_S = 5.0
 """A server must have ended this long after the first stop signal [s]."""
