@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from app.control.settings import ObstacleSample, TargetSample
+from app.geometry.closest import PAIR_COAL
 from app.geometry.pairs import (
     CapsuleLayout,
     CollisionPair,
@@ -183,7 +184,10 @@ class Configuration:
         self._measure_all = np.full(self.n_pairs, np.inf)
         """A far distance no pair is beyond: every pair measured (no coherence)."""
         self.coherence = PairCoherence(pairs, self.capsules, self.obstacles)
-        self._capsule_layout = CapsuleLayout(self.capsules)
+        self._capsule_layout = CapsuleLayout(
+            self.capsules, [p for p, kind in zip(pairs, self.coherence.kind, strict=True)
+                            if kind == PAIR_COAL])
+        self.coherence.layout = self._capsule_layout
         self.member = np.zeros((self.n_arms, self.n_pairs), dtype=bool)
         """``member[i, p]``: pair ``p`` involves arm ``i``."""
         for k, p in enumerate(pairs):

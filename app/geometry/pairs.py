@@ -201,10 +201,22 @@ class CapsuleLayout:
     capsule (~0.4 us) instead of an SE3 product and two conversions (~2.7 us), with
     the same centre ``o + R e_z z_mid`` (the capsule's offset is a translation along
     the link's z).
+
+    ``coal_pairs``: when given, only the capsules of these pairs get their coal
+    placement (the others' distances are closed-form, from the link placements:
+    :func:`measure_pairs`); with none given, every capsule does.
     """
 
-    def __init__(self, capsules: list[list[CapsuleShape]]) -> None:
+    def __init__(self, capsules: list[list[CapsuleShape]],
+                 coal_pairs: list[CollisionPair] | None = None) -> None:
         self.capsules = [c for caps in capsules for c in caps]
+        if coal_pairs is None:
+            self._placed = list(range(len(self.capsules)))
+        else:
+            used = {id(c) for p in coal_pairs for c in (p.capsule_a, p.capsule_b)
+                    if c is not None}
+            self._placed = [k for k, c in enumerate(self.capsules) if id(c) in used]
+        """Indices of the capsules whose coal transform is kept."""
         self.link = np.array([3 * arm + _LINK_INDEX[c.spec.frame]
                               for arm, caps in enumerate(capsules) for c in caps],
                              dtype=np.int64)
@@ -221,9 +233,15 @@ class CapsuleLayout:
             return
         R, centre = self._R, self._centre
         _capsule_placements(R_links, o_links, self.link, self.z_mid_m, R, centre)
-        for c, Rk, ck in zip(self.capsules, R, centre, strict=True):
-            c.transform.setRotation(Rk)
-            c.transform.setTranslation(ck)
+        for k in self._placed:
+            self.place_one(k)
+
+    def place_one(self, k: int) -> None:
+        """Give capsule ``k`` its coal placement of the last :meth:`place` (a capsule
+        left out there whose closed-form distance fell back to coal)."""
+        t = self.capsules[k].transform
+        t.setRotation(self._R[k])
+        t.setTranslation(self._centre[k])
 
 
 @njit(cache=True)
@@ -309,7 +327,8 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                    far_m: np.ndarray | None = None,
                    rotations: np.ndarray | None = None,
                    links: tuple[np.ndarray, np.ndarray] | None = None) -> PairBatch:
-    """All pairs at once: one coal query each, then the Jacobian rows in one compiled kernel.
+    """All pairs at once: their distances (closed form or coal), then the Jacobian rows
+    in one compiled kernel.
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
     the per-pair work (``n^T J_p`` for each witness point, the obstacle's motion
@@ -327,7 +346,8 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
             (P,) [m] are not measured again while their shapes cannot have come closer
             than that (:class:`PairCoherence`; ``rotations`` (m, 3, 3) are the
             obstacles' orientations, ``obstacles`` must then be the motion array);
-            without, every pair is measured.
+            without, every pair is asked of coal, its capsules placed first from
+            ``states`` (the reference path of the tests).
         links: the states' :func:`link_placements`, when the caller has them already.
     """
     P = len(pairs)
@@ -341,6 +361,14 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
         coherence.measure(R_links, o_links, obstacles[:, 6:9], rotations, far_m, distance,
                           p_a, p_b, normal)
     else:
+        # Every pair asked of coal, its capsules placed first from the states (a
+        # controller's layout places only those of coal's pairs).
+        placed: set[int] = set()
+        for pair in pairs:
+            for arm, c in ((pair.arm_a, pair.capsule_a), (pair.arm_b, pair.capsule_b)):
+                if c is not None and arm is not None and id(c) not in placed:
+                    c.place(_frame_of(states[arm], c)[1])
+                    placed.add(id(c))
         # Iterating the arrays hands out the row views more cheaply than indexing them.
         for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
             distance[k] = pair.query_into(pa, pb, nk)
@@ -457,6 +485,10 @@ class PairCoherence:
         self._need = np.zeros(P, dtype=np.bool_)
         self.measured = 0
         """Pairs measured in the last cycle."""
+        self.layout: CapsuleLayout | None = None
+        """The layout that places the capsules, when it places only those of coal's
+        pairs (:class:`CapsuleLayout`): a closed-form pair that falls back to coal has
+        its capsules placed first.  ``None``: every capsule is placed."""
 
     def measure(self, R_links: np.ndarray, o_links: np.ndarray, centres_m: np.ndarray,
                 rotations: np.ndarray, far_m: np.ndarray, distance: np.ndarray,
@@ -477,7 +509,12 @@ class PairCoherence:
         m = measure_pairs(idx, self.kind, self.table, self._ends, self._capsule_radius_m,
                           centres_m, rotations, self._obstacle_radius_m, self._obstacle_half_m,
                           distance, self.p_a, self.p_b, self.normal, rest)
+        layout = self.layout
         for k in rest[:m]:
+            if layout is not None and self.kind[k] != PAIR_COAL:  # touching segments
+                layout.place_one(int(self.table[k, 0]))
+                if self.table[k, 1] >= 0:
+                    layout.place_one(int(self.table[k, 1]))
             distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
         _coherence_commit(idx, self.table, self._ends, centres_m, rotations,
                           self.ref_a, self.ref_b, self.ref_R, self.d_ref, distance)

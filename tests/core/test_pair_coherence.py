@@ -125,3 +125,41 @@ def test_joint_velocities_are_those_of_measuring_every_pair(name: str) -> None:
         qa = a.controller.integrate(qa, ra.dq)
         qb = b.controller.integrate(qb, rb.dq)
     assert skipped > 0
+
+
+@pytest.mark.parametrize("name", ["case4_two_tools", "mixed_arms"])
+def test_only_coal_pairs_capsules_are_placed_and_a_fallback_places_its_own(name: str) -> None:
+    """The controller gives coal placements only to the capsules of coal's pairs; a
+    closed-form pair whose axes touch falls back to coal (:func:`measure_pairs`) and
+    has its two capsules placed first: its distance is coal's at the cycle's link
+    placements, not at wherever the capsules were last put."""
+    scene = build_scene(load_scenario(builtin_scenario(name)))
+    cfg = scene.controller.config
+    coh, layout = cfg.coherence, cfg._capsule_layout
+    coal_capsules = {int(c) for k in np.flatnonzero(coh.kind == 0) for c in coh.table[k, :2]
+                     if c >= 0}
+    assert sorted(coal_capsules) == layout._placed
+    k = int(np.flatnonzero(coh.kind == 1)[0])  # a tool-tool pair: closed form
+    a, b = int(coh.table[k, 0]), int(coh.table[k, 1])
+    la, lb = int(layout.link[a]), int(layout.link[b])
+    assert la != lb
+    n_links = cfg.R_links.shape[0]
+    R_links = np.tile(np.eye(3), (n_links, 1, 1))
+    o_links = np.arange(n_links * 3, dtype=float).reshape(n_links, 3)  # apart
+    R_links[lb] = pin.rpy.rpyToMatrix(np.pi / 2, 0.0, 0.0)  # b's axis across a's
+    mid = lambda c: 0.5 * float(coh._z[c].sum())  # noqa: E731  # centre along its link z
+    o_links[lb] = o_links[la] + mid(a) * R_links[la][:, 2] - mid(b) * R_links[lb][:, 2]
+    for j, c in enumerate(layout.capsules):  # stale coal placements, far apart
+        c.transform.setTranslation(np.array([5.0 * j, 7.0, 0.0]))
+    layout.place(R_links, o_links)
+    P = cfg.n_pairs
+    distance, p_a, p_b, normal = np.empty(P), np.empty((P, 3)), np.empty((P, 3)), np.empty((P, 3))
+    coh.d_ref[:] = -np.inf
+    coh.measure(R_links, o_links, cfg._motion[:, 6:9], cfg._rotations, np.full(P, np.inf),
+                distance, p_a, p_b, normal)
+    radii = coh._capsule_radius_m
+    assert distance[k] == pytest.approx(-(radii[a] + radii[b]), abs=1e-9)  # crossing axes
+    every = type(layout)([[c for c in layout.capsules]])
+    every.link, every.z_mid_m = layout.link, layout.z_mid_m
+    every.place(R_links, o_links)
+    assert distance[k] == pytest.approx(cfg.pairs[k].query().distance_m, abs=1e-12)
