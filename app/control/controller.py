@@ -47,6 +47,7 @@ names the level.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -134,7 +135,7 @@ class StepResult:
     betas: np.ndarray
     ok: bool
     message: str
-    levels: list[LevelReport] = field(default_factory=list)
+    levels: Sequence[LevelReport] = field(default_factory=list)
     phases_us: dict[str, float] = field(default_factory=dict)
     contacts: list[str] = field(default_factory=list)
     """Labels of pairs closer than the safety distance at the input state."""
@@ -335,7 +336,7 @@ class HqpController:
 
         lower, upper = self.joint_limits.bounds(cfg.q_driven, self.tasks.joint_limit_gain)
         ok, message = True, ""
-        levels: list[LevelReport] = []
+        levels: Sequence[LevelReport] = []
         try:
             result = self.hqp.solve(lower, upper, problems, self.hierarchy.stacked)
             dq_all = result.dq

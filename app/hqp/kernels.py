@@ -515,6 +515,54 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
 
 
 @njit(cache=True)
+def clip(x: float, lo: float, up: float) -> float:
+    """``numpy.clip`` of one value: NaN if any of the three is NaN."""
+    if x != x or lo != lo or up != up:
+        return math.nan
+    return min(max(x, lo), up)
+
+
+@njit(cache=True)
+def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndarray,
+                  C_rows: np.ndarray, d_rows: np.ndarray, A: np.ndarray, r: np.ndarray,
+                  active_row: np.ndarray, obj_off: np.ndarray, C: np.ndarray, d: np.ndarray,
+                  in_off: np.ndarray, u: np.ndarray, damping: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray, dq: np.ndarray, N: np.ndarray, skip_trivial: bool,
+                  unconstrained_first: bool, keep_tol: float, feas_tol: float,
+                  pivot_tol: float, inactive: float, status: np.ndarray,
+                  scaled: np.ndarray) -> tuple[int, bool]:
+    """The start of a cascade in one call: with ``pack``, the stacked rows ``J``,
+    ``target``, ``weight`` (:func:`pack_objective`) and ``C_rows``, ``d_rows`` into the
+    solver's arrays; ``dq`` at the point of the box nearest to zero (zero inside the
+    limits: "keep the higher levels' solution", ``z = 0``, is then feasible for
+    every level, also when a joint outside its position limit makes the box exclude
+    zero); ``N`` the identity; then :func:`run_levels` from level 0.  When no level
+    needs a QP, ``dq`` is clipped into the box (solver tolerances may leave it a
+    hair outside).  Returns what :func:`run_levels` returns."""
+    if pack:
+        if A.shape[0]:
+            pack_objective(J, target, weight, A, r, active_row, 0)
+        for i in range(C.shape[0]):
+            d[i] = d_rows[i]
+            for j in range(C.shape[1]):
+                C[i, j] = C_rows[i, j]
+    n = dq.shape[0]
+    for j in range(n):
+        dq[j] = clip(0.0, lower[j], upper[j])
+        for k in range(n):
+            N[j, k] = 0.0
+        N[j, j] = 1.0
+    stop, identity = run_levels(0, A, r, active_row, obj_off, C, d, in_off, u, damping,
+                                lower, upper, dq, N, True, skip_trivial,
+                                unconstrained_first, keep_tol, feas_tol, pivot_tol,
+                                inactive, status, scaled)
+    if stop >= obj_off.shape[0] - 1:
+        for j in range(n):
+            dq[j] = clip(dq[j], lower[j], upper[j])
+    return stop, identity
+
+
+@njit(cache=True)
 def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndarray,
                      dq: np.ndarray, damping: float, G: np.ndarray, rhs: np.ndarray) -> None:
     """A level's normal equations in ``z``: ``G = AN^T AN + K_d I`` and

@@ -38,7 +38,9 @@ import gc
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import overload
 
 import daqp
 import numpy as np
@@ -142,10 +144,90 @@ class HqpResult:
     """Joint velocity [rad/s] and per-level reports of one cascade."""
 
     dq: np.ndarray
-    levels: list[LevelReport] = field(default_factory=list)
+    levels: Sequence[LevelReport] = field(default_factory=list)
     failure: str = ""
     """Why the cascade stopped early (a level below the hard ones failed or the time
     budget ran out): ``dq`` is then the solution of the levels above it."""
+
+
+class LevelReports(Sequence[LevelReport]):
+    """The per-level reports of one cascade, made when first read.
+
+    Most cycles nobody reads them (the live loop reads a step's reports only to
+    describe its slowest one): a cascade records the compiled runs (first and
+    stop level, time) and the reports of its QP levels, and keeps a copy of the
+    levels' status codes; reading builds the :class:`LevelReport` list.  The time
+    of a compiled run is shared equally by the levels it covered.
+    """
+
+    __slots__ = ("_names", "_status", "_parts", "_list")
+
+    def __init__(self, names: tuple[str, ...], status: np.ndarray) -> None:
+        self._names = names
+        self._status = status
+        self._parts: list[tuple[int, int, float] | LevelReport] = []
+        self._list: list[LevelReport] | None = None
+
+    def add_run(self, p0: int, stop: int, elapsed_s: float) -> None:
+        """Levels ``p0 .. stop - 1`` ran compiled in ``elapsed_s`` [s]."""
+        self._parts.append((p0, min(stop, len(self._names)), elapsed_s))
+
+    def add(self, report: LevelReport) -> None:
+        """A level solved (or failed) by the QP chain."""
+        self._parts.append(report)
+
+    def done(self) -> LevelReports:
+        """Keep the status codes as they are now (the solver reuses its array)."""
+        self._status = self._status.copy()
+        return self
+
+    def _build(self) -> list[LevelReport]:
+        out: list[LevelReport] = []
+        for part in self._parts:
+            if isinstance(part, LevelReport):
+                out.append(part)
+                continue
+            p0, stop, elapsed_s = part
+            share_us = elapsed_s * 1e6 / max(stop - p0, 1)
+            for k in range(p0, stop):
+                code = self._status[k]
+                if code == kernels.STATUS_SKIPPED:
+                    out.append(LevelReport(self._names[k], "skipped", 0, share_us,
+                                           skipped=True, qp=False))
+                elif code == kernels.STATUS_SCALED:
+                    out.append(LevelReport(self._names[k], "UNCONSTRAINED->SCALED", 0,
+                                           share_us, qp=False))
+                else:
+                    out.append(LevelReport(self._names[k], "UNCONSTRAINED", 0, share_us,
+                                           qp=False))
+        return out
+
+    @property
+    def reports(self) -> list[LevelReport]:
+        """The reports as a list (built once)."""
+        if self._list is None:
+            self._list = self._build()
+        return self._list
+
+    @overload
+    def __getitem__(self, i: int) -> LevelReport: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> list[LevelReport]: ...
+
+    def __getitem__(self, i: int | slice) -> LevelReport | list[LevelReport]:
+        return self.reports[i]
+
+    def __len__(self) -> int:
+        return len(self.reports)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, LevelReports):
+            return self.reports == other.reports
+        return isinstance(other, list) and self.reports == other
+
+    def __repr__(self) -> str:
+        return repr(self.reports)
 
 
 CYCLE_TIME_BUDGET_S = 0.1
@@ -273,8 +355,11 @@ class HierarchicalQP:
         self._damping = np.array([s.damping for s in self.specs], dtype=float)
         self._scaled = np.array([s.scaled for s in self.specs], dtype=np.bool_)
         self._status = np.zeros(len(self.specs), dtype=np.int64)
-        self._eye = np.eye(n)
         self._N = np.eye(n)
+        self._names = tuple(spec.name for spec in self.specs)
+        self._empty1 = np.zeros(0)
+        self._empty2 = np.zeros((0, n))
+        """Placeholders of the stacked rows when the problems are packed level by level."""
         if warm_up:
             kernels.warm_up(n)
 
@@ -312,18 +397,14 @@ class HierarchicalQP:
                     C[i0:i1] = ineq.C
                     d[i0:i1] = ineq.d
 
-    def _pack_stacked(self, problems: list[LevelProblem], stacked: StackedRows) -> None:
-        """:meth:`_pack` in one compiled call and two copies, for rows that already
-        sit in the solver's order (``problems`` must be views of ``stacked``)."""
+    def _check_stacked(self, problems: list[LevelProblem], stacked: StackedRows) -> None:
+        """Refuse stacked rows that do not have the solver's sizes (they are packed
+        by :func:`app.hqp.kernels.start_cascade`; ``problems`` must be views of
+        ``stacked``)."""
         self._check_level_count(problems)
         if stacked.J.shape != self._A.shape or stacked.C.shape != self._C.shape:
             raise ValueError(f"stacked rows of shapes {stacked.J.shape} and {stacked.C.shape},"
                              f" expected {self._A.shape} and {self._C.shape}")
-        if self._A.shape[0]:
-            kernels.pack_objective(stacked.J, stacked.target, stacked.weight, self._A,
-                                   self._r, self._active, 0)
-        self._C[:] = stacked.C
-        self._d[:] = stacked.d
 
     def solve(self, lower: np.ndarray, upper: np.ndarray,
               problems: list[LevelProblem], stacked: StackedRows | None = None) -> HqpResult:
@@ -339,57 +420,45 @@ class HierarchicalQP:
             lower, upper: joint velocity bounds [rad/s] (``lower <= upper``).
             problems: one per level, in priority order.
             stacked: the same rows stacked (:class:`StackedRows`; the problems are
-                views of it): copied in one call instead of level by level
-                (~30 us a cycle in the live scene).
+                views of it): packed inside the first compiled call instead of level
+                by level (~30 us a cycle in the live scene).
 
         Raises:
             SolverError: a level did not converge or returned non-finite values.
             ValueError: a level's rows do not have the sizes of its spec.
         """
-        # The budget is CPU time (a cycle preempted under load is not cut short), read
-        # only once the wall clock, which CPU time never exceeds, has passed it:
-        # ``thread_time`` is a system call, 2-7 us here, ``perf_counter`` is not.  The
-        # garbage collector's pauses in this thread are left out of both.
-        c_start, w_start = time.thread_time(), time.perf_counter()
-        gc_start = _COLLECTOR.total_s
-        if stacked is None:
-            self._pack(problems)
+        # The budget is CPU time (a cycle preempted under load is not cut short) from
+        # the first level that needs an iterative QP, read only once the wall clock,
+        # which CPU time never exceeds, has passed it: ``thread_time`` is a system
+        # call, 2-7 us here, ``perf_counter`` is not.  The garbage collector's pauses
+        # in this thread are left out of both.
+        if stacked is not None:
+            self._check_stacked(problems, stacked)
+            J, target, weight, C_rows, d_rows = (stacked.J, stacked.target, stacked.weight,
+                                                 stacked.C, stacked.d)
         else:
-            self._pack_stacked(problems, stacked)
+            self._pack(problems)
+            J, C_rows = self._empty2, self._empty2
+            target, weight, d_rows = self._empty1, self._empty1, self._empty1
         lower = np.ascontiguousarray(lower, dtype=float)
         upper = np.ascontiguousarray(upper, dtype=float)
-        # Start from the point of the box nearest to zero (zero inside the limits): then
-        # "keep the higher levels' solution" (z = 0) is feasible for every level, also
-        # when a joint outside its position limit makes the box exclude zero.
-        dq = np.minimum(np.maximum(0.0, lower), upper)
+        dq = np.empty(self.n)
         N = self._N
-        N[:] = self._eye
-        identity = True  # N is still the identity (first level): skip A @ N
         status = self._status
-        reports: list[LevelReport] = []
         n_levels = len(self.specs)
-        p = 0
-        while p < n_levels:
-            t0 = time.perf_counter()
-            stop, identity = kernels.run_levels(
-                p, self._A, self._r, self._active, self._obj_off, self._C, self._d,
-                self._in_off, self._u, self._damping, lower, upper, dq, N, identity,
-                self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
-                self.pivot_tol, INACTIVE_BOUND, status, self._scaled)
-            ran = range(p, min(stop, n_levels))
-            share_us = (time.perf_counter() - t0) * 1e6 / max(len(ran), 1)
-            for k in ran:
-                if status[k] == kernels.STATUS_SKIPPED:
-                    reports.append(LevelReport(self.specs[k].name, "skipped", 0, share_us,
-                                               skipped=True, qp=False))
-                elif status[k] == kernels.STATUS_SCALED:
-                    reports.append(LevelReport(self.specs[k].name, "UNCONSTRAINED->SCALED", 0,
-                                               share_us, qp=False))
-                else:
-                    reports.append(LevelReport(self.specs[k].name, "UNCONSTRAINED", 0,
-                                               share_us, qp=False))
-            if stop >= n_levels:
-                break
+        reports = LevelReports(self._names, status)
+        t0 = time.perf_counter()
+        stop, identity = kernels.start_cascade(
+            stacked is not None, J, target, weight, C_rows, d_rows, self._A, self._r,
+            self._active, self._obj_off, self._C, self._d, self._in_off, self._u,
+            self._damping, lower, upper, dq, N, self.skip_trivial, self.unconstrained_first,
+            self.keep_tol, _FEAS_TOL, self.pivot_tol, INACTIVE_BOUND, status, self._scaled)
+        reports.add_run(0, stop, time.perf_counter() - t0)
+        if stop >= n_levels:
+            return HqpResult(dq, reports.done())
+        c_start, w_start = time.thread_time(), time.perf_counter()
+        gc_start = _COLLECTOR.total_s
+        while True:
             try:
                 paused_s = _COLLECTOR.total_s - gc_start
                 if (time.perf_counter() - w_start - paused_s > self.time_budget_s
@@ -400,9 +469,9 @@ class HierarchicalQP:
             except SolverError as exc:
                 if stop < self.hard_levels:
                     raise
-                reports.append(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
+                reports.add(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
                 np.clip(dq, lower, upper, out=dq)
-                return HqpResult(dq, reports, f"{exc}; kept the levels above it")
+                return HqpResult(dq, reports.done(), f"{exc}; kept the levels above it")
             code, alpha, projected = kernels.finish_level(
                 stop, z, N, AN, dq, lower, upper, self._C, self._d, self._u, self._in_off,
                 self._A, self._obj_off, self._active,
@@ -415,24 +484,35 @@ class HierarchicalQP:
                 # a failed solve.
                 why = _STEP_WHY[code]
                 report.status += "->REFUSED"
-                reports.append(report)
+                reports.add(report)
                 if stop < self.hard_levels:
                     raise SolverError(self.specs[stop].name, why)
                 np.clip(dq, lower, upper, out=dq)
-                return HqpResult(dq, reports, f"{self.specs[stop].name}: {why}; kept the "
-                                              f"levels above it")
+                return HqpResult(dq, reports.done(), f"{self.specs[stop].name}: {why}; kept "
+                                                     f"the levels above it")
             if alpha < 1.0:
                 # Part of the step stays in the box (dq is in it): the largest such part
                 # keeps the rest.  The level's objective is convex and z = 0 is no
                 # better, so the part is no worse than stopping; the levels above are
                 # kept exactly as by the whole step.
                 report.status += f"->SCALED({alpha:.3g})"
-            reports.append(report)
+            reports.add(report)
             identity = identity and not projected
             p = stop + 1
+            if p >= n_levels:
+                break
+            t0 = time.perf_counter()
+            stop, identity = kernels.run_levels(
+                p, self._A, self._r, self._active, self._obj_off, self._C, self._d,
+                self._in_off, self._u, self._damping, lower, upper, dq, N, identity,
+                self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
+                self.pivot_tol, INACTIVE_BOUND, status, self._scaled)
+            reports.add_run(p, stop, time.perf_counter() - t0)
+            if stop >= n_levels:
+                break
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         np.clip(dq, lower, upper, out=dq)
-        return HqpResult(dq, reports)
+        return HqpResult(dq, reports.done())
 
     def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
                      lower: np.ndarray, upper: np.ndarray
