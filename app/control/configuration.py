@@ -238,12 +238,6 @@ class Configuration:
             raise RuntimeError("the pairs are read before update_pairs ran")
         return self.batch
 
-    def trocar_arc_lengths(self) -> np.ndarray:
-        """Each trocar's arc length along its shaft from the tool base [m], all arms in
-        one call on this cycle's shaft frames (the quantity of
-        :func:`app.limits.insertion.trocar_arc_length`, which takes ~7 us an arm)."""
-        return np.einsum("ij,ij->i", self.R_shaft[:, :, 2], self.trocars_m - self.p_shaft_m)
-
     # ------------------------------------------------------------------ update
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""

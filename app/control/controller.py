@@ -46,6 +46,7 @@ names the level.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -71,8 +72,8 @@ from app.limits.insertion import (
     INFLUENCE_M,
     LINEAR_MARGIN_M,
     InsertionLimits,
+    insertion_screen,
     insertion_step_fraction,
-    trocar_arc_jacobian,
 )
 from app.limits.joint_limits import JointLimits
 from app.limits.velocity_damper import VelocityDamper
@@ -218,14 +219,20 @@ class HqpController:
         names = obstacle_names or [f"obstacle{i}" for i in range(len(shapes))]
         self.config = Configuration(arms, trocars_m, shapes, names, tasks.tracking)
         self.coherent_pairs = True
-        self._insertion_probes: list[ArmState] | None = None
-        self.insertion_scaled_steps = 0
-        """Cycles whose step was scaled to keep an insertion bound (:meth:`_keep_insertion`)."""
         """Far pairs measured only when they may have come closer, in :meth:`step`
         (:class:`~app.geometry.pairs.PairCoherence`; the same joint velocities)."""
+        self._insertion_probes: list[ArmState] | None = None
+        self._sigmas = np.zeros(self.n_arms)
+        """Each trocar's arc length this cycle [m] (the screen writes it)."""
+        self._insertion_check = np.zeros(self.n_arms, dtype=np.bool_)
+        """Per arm: this cycle's step is checked on the exact kinematics."""
+        self.insertion_scaled_steps = 0
+        """Cycles whose step was scaled to keep an insertion bound (:meth:`_keep_insertion`)."""
         cfg = self.config
         self.n = cfg.n
         self.columns = cfg.columns
+        self._blocks = [self.columns.block(i) for i in range(self.n_arms)]
+        """Each arm's columns of the stacked step."""
         self.states = cfg.states
         self.capsules = cfg.capsules
         self.obstacles = shapes
@@ -341,28 +348,33 @@ class HqpController:
             result = self.hqp.solve(lower, upper, problems, self.hierarchy.stacked)
             dq_all = result.dq
             levels = result.levels
-            if not np.all(np.isfinite(dq_all)):
+            # The cascade clips dq into the box (|dq| <= v_max): its sum overflows
+            # only if an entry is not finite.
+            if not math.isfinite(float(dq_all.sum())):
                 raise SolverError("cascade", "non-finite joint velocity")
             if result.failure:
                 ok, message = False, result.failure
         except SolverError as exc:
             ok, message = False, str(exc)
             dq_all = np.zeros(self.n)
-        sigmas = cfg.trocar_arc_lengths()
-        if ok and self.tasks.insertion_limits:
+        t = self.tasks
+        sigmas = self._sigmas
+        n_check = insertion_screen(
+            cfg.R_shaft, cfg.p_shaft_m, cfg.J_shaft, cfg.trocars_m, cfg.columns.col0,
+            cfg.columns.ncol, dq_all, self.dt_s, ok and t.insertion_limits,
+            t.shaft_trocar_min_m, t.shaft_trocar_max_m, INFLUENCE_M, LINEAR_MARGIN_M, sigmas,
+            self._insertion_check)
+        if n_check:
             dq_all = self._keep_insertion(q, dq_all, batch, sigmas)
         t4 = time.perf_counter()
 
         rcm_error = (self._rcm_task.error_m if self._rcm_task is not None
                      else np.array([rcm_error_m(st, t) for st, t in zip(
                          self.states, self.config.trocars_m, strict=True)]))
-        reports = [
-            ArmReport(float(cfg.ee_pos_error_m[i]), float(cfg.ee_rot_error_rad[i]),
-                      float(rcm_error[i]), float(cfg.manipulability[i]),
-                      float(cfg.beta_arm[i]), float(cfg.min_distance_m[i]),
-                      float(cfg.min_margin_m[i]), float(sigmas[i]))
-            for i in range(self.n_arms)
-        ]
+        reports = [ArmReport(*values) for values in zip(
+            cfg.ee_pos_error_m.tolist(), cfg.ee_rot_error_rad.tolist(), rcm_error.tolist(),
+            cfg.manipulability.tolist(), cfg.beta_arm.tolist(), cfg.min_distance_m.tolist(),
+            cfg.min_margin_m.tolist(), sigmas.tolist(), strict=True)]
         phases = {
             "kinematics": (t1 - t0) * 1e6,
             "distances": (t2 - t1) * 1e6,
@@ -372,7 +384,7 @@ class HqpController:
         dist = batch.distance_m
         contacts = ([self.pairs[j].label for j in np.flatnonzero(dist < settings.safety_m)]
                     if self.n_pairs and float(cfg.min_margin_m.min()) < 0.0 else [])
-        return StepResult([dq_all[self._block(i)].copy() for i in range(self.n_arms)], reports,
+        return StepResult([dq_all[b].copy() for b in self._blocks], reports,
                           batch, cfg.betas.copy(), ok, message, levels, phases, contacts,
                           self._fov_task.reports if self._fov_task is not None else [])
 
@@ -382,27 +394,22 @@ class HqpController:
         kinematics (:func:`app.limits.insertion.insertion_step_fraction`); ``sigmas``:
         each trocar's arc length at ``q`` [m].
 
-        Only arms within :data:`~app.limits.insertion.INFLUENCE_M` of a bound are
-        checked.  An arm's step is scaled alone unless it is near another arm (a
-        tool-tool pair within its far distance), whose pair rows involve both
-        steps: then the whole step is scaled, which keeps every inequality row
-        with a non-negative bound (``a C dq <= C dq <= d``) and slows every task.
+        Only the arms that :func:`~app.limits.insertion.insertion_screen` flagged
+        (near a bound, by the linear prediction) are checked.  An arm's step is
+        scaled alone unless it is near another arm (a tool-tool pair within its far
+        distance), whose pair rows involve both steps: then the whole step is
+        scaled, which keeps every inequality row with a non-negative bound
+        (``a C dq <= C dq <= d``) and slows every task.
         """
         t = self.tasks
         lo, hi = t.shaft_trocar_min_m, t.shaft_trocar_max_m
         fractions = np.ones(self.n_arms)
-        for i, (st, trocar) in enumerate(zip(self.states, self.config.trocars_m, strict=True)):
-            sigma = float(sigmas[i])
-            if lo + INFLUENCE_M < sigma < hi - INFLUENCE_M:
-                continue
-            dq_i = dq_all[self._block(i)]
-            predicted = sigma + self.dt_s * float(trocar_arc_jacobian(st, trocar) @ dq_i)
-            if (lo <= sigma <= hi and lo + LINEAR_MARGIN_M < predicted < hi - LINEAR_MARGIN_M):
-                continue
+        for i in np.flatnonzero(self._insertion_check).tolist():
             if self._insertion_probes is None:
                 self._insertion_probes = [ArmState(a) for a in self.arms]
             fractions[i] = insertion_step_fraction(
-                self._insertion_probes[i], q[i], dq_i, self.dt_s, trocar, sigma, lo, hi)
+                self._insertion_probes[i], q[i], dq_all[self._block(i)], self.dt_s,
+                self.config.trocars_m[i], float(sigmas[i]), lo, hi)
         if fractions.min() >= 1.0:
             return dq_all
         self.insertion_scaled_steps += 1

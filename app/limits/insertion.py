@@ -57,6 +57,25 @@ STEP_SEARCH_ITERATIONS = 30
 
 
 @njit(cache=True)
+def arc_length_row(s: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar: np.ndarray,
+                   ncol: int, row: np.ndarray) -> float:
+    """The trocar's arc length along the shaft ``sigma = s . (trocar - p)`` [m] and its
+    Jacobian ``d sigma / dq`` into ``row[:ncol]`` [m/rad].
+
+    ``s``, ``p``: unit shaft axis and shaft origin; ``J_lwa``: 6 x n world-aligned
+    shaft Jacobian.  With the trocar fixed, ``d sigma = ds . r - s . dp`` where
+    ``ds = w x s``: ``(s x r) . w - s . v``.
+    """
+    r0, r1, r2 = trocar[0] - p[0], trocar[1] - p[1], trocar[2] - p[2]
+    sigma = s[0] * r0 + s[1] * r1 + s[2] * r2
+    c0, c1, c2 = s[1] * r2 - s[2] * r1, s[2] * r0 - s[0] * r2, s[0] * r1 - s[1] * r0
+    for j in range(ncol):
+        row[j] = (-(s[0] * J_lwa[0, j] + s[1] * J_lwa[1, j] + s[2] * J_lwa[2, j])
+                  + c0 * J_lwa[3, j] + c1 * J_lwa[4, j] + c2 * J_lwa[5, j])
+    return sigma
+
+
+@njit(cache=True)
 def insertion_rows_into(s: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar: np.ndarray,
                         sigma_min_m: float, sigma_max_m: float, gain_per_s: float,
                         influence_m: float, inactive: float, C_out: np.ndarray,
@@ -67,14 +86,9 @@ def insertion_rows_into(s: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, trocar:
     shaft Jacobian.  A bound farther than ``influence_m`` gets ``d = inactive``.
     Returns ``sigma`` [m].
     """
-    r0, r1, r2 = trocar[0] - p[0], trocar[1] - p[1], trocar[2] - p[2]
-    sigma = s[0] * r0 + s[1] * r1 + s[2] * r2
-    c0, c1, c2 = s[1] * r2 - s[2] * r1, s[2] * r0 - s[0] * r2, s[0] * r1 - s[1] * r0
+    sigma = arc_length_row(s, p, J_lwa, trocar, J_lwa.shape[1], C_out[1])
     for j in range(J_lwa.shape[1]):
-        Js = (-(s[0] * J_lwa[0, j] + s[1] * J_lwa[1, j] + s[2] * J_lwa[2, j])
-              + c0 * J_lwa[3, j] + c1 * J_lwa[4, j] + c2 * J_lwa[5, j])
-        C_out[0, j] = -Js
-        C_out[1, j] = Js
+        C_out[0, j] = -C_out[1, j]
     d_out[0] = gain_per_s * (sigma - sigma_min_m) if sigma - sigma_min_m < influence_m \
         else inactive
     d_out[1] = gain_per_s * (sigma_max_m - sigma) if sigma_max_m - sigma < influence_m \
@@ -93,11 +107,42 @@ def trocar_arc_jacobian(state: ArmState, trocar_m: np.ndarray) -> np.ndarray:
     """``d sigma / dq`` over the arm's driven joints (n_driven,): the upper row of
     :func:`insertion_rows_into`."""
     n = state.J_shaft_lwa.shape[1]
-    C, d = np.empty((2, n)), np.empty(2)
-    insertion_rows_into(state.shaft_axis, state.shaft_origin, state.J_shaft_lwa,
-                        np.asarray(trocar_m, dtype=float), 0.0, 0.0, 0.0, 0.0,
-                        INACTIVE_BOUND, C, d)
-    return C[1]
+    row = np.empty(n)
+    arc_length_row(state.shaft_axis, state.shaft_origin, state.J_shaft_lwa,
+                   np.asarray(trocar_m, dtype=float), n, row)
+    return row
+
+
+@njit(cache=True)
+def insertion_screen(R: np.ndarray, p: np.ndarray, J_shaft: np.ndarray, trocars: np.ndarray,
+                     col0: np.ndarray, ncol: np.ndarray, dq: np.ndarray, dt_s: float,
+                     screen: bool, sigma_min_m: float, sigma_max_m: float, influence_m: float,
+                     margin_m: float, sigma_out: np.ndarray, check_out: np.ndarray) -> int:
+    """Every arm's trocar arc length ``sigma`` [m] (into ``sigma_out``) from this cycle's
+    shaft frames (``R``, ``p``, ``J_shaft``: per arm, as the insertion rows take them)
+    and, with ``screen``, whether the step ``dq`` (all arms' columns) [rad/s] must be
+    checked on the exact kinematics (:func:`insertion_step_fraction`; into
+    ``check_out``): the trocar within ``influence_m`` of a bound and either outside
+    the bounds or, by the linear prediction ``sigma + dt J_sigma dq``, within
+    ``margin_m`` of one.  Returns how many arms need the check."""
+    n_check = 0
+    row = np.empty(J_shaft.shape[2])
+    for i in range(trocars.shape[0]):
+        nc, c0 = ncol[i], col0[i]
+        sigma = arc_length_row(R[i, :, 2], p[i], J_shaft[i], trocars[i], nc, row)
+        sigma_out[i] = sigma
+        check = False
+        if screen and not (sigma_min_m + influence_m < sigma < sigma_max_m - influence_m):
+            rate = 0.0
+            for j in range(nc):
+                rate += row[j] * dq[c0 + j]
+            predicted = sigma + dt_s * rate
+            check = not (sigma_min_m <= sigma <= sigma_max_m
+                         and sigma_min_m + margin_m < predicted < sigma_max_m - margin_m)
+        check_out[i] = check
+        if check:
+            n_check += 1
+    return n_check
 
 
 @njit(cache=True)

@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 
 from app.limits.insertion import (
     INFLUENCE_M,
+    LINEAR_MARGIN_M,
     insertion_rows_into,
+    insertion_screen,
     trocar_arc_jacobian,
     trocar_arc_length,
 )
@@ -45,6 +47,52 @@ def test_arc_length_jacobian_matches_finite_differences() -> None:
             fd[j] = (plus - minus) / (2 * h)
         state.update(q)
         np.testing.assert_allclose(J, fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale_rad_s=st.sampled_from([0.0, 0.1, 1.0, 30.0]),
+       window=st.sampled_from([(0.03, 0.27), (0.1, 0.12), (0.2, 0.2), (0.3, 0.01)]),
+       dt_s=st.sampled_from([1e-4, 1e-3, 2e-2]), screen=st.booleans())
+def test_screen_flags_exactly_the_arms_the_plain_rule_flags(
+        seed: int, scale_rad_s: float, window: tuple[float, float], dt_s: float,
+        screen: bool) -> None:
+    """The controller's screen of a step (all arms in one call, mixed arm models)
+    against the rule written per arm with the state's own shaft: every trocar's arc
+    length, and which steps go to the exact check (near a bound and outside it or,
+    by the linear prediction, within the margin of one); bound windows include an
+    empty and a crossed one."""
+    ctl = _mixed_scene().controller
+    cfg = ctl.config
+    rng = np.random.default_rng(seed)
+    q = [random_configuration(arm, rng) for arm in ctl.arms]
+    ctl.update_kinematics(q)
+    dq = rng.normal(0.0, scale_rad_s, ctl.n)
+    lo, hi = window
+    sigma, check = np.full(ctl.n_arms, np.nan), np.zeros(ctl.n_arms, dtype=np.bool_)
+    n_check = insertion_screen(cfg.R_shaft, cfg.p_shaft_m, cfg.J_shaft, cfg.trocars_m,
+                               cfg.columns.col0, cfg.columns.ncol, dq, dt_s, screen, lo, hi,
+                               INFLUENCE_M, LINEAR_MARGIN_M, sigma, check)
+    assert n_check == int(check.sum())
+    for i, (state, trocar) in enumerate(zip(ctl.states, cfg.trocars_m, strict=True)):
+        s_i = trocar_arc_length(state, trocar)
+        assert abs(sigma[i] - s_i) <= 1e-15
+        near = not (lo + INFLUENCE_M < s_i < hi - INFLUENCE_M)
+        predicted = s_i + dt_s * float(trocar_arc_jacobian(state, trocar)
+                                       @ dq[ctl.columns.block(i)])
+        inside = lo <= s_i <= hi and lo + LINEAR_MARGIN_M < predicted < hi - LINEAR_MARGIN_M
+        if abs(predicted - lo - LINEAR_MARGIN_M) > 1e-12 and abs(
+                hi - LINEAR_MARGIN_M - predicted) > 1e-12:  # not on a threshold
+            assert check[i] == (screen and near and not inside), (i, s_i, predicted)
+
+
+_MIXED: list = []
+
+
+def _mixed_scene():  # type: ignore[no-untyped-def]
+    """Two Panda arms and a UR5 arm (their driven columns differ in number)."""
+    if not _MIXED:
+        _MIXED.append(build_scene(load_scenario(scenario_path("mixed_arms"))))
+    return _MIXED[0]
 
 
 def test_rows_inactive_in_the_middle_and_active_near_a_bound() -> None:
