@@ -271,7 +271,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from app.sim.sweep import load_spec, run_sweep
+    from app.sim.sweep import run_sweep
+    from app.sim.sweep_spec import load_spec
 
     spec = load_spec(args.spec)
     _compile_notice()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from app.sim import sweep
+from app.sim import sweep_run
 from tests.support import ROOT
 
 BAIL_OUT_S = 300.0
@@ -150,6 +150,6 @@ def test_a_run_that_raises_is_a_failed_row_with_the_reason(
     monkeypatch.setattr(runner, "run_scenario", boom)
     from app.resources import builtin_scenario
 
-    row = sweep.run_one(str(builtin_scenario("case1_tracking")), ["scenario.duration_s=0.01"])
+    row = sweep_run.run_one(str(builtin_scenario("case1_tracking")), ["scenario.duration_s=0.01"])
     assert row["ok"] is False
     assert row["failure"] == "raised ZeroDivisionError: a bug in a run"
