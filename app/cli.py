@@ -182,7 +182,7 @@ def cmd_replay(args: argparse.Namespace, path: Path) -> int:
     """``run SESSION``: replay a recorded session headless, check it against the
     recording, write metrics.json, plots and report.md of each scene it went through."""
     from app.runtime.replay import replay_session
-    from app.runtime.session import read_session
+    from app.runtime.session_reader import read_session
     from app.sim.metrics import compute_metrics
     from app.sim.plots import write_plots
     from app.sim.runner import segment_log

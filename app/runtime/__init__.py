@@ -14,7 +14,8 @@
 - :mod:`app.runtime.invariants`      the per-cycle invariant monitor;
 - :mod:`app.runtime.history`         ring buffer behind the live plots;
 - :mod:`app.runtime.recording`       starting a recording (a fresh scene, a new file);
-- :mod:`app.runtime.session`         session files (record);
+- :mod:`app.runtime.session`         session files: the format, recording one;
+- :mod:`app.runtime.session_reader`  reading one back;
 - :mod:`app.runtime.replay`          their exact replay;
 - :mod:`app.runtime.teleop`          motion scaling of a dragged target;
 - :mod:`app.runtime.first_start`     the first start's kernel compile, with progress.

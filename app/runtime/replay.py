@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from app.errors import HqpError
-from app.runtime.session import Session, SessionError, _decode_state
+from app.runtime.session import SessionError
+from app.runtime.session_reader import Session, _decode_state
 from app.scenario import Scenario
 
 

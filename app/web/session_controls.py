@@ -128,7 +128,7 @@ class SessionControls:
     def load(self, path: Path) -> ReplaySource:
         """Replay ``path`` headless and show its first frame (raises ``HqpError``)."""
         from app.runtime.replay import replay_session
-        from app.runtime.session import read_session
+        from app.runtime.session_reader import read_session
 
         session = read_session(path)
         every = max(1, round(FRAME_PERIOD_S / session.dt_s))

@@ -16,7 +16,7 @@ import pytest
 
 from app.devtools.wire_client import WireClient
 from app.runtime.replay import replay_session
-from app.runtime.session import read_session
+from app.runtime.session_reader import read_session
 from tests.support import ROOT, poll
 
 BAIL_OUT_S = 90.0

@@ -14,7 +14,8 @@ import numpy as np
 from app.runtime.control_loop import ControlLoop
 from app.runtime.inputs import InputSlot
 from app.runtime.replay import replay_session
-from app.runtime.session import SessionWriter, read_session
+from app.runtime.session import SessionWriter
+from app.runtime.session_reader import read_session
 from app.scenario import load_scenario
 from app.scenario.scene import build_scene
 from tests.core.test_urdf_arms import TOOL_KEYS, TOOL_WRIST, generated_arm, write_scenario
