@@ -9,16 +9,15 @@ Exit codes: 0 success, 1 a run failed its own checks or crashed, 2 bad input
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import time
 from pathlib import Path
 
+from app.cli_common import _compile_notice, _print_warnings, note_cache
+from app.cli_runs import cmd_report, cmd_run, cmd_sweep
+from app.cli_tools import COMPILE_PARTS, cmd_bench, cmd_compile, cmd_soak
 from app.errors import HqpError, ScenarioError, UsageError
-from app.resources import resolve_scenario, scenario_dir
-from app.runtime.first_start import READY_LINE, cache_dir, compiled_count, kernel_count
-from app.scenario import Scenario, scenario_warnings
+from app.resources import resolve_scenario
 from app.web.stop_signals import StopRequested
 
 DEFAULT_SCENARIO = "teleop"
@@ -137,278 +136,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _cache_is_empty() -> bool:
-    """Whether the kernel cache of this version holds no compiled kernel yet (numba
-    creates the directory as soon as a kernel module is imported, so look inside)."""
-    return cache_dir() is not None and compiled_count() == 0
-
-
-_COLD_CACHE = False
-"""Set by :func:`main` before any kernel module is imported."""
-
-
-def _compile_notice() -> None:
-    """One line on stderr (terminal or not: nohup, ``docker logs``) when the kernels are
-    about to be compiled; called once the arguments are known to be good."""
-    if _COLD_CACHE:
-        print(f"first start of this version: compiling the numba kernels (~60 s of CPU, "
-              f"once; cached in {os.environ.get('NUMBA_CACHE_DIR')})", file=sys.stderr,
-              flush=True)
-
-
-def _summary(metrics: dict) -> str:
-    lines = [f"{metrics['scenario']}: {metrics['steps']} steps, "
-             f"collisions {metrics['collisions']}, failed solves {metrics['failed_solves']}, "
-             f"cycle median {metrics['solve_time_ms']['median']:.3f} ms"]
-    width = max([5, *map(len, metrics["arm_names"])])
-    for name in metrics["arm_names"]:
-        a = metrics[name]
-        md = a["min_distance_m"]
-        lines.append(
-            f"  {name:{width}s} EE err mean {a['ee_pos_error_m']['mean'] * 1e6:8.3f} um "
-            f"max {a['ee_pos_error_m']['max'] * 1e6:8.3f} um final "
-            f"{a['ee_pos_error_m']['final'] * 1e6:7.3f} um | RCM max "
-            f"{a['rcm_error_m']['max'] * 1e6:7.3f} um | manip {a['manipulability']['mean']:.3f}"
-            f" | min dist {'-' if md is None else f'{md * 1e3:.2f} mm'}")
-    return "\n".join(lines)
-
-
-def _print_warnings(scenario: Scenario) -> None:
-    for line in scenario_warnings(scenario):
-        print(f"warning: {line}", file=sys.stderr)
-
-
-def cmd_replay(args: argparse.Namespace, path: Path) -> int:
-    """``run SESSION``: replay a recorded session headless, check it against the
-    recording, write metrics.json, plots and report.md of each scene it went through."""
-    from app.runtime.replay import replay_session
-    from app.runtime.session_reader import read_session
-    from app.sim.metrics import compute_metrics
-    from app.sim.plots import write_plots
-    from app.sim.runner import segment_log
-
-    if args.overrides:
-        raise ScenarioError(f"{path}: --set does not apply to a recorded session "
-                            f"(it replays the recorded scenario)")
-    session = read_session(path)
-    _compile_notice()
-    result = replay_session(session)
-    args.out.mkdir(parents=True, exist_ok=True)
-    replay = {"session": str(path), "cycles": result.cycles,
-              "samples_compared": result.samples_compared,
-              "max_sample_error_rad": result.max_sample_error_rad,
-              "final_error_rad": result.final_error_rad}
-    final = ("not recorded (no clean stop)" if result.final_error_rad is None
-             else f"differ by {result.final_error_rad:.3g} rad")
-    lines = [f"# Replay of {path.name}", "",
-             f"{result.cycles} cycles; {result.samples_compared} recorded joint samples "
-             f"compared, largest difference {result.max_sample_error_rad:.3g} rad; final "
-             f"joints {final}.",
-             ""]
-    for k, seg in enumerate(result.segments):
-        out = args.out if k == 0 else args.out / f"segment-{k + 1}"
-        out.mkdir(parents=True, exist_ok=True)
-        log = segment_log(seg)
-        if len(log.t_s) == 0:
-            continue
-        metrics = compute_metrics(log)
-        metrics["replay"] = replay
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        if not args.no_plots:
-            write_plots(log, out)
-        if args.export is not None and k == 0:
-            from app.sim.export import export_log
-
-            export_log(log, args.export)
-        lines += [f"## Scene {k + 1}: {seg.scenario.name} ({out})", "", "```",
-                  _summary(metrics), "```", ""]
-        if not args.quiet:
-            print(_summary(metrics))
-    (args.out / "report.md").write_text("\n".join(lines))
-    if not args.quiet:
-        print(lines[2])
-        print(f"wrote {args.out / 'metrics.json'}")
-    bad = [e for e in (result.max_sample_error_rad, result.final_error_rad)
-           if e is not None and not e <= 1e-9]
-    if bad:
-        print(f"error: the replay differs from the recording by {max(bad):.3g} rad",
-              file=sys.stderr)
-        return 1
-    return 0
-
-
-def cmd_run(args: argparse.Namespace) -> int:
-    from app.runtime.session import is_session_file
-    from app.scenario import load_scenario
-    from app.sim.metrics import compute_metrics
-    from app.sim.plots import write_plots
-    from app.sim.runner import run_scenario
-
-    given = Path(args.scenario_file)
-    if args.export is not None:
-        from app.sim.export import check_export_path
-
-        check_export_path(args.export)
-    if given.is_file() and (given.suffix == ".jsonl" or is_session_file(given)):
-        return cmd_replay(args, given)
-    scenario = load_scenario(resolve_scenario(args.scenario_file), args.overrides)
-    _print_warnings(scenario)
-    _compile_notice()
-    log = run_scenario(scenario, progress=not args.quiet)
-    metrics = compute_metrics(log)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    if not args.no_plots:
-        write_plots(log, args.out)
-    if args.export is not None:
-        from app.sim.export import export_log
-
-        export_log(log, args.export)
-    if not args.quiet:
-        print(_summary(metrics))
-        print(f"wrote {args.out / 'metrics.json'}")
-    return 0
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    from app.sim.sweep import run_sweep
-    from app.sim.sweep_spec import load_spec
-
-    spec = load_spec(args.spec)
-    _compile_notice()
-    return run_sweep(spec, args.out, address=args.address, workers=args.workers,
-                     only_seed=args.only_seed, progress=not args.quiet)
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    from app.sim.report import write_report
-
-    _compile_notice()
-    path = write_report(args.out, scenario_dir(), args.overrides)
-    print(f"wrote {path}")
-    return 0
-
-
-def cmd_bench(args: argparse.Namespace) -> int:
-    from app.devtools.bench import run_bench
-
-    if args.cycles is None:
-        args.cycles = 2000 if args.scale else 5000
-    if args.cycles < 1 or args.draggers < 1:
-        print(f"error: bench needs --cycles >= 1 and --draggers >= 1, got {args.cycles} "
-              f"and {args.draggers}", file=sys.stderr)
-        return 2
-    if args.scale:
-        from app.devtools.scale_bench import run_scale, scale_summary
-
-        _compile_notice()
-        scale = run_scale(args.cycles)
-        print(json.dumps(scale) if args.json else scale_summary(scale))
-        return 0
-    default = "teleop" if args.drags else "bench_worst_case"
-    scenario = resolve_scenario(args.bench_scenario or default)
-    _compile_notice()
-    if args.drags:
-        from app.devtools.drag_bench import run_drag_bench, summary
-
-        drag_result = run_drag_bench(scenario, args.cycles, args.overrides, seed=args.seed,
-                                     draggers=args.draggers)
-        print(json.dumps(drag_result) if args.json else summary(drag_result))
-        return 0
-    result = run_bench(scenario, args.cycles, args.overrides,
-                       quiet=args.json, memory_cycles=args.memory_cycles, baselines=args.baselines)
-    if args.json:
-        print(json.dumps(result))
-    return 0
-
-
-def cmd_soak(args: argparse.Namespace) -> int:
-    from app.devtools.soak import main as soak_main
-
-    if not (0.0 < args.minutes < float("inf") and args.clients >= 1
-            and 0 <= args.draggers <= args.clients
-            and 0 <= args.reloaders <= args.clients - args.draggers):
-        print("error: soak needs --minutes > 0, --clients >= 1, "
-              "0 <= --draggers <= --clients and 0 <= --reloaders <= --clients - --draggers",
-              file=sys.stderr)
-        return 2
-    scenario = resolve_scenario(args.soak_scenario)
-    _compile_notice()
-    return soak_main(args.minutes, args.clients, args.draggers, args.seed, scenario,
-                     args.overrides, args.json, args.control, args.reloaders)
-
-
-COMPILE_PARTS = ("solver", "scenes")
-"""The two halves of ``compile`` that run side by side: the cascade's kernels and the
-library helpers (``solver``); every built-in scene's cycle (``scenes``), whose first
-~18 s compile the kinematics, pair and task kernels while ``solver`` compiles the
-cascade's, so the scenes find those cached when they get there."""
-
-
-def _compile_part(part: str, first: Path | None = None, overrides: list[str] | None = None
-                  ) -> None:
-    """One part of ``compile``; ``scenes`` builds ``first`` (with ``overrides``) before
-    the built-in scenes and then prints ``READY_LINE`` on stdout (a first start waits
-    for that line only, and lets the rest compile while it runs)."""
-    import numpy as np
-
-    from app.resources import builtin_scenario, builtin_scenarios
-    from app.scenario import load_scenario
-    from app.scenario.scene import build_scene
-
-    if part == "solver":
-        from app.hqp.kernels import warm_up
-        from app.tasks.manipulability import manipulability
-
-        warm_up(18)
-        manipulability(np.eye(6, 9))
-        return
-    # Building a controller compiles (or loads) every kernel its cycle uses.  Every
-    # built-in scene is built: they differ in which kernels their cycles use (the
-    # position-first or 6D pose rows, mesh obstacles, a camera arm, N arms), and one
-    # scene left out means that scene compiles at its first start (seconds).  Then
-    # the joint-centering rows (a switch no shipped scene turns on): with them every
-    # kernel of the package is cached (app.runtime.first_start counts them).
-    if first is not None:
-        build_scene(load_scenario(first, overrides))
-        print(READY_LINE, flush=True)
-    for name in builtin_scenarios():
-        build_scene(load_scenario(builtin_scenario(name)))
-    build_scene(load_scenario(builtin_scenario("teleop"), ["tasks.joint_centering=true"]))
-
-
-def cmd_compile(args: argparse.Namespace) -> int:
-    if args.part is not None:
-        _compile_part(args.part, args.first, args.overrides)
-        return 0
-    _compile_notice()
-    wall, cpu = time.perf_counter(), time.process_time()
-    jobs = args.jobs if args.jobs is not None else min(2, os.cpu_count() or 1)
-    if jobs < 1:
-        raise UsageError(f"compile: --jobs {jobs}: at least 1")
-    child_cpu = 0.0
-    if jobs == 1:
-        for part in COMPILE_PARTS:
-            _compile_part(part)
-    else:
-        import resource
-        import subprocess
-
-        procs = [subprocess.Popen([sys.executable, "-m", "app", "compile", "--part", part])
-                 for part in COMPILE_PARTS]
-        codes = [p.wait() for p in procs]
-        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-        child_cpu = usage.ru_utime + usage.ru_stime
-        if any(codes):
-            print(f"error: compiling the kernels failed (exit codes {codes})", file=sys.stderr)
-            return 1
-    print(f"numba kernels ready ({compiled_count()} of {kernel_count()} cached) in "
-          f"{time.perf_counter() - wall:.1f} s "
-          f"({time.process_time() - cpu + child_cpu:.1f} s CPU); "
-          f"cache: {os.environ.get('NUMBA_CACHE_DIR')}")
-    return 0
-
-
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.scenario import load_scenario
     from app.web.origins import ALLOW_ORIGINS_ENV, parse_allowed
@@ -423,9 +150,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    global _COLD_CACHE
     args = build_parser().parse_args(argv)
-    _COLD_CACHE = _cache_is_empty()
+    note_cache()
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
                 "compile": cmd_compile, "sweep": cmd_sweep, None: cmd_serve}
     try:
