@@ -30,7 +30,6 @@ from app.geometry.pairs import (
     PairCoherence,
     PairIndex,
     beta_transition,
-    evaluate_pairs,
 )
 from app.model.collision import CapsuleShape, tool_capsules
 from app.model.kinematics import SHAFT, StackedKinematics
@@ -155,6 +154,9 @@ class Configuration:
         self.states = [ArmState(a, self.kinematics, i) for i, a in enumerate(arms)]
         self.trocars_m = np.array(trocars_m, dtype=float).reshape(-1, 3)
         self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
+        """Every arm's collision capsules.  A cycle gives coal placements
+        (``transform``) only to those coal measures (:class:`CapsuleLayout`);
+        :meth:`place_capsules` places them all."""
         self.obstacles = list(obstacles)
         self.position_first = tracking == "position_first"
         pairs: list[CollisionPair] = []
@@ -239,6 +241,13 @@ class Configuration:
         return self.batch
 
     # ------------------------------------------------------------------ update
+    def place_capsules(self) -> None:
+        """Give every capsule its coal placement at the last :meth:`update_kinematics`
+        (for readers of ``capsule.transform``: a cycle places only the capsules of
+        coal's pairs)."""
+        for k in range(len(self._capsule_layout.capsules)):
+            self._capsule_layout.place_one(k)
+
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""
         kin = self.kinematics
@@ -284,10 +293,11 @@ class Configuration:
             row[0:3] = ob.velocity_m_s
             row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
             row[6:9] = ob.centre_m
-        self.batch = evaluate_pairs(self.pairs, self.states, motion, self.columns,
-                                    self._pair_index, self.coherence,
-                                    self._measure_all if far_m is None else far_m, rotations,
-                                    (self.R_links, self.o_links))
+        cols = self.columns
+        self.batch = self.coherence.batch(
+            self.R_links, self.o_links, self.kinematics.J_lwa, motion, rotations,
+            self._measure_all if far_m is None else far_m, self._pair_index, cols.col0,
+            cols.ncol, cols.n)
         return self.batch
 
     def set_targets(self, targets: list[TargetSample]) -> None:

@@ -322,18 +322,15 @@ class PairIndex:
 
 def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
                    obstacles: list | np.ndarray, columns: ArmColumns | None = None,
-                   index: PairIndex | None = None,
-                   coherence: PairCoherence | None = None,
-                   far_m: np.ndarray | None = None,
-                   rotations: np.ndarray | None = None,
-                   links: tuple[np.ndarray, np.ndarray] | None = None) -> PairBatch:
-    """All pairs at once: their distances (closed form or coal), then the Jacobian rows
-    in one compiled kernel.
+                   index: PairIndex | None = None) -> PairBatch:
+    """Every pair asked of coal, then the Jacobian rows in one compiled kernel: the
+    reference of the controller's pairs (:meth:`PairCoherence.batch`).
 
     Same result as calling :meth:`CollisionPair.evaluate` on every pair, with
     the per-pair work (``n^T J_p`` for each witness point, the obstacle's motion
     ``n . (v + w x (p_b - c))``) done by :func:`_pair_rows` over the stacked link
-    Jacobians (``index`` caches the pair layout).
+    Jacobians (``index`` caches the pair layout).  Each pair's capsules are placed
+    first from ``states``.
 
     Args:
         obstacles: per obstacle (indexed by ``obstacle_index``) an
@@ -342,64 +339,40 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
             their :func:`obstacle_motion` array.
         columns: the :class:`~app.control.configuration.ArmColumns` of the stacked ``dq``
             (default: every arm's driven joints in order).
-        coherence, far_m, rotations: with all three, pairs farther than ``far_m``
-            (P,) [m] are not measured again while their shapes cannot have come closer
-            than that (:class:`PairCoherence`; ``rotations`` (m, 3, 3) are the
-            obstacles' orientations, ``obstacles`` must then be the motion array);
-            without, every pair is asked of coal, its capsules placed first from
-            ``states`` (the reference path of the tests).
-        links: the states' :func:`link_placements`, when the caller has them already.
     """
     P = len(pairs)
     distance = np.empty(P)
     normal = np.empty((P, 3))
     p_a = np.empty((P, 3))
     p_b = np.empty((P, 3))
-    R_links, o_links = link_placements(states) if links is None else links
-    if coherence is not None and far_m is not None and rotations is not None and P:
-        assert isinstance(obstacles, np.ndarray)
-        coherence.measure(R_links, o_links, obstacles[:, 6:9], rotations, far_m, distance,
-                          p_a, p_b, normal)
-    else:
-        # Every pair asked of coal, its capsules placed first from the states (a
-        # controller's layout places only those of coal's pairs).
-        placed: set[int] = set()
-        for pair in pairs:
-            for arm, c in ((pair.arm_a, pair.capsule_a), (pair.arm_b, pair.capsule_b)):
-                if c is not None and arm is not None and id(c) not in placed:
-                    c.place(_frame_of(states[arm], c)[1])
-                    placed.add(id(c))
-        # Iterating the arrays hands out the row views more cheaply than indexing them.
-        for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
-            distance[k] = pair.query_into(pa, pb, nk)
+    _, o_links = link_placements(states)
+    placed: set[int] = set()
+    for pair in pairs:
+        for arm, c in ((pair.arm_a, pair.capsule_a), (pair.arm_b, pair.capsule_b)):
+            if c is not None and arm is not None and id(c) not in placed:
+                c.place(_frame_of(states[arm], c)[1])
+                placed.add(id(c))
+    for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
+        distance[k] = pair.query_into(pa, pb, nk)
     n_arms = len(states)
     if columns is None:
         ncol = np.array([st.J_shaft_lwa.shape[1] for st in states], dtype=np.int64)
         col0 = np.concatenate([[0], np.cumsum(ncol)[:-1]]).astype(np.int64)
         n_total, W = int(ncol.sum()), int(ncol.max(initial=0))
-        uniform = bool(np.all(ncol == W))
-    else:  # the controller's case: no reductions over tiny arrays (~1 us each)
+    else:
         col0, ncol = columns.col0, columns.ncol
         n_total, W = columns.n, columns.width
-        uniform = columns.uniform
     J = np.zeros((P, n_total))
     d_dot_ext = np.zeros(P)
     if P == 0:
         return PairBatch(distance, p_a, p_b, J, d_dot_ext)
     ix = index if index is not None else PairIndex(pairs)
-    # All link Jacobians (world-aligned, zero-padded to W columns) and origins:
-    # link 3 * arm + {shaft, wrist, jaw}.
-    # (np.array over the list is cheaper than filling a preallocated array slice by slice.)
-    if uniform:
-        J_links = np.array([Jl for st in states
-                            for Jl in (st.J_shaft_lwa, st.J_wrist_lwa, st.J_jaw_lwa)])
-    else:
-        J_links = np.zeros((3 * n_arms, 6, W))
-        for i, st in enumerate(states):
-            nc = int(ncol[i])
-            J_links[3 * i, :, :nc] = st.J_shaft_lwa
-            J_links[3 * i + 1, :, :nc] = st.J_wrist_lwa
-            J_links[3 * i + 2, :, :nc] = st.J_jaw_lwa
+    J_links = np.zeros((n_arms, 3, 6, W))
+    for i, st in enumerate(states):
+        nc = int(ncol[i])
+        J_links[i, 0, :, :nc] = st.J_shaft_lwa
+        J_links[i, 1, :, :nc] = st.J_wrist_lwa
+        J_links[i, 2, :, :nc] = st.J_jaw_lwa
     motion = obstacles if isinstance(obstacles, np.ndarray) else obstacle_motion(obstacles)
     # The kernel does not check bounds: the index table must fit the arrays.
     if ix.n_arms > n_arms or ix.n_obstacles > len(motion):
@@ -483,6 +456,7 @@ class PairCoherence:
         self.normal = np.zeros((P, 3))
         self._ends = np.zeros((len(flat), 2, 3))
         self._need = np.zeros(P, dtype=np.bool_)
+        self._idx = np.zeros(P, dtype=np.int64)
         self.measured = 0
         """Pairs measured in the last cycle."""
         self.layout: CapsuleLayout | None = None
@@ -490,38 +464,92 @@ class PairCoherence:
         pairs (:class:`CapsuleLayout`): a closed-form pair that falls back to coal has
         its capsules placed first.  ``None``: every capsule is placed."""
 
-    def measure(self, R_links: np.ndarray, o_links: np.ndarray, centres_m: np.ndarray,
-                rotations: np.ndarray, far_m: np.ndarray, distance: np.ndarray,
-                p_a: np.ndarray, p_b: np.ndarray, normal: np.ndarray) -> None:
-        """Fill the cycle's distances, witness points and normals (P rows each),
-        measuring only the pairs that need it (capsules and obstacles placed).
+    def batch(self, R_links: np.ndarray, o_links: np.ndarray, J_lwa: np.ndarray,
+              motion: np.ndarray, rotations: np.ndarray, far_m: np.ndarray,
+              index: PairIndex, col0: np.ndarray, ncol: np.ndarray, n_total: int) -> PairBatch:
+        """The cycle's pairs, measuring only those that need it (obstacles placed;
+        capsules placed where coal measures them), with their Jacobian rows.
 
-        ``R_links``, ``o_links``: every arm's link rotations and origins, link
-        ``3 * arm + {shaft, wrist, jaw}``; ``centres_m``, ``rotations``: the
-        obstacles' placements."""
-        need = self._need
-        _coherence_plan(self.table, self._link, self._z, R_links, o_links, centres_m,
-                        rotations, self.reach_m, self.ref_a, self.ref_b, self.ref_R,
-                        self.d_ref, far_m, COHERENCE_SLACK_M, self._ends, distance, need)
-        pairs = self.pairs
-        idx = np.flatnonzero(need)
-        rest = self._rest
-        m = measure_pairs(idx, self.kind, self.table, self._ends, self._capsule_radius_m,
-                          centres_m, rotations, self._obstacle_radius_m, self._obstacle_half_m,
-                          distance, self.p_a, self.p_b, self.normal, rest)
-        layout = self.layout
-        for k in rest[:m]:
-            if layout is not None and self.kind[k] != PAIR_COAL:  # touching segments
-                layout.place_one(int(self.table[k, 0]))
-                if self.table[k, 1] >= 0:
-                    layout.place_one(int(self.table[k, 1]))
-            distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
-        _coherence_commit(idx, self.table, self._ends, centres_m, rotations,
-                          self.ref_a, self.ref_b, self.ref_R, self.d_ref, distance)
-        p_a[:] = self.p_a
-        p_b[:] = self.p_b
-        normal[:] = self.normal
-        self.measured = len(idx)
+        Args:
+            R_links, o_links: every arm's link rotations and origins [m], link
+                ``3 * arm + {shaft, wrist, jaw}``.
+            J_lwa: (k, >= 3, 6, W) every arm's world-aligned link Jacobians, frames
+                shaft, wrist, jaw first (:class:`app.model.kinematics.ArmKinematics`'s
+                stack), zero beyond an arm's columns.
+            motion: :func:`obstacle_motion` rows (velocity, angular velocity, centre).
+            rotations: (m, 3, 3) the obstacles' orientations.
+            far_m: (P,) the distance beyond which a pair need not be measured [m]
+                (infinite: every pair is).
+            index, col0, ncol, n_total: the pair layout and the stacked columns.
+        """
+        distance = np.empty(len(self.pairs))
+        centres_m = motion[:, 6:9]
+        n_idx, m = _measure_needed(
+            self.table, self._link, self._z, R_links, o_links, centres_m, rotations,
+            self.reach_m, self.ref_a, self.ref_b, self.ref_R, self.d_ref, far_m,
+            COHERENCE_SLACK_M, self._ends, distance, self._need, self._idx, self.kind,
+            self._capsule_radius_m, self._obstacle_radius_m, self._obstacle_half_m, self.p_a,
+            self.p_b, self.normal, self._rest)
+        if m:
+            pairs, layout, table = self.pairs, self.layout, self.table
+            for k in self._rest[:m].tolist():
+                if layout is not None and self.kind[k] != PAIR_COAL:  # touching segments
+                    layout.place_one(int(table[k, 0]))
+                    if table[k, 1] >= 0:
+                        layout.place_one(int(table[k, 1]))
+                distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
+        self.measured = n_idx
+        p_a, p_b, J, d_dot_ext = _commit_and_rows(
+            self._idx[:n_idx], self.table, self._ends, centres_m, rotations, self.ref_a,
+            self.ref_b, self.ref_R, self.d_ref, distance, self.p_a, self.p_b, self.normal,
+            J_lwa, o_links, index.rows, motion, col0, ncol, n_total)
+        return PairBatch(distance, p_a, p_b, J, d_dot_ext)
+
+
+@njit(cache=True)
+def _measure_needed(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links: np.ndarray,
+                    o_links: np.ndarray, centres: np.ndarray, rotations: np.ndarray,
+                    reach_m: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray,
+                    ref_R: np.ndarray, d_ref: np.ndarray, far_m: np.ndarray, slack_m: float,
+                    ends: np.ndarray, distance: np.ndarray, need: np.ndarray, idx: np.ndarray,
+                    kind: np.ndarray, capsule_radius_m: np.ndarray,
+                    obstacle_radius_m: np.ndarray, obstacle_half_m: np.ndarray,
+                    p_a: np.ndarray, p_b: np.ndarray, normal: np.ndarray,
+                    rest: np.ndarray) -> tuple[int, int]:
+    """:func:`_coherence_plan`, then the pairs that need it (into ``idx``) measured in
+    closed form where they have one (:func:`measure_pairs`).  Returns how many need
+    measuring and how many of them are left to coal (in ``rest``)."""
+    _coherence_plan(table, link, z, R_links, o_links, centres, rotations, reach_m, ref_a,
+                    ref_b, ref_R, d_ref, far_m, slack_m, ends, distance, need)
+    n = 0
+    for k in range(need.shape[0]):
+        if need[k]:
+            idx[n] = k
+            n += 1
+    m = measure_pairs(idx[:n], kind, table, ends, capsule_radius_m, centres, rotations,
+                      obstacle_radius_m, obstacle_half_m, distance, p_a, p_b, normal, rest)
+    return n, m
+
+
+@njit(cache=True)
+def _commit_and_rows(idx: np.ndarray, table: np.ndarray, ends: np.ndarray,
+                     centres: np.ndarray, rotations: np.ndarray, ref_a: np.ndarray,
+                     ref_b: np.ndarray, ref_R: np.ndarray, d_ref: np.ndarray,
+                     distance: np.ndarray, cp_a: np.ndarray, cp_b: np.ndarray,
+                     normal: np.ndarray, J_lwa: np.ndarray, o_links: np.ndarray,
+                     rows: np.ndarray, motion: np.ndarray, col0: np.ndarray, ncol: np.ndarray,
+                     n_total: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_coherence_commit` of the measured pairs ``idx``, then the batch's own
+    witness points (copies of the coherence's) and :func:`_pair_rows`."""
+    _coherence_commit(idx, table, ends, centres, rotations, ref_a, ref_b, ref_R, d_ref,
+                      distance)
+    P = distance.shape[0]
+    p_a = cp_a.copy()
+    p_b = cp_b.copy()
+    J = np.zeros((P, n_total))
+    d_dot_ext = np.zeros(P)
+    _pair_rows(J_lwa, o_links, p_a, p_b, normal, rows, motion, col0, ncol, J, d_dot_ext)
+    return p_a, p_b, J, d_dot_ext
 
 
 def _pair_kind(pair: CollisionPair) -> int:
@@ -653,6 +681,8 @@ def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: n
                ncol: np.ndarray, J: np.ndarray, d_dot_ext: np.ndarray) -> None:
     """Fill ``J`` (P, n, zeros on entry) and ``d_dot_ext`` (P,) for every pair.
 
+    ``J_links`` (k, >= 3, 6, W): per arm its world-aligned link Jacobians, shaft,
+    wrist and jaw first (link ``3 * arm + f`` is ``J_links[arm, f]``).
     Side A: ``J[k, arm_a columns] -= n^T J_pa``; side B (tool-tool): ``+= n^T J_pb``,
     with ``n^T J_p = n^T J_v + (r x n)^T J_w`` (see :func:`_normal_row`, ``r`` from the
     link origin [m]); obstacle pairs: ``d_dot_ext[k] = n . (v + w x (p_b - c))`` [m/s],
@@ -673,7 +703,7 @@ def _pair_rows(J_links: np.ndarray, o_links: np.ndarray, p_a: np.ndarray, p_b: n
             c0 = r1 * n2 - r2 * n1
             c1 = r2 * n0 - r0 * n2
             c2 = r0 * n1 - r1 * n0
-            Jl = J_links[link]
+            Jl = J_links[arm, link - 3 * arm]
             base = col0[arm]
             for j in range(ncol[arm]):
                 J[k, base + j] += sign * (n0 * Jl[0, j] + n1 * Jl[1, j] + n2 * Jl[2, j]

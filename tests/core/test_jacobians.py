@@ -410,6 +410,7 @@ def test_controller_pair_rows(case2_controller_scene: Scene, k: int) -> None:
     d_minus = np.array([p.distance_m for p in ctl.evaluate_pairs(obstacles)])
     obstacles[0].centre_m = centre
     rate_fd = (d_plus - d_minus) / (2.0 * H)
+    ctl.config.place_capsules()  # their segments' directions are read below
     checked = 0
     for i, (pair, res) in enumerate(zip(ctl.pairs, pairs, strict=True)):
         assert res.d_dot_ext == pytest.approx(rate_fd[i], rel=RTOL, abs=RTOL * 0.02), pair.label

@@ -153,10 +153,11 @@ def test_only_coal_pairs_capsules_are_placed_and_a_fallback_places_its_own(name:
         c.transform.setTranslation(np.array([5.0 * j, 7.0, 0.0]))
     layout.place(R_links, o_links)
     P = cfg.n_pairs
-    distance, p_a, p_b, normal = np.empty(P), np.empty((P, 3)), np.empty((P, 3)), np.empty((P, 3))
     coh.d_ref[:] = -np.inf
-    coh.measure(R_links, o_links, cfg._motion[:, 6:9], cfg._rotations, np.full(P, np.inf),
-                distance, p_a, p_b, normal)
+    cols = cfg.columns
+    distance = coh.batch(R_links, o_links, cfg.kinematics.J_lwa, cfg._motion, cfg._rotations,
+                         np.full(P, np.inf), cfg._pair_index, cols.col0, cols.ncol,
+                         cols.n).distance_m
     radii = coh._capsule_radius_m
     assert distance[k] == pytest.approx(-(radii[a] + radii[b]), abs=1e-9)  # crossing axes
     every = type(layout)([[c for c in layout.capsules]])
