@@ -11,7 +11,7 @@ pinocchio's model defines and tests check against pinocchio.  An arm state eithe
 owns a one-arm stack (:meth:`ArmState.update` computes it) or is row ``row`` of a
 stack shared by all arms that someone else updates once a cycle
 (:class:`~app.control.configuration.Configuration`), after which :meth:`ArmState.read`
-points it at its row.  The Jacobians are views into the stack: they hold this
+takes the row's joint positions.  The Jacobians are views into the stack: they hold this
 cycle's values until the next update.
 """
 
@@ -61,6 +61,13 @@ class ArmState:
         self.row = row
         self._T: list[pin.SE3 | None] = [None] * 4
         self.q = arm.neutral()
+        # Views of this arm's row of the stack (the stack's arrays are written in place).
+        st, n = self.stack, arm.n_driven
+        self.J_tip_local = st.J_tip_local[row, :, :n]
+        self.J_tip_world = st.J_tip_world[row, :, :n]
+        self.J_shaft_lwa = st.J_lwa[row, SHAFT, :, :n]
+        self.J_wrist_lwa = st.J_lwa[row, WRIST, :, :n]
+        self.J_jaw_lwa = st.J_lwa[row, JAW, :, :n]
         if stack is None:
             self.update(self.q)
 
@@ -77,14 +84,9 @@ class ArmState:
         self.read(qa)
 
     def read(self, q: np.ndarray) -> None:
-        """Point this state at its row of the (just updated) stack, computed at ``q``."""
-        s, i, n = self.stack, self.row, self.arm.n_driven
+        """Take this state's row of the (just updated) stack as computed at ``q``
+        (its Jacobians are views of the row: they follow by themselves)."""
         self.q = q
-        self.J_tip_local = s.J_tip_local[i, :, :n]
-        self.J_tip_world = s.J_tip_world[i, :, :n]
-        self.J_shaft_lwa = s.J_lwa[i, SHAFT, :, :n]
-        self.J_wrist_lwa = s.J_lwa[i, WRIST, :, :n]
-        self.J_jaw_lwa = s.J_lwa[i, JAW, :, :n]
         self._T = [None] * 4
 
     def _placement(self, f: int) -> pin.SE3:
