@@ -4,7 +4,9 @@ It wires the UI to the control loop of :mod:`app.runtime`; modules, one job each
 
 - :mod:`app.web.server`         :class:`LiveApp` and ``serve`` for the CLI;
 - :mod:`app.web.scene`          scene nodes and the per-frame publish (an arm's nodes in
-  :mod:`app.web.scene_arms`, the collision pairs in :mod:`app.web.scene_pairs`);
+  :mod:`app.web.scene_arms`, the obstacles' in :mod:`app.web.scene_obstacles`, the
+  collision pairs in :mod:`app.web.scene_pairs`, the tools' target gizmos in
+  :mod:`app.web.scene_targets`);
 - :mod:`app.web.meshes`         arm, tool, trocar and wall meshes;
 - :mod:`app.web.panel`          the GUI panel (its tabs and texts in ``panel_*``);
 - :mod:`app.web.declutter`      per page: handles at its camera hidden, labels laid out;

@@ -15,7 +15,8 @@ from app.runtime.snapshot import Snapshot
 from app.scenario.trajectory import rotation_from_rpy
 from app.web.access import OperatorRoles
 from app.web.panel_common import assign, rotation_of_wxyz, rpy_of_wxyz
-from app.web.scene import GIZMO_FRAMES, MOTION_SCALES, SceneView
+from app.web.scene import SceneView
+from app.web.scene_targets import GIZMO_FRAMES, MOTION_SCALES
 
 ENTRY_DIGITS_MM = 2
 """Decimals of the target position fields [mm]."""

@@ -21,7 +21,8 @@ from app.devtools.wire_client import WireClient
 from app.resources import scenario_dir
 from app.scenario.viewing import CameraView, project
 from app.web import LiveApp
-from app.web.scene import IDLE_GIZMO_FACTOR, OBSTACLE_GIZMO_SCALE_M, TARGET_GIZMO_SCALE_M
+from app.web.scene_obstacles import IDLE_GIZMO_FACTOR, OBSTACLE_GIZMO_SCALE_M
+from app.web.scene_targets import TARGET_GIZMO_SCALE_M
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
 from tests.web.test_web_browser import CHROMIUM, TIMEOUT_MS, require_chromium

@@ -17,7 +17,7 @@ import pytest
 
 from app.scenario.viewing import endoscope_camera
 from app.web.panel_common import rotation_of_wxyz
-from app.web.scene import TARGET_GIZMO_SCALE_M
+from app.web.scene_targets import TARGET_GIZMO_SCALE_M
 from tests.support import poll as poll_until
 from tests.support import running_app
 from tests.web.test_web_browser import TIMEOUT_MS, require_chromium

@@ -18,7 +18,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from app.web.scene import TARGET_GIZMO_SCALE_M
+from app.web.scene_targets import TARGET_GIZMO_SCALE_M
 from tests.support import connect_client, running_app
 from tests.support import poll as poll_until
 from tests.web.test_web_browser import require_chromium
