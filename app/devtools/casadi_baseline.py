@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import SolverError
-from app.hqp.solver import HierarchicalQP, LevelSpec
+from app.hqp import HierarchicalQP, LevelSpec
 from app.tasks.base import INACTIVE_BOUND
 
 _INF_HALF = 0.5 * INACTIVE_BOUND

@@ -13,10 +13,14 @@ levels:
   of the levels below (higher priority's optimal slack kept, paper eq. 4);
 * :func:`project_out` removes a level's row space from the null-space projector.
 
+* :func:`start_cascade` packs a cycle's stacked rows and runs the first levels in
+  the same call.
+
 The Python side (:class:`~app.hqp.solver.HierarchicalQP`) calls the level QP
-solver (DAQP by default, then :func:`primal_active_set`) for a level :func:`run_levels`
-stopped at, then continues with these kernels, so the
-cascade has one implementation whichever path a level takes.
+solver (DAQP by default, then :func:`app.hqp.active_set.primal_active_set`) for a
+level :func:`run_levels` stopped at, then continues with these kernels, so the
+cascade has one implementation whichever path a level takes.  The checks and small
+solves they share are in :mod:`app.hqp.dense`.
 
 Layout: all levels' weighted objective rows are stacked in ``A`` (row ``i`` is
 ``sqrt(w_i) J_i``, target ``r_i = sqrt(w_i) b_i``); level ``p`` owns rows
@@ -31,8 +35,26 @@ import math
 import numpy as np
 from numba import njit
 
-INACTIVE_HALF = 0.5e20
-"""Bounds at or beyond this are infinite (half of ``INACTIVE_BOUND``)."""
+from app.hqp.active_set import primal_active_set
+from app.hqp.dense import (
+    INACTIVE_HALF,
+    STEP_LEAVES_BOX,
+    STEP_OK,
+    box_fraction,
+    check_step,
+    cholesky_solve,
+    clip,
+    feasible,
+    max_abs,
+    normal_equations,
+    pack_objective,
+    qp_is_finite,
+    row_violation,
+    solver_bounds,
+    step_fraction,
+    weighted_rows,
+)
+from app.hqp.qp_solvers import level_qp
 
 STATUS_SKIPPED = 0
 STATUS_UNCONSTRAINED = 1
@@ -40,174 +62,6 @@ STATUS_NEEDS_QP = 2
 STATUS_SCALED = 3
 """The unconstrained minimiser left the box; its largest feasible fraction was taken
 (a level with ``scaled`` set, see :func:`run_levels`)."""
-
-
-@njit(cache=True)
-def cholesky_solve(G: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> bool:
-    """Solve ``G x = rhs`` for symmetric positive definite ``G`` (overwritten by its factor).
-
-    Returns False (``out`` undefined) if a pivot is not positive or not finite.
-    """
-    n = G.shape[0]
-    for j in range(n):
-        s = G[j, j]
-        for k in range(j):
-            s -= G[j, k] * G[j, k]
-        if not s > 0.0 or not math.isfinite(s):
-            return False
-        ljj = math.sqrt(s)
-        G[j, j] = ljj
-        for i in range(j + 1, n):
-            t = G[i, j]
-            for k in range(j):
-                t -= G[i, k] * G[j, k]
-            G[i, j] = t / ljj
-    for i in range(n):  # L y = rhs
-        t = rhs[i]
-        for k in range(i):
-            t -= G[i, k] * out[k]
-        out[i] = t / G[i, i]
-    for i in range(n - 1, -1, -1):  # L^T x = y
-        t = out[i]
-        for k in range(i + 1, n):
-            t -= G[k, i] * out[k]
-        out[i] = t / G[i, i]
-    return True
-
-
-@njit(cache=True)
-def pack_objective(J: np.ndarray, target: np.ndarray, weight: np.ndarray, A: np.ndarray,
-                   r: np.ndarray, active: np.ndarray, r0: int) -> None:
-    """Rows ``r0:`` of the stacked layout: ``A = sqrt(w) J``, ``r = sqrt(w) b``,
-    ``active = w > 0`` (negative weights count as zero)."""
-    for i in range(J.shape[0]):
-        w = weight[i]
-        sw = math.sqrt(w) if w > 0.0 else 0.0
-        active[r0 + i] = sw > 0.0
-        r[r0 + i] = sw * target[i]
-        for j in range(J.shape[1]):
-            A[r0 + i, j] = sw * J[i, j]
-
-
-@njit(cache=True)
-def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: int) -> float:
-    """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` (NaN propagates as +inf)."""
-    worst = -np.inf
-    n = x.shape[0]
-    for i in range(r0, r1):
-        s = -bound[i]
-        for j in range(n):
-            s += C[i, j] * x[j]
-        if not s <= worst:  # also catches NaN
-            worst = s if s == s else np.inf
-    return worst
-
-
-@njit(cache=True)
-def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
-             d: np.ndarray, u: np.ndarray, own0: int, own1: int, tol: float) -> bool:
-    """Does ``x`` satisfy the box, own rows ``own0:own1`` (``<= d``, zero slack) and
-    the kept rows ``0:own0`` (``<= u``), each to ``tol``?  NaN is infeasible."""
-    for j in range(x.shape[0]):
-        if not (x[j] - upper[j] <= tol and lower[j] - x[j] <= tol):
-            return False
-    if own1 > own0 and not _max_excess(C, d, x, own0, own1) <= tol:
-        return False
-    return not (own0 > 0 and not _max_excess(C, u, x, 0, own0) <= tol)
-
-
-@njit(cache=True)
-def max_abs(x: np.ndarray) -> float:
-    """``max |x_i|`` (0 for an empty ``x``); ``inf`` if an entry is not finite."""
-    big = 0.0
-    for v in x:
-        a = abs(v)
-        if not a < np.inf:  # NaN or inf
-            return np.inf
-        if a > big:
-            big = a
-    return big
-
-
-STEP_OK = 0
-STEP_LEAVES_BOX = 1
-STEP_BREAKS_KEPT_ROW = 2
-STEP_MOVES_HARD_TASK = 3
-
-
-@njit(cache=True)
-def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-               C: np.ndarray, u: np.ndarray, i0: int, A: np.ndarray, a_hard: int,
-               accept_tol: float) -> int:
-    """Why a level's ``step`` must not be added to ``dq`` (``STEP_OK`` if it may): the
-    new joint velocity leaves the box, breaks a kept row ``0:i0`` (``C x <= u``), or
-    changes a hard task row ``0:a_hard`` of ``A``, by more than ``accept_tol`` scaled
-    by ``1 + max|step|``.  NaN counts as leaving the box."""
-    n = dq.shape[0]
-    tol = accept_tol * (1.0 + max_abs(step))
-    new = dq + step
-    for j in range(n):
-        if not (new[j] >= lower[j] - tol and new[j] <= upper[j] + tol):
-            return STEP_LEAVES_BOX
-    if i0 > 0 and _max_excess(C, u, new, 0, i0) > tol:
-        return STEP_BREAKS_KEPT_ROW
-    for i in range(a_hard):
-        s = 0.0
-        for j in range(n):
-            s += A[i, j] * step[j]
-        if abs(s) > tol:
-            return STEP_MOVES_HARD_TASK
-    return STEP_OK
-
-
-@njit(cache=True)
-def qp_is_finite(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                 up: np.ndarray) -> bool:
-    """``H``, ``g`` and ``C`` finite and no bound NaN (bounds may be infinite)."""
-    for v in H.ravel():
-        if not math.isfinite(v):
-            return False
-    for v in g:
-        if not math.isfinite(v):
-            return False
-    for v in C.ravel():
-        if not math.isfinite(v):
-            return False
-    return not (np.isnan(lo).any() or np.isnan(up).any())
-
-
-@njit(cache=True)
-def row_violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) -> float:
-    """Largest violation of ``lo <= C x <= up`` (bounds at or beyond
-    :data:`INACTIVE_HALF` are infinite); ``inf`` for a NaN row."""
-    worst = 0.0
-    n = x.shape[0]
-    for i in range(C.shape[0]):
-        s = 0.0
-        for j in range(n):
-            s += C[i, j] * x[j]
-        if s != s:
-            return np.inf
-        if up[i] < INACTIVE_HALF and s - up[i] > worst:
-            worst = s - up[i]
-        if lo[i] > -INACTIVE_HALF and lo[i] - s > worst:
-            worst = lo[i] - s
-    return worst
-
-
-@njit(cache=True)
-def solver_bounds(lo: np.ndarray, up: np.ndarray, infinite: float
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """``lo`` and ``up`` with the bounds beyond :data:`INACTIVE_HALF` set to
-    ``-infinite`` / ``+infinite`` (a QP solver's own infinity)."""
-    lo_s = lo.copy()
-    up_s = up.copy()
-    for i in range(lo.shape[0]):
-        if lo[i] < -INACTIVE_HALF:
-            lo_s[i] = -infinite
-        if up[i] > INACTIVE_HALF:
-            up_s[i] = infinite
-    return lo_s, up_s
 
 
 @njit(cache=True)
@@ -320,23 +174,6 @@ def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarr
 
 
 @njit(cache=True)
-def _weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int,
-                   AN: np.ndarray) -> None:
-    """``AN[:r1-r0] = A[r0:r1] @ N`` (or a copy when ``N`` is the identity)."""
-    n = N.shape[0]
-    for i in range(r0, r1):
-        if identity:
-            for j in range(n):
-                AN[i - r0, j] = A[i, j]
-        else:
-            for j in range(n):
-                s = 0.0
-                for k in range(n):
-                    s += A[i, k] * N[k, j]
-                AN[i - r0, j] = s
-
-
-@njit(cache=True)
 def finish_level(p: int, z: np.ndarray, N: np.ndarray, AN: np.ndarray, dq: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, C: np.ndarray, d: np.ndarray,
                  u: np.ndarray, in_off: np.ndarray, A: np.ndarray, obj_off: np.ndarray,
@@ -391,42 +228,6 @@ def finish_level(p: int, z: np.ndarray, N: np.ndarray, AN: np.ndarray, dq: np.nd
 
 
 @njit(cache=True)
-def box_fraction(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.ndarray
-                  ) -> float:
-    """Largest ``alpha`` in [0, 1] with ``lower <= dq + alpha step <= upper`` (``dq`` in
-    the box up to round-off, which gives 0); 0 if it is not finite."""
-    alpha = 1.0
-    for j in range(dq.shape[0]):
-        if step[j] > 0.0:
-            alpha = min(alpha, max(upper[j] - dq[j], 0.0) / step[j])
-        elif step[j] < 0.0:
-            alpha = min(alpha, min(lower[j] - dq[j], 0.0) / step[j])
-    return alpha if np.isfinite(alpha) and alpha > 0.0 else 0.0
-
-
-@njit(cache=True)
-def _step_fraction(dq: np.ndarray, x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                   C: np.ndarray, u: np.ndarray, i0: int) -> float:
-    """Largest ``alpha`` in [0, 1] with ``dq + alpha (x - dq)`` in the box and on the
-    kept rows ``0:i0`` (``C v <= u``); ``dq`` itself satisfies both (up to round-off,
-    which gives 0)."""
-    n = dq.shape[0]
-    step = x - dq
-    alpha = box_fraction(dq, step, lower, upper)
-    for i in range(i0):
-        if u[i] >= INACTIVE_HALF:
-            continue
-        cs = 0.0
-        cd = 0.0
-        for j in range(n):
-            cs += C[i, j] * step[j]
-            cd += C[i, j] * dq[j]
-        if cs > 0.0:
-            alpha = min(alpha, max(u[i] - cd, 0.0) / cs)
-    return alpha if alpha > 0.0 else 0.0
-
-
-@njit(cache=True)
 def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                obj_off: np.ndarray, C: np.ndarray, d: np.ndarray, in_off: np.ndarray,
                u: np.ndarray, damping: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -439,7 +240,7 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
     (``z = 0, w = 0`` is then optimal); otherwise solve the unconstrained
     minimiser ``(AN^T AN + K_d I) z = AN^T r0`` and accept it if ``dq + N z`` is
     feasible.  A level with ``scaled[p]`` set and no active own rows takes, when the
-    minimiser is not feasible, its largest fraction that is (:func:`_step_fraction`;
+    minimiser is not feasible, its largest fraction that is (:func:`app.hqp.dense.step_fraction`;
     ``status`` 3) instead of asking for a QP.  Then keep its rows' bounds and project
     its active objective rows (``active_row``: weight > 0) out of ``N`` (not after
     the last level).
@@ -478,7 +279,7 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
             if not unconstrained_first:
                 status[p] = STATUS_NEEDS_QP
                 return p, identity
-            _weighted_rows(A, N, identity, a0, a1, AN)
+            weighted_rows(A, N, identity, a0, a1, AN)
             normal_equations(A, r, a0, a1, AN, dq, damping[p], G, rhs)
             if not cholesky_solve(G, rhs, z):
                 status[p] = STATUS_NEEDS_QP
@@ -493,7 +294,7 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                 for j in range(n):
                     dq[j] = x[j]
             elif scaled[p] and not own_active:
-                alpha = _step_fraction(dq, x, lower, upper, C, u, i0)
+                alpha = step_fraction(dq, x, lower, upper, C, u, i0)
                 status[p] = STATUS_SCALED
                 for j in range(n):
                     dq[j] += alpha * (x[j] - dq[j])
@@ -512,14 +313,6 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
                 project_out(N, AN, A[a0:a1], rows[:k], pivot_tol)
                 identity = False
     return n_levels, identity
-
-
-@njit(cache=True)
-def clip(x: float, lo: float, up: float) -> float:
-    """``numpy.clip`` of one value: NaN if any of the three is NaN."""
-    if x != x or lo != lo or up != up:
-        return math.nan
-    return min(max(x, lo), up)
 
 
 @njit(cache=True)
@@ -560,173 +353,6 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
         for j in range(n):
             dq[j] = clip(dq[j], lower[j], upper[j])
     return stop, identity
-
-
-@njit(cache=True)
-def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndarray,
-                     dq: np.ndarray, damping: float, G: np.ndarray, rhs: np.ndarray) -> None:
-    """A level's normal equations in ``z``: ``G = AN^T AN + K_d I`` and
-    ``rhs = AN^T (r - A dq)`` (the residual of its rows ``a0:a1`` at the current ``dq``),
-    written into ``G`` (n x n, may be a view) and ``rhs`` (n,)."""
-    n = dq.shape[0]
-    m = a1 - a0
-    for j in range(n):
-        rhs[j] = 0.0
-    for i in range(m):
-        s = r[a0 + i]
-        for k in range(n):
-            s -= A[a0 + i, k] * dq[k]
-        for j in range(n):
-            rhs[j] += AN[i, j] * s
-    for j in range(n):
-        for k in range(j, n):
-            s = 0.0
-            for i in range(m):
-                s += AN[i, j] * AN[i, k]
-            G[j, k] = s
-            G[k, j] = s
-        G[j, j] += damping
-
-
-@njit(cache=True)
-def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, identity: bool,
-             dq: np.ndarray, lower: np.ndarray, upper: np.ndarray, C_all: np.ndarray,
-             d_all: np.ndarray, u_all: np.ndarray, i0: int, i1: int, damping: float,
-             slack_weight: float, feas_tol: float, inactive: float
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Level ``p``'s QP over ``x = [z, w]`` (see :mod:`app.hqp.solver`) as dense arrays.
-
-    ``min 1/2 x'Hx + g'x s.t. lo <= C x <= up`` with rows: the joint box on
-    ``N z`` (relaxed by ``feas_tol`` around ``z = 0``), the level's own rows
-    ``C_p N z - w <= d_p - C_p dq`` and the higher levels' kept rows
-    ``C_k N z <= max(u_k - C_k dq, feas_tol)``.  Infinite bounds are ``+-inactive``.
-
-    Returns:
-        ``(H, g, C, lo, up, AN)``.
-    """
-    n = dq.shape[0]
-    m = i1 - i0
-    mo = a1 - a0
-    n_var = n + m
-    n_in = n + m + i0
-    AN = np.empty((mo, n))
-    _weighted_rows(A, N, identity, a0, a1, AN)
-    H = np.zeros((n_var, n_var))
-    g = np.zeros(n_var)
-    rhs = np.empty(n)
-    normal_equations(A, r, a0, a1, AN, dq, damping, H[:n, :n], rhs)
-    for j in range(n):
-        g[j] = -rhs[j]
-    for j in range(n, n_var):
-        H[j, j] = slack_weight
-    C = np.zeros((n_in, n_var))
-    lo = np.full(n_in, -inactive)
-    up = np.full(n_in, inactive)
-    for i in range(n):
-        for j in range(n):
-            C[i, j] = N[i, j]
-        lo[i] = min(lower[i] - dq[i], -feas_tol)
-        up[i] = max(upper[i] - dq[i], feas_tol)
-    for q in range(m + i0):
-        src = i0 + q if q < m else q - m  # own rows first, then the kept rows
-        row = n + q
-        cdq = 0.0
-        for k in range(n):
-            cdq += C_all[src, k] * dq[k]
-        for j in range(n):
-            s = 0.0
-            for k in range(n):
-                s += C_all[src, k] * N[k, j]
-            C[row, j] = s
-        if q < m:
-            C[row, n + q] = -1.0
-            up[row] = d_all[src] - cdq if d_all[src] < INACTIVE_HALF else inactive
-        else:
-            up[row] = max(u_all[src] - cdq, feas_tol) if u_all[src] < INACTIVE_HALF else inactive
-    return H, g, C, lo, up, AN
-
-
-@njit(cache=True)
-def primal_active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray,
-                      x0: np.ndarray, max_iter: int) -> tuple[np.ndarray, bool, int]:
-    """``min 1/2 x'Hx + g'x s.t. A x <= b`` by a primal active-set method from the
-    feasible point ``x0`` (Nocedal and Wright, Algorithm 16.3).
-
-    Every iterate stays feasible and the objective never increases, so the method
-    cannot report infeasibility (see :func:`app.hqp.solver._primal_active_set`).
-    The equality-constrained step of the working set is solved in its null space
-    (SVD), because the KKT matrix is ill-conditioned against flat directions of
-    curvature ~1e-6.  A step below 1e-9 [rad/s] counts as zero (round-off of
-    those flat directions is ~1e-10).
-
-    Returns:
-        ``(x, converged, iterations)``.
-    """
-    n = H.shape[0]
-    rows = A.shape[0]
-    x = x0.copy()
-    work = np.empty(n, np.int64)
-    k = 0
-    in_work = np.zeros(rows, np.bool_)
-    for it in range(1, max_iter + 1):
-        grad = H @ x + g
-        if k > 0:
-            Aw = A[work[:k]]
-            _, sv, Vt = np.linalg.svd(Aw)
-            rank = 0
-            for v in sv:
-                if v > 1e-12 * max(1.0, sv[0]):
-                    rank += 1
-            Z = Vt[rank:].T.copy()
-        else:
-            Aw = A[:0]
-            Z = np.eye(n)
-        nz = Z.shape[1]
-        step = np.zeros(n)
-        if nz > 0:
-            Hz = Z.T @ H @ Z
-            step = -(Z @ np.linalg.solve(Hz, Z.T @ grad))
-        largest = 0.0
-        for j in range(n):
-            if not math.isfinite(step[j]):
-                return x, False, it
-            largest = max(largest, abs(step[j]))
-        if largest <= 1e-9:
-            if k == 0:
-                return x, True, it
-            lam = np.linalg.lstsq(Aw.T.copy(), -grad)[0]
-            worst, scale = 0, 1.0
-            for j in range(k):
-                scale = max(scale, abs(lam[j]))
-                if lam[j] < lam[worst]:
-                    worst = j
-            if lam[worst] >= -1e-9 * scale:
-                return x, True, it
-            in_work[work[worst]] = False
-            for j in range(worst, k - 1):
-                work[j] = work[j + 1]
-            k -= 1
-            continue
-        alpha, block = 1.0, -1
-        for i in range(rows):
-            if in_work[i]:
-                continue
-            ap = 0.0
-            ax = 0.0
-            for j in range(n):
-                ap += A[i, j] * step[j]
-                ax += A[i, j] * x[j]
-            if ap > 1e-12:
-                ratio = max(b[i] - ax, 0.0) / ap
-                if ratio < alpha:
-                    alpha, block = ratio, i
-        for j in range(n):
-            x[j] += alpha * step[j]
-        if block >= 0 and k < n:
-            work[k] = block
-            in_work[block] = True
-            k += 1
-    return x, False, max_iter
 
 
 def warm_up(n: int) -> None:

@@ -34,200 +34,38 @@ cost ~5x the arithmetic.
 
 from __future__ import annotations
 
-import gc
-import math
-import threading
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import overload
 
-import daqp
 import numpy as np
 import proxsuite
 
 from app.errors import SolverError
-from app.hqp import kernels
-from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
+from app.hqp import dense, kernels, qp_solvers
+from app.hqp.gc_clock import COLLECTOR
+from app.hqp.levels import (
+    HqpResult,
+    LevelProblem,
+    LevelReport,
+    LevelReports,
+    LevelSpec,
+    StackedRows,
+)
+from app.tasks.base import INACTIVE_BOUND
 
 _PROX = proxsuite.proxqp
 _SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
-_INF_HALF = 0.5 * INACTIVE_BOUND
 _FEAS_TOL = 1e-8
 _RELAXED_TOL = 1e-5
 _PROX_EPS = 1e-4
 """DAQP's proximal regularisation for a later attempt (after the active set): it
 solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
-_DAQP_ITER_LIMIT = 1000
-"""DAQP's iteration cap (its default, 10000, is a 10x longer worst case)."""
-_DAQP_FEAS_TOL = 1e-6
-"""Largest constraint violation of a DAQP answer taken as a success, scaled by
-``1 + |x|`` [rad/s or the rows' units]: far above its primal tolerance (1e-9),
-far below a wrong answer (:func:`_daqp_solve`)."""
 _ACCEPT_TOL = 1e-4
 """How far a level's answer may miss the box, the kept inequalities and the hard
-levels' rows before it is refused (:func:`app.hqp.kernels.check_step`),
+levels' rows before it is refused (:func:`app.hqp.dense.check_step`),
 in rad/s or the rows' units, scaled by ``1 + |step|``.  Far above the solvers' own
 tolerances (the relaxed DAQP attempt may miss by :data:`_RELAXED_TOL`; at 1e-6 a
 20-minute soak refused 3 098 such answers), far below what it is there to catch
 (a 1e100 weight's iterate outside the box by 3 rad/s)."""
-_ACTIVE_SET_ITER = 200
-"""Iteration cap of the primal active-set fallback (one null-space solve each)."""
-
-
-@dataclass(frozen=True)
-class LevelSpec:
-    """Fixed shape and weights of one priority level.
-
-    Attributes:
-        name: label used in reports and errors.
-        n_objective: number of least-squares rows.
-        n_inequality: number of own inequality rows (each gets a slack variable).
-        damping: ``K_d``, regularisation of the level's joint-velocity step.
-        slack_weight: ``K_w``, weight of the slack norm.
-        scaled: when the level's unconstrained minimiser leaves the feasible set (the
-            box, the kept rows), take the largest fraction of that step that stays in
-            it instead of solving the level's QP (for a regularising lowest level,
-            not a task; ignored while the level has active inequality rows).  The
-            fraction is an improvement all the same (the objective is convex and
-            ``z = 0`` is feasible) and never moves a higher level.
-    """
-
-    name: str
-    n_objective: int
-    n_inequality: int = 0
-    damping: float = 1e-6
-    slack_weight: float = 1.0
-    scaled: bool = False
-
-
-@dataclass
-class LevelProblem:
-    """Data of one level for one cycle (shapes as in its :class:`LevelSpec`)."""
-
-    objective: TaskRows
-    inequality: InequalityRows | None = None
-
-
-@dataclass(frozen=True)
-class StackedRows:
-    """Every level's rows in one set of arrays, levels in priority order: what the
-    :class:`LevelProblem` rows of a :class:`~app.control.hierarchy.Hierarchy` are views of.
-
-    Attributes:
-        J, target, weight: objective rows of all levels stacked ((M, n), (M,), (M,)).
-        C, d: inequality rows of all levels stacked ((K, n), (K,)).
-    """
-
-    J: np.ndarray
-    target: np.ndarray
-    weight: np.ndarray
-    C: np.ndarray
-    d: np.ndarray
-
-
-@dataclass
-class LevelReport:
-    """Outcome of one level: the QP solver's status, iterations, solve time [us]."""
-
-    name: str
-    status: str
-    iterations: int
-    solve_time_us: float
-    skipped: bool = False
-    qp: bool = True
-    """False when the unconstrained minimiser was feasible (no QP solver call)."""
-
-
-@dataclass
-class HqpResult:
-    """Joint velocity [rad/s] and per-level reports of one cascade."""
-
-    dq: np.ndarray
-    levels: Sequence[LevelReport] = field(default_factory=list)
-    failure: str = ""
-    """Why the cascade stopped early (a level below the hard ones failed or the time
-    budget ran out): ``dq`` is then the solution of the levels above it."""
-
-
-class LevelReports(Sequence[LevelReport]):
-    """The per-level reports of one cascade, made when first read.
-
-    Most cycles nobody reads them (the live loop reads a step's reports only to
-    describe its slowest one): a cascade records the compiled runs (first and
-    stop level, time) and the reports of its QP levels, and keeps a copy of the
-    levels' status codes; reading builds the :class:`LevelReport` list.  The time
-    of a compiled run is shared equally by the levels it covered.
-    """
-
-    __slots__ = ("_names", "_status", "_parts", "_list")
-
-    def __init__(self, names: tuple[str, ...], status: np.ndarray) -> None:
-        self._names = names
-        self._status = status
-        self._parts: list[tuple[int, int, float] | LevelReport] = []
-        self._list: list[LevelReport] | None = None
-
-    def add_run(self, p0: int, stop: int, elapsed_s: float) -> None:
-        """Levels ``p0 .. stop - 1`` ran compiled in ``elapsed_s`` [s]."""
-        self._parts.append((p0, min(stop, len(self._names)), elapsed_s))
-
-    def add(self, report: LevelReport) -> None:
-        """A level solved (or failed) by the QP chain."""
-        self._parts.append(report)
-
-    def done(self) -> LevelReports:
-        """Keep the status codes as they are now (the solver reuses its array)."""
-        self._status = self._status.copy()
-        return self
-
-    def _build(self) -> list[LevelReport]:
-        out: list[LevelReport] = []
-        for part in self._parts:
-            if isinstance(part, LevelReport):
-                out.append(part)
-                continue
-            p0, stop, elapsed_s = part
-            share_us = elapsed_s * 1e6 / max(stop - p0, 1)
-            for k in range(p0, stop):
-                code = self._status[k]
-                if code == kernels.STATUS_SKIPPED:
-                    out.append(LevelReport(self._names[k], "skipped", 0, share_us,
-                                           skipped=True, qp=False))
-                elif code == kernels.STATUS_SCALED:
-                    out.append(LevelReport(self._names[k], "UNCONSTRAINED->SCALED", 0,
-                                           share_us, qp=False))
-                else:
-                    out.append(LevelReport(self._names[k], "UNCONSTRAINED", 0, share_us,
-                                           qp=False))
-        return out
-
-    @property
-    def reports(self) -> list[LevelReport]:
-        """The reports as a list (built once)."""
-        if self._list is None:
-            self._list = self._build()
-        return self._list
-
-    @overload
-    def __getitem__(self, i: int) -> LevelReport: ...
-
-    @overload
-    def __getitem__(self, i: slice) -> list[LevelReport]: ...
-
-    def __getitem__(self, i: int | slice) -> LevelReport | list[LevelReport]:
-        return self.reports[i]
-
-    def __len__(self) -> int:
-        return len(self.reports)
-
-    def __eq__(self, other: object) -> bool:
-        if isinstance(other, LevelReports):
-            return self.reports == other.reports
-        return isinstance(other, list) and self.reports == other
-
-    def __repr__(self) -> str:
-        return repr(self.reports)
 
 
 CYCLE_TIME_BUDGET_S = 0.1
@@ -238,32 +76,7 @@ relaxed) took over 50 ms of CPU on a slow day of our machine (a closed-loop test
 lost a cycle to a 50 ms budget).  ``python -m app sweep``
 sets it to infinity in its workers, so that a seed reproduces its row exactly even
 where a run on a slower machine would spend its budget (:mod:`app.sim.sweep`).
-The garbage collector's pauses are not counted (:class:`_CollectorClock`)."""
-
-
-class _CollectorClock(threading.local):
-    """Wall time the garbage collector has spent in this thread [s] (summed over
-    collections; :func:`_on_collection` keeps it).  The cycle's time budget leaves it
-    out: a full collection of a large heap (a test process near the end of the suite)
-    took over 100 ms inside one cycle whose computation took 0.8 ms, and failed it."""
-
-    total_s = 0.0
-    started_s = 0.0
-
-
-_COLLECTOR = _CollectorClock()
-
-
-def _on_collection(phase: str, info: dict) -> None:
-    """``gc.callbacks`` hook: a collection runs in the thread that triggered it."""
-    if phase == "start":
-        _COLLECTOR.started_s = time.perf_counter()
-    else:
-        _COLLECTOR.total_s += time.perf_counter() - _COLLECTOR.started_s
-
-
-if _on_collection not in gc.callbacks:
-    gc.callbacks.append(_on_collection)
+The garbage collector's pauses are not counted (:class:`app.hqp.gc_clock.CollectorClock`)."""
 
 
 class HierarchicalQP:
@@ -383,7 +196,7 @@ class HierarchicalQP:
                 raise ValueError(f"level {spec.name!r}: objective rows of shape {obj.J.shape}, "
                                  f"expected {(a1 - a0, n)}")
             if a1 > a0:
-                kernels.pack_objective(obj.J, obj.target, obj.weight, A, r, act, a0)
+                dense.pack_objective(obj.J, obj.target, obj.weight, A, r, act, a0)
             i0, i1 = self._in_off[p], self._in_off[p + 1]
             ineq = prob.inequality
             rows = 0 if ineq is None else ineq.d.size
@@ -457,10 +270,10 @@ class HierarchicalQP:
         if stop >= n_levels:
             return HqpResult(dq, reports.done())
         c_start, w_start = time.thread_time(), time.perf_counter()
-        gc_start = _COLLECTOR.total_s
+        gc_start = COLLECTOR.total_s
         while True:
             try:
-                paused_s = _COLLECTOR.total_s - gc_start
+                paused_s = COLLECTOR.total_s - gc_start
                 if (time.perf_counter() - w_start - paused_s > self.time_budget_s
                         and time.thread_time() - c_start - paused_s > self.time_budget_s):
                     raise SolverError(self.specs[stop].name, f"cycle time budget of "
@@ -477,7 +290,7 @@ class HierarchicalQP:
                 self._A, self._obj_off, self._active,
                 int(self._obj_off[min(stop, self.hard_levels)]), _ACCEPT_TOL, self.keep_tol,
                 self.pivot_tol, INACTIVE_BOUND, stop < n_levels - 1)
-            if code != kernels.STEP_OK:
+            if code != dense.STEP_OK:
                 # A fallback's answer on an ill-conditioned level (absurd weights) that
                 # leaves the box (also in its largest part inside it) or moves a higher
                 # level's rows: clipping it would break the RCM, so it is refused like
@@ -528,7 +341,7 @@ class HierarchicalQP:
         # _FEAS_TOL keeps the feasible set full-dimensional around z = 0: with rows of
         # a rank-deficient N tight at exactly 0, both proxsuite and DAQP have been seen
         # to declare such feasible levels infeasible.  The final clip removes it.
-        H, g, C, lo, up, AN = kernels.level_qp(
+        H, g, C, lo, up, AN = qp_solvers.level_qp(
             self._A, self._r, a0, a1, N, identity, dq, lower, upper, self._C, self._d,
             self._u, i0, i1, spec.damping, spec.slack_weight, _FEAS_TOL, INACTIVE_BOUND)
         x, name, iterations = self._solve_qp(p, H, g, C, lo, up)
@@ -546,7 +359,7 @@ class HierarchicalQP:
         The attempts, in order (``backend`` puts proxsuite first instead):
 
         1. DAQP; 2. a primal active-set method from the level's known feasible point
-        (:func:`_primal_active_set`, exact, ~0.1-0.3 ms); only if it hits its
+        (:func:`qp_solvers.primal_active_set`, exact, ~0.1-0.3 ms); only if it hits its
         iteration cap: 3. DAQP with proximal regularisation (:data:`_PROX_EPS`);
         4. DAQP with the relaxed margin (:data:`_RELAXED_TOL`); 5. the active-set
         method's last (feasible) iterate.  ``backend="proxsuite"`` tries proxsuite
@@ -559,14 +372,14 @@ class HierarchicalQP:
         been seen to call such a level infeasible; the primal method, which starts
         feasible, cannot.  Only a non-finite problem raises.
         """
-        if not kernels.qp_is_finite(H, g, C, lo, up):
+        if not dense.qp_is_finite(H, g, C, lo, up):
             raise SolverError(self.specs[p].name, "non-finite level problem")
-        x0 = _feasible_point(up, self.n, self.specs[p].n_inequality)
+        x0 = qp_solvers.feasible_point(up, self.n, self.specs[p].n_inequality)
         capped: list[np.ndarray] = []
 
         def active_set(p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                        up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-            x, converged, iterations = _primal_active_set(H, g, C, lo, up, x0)
+            x, converged, iterations = qp_solvers.primal_active_set(H, g, C, lo, up, x0)
             if converged:
                 return x, "ACTIVE_SET_SOLVED", iterations
             capped.append(x)
@@ -587,26 +400,28 @@ class HierarchicalQP:
         # Every solver refused: the active set's last iterate is feasible and no worse
         # than keeping the higher levels' solution.
         names.append("ACTIVE_SET_ITERATE")
-        return capped[0], "->".join(names), _ACTIVE_SET_ITER
+        return capped[0], "->".join(names), qp_solvers.ACTIVE_SET_ITER
 
     def _try_daqp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                   up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok, it = _daqp_solve(H, g, C, lo, up)
-        return (x if ok else None), _daqp_status("DAQP", "DAQP_SOLVED", x, ok), it
+        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up)
+        return (x if ok else None), qp_solvers.daqp_status("DAQP", "DAQP_SOLVED", x, ok), it
 
     def _try_daqp_proximal(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                            lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok, it = _daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
-        return (x if ok else None), _daqp_status("DAQP_PROXIMAL", "DAQP_PROXIMAL_SOLVED", x, ok), it
+        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
+        status = qp_solvers.daqp_status("DAQP_PROXIMAL", "DAQP_PROXIMAL_SOLVED", x, ok)
+        return (x if ok else None), status, it
 
     def _try_daqp_relaxed(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                           lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
         """The margin around ``z = 0`` widened to :data:`_RELAXED_TOL`: the result may
         exceed a kept row or the box by at most that much [rad/s, m/s]; the box is
         clipped after the cascade."""
-        x, ok, it = _daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
-                                np.maximum(up, _RELAXED_TOL))
-        return (x if ok else None), _daqp_status("DAQP_RELAXED", "DAQP_RELAXED", x, ok), it
+        x, ok, it = qp_solvers.daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
+                                          np.maximum(up, _RELAXED_TOL))
+        return (x if ok else None), qp_solvers.daqp_status("DAQP_RELAXED", "DAQP_RELAXED", x,
+                                                           ok), it
 
     def _try_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                        lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
@@ -633,82 +448,8 @@ class HierarchicalQP:
 
 
 _LEAVES_BOX = "its solution leaves the joint-velocity box"
-_STEP_WHY = {kernels.STEP_OK: "", kernels.STEP_LEAVES_BOX: _LEAVES_BOX,
-             kernels.STEP_BREAKS_KEPT_ROW: "its solution breaks a higher level's inequality",
-             kernels.STEP_MOVES_HARD_TASK: "its solution moves a hard level's task"}
+_STEP_WHY = {dense.STEP_OK: "", dense.STEP_LEAVES_BOX: _LEAVES_BOX,
+             dense.STEP_BREAKS_KEPT_ROW: "its solution breaks a higher level's inequality",
+             dense.STEP_MOVES_HARD_TASK: "its solution moves a hard level's task"}
 
 
-def _feasible_point(up: np.ndarray, n: int, m: int) -> np.ndarray:
-    """The level's known feasible point ``x0 = [z = 0, w = max(0, C_own dq - d_own)]``:
-    it keeps the higher levels' solution (own rows ``n:n+m`` read
-    ``C_own N z - w <= up``, so ``w >= -up`` at ``z = 0``)."""
-    x0 = np.zeros(n + m)
-    if m:
-        x0[n:n + m] = np.maximum(0.0, -np.minimum(up[n:n + m], _INF_HALF))
-    return x0
-
-
-def _primal_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                       up: np.ndarray, x0: np.ndarray, max_iter: int = _ACTIVE_SET_ITER
-                       ) -> tuple[np.ndarray, bool, int]:
-    """``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` by a primal active-set method from
-    the feasible point ``x0`` (Nocedal and Wright, Algorithm 16.3).
-
-    Dual methods (DAQP) and proxsuite have to find feasibility themselves and have
-    called such levels infeasible (two upper bounds of 1e-8 on nearly opposite
-    rows, with flat directions of the objective where only the damping acts).  A
-    primal method starts from a point known to be feasible and every iterate stays
-    feasible, so it cannot report infeasibility; the objective decreases at every
-    step.  Compiled: :func:`app.hqp.kernels.primal_active_set`.
-
-    Returns:
-        ``(x, converged, iterations)``; ``x`` is feasible and no worse than ``x0``
-        even when the iteration cap is hit.
-    """
-    fin_up, fin_lo = up < _INF_HALF, lo > -_INF_HALF
-    A = np.ascontiguousarray(np.vstack([C[fin_up], -C[fin_lo]]))  # one-sided: A x <= b
-    b = np.concatenate([up[fin_up], -lo[fin_lo]])
-    try:
-        return kernels.primal_active_set(np.ascontiguousarray(H), np.ascontiguousarray(g), A, b,
-                                         x0, max_iter)
-    except np.linalg.LinAlgError:  # a singular reduced Hessian (absurd weights)
-        return x0, False, 0
-
-
-def _daqp_status(prefix: str, solved: str, x: np.ndarray | None, ok: bool) -> str:
-    """A DAQP attempt's status: ``solved``, ``<prefix>_WRONG`` (it claimed success with
-    an infeasible point, see :func:`_daqp_solve`) or ``<prefix>_REFUSED``."""
-    if ok:
-        return solved
-    return f"{prefix}_WRONG" if x is not None else f"{prefix}_REFUSED"
-
-
-def _daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                up: np.ndarray, eps_prox: float = -1e-6
-                ) -> tuple[np.ndarray | None, bool, int]:
-    """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP;
-    ``(x, success, iterations)``; ``x`` is ``None`` when DAQP refused.
-
-    ``eps_prox > 0`` runs DAQP's proximal-point iterations (they converge to the
-    same minimiser); the default is DAQP's own automatic choice.  Iterations are
-    capped at :data:`_DAQP_ITER_LIMIT`.
-
-    DAQP's answer is checked, not trusted: with the automatic choice it has
-    reported success on an ill-conditioned level (Hessian condition 4e6, the
-    joint box on a rank-8 projector) with a point 2.6 rad/s outside the box and
-    an objective of 31 where the minimum is -1.28 (found in a soak of the
-    teleop scene; the proximal run and the active-set method solve it).  A
-    point that misses a constraint by more than :data:`_DAQP_FEAS_TOL` (scaled
-    by ``1 + |x|``) is not a success (``x`` is returned, ``success`` False).
-    """
-    lo_d, up_d = kernels.solver_bounds(lo, up, 1e30)
-    x, _, exitflag, info = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9,
-                                      eps_prox=eps_prox, iter_limit=_DAQP_ITER_LIMIT)
-    iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
-    if exitflag < 1:
-        return None, False, iterations
-    x = np.asarray(x, dtype=float)
-    big = kernels.max_abs(x)
-    if not math.isfinite(big):
-        return None, False, iterations
-    return x, kernels.row_violation(C, lo, up, x) <= _DAQP_FEAS_TOL * (1.0 + big), iterations

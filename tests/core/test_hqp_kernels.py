@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.hqp import HierarchicalQP, LevelSpec, kernels
+from app.hqp import HierarchicalQP, LevelSpec, dense, kernels
 
 
 def _spd(rng: np.random.Generator, n: int, damping: float) -> np.ndarray:
@@ -24,7 +24,7 @@ def test_cholesky_solve_matches_numpy(damping: float) -> None:
         G = _spd(rng, 18, damping)
         b = rng.normal(size=18)
         x = np.empty(18)
-        assert kernels.cholesky_solve(G.copy(), b, x)
+        assert dense.cholesky_solve(G.copy(), b, x)
         ref = np.linalg.solve(G, b)
         assert np.allclose(x, ref, rtol=1e-6, atol=1e-9 / damping)
         assert np.allclose(G @ x, b, atol=1e-8)
@@ -33,7 +33,7 @@ def test_cholesky_solve_matches_numpy(damping: float) -> None:
 @pytest.mark.parametrize("G", [np.diag([1.0, -1.0]), np.zeros((2, 2)),
                                np.array([[np.nan, 0.0], [0.0, 1.0]])])
 def test_cholesky_solve_refuses_indefinite_or_nan(G: np.ndarray) -> None:
-    assert not kernels.cholesky_solve(G.copy(), np.ones(2), np.empty(2))
+    assert not dense.cholesky_solve(G.copy(), np.ones(2), np.empty(2))
 
 
 def _rank_deficient_rows(rng: np.random.Generator, m: int, n: int, rank: int) -> np.ndarray:
@@ -101,13 +101,13 @@ def test_feasible_box_rows_kept_rows_and_nan() -> None:
     d = np.array([0.5, 0.2])
     u = np.array([0.5, 0.2])
     x = np.array([0.4, 0.1, 0.0])
-    assert kernels.feasible(x, lower, upper, C, d, u, 0, 2, 1e-8)  # own rows
-    assert kernels.feasible(x, lower, upper, C, d, u, 2, 2, 1e-8)  # kept rows
-    assert not kernels.feasible(np.array([0.6, 0.0, 0.0]), lower, upper, C, d, u, 0, 2, 1e-8)
-    assert not kernels.feasible(np.array([0.0, 0.3, 0.0]), lower, upper, C, d, u, 2, 2, 1e-8)
-    assert not kernels.feasible(np.array([0.0, 0.0, 1.1]), lower, upper, C, d, u, 0, 0, 1e-8)
-    assert not kernels.feasible(np.array([np.nan, 0.0, 0.0]), lower, upper, C, d, u, 0, 0, 1e-8)
-    assert not kernels.feasible(np.array([0.0, np.nan, 0.0]), -np.full(3, np.inf),
+    assert dense.feasible(x, lower, upper, C, d, u, 0, 2, 1e-8)  # own rows
+    assert dense.feasible(x, lower, upper, C, d, u, 2, 2, 1e-8)  # kept rows
+    assert not dense.feasible(np.array([0.6, 0.0, 0.0]), lower, upper, C, d, u, 0, 2, 1e-8)
+    assert not dense.feasible(np.array([0.0, 0.3, 0.0]), lower, upper, C, d, u, 2, 2, 1e-8)
+    assert not dense.feasible(np.array([0.0, 0.0, 1.1]), lower, upper, C, d, u, 0, 0, 1e-8)
+    assert not dense.feasible(np.array([np.nan, 0.0, 0.0]), lower, upper, C, d, u, 0, 0, 1e-8)
+    assert not dense.feasible(np.array([0.0, np.nan, 0.0]), -np.full(3, np.inf),
                                 np.full(3, np.inf), C, d, u, 0, 2, 1e-8)
 
 
@@ -241,7 +241,7 @@ def test_a_wrong_daqp_success_is_not_taken() -> None:
     specs = [LevelSpec("safety", 0, C.shape[0] - n), LevelSpec("orientation", 6)]
     x, status, _ = HierarchicalQP(n, specs)._solve_qp(1, H, g, C, lo, up)
     assert status.endswith("SOLVED"), status
-    assert kernels.row_violation(C, lo, up, x) <= 1e-9, status
+    assert dense.row_violation(C, lo, up, x) <= 1e-9, status
     assert _kkt_optimal(H, g, C, lo, up, x), status
 
 
@@ -289,7 +289,7 @@ def test_primal_active_set_is_optimal_on_projected_boxes(seed: int, rank: int,
     """Random levels of the cascade's shape: box rows through a rank-``rank``
     projector, ``pinned`` joints at a limit (bound 1e-8 on one side), damping 1e-6.
     From ``z = 0`` the primal active set returns a KKT point."""
-    from app.hqp.solver import _primal_active_set
+    from app.hqp.qp_solvers import primal_active_set as _primal_active_set
 
     rng = np.random.default_rng(seed)
     n = 18
@@ -316,7 +316,7 @@ def test_box_fraction_is_the_largest_step_that_stays_in_the_box(seed: int, n: in
     lower, upper = -rng.uniform(0.0, 2.0, n), rng.uniform(0.0, 2.0, n)
     dq = rng.uniform(lower, upper)
     step = rng.normal(0.0, 3.0, n) * (rng.random(n) < 0.8)
-    alpha = kernels.box_fraction(dq, step, lower, upper)
+    alpha = dense.box_fraction(dq, step, lower, upper)
     assert 0.0 <= alpha <= 1.0
     x = dq + alpha * step
     assert np.all(x >= lower - 1e-12) and np.all(x <= upper + 1e-12)
@@ -362,7 +362,8 @@ def test_a_spent_cycle_budget_starts_no_iterative_level() -> None:
     hard levels the cascade ends with the levels above (``failure`` names the
     budget), at a hard level it raises.  A negative budget is one spent before the
     cascade starts, whatever the clocks' resolution."""
-    from app.hqp.solver import LevelProblem, SolverError
+    from app.hqp import LevelProblem
+    from app.hqp.solver import SolverError
     from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
     rng = np.random.default_rng(7)
@@ -474,7 +475,7 @@ def test_the_cycle_budget_leaves_out_garbage_collector_pauses() -> None:
     import gc
     import time
 
-    from app.hqp.solver import LevelProblem
+    from app.hqp import LevelProblem
     from app.tasks.base import INACTIVE_BOUND, InequalityRows, TaskRows
 
     rng = np.random.default_rng(7)
