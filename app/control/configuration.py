@@ -23,14 +23,8 @@ from numba import njit
 
 from app.control.settings import ObstacleSample, TargetSample
 from app.geometry.closest import PAIR_COAL
-from app.geometry.pairs import (
-    CapsuleLayout,
-    CollisionPair,
-    PairBatch,
-    PairCoherence,
-    PairIndex,
-    beta_transition,
-)
+from app.geometry.coherence import PairCoherence
+from app.geometry.pairs import CapsuleLayout, CollisionPair, PairBatch, PairIndex, beta_transition
 from app.model.collision import CapsuleShape, tool_capsules
 from app.model.kinematics import SHAFT, StackedKinematics
 from app.model.robot import ArmModel
@@ -279,7 +273,7 @@ class Configuration:
 
         With ``far_m`` (the settings' :attr:`~app.control.settings.Settings.far_m`), pairs beyond
         it are measured only when they may have come closer
-        (:class:`~app.geometry.pairs.PairCoherence`); without, every pair is
+        (:class:`~app.geometry.coherence.PairCoherence`); without, every pair is
         measured (finite differences of the distances need that).  Capsule, sphere and
         capsule-obstacle pairs are measured in closed form
         (:mod:`app.geometry.closest`), the others by coal."""

@@ -220,7 +220,7 @@ class HqpController:
         self.config = Configuration(arms, trocars_m, shapes, names, tasks.tracking)
         self.coherent_pairs = True
         """Far pairs measured only when they may have come closer, in :meth:`step`
-        (:class:`~app.geometry.pairs.PairCoherence`; the same joint velocities)."""
+        (:class:`~app.geometry.coherence.PairCoherence`; the same joint velocities)."""
         self._insertion_probes: list[ArmState] | None = None
         self._sigmas = np.zeros(self.n_arms)
         """Each trocar's arc length this cycle [m] (the screen writes it)."""

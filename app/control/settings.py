@@ -112,8 +112,8 @@ class Settings:
             ramp widths above it.
         far_m: (P,) beyond this distance a pair acts on nothing, by a margin
             (the larger of its activation and influence distances plus
-            :data:`app.geometry.pairs.COHERENCE_BAND_M`): it need not be measured
-            every cycle (:class:`app.geometry.pairs.PairCoherence`) [m].
+            :data:`app.geometry.coherence.COHERENCE_BAND_M`): it need not be measured
+            every cycle (:class:`app.geometry.coherence.PairCoherence`) [m].
     """
 
     tasks: TaskConfig
@@ -136,7 +136,7 @@ class Settings:
                is_tool_tool: np.ndarray, own_safety_m: np.ndarray | None = None) -> Settings:
         """The settings for the records; ``own_safety_m`` (P,) holds a pair's own safety
         distance [m] (NaN: the collision configuration's)."""
-        from app.geometry.pairs import COHERENCE_BAND_M
+        from app.geometry.coherence import COHERENCE_BAND_M
         from app.tasks.base import discrete_rate_per_s
 
         # The damper bound xi (d - d_s) / (d_i - d_s) is a rate xi / (d_i - d_s) times

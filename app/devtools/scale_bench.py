@@ -11,7 +11,7 @@ warm-up of :data:`WARM_CYCLES`), timed per cycle in wall and thread-CPU time:
   trocars, beyond every pair's far distance, so each sphere adds 6 far pairs
   (3 capsules of each tool) to the 9 tool-tool pairs: 9 to 207 pairs.  A far pair
   is measured only when it may have come closer
-  (:class:`~app.geometry.pairs.PairCoherence`); ``us_per_far_pair`` is the
+  (:class:`~app.geometry.coherence.PairCoherence`); ``us_per_far_pair`` is the
   least-squares slope of the median cycle time over the number of far pairs.
 """
 

@@ -1,2 +1,4 @@
-"""Geometry of the cycle: the collision pairs between tool capsules and obstacles, their
-distances, witness points and caching (:mod:`app.geometry.pairs`)."""
+"""Geometry of the cycle: the collision pairs between tool capsules and obstacles
+(:mod:`app.geometry.pairs`: distance, witness points, Jacobian rows), their closed-form
+distances (:mod:`app.geometry.closest`) and which pairs a cycle measures
+(:mod:`app.geometry.coherence`)."""

@@ -1,4 +1,4 @@
-"""Temporal coherence of the pair distances (app.geometry.pairs.PairCoherence).
+"""Temporal coherence of the pair distances (app.geometry.coherence.PairCoherence).
 
 Far pairs are measured only when their shapes may have come closer: the reported
 distance of an unmeasured pair must be a lower bound of the true one, within
@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 
 from app.control.controller import HqpController
 from app.control.settings import ObstacleSample
-from app.geometry.pairs import COHERENCE_SLACK_M, evaluate_pairs
+from app.geometry.coherence import COHERENCE_SLACK_M
+from app.geometry.pairs import evaluate_pairs
 from app.resources import builtin_scenario
 from app.scenario import load_scenario
 from app.scenario.scene import Scene, build_scene
