@@ -8,7 +8,8 @@ It wires the UI to the control loop of :mod:`app.runtime`; modules, one job each
   collision pairs in :mod:`app.web.scene_pairs`, the tools' target gizmos in
   :mod:`app.web.scene_targets`);
 - :mod:`app.web.meshes`         arm, tool, trocar and wall meshes;
-- :mod:`app.web.panel`          the GUI panel (its tabs and texts in ``panel_*``);
+- :mod:`app.web.panel`          the GUI panel and its Control tab (the other tabs, the
+  texts and shared helpers in ``panel_*``);
 - :mod:`app.web.declutter`      per page: handles at its camera hidden, labels laid out;
 - :mod:`app.web.pip`            the endoscope's picture in the canvas' corner;
 - :mod:`app.web.page`           the script every page runs;

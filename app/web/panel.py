@@ -7,10 +7,11 @@ Pure wiring: widget callbacks validate and store into the
 browser tab shares them.  Values the server writes itself (on a scenario switch) fire
 the callbacks with no client; those are ignored.
 
-This module builds the panel and its Control and View tabs; the others are
-:mod:`app.web.panel_tools` (Tools), :mod:`app.web.panel_plots` (Plots),
-:mod:`app.web.panel_clients` (each client's "Your control"), with the texts in
-:mod:`app.web.panel_texts` and shared helpers in :mod:`app.web.panel_common`.
+This module builds the panel and its Control tab; the others are
+:mod:`app.web.panel_tools` (Tools), :mod:`app.web.panel_view` (View),
+:mod:`app.web.panel_plots` (Plots), :mod:`app.web.panel_clients` (each client's "Your
+control"), with the texts in :mod:`app.web.panel_texts` and shared helpers in
+:mod:`app.web.panel_common`.
 """
 
 from __future__ import annotations
@@ -35,54 +36,24 @@ from app.runtime.inputs import (
 from app.runtime.snapshot import Snapshot
 from app.scenario.spec import CircleTarget
 from app.web.access import OperatorRoles
-from app.web.panel_clients import WHO_MESSAGE_S, ClientControls
-from app.web.panel_common import (
-    BENCH_PREFIX,
-    PublisherStats,
-    assign,
-    check_slider,
-    remote_address,
-    rotation_of_wxyz,
-    rpy_of_wxyz,
-    scenario_titles,
-)
-from app.web.panel_plots import (
-    ARM_PLOTS,
-    PLOT_BELOW,
-    PLOT_FLOOR,
-    PLOT_PADDING_PX,
-    PLOT_UNITS,
-    SERIES_STYLES,
-    TIME_SERIES_COLOURS,
-    PlotsTab,
-    nice_upper,
-    plot_range,
-    series_style,
-)
+from app.web.panel_clients import ClientControls
+from app.web.panel_common import PublisherStats, assign, check_slider, scenario_titles
+from app.web.panel_plots import PlotsTab
 from app.web.panel_texts import (
     HELP_MD,
-    STATUS_COLOURS,
-    STATUS_HEIGHT_EM,
-    VIEW_HELP,
     arms_table,
     internals_text,
     rates_text,
     run_html,
     status_html,
 )
-from app.web.panel_tools import ENTRY_DIGITS_DEG, ENTRY_DIGITS_MM, ENTRY_TOL, ToolsTab
+from app.web.panel_tools import ToolsTab
+from app.web.panel_view import ViewTab
 from app.web.pip import ScopePicture
 from app.web.scene import SceneView
 from app.web.status import Status
 from app.web.view import HEARTBEAT_PERIOD_S, PAGE_TITLE, CameraDirector
 
-__all__ = [
-    "ARM_PLOTS", "BENCH_PREFIX", "ENTRY_DIGITS_DEG", "ENTRY_DIGITS_MM", "ENTRY_TOL",
-    "HELP_MD", "PLOT_BELOW", "PLOT_FLOOR", "PLOT_PADDING_PX", "PLOT_UNITS", "SERIES_STYLES",
-    "STATUS_COLOURS", "STATUS_HEIGHT_EM", "TIME_SERIES_COLOURS", "VIEW_HELP", "WHO_MESSAGE_S",
-    "Panel", "PublisherStats", "nice_upper", "plot_range", "remote_address",
-    "rotation_of_wxyz", "rpy_of_wxyz", "scenario_titles", "series_style",
-]
 
 class Panel:
     """Builds the GUI once and refreshes it from snapshots.
@@ -116,8 +87,6 @@ class Panel:
         self._beat = 0
         self._beat_t = 0.0
         self._status_now = Status("info", "Starting ...", "loading")
-        self.pip: ScopePicture | None = None
-        """The endoscope's picture in the pages' corner (set by the server)."""
         self.clients = ClientControls(server, slot, self.roles)
         """Each client's own "Your control" folder."""
         gui = server.gui
@@ -132,10 +101,19 @@ class Panel:
         with tabs.add_tab("Tools"):
             self.tools = ToolsTab(server, slot, self.roles, view)
         with tabs.add_tab("View"):
-            self._build_view_tab()
+            self.view_tab = ViewTab(server, self.roles, camera, self.tools)
         self.plots = PlotsTab(server, tabs.add_tab("Plots"))
         with tabs.add_tab("Help"):
             gui.add_markdown(HELP_MD)
+
+    @property
+    def pip(self) -> ScopePicture | None:
+        """The endoscope's picture in the pages' corner (set by the server)."""
+        return self.view_tab.pip
+
+    @pip.setter
+    def pip(self, pip: ScopePicture | None) -> None:
+        self.view_tab.pip = pip
 
     def _build_control_tab(self, current: Path | None) -> None:
         gui = self.server.gui
@@ -183,21 +161,6 @@ class Panel:
             with gui.add_folder("Loop internals", expand_by_default=False):
                 self._internals_md = gui.add_markdown("")
 
-    def _build_view_tab(self) -> None:
-        gui = self.server.gui
-        self._views = gui.add_button_group("Camera", ("Focus", "Front", "Top", "Endoscope"))
-        self._views.on_click(self._view_click)
-        self._frustum = gui.add_checkbox("Show endoscope frustum", False,
-                                         hint="the pyramid the Endoscope view sees")
-        self._frustum.on_update(self._frustum_changed)
-        self._pip = gui.add_checkbox("Endoscope picture", False,
-                                     hint="a live picture from the endoscope in the "
-                                          "canvas' lower left corner")
-        self._pip.on_update(self._pip_changed)
-        self._along_folder = gui.add_folder("Along a tool")
-        self._along: Any = None
-        gui.add_markdown(VIEW_HELP)
-
     # ----------------------------------------------------------- building
     def configure(self, snap: Snapshot) -> None:
         """Align the widgets with a freshly (re)built scene."""
@@ -215,15 +178,7 @@ class Panel:
         steered = self.view.steered_arms() if self.view is not None else arm_names
         self.tools.configure(steered or arm_names, [o.name for o in sc.obstacles])
         self.tools.show_frame()
-        if self._along is not None:
-            self._along.remove()
-        with self._along_folder:
-            self._along = self.server.gui.add_button_group("Look along", tuple(arm_names))
-            self._along.on_click(self._along_click)
-        if self.camera is not None:  # built before the panel is configured
-            assign(self._frustum, self.camera.frustum_visible)
-        if self.pip is not None:
-            assign(self._pip, self.pip.enabled)
+        self.view_tab.configure(arm_names)
         s = scenario_settings(scene.scenario)
         self._valid_settings = s
         self._show_settings(s)
@@ -344,28 +299,6 @@ class Panel:
                 self._valid_grasp[arm] = value
             self.slot.set_grasp(arm, value)
         return on_grasp
-
-    async def _view_click(self, event: viser.GuiEvent[Any]) -> None:
-        name = str(self._views.value).lower()
-        if self.camera is not None:
-            self.camera.go(event.client, name)
-        if name == "endoscope" and self.roles.may_move_shared(event.client_id):
-            # Moving in what the endoscope shows: the gizmos take the camera's axes.
-            self.tools.use_frame("camera")
-
-    async def _frustum_changed(self, event: viser.GuiEvent[Any]) -> None:
-        if event.client_id is None or self.camera is None:
-            return
-        self.camera.show_frustum(bool(self._frustum.value))
-
-    async def _pip_changed(self, event: viser.GuiEvent[Any]) -> None:
-        if event.client_id is None or self.pip is None:
-            return
-        self.pip.set_enabled(bool(self._pip.value))
-
-    async def _along_click(self, event: viser.GuiEvent[Any]) -> None:
-        if self.camera is not None and self._along is not None:
-            self.camera.go(event.client, f"along {self._along.value}")
 
     # ----------------------------------------------------------- clients
     def add_client_controls(self, client: viser.ClientHandle) -> None:

@@ -19,7 +19,7 @@ import pytest
 
 from app.colours import arm_colour
 from app.devtools.wire_client import Message, WireClient
-from app.web.panel import ARM_PLOTS, TIME_SERIES_COLOURS
+from app.web.panel_plots import ARM_PLOTS, TIME_SERIES_COLOURS
 from tests.support import poll as poll_until
 from tests.support import running_app
 from tests.web.test_web_browser import require_chromium
