@@ -9,8 +9,10 @@ then reports the pair as not done and the caller asks coal.
 
 The closest points of two segments follow Ericson (Real-Time Collision Detection,
 5.1.9): minimise ``|a1 + s d1 - a2 - t d2|`` over ``s, t`` in ``[0, 1]``, clamping ``s``
-and recomputing ``t``.  For parallel segments the closest points are not unique; any
-pair of them gives the distance, and this kernel takes ``s = 0`` (as the book does).
+and recomputing ``t``; ``s`` from cross products, which stay exact for nearly parallel
+segments where the book's differences of dot products cancel.  For parallel segments
+the closest points are not unique; any pair of them gives the distance, and this
+kernel takes ``s = 0`` (as the book does).
 ``tests/core/test_closest.py`` holds distances and witness points to coal's within 1e-9 m
 at random poses, penetrating ones included.
 """
@@ -24,8 +26,10 @@ from numba import njit
 
 TOUCHING_M = 1e-9
 """Segments closer than this leave the normal undefined (the pair goes to coal) [m]."""
-_PARALLEL = 1e-12
-"""``|d1 x d2|^2`` relative to ``|d1|^2 |d2|^2`` below which segments count as parallel."""
+_PARALLEL = 1e-280
+"""``|d1 x d2|^2`` relative to ``|d1|^2 |d2|^2`` at or below which segments count as
+parallel (any pair of closest points then gives the distance; ``s = 0``): only where
+the quotient would no longer be a number."""
 
 
 @njit(cache=True)
@@ -49,9 +53,16 @@ def segment_closest(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarr
             s = min(max(-c / aa, 0.0), 1.0)
         else:
             b = d1x * d2x + d1y * d2y + d1z * d2z
-            denom = aa * ee - b * b
-            s = min(max((b * f - c * ee) / denom, 0.0), 1.0) if denom > _PARALLEL * aa * ee \
-                else 0.0
+            # Ericson's s = (b f - c ee) / (aa ee - b^2), both written with cross
+            # products (Lagrange's identity): |d1 x d2|^2 and -(d1 x d2).(r x d2) keep
+            # their relative precision for nearly parallel segments, where the
+            # differences of products cancel (axes 2.4e-8 rad apart crossing at their
+            # centres came out 2.3e-9 m apart instead of touching).
+            cx, cy, cz = d1y * d2z - d1z * d2y, d1z * d2x - d1x * d2z, d1x * d2y - d1y * d2x
+            denom = cx * cx + cy * cy + cz * cz
+            if denom > _PARALLEL * aa * ee:
+                ux, uy, uz = ry * d2z - rz * d2y, rz * d2x - rx * d2z, rx * d2y - ry * d2x
+                s = min(max(-(cx * ux + cy * uy + cz * uz) / denom, 0.0), 1.0)
             t = (b * s + f) / ee
             if t < 0.0:
                 t = 0.0

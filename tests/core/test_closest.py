@@ -5,6 +5,7 @@ from __future__ import annotations
 import coal
 import numpy as np
 import pinocchio as pin
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -111,6 +112,27 @@ def test_parallel_segments_give_the_distance_and_valid_witnesses() -> None:
         expected = 0.02 - 0.005 if overlap else np.hypot(0.02, abs(shift) - 0.1) - 0.005
         assert abs(d - expected) <= 1e-12
         assert abs(np.linalg.norm(n) - 1.0) <= 1e-12
+        assert abs(float(n @ (p_b - p_a)) - d) <= 1e-12
+
+
+@pytest.mark.parametrize("angle_rad", [1e-4, 1e-6, 2.4e-8, 1e-10, 1e-13])
+@pytest.mark.parametrize("offset_m", [0.0, 1e-6, 0.003])
+def test_nearly_parallel_segments_are_exact(angle_rad: float, offset_m: float) -> None:
+    """Axes a hair from parallel, crossing (offset 0) or passing ``offset_m`` apart at
+    their centres: the distance within 1e-12 m of the independent search, or left to
+    coal where the segments touch."""
+    L, r = 0.0625, 0.015625
+    a1, b1 = np.array([0.0, 0.0, -L / 2]), np.array([0.0, 0.0, L / 2])
+    R = pin.exp3(np.array([0.0, angle_rad, 0.0]))
+    a2 = np.array([0.0, offset_m, 0.0]) + R @ a1
+    b2 = np.array([0.0, offset_m, 0.0]) + R @ b1
+    p_a, p_b, n = np.empty(3), np.empty(3), np.empty(3)
+    d = capsule_distance(a1, b1, r, a2, b2, r, p_a, p_b, n)
+    exact = _segment_distance_m(a1, b1, a2, b2) - 2 * r
+    if offset_m == 0.0:
+        assert np.isnan(d)  # crossing: the caller asks coal
+    else:
+        assert abs(d - exact) <= 1e-12, (d, exact)
         assert abs(float(n @ (p_b - p_a)) - d) <= 1e-12
 
 
