@@ -147,6 +147,8 @@ class Configuration:
         """Every arm's tool frames and Jacobians, one compiled call a cycle."""
         self.states = [ArmState(a, self.kinematics, i) for i, a in enumerate(arms)]
         self.trocars_m = np.array(trocars_m, dtype=float).reshape(-1, 3)
+        self._q_shapes = [(a.nq,) for a in arms]
+        """Each arm's joint vector shape (all its joints)."""
         self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
         """Every arm's collision capsules.  A cycle gives coal placements
         (``transform``) only to those coal measures (:class:`CapsuleLayout`);
@@ -247,15 +249,14 @@ class Configuration:
         kin = self.kinematics
         q_stack = kin.q
         q_copies = []
-        for i, qi in enumerate(q):
+        if len(q) != self.n_arms:
+            raise ValueError(f"q: {len(q)} arms, expected {self.n_arms}")
+        for i, (qi, shape) in enumerate(zip(q, self._q_shapes, strict=True)):
             qa = np.array(qi, dtype=float)
-            if qa.shape != (self.arms[i].nq,):
-                raise ValueError(f"q of arm {i}: shape {qa.shape}, expected "
-                                 f"({self.arms[i].nq},)")
-            q_stack[i, :qa.shape[0]] = qa
+            if qa.shape != shape:
+                raise ValueError(f"q of arm {i}: shape {qa.shape}, expected {shape}")
+            q_stack[i, :shape[0]] = qa
             q_copies.append(qa)
-        if len(q_copies) != self.n_arms:
-            raise ValueError(f"q: {len(q_copies)} arms, expected {self.n_arms}")
         kin.update(q_stack)
         for st, qa in zip(self.states, q_copies, strict=True):
             st.read(qa)
@@ -300,9 +301,9 @@ class Configuration:
             raise ValueError(f"targets: {len(targets)} arms, expected {self.n_arms}")
         self.targets = targets
         for i, tg in enumerate(targets):
-            T = tg.T_world_target
-            self.R_des[i] = T.rotation
-            self.p_des[i] = T.translation
+            H = tg.T_world_target.homogeneous  # one conversion from pinocchio, not two
+            self.R_des[i] = H[:3, :3]
+            self.p_des[i] = H[:3, 3]
             if tg.twist_body is None:
                 self.twist_des[i] = 0.0
             else:
