@@ -10,7 +10,8 @@ trajectory, and the obstacles sampled at the simulated time, the HQP step, the
 integration), (3) publishes an immutable :class:`~app.runtime.snapshot.Snapshot` by
 reference swap, and (4) sleeps until the next deadline
 (:class:`~app.runtime.pacing.Pacer`).  Its statistics are
-:mod:`app.runtime.loop_stats`, its plot rows :mod:`app.runtime.history`.  Simulated time advances by
+:mod:`app.runtime.loop_stats`, its plot rows :mod:`app.runtime.history`, what it does
+with the inputs and commands :mod:`app.runtime.loop_commands`.  Simulated time advances by
 exactly ``dt`` per cycle, whatever the wall clock does: when cycles overrun the
 simulation runs slower than real time (reported as the real-time factor).
 
@@ -25,14 +26,11 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import replace
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from app.control.controller import HqpController, ObstacleSample, StepResult
-from app.errors import HqpError
 from app.runtime.cycle import (
     OBSTACLE_FOLLOW_RATE_RAD_S,
     OBSTACLE_FOLLOW_SPEED_M_S,
@@ -52,11 +50,11 @@ from app.runtime.history import (
     plot_history,
     plot_row,
 )
-from app.runtime.inputs import InputSlot, InputState, LiveSettings, LoadScenario, StartRecording
+from app.runtime.inputs import InputSlot, LiveSettings
 from app.runtime.invariants import InvariantMonitor, InvariantSummary
+from app.runtime.loop_commands import LoopCommands, SceneLoader
 from app.runtime.loop_stats import CycleRings, describe_step
 from app.runtime.pacing import Pacer, RateMeter, freeze_heap, raise_thread_priority
-from app.runtime.recording import open_session
 from app.runtime.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
 from app.runtime.sources import ControlSource, HistorySource
 from app.scenario.scene import Scene
@@ -84,8 +82,6 @@ __all__ = [
     "target_from_pose",
 ]
 
-SceneLoader = Callable[[Path, Sequence[str]], Scene]
-
 SPIN_S = 0.0
 """Final part of each wait spent yielding instead of sleeping [s] (see :class:`Pacer`)."""
 CATCH_UP_PERIODS = 5.0
@@ -105,7 +101,7 @@ STATS_PERIOD_S = 0.1
 """Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
 
 
-class ControlLoop:
+class ControlLoop(LoopCommands):
     """Runs the controller of one scene at the scenario's rate on its own thread.
 
     Args:
@@ -297,109 +293,6 @@ class ControlLoop:
             self.history.append(plot_row(t, *self._rings.take_block(), res))
         if self.on_cycle is not None:
             self.on_cycle(t, q, targets, obstacles, res)
-
-    # ---------------------------------------------------------------- inputs
-    def _apply_inputs(self) -> None:
-        version, state = self.slot.take()
-        self._seen_version = version
-        self._dirty = True
-        commands = state.commands
-        starts = [i for i, c in enumerate(commands) if isinstance(c, StartRecording)]
-        if starts:
-            self._run_commands(commands[:starts[-1]])
-            start = commands[starts[-1]]
-            assert isinstance(start, StartRecording)
-            self._start_recording(start.directory)
-            commands = commands[starts[-1] + 1:]
-        if self.recorder is not None:
-            self.recorder.inputs(self.cycles_run, self.driver.index,
-                                 replace(state, commands=commands))
-        self._run_commands(commands)
-        self._apply_state(state)
-
-    def _run_commands(self, commands: Sequence[object]) -> None:
-        for cmd in commands:
-            if cmd == "play":
-                self._playing = True
-                self._notice = ""
-            elif cmd == "pause":
-                self._playing = False
-            elif cmd == "reset":
-                self._reset()
-            elif isinstance(cmd, LoadScenario):
-                self._load(cmd.path)
-            elif cmd == "stop_recording":
-                self._stop_recording()
-
-    def _start_recording(self, directory: Path) -> None:
-        """Close a recording in progress, rebuild the running scenario's scene (a fresh
-        controller: what a replay starts from), play, and open a session file."""
-        self._stop_recording()
-        try:
-            scene, writer = open_session(directory, self.driver.scene.scenario)
-        except (HqpError, OSError) as exc:
-            self._notice = f"cannot record: {exc}"
-            return
-        self._install(scene, scene.controller)
-        self._resets += 1
-        self._playing = True
-        self.cycles_run = 0
-        self.recorder = writer
-        self._notice = f"recording to {writer.path}"
-
-    def _stop_recording(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close(self.cycles_run, self.driver.q)
-            self.recorder = None
-
-    def _apply_state(self, state: InputState) -> None:
-        driver = self.driver
-        driver.apply_inputs(state)
-        settings = state.settings or scenario_settings(driver.scene.scenario)
-        if settings != self._settings:
-            driver.controller = build_controller(driver.scene, settings)
-            self._settings = settings
-            self._configure_monitor()
-
-    def _reset(self) -> None:
-        self.driver.reset()
-        self._resets += 1
-        self._notice = ""
-        self._dirty = True
-        self.history.clear()
-        self._pacer.restart()
-
-    def _load(self, path: Path) -> None:
-        """Replace the scene by the scenario at ``path``; on failure keep the current one.
-
-        The ``--set`` overrides apply to every scenario; one that does not fit
-        the new file (a key it lacks) is dropped with a notice.
-        """
-        self._snapshot = self._snapshot._replace(loading=True)
-        notice = ""
-        used = self._overrides
-        try:
-            try:
-                scene = self._loader(path, self._overrides)
-            except HqpError as exc:
-                if not self._overrides:
-                    raise
-                scene = self._loader(path, ())
-                used = ()
-                notice = f"{path.name}: --set overrides do not apply, ignored ({exc})"
-        except HqpError as exc:
-            if self.recorder is not None:
-                self.recorder.scene(self.cycles_run, None)
-            self._notice = f"cannot load {path.name}: {exc}"
-            self._snapshot = self._snapshot._replace(loading=False, notice=self._notice)
-            return
-        self._epoch += 1
-        self.scene_overrides = used
-        if self.recorder is not None:
-            self.recorder.scene(self.cycles_run, scene.scenario)
-        self._install(scene, scene.controller)
-        self._notice = notice
-        self._playing = True
 
     # ------------------------------------------------------------- internals
     def _install(self, scene: Scene, controller: HqpController) -> None:
