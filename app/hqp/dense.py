@@ -66,10 +66,14 @@ def pack_objective(J: np.ndarray, target: np.ndarray, weight: np.ndarray, A: np.
 
 @njit(cache=True)
 def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: int) -> float:
-    """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` (NaN propagates as +inf)."""
+    """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` whose bound is finite (at or
+    beyond ``INACTIVE_HALF`` a row binds nothing and is skipped; NaN propagates as
+    +inf)."""
     worst = -np.inf
     n = x.shape[0]
     for i in range(r0, r1):
+        if bound[i] >= INACTIVE_HALF:
+            continue
         s = -bound[i]
         for j in range(n):
             s += C[i, j] * x[j]
@@ -237,11 +241,16 @@ def clip(x: float, lo: float, up: float) -> float:
 
 @njit(cache=True)
 def weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int,
-                   AN: np.ndarray) -> None:
-    """``AN[:r1-r0] = A[r0:r1] @ N`` (or a copy when ``N`` is the identity)."""
+                  active: np.ndarray, AN: np.ndarray) -> None:
+    """``AN[:r1-r0] = A[r0:r1] @ N`` (or a copy when ``N`` is the identity); rows that
+    are not ``active`` (weight 0: their ``A`` row is zero) are written as zeros without
+    the product (a far pair's rows cost nothing but the write)."""
     n = N.shape[0]
     for i in range(r0, r1):
-        if identity:
+        if not active[i]:
+            for j in range(n):
+                AN[i - r0, j] = 0.0
+        elif identity:
             for j in range(n):
                 AN[i - r0, j] = A[i, j]
         else:
@@ -253,16 +262,24 @@ def weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int
 
 
 @njit(cache=True)
-def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndarray,
-                     dq: np.ndarray, damping: float, G: np.ndarray, rhs: np.ndarray) -> None:
+def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, active: np.ndarray,
+                     AN: np.ndarray, dq: np.ndarray, damping: float, G: np.ndarray,
+                     rhs: np.ndarray) -> None:
     """A level's normal equations in ``z``: ``G = AN^T AN + K_d I`` and
     ``rhs = AN^T (r - A dq)`` (the residual of its rows ``a0:a1`` at the current ``dq``),
-    written into ``G`` (n x n, may be a view) and ``rhs`` (n,)."""
+    written into ``G`` (n x n, may be a view) and ``rhs`` (n,).  Rows that are not
+    ``active`` (weight 0, zero rows of ``A`` and ``AN``) add nothing and are skipped."""
     n = dq.shape[0]
     m = a1 - a0
+    rows = np.empty(m, np.int64)
+    k_active = 0
+    for i in range(m):
+        if active[a0 + i]:
+            rows[k_active] = i
+            k_active += 1
     for j in range(n):
         rhs[j] = 0.0
-    for i in range(m):
+    for i in rows[:k_active]:
         s = r[a0 + i]
         for k in range(n):
             s -= A[a0 + i, k] * dq[k]
@@ -271,7 +288,7 @@ def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, AN: np.ndar
     for j in range(n):
         for k in range(j, n):
             s = 0.0
-            for i in range(m):
+            for i in rows[:k_active]:
                 s += AN[i, j] * AN[i, k]
             G[j, k] = s
             G[k, j] = s

@@ -279,8 +279,8 @@ def run_levels(p0: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
             if not unconstrained_first:
                 status[p] = STATUS_NEEDS_QP
                 return p, identity
-            weighted_rows(A, N, identity, a0, a1, AN)
-            normal_equations(A, r, a0, a1, AN, dq, damping[p], G, rhs)
+            weighted_rows(A, N, identity, a0, a1, active_row, AN)
+            normal_equations(A, r, a0, a1, active_row, AN, dq, damping[p], G, rhs)
             if not cholesky_solve(G, rhs, z):
                 status[p] = STATUS_NEEDS_QP
                 return p, identity
@@ -368,9 +368,10 @@ def warm_up(n: int) -> None:
     off = np.zeros(2, dtype=np.int64)
     keep_bounds(C, d, np.zeros(n), u, off[0], off[1], 1e-7, 1e20)
     keep_bounds(C, d, np.zeros(n), u, 0, 1, 1e-7, 1e20)
-    level_qp(np.ones((2, n)), np.ones(2), 0, 2, N, False, np.zeros(n), -np.ones(n),
+    on = np.ones(2, np.bool_)
+    level_qp(np.ones((2, n)), np.ones(2), 0, 2, on, N, False, np.zeros(n), -np.ones(n),
              np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 1, 2, 1e-6, 1.0, 1e-8, 1e20)
-    level_qp(np.ones((2, n)), np.ones(2), 0, 2, N, True, np.zeros(n), -np.ones(n),
+    level_qp(np.ones((2, n)), np.ones(2), 0, 2, on, N, True, np.zeros(n), -np.ones(n),
              np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 0, 0, 1e-6, 1.0, 1e-8, 1e20)
     step = np.zeros(n)
     check_step(np.zeros(n), step, -np.ones(n), np.ones(n), C, u, 1, np.ones((2, n)), 2, 1e-4)

@@ -109,7 +109,8 @@ def daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
 
 
 @njit(cache=True)
-def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, identity: bool,
+def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, active: np.ndarray,
+             N: np.ndarray, identity: bool,
              dq: np.ndarray, lower: np.ndarray, upper: np.ndarray, C_all: np.ndarray,
              d_all: np.ndarray, u_all: np.ndarray, i0: int, i1: int, damping: float,
              slack_weight: float, feas_tol: float, inactive: float
@@ -130,11 +131,11 @@ def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, N: np.ndarray, iden
     n_var = n + m
     n_in = n + m + i0
     AN = np.empty((mo, n))
-    weighted_rows(A, N, identity, a0, a1, AN)
+    weighted_rows(A, N, identity, a0, a1, active, AN)
     H = np.zeros((n_var, n_var))
     g = np.zeros(n_var)
     rhs = np.empty(n)
-    normal_equations(A, r, a0, a1, AN, dq, damping, H[:n, :n], rhs)
+    normal_equations(A, r, a0, a1, active, AN, dq, damping, H[:n, :n], rhs)
     for j in range(n):
         g[j] = -rhs[j]
     for j in range(n, n_var):

@@ -342,7 +342,7 @@ class HierarchicalQP:
         # a rank-deficient N tight at exactly 0, both proxsuite and DAQP have been seen
         # to declare such feasible levels infeasible.  The final clip removes it.
         H, g, C, lo, up, AN = qp_solvers.level_qp(
-            self._A, self._r, a0, a1, N, identity, dq, lower, upper, self._C, self._d,
+            self._A, self._r, a0, a1, self._active, N, identity, dq, lower, upper, self._C, self._d,
             self._u, i0, i1, spec.damping, spec.slack_weight, _FEAS_TOL, INACTIVE_BOUND)
         x, name, iterations = self._solve_qp(p, H, g, C, lo, up)
         elapsed_us = (time.perf_counter() - t0) * 1e6
