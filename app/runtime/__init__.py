@@ -4,7 +4,8 @@
   the live loop, replay, the drag bench, the soak): targets, obstacles, step,
   integration;
 - :mod:`app.runtime.control_loop`    the loop that owns the scene and the controller,
-  paced (its own thread) or stepped (``run_cycles``), its commands and scene switches;
+  paced (its own thread) or stepped (``run_cycles``), and its scene switches;
+- :mod:`app.runtime.loop_commands`   what the loop does with its inputs and commands;
 - :mod:`app.runtime.control_process` that loop in a child process (no shared GIL);
 - :mod:`app.runtime.inputs`          validation and the thread-safe latest-input slot;
 - :mod:`app.runtime.pacing`          fixed-rate deadlines, rate meters, the heap freeze;
