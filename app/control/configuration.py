@@ -22,9 +22,10 @@ import numpy as np
 from numba import njit
 
 from app.control.settings import ObstacleSample, TargetSample
+from app.geometry.capsules import CapsuleLayout
 from app.geometry.closest import PAIR_COAL
 from app.geometry.coherence import PairCoherence
-from app.geometry.pairs import CapsuleLayout, CollisionPair, PairBatch, PairIndex, beta_transition
+from app.geometry.pairs import CollisionPair, PairBatch, PairIndex, beta_transition
 from app.model.collision import CapsuleShape, tool_capsules
 from app.model.kinematics import SHAFT, StackedKinematics
 from app.model.robot import ArmModel

@@ -1,6 +1,7 @@
 """The hierarchy of tasks and limits wired into the HQP cascade, for any number of arms.
 
-The levels are data (:func:`default_levels`, :class:`app.control.hierarchy.Level`): each a
+The levels are data (:func:`app.control.default_hierarchy.default_levels`,
+:class:`app.control.hierarchy.Level`): each a
 list of task and limit objects (:mod:`app.tasks`, :mod:`app.limits`) whose row
 counts fix the QP sizes.  Default priority levels (highest first), over the
 stacked driven joints of all arms (arm ``i`` owns its own ``n_driven`` columns,
@@ -55,6 +56,7 @@ import numpy as np
 
 from app.control.assembly import CompiledAssembly
 from app.control.configuration import Configuration
+from app.control.default_hierarchy import default_levels
 from app.control.hierarchy import Hierarchy, Level
 from app.control.settings import (
     CameraConfig,
@@ -71,23 +73,15 @@ from app.hqp.kernels import warm_up as warm_up_kernels
 from app.limits.insertion import (
     INFLUENCE_M,
     LINEAR_MARGIN_M,
-    InsertionLimits,
     insertion_screen,
     insertion_step_fraction,
 )
 from app.limits.joint_limits import JointLimits
-from app.limits.velocity_damper import VelocityDamper
 from app.model.collision import CAPSULES
 from app.model.robot import ArmModel
 from app.model.state import ArmState
-from app.tasks.avoidance import CollisionAvoidance
 from app.tasks.field_of_view import CameraReport, FieldOfView
-from app.tasks.hold import Hold
-from app.tasks.manipulability import Manipulability
-from app.tasks.orientation import Orientation
-from app.tasks.posture import JointCentering
 from app.tasks.rcm import Rcm, rcm_error_m
-from app.tasks.tracking import Tracking
 
 __all__ = ["MAX_STEP_RAD", "ArmReport", "HqpController", "ObstacleSample", "StepResult",
            "TargetSample", "default_levels"]
@@ -147,41 +141,6 @@ class StepResult:
     def pairs(self) -> list[PairResult]:
         """Every collision pair's distance, witness points and Jacobian row."""
         return self.batch.results()
-
-
-def default_levels(tasks: TaskConfig, cameras: list[CameraConfig] | None = None
-                   ) -> list[Level]:
-    """The hierarchy of the module docstring for the configuration ``tasks``.
-
-    ``tasks.rcm_rows``, ``tasks.tracking`` and ``tasks.joint_centering`` shape it;
-    every other switch and gain is read each cycle (:meth:`HqpController.configure`).
-    Camera arms (``cameras``) get the field-of-view task at the tracking level
-    instead of tracking a target.
-    """
-    damping = tasks.damping
-    levels = [
-        Level("rcm", [Rcm(tasks.rcm_rows)], damping=damping),
-        # Safety rows: one damper per pair, then two insertion limits per arm.  The
-        # level exists whatever is switched on, so that switches never change sizes.
-        Level("safety", limits=[VelocityDamper(), InsertionLimits()], damping=damping,
-              slack_weight=1.0),
-        Level("tracking", [Tracking(), CollisionAvoidance()]
-              + ([FieldOfView(cameras)] if cameras else []), damping=damping),
-        Level("hold", [Hold()], damping=damping),
-    ]
-    if tasks.tracking == "position_first":
-        levels.append(Level("orientation", [Orientation()], damping=damping))
-    last: list = [Manipulability()]
-    if tasks.joint_centering:
-        last.append(JointCentering())
-    # The lowest level regularises (its target rate is rarely reachable): when its step
-    # leaves the box it is scaled into it, not solved by a QP (LevelSpec.scaled).  As a
-    # QP it pushed joints onto their velocity limits, so that the next cycles' task
-    # levels needed QPs too (8 000 cycles of the soak's random drags, run headless:
-    # 1.39 QP calls a cycle with the QP, 0.95 with scaling).
-    levels.append(Level("manipulability", last, damping=max(damping, 1e-4),
-                        scaled=not tasks.manipulability_qp))
-    return levels
 
 
 class HqpController:

@@ -9,7 +9,7 @@ rows (:meth:`Hierarchy.assemble`).  Building the rows is separate from solving
 them (:class:`app.hqp.HierarchicalQP`), so a test can inspect the matrices.
 
 Adding a task is one module with a :class:`~app.tasks.base.Task` subclass and one
-entry in the level list (:func:`app.control.controller.default_levels`).
+entry in the level list (:func:`app.control.default_hierarchy.default_levels`).
 """
 
 from __future__ import annotations

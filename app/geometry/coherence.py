@@ -10,6 +10,7 @@ import coal
 import numpy as np
 from numba import njit
 
+from app.geometry.capsules import CapsuleLayout
 from app.geometry.closest import (
     PAIR_CAPSULE_OBSTACLE,
     PAIR_CAPSULES,
@@ -17,14 +18,7 @@ from app.geometry.closest import (
     PAIR_SPHERE,
     measure_pairs,
 )
-from app.geometry.pairs import (
-    LINK_INDEX,
-    CapsuleLayout,
-    CollisionPair,
-    PairBatch,
-    PairIndex,
-    pair_rows,
-)
+from app.geometry.pairs import LINK_INDEX, CollisionPair, PairBatch, PairIndex, pair_rows
 from app.model.collision import CapsuleShape
 
 COHERENCE_BAND_M = 0.010

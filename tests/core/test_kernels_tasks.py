@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.geometry.capsules import CapsuleLayout
 from app.geometry.pairs import (
-    CapsuleLayout,
     CollisionPair,
     PairIndex,
     evaluate_pairs,
