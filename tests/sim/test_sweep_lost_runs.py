@@ -25,7 +25,7 @@ SPEC = """\
 base = "case1_tracking"
 runs = 8
 seed = 40
-set = ["scenario.duration_s=1.5"]
+set = ["scenario.duration_s=4.0"]
 """
 
 
@@ -81,8 +81,10 @@ def _finish(proc: subprocess.Popen[str]) -> tuple[str, str]:
 
 @pytest.mark.slow
 def test_a_worker_killed_inside_a_run_costs_only_that_run(tmp_path: Path) -> None:
-    """Wait until a worker has been busy for 3 s (the warm-up takes 2-3 s, a run about
-    1 s), kill it: its run is lost and listed with its seed, every other run is whole."""
+    """Wait until a worker has been busy for 3 s (the warm-up takes 2-3 s, a run of 4 s
+    simulated about 1 s), kill it: its run is lost and listed with its seed, every
+    other run is whole.  Busy: a fifth of a core or more (a loaded machine gives a
+    worker less than the half it takes alone; an idle worker takes none)."""
     proc = _start(tmp_path)
     try:
         busy_since: dict[int, float] = {}
@@ -94,7 +96,7 @@ def test_a_worker_killed_inside_a_run_costs_only_that_run(tmp_path: Path) -> Non
             time.sleep(0.25)
             now = time.monotonic()
             for p in workers:
-                if _cpu_ticks(p) - before[p] >= 15:  # >= 0.15 s of CPU in 0.25 s
+                if _cpu_ticks(p) - before[p] >= 5:  # >= 0.05 s of CPU in 0.25 s
                     busy_since.setdefault(p, now)
                     if now - busy_since[p] >= 3.0:
                         victim = p
