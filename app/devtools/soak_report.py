@@ -126,18 +126,6 @@ class SoakReport:
     memory_trace: list[tuple[float, int, int, int]] = field(default_factory=list)
     """Every sample of both phases: (time [s since start], the server's, the control
     process's and the clients' process's VmRSS [kB]; 0 where there is no such process)."""
-    server_trace: list[tuple[float, int, int, int, int, int, int]] = field(
-        default_factory=list)
-    """With every memory sample, where the server's memory is: (time [s since start],
-    messages in viser's broadcast buffer, in all pages' own buffers, in the fullest
-    page's (:meth:`app.web.buffer_events.BufferGuard.queued`), the C heap's arenas, the
-    free space in them and the blocks mapped on their own [kB]
-    (:func:`app.web.allocator.heap_kb`; -1 where it cannot be read))."""
-    publisher: dict[str, float] = field(default_factory=dict)
-    """The scene publisher at the end: ``rate_hz``, ``frame_ms`` (mean work of a frame),
-    ``atomic_share`` (share of the time inside viser's broadcast ``atomic()``: no page
-    is sent the shared scene meanwhile), ``rests`` (frames after which it rested:
-    :data:`app.web.publisher.MAX_DUTY`)."""
     loaded_from_s: float = math.nan
     """When the loaded phase began [s since start]."""
     loaded_until_s: float = math.nan
@@ -233,60 +221,6 @@ class SoakReport:
         x, y = np.array(pts, float).T
         return float(np.polyfit(x / 60.0, y, 1)[0])
 
-    def rate_percentile_hz(self, q: float) -> float:
-        """The ``q``-th percentile of the loaded windows' rates [Hz] (NaN without any)."""
-        rates = [w[1] for w in self.window_trace]
-        return float(np.percentile(rates, q)) if rates else math.nan
-
-    @property
-    def rate_held(self) -> bool:
-        """Every loaded window at :data:`SLOW_WINDOW_FRACTION` of the target rate or above."""
-        return bool(self.window_trace) and self.slow_windows == 0
-
-    @property
-    def all_free_drags_landed(self) -> bool:
-        """Some drags of a free tool, and every one of them landed."""
-        return self.free_drags > 0 and self.free_drags_landed == self.free_drags
-
-    def verdict(self) -> dict[str, Any]:
-        """What the issue asks of a many-clients soak, each with its figures: the rate
-        per 1 s window, the server's memory after the warm-up, the drags of a free tool."""
-        floor = SLOW_WINDOW_FRACTION * self.target_hz
-        return {
-            "rate": {"held": self.rate_held, "windows": len(self.window_trace),
-                     "at_or_above": len(self.window_trace) - self.slow_windows,
-                     "floor_hz": floor, "min_hz": self.rate_min_hz,
-                     "p5_hz": self.rate_percentile_hz(5.0),
-                     "median_hz": self.rate_percentile_hz(50.0)},
-            "memory": {"flat": self.memory_flat,
-                       "slope_mb_per_min": self.memory_slope_kb_min / 1024.0,
-                       "growth_mb": self.memory_growth_kb / 1024.0,
-                       "tolerance_mb": self.memory_tolerance_kb / 1024.0},
-            "free_tool_drags": {"all_landed": self.all_free_drags_landed,
-                                "sent": self.free_drags, "landed": self.free_drags_landed},
-        }
-
-    def verdict_line(self) -> str:
-        """:meth:`verdict` in one line."""
-        v = self.verdict()
-        rate, mem, drags = v["rate"], v["memory"], v["free_tool_drags"]
-        return (f"verdict: rate {'held' if rate['held'] else 'NOT held'} "
-                f"({rate['at_or_above']} of {rate['windows']} 1 s windows at >= "
-                f"{rate['floor_hz']:.0f} Hz; min {rate['min_hz']:.1f}, 5th percentile "
-                f"{rate['p5_hz']:.1f}, median {rate['median_hz']:.1f} Hz); memory "
-                f"{'flat' if mem['flat'] else 'NOT flat'} after the warm-up "
-                f"({mem['slope_mb_per_min']:+.2f} MB/min, {mem['growth_mb']:+.1f} MB); "
-                f"drags of a free tool: {drags['landed']} of {drags['sent']} landed")
-
-    def server_peaks(self) -> dict[str, int]:
-        """The largest figures of :attr:`server_trace` after the warm-up (all of it if
-        none is after it): messages in the buffers, C heap [kB]."""
-        end = self.loaded_from_s + self.warmup_s
-        rows = [r for r in self.server_trace if r[0] >= end] or self.server_trace
-        keys = ("broadcast_messages", "page_messages", "fullest_page_messages",
-                "heap_arenas_kb", "heap_free_kb", "heap_mapped_kb")
-        return {k: max((int(r[i + 1]) for r in rows), default=-1) for i, k in enumerate(keys)}
-
     @property
     def rate_ratio(self) -> float:
         """Loaded mean rate over the one-idle-client rate."""
@@ -356,13 +290,6 @@ class SoakReport:
                                      "loaded": self.server_cpu_cores[1]},
                     "clients_cores": {"idle": self.clients_cpu_cores[0],
                                       "loaded": self.clients_cpu_cores[1]}},
-            "server": {"publisher": dict(self.publisher),
-                       "after_warmup_max": self.server_peaks(),
-                       "trace": {"columns": ["t_s", "broadcast_messages", "page_messages",
-                                             "fullest_page_messages", "heap_arenas_kb",
-                                             "heap_free_kb", "heap_mapped_kb"],
-                                 "rows": [list(r) for r in self.server_trace]}},
-            "verdict": self.verdict(),
             "problems": list(self.problems),
         }
         return _json_safe(out)
@@ -433,22 +360,6 @@ class SoakReport:
                    f"loaded; server process {si:.2f} / {sl:.2f} of a core"
                    + (f", clients' process {self.clients_cpu_cores[0]:.2f} / "
                       f"{self.clients_cpu_cores[1]:.2f}" if c.clients_process else ""))
-        if self.server_trace:
-            peak = self.server_peaks()
-            pub = self.publisher
-            out.append(
-                f"server after the warm-up, at most: {peak['broadcast_messages']} messages "
-                f"in viser's broadcast buffer, {peak['page_messages']} in the pages' own "
-                f"({peak['fullest_page_messages']} in the fullest); C heap "
-                + ("unread" if peak["heap_arenas_kb"] < 0 else
-                   f"{peak['heap_arenas_kb'] / 1024:.1f} MB of arenas, "
-                   f"{peak['heap_free_kb'] / 1024:.1f} MB free in them, "
-                   f"{peak['heap_mapped_kb'] / 1024:.1f} MB mapped blocks")
-                + (f"; publisher {pub.get('rate_hz', math.nan):.1f} Hz, "
-                   f"{pub.get('frame_ms', math.nan):.1f} ms a frame, "
-                   f"{100 * pub.get('atomic_share', math.nan):.0f} % of the time in "
-                   f"atomic(), rested after {pub.get('rests', 0):.0f} frame(s)" if pub else ""))
-        out.append(self.verdict_line())
         for p in self.problems:
             out.append(f"problem: {p}")
         out.append("result: PASS, all invariants held" if self.ok else "result: FAIL")
