@@ -8,13 +8,9 @@ Jobs, one each:
   ``control="thread"`` keeps it in this process;
 - the **scene publisher** (:class:`~app.web.publisher.ScenePublisher`) draws its
   snapshots at ~30 Hz;
-- viser's **event loop** thread serves HTTP and websockets; its worker threads run
-  the gizmo and widget callbacks, which only store the newest input in the
+- viser's **event loop** thread serves HTTP and websockets and runs the gizmo
+  and widget callbacks, which only store the newest input in the
   :class:`~app.runtime.inputs.InputSlot`.
-
-Messages to the pages are queued from all of these threads; viser's buffers are
-made safe for that (:mod:`app.web.buffer_events`), and the server process gives
-large freed blocks back to the system (:mod:`app.web.allocator`).
 
 GIL: as a thread, the control loop shares the interpreter with viser's event
 loop and the publisher, and waits for the GIL whenever it wakes while one of
@@ -43,9 +39,8 @@ from app.runtime import first_start
 from app.runtime.control_loop import ControlLoop, ControlSource, load_scene
 from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
-from app.web import allocator, meshes
+from app.web import meshes
 from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
-from app.web.buffer_events import BufferGuard, guard_buffers
 from app.web.declutter import PageDeclutter
 from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
@@ -139,9 +134,6 @@ class LiveApp:
         self.camera: CameraDirector | None = None
         self.declutter: PageDeclutter | None = None
         self.pip: ScopePicture | None = None
-        self.buffers: BufferGuard | None = None
-        """viser's message buffers, safe to push to from any thread
-        (:mod:`app.web.buffer_events`)."""
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -156,7 +148,6 @@ class LiveApp:
         Raises:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
-        allocator.return_large_blocks()
         cold = first_start.cache_is_cold()
         if not cold:
             scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
@@ -165,7 +156,6 @@ class LiveApp:
             server = viser.ViserServer(host=self.host, port=self.requested_port,
                                        label="HQP teleoperation", verbose=self.verbose)
         self.server = server
-        self.buffers = guard_buffers(server)
         self.origins.port = int(server.get_port())
         try:
             starting = server.gui.add_markdown(STARTING_NOTICE)
@@ -201,6 +191,7 @@ class LiveApp:
                 (self.view.labels, self.camera.labels))
             self.view.on_visibility.append(declutter.invalidate)
             self.camera.on_visibility.append(declutter.invalidate)
+            self.view.on_frame.append(lambda _snap: declutter.update())
             pip = self.pip = ScopePicture(server, self.camera.scene_and_snapshot)
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
                                self.view.set_capsules_visible, self.scenario_path, self.roles,
@@ -227,8 +218,7 @@ class LiveApp:
             self.panel.configure(snap)
             self.checkpoint()
             self.publisher = ScenePublisher(server, loop, self.view, self.panel,
-                                            self.slot, self.publish_hz,
-                                            per_page=[declutter.update])
+                                            self.slot, self.publish_hz)
             self.sessions = SessionControls(server, self.slot, self.publisher, loop,
                                             (self.record_dir or Path("sessions")).resolve(),
                                             self.roles)
