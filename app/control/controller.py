@@ -266,9 +266,6 @@ class HqpController:
         self._apply_settings()
 
     # ------------------------------------------------------------------ helpers
-    def _block(self, i: int) -> slice:
-        return self.columns.block(i)
-
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Refresh every arm's kinematics and capsule placements at ``q`` [rad]."""
         self.config.update_kinematics(q)
@@ -367,7 +364,7 @@ class HqpController:
             if self._insertion_probes is None:
                 self._insertion_probes = [ArmState(a) for a in self.arms]
             fractions[i] = insertion_step_fraction(
-                self._insertion_probes[i], q[i], dq_all[self._block(i)], self.dt_s,
+                self._insertion_probes[i], q[i], dq_all[self._blocks[i]], self.dt_s,
                 self.config.trocars_m[i], float(sigmas[i]), lo, hi)
         if fractions.min() >= 1.0:
             return dq_all
@@ -379,7 +376,7 @@ class HqpController:
                           for j, p in enumerate(self.pairs))
             if coupled:
                 return dq_all * float(fractions.min())
-            out[self._block(arm)] *= fractions[arm]
+            out[self._blocks[arm]] *= fractions[arm]
         return out
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:

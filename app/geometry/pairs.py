@@ -279,7 +279,7 @@ def evaluate_pairs(pairs: list[CollisionPair], states: list[ArmState],
     for pair in pairs:
         for arm, c in ((pair.arm_a, pair.capsule_a), (pair.arm_b, pair.capsule_b)):
             if c is not None and arm is not None and id(c) not in placed:
-                c.place(_frame_of(states[arm], c)[1])
+                place_capsules(states[arm], [c])
                 placed.add(id(c))
     for k, pair, pa, pb, nk in zip(range(P), pairs, p_a, p_b, normal, strict=True):
         distance[k] = pair.query_into(pa, pb, nk)
