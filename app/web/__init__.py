@@ -2,7 +2,8 @@
 
 It wires the UI to the control loop of :mod:`app.runtime`; modules, one job each:
 
-- :mod:`app.web.server`         :class:`LiveApp` and ``serve`` for the CLI;
+- :mod:`app.web.server`         :class:`LiveApp` and ``serve`` for the CLI (what ``serve``
+  does once the app runs, and its bounded stop, in :mod:`app.web.serving`);
 - :mod:`app.web.scene`          scene nodes and the per-frame publish (an arm's nodes in
   :mod:`app.web.scene_arms`, the obstacles' in :mod:`app.web.scene_obstacles`, the
   collision pairs in :mod:`app.web.scene_pairs`, the tools' target gizmos in

@@ -47,6 +47,7 @@ from app.web.panel import Panel
 from app.web.pip import ScopePicture
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
+from app.web.serving import serve_until_stopped, stop_bounded
 from app.web.session_controls import SessionControls
 from app.web.status import Status
 from app.web.stop_signals import StopRequested, StopSignals
@@ -60,8 +61,6 @@ COMPILE_POLL_S = 0.5
 """How often the first start's compile progress is refreshed [s]."""
 COMPILE_PRINT_S = 5.0
 """How often it is printed on stdout [s]."""
-REPORT_PERIOD_S = 10.0
-"""How often ``serve`` prints the achieved rates [s]."""
 
 
 def scenario_files(current: Path, directory: Path | None = None) -> list[Path]:
@@ -337,13 +336,6 @@ class LiveApp:
                 f"{pub.clients} client(s)")
 
 
-CONTROL_CHECK_S = 0.2
-"""How often ``serve`` checks that the control process is alive [s]."""
-CONTROL_DIED_NOTICE_S = 1.0
-"""How long the pages are told that the control process died before the server
-exits [s]."""
-
-
 def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
           record_dir: Path | None = None, allowed_origins: Sequence[str] = ()) -> int:
     """Serve the live app until SIGINT or SIGTERM; returns the exit code.
@@ -378,41 +370,10 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
             if access is not None:
                 print(f"access code: {access} (enter it in the panel to take control; "
                       f"viewers need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
-            code = _serve_until_stopped(app, signals)
+            code = serve_until_stopped(app, signals)
         except StopRequested:
             pass  # a stop signal during start-up
         finally:
-            _stop_bounded(app, signals)
+            stop_bounded(app, signals)
     print("stopped", flush=True)
     return code
-
-
-def _serve_until_stopped(app: LiveApp, signals: StopSignals) -> int:
-    """Report the rates every :data:`REPORT_PERIOD_S` until a stop signal (0) or the
-    control process's death (1)."""
-    next_report = time.monotonic() + REPORT_PERIOD_S
-    while not signals.wait(CONTROL_CHECK_S):
-        died = app.control_failure()
-        if died is not None:
-            print(f"error: {died}; the server stops", file=sys.stderr, flush=True)
-            app.tell_pages(f"{died}: the server stops. The arms no longer move; "
-                           f"start the demo again.")
-            signals.wait(CONTROL_DIED_NOTICE_S)
-            return 1
-        if time.monotonic() >= next_report:
-            next_report += REPORT_PERIOD_S
-            print(app.report(), flush=True)
-    return 0
-
-
-def _stop_bounded(app: LiveApp | None, signals: StopSignals) -> None:
-    """Stop ``app`` under the stop watchdog; a signal meanwhile changes nothing."""
-    while True:  # a first signal exactly here may still raise once
-        try:
-            signals.running()
-            break
-        except StopRequested:
-            continue
-    if app is not None:
-        app.stop()
-    signals.finished()
