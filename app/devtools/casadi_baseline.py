@@ -85,10 +85,10 @@ class CasadiOsqpCascade(HierarchicalQP):
         self._solvers: list[Any] = []
         self._warm: list[tuple[Any, Any, Any] | None] = []
         carried = 0
-        for p, spec in enumerate(specs):
+        for spec in specs:
             m = spec.n_inequality
             h_sp = ca.Sparsity.dense(n, n)
-            a_sp = ca.Sparsity.dense(self._n_in[p], n)
+            a_sp = ca.Sparsity.dense(n + m + carried, n)
             if m:
                 h_sp = ca.diagcat(h_sp, ca.Sparsity.diag(m))
                 a_sp = ca.horzcat(a_sp, ca.vertcat(ca.Sparsity(n, m), ca.Sparsity.diag(m),

@@ -1,5 +1,5 @@
 """A primal active-set QP solver, compiled (numba): the last fallback of a level's QP
-(:meth:`app.hqp.solver.HierarchicalQP._solve_qp`), started from the level's known
+(:meth:`app.hqp.level_chain.LevelQpChain.solve`), started from the level's known
 feasible point."""
 
 from __future__ import annotations

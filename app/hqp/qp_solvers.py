@@ -1,7 +1,7 @@
 """The QP of one level and its solvers, as the cascade calls them: the level's matrices
 (compiled), DAQP with its answer checked, and the primal active-set method from the
 level's known feasible point (the fallback
-chain that uses them is :meth:`app.hqp.solver.HierarchicalQP._solve_qp`)."""
+chain that uses them is :meth:`app.hqp.level_chain.LevelQpChain.solve`)."""
 
 from __future__ import annotations
 

@@ -17,8 +17,8 @@ higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 Sizes are fixed per level (inactive rows have zero weight or an infinite
 bound).  A level that needs an iterative solve goes to DAQP (dual active set,
 exact) by default, then to a primal active-set method from the level's known
-feasible point if DAQP refuses it (:meth:`HierarchicalQP._solve_qp` lists the
-whole chain), or to a warm-started proxsuite dense solver first
+feasible point if DAQP refuses it (:meth:`app.hqp.level_chain.LevelQpChain.solve`
+lists the whole chain), or to a warm-started proxsuite dense solver first
 (``backend="proxsuite"``); why in this order is in docs/design.md.
 
 Shortcut (exact): a level's QP is convex, so if the minimiser of its objective
@@ -37,11 +37,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import proxsuite
 
 from app.errors import SolverError
 from app.hqp import dense, kernels, qp_solvers
 from app.hqp.gc_clock import COLLECTOR
+from app.hqp.level_chain import LevelQpChain
 from app.hqp.levels import (
     HqpResult,
     LevelProblem,
@@ -52,20 +52,15 @@ from app.hqp.levels import (
 )
 from app.tasks.base import INACTIVE_BOUND
 
-_PROX = proxsuite.proxqp
-_SOLVED = _PROX.QPSolverOutput.PROXQP_SOLVED
 _FEAS_TOL = 1e-8
-_RELAXED_TOL = 1e-5
-_PROX_EPS = 1e-4
-"""DAQP's proximal regularisation for a later attempt (after the active set): it
-solves some of the levels plain DAQP calls infeasible (see docs/design.md)."""
 _ACCEPT_TOL = 1e-4
 """How far a level's answer may miss the box, the kept inequalities and the hard
 levels' rows before it is refused (:func:`app.hqp.dense.check_step`),
 in rad/s or the rows' units, scaled by ``1 + |step|``.  Far above the solvers' own
-tolerances (the relaxed DAQP attempt may miss by :data:`_RELAXED_TOL`; at 1e-6 a
-20-minute soak refused 3 098 such answers), far below what it is there to catch
-(a 1e100 weight's iterate outside the box by 3 rad/s)."""
+tolerances (the relaxed DAQP attempt may miss by
+:data:`app.hqp.level_chain.RELAXED_MARGIN`; at 1e-6 a 20-minute soak refused 3 098
+such answers), far below what it is there to catch (a 1e100 weight's iterate outside
+the box by 3 rad/s)."""
 
 
 CYCLE_TIME_BUDGET_S = 0.1
@@ -130,29 +125,7 @@ class HierarchicalQP:
         # as dependent in the projector (kernels.project_out).
         self.pivot_tol = 1e-10
         self.specs = list(specs)
-        self._qps: list[proxsuite.proxqp.dense.QP] = []
-        self._initialised: list[bool] = []
-        self._n_in: list[int] = []
-        carried = 0
-        for spec in self.specs:
-            n_var = n + spec.n_inequality
-            n_in = n + spec.n_inequality + carried
-            qp = _PROX.dense.QP(n_var, 0, n_in)
-            qp.settings.eps_abs = eps_abs
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = max_iter
-            # proxsuite also iterates inside each outer iteration (default 1500): a
-            # level DAQP refused with a 1e100 weight spun for 20-30 s per call.
-            qp.settings.max_iter_in = max_iter_in
-            qp.settings.verbose = False
-            # The default infeasibility thresholds (1e-4) mistake a small damping
-            # for an unbounded direction; our levels are feasible by construction.
-            qp.settings.eps_primal_inf = 1e-12
-            qp.settings.eps_dual_inf = 1e-12
-            self._qps.append(qp)
-            self._initialised.append(False)
-            self._n_in.append(n_in)
-            carried += spec.n_inequality
+        self._chain = LevelQpChain(n, self.specs, backend, eps_abs, max_iter, max_iter_in)
         # Stacked rows of all levels (see app.hqp.kernels), filled each cycle.
         self._obj_off = np.concatenate([[0], np.cumsum([s.n_objective for s in self.specs])]
                                        ).astype(np.int64)
@@ -178,7 +151,7 @@ class HierarchicalQP:
 
     def reset(self) -> None:
         """Forget warm starts (after a jump of the state, e.g. a scenario reset)."""
-        self._initialised = [False] * len(self._qps)
+        self._chain.reset()
 
     def _check_level_count(self, problems: list[LevelProblem]) -> None:
         if len(problems) != len(self.specs):
@@ -351,100 +324,12 @@ class HierarchicalQP:
 
     def _solve_qp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                   up: np.ndarray) -> tuple[np.ndarray, str, int]:
-        """Solve level ``p``'s QP ``min 1/2 x'Hx + g'x s.t. lo <= C x <= up``.
-
-        The backend hook (the benchmark's baselines override it).  Bounds beyond
-        ``+-INACTIVE_BOUND/2`` are infinite.  Returns ``(x, status, iterations)``.
-
-        The attempts, in order (``backend`` puts proxsuite first instead):
-
-        1. DAQP; 2. a primal active-set method from the level's known feasible point
-        (:func:`qp_solvers.primal_active_set`, exact, ~0.1-0.3 ms); only if it hits its
-        iteration cap: 3. DAQP with proximal regularisation (:data:`_PROX_EPS`);
-        4. DAQP with the relaxed margin (:data:`_RELAXED_TOL`); 5. the active-set
-        method's last (feasible) iterate.  ``backend="proxsuite"`` tries proxsuite
-        (warm-started) before all of them.
-
-        Every level is feasible by construction (``z = 0`` with the optimal slack of
-        its own rows keeps the higher levels' solution), but its feasible set can be a
-        sliver: a low-rank projector as box rows, joints pinned at a limit, nearly
-        parallel damper rows, all active within 1e-8 of ``z = 0``.  Each solver has
-        been seen to call such a level infeasible; the primal method, which starts
-        feasible, cannot.  Only a non-finite problem raises.
+        """Solve level ``p``'s QP ``min 1/2 x'Hx + g'x s.t. lo <= C x <= up``: returns
+        ``(x, status, iterations)``.  The backend hook (the benchmark's baselines
+        override it); here the fallback chain
+        (:meth:`app.hqp.level_chain.LevelQpChain.solve`).
         """
-        if not dense.qp_is_finite(H, g, C, lo, up):
-            raise SolverError(self.specs[p].name, "non-finite level problem")
-        x0 = qp_solvers.feasible_point(up, self.n, self.specs[p].n_inequality)
-        capped: list[np.ndarray] = []
-
-        def active_set(p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                       up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-            x, converged, iterations = qp_solvers.primal_active_set(H, g, C, lo, up, x0)
-            if converged:
-                return x, "ACTIVE_SET_SOLVED", iterations
-            capped.append(x)
-            return None, "ACTIVE_SET_CAPPED", iterations
-
-        attempts = [self._try_daqp, active_set, self._try_daqp_proximal, self._try_daqp_relaxed]
-        if self.qp_backend == "proxsuite":
-            # proxsuite first, warm-started.  It is not in the DAQP chain: on the levels
-            # that reach this far it only hit its iteration cap, ~50 ms each, enough to
-            # spend a cycle's time budget (a 3-minute soak lost a cycle to it).
-            attempts.insert(0, self._try_proxsuite)
-        names = []
-        for attempt in attempts:
-            x, name, iterations = attempt(p, H, g, C, lo, up)
-            names.append(name)
-            if x is not None:
-                return x, "->".join(names), iterations
-        # Every solver refused: the active set's last iterate is feasible and no worse
-        # than keeping the higher levels' solution.
-        names.append("ACTIVE_SET_ITERATE")
-        return capped[0], "->".join(names), qp_solvers.ACTIVE_SET_ITER
-
-    def _try_daqp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                  up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up)
-        return (x if ok else None), qp_solvers.daqp_status("DAQP", "DAQP_SOLVED", x, ok), it
-
-    def _try_daqp_proximal(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
-                           lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up, eps_prox=_PROX_EPS)
-        status = qp_solvers.daqp_status("DAQP_PROXIMAL", "DAQP_PROXIMAL_SOLVED", x, ok)
-        return (x if ok else None), status, it
-
-    def _try_daqp_relaxed(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
-                          lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        """The margin around ``z = 0`` widened to :data:`_RELAXED_TOL`: the result may
-        exceed a kept row or the box by at most that much [rad/s, m/s]; the box is
-        clipped after the cascade."""
-        x, ok, it = qp_solvers.daqp_solve(H, g, C, np.minimum(lo, -_RELAXED_TOL),
-                                          np.maximum(up, _RELAXED_TOL))
-        return (x if ok else None), qp_solvers.daqp_status("DAQP_RELAXED", "DAQP_RELAXED", x,
-                                                           ok), it
-
-    def _try_proxsuite(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
-                       lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        """proxsuite dense, warm-started from the previous cycle when it is the first
-        attempt (``backend="proxsuite"``), otherwise cold."""
-        qp = self._qps[p]
-        warm = self.qp_backend == "proxsuite" and self._initialised[p]
-        if warm:
-            qp.update(H, g, None, None, C, lo, up)
-            qp.solve()
-        if not warm or qp.results.info.status != _SOLVED:
-            # A stale warm start can mislead the infeasibility detection when the active
-            # set changes abruptly: solve cold.  (proxsuite 0.8.0 trap: no warm start
-            # from a previous result before the first solve.)
-            qp.settings.initial_guess = _PROX.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
-            qp.init(H, g, None, None, C, lo, up)
-            qp.solve()
-            qp.settings.initial_guess = _PROX.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        info = qp.results.info
-        x = qp.results.x
-        ok = info.status == _SOLVED and bool(np.all(np.isfinite(x)))
-        self._initialised[p] = ok
-        return (x.copy() if ok else None), info.status.name, int(info.iter)
+        return self._chain.solve(p, H, g, C, lo, up)
 
 
 _LEAVES_BOX = "its solution leaves the joint-velocity box"

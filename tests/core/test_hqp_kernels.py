@@ -173,7 +173,7 @@ def test_degenerate_level_recorded_live_is_solved_within_the_relaxed_margin() ->
     from pathlib import Path
 
     from app.hqp import HierarchicalQP, LevelSpec
-    from app.hqp.solver import _RELAXED_TOL
+    from app.hqp.level_chain import RELAXED_MARGIN
 
     data = np.load(Path(__file__).parents[1] / "data" / "degenerate_tracking_qp.npz")
     H, g, C, lo, up = (data[k] for k in ("H", "g", "C", "lo", "up"))
@@ -184,7 +184,7 @@ def test_degenerate_level_recorded_live_is_solved_within_the_relaxed_margin() ->
     x, status, _ = hqp._solve_qp(1, H, g, C, lo, up)
     assert np.all(np.isfinite(x)), status
     Cx = C @ x
-    assert np.all(Cx <= up + _RELAXED_TOL + 1e-9) and np.all(Cx >= lo - _RELAXED_TOL - 1e-9)
+    assert np.all(Cx <= up + RELAXED_MARGIN + 1e-9) and np.all(Cx >= lo - RELAXED_MARGIN - 1e-9)
     assert 0.5 * x @ H @ x + g @ x <= 0.0  # at least as good as keeping z = 0
 
 
