@@ -102,3 +102,48 @@ def test_origins_are_normalised_and_the_environment_adds_more() -> None:
     assert normalise_origin("https://[::1]:8443") == "https://[::1]:8443"
     assert parse_allowed(["https://a.org"], "https://b.org, http://c.org:81") == (
         "https://a.org", "https://b.org", "http://c.org:81")
+
+
+def test_a_handshake_while_the_server_is_being_built_is_refused_then_served() -> None:
+    """viser listens before its constructor has finished: a websocket accepted then failed
+    inside viser (``no attribute '_event_loop'``); until the server is built it is 503."""
+    import asyncio
+    import threading
+
+    import websockets.asyncio.server as ws_server
+    from websockets.sync.client import connect
+
+    from app.web.origins import origin_checked_serve
+
+    loop = asyncio.new_event_loop()
+    listening = threading.Event()
+    ports: list[int] = []
+    stop: list[asyncio.Event] = []
+
+    async def handler(ws: object) -> None:
+        await ws.send("scene")  # type: ignore[attr-defined]
+
+    async def main() -> None:
+        stop.append(asyncio.Event())
+        async with ws_server.serve(handler, "127.0.0.1", 0) as srv:
+            ports.append(srv.sockets[0].getsockname()[1])
+            listening.set()
+            await stop[0].wait()
+
+    thread = threading.Thread(target=lambda: loop.run_until_complete(main()))
+    try:
+        with origin_checked_serve(_policy(port=0)):
+            thread.start()  # the server is made (and listens) inside the context
+            assert listening.wait(10.0)
+            url = f"ws://127.0.0.1:{ports[0]}"
+            with pytest.raises(InvalidStatus) as info:
+                connect(url, open_timeout=10.0)
+            assert info.value.response.status_code == 503
+        with connect(url, open_timeout=10.0) as ws:
+            assert ws.recv(timeout=10.0) == "scene"
+    finally:
+        if stop:
+            loop.call_soon_threadsafe(stop[0].set)
+        if thread.is_alive():
+            thread.join(10.0)
+        loop.close()
