@@ -90,6 +90,22 @@ SLOW_TESTS = (
     "tests/core/test_urdf_arms.py::test_xarm7_scenario_circles_under_the_rcm",
     "tests/core/test_urdf_arms.py::test_generated_7dof_urdf_circles_under_the_rcm",
     "tests/core/test_urdf_arms.py::test_xarm7_with_a_tool_urdf_and_a_straight_tool_hold_the_rcm",
+    "tests/core/test_urdf_arms.py::test_generated_urdf_with_prismatic_joints_circles_under_the_rcm",
+    "tests/core/test_urdf_arms.py::test_plots_of_a_single_arm_without_obstacles_do_not_warn",
+    "tests/core/test_urdf_arms.py::test_example_robot_data_package_meshes_resolve_from_its_share_folder",
+    "tests/sim/test_narms.py::test_four_panda_arms_run_headless",
+    "tests/scenario/test_hostile.py::test_tool_trapped_in_sphere_does_not_drift",
+    "tests/scenario/test_hostile.py::test_case1_path_holds_rcm_at_any_period",
+    # the recorded session's fixture (a server in a subprocess, ~9 s)
+    "tests/runtime/test_session.py::test_truncated_session_is_one_line_exit_2_naming_file_and_line",
+    "tests/runtime/test_session.py::test_a_session_of_another_format_version_is_refused",
+    # many servers or many connections each
+    "tests/web/test_web_fuzz.py::test_scenario_picker_never_names_a_file",
+    "tests/web/test_web_fuzz.py::test_burst_of_thousands_of_updates",
+    "tests/web/test_access.py::test_no_control_without_the_access_code",
+    "tests/web/test_web_new_user.py::"
+    "test_endoscope_frustum_is_shown_and_labelled_where_an_arm_holds_the_endoscope",
+    "tests/web/test_web_new_user.py::test_endoscope_frustum_is_hidden_in_teleop_and_labelled_when_shown",
 )
 """Tests of the slow tier (marker ``slow``) besides those marked in their files; the
 README's quick command leaves them out.  Each entry is a file or a test's node id

@@ -452,7 +452,9 @@ def test_a_scaled_level_takes_the_largest_feasible_part_of_its_step_and_no_qp(
                                                          C @ above.dq) + 1e-12))
             assert outside
         assert qp.levels[-1].qp
-        assert cost(qp.dq) <= cost(res.dq) + 1e-9
+        # Relative: with a nearly spent null space the costs are ~1e4 and both solvers'
+        # rounding is ~1e-10 of that (seed 273, n 3, rank 2: 1.4e-6 apart).
+        assert cost(qp.dq) <= cost(res.dq) + 1e-9 * (1.0 + cost(res.dq))
 
 
 @pytest.mark.parametrize(("overrides", "scaled"),

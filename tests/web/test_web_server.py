@@ -56,9 +56,10 @@ def port_bindable(port: int) -> bool:
 poll = functools.partial(poll_until, timeout_s=BAIL_OUT_S)
 
 
-@pytest.fixture(params=["process", "thread"])
+@pytest.fixture(params=["process", pytest.param("thread", marks=pytest.mark.slow)])
 def live_app(request: pytest.FixtureRequest) -> Iterator[LiveApp]:
-    """The app with its control loop in a child process (default) or in a thread."""
+    """The app with its control loop in a child process (default) or in a thread (the
+    slow tier: the quick one runs the default)."""
     with running_app(control=request.param) as app:
         yield app
 

@@ -103,9 +103,12 @@ def test_a_stale_vector_never_moves_the_fields_that_were_not_typed() -> None:
                                                      .translation - p1) < 1e-6, BAIL_OUT_S)
 
             def shown(c: Any, label: str) -> np.ndarray:
+                # The vector fields' creation props merged with their updates (an entry
+                # of a component removed meanwhile may carry no value: skipped).
                 with c._lock:
                     msgs = [m for m in c.gui.values()
-                            if m.get("props", {}).get("label") == label]
+                            if m.get("props", {}).get("label") == label
+                            and "value" in m["props"]]
                 return np.array(msgs[-1]["props"]["value"], float)
 
             # A's fields follow B's drag.
