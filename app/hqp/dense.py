@@ -22,19 +22,32 @@ def cholesky_solve(G: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> bool:
     """Solve ``G x = rhs`` for symmetric positive definite ``G`` (overwritten by its factor).
 
     Returns False (``out`` undefined) if a pivot is not positive or not finite.
+
+    The factor's exact zeros are skipped (``nz``: the columns ``k < j`` where row ``j``
+    of the factor is not zero): the arms' blocks of ``G`` are uncoupled unless a
+    tool-tool pair couples them, and their factor's coupling block is then exactly
+    zero.  Every sum runs over the same terms in the same order as without the skip,
+    less terms that are exactly zero, so the result is the same to the last bit.
     """
     n = G.shape[0]
+    nz = np.empty(n, np.int64)
     for j in range(n):
+        m = 0
         s = G[j, j]
         for k in range(j):
-            s -= G[j, k] * G[j, k]
+            g = G[j, k]
+            if g != 0.0:
+                s -= g * g
+                nz[m] = k
+                m += 1
         if not s > 0.0 or not math.isfinite(s):
             return False
         ljj = math.sqrt(s)
         G[j, j] = ljj
         for i in range(j + 1, n):
             t = G[i, j]
-            for k in range(j):
+            for a in range(m):
+                k = nz[a]
                 t -= G[i, k] * G[j, k]
             G[i, j] = t / ljj
     for i in range(n):  # L y = rhs
@@ -244,21 +257,24 @@ def weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int
                   active: np.ndarray, AN: np.ndarray) -> None:
     """``AN[:r1-r0] = A[r0:r1] @ N`` (or a copy when ``N`` is the identity); rows that
     are not ``active`` (weight 0: their ``A`` row is zero) are written as zeros without
-    the product (a far pair's rows cost nothing but the write)."""
+    the product (a far pair's rows cost nothing but the write).  A row's exact zeros
+    (the other arms' columns of a one-arm task) add nothing to its products and are
+    skipped; each entry sums the same nonzero terms in the same order."""
     n = N.shape[0]
     for i in range(r0, r1):
+        for j in range(n):
+            AN[i - r0, j] = 0.0
         if not active[i]:
-            for j in range(n):
-                AN[i - r0, j] = 0.0
-        elif identity:
+            continue
+        if identity:
             for j in range(n):
                 AN[i - r0, j] = A[i, j]
-        else:
-            for j in range(n):
-                s = 0.0
-                for k in range(n):
-                    s += A[i, k] * N[k, j]
-                AN[i - r0, j] = s
+            continue
+        for k in range(n):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    AN[i - r0, j] += a * N[k, j]
 
 
 @njit(cache=True)
@@ -285,11 +301,18 @@ def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, active: np.
             s -= A[a0 + i, k] * dq[k]
         for j in range(n):
             rhs[j] += AN[i, j] * s
+    # G's upper triangle summed row by row of AN (the same terms in the same order per
+    # entry as a dot product of two columns), skipping a row's exact zeros.
     for j in range(n):
         for k in range(j, n):
-            s = 0.0
-            for i in rows[:k_active]:
-                s += AN[i, j] * AN[i, k]
-            G[j, k] = s
-            G[k, j] = s
+            G[j, k] = 0.0
+    for i in rows[:k_active]:
+        for j in range(n):
+            v = AN[i, j]
+            if v != 0.0:
+                for k in range(j, n):
+                    G[j, k] += v * AN[i, k]
+    for j in range(n):
+        for k in range(j + 1, n):
+            G[k, j] = G[j, k]
         G[j, j] += damping

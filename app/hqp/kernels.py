@@ -123,6 +123,12 @@ def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarr
         norms[a] = s
         tol[a] = pivot_tol * ref
     X = np.empty((min(m, n), n))
+    # Each basis vector's nonzero columns (a one-arm row's basis vector is zero in the
+    # other arms' columns): products with its exact zeros are skipped, and so is a
+    # projection whose coefficient is exactly zero (disjoint supports).  Neither
+    # changes a bit of the result: only terms that are exactly zero are left out.
+    X_nz = np.empty((min(m, n), n), np.int64)
+    X_cnt = np.zeros(min(m, n), np.int64)
     used = np.zeros(m, np.bool_)
     rank = 0
     while rank < min(m, n):
@@ -137,39 +143,60 @@ def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarr
         for _ in range(2):
             for b in range(rank):
                 c = 0.0
-                for j in range(n):
+                for t in range(X_cnt[b]):
+                    j = X_nz[b, t]
                     c += X[b, j] * R[best, j]
-                for j in range(n):
-                    R[best, j] -= c * X[b, j]
+                if c != 0.0:
+                    for t in range(X_cnt[b]):
+                        j = X_nz[b, t]
+                        R[best, j] -= c * X[b, j]
         s = 0.0
         for j in range(n):
             s += R[best, j] * R[best, j]
         if not s > tol[best]:
             continue
         inv = 1.0 / math.sqrt(s)
+        cnt = 0
         for j in range(n):
-            X[rank, j] = R[best, j] * inv
+            x = R[best, j] * inv
+            X[rank, j] = x
+            if x != 0.0:
+                X_nz[rank, cnt] = j
+                cnt += 1
+        X_cnt[rank] = cnt
         # Remove the new direction from the remaining rows; update their norms.
         for a in range(m):
             if used[a]:
                 continue
             c = 0.0
-            for j in range(n):
+            for t in range(cnt):
+                j = X_nz[rank, t]
                 c += X[rank, j] * R[a, j]
+            if c == 0.0:
+                continue
+            for t in range(cnt):
+                j = X_nz[rank, t]
+                R[a, j] -= c * X[rank, j]
             s = 0.0
             for j in range(n):
-                R[a, j] -= c * X[rank, j]
                 s += R[a, j] * R[a, j]
             norms[a] = s
         rank += 1
+    # N -= X^T X: the upper triangle of X^T X summed basis vector by basis vector (the
+    # same terms in the same order per entry), skipping their exact zeros (a one-arm
+    # level's basis has the other arms' columns zero).
+    S = np.zeros((n, n))
+    for b in range(rank):
+        for i in range(n):
+            xi = X[b, i]
+            if xi != 0.0:
+                for k in range(i, n):
+                    S[i, k] += xi * X[b, k]
     for i in range(n):
-        for k in range(i, n):
-            s = 0.0
-            for b in range(rank):
-                s += X[b, i] * X[b, k]
-            N[i, k] -= s
-            if k != i:
-                N[k, i] -= s
+        N[i, i] -= S[i, i]
+        for k in range(i + 1, n):
+            N[i, k] -= S[i, k]
+            N[k, i] -= S[i, k]
     return rank
 
 

@@ -60,6 +60,73 @@ def test_project_out_leaves_an_orthogonal_projector(m: int, rank: int) -> None:
     assert round(float(np.trace(N))) == n - 3 - found
 
 
+def _block_rows(rng: np.random.Generator, widths: list[int], rows_per_arm: int,
+                coupled: int) -> np.ndarray:
+    """Rows of one-arm tasks (zero outside their arm's columns) and ``coupled`` rows
+    over two arms (a tool-tool pair), as the cascade's levels have them."""
+    n = sum(widths)
+    starts = np.concatenate([[0], np.cumsum(widths)])
+    out = []
+    for a, w in enumerate(widths):
+        for _ in range(rows_per_arm):
+            row = np.zeros(n)
+            row[starts[a]:starts[a] + w] = rng.normal(size=w)
+            out.append(row)
+    for _ in range(coupled if len(widths) > 1 else 0):
+        a, b = rng.choice(len(widths), 2, replace=False)
+        row = np.zeros(n)
+        row[starts[a]:starts[a + 1]] = rng.normal(size=widths[a])
+        row[starts[b]:starts[b + 1]] = rng.normal(size=widths[b])
+        out.append(row)
+    return np.array(out).reshape(-1, n)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), widths=st.lists(st.integers(6, 9), min_size=1,
+                                                        max_size=3),
+       rows_per_arm=st.integers(1, 6), coupled=st.integers(0, 2))
+def test_the_kernels_skip_exact_zeros_of_one_arm_rows_and_match_numpy(
+        seed: int, widths: list[int], rows_per_arm: int, coupled: int) -> None:
+    """Rows that are zero outside one arm's columns (the kernels skip those exact
+    zeros): the weighted rows, the normal equations, the Cholesky solve and the
+    projector match dense numpy, and the projector's blocks stay uncoupled unless a
+    coupled row was projected out."""
+    rng = np.random.default_rng(seed)
+    n = sum(widths)
+    N = np.eye(n)
+    hi = _block_rows(rng, widths, 2, 0)  # a higher level: N block diagonal after it
+    kernels.project_out(N, hi, hi, np.arange(hi.shape[0]), 1e-10)
+    A = _block_rows(rng, widths, rows_per_arm, coupled)
+    m = A.shape[0]
+    active = np.ones(m, np.bool_)
+    active[rng.random(m) < 0.2] = False
+    A[~active] = 0.0
+    AN = np.empty((m, n))
+    dense.weighted_rows(A, N, False, 0, m, active, AN)
+    np.testing.assert_allclose(AN, A @ N, atol=1e-13)
+    r = rng.normal(size=m)
+    dq = 0.1 * rng.normal(size=n)
+    G, rhs = np.empty((n, n)), np.empty(n)
+    dense.normal_equations(A, r, 0, m, active, AN, dq, 1e-6, G, rhs)
+    ref_G = AN.T @ AN + 1e-6 * np.eye(n)
+    np.testing.assert_allclose(G, ref_G, atol=1e-12)
+    np.testing.assert_allclose(rhs, AN.T @ (r - A @ dq), atol=1e-12)
+    z = np.empty(n)
+    assert dense.cholesky_solve(G.copy(), rhs, z)
+    np.testing.assert_allclose(ref_G @ z, rhs, atol=1e-8 * (1.0 + np.abs(z).max()))
+    rows = np.flatnonzero(active)
+    found = kernels.project_out(N, AN, A, rows, 1e-10)
+    assert found == np.linalg.matrix_rank(np.vstack([hi, A[rows]])) - hi.shape[0]
+    assert np.allclose(N, N.T, atol=1e-12) and np.allclose(N @ N, N, atol=1e-10)
+    assert np.allclose(A[rows] @ N, 0.0, atol=1e-9)
+    if coupled == 0 or len(widths) == 1:
+        starts = np.concatenate([[0], np.cumsum(widths)])
+        for a in range(len(widths)):
+            for b in range(len(widths)):
+                if a != b:
+                    assert not N[starts[a]:starts[a + 1], starts[b]:starts[b + 1]].any()
+
+
 @pytest.mark.parametrize("scale", [1.0, 1e-3, 1e-6])
 def test_project_out_takes_a_weak_independent_row(scale: float) -> None:
     """Independence is judged per row, not against the level's largest row: a row
