@@ -10,7 +10,7 @@ slack of the level's own inequalities)::
 
 then ``dq* <- dq* + N z`` and ``N <- N - V V^T`` where the columns of ``V`` are an
 orthonormal basis of the row space of ``W^1/2 J N`` (pivoted Gram-Schmidt,
-:func:`app.hqp.kernels.project_out`): lower levels
+:func:`app.hqp.projector.project_out`): lower levels
 move only where this level's task rows do not, so they can never change a
 higher level's task velocity.  ``N`` is an orthogonal projector throughout.
 
@@ -122,7 +122,7 @@ class HierarchicalQP:
         # the damper] so the solver tolerance cannot make them infeasible below.
         self.keep_tol = 1e-7
         # Squared residual row norms below this times the row's own squared norm count
-        # as dependent in the projector (kernels.project_out).
+        # as dependent in the projector (app.hqp.projector.project_out).
         self.pivot_tol = 1e-10
         self.specs = list(specs)
         self._chain = LevelQpChain(n, self.specs, backend, eps_abs, max_iter, max_iter_in)

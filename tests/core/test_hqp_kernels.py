@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.hqp import HierarchicalQP, LevelSpec, dense, kernels
+from app.hqp import HierarchicalQP, LevelSpec, dense, kernels, projector
 
 
 def _spd(rng: np.random.Generator, n: int, damping: float) -> np.ndarray:
@@ -49,10 +49,10 @@ def test_project_out_leaves_an_orthogonal_projector(m: int, rank: int) -> None:
     # Start from a non-trivial projector: remove 3 random directions.
     N = np.eye(n)
     rows3 = rng.normal(size=(3, n))
-    kernels.project_out(N, rows3, rows3, np.arange(3), 1e-10)
+    projector.project_out(N, rows3, rows3, np.arange(3), 1e-10)
     A = _rank_deficient_rows(rng, m, n, rank) if rank else np.zeros((m, n))
     AN = A @ N
-    found = kernels.project_out(N, AN, A, np.arange(m), 1e-10)
+    found = projector.project_out(N, AN, A, np.arange(m), 1e-10)
     assert found == min(rank, n - 3)
     assert np.allclose(N, N.T, atol=1e-12)
     assert np.allclose(N @ N, N, atol=1e-10)
@@ -95,7 +95,7 @@ def test_the_kernels_skip_exact_zeros_of_one_arm_rows_and_match_numpy(
     n = sum(widths)
     N = np.eye(n)
     hi = _block_rows(rng, widths, 2, 0)  # a higher level: N block diagonal after it
-    kernels.project_out(N, hi, hi, np.arange(hi.shape[0]), 1e-10)
+    projector.project_out(N, hi, hi, np.arange(hi.shape[0]), 1e-10)
     A = _block_rows(rng, widths, rows_per_arm, coupled)
     m = A.shape[0]
     active = np.ones(m, np.bool_)
@@ -115,7 +115,7 @@ def test_the_kernels_skip_exact_zeros_of_one_arm_rows_and_match_numpy(
     assert dense.cholesky_solve(G.copy(), rhs, z)
     np.testing.assert_allclose(ref_G @ z, rhs, atol=1e-8 * (1.0 + np.abs(z).max()))
     rows = np.flatnonzero(active)
-    found = kernels.project_out(N, AN, A, rows, 1e-10)
+    found = projector.project_out(N, AN, A, rows, 1e-10)
     assert found == np.linalg.matrix_rank(np.vstack([hi, A[rows]])) - hi.shape[0]
     assert np.allclose(N, N.T, atol=1e-12) and np.allclose(N @ N, N, atol=1e-10)
     assert np.allclose(A[rows] @ N, 0.0, atol=1e-9)
@@ -137,7 +137,7 @@ def test_project_out_takes_a_weak_independent_row(scale: float) -> None:
     weak = strong + 1e-3 * rng.normal(size=18)  # 1e-3 relative: independent
     A = np.vstack([strong, scale * weak])
     N = np.eye(18)
-    assert kernels.project_out(N, A, A, np.arange(2), 1e-10) == 2
+    assert projector.project_out(N, A, A, np.arange(2), 1e-10) == 2
     assert np.abs(A @ N).max() <= 1e-12
 
 
@@ -147,17 +147,17 @@ def test_project_out_drops_what_a_higher_level_took() -> None:
     rng = np.random.default_rng(8)
     row = rng.normal(size=18)
     N = np.eye(18)
-    kernels.project_out(N, row[None, :], row[None, :], np.arange(1), 1e-10)
+    projector.project_out(N, row[None, :], row[None, :], np.arange(1), 1e-10)
     for scale in (1.0, 1e-4):
         A = scale * (row + 1e-9 * rng.normal(size=18))[None, :]
-        assert kernels.project_out(N.copy(), A @ N, A, np.arange(1), 1e-10) == 0
+        assert projector.project_out(N.copy(), A @ N, A, np.arange(1), 1e-10) == 0
 
 
 def test_project_out_only_uses_the_listed_rows() -> None:
     rng = np.random.default_rng(3)
     AN = rng.normal(size=(5, 18))
     N = np.eye(18)
-    kernels.project_out(N, AN, AN, np.array([0, 2]), 1e-10)
+    projector.project_out(N, AN, AN, np.array([0, 2]), 1e-10)
     assert np.allclose(AN[[0, 2]] @ N, 0.0, atol=1e-12)
     assert np.abs(AN[[1, 3, 4]] @ N).max() > 0.1
 
