@@ -47,7 +47,6 @@ names the level.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -302,12 +301,8 @@ class HqpController:
         levels: Sequence[LevelReport] = []
         try:
             result = self.hqp.solve(lower, upper, problems, self.hierarchy.stacked)
-            dq_all = result.dq
+            dq_all = result.dq  # in the box and finite (the cascade raises otherwise)
             levels = result.levels
-            # The cascade clips dq into the box (|dq| <= v_max): its sum overflows
-            # only if an entry is not finite.
-            if not math.isfinite(float(dq_all.sum())):
-                raise SolverError("cascade", "non-finite joint velocity")
             if result.failure:
                 ok, message = False, result.failure
         except SolverError as exc:

@@ -31,6 +31,8 @@ way with ``in_off``; ``u`` holds the kept bounds of levels already solved.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -233,7 +235,7 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
                   upper: np.ndarray, dq: np.ndarray, N: np.ndarray, skip_trivial: bool,
                   unconstrained_first: bool, keep_tol: float, feas_tol: float,
                   pivot_tol: float, inactive: float, status: np.ndarray,
-                  scaled: np.ndarray) -> tuple[int, bool]:
+                  scaled: np.ndarray) -> tuple[int, bool, bool]:
     """The start of a cascade in one call: with ``pack``, the stacked rows ``J``,
     ``target``, ``weight`` (:func:`pack_objective`) and ``C_rows``, ``d_rows`` into the
     solver's arrays; ``dq`` at the point of the box nearest to zero (zero inside the
@@ -241,7 +243,8 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
     every level, also when a joint outside its position limit makes the box exclude
     zero); ``N`` the identity; then :func:`run_levels` from level 0.  When no level
     needs a QP, ``dq`` is clipped into the box (solver tolerances may leave it a
-    hair outside).  Returns what :func:`run_levels` returns."""
+    hair outside).  Returns what :func:`run_levels` returns and whether ``dq`` is
+    finite (only checked when no level needs a QP; True otherwise)."""
     if pack:
         if A.shape[0]:
             pack_objective(J, target, weight, A, r, active_row, 0)
@@ -259,10 +262,14 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
                                 lower, upper, dq, N, True, skip_trivial,
                                 unconstrained_first, keep_tol, feas_tol, pivot_tol,
                                 inactive, status, scaled)
+    finite = True
     if stop >= obj_off.shape[0] - 1:
         for j in range(n):
-            dq[j] = clip(dq[j], lower[j], upper[j])
-    return stop, identity
+            v = clip(dq[j], lower[j], upper[j])
+            dq[j] = v
+            if not math.isfinite(v):
+                finite = False
+    return stop, identity, finite
 
 
 def warm_up(n: int) -> None:

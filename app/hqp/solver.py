@@ -143,6 +143,8 @@ class HierarchicalQP:
         self._status = np.zeros(len(self.specs), dtype=np.int64)
         self._N = np.eye(n)
         self._names = tuple(spec.name for spec in self.specs)
+        self._stacked_checked: StackedRows | None = None
+        """The last stacked rows whose shapes were checked (:meth:`_check_stacked`)."""
         self._empty1 = np.zeros(0)
         self._empty2 = np.zeros((0, n))
         """Placeholders of the stacked rows when the problems are packed level by level."""
@@ -210,7 +212,8 @@ class HierarchicalQP:
                 by level (~30 us a cycle in the live scene).
 
         Raises:
-            SolverError: a level did not converge or returned non-finite values.
+            SolverError: a level did not converge or returned non-finite values, or the
+                joint velocity is not finite.
             ValueError: a level's rows do not have the sizes of its spec.
         """
         # The budget is CPU time (a cycle preempted under load is not cut short) from
@@ -219,7 +222,11 @@ class HierarchicalQP:
         # call, 2-7 us here, ``perf_counter`` is not.  The garbage collector's pauses
         # in this thread are left out of both.
         if stacked is not None:
-            self._check_stacked(problems, stacked)
+            if stacked is not self._stacked_checked:  # frozen: its arrays stay its own
+                self._check_stacked(problems, stacked)
+                self._stacked_checked = stacked
+            elif len(problems) != len(self.specs):
+                self._check_level_count(problems)
             J, target, weight, C_rows, d_rows = (stacked.J, stacked.target, stacked.weight,
                                                  stacked.C, stacked.d)
         else:
@@ -234,13 +241,15 @@ class HierarchicalQP:
         n_levels = len(self.specs)
         reports = LevelReports(self._names, status)
         t0 = time.perf_counter()
-        stop, identity = kernels.start_cascade(
+        stop, identity, finite = kernels.start_cascade(
             stacked is not None, J, target, weight, C_rows, d_rows, self._A, self._r,
             self._active, self._obj_off, self._C, self._d, self._in_off, self._u,
             self._damping, lower, upper, dq, N, self.skip_trivial, self.unconstrained_first,
             self.keep_tol, _FEAS_TOL, self.pivot_tol, INACTIVE_BOUND, status, self._scaled)
         reports.add_run(0, stop, time.perf_counter() - t0)
         if stop >= n_levels:
+            if not finite:
+                raise SolverError("cascade", _NON_FINITE)
             return HqpResult(dq, reports.done())
         c_start, w_start = time.thread_time(), time.perf_counter()
         gc_start = COLLECTOR.total_s
@@ -256,7 +265,7 @@ class HierarchicalQP:
                 if stop < self.hard_levels:
                     raise
                 reports.add(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
-                np.clip(dq, lower, upper, out=dq)
+                _clip_finite(dq, lower, upper)
                 return HqpResult(dq, reports.done(), f"{exc}; kept the levels above it")
             code, alpha, projected = kernels.finish_level(
                 stop, z, N, AN, dq, lower, upper, self._C, self._d, self._u, self._in_off,
@@ -273,7 +282,7 @@ class HierarchicalQP:
                 reports.add(report)
                 if stop < self.hard_levels:
                     raise SolverError(self.specs[stop].name, why)
-                np.clip(dq, lower, upper, out=dq)
+                _clip_finite(dq, lower, upper)
                 return HqpResult(dq, reports.done(), f"{self.specs[stop].name}: {why}; kept "
                                                      f"the levels above it")
             if alpha < 1.0:
@@ -297,7 +306,7 @@ class HierarchicalQP:
             if stop >= n_levels:
                 break
         # Solver tolerances may leave dq a hair outside the box: never let it through.
-        np.clip(dq, lower, upper, out=dq)
+        _clip_finite(dq, lower, upper)
         return HqpResult(dq, reports.done())
 
     def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
@@ -332,6 +341,14 @@ class HierarchicalQP:
         return self._chain.solve(p, H, g, C, lo, up)
 
 
+def _clip_finite(dq: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+    """Clip ``dq`` into the box; a non-finite entry (which the clip keeps) raises."""
+    np.clip(dq, lower, upper, out=dq)
+    if not np.isfinite(dq).all():
+        raise SolverError("cascade", _NON_FINITE)
+
+
+_NON_FINITE = "non-finite joint velocity"
 _LEAVES_BOX = "its solution leaves the joint-velocity box"
 _STEP_WHY = {dense.STEP_OK: "", dense.STEP_LEAVES_BOX: _LEAVES_BOX,
              dense.STEP_BREAKS_KEPT_ROW: "its solution breaks a higher level's inequality",

@@ -625,3 +625,28 @@ def test_stacked_rows_of_the_wrong_shape_are_refused() -> None:
     bad = StackedRows(np.ones((3, n)), np.zeros(3), np.ones(3), np.zeros((0, n)), np.zeros(0))
     with pytest.raises(ValueError, match="stacked rows"):
         hqp.solve(-np.ones(n), np.ones(n), prob, bad)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+@pytest.mark.parametrize("with_objective", [False, True])
+def test_a_non_finite_joint_velocity_never_leaves_the_cascade(bad: float,
+                                                              with_objective: bool) -> None:
+    """A NaN or infinite joint-velocity bound (a NaN joint position gives one): the
+    cascade raises instead of returning the non-finite velocity, whether or not a
+    level needed a QP (the controller then holds the arms still)."""
+    from app.errors import SolverError
+    from app.hqp import LevelProblem
+    from app.tasks.base import TaskRows
+
+    n = 4
+    rows = np.eye(n)[:2] if with_objective else np.zeros((0, n))
+    problems = [LevelProblem(TaskRows(rows, np.full(rows.shape[0], 0.1),
+                                      np.ones(rows.shape[0])))]
+    lower, upper = -np.ones(n), np.ones(n)
+    lower[1] = upper[1] = bad
+    hqp = HierarchicalQP(n, [LevelSpec("only", rows.shape[0], damping=1e-6)],
+                         hard_levels=0)
+    with pytest.raises(SolverError):
+        hqp.solve(lower, upper, problems)
+    lower[1], upper[1] = -1.0, 1.0
+    assert np.isfinite(hqp.solve(lower, upper, problems).dq).all()
