@@ -13,6 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.control.settings import TargetSample
+from app.geometry.paths import circle_sample
 from app.scenario.spec import CircleTarget, ObstacleSpec, Target, Vec3
 
 
@@ -78,17 +79,11 @@ class Trajectory:
         spec = self.spec
         if not isinstance(spec, CircleTarget):
             return TargetSample(self._fixed.copy(), np.zeros(6))
-        w = 2.0 * math.pi / spec.period_s
-        th = spec.phase_rad + spec.direction * w * t_s
-        r = spec.radius_m
-        p = self._centre + r * (math.cos(th) * self._u + math.sin(th) * self._v)
-        v_world = r * spec.direction * w * (-math.sin(th) * self._u + math.cos(th) * self._v)
-        a = spec.orientation_amplitude_rad
-        angle = a * math.sin(w * t_s)
-        R = self._R0 @ pin.exp3(self._axis * angle)
-        omega_body = self._axis * (a * w * math.cos(w * t_s))  # body frame of R
-        v_body = R.T @ v_world
-        return TargetSample(pin.SE3(R, p), np.concatenate([v_body, omega_body]))
+        R, p, twist = circle_sample(float(t_s), spec.phase_rad, float(spec.direction),
+                                    2.0 * math.pi / spec.period_s, spec.radius_m,
+                                    spec.orientation_amplitude_rad, self._centre, self._u,
+                                    self._v, self._R0, self._axis)
+        return TargetSample(pin.SE3(R, p), twist)
 
 
 class ObstacleMotion:
