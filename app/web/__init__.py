@@ -20,7 +20,10 @@ It wires the UI to the control loop of :mod:`app.runtime`; modules, one job each
 - :mod:`app.web.session_controls` record and replay from the panel;
 - :mod:`app.web.access`         who may move the robot (one operator per tool, the code);
 - :mod:`app.web.origins`        which pages may open the websocket;
-- :mod:`app.web.stop_signals`   SIGINT / SIGTERM that always stop the server.
+- :mod:`app.web.stop_signals`   SIGINT / SIGTERM that always stop the server;
+- :mod:`app.web.buffer_events`  viser's outgoing message buffers, woken from any thread;
+- :mod:`app.web.allocator`      the server's C allocator: large freed blocks unmapped;
+- :mod:`app.web.priority`       the server's threads at a raised priority.
 """
 
 from __future__ import annotations

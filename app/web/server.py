@@ -8,9 +8,13 @@ Jobs, one each:
   ``control="thread"`` keeps it in this process;
 - the **scene publisher** (:class:`~app.web.publisher.ScenePublisher`) draws its
   snapshots at ~30 Hz;
-- viser's **event loop** thread serves HTTP and websockets and runs the gizmo
-  and widget callbacks, which only store the newest input in the
+- viser's **event loop** thread serves HTTP and websockets; its worker threads run
+  the gizmo and widget callbacks, which only store the newest input in the
   :class:`~app.runtime.inputs.InputSlot`.
+
+Messages to the pages are queued from all of these threads, made safe by
+:mod:`app.web.buffer_events`; large freed blocks go back to the system
+(:mod:`app.web.allocator`); the threads run at a raised priority (:mod:`app.web.priority`).
 
 GIL: as a thread, the control loop shares the interpreter with viser's event
 loop and the publisher, and waits for the GIL whenever it wakes while one of
@@ -39,12 +43,14 @@ from app.runtime import first_start
 from app.runtime.control_loop import ControlLoop, ControlSource, load_scene
 from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
-from app.web import meshes
+from app.web import allocator, meshes
 from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
+from app.web.buffer_events import BufferGuard, guard_buffers
 from app.web.declutter import PageDeclutter
 from app.web.origins import OriginPolicy, origin_checked_serve
 from app.web.panel import Panel
 from app.web.pip import ScopePicture
+from app.web.priority import RaisedPriority, raised_priority
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
 from app.web.serving import serve_until_stopped, stop_bounded
@@ -133,6 +139,10 @@ class LiveApp:
         self.camera: CameraDirector | None = None
         self.declutter: PageDeclutter | None = None
         self.pip: ScopePicture | None = None
+        self.buffers: BufferGuard | None = None
+        """viser's message buffers, safe to push to from any thread
+        (:mod:`app.web.buffer_events`)."""
+        self.priority = ""  # what the server's threads run at (app.web.priority)
 
     # ----------------------------------------------------------- lifecycle
     def start(self) -> LiveApp:
@@ -142,11 +152,18 @@ class LiveApp:
         nothing), so a page opened during the seconds the rest takes gets an answer
         (a "starting" notice, then the scene) rather than a refused connection.  The
         control process is launched then too and builds its own copy of the scene
-        while this process loads the link meshes.
+        while this process loads the link meshes.  The threads started here run at
+        a raised priority (:mod:`app.web.priority`).
 
         Raises:
             HqpError: a bad scenario file or override, or an unreadable mesh.
         """
+        allocator.return_large_blocks()
+        with raised_priority() as raised:
+            self.priority = raised.state
+            return self._start(raised)
+
+    def _start(self, raised: RaisedPriority) -> LiveApp:
         cold = first_start.cache_is_cold()
         if not cold:
             scene = load_scene(self.scenario_path, self.overrides)  # a bad file binds nothing
@@ -155,6 +172,7 @@ class LiveApp:
             server = viser.ViserServer(host=self.host, port=self.requested_port,
                                        label="HQP teleoperation", verbose=self.verbose)
         self.server = server
+        self.buffers = guard_buffers(server)
         self.origins.port = int(server.get_port())
         try:
             starting = server.gui.add_markdown(STARTING_NOTICE)
@@ -168,7 +186,8 @@ class LiveApp:
             if self.control == "process":
                 process = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
                 self.loop = process
-                process.launch()
+                with raised.ordinary():
+                    process.launch()
                 self.checkpoint()
             meshes.check_meshes_available(scene.arms)
             self.checkpoint()
@@ -190,7 +209,6 @@ class LiveApp:
                 (self.view.labels, self.camera.labels))
             self.view.on_visibility.append(declutter.invalidate)
             self.camera.on_visibility.append(declutter.invalidate)
-            self.view.on_frame.append(lambda _snap: declutter.update())
             pip = self.pip = ScopePicture(server, self.camera.scene_and_snapshot)
             self.panel = Panel(server, self.slot, scenario_files(self.scenario_path),
                                self.view.set_capsules_visible, self.scenario_path, self.roles,
@@ -217,7 +235,8 @@ class LiveApp:
             self.panel.configure(snap)
             self.checkpoint()
             self.publisher = ScenePublisher(server, loop, self.view, self.panel,
-                                            self.slot, self.publish_hz)
+                                            self.slot, self.publish_hz,
+                                            per_page=[declutter.update])
             self.sessions = SessionControls(server, self.slot, self.publisher, loop,
                                             (self.record_dir or Path("sessions")).resolve(),
                                             self.roles)

@@ -1,5 +1,7 @@
 """Ten clients connected at once, two of them dragging: the loop keeps cycling and
-every client sees both tools move.
+every client sees both tools move.  Pages that reload in a loop beside watchers and
+draggers: every reload receives the scene, every drag lands, and viser's buffers hold
+one message per node property however many frames go by.
 
 The control rate is measured and printed (with one idle client, then with ten
 clients and two dragging, in the same run) but not asserted: the timeouts here
@@ -18,7 +20,7 @@ import pytest
 from app.devtools.wire_client import WireClient
 from app.runtime.invariants import RCM_LIMIT_M
 from app.web import LiveApp
-from tests.support import connect_client, running_app
+from tests.support import connect_client, poll, running_app
 
 BAIL_OUT_S = 60.0
 N_CLIENTS = 10
@@ -106,6 +108,66 @@ def test_ten_clients_two_dragging(app: LiveApp) -> None:
               f"(target {loop.snapshot.stats.target_hz:.0f} Hz); publisher "
               f"{publisher.stats().rate_hz:.0f} Hz")
         assert clients_seen == N_CLIENTS
+    finally:
+        for c in clients:
+            c.close()
+
+
+RELOADERS = 3
+RELOADS_EACH = 3
+WATCHERS = 4
+
+
+def test_reloading_pages_get_the_scene_while_others_drag(app: LiveApp) -> None:
+    assert app.loop is not None and app.publisher is not None and app.buffers is not None
+    loop, publisher, buffers = app.loop, app.publisher, app.buffers
+    clients = [connect(app) for _ in range(2 + WATCHERS)]
+    reloaded: list[int] = []
+    failures: list[str] = []
+    try:
+        goals: dict[int, np.ndarray] = {}
+        drags = []
+        for k, (arm, offset) in enumerate((("left", (0.005, -0.004, 0.003)),
+                                           ("right", (-0.005, 0.004, -0.003)))):
+            name = f"/{arm}/target"
+            goals[k] = clients[k].world_pose(name).translation + np.array(offset)
+            drags.append(threading.Thread(target=paced_drag, args=(
+                clients[k], name, goals[k], clients[k].orientations[name])))
+
+        def reload_loop() -> None:
+            for _ in range(RELOADS_EACH):
+                try:
+                    page = connect(app)
+                except AssertionError as exc:
+                    failures.append(str(exc))
+                    continue
+                reloaded.append(len(page.non_finite))
+                page.close()
+
+        reloaders = [threading.Thread(target=reload_loop) for _ in range(RELOADERS)]
+        for t in drags + reloaders:
+            t.start()
+        for t in drags + reloaders:
+            t.join(4 * BAIL_OUT_S)
+        assert failures == [] and reloaded == [0] * (RELOADERS * RELOADS_EACH)
+        # Every drag of a free tool lands: the loop's target is the drag's last pose.
+        for k, goal in goals.items():
+            assert poll(lambda k=k, goal=goal: bool(np.linalg.norm(
+                loop.snapshot.arms[k].T_world_target.translation - goal) < 1e-6),
+                BAIL_OUT_S), f"the drag of arm {k} did not land"
+        # However many frames go by, the broadcast buffer keeps one message per node
+        # property, and the pages' own buffers are drained.
+        before = buffers.queued()
+        frames = publisher.frames
+        assert poll(lambda: publisher.frames >= frames + 60, BAIL_OUT_S)
+        after = buffers.queued()
+        assert after[0] <= before[0] + 5, (before, after)
+        assert poll(lambda: buffers.queued()[1] <= 10 * len(clients), BAIL_OUT_S), \
+            buffers.queued()
+        for c in clients:
+            assert c.non_finite == [] and not c.closed
+        assert publisher.errors == 0 and loop.running
+        assert loop.snapshot.stats.invariants.ok
     finally:
         for c in clients:
             c.close()
