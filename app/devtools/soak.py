@@ -79,6 +79,7 @@ from app.devtools.soak_users import (
     drag_timing,
 )
 from app.devtools.wire_client import WireClient
+from app.web.allocator import heap_kb
 from app.web.server import LiveApp
 
 BASELINE_FRACTION = 0.1
@@ -129,6 +130,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
     t_start = time.monotonic()
     load_start = os.getloadavg()[0]
     app.start()
+    report.server_priority = app.priority
     try:
         loop = app.loop
         assert loop is not None
@@ -154,6 +156,10 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
                                  stats.slowest_step, cpu_steal()))
             report.memory_trace.append((round(now, 3), rss_kb(os.getpid()),
                                         rss_kb(report.control_pid), rss_kb(report.clients_pid)))
+            queued = app.buffers.queued() if app.buffers is not None else (-1, -1, -1)
+            heap = heap_kb() or {}
+            report.server_trace.append((round(now, 3), *queued, heap.get("arenas", -1),
+                                        heap.get("free", -1), heap.get("mapped", -1)))
             inv = stats.invariants
             return inv.wall_s, inv.cycles
 
@@ -257,6 +263,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.reloads = users.reloads
         report.problems += users.errors
         report.free_drags, report.free_drags_landed = lands.started, lands.landed
+        report.free_drags_contested = lands.contested
+        report.land_latency_max_s = lands.latency_max_s if lands.landed else math.nan
         if lands.missed:
             report.problems.append(f"{lands.started - lands.landed} drag(s) of a free tool did "
                                    f"not land; first: {lands.missed[0]}")
@@ -275,6 +283,10 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             report.problems.append(f"{report.client_disconnects} client(s) were disconnected")
         assert app.publisher is not None
         report.publisher_errors = app.publisher.errors
+        pub = app.publisher.stats()
+        report.publisher = {"rate_hz": pub.rate_hz, "frame_ms": pub.frame_ms,
+                            "atomic_share": app.publisher.atomic_share(),
+                            "rests": float(app.publisher.rests)}
         if report.publisher_errors:
             report.problems.append(f"the scene publisher failed {report.publisher_errors} time(s)")
         if report.invariants.cycles == 0:

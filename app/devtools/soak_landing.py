@@ -1,15 +1,27 @@
 """Whether the drags of a free tool land: the server's side of the soak's check.
 
-A target drag counts as a drag of a free tool when no other simulated user is
-dragging that tool and the app's operator rules hold it for nobody, or for the
+Every target drag of a simulated user is told here when it starts (:meth:`LandCheck.claim`)
+and when it ends (:meth:`LandCheck.release`).  A drag counts as a drag of a free tool
+when, at its start, the app's operator rules hold that tool for nobody or for the
 dragging connection itself; it lands when the control loop's target of that arm
 reaches the drag's last pose (:data:`LAND_TOL_M`) within :data:`LAND_WITHIN_S`.
+
+Two users may grab the same free tool at once.  The app gives it to the one whose
+first message it receives first (one operator per tool, :mod:`app.web.access`) and
+refuses the other's updates; which one that is depends on the order in which their
+messages cross the sockets, not on the order in which they started.  So a drag that
+overlaps another user's drag of the same tool (or starts within :data:`LAND_WITHIN_S`
+of its end, its messages may still be on their way) is *contested*: when the tool is
+then held by one of those other users, the drag lost the tool by the rules and is
+counted apart (:attr:`LandCheck.contested`); the winner's drag is checked like any
+other.  A contested drag whose tool is held by nobody else must land too.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,48 +32,82 @@ LAND_WITHIN_S = 2.0
 this long after its end [s]."""
 LAND_TOL_M = 1e-6
 """... to this distance [m]."""
+HISTORY_S = 30.0
+"""Ended drags are kept this long for the contest check [s]."""
+
+
+@dataclass
+class _Drag:
+    key: int
+    client_id: int | None
+    start_s: float
+    end_s: float | None = None
+    free: bool = False
+    """The tool was free (or this connection's own) when it started."""
 
 
 class LandCheck:
-    """Which simulated user drags which tool, and whether a free tool's drag lands.
+    """Which simulated user drags which tool, and whether a free tool's drag lands
+    (see the module docstring).  A drag whose last pose the app rejects (beyond its
+    target range) is not counted.
 
-    A target drag counts as a drag of a free tool when no other simulated user is
-    dragging that tool and the app's operator rules hold it for nobody, or for this
-    user's own connection; it lands when the control loop's target of that arm is
-    within :data:`LAND_TOL_M` of the drag's last pose within :data:`LAND_WITHIN_S`.
-    A drag whose last pose the app rejects (beyond its target range) is not counted.
+    Attributes:
+        started: drags of a free tool checked (uncontested, or contested and not lost).
+        landed: ... of which the loop's target reached the drag's last pose in time.
+        contested: drags of a free tool that another user's drag of the same tool took
+            by the operator rules (not in ``started``).
+        latency_max_s: the longest time from a drag's end to its landing [s].
+        missed: the first few drags that did not land, described.
     """
 
     def __init__(self, app: LiveApp) -> None:
         self.app = app
         self._lock = threading.Lock()
-        self._dragging: dict[int, int] = {}
-        """The dragger (its key) dragging each arm's target now."""
+        self._drags: dict[int, list[_Drag]] = {}
+        """Per arm, the drags of its target: those going on and those ended lately."""
         self.started = 0
         self.landed = 0
+        self.contested = 0
+        self.latency_max_s = 0.0
         self.missed: list[str] = []
 
     def claim(self, arm: int, key: int, client_id: int | None) -> bool:
-        """Whether dragger ``key`` (the server's client ``client_id``) may count its drag
-        of ``arm``'s target (and now does)."""
+        """Dragger ``key`` (the server's client ``client_id``) starts a drag of ``arm``'s
+        target; whether it is a drag of a free tool (the drag is noted either way)."""
         holders = self.app.roles.holders()
+        now = time.monotonic()
         with self._lock:
-            if arm in self._dragging or not 0 <= arm < len(holders):
+            if not 0 <= arm < len(holders):
                 return False
             holder = holders[arm]
-            if holder is not None and holder != client_id:
-                return False
-            self._dragging[arm] = key
-            return True
+            drags = self._drags.setdefault(arm, [])
+            drags[:] = [d for d in drags if d.key != key
+                        and (d.end_s is None or now - d.end_s < HISTORY_S)]
+            drag = _Drag(key, client_id, now, free=holder is None or holder == client_id)
+            drags.append(drag)
+            return drag.free
 
     def release(self, arm: int, key: int, last_m: np.ndarray | None) -> None:
-        """The drag ended at ``last_m`` [m]: check that it landed."""
-        try:
-            if last_m is not None and self._accepted(arm, last_m):
-                self._count(arm, last_m)
-        finally:
+        """Dragger ``key``'s drag of ``arm`` ended at ``last_m`` [m] (``None``: nothing
+        was sent); a drag of a free tool is checked to land."""
+        now = time.monotonic()
+        with self._lock:
+            mine = next((d for d in self._drags.get(arm, ()) if d.key == key
+                         and d.end_s is None), None)
+            if mine is None:
+                return
+            mine.end_s = now
+            rivals = {d.client_id for d in self._drags[arm] if d is not mine
+                      and d.start_s <= now and (d.end_s is None
+                                                or d.end_s > mine.start_s - LAND_WITHIN_S)}
+        if not mine.free or last_m is None or not self._accepted(arm, last_m):
+            return
+        holder = self.app.roles.holders()[arm]
+        if rivals and holder is not None and holder != mine.client_id and holder in rivals:
             with self._lock:
-                self._dragging.pop(arm, None)
+                self.contested += 1  # another user took it first: the rules, not a loss
+            return
+        self._count(arm, last_m, now)
 
     def _accepted(self, arm: int, last_m: np.ndarray) -> bool:
         """Whether the app's own input check takes this position (the drags' poses are
@@ -77,20 +123,27 @@ class LandCheck:
             return False
         return True
 
-    def _count(self, arm: int, last_m: np.ndarray) -> None:
+    def _count(self, arm: int, last_m: np.ndarray, ended_s: float) -> None:
         loop = self.app.loop
         assert loop is not None
-        self.started += 1
-        deadline = time.monotonic() + LAND_WITHIN_S
+        with self._lock:
+            self.started += 1
+        deadline = ended_s + LAND_WITHIN_S
         while True:
             got = loop.snapshot.arms[arm].T_world_target.translation
+            now = time.monotonic()
             if float(np.linalg.norm(got - last_m)) <= LAND_TOL_M:
-                self.landed += 1
+                with self._lock:
+                    self.landed += 1
+                    self.latency_max_s = max(self.latency_max_s, now - ended_s)
                 return
-            if time.monotonic() >= deadline:
-                if len(self.missed) < 5:
-                    off_mm = 1e3 * float(np.linalg.norm(got - last_m))
-                    self.missed.append(f"arm {arm}: target {off_mm:.2f} mm from the drag's "
-                                       f"last pose after {LAND_WITHIN_S:.0f} s")
+            if now >= deadline:
+                with self._lock:
+                    if len(self.missed) < 5:
+                        off_mm = 1e3 * float(np.linalg.norm(got - last_m))
+                        self.missed.append(
+                            f"arm {arm}: target {off_mm:.2f} mm from the drag's last pose "
+                            f"after {LAND_WITHIN_S:.0f} s (held by client "
+                            f"{self.app.roles.holders()[arm]})")
                 return
             time.sleep(0.01)

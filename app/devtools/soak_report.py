@@ -1,83 +1,37 @@
-"""What a soak run does and what it measured: its configuration, its report and the
-measurements of processes and of the machine (memory, CPU time, the host's steal)."""
+"""What a soak run measured: its report (the configuration and the thresholds are in
+:mod:`app.devtools.soak_config`, re-exported here; the text of :meth:`SoakReport.lines`
+in :mod:`app.devtools.soak_text`)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
-from app.resources import builtin_scenario
+from app.devtools.soak_config import (
+    DEFAULT_CLIENTS,
+    DEFAULT_DRAGGERS,
+    DEFAULT_SCENARIO,
+    HIGH_STEAL,
+    MEMORY_JUDGED_S,
+    MEMORY_TOLERANCE,
+    MEMORY_TOLERANCE_MIN_KB,
+    SAMPLE_PERIOD_S,
+    SLOW_WINDOW_FRACTION,
+    WARMUP_FRACTION,
+    WARMUP_MAX_S,
+    SoakConfig,
+)
+from app.devtools.soak_text import report_lines
 from app.runtime.invariants import RCM_LIMIT_M, InvariantSummary
 
-DEFAULT_SCENARIO = builtin_scenario("teleop")
-DEFAULT_CLIENTS = 3
-DEFAULT_DRAGGERS = 2
-SAMPLE_PERIOD_S = 1.0
-"""Period of the rate and counter samples [s] (the rate windows)."""
-HIGH_STEAL = 0.1
-"""A rate window in which the host took at least this share of the machine's CPU time
-(``/proc/stat``'s steal column) is reported apart: the rate goal is for the others."""
-SLOW_WINDOW_FRACTION = 0.9
-"""A rate window below this fraction of the target rate is counted as slow (900 Hz
-of 1 kHz)."""
-WARMUP_FRACTION = 0.25
-WARMUP_MAX_S = 60.0
-"""The loaded phase's first this share, at most this long [s], is its warm-up: the
-server's memory grows while 30 clients connect, viser sends them the scene and the
-allocator's arenas fill; "flat" is judged from its end."""
-MEMORY_TOLERANCE = 0.05
-MEMORY_TOLERANCE_MIN_KB = 16 * 1024
-"""The server's memory is flat when it grows after the warm-up by at most this share
-of its after-warm-up figure, and at least this much is allowed [kB]."""
-MEMORY_JUDGED_S = 60.0
-"""A loaded phase at least this long [s] fails when the server's memory is not flat
-(a shorter one reports it only)."""
-
-
-@dataclass(frozen=True)
-class SoakConfig:
-    """What a soak run does.
-
-    Attributes:
-        duration_s: length of the run, both phases [s]; the loaded phase is counted
-            from when its clients are connected.
-        clients: websocket clients connected during the loaded phase.
-        draggers: how many of them drag (the others only watch).
-        seed: seed of the drag generators.
-        scenario: scenario file served.
-        overrides: ``--set`` overrides.
-        control: where the control loop runs (see :class:`~app.web.server.LiveApp`).
-        reloaders: how many of the clients that do not drag leave and reconnect in a
-            loop (a page reloaded over and over).
-        clients_process: the simulated clients run in a child process of their own
-            (:class:`~app.devtools.soak_fleet.ChildFleet`), so that the server's memory
-            and CPU figures are the server's alone; ``False``: on threads of the
-            server's process.
-    """
-
-    duration_s: float
-    clients: int = DEFAULT_CLIENTS
-    draggers: int = DEFAULT_DRAGGERS
-    seed: int = 0
-    scenario: Path = DEFAULT_SCENARIO
-    overrides: tuple[str, ...] = ()
-    control: Literal["process", "thread"] = "process"
-    reloaders: int = 0
-    clients_process: bool = True
-
-    def __post_init__(self) -> None:
-        if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
-            raise ValueError("the duration must be positive")
-        if self.clients < 1:
-            raise ValueError("at least one client is needed")
-        if not 0 <= self.draggers <= self.clients:
-            raise ValueError("draggers must be between 0 and the number of clients")
-        if not 0 <= self.reloaders <= self.clients - self.draggers:
-            raise ValueError("reloaders must be between 0 and the clients that do not drag")
+__all__ = [
+    "DEFAULT_CLIENTS", "DEFAULT_DRAGGERS", "DEFAULT_SCENARIO", "HIGH_STEAL", "MEMORY_JUDGED_S",
+    "MEMORY_TOLERANCE", "MEMORY_TOLERANCE_MIN_KB", "SAMPLE_PERIOD_S", "SLOW_WINDOW_FRACTION",
+    "WARMUP_FRACTION", "WARMUP_MAX_S", "SoakConfig", "SoakReport"
+]
 
 
 @dataclass
@@ -126,6 +80,18 @@ class SoakReport:
     memory_trace: list[tuple[float, int, int, int]] = field(default_factory=list)
     """Every sample of both phases: (time [s since start], the server's, the control
     process's and the clients' process's VmRSS [kB]; 0 where there is no such process)."""
+    server_trace: list[tuple[float, int, int, int, int, int, int]] = field(
+        default_factory=list)
+    """With every memory sample, where the server's memory is: (time [s since start],
+    messages in viser's broadcast buffer, in all pages' own buffers, in the fullest
+    page's (:meth:`app.web.buffer_events.BufferGuard.queued`), the C heap's arenas, the
+    free space in them and the blocks mapped on their own [kB]
+    (:func:`app.web.allocator.heap_kb`; -1 where it cannot be read))."""
+    publisher: dict[str, float] = field(default_factory=dict)
+    """The scene publisher at the end: ``rate_hz``, ``frame_ms`` (mean work of a frame),
+    ``atomic_share`` (share of the time inside viser's broadcast ``atomic()``: no page
+    is sent the shared scene meanwhile), ``rests`` (frames after which it rested:
+    :data:`app.web.publisher.MAX_DUTY`)."""
     loaded_from_s: float = math.nan
     """When the loaded phase began [s since start]."""
     loaded_until_s: float = math.nan
@@ -136,6 +102,8 @@ class SoakReport:
     control_pid: int = 0
     control_priority: str = ""
     """The control thread's scheduling priority (:attr:`LoopStats.priority`)."""
+    server_priority: str = ""
+    """The server threads' (:attr:`app.web.server.LiveApp.priority`)."""
     load_average: tuple[float, float] = (math.nan, math.nan)
     control_cpu_ms_per_cycle: tuple[float, float] = (math.nan, math.nan)
     """CPU time of the control process per control cycle [ms], (idle phase, loaded
@@ -155,6 +123,11 @@ class SoakReport:
     """Target drags of a tool that was free when they started."""
     free_drags_landed: int = 0
     """... of which the loop's target reached the drag's last pose in time."""
+    free_drags_contested: int = 0
+    """Drags of a free tool that another simulated user's drag of the same tool took
+    first (the operator rules; not in :attr:`free_drags`)."""
+    land_latency_max_s: float = math.nan
+    """The longest time from the end of a drag of a free tool to its landing [s]."""
     reloads: int = 0
     """Connections opened (and closed again) by the reloading clients."""
     problems: list[str] = field(default_factory=list)
@@ -221,6 +194,64 @@ class SoakReport:
         x, y = np.array(pts, float).T
         return float(np.polyfit(x / 60.0, y, 1)[0])
 
+    def rate_percentile_hz(self, q: float) -> float:
+        """The ``q``-th percentile of the loaded windows' rates [Hz] (NaN without any)."""
+        rates = [w[1] for w in self.window_trace]
+        return float(np.percentile(rates, q)) if rates else math.nan
+
+    @property
+    def rate_held(self) -> bool:
+        """Every loaded window at :data:`SLOW_WINDOW_FRACTION` of the target rate or above."""
+        return bool(self.window_trace) and self.slow_windows == 0
+
+    @property
+    def all_free_drags_landed(self) -> bool:
+        """Some drags of a free tool, and every one of them landed."""
+        return self.free_drags > 0 and self.free_drags_landed == self.free_drags
+
+    def verdict(self) -> dict[str, Any]:
+        """What the issue asks of a many-clients soak, each with its figures: the rate
+        per 1 s window, the server's memory after the warm-up, the drags of a free tool."""
+        floor = SLOW_WINDOW_FRACTION * self.target_hz
+        return {
+            "rate": {"held": self.rate_held, "windows": len(self.window_trace),
+                     "at_or_above": len(self.window_trace) - self.slow_windows,
+                     "floor_hz": floor, "min_hz": self.rate_min_hz,
+                     "p5_hz": self.rate_percentile_hz(5.0),
+                     "median_hz": self.rate_percentile_hz(50.0)},
+            "memory": {"flat": self.memory_flat,
+                       "slope_mb_per_min": self.memory_slope_kb_min / 1024.0,
+                       "growth_mb": self.memory_growth_kb / 1024.0,
+                       "tolerance_mb": self.memory_tolerance_kb / 1024.0},
+            "free_tool_drags": {"all_landed": self.all_free_drags_landed,
+                                "sent": self.free_drags, "landed": self.free_drags_landed,
+                                "contested": self.free_drags_contested,
+                                "latency_max_s": self.land_latency_max_s},
+        }
+
+    def verdict_line(self) -> str:
+        """:meth:`verdict` in one line."""
+        v = self.verdict()
+        rate, mem, drags = v["rate"], v["memory"], v["free_tool_drags"]
+        return (f"verdict: rate {'held' if rate['held'] else 'NOT held'} "
+                f"({rate['at_or_above']} of {rate['windows']} 1 s windows at >= "
+                f"{rate['floor_hz']:.0f} Hz; min {rate['min_hz']:.1f}, 5th percentile "
+                f"{rate['p5_hz']:.1f}, median {rate['median_hz']:.1f} Hz); memory "
+                f"{'flat' if mem['flat'] else 'NOT flat'} after the warm-up "
+                f"({mem['slope_mb_per_min']:+.2f} MB/min, {mem['growth_mb']:+.1f} MB); "
+                f"drags of a free tool: {drags['landed']} of {drags['sent']} landed "
+                f"(slowest {drags['latency_max_s']:.2f} s after its end; "
+                f"{drags['contested']} contested, taken first by another user)")
+
+    def server_peaks(self) -> dict[str, int]:
+        """The largest figures of :attr:`server_trace` after the warm-up (all of it if
+        none is after it): messages in the buffers, C heap [kB]."""
+        end = self.loaded_from_s + self.warmup_s
+        rows = [r for r in self.server_trace if r[0] >= end] or self.server_trace
+        keys = ("broadcast_messages", "page_messages", "fullest_page_messages",
+                "heap_arenas_kb", "heap_free_kb", "heap_mapped_kb")
+        return {k: max((int(r[i + 1]) for r in rows), default=-1) for i, k in enumerate(keys)}
+
     @property
     def rate_ratio(self) -> float:
         """Loaded mean rate over the one-idle-client rate."""
@@ -241,6 +272,7 @@ class SoakReport:
             "seed": self.config.seed,
             "control": self.config.control,
             "control_priority": self.control_priority,
+            "server_priority": self.server_priority,
             "cycles": inv.cycles if inv else 0,
             "target_hz": self.target_hz,
             "rate_hz": {"mean": self.rate_mean_hz, "min": self.rate_min_hz,
@@ -267,7 +299,9 @@ class SoakReport:
             "publisher_errors": self.publisher_errors,
             "reloaders": self.config.reloaders,
             "reloads": self.reloads,
-            "free_tool_drags": {"started": self.free_drags, "landed": self.free_drags_landed},
+            "free_tool_drags": {"started": self.free_drags, "landed": self.free_drags_landed,
+                                "contested": self.free_drags_contested,
+                                "latency_max_s": self.land_latency_max_s},
             "rss_kb": {"server": {"start": self.rss_server_kb[0],
                                   "after_warmup": self.rss_server_warm_kb,
                                   "end": self.rss_server_kb[1],
@@ -290,80 +324,20 @@ class SoakReport:
                                      "loaded": self.server_cpu_cores[1]},
                     "clients_cores": {"idle": self.clients_cpu_cores[0],
                                       "loaded": self.clients_cpu_cores[1]}},
+            "server": {"publisher": dict(self.publisher),
+                       "after_warmup_max": self.server_peaks(),
+                       "trace": {"columns": ["t_s", "broadcast_messages", "page_messages",
+                                             "fullest_page_messages", "heap_arenas_kb",
+                                             "heap_free_kb", "heap_mapped_kb"],
+                                 "rows": [list(r) for r in self.server_trace]}},
+            "verdict": self.verdict(),
             "problems": list(self.problems),
         }
         return _json_safe(out)
 
     def lines(self) -> list[str]:
-        """The human-readable summary."""
-        c = self.config
-        inv = self.invariants
-        where = "in its own process" if c.control == "process" else "in a thread"
-        out = [f"soak: {c.duration_s / 60.0:.2f} min ({self.wall_s:.0f} s wall), "
-               f"{c.scenario.name}, {c.clients} client(s), {c.draggers} dragging, seed {c.seed}, "
-               f"control loop {where}"
-               + (f" at {self.control_priority}" if self.control_priority else "")]
-        if inv is not None:
-            out.append(f"cycles {inv.cycles:,}; rate over 1 s windows: mean "
-                       f"{self.rate_mean_hz:.1f} Hz, min {self.rate_min_hz:.1f} Hz, max "
-                       f"{self.rate_max_hz:.1f} Hz of {self.target_hz:.0f} Hz "
-                       f"({self.windows} windows, {self.slow_windows} below "
-                       f"{SLOW_WINDOW_FRACTION * self.target_hz:.0f} Hz); one idle client "
-                       f"{self.baseline_hz:.1f} Hz, loaded/idle {self.rate_ratio:.3f}")
-            if self.slowest_windows:
-                w = self.slowest_windows[0]
-                out.append(f"slowest window at {w['t_s']:.0f} s: {w['rate_hz']:.1f} Hz, max step "
-                           f"{w['step_ms_max']:.3f} ms, max wake-up lateness "
-                           f"{w['wake_late_ms_max']:.3f} ms; max step overall "
-                           f"{self.step_ms_max:.3f} ms")
-                if w.get("slowest_step"):
-                    out.append(f"  its slowest step: {w['slowest_step']}")
-            dmin = inv.min_distance_m
-            out.append(f"max RCM error {inv.max_rcm_error_m * 1e3:.5f} mm "
-                       f"(limit {RCM_LIMIT_M * 1e3:.1f} mm); min distance "
-                       f"{'-' if not math.isfinite(dmin) else f'{dmin * 1e3:.2f} mm'}; "
-                       f"contact cycles {inv.contact_cycles:,}; failed solves "
-                       f"{inv.failed_solves:,}"
-                       + (f" (first: {inv.first_failure})" if inv.first_failure else ""))
-            out.append(f"non-finite values {inv.non_finite}, joint-limit violations "
-                       f"{inv.limit_violations} (max excess {inv.max_limit_excess_rad:.3g} rad), "
-                       f"RCM violations {inv.rcm_violations}, unreported contacts "
-                       f"{inv.unreported_contacts}"
-                       + (f"; first: {inv.first_violation}" if inv.first_violation else ""))
-        kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.drags.items()))
-        out.append(f"drags {sum(self.drags.values()):,} ({kinds}); updates sent "
-                   f"{self.updates_sent:,}; client non-finite {self.client_non_finite}, "
-                   f"disconnects {self.client_disconnects}; publisher errors "
-                   f"{self.publisher_errors}")
-        high = self.high_steal_windows
-        out.append(f"host steal: {100 * self.steal_mean:.1f} % of the CPU time; "
-                   f"{len(high)} window(s) at >= {100 * HIGH_STEAL:.0f} % steal (reported apart); "
-                   f"slowest window below that {self.min_low_steal_hz:.1f} Hz")
-        out.append(f"drags of a free tool {self.free_drags:,}, landed "
-                   f"{self.free_drags_landed:,}; reloads {self.reloads:,} by "
-                   f"{c.reloaders} reloading client(s)")
-        s0, s1 = self.rss_server_kb
-        c0, c1 = self.rss_control_kb
-        alone = "alone, the clients in their own process" if c.clients_process else (
-            "with the simulated clients in it")
-        out.append(f"memory (VmRSS): server ({alone}) {s0 / 1024:.1f} MB with every client "
-                   f"connected, {self.rss_server_warm_kb / 1024:.1f} MB after "
-                   f"{self.warmup_s:.0f} s of warm-up, {s1 / 1024:.1f} MB at the end: "
-                   + ("flat" if self.memory_flat else "NOT flat")
-                   + f" ({self.memory_growth_kb / 1024:+.1f} MB after the warm-up, tolerance "
-                   f"{self.memory_tolerance_kb / 1024:.1f} MB; "
-                   f"{self.memory_slope_kb_min / 1024:+.2f} MB/min); control process "
-                   f"{c0 / 1024:.1f} -> {c1 / 1024:.1f} MB; machine load "
-                   f"{self.load_average[0]:.2f} -> {self.load_average[1]:.2f} (1 min)")
-        (ci, cl), (si, sl) = self.control_cpu_ms_per_cycle, self.server_cpu_cores
-        out.append(f"CPU: control process {ci:.3f} ms a cycle with one idle client, {cl:.3f} "
-                   f"loaded; server process {si:.2f} / {sl:.2f} of a core"
-                   + (f", clients' process {self.clients_cpu_cores[0]:.2f} / "
-                      f"{self.clients_cpu_cores[1]:.2f}" if c.clients_process else ""))
-        for p in self.problems:
-            out.append(f"problem: {p}")
-        out.append("result: PASS, all invariants held" if self.ok else "result: FAIL")
-        return out
+        """The human-readable summary (:func:`app.devtools.soak_text.report_lines`)."""
+        return report_lines(self)
 
 
 def _json_safe(obj: Any) -> Any:

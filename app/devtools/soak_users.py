@@ -56,13 +56,13 @@ class DragLayout:
 
 
 class Lands(Protocol):
-    """Where a dragger asks whether its drag of a tool counts, and reports where it
-    ended (:class:`app.devtools.soak_landing.LandCheck`, or that check asked from
-    another process)."""
+    """Where a dragger tells each target drag's start and where it ended, to check that
+    drags of a free tool land (:class:`app.devtools.soak_landing.LandCheck`, or that
+    check asked from another process)."""
 
     def claim(self, arm: int, key: int, client_id: int | None) -> bool:
-        """Whether the drag of ``arm``'s target by dragger ``key``, whose connection the
-        server calls ``client_id``, counts (and now does)."""
+        """The drag of ``arm``'s target by dragger ``key``, whose connection the server
+        calls ``client_id``, starts; whether the tool is free for it."""
         ...
 
     def release(self, arm: int, key: int, last_m: np.ndarray | None) -> None:
@@ -131,18 +131,19 @@ class Dragger(SimulatedUser):
 
     def _drag(self, name: str, goal_p: np.ndarray, goal_q: np.ndarray) -> None:
         """Drag from the gizmo's current pose to the goal at a random rate and length;
-        a target drag of a free tool is checked to land (:class:`Lands`)."""
+        every target drag is told to :class:`Lands` (its start and end), which checks
+        that a drag of a free tool lands and tells contested drags apart."""
         arm = (self.layout.arms.index(name.split("/")[1])
                if name.endswith("/target") and name.split("/")[1] in self.layout.arms else -1)
-        claimed = (self.lands is not None and arm >= 0
-                   and self.lands.claim(arm, self.key, server_client_id(self.client)))
+        lands = self.lands if arm >= 0 else None
+        if lands is not None:
+            lands.claim(arm, self.key, server_client_id(self.client))
         last: np.ndarray | None = None
         try:
             last = self._send_drag(name, goal_p, goal_q)
         finally:
-            if claimed:
-                assert self.lands is not None
-                self.lands.release(arm, self.key, last if self.updates else None)
+            if lands is not None:
+                lands.release(arm, self.key, last)
 
     def _send_drag(self, name: str, goal_p: np.ndarray, goal_q: np.ndarray
                    ) -> np.ndarray | None:

@@ -20,6 +20,7 @@ import pytest
 
 from app.control.controller import StepResult
 from app.devtools.soak import SoakConfig, rss_kb, run_soak
+from app.devtools.soak_landing import LAND_WITHIN_S
 from app.runtime.control_loop import ControlLoop, load_scene
 from app.runtime.control_process import _from_wire, _to_wire
 from app.runtime.inputs import InputSlot
@@ -272,7 +273,12 @@ def test_reloading_clients_and_free_tool_drags() -> None:
     assert report.free_drags >= 1 and report.free_drags_landed == report.free_drags
     data = report.to_dict()
     assert data["free_tool_drags"] == {"started": report.free_drags,
-                                       "landed": report.free_drags_landed}
+                                       "landed": report.free_drags_landed,
+                                       "contested": report.free_drags_contested,
+                                       "latency_max_s": pytest.approx(
+                                           report.land_latency_max_s)}
+    assert 0.0 <= report.land_latency_max_s <= LAND_WITHIN_S
+    assert data["verdict"]["free_tool_drags"]["all_landed"] is True
 
 
 def test_soak_refuses_more_reloaders_than_idle_clients() -> None:

@@ -62,3 +62,57 @@ def test_no_samples_no_verdict() -> None:
     assert math.isnan(r.warmup_s) and r.rss_server_warm_kb == 0 and not r.memory_flat
     assert math.isnan(r.memory_slope_kb_min)
     assert json.loads(json.dumps(r.to_dict()))["rss_kb"]["server"]["flat"] is False
+
+
+def test_the_verdict_states_slope_rate_and_drags() -> None:
+    kb = [400_000 + 4_000 * min(k, 30) for k in range(121)]
+    r = report_with(kb)
+    r.target_hz = 1000.0
+    rates = [1000.0] * 100 + [850.0] * 20
+    r.window_trace = [(10.0 + k, hz, 0.5, 0.0) for k, hz in enumerate(rates)]
+    r.rate_min_hz = min(rates)
+    r.free_drags, r.free_drags_landed, r.free_drags_contested = 40, 39, 2
+    r.land_latency_max_s = 0.25
+    v = json.loads(json.dumps(r.to_dict()))["verdict"]
+    assert v["memory"]["flat"] is True and v["memory"]["slope_mb_per_min"] == pytest.approx(0.0)
+    assert v["rate"] == {"held": False, "windows": 120, "at_or_above": 100, "floor_hz": 900.0,
+                         "min_hz": 850.0, "p5_hz": pytest.approx(850.0),
+                         "median_hz": pytest.approx(1000.0)}
+    assert v["free_tool_drags"] == {"all_landed": False, "sent": 40, "landed": 39,
+                                    "contested": 2, "latency_max_s": 0.25}
+    line = r.verdict_line()
+    assert line in r.lines()
+    assert "rate NOT held (100 of 120 1 s windows at >= 900 Hz" in line
+    assert "memory flat after the warm-up (" in line and "0.00 MB/min, +0.0 MB)" in line
+    assert "drags of a free tool: 39 of 40 landed (slowest 0.25 s after its end; " \
+        "2 contested, taken first by another user)" in line
+
+
+@pytest.mark.parametrize(("rates", "held"), [([950.0] * 5, True), ([950.0, 899.9], False),
+                                             ([], False)])
+def test_the_rate_holds_when_no_window_is_slow(rates: list[float], held: bool) -> None:
+    r = report_with([500_000] * 121)
+    r.target_hz = 1000.0
+    r.window_trace = [(float(k), hz, 0.1, 0.0) for k, hz in enumerate(rates)]
+    assert r.rate_held is held and r.verdict()["rate"]["held"] is held
+
+
+def test_no_drag_of_a_free_tool_is_not_all_landed() -> None:
+    r = report_with([500_000] * 121)
+    assert not r.all_free_drags_landed
+    r.free_drags = r.free_drags_landed = 3
+    assert r.all_free_drags_landed
+
+
+def test_server_peaks_after_the_warm_up() -> None:
+    r = report_with([500_000] * 121)
+    # (t, broadcast, pages, fullest page, arenas, free, mapped): a replay's peak during
+    # the warm-up, steady figures after it
+    r.server_trace = [(10.0 + k, 900 if k < 5 else 358, 40 if k < 5 else 3, 20 if k < 5 else 1,
+                       90_000, 20_000, 60_000 + k) for k in range(121)]
+    peaks = r.server_peaks()
+    assert peaks == {"broadcast_messages": 358, "page_messages": 3,
+                     "fullest_page_messages": 1, "heap_arenas_kb": 90_000,
+                     "heap_free_kb": 20_000, "heap_mapped_kb": 60_120}
+    assert json.loads(json.dumps(r.to_dict()))["server"]["after_warmup_max"] == peaks
+    assert any("358 messages in viser's broadcast buffer" in line for line in r.lines())
