@@ -6,19 +6,19 @@ page its messages: the scene's frames and, to a page that connects, the whole sc
 2-core machine whose cores are busy (the control loop nearly one of them, and
 whatever else runs), that thread got 0.2-0.5 of a core in the many-clients soak
 (30 pages, 10 of them reloading in a loop), its callbacks ran 0.3 s late at the
-median and up to 5 s late at worst, and drags of a free tool landed after more
-than :data:`~app.devtools.soak_landing.LAND_WITHIN_S`.  Raising that one thread's
-priority does not help: it waits for the interpreter's lock, which the server's
-other threads (the publisher, viser's workers) hold while the system scheduler
-runs something else.  So every thread of the server gets :data:`SERVER_NICENESS`:
-:func:`raised_priority` lowers the niceness of the thread that starts the app while
-it starts it (the threads it starts inherit it: viser's event loop, which starts
-viser's workers, the publisher, the control process's bridge threads), then gives
-that thread its own back.  The control process is launched at that thread's own
-niceness (:meth:`RaisedPriority.ordinary`): its control thread raises itself
-(:data:`~app.runtime.pacing.CONTROL_NICENESS`, above the server's), its other
-threads keep the ordinary one.  Where raising it is not permitted (no root or
-``CAP_SYS_NICE``), nothing changes.
+median and up to 5 s late at worst, and drags of a free tool landed more than 2 s
+after their end.  Raising that one thread's priority did not help (most likely it
+waits for the interpreter's lock, which the server's other threads, the publisher and
+viser's workers, hold while the system scheduler runs something else); raising every
+thread of the server did (docs/results.md, "Many clients").  So the server's threads
+get :data:`SERVER_NICENESS`: :func:`raised_priority` lowers the niceness of the thread
+that starts the app while it starts it (the threads it starts inherit it: viser's
+event loop, which starts viser's workers, and the publisher), then gives that thread
+its own back.  The control process, and the two threads that bridge to it, are
+started at that thread's own niceness (:meth:`RaisedPriority.ordinary`): its control
+thread raises itself (:data:`~app.runtime.pacing.CONTROL_NICENESS`, above the
+server's), its other threads keep the ordinary one.  Where raising it is not permitted
+(no root or ``CAP_SYS_NICE``), nothing changes.
 """
 
 from __future__ import annotations
