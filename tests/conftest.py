@@ -106,6 +106,12 @@ SLOW_TESTS = (
     "tests/web/test_web_new_user.py::"
     "test_endoscope_frustum_is_shown_and_labelled_where_an_arm_holds_the_endoscope",
     "tests/web/test_web_new_user.py::test_endoscope_frustum_is_hidden_in_teleop_and_labelled_when_shown",
+    "tests/devtools/test_soak_landing.py",
+    "tests/web/test_web_buffer_events.py::test_an_unguarded_push_from_another_thread_touches_the_loop",
+    # command-line runs in subprocesses
+    "tests/core/test_obstacle_shapes.py::test_cli_exit_2_one_line",
+    "tests/sim/test_runner.py::test_cli_bad_override",
+    "tests/scenario/test_hostile.py::test_start_outside_insertion_range_is_bad_input",
 )
 """Tests of the slow tier (marker ``slow``) besides those marked in their files; the
 README's quick command leaves them out.  Each entry is a file or a test's node id
