@@ -278,6 +278,24 @@ def weighted_rows(A: np.ndarray, N: np.ndarray, identity: bool, r0: int, r1: int
 
 
 @njit(cache=True)
+def gram_upper(X: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+    """The upper triangle of ``sum_i X[i]^T X[i]`` over ``rows`` into ``out`` (n x n, the
+    lower triangle left alone), summed row by row: each entry gets the same terms in
+    the same order as a dot product of two columns, less the products with a row's
+    exact zeros (the other arms' columns of a one-arm row), which are skipped."""
+    n = out.shape[0]
+    for j in range(n):
+        for k in range(j, n):
+            out[j, k] = 0.0
+    for i in rows:
+        for j in range(n):
+            v = X[i, j]
+            if v != 0.0:
+                for k in range(j, n):
+                    out[j, k] += v * X[i, k]
+
+
+@njit(cache=True)
 def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, active: np.ndarray,
                      AN: np.ndarray, dq: np.ndarray, damping: float, G: np.ndarray,
                      rhs: np.ndarray) -> None:
@@ -301,17 +319,7 @@ def normal_equations(A: np.ndarray, r: np.ndarray, a0: int, a1: int, active: np.
             s -= A[a0 + i, k] * dq[k]
         for j in range(n):
             rhs[j] += AN[i, j] * s
-    # G's upper triangle summed row by row of AN (the same terms in the same order per
-    # entry as a dot product of two columns), skipping a row's exact zeros.
-    for j in range(n):
-        for k in range(j, n):
-            G[j, k] = 0.0
-    for i in rows[:k_active]:
-        for j in range(n):
-            v = AN[i, j]
-            if v != 0.0:
-                for k in range(j, n):
-                    G[j, k] += v * AN[i, k]
+    gram_upper(AN, rows[:k_active], G)
     for j in range(n):
         for k in range(j + 1, n):
             G[k, j] = G[j, k]

@@ -9,6 +9,8 @@ import math
 import numpy as np
 from numba import njit
 
+from app.hqp.dense import gram_upper
+
 
 @njit(cache=True)
 def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarray,
@@ -109,16 +111,9 @@ def project_out(N: np.ndarray, AN: np.ndarray, A_ref: np.ndarray, rows: np.ndarr
                 s += R[a, j] * R[a, j]
             norms[a] = s
         rank += 1
-    # N -= X^T X: the upper triangle of X^T X summed basis vector by basis vector (the
-    # same terms in the same order per entry), skipping their exact zeros (a one-arm
-    # level's basis has the other arms' columns zero).
-    S = np.zeros((n, n))
-    for b in range(rank):
-        for i in range(n):
-            xi = X[b, i]
-            if xi != 0.0:
-                for k in range(i, n):
-                    S[i, k] += xi * X[b, k]
+    # N -= X^T X (a one-arm level's basis has the other arms' columns zero).
+    S = np.empty((n, n))
+    gram_upper(X, np.arange(rank), S)
     for i in range(n):
         N[i, i] -= S[i, i]
         for k in range(i + 1, n):
