@@ -177,24 +177,16 @@ def origin_checked_serve(policy: OriginPolicy) -> Iterator[None]:
     ``process_request`` (viser's HTTP file server) runs.
 
     viser starts its server inside ``ViserServer(...)`` and offers no hook into the
-    handshake; construct the server inside this context.  Until the context exits,
-    every websocket handshake is answered 503: viser 1.1.1 listens before its
-    construction has finished, and a websocket accepted then (a page that reconnects
-    to a restarting server) failed inside viser with ``'ViserServer' object has no
-    attribute '_event_loop'`` and was closed; refused, the page simply tries again.
+    handshake; construct the server inside this context.
     """
     import websockets.asyncio.server as ws_server
 
     original = ws_server.serve
-    built = threading.Event()
 
     def serve(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
         def check(connection: Any, request: Any) -> Any:
             headers = request.headers
             if headers.get("Upgrade", "").lower() == "websocket":
-                if not built.is_set():
-                    return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE,
-                                              "server starting\n")
                 origin = headers.get("Origin")
                 if not policy.allows(origin, headers.get("Host")):
                     policy.refuse(origin, connection.remote_address)
@@ -210,4 +202,3 @@ def origin_checked_serve(policy: OriginPolicy) -> Iterator[None]:
             yield
         finally:
             ws_server.serve = original  # type: ignore[misc]
-    built.set()
