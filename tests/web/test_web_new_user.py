@@ -69,6 +69,10 @@ def _expected_colours(n_arms: int) -> dict[str, list[str]]:
     return out
 
 
+REBUILD_GRACE_S = 0.5
+"""How long a rebuilt chart may go without an x range [s] (it gets one at its first draw)."""
+
+
 @pytest.mark.browser
 def test_every_plot_draws_each_of_its_series_in_its_colour() -> None:
     """teleop is mirror-symmetric: both arms have the same errors, beta and distances,
@@ -94,14 +98,25 @@ def test_every_plot_draws_each_of_its_series_in_its_colour() -> None:
         # For 4 s (8 data pushes): every chart has an x range over its data all the
         # time (a chart rebuilt at each push showed none, and no curve, for a while),
         # and is rebuilt at most once (a change of its y range), not at every push.
+        # The one rebuild allowed (a step-time spike changes that chart's y range)
+        # leaves the new chart without an x range until its first draw: a chart seen
+        # for less than REBUILD_GRACE_S is not asked for one yet.
         tags: dict[str, set[float]] = {}
+        first_seen: dict[tuple[str, float], float] = {}
+        first_tag: dict[str, float] = {}
         t_end = time.monotonic() + 4.0
         while time.monotonic() < t_end:
             for c in page.evaluate(PLOT_STATE_JS):
                 lo, hi = c["x"]
-                assert lo is not None and hi is not None and lo < c["data"][1] \
-                    and hi > c["data"][0], f"{c['title']}: x range {c['x']}, data {c['data']}"
-                tags.setdefault(c["title"].split(":")[0], set()).add(c["tag"])
+                name = c["title"].split(":")[0]
+                now = time.monotonic()
+                born = first_seen.setdefault((name, c["tag"]), now)
+                original = first_tag.setdefault(name, c["tag"]) == c["tag"]
+                if original or now - born >= REBUILD_GRACE_S:
+                    assert lo is not None and hi is not None and lo < c["data"][1] \
+                        and hi > c["data"][0], \
+                        f"{c['title']}: x range {c['x']}, data {c['data']}"
+                tags.setdefault(name, set()).add(c["tag"])
             time.sleep(0.1)
         rebuilt = {t: len(v) - 1 for t, v in tags.items() if len(v) > 2}
         assert not rebuilt, f"charts rebuilt while only their data changed: {rebuilt}"
