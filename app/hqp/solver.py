@@ -225,7 +225,7 @@ class HierarchicalQP:
             if stacked is not self._stacked_checked:  # frozen: its arrays stay its own
                 self._check_stacked(problems, stacked)
                 self._stacked_checked = stacked
-            elif len(problems) != len(self.specs):
+            else:
                 self._check_level_count(problems)
             J, target, weight, C_rows, d_rows = (stacked.J, stacked.target, stacked.weight,
                                                  stacked.C, stacked.d)
