@@ -113,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="processes compiling side by side (default: 2, or 1 on one core)")
     comp.add_argument("--part", choices=COMPILE_PARTS, default=None, help=argparse.SUPPRESS)
     comp.add_argument("--first", type=Path, default=None, help=argparse.SUPPRESS)
+    comp.add_argument("--parent", type=int, default=None, help=argparse.SUPPRESS)
     _add_set(comp)
 
     soak = sub.add_parser("soak", help="drag targets and obstacles from simulated clients "

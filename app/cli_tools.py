@@ -13,7 +13,7 @@ from pathlib import Path
 from app.cli_common import _compile_notice
 from app.errors import UsageError
 from app.resources import resolve_scenario
-from app.runtime.first_start import READY_LINE, compiled_count, kernel_count
+from app.runtime.first_start import READY_LINE, compiled_count, exit_with_parent, kernel_count
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -106,6 +106,8 @@ def _compile_part(part: str, first: Path | None = None, overrides: list[str] | N
 
 def cmd_compile(args: argparse.Namespace) -> int:
     if args.part is not None:
+        if args.parent is not None:  # a child of a first start or of ``compile``
+            exit_with_parent(args.parent)
         _compile_part(args.part, args.first, args.overrides)
         return 0
     _compile_notice()
@@ -121,7 +123,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
         import resource
         import subprocess
 
-        procs = [subprocess.Popen([sys.executable, "-m", "app", "compile", "--part", part])
+        procs = [subprocess.Popen([sys.executable, "-m", "app", "compile",
+                                   "--parent", str(os.getpid()), "--part", part])
                  for part in COMPILE_PARTS]
         codes = [p.wait() for p in procs]
         usage = resource.getrusage(resource.RUSAGE_CHILDREN)

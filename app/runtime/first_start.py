@@ -28,6 +28,26 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 _KERNEL = re.compile(r"^@njit\(cache=True", re.MULTILINE)
 BACKGROUND_NICE = 10
 """Niceness of the compile that goes on after the served scene is ready."""
+PARENT_CHECK_S = 0.2
+"""How often a compile child checks that the process that started it still lives [s]."""
+
+
+def exit_with_parent(parent_pid: int) -> None:
+    """End this process (exit code 1) within :data:`PARENT_CHECK_S` of the death of
+    ``parent_pid``, the process that started it.
+
+    The parent kills its compile children when it stops, but a stop signal can land
+    while a child is being started (inside ``subprocess.Popen``, before the parent
+    holds its handle), and a parent can be killed outright: a compile child must not
+    outlive the app either way.  Checked from a daemon thread: this process's parent
+    changes (it is re-parented) when ``parent_pid`` ends.
+    """
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_CHECK_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hqp-compile-parent-watch", daemon=True).start()
 
 
 def kernel_count(package: Path = _PACKAGE) -> int:
@@ -101,7 +121,7 @@ class KernelCompile:
         self._ready = threading.Event()
         # Open for the job's lifetime: both children write to it, kill() closes it.
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115
-        base = [sys.executable, "-m", "app", "compile", "--part"]
+        base = [sys.executable, "-m", "app", "compile", "--parent", str(os.getpid()), "--part"]
         sets = [a for o in overrides for a in ("--set", o)]
         self._solver = self._start([*base, "solver"], subprocess.DEVNULL)
         self._scenes = self._start([*base, "scenes", "--first", str(Path(first).resolve()),

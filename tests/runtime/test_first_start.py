@@ -146,3 +146,19 @@ def test_a_failing_compile_is_one_error(tmp_path: Path, monkeypatch: pytest.Monk
         assert "bad.toml" in job.error()
     finally:
         job.kill()
+
+
+def test_a_killed_app_leaves_no_compile_behind(tmp_path: Path) -> None:
+    """SIGKILL gives the app no chance to stop its children (nor does a stop signal
+    that lands while a child is being started): each child ends itself once the
+    process that started it is gone."""
+    cache, port, log = tmp_path / "cache", _free_port(), tmp_path / "serve.log"
+    proc = _serve(cache, port, log)
+    try:
+        assert _wait(lambda: len(_compile_children(cache)) == 2 or proc.poll() is not None,
+                     60.0), log.read_text()
+        assert proc.poll() is None, log.read_text()
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert _wait(lambda: not _compile_children(cache), 2.0), "a compile outlived the app"
