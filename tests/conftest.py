@@ -7,6 +7,8 @@ that steps a controller builds its own scene.  Plain helpers are in ``support.py
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from app.model.robot import ArmModel
@@ -127,8 +129,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             if node == entry or node.startswith(entry + "::"):
                 item.add_marker(pytest.mark.slow)
                 seen.add(entry)
-    # Only when the whole suite was collected: a run of one file sees a few entries.
-    if len({i.nodeid.split("::", 1)[0] for i in items}) > 30:
-        missing = [e for e in SLOW_TESTS if e not in seen]
-        if missing:
-            raise pytest.UsageError(f"tests/conftest.py SLOW_TESTS names no test: {missing}")
+    # An entry must name collected tests when its file was collected (a run of a few
+    # files or folders checks their entries), and its file must exist.
+    collected = {i.nodeid.split("::", 1)[0] for i in items}
+    root = Path(str(config.rootpath))
+    missing = [e for e in SLOW_TESTS if e not in seen
+               and (e.split("::", 1)[0] in collected or not (root / e.split("::", 1)[0]).exists())]
+    if missing:
+        raise pytest.UsageError(f"tests/conftest.py SLOW_TESTS names no test: {missing}")

@@ -23,11 +23,12 @@ answered with HTTP 403 and logged on stderr with the origin.
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import socket
 import sys
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Awaitable, Iterable, Iterator
 from contextlib import contextmanager
 from http import HTTPStatus
 from typing import Any
@@ -168,6 +169,11 @@ class OriginPolicy:
 
 
 _PATCH_LOCK = threading.Lock()
+BUILD_WAIT_S = 5.0
+"""How long a websocket handshake that arrives while the server is being built is held
+before it is answered 503 [s]."""
+BUILD_POLL_S = 0.01
+"""How often a held handshake looks whether the server is built [s]."""
 
 
 @contextmanager
@@ -177,14 +183,21 @@ def origin_checked_serve(policy: OriginPolicy) -> Iterator[None]:
     ``process_request`` (viser's HTTP file server) runs.
 
     viser starts its server inside ``ViserServer(...)`` and offers no hook into the
-    handshake; construct the server inside this context.
+    handshake; construct the server inside this context.  A websocket handshake that
+    arrives before the context exits is held (up to :data:`BUILD_WAIT_S`, then 503):
+    viser 1.1.1 listens before its construction has finished, and a websocket
+    accepted then (a client that connects as soon as the port accepts, a page that
+    reconnects to a restarting server) failed inside viser with ``'ViserServer' object
+    has no attribute '_event_loop'`` and was closed.  Held, it proceeds once the
+    server is built; HTTP requests (the page's files) are not held.
     """
     import websockets.asyncio.server as ws_server
 
     original = ws_server.serve
+    built = threading.Event()
 
     def serve(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
-        def check(connection: Any, request: Any) -> Any:
+        async def check(connection: Any, request: Any) -> Any:
             headers = request.headers
             if headers.get("Upgrade", "").lower() == "websocket":
                 origin = headers.get("Origin")
@@ -192,7 +205,17 @@ def origin_checked_serve(policy: OriginPolicy) -> Iterator[None]:
                     policy.refuse(origin, connection.remote_address)
                     return connection.respond(HTTPStatus.FORBIDDEN,
                                               "origin not allowed\n")
-            return process_request(connection, request) if process_request else None
+                waited = 0.0
+                while not built.is_set():
+                    if waited >= BUILD_WAIT_S:
+                        return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE,
+                                                  "server starting\n")
+                    await asyncio.sleep(BUILD_POLL_S)
+                    waited += BUILD_POLL_S
+            response = process_request(connection, request) if process_request else None
+            if isinstance(response, Awaitable):
+                response = await response
+            return response
 
         return original(handler, *args, process_request=check, **kwargs)
 
@@ -202,3 +225,4 @@ def origin_checked_serve(policy: OriginPolicy) -> Iterator[None]:
             yield
         finally:
             ws_server.serve = original  # type: ignore[misc]
+            built.set()

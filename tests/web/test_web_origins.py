@@ -102,3 +102,69 @@ def test_origins_are_normalised_and_the_environment_adds_more() -> None:
     assert normalise_origin("https://[::1]:8443") == "https://[::1]:8443"
     assert parse_allowed(["https://a.org"], "https://b.org, http://c.org:81") == (
         "https://a.org", "https://b.org", "http://c.org:81")
+
+
+@pytest.mark.parametrize("wait_s", [5.0, 0.3])
+def test_a_handshake_while_the_server_is_being_built_is_held_until_it_is_built(
+        wait_s: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """viser listens before its constructor has finished: a websocket accepted then failed
+    inside viser (``no attribute '_event_loop'``).  Such a handshake is held until the
+    server is built (a client that connects as soon as the port accepts gets its scene),
+    or answered 503 once it has waited ``BUILD_WAIT_S``."""
+    import asyncio
+    import threading
+    import time
+
+    import websockets.asyncio.server as ws_server
+    from websockets.sync.client import connect
+
+    from app.web import origins
+
+    monkeypatch.setattr(origins, "BUILD_WAIT_S", wait_s)
+    loop = asyncio.new_event_loop()
+    listening = threading.Event()
+    ports: list[int] = []
+    stop: list[asyncio.Event] = []
+    got: list[object] = []
+
+    async def handler(ws: object) -> None:
+        await ws.send("scene")  # type: ignore[attr-defined]
+
+    async def main() -> None:
+        stop.append(asyncio.Event())
+        async with ws_server.serve(handler, "127.0.0.1", 0) as srv:
+            ports.append(srv.sockets[0].getsockname()[1])
+            listening.set()
+            await stop[0].wait()
+
+    def client() -> None:
+        try:
+            with connect(f"ws://127.0.0.1:{ports[0]}", open_timeout=10.0) as ws:
+                got.append((time.monotonic(), ws.recv(timeout=10.0)))
+        except InvalidStatus as exc:
+            got.append((time.monotonic(), exc.response.status_code))
+
+    thread = threading.Thread(target=lambda: loop.run_until_complete(main()))
+    early = threading.Thread(target=client)
+    try:
+        with origins.origin_checked_serve(_policy(port=0)):
+            thread.start()  # the server is made (and listens) inside the context
+            assert listening.wait(10.0)
+            early.start()
+            time.sleep(1.0)  # the rest of the server's construction
+            built_at = time.monotonic()
+        early.join(15.0)
+        assert len(got) == 1
+        answered_at, answer = got[0]  # type: ignore[misc]
+        if wait_s > 1.0:
+            assert answer == "scene" and answered_at >= built_at
+        else:
+            assert answer == 503 and answered_at < built_at
+        with connect(f"ws://127.0.0.1:{ports[0]}", open_timeout=10.0) as ws:
+            assert ws.recv(timeout=10.0) == "scene"
+    finally:
+        if stop:
+            loop.call_soon_threadsafe(stop[0].set)
+        if thread.is_alive():
+            thread.join(10.0)
+        loop.close()
