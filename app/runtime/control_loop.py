@@ -84,6 +84,16 @@ __all__ = [
 
 SPIN_S = 0.0
 """Final part of each wait spent yielding instead of sleeping [s] (see :class:`Pacer`)."""
+SLEEP_CHUNK_S: float | None = 1e-4
+"""Longest single sleep of the wait between two cycles [s] (see :class:`Pacer`).
+
+A cycle that follows a long idle runs slower: measured on a 2-vCPU VM (2026-12-21,
+docs/results.md), the same cycle took ~1.1x its back-to-back CPU time after a
+0.1 ms sleep, ~1.5x after 0.4 ms and ~2.5x after 0.8 ms.  A vCPU idle past the
+hypervisor's halt-polling window (0.2 ms by default on KVM) is descheduled and
+comes back on cold caches.  Slept in pieces of 0.1 ms, the wait never idles that
+long; the live loop's CPU a cycle fell by 25-35 % (the extra wake-ups included).
+``None`` sleeps the whole wait at once."""
 CATCH_UP_PERIODS = 5.0
 """Lag behind the 1 kHz schedule [periods] that the loop catches up by running
 cycles back to back (a cycle takes ~0.25-0.5 ms, so 5 missed slots are made up
@@ -303,7 +313,8 @@ class ControlLoop(LoopCommands):
         dt = driver.dt
         self._decimation = max(1, round(PLOT_PERIOD_S / dt))
         capacity = max(2, round(1.0 / dt))
-        self._pacer = Pacer(dt, spin_s=SPIN_S, max_lag_periods=CATCH_UP_PERIODS)
+        self._pacer = Pacer(dt, spin_s=SPIN_S, max_lag_periods=CATCH_UP_PERIODS,
+                            sleep_chunk_s=SLEEP_CHUNK_S)
         self._meter = RateMeter(capacity)
         self._rings = CycleRings(capacity)
         self._dirty = True

@@ -92,13 +92,15 @@ class Pacer:
         sleep: sleep function [s] (``time.sleep``; it releases the GIL).
         spin_s: the last part of a wait [s] is spent yielding (``sleep(0)``, which
             releases the GIL) instead of sleeping, so the core does not go idle.
+        sleep_chunk_s: longest single sleep [s] (``None``: the wait is one sleep); a
+            longer wait is slept in pieces of at most this length.
         max_lag_periods: largest lag behind the schedule, in periods, that is
             caught up by running cycles back to back (>= 1).
     """
 
     def __init__(self, period_s: float, clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0,
-                 max_lag_periods: float = 1.0) -> None:
+                 max_lag_periods: float = 1.0, sleep_chunk_s: float | None = None) -> None:
         if not period_s > 0.0:
             raise ValueError(f"period must be positive, got {period_s}")
         if not max_lag_periods >= 1.0:
@@ -106,6 +108,9 @@ class Pacer:
         self.max_lag_periods = float(max_lag_periods)
         self.period_s = float(period_s)
         self.spin_s = max(0.0, float(spin_s))
+        if sleep_chunk_s is not None and not sleep_chunk_s > 0.0:
+            raise ValueError(f"sleep_chunk_s must be positive, got {sleep_chunk_s}")
+        self.sleep_chunk_s = sleep_chunk_s
         self._clock = clock
         self._sleep = sleep
         self._slot_start = clock()
@@ -125,8 +130,11 @@ class Pacer:
         deadline = self._slot_start + self.period_s
         now = self._clock()
         if now <= deadline:
-            if deadline - now > self.spin_s:
-                self._sleep(deadline - now - self.spin_s)
+            wake = deadline - self.spin_s
+            chunk = self.sleep_chunk_s
+            while now < wake:
+                self._sleep(wake - now if chunk is None else min(wake - now, chunk))
+                now = self._clock()
             while self._clock() < deadline:
                 self._sleep(0.0)
             late = self._clock() - deadline

@@ -171,3 +171,23 @@ def test_the_live_loop_freezes_the_heap_before_it_runs() -> None:
     finally:
         loop.stop()
         gc.unfreeze()
+
+
+@pytest.mark.parametrize("chunk_s", [0.0001, 0.00025, 0.0007])
+def test_a_chunked_wait_sleeps_in_pieces_no_longer_than_its_chunk_and_keeps_the_deadlines(
+        chunk_s: float) -> None:
+    clock = FakeClock(wake_late_s=0.00001)
+    pacer = Pacer(0.001, clock, clock.sleep, sleep_chunk_s=chunk_s)
+    run(pacer, clock, [0.0003] * 50)
+    assert max(clock.sleeps) <= chunk_s
+    # 0.7 ms of wait a cycle, each piece woken 10 us late: the pieces end at the
+    # deadline (the last one shorter), so 50 cycles take 50 ms plus one lateness.
+    assert len(clock.sleeps) >= 50 * int(0.0007 / (chunk_s + 0.00001))
+    assert clock.t == pytest.approx(100.05 + 0.00001, abs=1e-9)
+    assert pacer.overruns == 0
+
+
+def test_a_chunk_must_be_positive() -> None:
+    for bad in (0.0, -1e-4, float("nan")):
+        with pytest.raises(ValueError):
+            Pacer(0.001, sleep_chunk_s=bad)
