@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from app.errors import HqpError
+from app.runtime import cores
 from app.runtime.control_loop import PLOT_COLUMNS, ControlLoop, load_scene
 from app.runtime.inputs import InputSlot
 from app.runtime.snapshot import Snapshot
@@ -90,11 +91,14 @@ class ControlProcess:
         scene: the parent's copy of that scene (for drawing).
         slot: the parent's input slot; its changes are forwarded.
         overrides: ``--set`` overrides (the child applies them to every scenario).
+        cpu: the CPU the child moves to before it starts its threads
+            (:mod:`app.runtime.cores`; ``None``: it stays on the parent's CPUs).
     """
 
     def __init__(self, scenario_path: Path, scene: Scene, slot: InputSlot,
-                 overrides: Sequence[str] = ()) -> None:
+                 overrides: Sequence[str] = (), cpu: int | None = None) -> None:
         self.scenario_path = Path(scenario_path).resolve()  # the child runs in another cwd
+        self.cpu = cpu
         self.slot = slot
         self.overrides = tuple(overrides)
         self._scenes: dict[int, Scene] = {0: scene}
@@ -160,6 +164,9 @@ class ControlProcess:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(_ROOT),
                                                           env.get("PYTHONPATH", "")]))
+        env.pop(cores.CONTROL_CPU_ENV, None)
+        if self.cpu is not None:
+            env[cores.CONTROL_CPU_ENV] = str(self.cpu)
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "app.runtime.control_process", str(fd),
              str(self.scenario_path), *self.overrides],
@@ -357,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     """Child entry point: ``FD SCENARIO [OVERRIDE ...]``."""
     args = sys.argv[1:] if argv is None else argv
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    cores.pin_control_process()  # before any thread starts: they inherit it
     conn = Connection(int(args[0]))
     try:
         _child(conn, Path(args[1]), tuple(args[2:]))

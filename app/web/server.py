@@ -39,7 +39,7 @@ import viser
 
 from app.errors import HqpError
 from app.resources import scenario_dir
-from app.runtime import first_start
+from app.runtime import cores, first_start
 from app.runtime.control_loop import ControlLoop, ControlSource, load_scene
 from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
@@ -108,7 +108,7 @@ class LiveApp:
                  switch_interval_s: float | None = SWITCH_INTERVAL_S,
                  verbose: bool = False, access_code: str | None = None,
                  record_dir: Path | str | None = None,
-                 allowed_origins: Sequence[str] = ()) -> None:
+                 allowed_origins: Sequence[str] = (), pin_cpus: bool = False) -> None:
         self.scenario_path = Path(scenario_path)
         self.record_dir = None if record_dir is None else Path(record_dir).resolve()
         """Where sessions are recorded: from the start when given (``--record DIR``),
@@ -118,6 +118,11 @@ class LiveApp:
         self.overrides = tuple(overrides)
         self.publish_hz = publish_hz
         self.control = control
+        self.pin_cpus = pin_cpus
+        """With a control process: its own CPU, the server's threads off it
+        (:mod:`app.runtime.cores`; ``serve`` turns it on)."""
+        self.cpu_split: cores.CpuSplit | None = None
+        """The CPU split in force (``None``: none)."""
         self.switch_interval_s = switch_interval_s
         self.verbose = verbose
         self.origins = OriginPolicy(host, allowed_origins)
@@ -184,8 +189,12 @@ class LiveApp:
                 self.checkpoint()
             process: ControlProcess | None = None
             if self.control == "process":
-                process = ControlProcess(self.scenario_path, scene, self.slot, self.overrides)
+                split = cores.split() if self.pin_cpus else None
+                process = ControlProcess(self.scenario_path, scene, self.slot, self.overrides,
+                                         cpu=None if split is None else split.control)
                 self.loop = process
+                if split is not None and cores.pin_process(split.server):
+                    self.cpu_split = split
                 with raised.ordinary():
                     process.launch()
                 self.checkpoint()
@@ -293,6 +302,9 @@ class LiveApp:
         if self.server is not None:
             self.server.stop()
             self.server = None
+        if self.cpu_split is not None:
+            cores.restore(self.cpu_split)
+            self.cpu_split = None
         if self._old_switch_interval is not None:
             sys.setswitchinterval(self._old_switch_interval)
             self._old_switch_interval = None
@@ -378,7 +390,7 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
             access = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
             app = LiveApp(scenario_path, host, port, overrides, verbose=True,
                           access_code=access, record_dir=record_dir,
-                          allowed_origins=allowed_origins)
+                          allowed_origins=allowed_origins, pin_cpus=True)
             signals.on_expiry(app.kill_control)
             app.checkpoint = signals.checkpoint
             app.start()
@@ -386,6 +398,9 @@ def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
             if port and app.port != port:
                 print(f"port {port} is taken; serving on {app.port} instead", flush=True)
             print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
+            if app.cpu_split is not None:
+                print(f"{app.cpu_split.text()} (${cores.PINNING_ENV}=off: no split)",
+                      flush=True)
             if access is not None:
                 print(f"access code: {access} (enter it in the panel to take control; "
                       f"viewers need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
