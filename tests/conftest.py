@@ -54,6 +54,7 @@ SLOW_TESTS = (
     "tests/runtime/test_first_start.py::test_a_stop_signal_during_the_first_start_compile_stops_everything",
     "tests/runtime/test_first_start.py::test_a_failing_compile_is_one_error",
     "tests/runtime/test_first_start.py::test_a_killed_app_leaves_no_compile_behind",
+    "tests/runtime/test_cores.py::test_serve_splits_the_cpus_unless_turned_off",
     # long closed loops and command-line runs in subprocesses
     "tests/sim/test_narms.py::test_three_arms_scenario_runs_from_the_command_line",
     "tests/core/test_obstacle_shapes.py::test_shapes_demo_runs_clean",

@@ -124,13 +124,14 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
     say = progress or (lambda _line: None)
     report = SoakReport(config)
     app = LiveApp(config.scenario, host="127.0.0.1", port=0, overrides=config.overrides,
-                  control=config.control)
+                  control=config.control, pin_cpus=True)  # as serve does
     fleet: Fleet | ChildFleet | None = None
     fresh: WireClient | None = None
     t_start = time.monotonic()
     load_start = os.getloadavg()[0]
     app.start()
     report.server_priority = app.priority
+    report.cpu_split = app.cpu_split.text() if app.cpu_split is not None else ""
     try:
         loop = app.loop
         assert loop is not None

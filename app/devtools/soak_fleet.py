@@ -36,6 +36,7 @@ from app.devtools.soak_users import (
     connect,
 )
 from app.devtools.wire_client import WireClient
+from app.runtime import cores
 
 JOIN_S = 10.0
 """How long a dragger's thread is waited for when the fleet stops [s]."""
@@ -181,6 +182,7 @@ def _child_main(conn: Connection, land_conns: list[Connection], url: str,
     """The child process: run a :class:`Fleet`, one command from ``conn`` at a time
     (``"first"``, ``"load"``, ``"stop"``, ``"close"``); each is answered with
     ``("ok", value)`` or ``("error", message)``."""
+    cores.unpin()  # the clients are not the server: off its CPUs (app.runtime.cores)
     fleet = Fleet(url, layout, *counts, seed, [_LandsOverPipe(c) for c in land_conns])
     conn.send(("ok", None))
     while True:

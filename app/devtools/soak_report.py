@@ -104,6 +104,9 @@ class SoakReport:
     """The control thread's scheduling priority (:attr:`LoopStats.priority`)."""
     server_priority: str = ""
     """The server threads' (:attr:`app.web.server.LiveApp.priority`)."""
+    cpu_split: str = ""
+    """Which CPUs the control process and the server ran on (:mod:`app.runtime.cores`;
+    empty: no split)."""
     load_average: tuple[float, float] = (math.nan, math.nan)
     control_cpu_ms_per_cycle: tuple[float, float] = (math.nan, math.nan)
     """CPU time of the control process per control cycle [ms], (idle phase, loaded
@@ -273,6 +276,7 @@ class SoakReport:
             "control": self.config.control,
             "control_priority": self.control_priority,
             "server_priority": self.server_priority,
+            "cpu_split": self.cpu_split,
             "cycles": inv.cycles if inv else 0,
             "target_hz": self.target_hz,
             "rate_hz": {"mean": self.rate_mean_hz, "min": self.rate_min_hz,

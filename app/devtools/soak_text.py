@@ -21,7 +21,8 @@ def report_lines(r: SoakReport) -> list[str]:
            f"{c.scenario.name}, {c.clients} client(s), {c.draggers} dragging, seed {c.seed}, "
            f"control loop {where}"
            + (f" at {r.control_priority}" if r.control_priority else "")
-           + (f", server threads at {r.server_priority}" if r.server_priority else "")]
+           + (f", server threads at {r.server_priority}" if r.server_priority else "")
+           + (f"; {r.cpu_split}" if r.cpu_split else "")]
     if inv is not None:
         out.append(f"cycles {inv.cycles:,}; rate over 1 s windows: mean "
                    f"{r.rate_mean_hz:.1f} Hz, min {r.rate_min_hz:.1f} Hz, max "

@@ -76,6 +76,12 @@ def pin_process(cpus: frozenset[int] | set[int]) -> bool:
     return done
 
 
+def unpin() -> bool:
+    """Let this process run on every CPU again (a process started by a pinned one
+    inherits its CPUs; the kernel keeps a container's limits)."""
+    return pin_process(set(range(os.cpu_count() or 1)))
+
+
 def restore(cpu_split: CpuSplit) -> None:
     """Give this process back the CPUs it had before the split."""
     pin_process(cpu_split.before)

@@ -1,0 +1,110 @@
+"""The control process on a CPU of its own, the server off it (app.runtime.cores), with
+real processes and the kernel's own affinity masks."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.runtime import cores
+from tests.support import poll, running_app
+
+ROOT = Path(__file__).resolve().parents[2]
+CPUS = frozenset(os.sched_getaffinity(0))
+needs_two = pytest.mark.skipif(len(CPUS) < 2, reason="one CPU: nothing to split")
+
+
+def _affinities(pid: int) -> dict[int, frozenset[int]]:
+    """Every live thread of ``pid`` and its CPUs."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out[int(tid)] = frozenset(os.sched_getaffinity(int(tid)))
+        except OSError:
+            continue
+    return out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@needs_two
+def test_the_split_gives_the_highest_cpu_to_control_and_the_rest_to_the_server() -> None:
+    split = cores.split({})
+    assert split is not None
+    assert split.control == max(CPUS) and split.server == CPUS - {max(CPUS)}
+    assert split.before == CPUS and split.control not in split.server
+    assert f"CPU {split.control}" in split.text()
+    for off in ("off", "OFF", "0", "false", " no "):
+        assert cores.split({cores.PINNING_ENV: off}) is None
+
+
+def test_a_control_process_without_a_chosen_cpu_stays_where_it_is() -> None:
+    for env in ({}, {cores.CONTROL_CPU_ENV: ""}, {cores.CONTROL_CPU_ENV: "-1"},
+                {cores.CONTROL_CPU_ENV: "one"}):
+        assert cores.pin_control_process(env) is None
+    assert frozenset(os.sched_getaffinity(0)) == CPUS
+
+
+@needs_two
+def test_a_live_app_pins_its_control_process_and_gives_its_cpus_back_when_it_stops() -> None:
+    with running_app(pin_cpus=True) as app:
+        split = app.cpu_split
+        assert split is not None
+        child = app.loop.pid  # type: ignore[union-attr]
+        assert child is not None
+        assert set(_affinities(child).values()) == {frozenset({split.control})}
+        assert set(_affinities(os.getpid()).values()) == {split.server}
+        # The loop runs there: its snapshots keep coming.
+        t0 = app.loop.snapshot.sim_time_s  # type: ignore[union-attr]
+        assert poll(lambda: app.loop.snapshot.sim_time_s > t0 + 0.1, 10.0)  # type: ignore[union-attr]
+    assert set(_affinities(os.getpid()).values()) == {CPUS}
+
+
+def test_a_live_app_without_pinning_leaves_every_cpu_to_everyone() -> None:
+    with running_app() as app:
+        assert app.cpu_split is None
+        child = app.loop.pid  # type: ignore[union-attr]
+        assert child is not None
+        assert set(_affinities(child).values()) == {CPUS}
+        assert set(_affinities(os.getpid()).values()) == {CPUS}
+
+
+@needs_two
+@pytest.mark.parametrize("pinning", ["", "off"])
+def test_serve_splits_the_cpus_unless_turned_off(pinning: str, tmp_path: Path) -> None:
+    port, log = _free_port(), tmp_path / "serve.log"
+    env = {**os.environ, cores.PINNING_ENV: pinning}
+    proc = subprocess.Popen([sys.executable, "-m", "app", "--port", str(port)], cwd=ROOT,
+                            env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT)
+    try:
+        assert poll(lambda: "serving " in log.read_text() or proc.poll() is not None, 120.0)
+        assert proc.poll() is None, log.read_text()
+        time.sleep(0.5)
+        children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+                    .read_text().split()]
+        assert len(children) >= 1
+        control = next(c for c in children if b"control_process" in
+                       Path(f"/proc/{c}/cmdline").read_bytes())
+        server_cpus = set(_affinities(proc.pid).values())
+        control_cpus = set(_affinities(control).values())
+        if pinning == "off":
+            assert server_cpus == control_cpus == {CPUS}
+            assert "control loop on CPU" not in log.read_text()
+        else:
+            top = max(CPUS)
+            assert control_cpus == {frozenset({top})}
+            assert server_cpus == {CPUS - {top}}
+            assert f"control loop on CPU {top}" in log.read_text()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
