@@ -92,8 +92,10 @@ docs/results.md), the same cycle took ~1.1x its back-to-back CPU time after a
 0.1 ms sleep, ~1.5x after 0.4 ms and ~2.5x after 0.8 ms.  A vCPU idle past the
 hypervisor's halt-polling window (0.2 ms by default on KVM) is descheduled and
 comes back on cold caches.  Slept in pieces of 0.1 ms, the wait never idles that
-long; the live loop's CPU a cycle fell by 25-35 % (the extra wake-ups included).
-``None`` sleeps the whole wait at once."""
+long: a loop alone on the machine used 25-35 % less CPU a cycle (the extra
+wake-ups included).  In the live demo it helps only together with a CPU of the
+control process's own (:mod:`app.runtime.cores`).  ``None`` sleeps the whole wait
+at once."""
 CATCH_UP_PERIODS = 5.0
 """Lag behind the 1 kHz schedule [periods] that the loop catches up by running
 cycles back to back (a cycle takes ~0.25-0.5 ms, so 5 missed slots are made up

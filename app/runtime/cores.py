@@ -8,7 +8,8 @@ and a vCPU the scheduler lends to the server's threads meanwhile comes back with
 the server's data in its caches.  The first is removed by sleeping in short
 pieces (:data:`app.runtime.control_loop.SLEEP_CHUNK_S`), the second by keeping
 the server's threads off the control loop's CPU.  Neither helps alone; together
-they cut the control process's CPU a cycle by ~25-30 %.
+they cut the control process's CPU a cycle by 20-25 % with no client and by 5-10 %
+with three clients dragging (whose processes, like a browser's, are not moved).
 
 :func:`split` picks the CPUs from those this process may use (the highest one for
 the control process, the rest for the server); with fewer than two there is no
