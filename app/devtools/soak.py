@@ -149,12 +149,14 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
 
         # t, step, wake, trace, (steal, total) ticks
         window_stats: list[tuple[float, float, float, str, tuple[int, int]]] = []
+        around_us: list[float] = []  # the loop's work a cycle besides the step, per window
 
         def sample() -> tuple[float, int]:
             stats = loop.snapshot.stats
             now = time.monotonic() - t_start
             window_stats.append((now, stats.step_ms_max, stats.wake_late_ms_max,
                                  stats.slowest_step, cpu_steal()))
+            around_us.append((stats.cycle_ms_mean - stats.step_ms_mean) * 1e3)
             report.memory_trace.append((round(now, 3), rss_kb(os.getpid()),
                                         rss_kb(report.control_pid), rss_kb(report.clients_pid)))
             queued = app.buffers.queued() if app.buffers is not None else (-1, -1, -1)
@@ -230,6 +232,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.loaded_until_s = time.monotonic() - t_start
         loaded_use = cpu_use(cpu_loaded, loaded)
         report.control_cpu_ms_per_cycle = (idle_use[0], loaded_use[0])
+        report.loop_around_us = (_median(around_us[1:first_loaded]),
+                                 _median(around_us[first_loaded + 1:]))
         report.server_cpu_cores = (idle_use[1], loaded_use[1])
         report.clients_cpu_cores = (idle_use[2], loaded_use[2])
         rates = rates_of(loaded)
@@ -306,6 +310,12 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.wall_s = time.monotonic() - t_start
         report.load_average = (load_start, os.getloadavg()[0])
     return report
+
+
+def _median(values: list[float]) -> float:
+    """The median of the finite ``values`` (NaN if none)."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.median(finite)) if finite else math.nan
 
 
 def _check_alive(app: LiveApp, report: SoakReport) -> None:

@@ -109,6 +109,11 @@ class SoakReport:
     empty: no split)."""
     load_average: tuple[float, float] = (math.nan, math.nan)
     control_cpu_ms_per_cycle: tuple[float, float] = (math.nan, math.nan)
+    loop_around_us: tuple[float, float] = (math.nan, math.nan)
+    """What the live loop does a cycle besides the controller step (inputs, the
+    invariant monitor, statistics, recording, snapshots, plot rows), wall time [us]:
+    the median over the 1 s windows of (:attr:`~app.runtime.snapshot.LoopStats.cycle_ms_mean`
+    - ``step_ms_mean``), with one idle client and loaded."""
     """CPU time of the control process per control cycle [ms], (idle phase, loaded
     phase): all its threads, the control thread's sleep excluded.  With the loop
     in a thread (``control="thread"``) it is the server's process."""
@@ -324,6 +329,8 @@ class SoakReport:
             "load_average_1min": {"start": self.load_average[0], "end": self.load_average[1]},
             "cpu": {"control_ms_per_cycle": {"idle": self.control_cpu_ms_per_cycle[0],
                                              "loaded": self.control_cpu_ms_per_cycle[1]},
+                    "loop_besides_step_us": {"idle": self.loop_around_us[0],
+                                             "loaded": self.loop_around_us[1]},
                     "server_cores": {"idle": self.server_cpu_cores[0],
                                      "loaded": self.server_cpu_cores[1]},
                     "clients_cores": {"idle": self.clients_cpu_cores[0],

@@ -81,6 +81,10 @@ def report_lines(r: SoakReport) -> list[str]:
                f"loaded; server process {si:.2f} / {sl:.2f} of a core"
                + (f", clients' process {r.clients_cpu_cores[0]:.2f} / "
                   f"{r.clients_cpu_cores[1]:.2f}" if c.clients_process else ""))
+    ai, al = r.loop_around_us
+    out.append(f"the loop besides the controller step (inputs, checks, statistics, "
+               f"snapshots, plots): {ai:.0f} us a cycle with one idle client, {al:.0f} "
+               f"loaded (wall, median of the 1 s windows)")
     if r.server_trace:
         peak = r.server_peaks()
         pub = r.publisher

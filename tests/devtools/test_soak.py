@@ -216,6 +216,13 @@ def test_short_soak_holds_the_invariants() -> None:
     assert all(0.0 < c <= os.cpu_count() for c in report.server_cpu_cores)
     assert report.to_dict()["cpu"]["control_ms_per_cycle"]["loaded"] == pytest.approx(loaded)
     assert any(line.startswith("CPU: control process") for line in report.lines())
+    # the loop's work besides the step: positive, and below the whole cycle's wall time
+    for around in report.loop_around_us:
+        assert 0.0 < around < 1e6 / min(w[1] for w in trace)
+    assert report.to_dict()["cpu"]["loop_besides_step_us"]["idle"] == pytest.approx(
+        report.loop_around_us[0])
+    if report.cpu_split:
+        assert "control loop on CPU" in report.lines()[0]
 
 
 def test_soak_command_prints_one_json_object() -> None:
