@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.scenario import load_scenario
     from app.web.origins import ALLOW_ORIGINS_ENV, parse_allowed
-    from app.web.server import serve
+    from app.web.serving import serve
 
     origins = parse_allowed(args.allow_origins, os.environ.get(ALLOW_ORIGINS_ENV))
     scenario = resolve_scenario(args.scenario)

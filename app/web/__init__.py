@@ -31,15 +31,20 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from app.web.server import LiveApp, serve
+    from app.web.server import LiveApp
+    from app.web.serving import serve
 
 __all__ = ["LiveApp", "serve"]
 
 
 def __getattr__(name: str) -> Any:
     """Import the server lazily: the control child process must not load viser."""
-    if name in __all__:
+    if name == "LiveApp":
         from app.web import server
 
-        return getattr(server, name)
+        return server.LiveApp
+    if name == "serve":
+        from app.web import serving
+
+        return serving.serve
     raise AttributeError(f"module 'app.web' has no attribute {name!r}")

@@ -1,4 +1,5 @@
-"""The live app: viser server, control loop, scene publisher; ``serve`` for the CLI.
+"""The live app: viser server, control loop, scene publisher (``serve``, the CLI's
+server, is in :mod:`app.web.serving`).
 
 Jobs, one each:
 
@@ -27,7 +28,6 @@ waits up to 5 ms by default before handing the GIL to a waiting thread).
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -44,7 +44,7 @@ from app.runtime.control_loop import ControlLoop, ControlSource, load_scene
 from app.runtime.control_process import ControlProcess
 from app.runtime.inputs import InputSlot, StartRecording
 from app.web import allocator, meshes
-from app.web.access import ACCESS_CODE_ENV, OperatorRoles, access_code_for
+from app.web.access import OperatorRoles
 from app.web.buffer_events import BufferGuard, guard_buffers
 from app.web.declutter import PageDeclutter
 from app.web.origins import OriginPolicy, origin_checked_serve
@@ -53,10 +53,8 @@ from app.web.pip import ScopePicture
 from app.web.priority import RaisedPriority, raised_priority
 from app.web.publisher import DEFAULT_RATE_HZ, ScenePublisher
 from app.web.scene import SceneView
-from app.web.serving import serve_until_stopped, stop_bounded
 from app.web.session_controls import SessionControls
 from app.web.status import Status
-from app.web.stop_signals import StopRequested, StopSignals
 from app.web.view import CameraDirector
 
 SWITCH_INTERVAL_S = 0.0005
@@ -365,49 +363,3 @@ class LiveApp:
                 f"wake-up late max {st.wake_late_ms_max:.2f} ms (last s) | "
                 f"publisher {pub.rate_hz:.1f} Hz, {pub.frame_ms:.2f} ms/frame | "
                 f"{pub.clients} client(s)")
-
-
-def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
-          record_dir: Path | None = None, allowed_origins: Sequence[str] = ()) -> int:
-    """Serve the live app until SIGINT or SIGTERM; returns the exit code.
-
-    Any number of stop signals, at any moment (start-up, running, shutdown), end
-    the process within :data:`~app.web.stop_signals.STOP_DEADLINE_S`: the handler
-    takes no lock (:mod:`app.web.stop_signals`).  If the control process dies,
-    the pages are told so and the server exits with 1 (it is not restarted: a
-    loop that died once is not trusted with the arms again without a person).
-
-    Returns:
-        0 after a stop signal; 1 when the control process died.
-
-    Raises:
-        HqpError: a bad scenario file or override (the CLI turns it into exit 2).
-    """
-    with StopSignals(restore=False) as signals:
-        app: LiveApp | None = None
-        code = 0
-        try:
-            access = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
-            app = LiveApp(scenario_path, host, port, overrides, verbose=True,
-                          access_code=access, record_dir=record_dir,
-                          allowed_origins=allowed_origins, pin_cpus=True)
-            signals.on_expiry(app.kill_control)
-            app.checkpoint = signals.checkpoint
-            app.start()
-            signals.running()
-            if port and app.port != port:
-                print(f"port {port} is taken; serving on {app.port} instead", flush=True)
-            print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
-            if app.cpu_split is not None:
-                print(f"{app.cpu_split.text()} (${cores.PINNING_ENV}=off: no split)",
-                      flush=True)
-            if access is not None:
-                print(f"access code: {access} (enter it in the panel to take control; "
-                      f"viewers need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
-            code = serve_until_stopped(app, signals)
-        except StopRequested:
-            pass  # a stop signal during start-up
-        finally:
-            stop_bounded(app, signals)
-    print("stopped", flush=True)
-    return code

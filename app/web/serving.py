@@ -1,4 +1,4 @@
-"""What ``serve`` (:func:`app.web.server.serve`) does once the app runs, and how it
+"""``serve``, the CLI's live server: what it does once the app runs, and how it
 stops it: the achieved rates printed every :data:`REPORT_PERIOD_S`, the control
 process watched every :data:`CONTROL_CHECK_S` (the pages told when it died), the
 app stopped under the stop watchdog (:mod:`app.web.stop_signals`).
@@ -6,10 +6,16 @@ app stopped under the stop watchdog (:mod:`app.web.stop_signals`).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Protocol
 
+from app.runtime import cores
+from app.web.access import ACCESS_CODE_ENV, access_code_for
+from app.web.server import LiveApp
 from app.web.stop_signals import StopRequested, StopSignals
 
 REPORT_PERIOD_S = 10.0
@@ -62,3 +68,48 @@ def stop_bounded(app: ServedApp | None, signals: StopSignals) -> None:
     if app is not None:
         app.stop()
     signals.finished()
+
+def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
+          record_dir: Path | None = None, allowed_origins: Sequence[str] = ()) -> int:
+    """Serve the live app until SIGINT or SIGTERM; returns the exit code.
+
+    Any number of stop signals, at any moment (start-up, running, shutdown), end
+    the process within :data:`~app.web.stop_signals.STOP_DEADLINE_S`: the handler
+    takes no lock (:mod:`app.web.stop_signals`).  If the control process dies,
+    the pages are told so and the server exits with 1 (it is not restarted: a
+    loop that died once is not trusted with the arms again without a person).
+
+    Returns:
+        0 after a stop signal; 1 when the control process died.
+
+    Raises:
+        HqpError: a bad scenario file or override (the CLI turns it into exit 2).
+    """
+    with StopSignals(restore=False) as signals:
+        app: LiveApp | None = None
+        code = 0
+        try:
+            access = access_code_for(host, os.environ.get(ACCESS_CODE_ENV))
+            app = LiveApp(scenario_path, host, port, overrides, verbose=True,
+                          access_code=access, record_dir=record_dir,
+                          allowed_origins=allowed_origins, pin_cpus=True)
+            signals.on_expiry(app.kill_control)
+            app.checkpoint = signals.checkpoint
+            app.start()
+            signals.running()
+            if port and app.port != port:
+                print(f"port {port} is taken; serving on {app.port} instead", flush=True)
+            print(f"serving {app.scenario_path.name} on {app.url} (Ctrl-C to stop)", flush=True)
+            if app.cpu_split is not None:
+                print(f"{app.cpu_split.text()} (${cores.PINNING_ENV}=off: no split)",
+                      flush=True)
+            if access is not None:
+                print(f"access code: {access} (enter it in the panel to take control; "
+                      f"viewers need none; ${ACCESS_CODE_ENV} sets it)", flush=True)
+            code = serve_until_stopped(app, signals)
+        except StopRequested:
+            pass  # a stop signal during start-up
+        finally:
+            stop_bounded(app, signals)
+    print("stopped", flush=True)
+    return code
