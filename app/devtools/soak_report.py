@@ -109,14 +109,14 @@ class SoakReport:
     empty: no split)."""
     load_average: tuple[float, float] = (math.nan, math.nan)
     control_cpu_ms_per_cycle: tuple[float, float] = (math.nan, math.nan)
+    """CPU time of the control process per control cycle [ms], (idle phase, loaded
+    phase): all its threads, the control thread's sleep excluded.  With the loop
+    in a thread (``control="thread"``) it is the server's process."""
     loop_around_us: tuple[float, float] = (math.nan, math.nan)
     """What the live loop does a cycle besides the controller step (inputs, the
     invariant monitor, statistics, recording, snapshots, plot rows), wall time [us]:
     the median over the 1 s windows of (:attr:`~app.runtime.snapshot.LoopStats.cycle_ms_mean`
     - ``step_ms_mean``), with one idle client and loaded."""
-    """CPU time of the control process per control cycle [ms], (idle phase, loaded
-    phase): all its threads, the control thread's sleep excluded.  With the loop
-    in a thread (``control="thread"``) it is the server's process."""
     server_cpu_cores: tuple[float, float] = (math.nan, math.nan)
     """CPU time of the server process (viser, the publisher, and the simulated clients
     when they run in it) per wall second, (idle, loaded) [cores]; with the loop in a

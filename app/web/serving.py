@@ -11,7 +11,6 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Protocol
 
 from app.runtime import cores
 from app.web.access import ACCESS_CODE_ENV, access_code_for
@@ -27,19 +26,7 @@ CONTROL_DIED_NOTICE_S = 1.0
 exits [s]."""
 
 
-class ServedApp(Protocol):
-    """What of :class:`app.web.server.LiveApp` is used here."""
-
-    def control_failure(self) -> str | None: ...
-
-    def tell_pages(self, text: str) -> None: ...
-
-    def report(self) -> str: ...
-
-    def stop(self) -> None: ...
-
-
-def serve_until_stopped(app: ServedApp, signals: StopSignals) -> int:
+def serve_until_stopped(app: LiveApp, signals: StopSignals) -> int:
     """Report the rates every :data:`REPORT_PERIOD_S` until a stop signal (0) or the
     control process's death (1)."""
     next_report = time.monotonic() + REPORT_PERIOD_S
@@ -57,7 +44,7 @@ def serve_until_stopped(app: ServedApp, signals: StopSignals) -> int:
     return 0
 
 
-def stop_bounded(app: ServedApp | None, signals: StopSignals) -> None:
+def stop_bounded(app: LiveApp | None, signals: StopSignals) -> None:
     """Stop ``app`` under the stop watchdog; a signal meanwhile changes nothing."""
     while True:  # a first signal exactly here may still raise once
         try:
@@ -68,6 +55,7 @@ def stop_bounded(app: ServedApp | None, signals: StopSignals) -> None:
     if app is not None:
         app.stop()
     signals.finished()
+
 
 def serve(scenario_path: Path, host: str, port: int, overrides: Sequence[str],
           record_dir: Path | None = None, allowed_origins: Sequence[str] = ()) -> int:
