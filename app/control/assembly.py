@@ -24,7 +24,7 @@ errors, manipulability, gains and the level rows in place, so every Python reade
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
@@ -189,23 +189,37 @@ class CompiledAssembly:
     def run(self, cfg: Configuration, settings: Settings) -> None:
         """This cycle's rows (kinematics and pairs current, targets set with
         :meth:`Configuration.set_targets`)."""
-        kin = cfg.kinematics
         batch = cfg.pair_batch
-        st = self.hierarchy.stacked
-        _assemble(self.plan, self.scalars, self.flags, kin.R, kin.p, kin.J_lwa,
-                  kin.J_tip_local, kin.J_tip_world, cfg.columns.col0, cfg.columns.ncol,
-                  cfg.trocars_m, cfg.tracked, cfg.q_driven, self._middle, self._half,
-                  cfg.R_des, cfg.p_des, cfg.twist_des, batch.J, batch.distance_m,
-                  batch.d_dot_ext, settings.pair_on, cfg.member, settings.safety_m,
-                  settings.activation_m, settings.influence_m,
-                  cfg.J_pose, cfg.rate_pose, self.e_pose, cfg.ee_pos_error_m,
-                  cfg.ee_rot_error_rad, cfg.manipulability, cfg.manip_grad, cfg.betas,
-                  cfg.beta_arm, cfg.min_distance_m, cfg.min_margin_m, self._rcm_error,
-                  *self._fov_arrays, st.J, st.target, st.weight, st.C, st.d)
+        args = (*self.head(cfg), batch.J, batch.distance_m, batch.d_dot_ext,
+                *self.tail(cfg, settings))
+        _assemble(*args)
+        self.after(cfg, settings)
+
+    def after(self, cfg: Configuration, settings: Settings) -> None:
+        """What follows :func:`_assemble` in Python: the field of view's reports and the
+        fills of the tasks the plan does not know (:attr:`python`)."""
         if self.fov is not None:
             self.fov.collect_reports()
         for item, views in self.python:
             item.fill(cfg, settings, *views)
+
+    def head(self, cfg: Configuration) -> tuple[Any, ...]:
+        """:func:`_assemble`'s arguments before the pairs' rows (the plan, the
+        kinematics, the targets)."""
+        kin = cfg.kinematics
+        return (self.plan, self.scalars, self.flags, kin.R, kin.p, kin.J_lwa, kin.J_tip_local,
+                kin.J_tip_world, cfg.columns.col0, cfg.columns.ncol, cfg.trocars_m, cfg.tracked,
+                cfg.q_driven, self._middle, self._half, cfg.R_des, cfg.p_des, cfg.twist_des)
+
+    def tail(self, cfg: Configuration, settings: Settings) -> tuple[Any, ...]:
+        """:func:`_assemble`'s arguments after the pairs' rows (the settings' pair
+        arrays, the outputs, the field of view's and the stacked level rows)."""
+        st = self.hierarchy.stacked
+        return (settings.pair_on, cfg.member, settings.safety_m, settings.activation_m,
+                settings.influence_m, cfg.J_pose, cfg.rate_pose, self.e_pose,
+                cfg.ee_pos_error_m, cfg.ee_rot_error_rad, cfg.manipulability, cfg.manip_grad,
+                cfg.betas, cfg.beta_arm, cfg.min_distance_m, cfg.min_margin_m,
+                self._rcm_error, *self._fov_arrays, st.J, st.target, st.weight, st.C, st.d)
 
 
 @njit(cache=True)

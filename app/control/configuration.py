@@ -248,26 +248,44 @@ class Configuration:
     def update_kinematics(self, q: list[np.ndarray]) -> None:
         """Every arm's frames, Jacobians and capsule placements at ``q`` [rad]."""
         kin = self.kinematics
-        q_stack = kin.q
-        q_copies = []
+        self.load_joints(q)
+        kin.update(kin.q)
+        # The shaft, wrist and jaw frames are links 3 i + {0, 1, 2}: the capsules, the
+        # shaft rows (RCM, insertion) and the pairs' rows all take them from here.
+        _tool_frames(kin.R, kin.p, kin.J_lwa, kin.q, *self.frame_arrays())
+        self._capsule_layout.place(self.R_links, self.o_links)
+
+    def load_joints(self, q: list[np.ndarray]) -> None:
+        """Take ``q`` [rad] (one vector per arm, all its joints; checked and copied) as the
+        joint positions the next kinematics are computed at."""
+        q_stack = self.kinematics.q
         if len(q) != self.n_arms:
             raise ValueError(f"q: {len(q)} arms, expected {self.n_arms}")
-        for i, (qi, shape) in enumerate(zip(q, self._q_shapes, strict=True)):
+        for i, (qi, shape, st) in enumerate(zip(q, self._q_shapes, self.states, strict=True)):
             qa = np.array(qi, dtype=float)
             if qa.shape != shape:
                 raise ValueError(f"q of arm {i}: shape {qa.shape}, expected {shape}")
             q_stack[i, :shape[0]] = qa
-            q_copies.append(qa)
-        kin.update(q_stack)
-        for st, qa in zip(self.states, q_copies, strict=True):
             st.read(qa)
-        # The shaft, wrist and jaw frames are links 3 i + {0, 1, 2}: the capsules, the
-        # shaft rows (RCM, insertion) and the pairs' rows all take them from here.
-        _tool_frames(kin.R, kin.p, kin.J_lwa, q_stack, self.columns.col0, self.columns.ncol,
-                     self.R_links, self.o_links, self.R_shaft, self.p_shaft_m, self.J_shaft,
-                     self.q_driven)
-        self._capsule_layout.place(self.R_links, self.o_links)
         self.q_m = q
+
+    @property
+    def capsule_layout(self) -> CapsuleLayout:
+        """Where the capsules are placed each cycle (coal transforms of coal's pairs)."""
+        return self._capsule_layout
+
+    def pair_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The obstacles' motion rows and orientations (:meth:`place_obstacles`) and the
+        pairs' row layout (:class:`~app.geometry.pairs.PairIndex`), kept for the
+        configuration's lifetime."""
+        return self._motion, self._rotations, self._pair_index.rows
+
+    def frame_arrays(self) -> tuple[np.ndarray, ...]:
+        """:func:`_tool_frames`' arrays after the kinematics' (the columns, then what it
+        writes: the links, the shaft frames and Jacobians, the driven joints)."""
+        cols = self.columns
+        return (cols.col0, cols.ncol, self.R_links, self.o_links, self.R_shaft, self.p_shaft_m,
+                self.J_shaft, self.q_driven)
 
     def update_pairs(self, obstacles: list[ObstacleSample],
                      far_m: np.ndarray | None = None) -> PairBatch:
@@ -279,6 +297,21 @@ class Configuration:
         measured (finite differences of the distances need that).  Capsule, sphere and
         capsule-obstacle pairs are measured in closed form
         (:mod:`app.geometry.closest`), the others by coal."""
+        self.place_obstacles(obstacles)
+        cols = self.columns
+        self.batch = self.coherence.batch(
+            self.R_links, self.o_links, self.kinematics.J_lwa, self._motion, self._rotations,
+            self.far(far_m), self._pair_index, cols.col0, cols.ncol, cols.n)
+        return self.batch
+
+    def far(self, far_m: np.ndarray | None) -> np.ndarray:
+        """The distances beyond which pairs need not be measured [m]: ``far_m``, or
+        (``None``) none: every pair measured."""
+        return self._measure_all if far_m is None else far_m
+
+    def place_obstacles(self, obstacles: list[ObstacleSample]) -> None:
+        """Place every obstacle's shape and write its motion rows (velocity [m/s],
+        angular velocity [rad/s], centre [m]) and orientation for the pairs."""
         motion = self._motion
         rotations = self._rotations
         for k, (shape, ob) in enumerate(zip(self.obstacles, obstacles, strict=True)):
@@ -289,12 +322,6 @@ class Configuration:
             row[0:3] = ob.velocity_m_s
             row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
             row[6:9] = ob.centre_m
-        cols = self.columns
-        self.batch = self.coherence.batch(
-            self.R_links, self.o_links, self.kinematics.J_lwa, motion, rotations,
-            self._measure_all if far_m is None else far_m, self._pair_index, cols.col0,
-            cols.ncol, cols.n)
-        return self.batch
 
     def set_targets(self, targets: list[TargetSample]) -> None:
         """This cycle's targets, also as the arrays the compiled assembly reads."""

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.control.assembly import CompiledAssembly
+from app.control.compiled_cycle import CompiledCycle
 from app.control.configuration import Configuration
 from app.control.default_hierarchy import default_levels
 from app.control.hierarchy import Hierarchy, Level
@@ -220,6 +221,8 @@ class HqpController:
         self._rcm_task = next((t for t in self.hierarchy.tasks() if isinstance(t, Rcm)), None)
         self._fov_task = next((t for t in self.hierarchy.tasks()
                                if isinstance(t, FieldOfView)), None)
+        self._cycle = CompiledCycle(cfg, self.assembly, self.joint_limits)
+        """The cycle's two compiled calls and their arguments."""
         self._apply_settings()
         self._warm_up()
 
@@ -231,6 +234,7 @@ class HqpController:
         cfg = self.tasks
         self.assembly.configure(self.settings, cfg.tracking_max_linear_m_s,
                                 cfg.tracking_max_angular_rad_s)
+        self._cycle.configure(self.settings)
 
     def _warm_up(self) -> None:
         """One throw-away cycle at the neutral configuration, then the cascade's other
@@ -284,23 +288,38 @@ class HqpController:
 
         Returns joint velocities of each arm's driven joints [rad/s]; all zeros when
         a hard level fails (``ok`` False, ``message`` says why).
+
+        The rows are two compiled calls around coal (:mod:`app.control.compiled_cycle`);
+        the result's phases [us] are: ``kinematics``, the inputs and the first call
+        (kinematics, the pairs' plan and closed forms); ``distances``, coal's pairs;
+        ``assembly``, the second call (the pairs' rows, the level rows, the box);
+        ``qp``, the cascade and the insertion check.
         """
         t0 = time.perf_counter()
-        cfg, settings = self.config, self.settings
-        cfg.update_kinematics(q)
-        t1 = time.perf_counter()
-        batch = cfg.update_pairs(obstacles, settings.far_m if self.coherent_pairs else None)
-        t2 = time.perf_counter()
+        cfg, settings, cycle = self.config, self.settings, self._cycle
+        cfg.load_joints(q)
+        cfg.place_obstacles(obstacles)
         cfg.set_targets(targets)
-        self.assembly.run(cfg, settings)
+        distance = np.empty(self.n_pairs)
+        n_idx, m = cycle.front(cfg.far(settings.far_m if self.coherent_pairs else None),
+                               distance)
+        t1 = time.perf_counter()
+        coherence = cfg.coherence
+        cfg.capsule_layout.place_coal()
+        if m:
+            coherence.measure_rest(distance, m)
+        coherence.measured = n_idx
+        t2 = time.perf_counter()
+        p_a, p_b, J_pairs, d_dot_ext = cycle.back(n_idx, self.tasks.joint_limit_gain, distance)
+        batch = cfg.batch = PairBatch(distance, p_a, p_b, J_pairs, d_dot_ext)
+        self.assembly.after(cfg, settings)
         problems = self.hierarchy.problems
         t3 = time.perf_counter()
 
-        lower, upper = self.joint_limits.bounds(cfg.q_driven, self.tasks.joint_limit_gain)
         ok, message = True, ""
         levels: Sequence[LevelReport] = []
         try:
-            result = self.hqp.solve(lower, upper, problems, self.hierarchy.stacked)
+            result = self.hqp.solve(cycle.lower, cycle.upper, problems, self.hierarchy.stacked)
             dq_all = result.dq  # in the box and finite (the cascade raises otherwise)
             levels = result.levels
             if result.failure:
@@ -326,7 +345,7 @@ class HqpController:
             cfg.ee_pos_error_m.tolist(), cfg.ee_rot_error_rad.tolist(), rcm_error.tolist(),
             cfg.manipulability.tolist(), cfg.beta_arm.tolist(), cfg.min_distance_m.tolist(),
             cfg.min_margin_m.tolist(), sigmas.tolist(), strict=True)]
-        phases = {
+        phases = {  # docstring of step
             "kinematics": (t1 - t0) * 1e6,
             "distances": (t2 - t1) * 1e6,
             "assembly": (t3 - t2) * 1e6,

@@ -48,10 +48,19 @@ class CapsuleLayout:
         """Move every capsule to its link's placement (``R_links``, ``o_links``)."""
         if not self.capsules:
             return
-        R, centre = self._R, self._centre
-        _capsule_placements(R_links, o_links, self.link, self.z_mid_m, R, centre)
+        _capsule_placements(R_links, o_links, self.link, self.z_mid_m, self._R, self._centre)
+        self.place_coal()
+
+    def place_coal(self) -> None:
+        """Give the capsules whose coal transform is kept their placements of the last
+        :func:`_capsule_placements` (:meth:`place` does both)."""
         for k in self._placed:
             self.place_one(k)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`_capsule_placements`' arrays after the link placements: each capsule's
+        link and centre offset [m], and where its rotation and centre [m] are written."""
+        return self.link, self.z_mid_m, self._R, self._centre
 
     def place_one(self, k: int) -> None:
         """Give capsule ``k`` its coal placement of the last :meth:`place` (a capsule

@@ -132,13 +132,7 @@ class PairCoherence:
             self._capsule_radius_m, self._obstacle_radius_m, self._obstacle_half_m, self.p_a,
             self.p_b, self.normal, self._rest)
         if m:
-            pairs, layout, table = self.pairs, self.layout, self.table
-            for k in self._rest[:m].tolist():
-                if layout is not None and self.kind[k] != PAIR_COAL:  # touching segments
-                    layout.place_one(int(table[k, 0]))
-                    if table[k, 1] >= 0:
-                        layout.place_one(int(table[k, 1]))
-                distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
+            self.measure_rest(distance, m)
         self.measured = n_idx
         p_a, p_b, J, d_dot_ext = _commit_and_rows(
             self._idx[:n_idx], self.table, self._ends, centres_m, rotations, self.ref_a,
@@ -146,6 +140,27 @@ class PairCoherence:
             J_lwa, o_links, index.rows, motion, col0, ncol, n_total)
         return PairBatch(distance, p_a, p_b, J, d_dot_ext)
 
+    def measure_rest(self, distance: np.ndarray, m: int) -> None:
+        """Coal's share of a cycle: the first ``m`` pairs the plan left to it
+        (:func:`_measure_needed`'s ``rest``), their distances into ``distance`` [m]."""
+        pairs, layout, table = self.pairs, self.layout, self.table
+        for k in self._rest[:m].tolist():
+            if layout is not None and self.kind[k] != PAIR_COAL:  # touching segments
+                layout.place_one(int(table[k, 0]))
+                if table[k, 1] >= 0:
+                    layout.place_one(int(table[k, 1]))
+            distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of the two compiled calls, by name (kept for the coherence's
+        lifetime: a caller may hold them, :mod:`app.control.compiled_cycle`)."""
+        return {"table": self.table, "link": self._link, "z": self._z, "reach_m": self.reach_m,
+                "ref_a": self.ref_a, "ref_b": self.ref_b, "ref_R": self.ref_R,
+                "d_ref": self.d_ref, "ends": self._ends, "need": self._need, "idx": self._idx,
+                "kind": self.kind, "capsule_radius_m": self._capsule_radius_m,
+                "obstacle_radius_m": self._obstacle_radius_m,
+                "obstacle_half_m": self._obstacle_half_m, "p_a": self.p_a, "p_b": self.p_b,
+                "normal": self.normal, "rest": self._rest}
 
 @njit(cache=True)
 def _measure_needed(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links: np.ndarray,

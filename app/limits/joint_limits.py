@@ -95,9 +95,19 @@ def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarr
                            v_max: np.ndarray, dt_s: float, gain: float
                            ) -> tuple[np.ndarray, np.ndarray]:
     """Kernel of :func:`joint_velocity_bounds` over equal-length 1-D arrays."""
+    lower = np.empty(q.shape[0])
+    upper = np.empty(q.shape[0])
+    joint_velocity_bounds_into(q, q_lower, q_upper, v_max, dt_s, gain, lower, upper)
+    return lower, upper
+
+
+@njit(cache=True, error_model="numpy")
+def joint_velocity_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
+                               v_max: np.ndarray, dt_s: float, gain: float,
+                               lower: np.ndarray, upper: np.ndarray) -> None:
+    """:func:`joint_velocity_bounds` of equal-length 1-D arrays into ``lower`` and
+    ``upper`` [rad/s] (the compiled cycle's form: nothing allocated)."""
     n = q.shape[0]
-    lower = np.empty(n)
-    upper = np.empty(n)
     for i in range(n):
         # A few ulps of margin so that q + dq dt, rounded, cannot land beyond a limit
         # even with gain = 1; never past zero, so a joint inside its limits keeps
@@ -116,7 +126,6 @@ def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarr
             lo = up = _min(_max(0.5 * (lo + up), -v_max[i]), v_max[i])
         lower[i] = lo
         upper[i] = up
-    return lower, upper
 
 
 class JointLimits:

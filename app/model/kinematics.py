@@ -161,13 +161,19 @@ class StackedKinematics:
         self._Rj = np.zeros((k, nj, 3, 3))
         self._pj = np.zeros((k, nj, 3))
         self._wj = np.zeros((k, nj, 3))
+        self._arrays = (self.n_joints, self.n_driven, self.parent, self.kind, self.iq,
+                        self.axis, self.R_place, self.p_place, self.frame_joint, self.R_frame,
+                        self.p_frame, self._Rj, self._pj, self._wj, self.R, self.p, self.J_lwa,
+                        self.J_tip_local, self.J_tip_world)
 
     def update(self, q: np.ndarray) -> None:
         """Every frame and Jacobian at ``q`` ((k, nq_max) joint positions [rad or m])."""
-        _forward(q, self.n_joints, self.n_driven, self.parent, self.kind, self.iq, self.axis,
-                 self.R_place, self.p_place, self.frame_joint, self.R_frame, self.p_frame,
-                 self._Rj, self._pj, self._wj, self.R, self.p, self.J_lwa, self.J_tip_local,
-                 self.J_tip_world)
+        _forward(q, *self._arrays)
+
+    def forward_arrays(self) -> tuple[np.ndarray, ...]:
+        """:func:`_forward`'s arrays after the joint positions: the chain tables, the
+        scratch and the outputs (kept for the stack's lifetime)."""
+        return self._arrays
 
 
 @njit(cache=True)
