@@ -341,10 +341,11 @@ class HqpController:
         rcm_error = (self._rcm_task.error_m if self._rcm_task is not None
                      else np.array([rcm_error_m(st, t) for st, t in zip(
                          self.states, self.config.trocars_m, strict=True)]))
+        margins = cfg.min_margin_m.tolist()
         reports = [ArmReport(*values) for values in zip(
             cfg.ee_pos_error_m.tolist(), cfg.ee_rot_error_rad.tolist(), rcm_error.tolist(),
             cfg.manipulability.tolist(), cfg.beta_arm.tolist(), cfg.min_distance_m.tolist(),
-            cfg.min_margin_m.tolist(), sigmas.tolist(), strict=True)]
+            margins, sigmas.tolist(), strict=True)]
         phases = {  # docstring of step
             "kinematics": (t1 - t0) * 1e6,
             "distances": (t2 - t1) * 1e6,
@@ -353,7 +354,7 @@ class HqpController:
         }
         dist = batch.distance_m
         contacts = ([self.pairs[j].label for j in np.flatnonzero(dist < settings.safety_m)]
-                    if self.n_pairs and float(cfg.min_margin_m.min()) < 0.0 else [])
+                    if self.n_pairs and any(m < 0.0 for m in margins) else [])
         return StepResult([dq_all[b].copy() for b in self._blocks], reports,
                           batch, cfg.betas.copy(), ok, message, levels, phases, contacts,
                           self._fov_task.reports if self._fov_task is not None else [])
