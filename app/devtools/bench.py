@@ -39,8 +39,8 @@ initial configuration and stepped ``memory_cycles`` times without the capture or
 the baselines; the resident set size (``VmRSS`` of ``/proc/self/status``) after
 1 000 cycles and after the last one is reported.
 
-Phases are the controller's own ``StepResult.phases_us`` (its ``qp`` phase also
-holds the joint-velocity bounds) plus ``integration``; ``qp_levels`` are the
+Phases are the controller's own ``StepResult.phases_us`` (what each holds:
+:meth:`HqpController.step`) plus ``integration``; ``qp_levels`` are the
 levels' ``LevelReport.solve_time_us`` and ``hqp_solve_ms`` times
 ``HierarchicalQP.solve`` alone.  ``cycle_cpu_ms`` is the thread CPU time of the
 same cycle: on a shared machine, wall-clock p99/max include preemption that the

@@ -149,6 +149,10 @@ class ControlLoop(LoopCommands):
         (the replay's log)."""
         self.recorder: SessionWriter | None = None
         """The session being recorded, if any."""
+        self.realtime_priority: int | None = None
+        """``SCHED_FIFO`` priority the control thread asks for when it starts
+        (:func:`app.runtime.cores.realtime_priority`); ``None``: an ordinary thread at
+        a raised niceness."""
         # Per-scene state, (re)set by _install.
         self.driver = CycleDriver(scene)
         """The running scene's cycle and simulated state (joints, time, obstacles)."""
@@ -242,7 +246,7 @@ class ControlLoop(LoopCommands):
 
     # --------------------------------------------------------------- the loop
     def _run(self) -> None:
-        self._priority = raise_thread_priority()
+        self._priority = raise_thread_priority(realtime_priority=self.realtime_priority)
         self._pacer.restart()
         while not self._stop.is_set():
             try:

@@ -302,7 +302,8 @@ def _from_wire(snap: Snapshot) -> Snapshot:
 # ------------------------------------------------------------------ the child
 
 
-def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...]) -> None:
+def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...],
+           realtime_priority: int | None = None) -> None:
     try:
         scene = load_scene(scenario, overrides)
     except HqpError as exc:
@@ -310,6 +311,7 @@ def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...]) -> None
         return
     slot = InputSlot()
     loop = ControlLoop(scene, slot, overrides)
+    loop.realtime_priority = realtime_priority
     loop.start()
     sent_epoch = -1
     period = 1.0 / SNAPSHOT_HZ
@@ -364,10 +366,10 @@ def main(argv: list[str] | None = None) -> int:
     """Child entry point: ``FD SCENARIO [OVERRIDE ...]``."""
     args = sys.argv[1:] if argv is None else argv
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
-    cores.pin_control_process()  # before any thread starts: they inherit it
+    cpu = cores.pin_control_process()  # before any thread starts: they inherit it
     conn = Connection(int(args[0]))
     try:
-        _child(conn, Path(args[1]), tuple(args[2:]))
+        _child(conn, Path(args[1]), tuple(args[2:]), cores.realtime_priority(cpu))
     finally:
         conn.close()
     return 0

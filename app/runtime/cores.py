@@ -27,6 +27,12 @@ PINNING_ENV = "HQP_CPU_PINNING"
 """Environment variable: ``off`` leaves every process on every CPU."""
 CONTROL_CPU_ENV = "HQP_CONTROL_CPU"
 """Environment variable the server sets for its control process: the CPU it runs on."""
+REALTIME_ENV = "HQP_REALTIME"
+"""Environment variable: ``off`` keeps the control thread an ordinary thread on its
+CPU (:func:`realtime_priority`)."""
+CONTROL_REALTIME_PRIORITY = 10
+"""``SCHED_FIFO`` priority of the control thread on a CPU of its own (1-99; the
+kernel's own real-time threads run at 50-99)."""
 
 
 @dataclass(frozen=True)
@@ -98,3 +104,19 @@ def pin_control_process(environ: dict[str, str] | None = None) -> int | None:
         return None
     cpu = int(text)
     return cpu if pin_process({cpu}) else None
+
+
+def realtime_priority(cpu: int | None, environ: dict[str, str] | None = None) -> int | None:
+    """The real-time priority the control thread asks for: only on a CPU of its own
+    (``cpu``, :func:`pin_control_process`'s answer) and unless :data:`REALTIME_ENV` is
+    ``off``.
+
+    A ``SCHED_FIFO`` thread runs as soon as it wakes, before any ordinary thread of
+    its CPU (a simulated or real browser, a test run) that would otherwise hold it
+    for a scheduler slice (up to a few ms); the server's threads are on the other
+    CPUs.  The kernel keeps 5 % of every second for ordinary threads
+    (``sched_rt_runtime_us``), so a loop that never sleeps cannot starve its CPU."""
+    env = os.environ if environ is None else environ
+    if cpu is None or env.get(REALTIME_ENV, "").strip().lower() == "off":
+        return None
+    return CONTROL_REALTIME_PRIORITY

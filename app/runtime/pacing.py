@@ -41,19 +41,28 @@ class PacerCounters(NamedTuple):
     wake_late_max_s: float
 
 
-def raise_thread_priority(niceness: int = CONTROL_NICENESS) -> str:
+def raise_thread_priority(niceness: int = CONTROL_NICENESS,
+                          realtime_priority: int | None = None) -> str:
     """Give the calling thread a higher scheduling priority, where permitted.
 
     Linux schedules threads as tasks, so this changes the calling thread only
-    (threads it starts later inherit it).  A lower niceness needs root or
+    (threads it starts later inherit it).  With ``realtime_priority`` (1-99) the
+    thread asks for ``SCHED_FIFO`` at that priority first: it then runs as soon as it
+    wakes, before every ordinary thread of its CPU.  Either needs root or
     ``CAP_SYS_NICE`` (a default Docker container has neither); without it the
     thread keeps its priority and the answer says so.
 
     Returns:
-        what the thread runs at, for the loop's statistics ("nice -10" or
-        "nice 0 (raising it was not permitted)").
+        what the thread runs at, for the loop's statistics ("SCHED_FIFO 10",
+        "nice -10" or "nice 0 (raising it was not permitted)").
     """
     tid = threading.get_native_id()
+    if realtime_priority is not None:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(realtime_priority))
+            return f"SCHED_FIFO {realtime_priority}"
+        except (OSError, AttributeError):
+            pass  # not permitted: an ordinary niceness below
     try:
         if os.getpriority(os.PRIO_PROCESS, tid) > niceness:
             os.setpriority(os.PRIO_PROCESS, tid, niceness)
