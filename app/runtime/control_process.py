@@ -48,6 +48,12 @@ HISTORY_PERIOD_S = 0.25
 """Period of the plot-window updates [s]."""
 START_TIMEOUT_S = 60.0
 """Longest wait for the child's first snapshot [s]."""
+SWITCH_INTERVAL_S = 0.0005
+"""The child's GIL switch interval [s] (CPython's default: 5 ms).  The bridge thread
+shares the GIL with the control thread: a control thread that wakes while the
+bridge (un)pickles a message waits until the bridge is asked to let go, which is
+after one switch interval.  With the default a real-time control thread woke up to
+5-9 ms late in a 30-client soak (docs/results.md)."""
 
 _ROOT = Path(__file__).resolve().parents[2]
 
@@ -367,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
     cpu = cores.pin_control_process()  # before any thread starts: they inherit it
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     conn = Connection(int(args[0]))
     try:
         _child(conn, Path(args[1]), tuple(args[2:]), cores.realtime_priority(cpu))

@@ -14,7 +14,8 @@ with three clients dragging (whose processes, like a browser's, are not moved).
 :func:`split` picks the CPUs from those this process may use (the highest one for
 the control process, the rest for the server); with fewer than two there is no
 split.  ``HQP_CPU_PINNING=off`` turns the split off.  Linux only (elsewhere
-:func:`split` returns ``None``).
+:func:`split` returns ``None``).  On a CPU of its own the control thread also asks
+for real-time scheduling (:func:`realtime_priority`; ``HQP_REALTIME=off``: not).
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@ real processes and the kernel's own affinity masks."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -108,3 +109,61 @@ def test_serve_splits_the_cpus_unless_turned_off(pinning: str, tmp_path: Path) -
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def _realtime_permitted() -> bool:
+    """Whether this machine lets a thread ask for SCHED_FIFO (root, CAP_SYS_NICE)."""
+    import threading
+
+    answer: list[bool] = []
+
+    def probe() -> None:
+        tid = threading.get_native_id()
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(1))
+            answer.append(True)
+        except OSError:
+            answer.append(False)
+
+    t = threading.Thread(target=probe)  # a thread of its own: it ends with the probe
+    t.start()
+    t.join()
+    return answer[0]
+
+
+def _fifo_threads(pid: int) -> list[int]:
+    out = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError):
+            if os.sched_getscheduler(int(tid)) == os.SCHED_FIFO:
+                out.append(int(tid))
+    return out
+
+
+def test_the_real_time_priority_comes_only_with_a_cpu_of_its_own() -> None:
+    assert cores.realtime_priority(None, {}) is None
+    assert cores.realtime_priority(1, {}) == cores.CONTROL_REALTIME_PRIORITY
+    assert cores.realtime_priority(1, {cores.REALTIME_ENV: "off"}) is None
+    assert cores.realtime_priority(1, {cores.REALTIME_ENV: " OFF "}) is None
+
+
+@needs_two
+@pytest.mark.parametrize(("pin", "realtime"), [(True, ""), (True, "off"), (False, "")])
+def test_the_control_thread_runs_real_time_on_its_own_cpu(
+        pin: bool, realtime: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Pinned, the control thread (and it alone) is SCHED_FIFO where permitted and the
+    loop's statistics say so; unpinned or turned off, no thread is."""
+    monkeypatch.setenv(cores.REALTIME_ENV, realtime)  # the control process inherits it
+    permitted = _realtime_permitted()
+    with running_app(pin_cpus=pin) as app:
+        child = app.loop.pid  # type: ignore[union-attr]
+        assert child is not None
+        assert poll(lambda: app.loop.snapshot.stats.priority != "", 10.0)  # type: ignore[union-attr]
+        priority = app.loop.snapshot.stats.priority  # type: ignore[union-attr]
+        fifo = _fifo_threads(child)
+        assert not _fifo_threads(os.getpid())
+        if pin and not realtime and permitted:
+            assert priority == f"SCHED_FIFO {cores.CONTROL_REALTIME_PRIORITY}"
+            assert len(fifo) == 1
+        else:
+            assert not fifo and priority.startswith("nice"), priority
