@@ -21,20 +21,23 @@ the benchmark times it apart and hands its problems to the other solvers.  Both
 calls run the very kernels the parts' own Python methods run, in the same order, so
 the joint velocities are the same to the last bit (``tests/core/test_compiled_cycle.py``).
 
-The arguments are the parts' own arrays, gathered once (:class:`CompiledCycle`; the
-settings' arrays again after every change of settings).  A call unboxes each array
-argument (~0.07 us an array here); flat arguments unbox faster than tuples of them
-(~0.1 us an array).
+The arguments are the parts' own arrays, gathered once into a table of addresses
+(:class:`CompiledCycle`, :mod:`app.control.array_table`; the second call's again after
+every change of settings): a call unboxes each array argument (~0.07 us an array
+here), and the two calls' 53 and 66 arrays cost ~9 us a cycle as arguments, ~0.5 us
+as two tables.  :func:`front_from_table` and :func:`back_from_table` read the tables'
+rows (:data:`FRONT_KINDS`, :data:`BACK_KINDS`) and call :func:`front` and
+:func:`back`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
+from app.control.array_table import ArrayTable, b1, b2, f1, f2, f3, f4, i1, i2
 from app.control.assembly import _assemble
 from app.control.configuration import _tool_frames
 from app.geometry.capsules import _capsule_placements
@@ -121,10 +124,72 @@ def back(n_idx: int, gain: float, distance: np.ndarray, idx: np.ndarray,
     return p_a, p_b, J_pairs, d_dot_ext
 
 
-_front = cast("Callable[..., tuple[int, int]]", front)
-_back = cast("Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]", back)
-""":func:`front` and :func:`back` for the type checker: called with their arguments
-spread from tuples."""
+FRONT_KINDS = (
+    "f2",                                                # 0 joint positions
+    "i1", "i1", "i2", "i2", "i2", "f3", "f4", "f3",      # 1-8 chain tables
+    "i2", "f4", "f3",                                    # 9-11 frame tables
+    "f4", "f3", "f3",                                    # 12-14 scratch
+    "f4", "f3", "f4", "f3", "f3",                        # 15-19 frames and Jacobians
+    "i1", "i1", "f3", "f2", "f3", "f2", "f3", "f1",      # 20-27 tool frames
+    "i1", "f1", "f3", "f2",                              # 28-31 capsule placements
+    "i2", "i1", "f2", "f2", "f3", "f1",                  # 32-37 pairs, obstacles
+    "f3", "f3", "f3", "f1", "f3",                        # 38-42 references, ends
+    "b1", "i1", "i1", "f1", "f1", "f1",                  # 43-48 plan, sizes
+    "f2", "f2", "f2", "i1",                              # 49-52 witnesses, rest
+)
+"""The readers of :func:`front_from_table`'s rows (:mod:`app.control.array_table`)."""
+
+
+@njit(cache=True)
+def front_from_table(t: np.ndarray, far_m: np.ndarray, slack_m: float,
+                     distance: np.ndarray) -> tuple[int, int]:
+    """:func:`front` on the arrays of table ``t`` (:data:`FRONT_KINDS`)."""
+    motion = f2(t, 35)
+    return front(f2(t, 0), i1(t, 1), i1(t, 2), i2(t, 3), i2(t, 4), i2(t, 5), f3(t, 6),
+                 f4(t, 7), f3(t, 8), i2(t, 9), f4(t, 10), f3(t, 11), f4(t, 12), f3(t, 13),
+                 f3(t, 14), f4(t, 15), f3(t, 16), f4(t, 17), f3(t, 18), f3(t, 19),
+                 i1(t, 20), i1(t, 21), f3(t, 22), f2(t, 23), f3(t, 24), f2(t, 25),
+                 f3(t, 26), f1(t, 27), i1(t, 28), f1(t, 29), f3(t, 30), f2(t, 31),
+                 i2(t, 32), i1(t, 33), f2(t, 34), motion[:, 6:9], f3(t, 36), f1(t, 37),
+                 f3(t, 38), f3(t, 39), f3(t, 40), f1(t, 41), far_m, slack_m, f3(t, 42),
+                 distance, b1(t, 43), i1(t, 44), i1(t, 45), f1(t, 46), f1(t, 47),
+                 f1(t, 48), f2(t, 49), f2(t, 50), f2(t, 51), i1(t, 52))
+
+
+BACK_KINDS = (
+    "i1", "i2", "f3", "f2", "f3", "f3", "f3", "f3", "f1",  # 0-8 measured, pairs, refs
+    "f2", "f2", "f2", "i2",                                # 9-12 witnesses, row layout
+    "i2", "f1", "i1", "f4", "f3", "f4", "f3", "f3",        # 13-20 plan, kinematics
+    "i1", "i1", "f2", "f1", "f1", "f1", "f1",              # 21-27 columns, trocars, joints
+    "f3", "f2", "f2", "f2",                                # 28-31 targets, links
+    "b1", "b2", "f1", "f1", "f1",                          # 32-36 the settings' pairs
+    "f3", "f2", "f2", "f1", "f1", "f1", "f2",              # 37-43 pose rows, manipulability
+    "f1", "f1", "f1", "f1", "f1",                          # 44-48 gains, distances, RCM
+    "i1", "i2", "i1", "f3", "f2", "f2", "f1",              # 49-55 field of view
+    "f2", "f1", "f1", "f2", "f1",                          # 56-60 stacked level rows
+    "f1", "f1", "f1", "f1", "f1",                          # 61-65 limits, the box
+)
+"""The readers of :func:`back_from_table`'s rows (:mod:`app.control.array_table`)."""
+
+
+@njit(cache=True)
+def back_from_table(t: np.ndarray, n_idx: int, gain: float, distance: np.ndarray,
+                    n_total: int, dt_s: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`back` on the arrays of table ``t`` (:data:`BACK_KINDS`)."""
+    motion = f2(t, 3)
+    return back(n_idx, gain, distance, i1(t, 0), i2(t, 1), f3(t, 2), motion[:, 6:9],
+                f3(t, 4), f3(t, 5), f3(t, 6), f3(t, 7), f1(t, 8), f2(t, 9), f2(t, 10),
+                f2(t, 11), i2(t, 12), motion, n_total,
+                i2(t, 13), f1(t, 14), i1(t, 15), f4(t, 16), f3(t, 17), f4(t, 18), f3(t, 19),
+                f3(t, 20), i1(t, 21), i1(t, 22), f2(t, 23), f1(t, 24), f1(t, 25), f1(t, 26),
+                f1(t, 27), f3(t, 28), f2(t, 29), f2(t, 30), f2(t, 31),
+                b1(t, 32), b2(t, 33), f1(t, 34), f1(t, 35), f1(t, 36),
+                f3(t, 37), f2(t, 38), f2(t, 39), f1(t, 40), f1(t, 41), f1(t, 42), f2(t, 43),
+                f1(t, 44), f1(t, 45), f1(t, 46), f1(t, 47), f1(t, 48),
+                i1(t, 49), i2(t, 50), i1(t, 51), f3(t, 52), f2(t, 53), f2(t, 54), f1(t, 55),
+                f2(t, 56), f1(t, 57), f1(t, 58), f2(t, 59), f1(t, 60),
+                f1(t, 61), f1(t, 62), f1(t, 63), dt_s, f1(t, 64), f1(t, 65))
 
 
 class CompiledCycle:
@@ -148,39 +213,40 @@ class CompiledCycle:
         self.lower = np.zeros(cfg.n)
         self.upper = np.zeros(cfg.n)
         """The cycle's joint-velocity box [rad/s] (written by :func:`back`)."""
-        centres = motion[:, 6:9]
-        self.front_head: tuple[Any, ...] = (
-            kin.q, *kin.forward_arrays(), *cfg.frame_arrays(), *cfg.capsule_layout.arrays(),
-            coh["table"], coh["link"], coh["z"], centres, rotations, coh["reach_m"],
-            coh["ref_a"], coh["ref_b"], coh["ref_R"], coh["d_ref"])
-        self.front_tail: tuple[Any, ...] = (COHERENCE_SLACK_M, coh["ends"])
-        self.front_rest: tuple[Any, ...] = (
-            coh["need"], coh["idx"], coh["kind"], coh["capsule_radius_m"],
-            coh["obstacle_radius_m"], coh["obstacle_half_m"], coh["p_a"], coh["p_b"],
-            coh["normal"], coh["rest"])
-        self._commit: tuple[Any, ...] = (
-            coh["idx"], coh["table"], coh["ends"], centres, rotations, coh["ref_a"],
-            coh["ref_b"], coh["ref_R"], coh["d_ref"], coh["p_a"], coh["p_b"], coh["normal"],
-            rows, motion, cfg.n)
-        self._limits: tuple[Any, ...] = (limits.q_lower, limits.q_upper, limits.v_max,
-                                         limits.dt_s)
-        self.back_tail: tuple[Any, ...] = ()
-        """:func:`back`'s arguments after the pairs' commit (:meth:`configure`)."""
+        self.front_table = ArrayTable(
+            (kin.q, *kin.forward_arrays(), *cfg.frame_arrays(), *cfg.capsule_layout.arrays(),
+             coh["table"], coh["link"], coh["z"], motion, rotations, coh["reach_m"],
+             coh["ref_a"], coh["ref_b"], coh["ref_R"], coh["d_ref"], coh["ends"],
+             coh["need"], coh["idx"], coh["kind"], coh["capsule_radius_m"],
+             coh["obstacle_radius_m"], coh["obstacle_half_m"], coh["p_a"], coh["p_b"],
+             coh["normal"], coh["rest"]), FRONT_KINDS, "front")
+        """:func:`front`'s arrays (:func:`front_from_table`)."""
+        self._commit = (coh["idx"], coh["table"], coh["ends"], motion, rotations,
+                        coh["ref_a"], coh["ref_b"], coh["ref_R"], coh["d_ref"], coh["p_a"],
+                        coh["p_b"], coh["normal"], rows)
+        self._limits = (limits.q_lower, limits.q_upper, limits.v_max)
+        self.dt_s = limits.dt_s
+        self.back_table: ArrayTable | None = None
+        """:func:`back`'s arrays (:func:`back_from_table`; :meth:`configure` builds it)."""
 
     def configure(self, settings: Settings) -> None:
         """Take the settings' arrays (after every change of settings)."""
         cfg, assembly = self.cfg, self.assembly
-        self.back_tail = (*assembly.head(cfg), cfg.o_links, *assembly.tail(cfg, settings),
-                          *self._limits, self.lower, self.upper)
+        self.back_table = ArrayTable(
+            (*self._commit, *assembly.head(cfg), cfg.o_links, *assembly.tail(cfg, settings),
+             *self._limits, self.lower, self.upper), BACK_KINDS, "back")
 
     def front(self, far_m: np.ndarray, distance: np.ndarray) -> tuple[int, int]:
         """:func:`front` at the loaded joints (:meth:`Configuration.load_joints`) and
         placed obstacles; ``far_m``: the pairs' far distances [m]; ``distance``: the
         cycle's pair distances [m] (written)."""
-        return _front(*self.front_head, far_m, *self.front_tail, distance, *self.front_rest)
+        return front_from_table(self.front_table.rows, far_m, COHERENCE_SLACK_M, distance)
 
     def back(self, n_idx: int, gain: float, distance: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:func:`back` after coal measured the rest of the ``n_idx`` pairs; ``gain``: the
         joint-limit gain of the box.  Then the box is :attr:`lower`, :attr:`upper`."""
-        return _back(n_idx, gain, distance, *self._commit, *self.back_tail)
+        table = self.back_table
+        if table is None:
+            raise RuntimeError("CompiledCycle.back before configure")
+        return back_from_table(table.rows, n_idx, gain, distance, self.cfg.n, self.dt_s)

@@ -1,0 +1,154 @@
+"""Many arrays as one argument of a compiled call: a table of their addresses and shapes.
+
+A numba call unboxes every array argument (~0.07 us an array on our machines): the
+controller's two calls for the rows took 128 of them, ~9 us a cycle.  An
+:class:`ArrayTable` is one ``int64`` array, a row per array (its data address and up
+to four dimensions); a kernel rebuilds each array from its row with the readers
+below (:func:`numba.carray` on the address: a view of the same memory, no copy).
+Passing the table costs one argument (~0.3 us for 60 arrays instead of ~4.5 us).
+
+The table keeps a reference to every array, so the memory it points to lives as
+long as the table.  Each array must be C-contiguous and of the kind (type and number
+of dimensions) the kernel reads its row as: :class:`ArrayTable` checks both when it
+is built and raises ``TypeError`` otherwise, since a row read as another kind would
+read memory as the wrong type.  A table points at the arrays it was given: an owner
+that replaces an array (instead of writing into it) must build a new table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, cast
+
+import numpy as np
+from numba import carray, njit, types
+from numba.extending import intrinsic
+
+_DTYPES = {"f": np.dtype(np.float64), "i": np.dtype(np.int64), "b": np.dtype(np.bool_)}
+
+
+@intrinsic
+def _float_pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
+    """The ``float64`` pointer at an integer address."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+@intrinsic
+def _int_pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
+    """The ``int64`` pointer at an integer address."""
+    sig = types.CPointer(types.int64)(types.int64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+@intrinsic
+def _bool_pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
+    """The boolean (one byte each) pointer at an integer address."""
+    sig = types.CPointer(types.boolean)(types.int64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+_float_pointer = cast("Callable[[int], Any]", _float_pointer_at)
+_int_pointer = cast("Callable[[int], Any]", _int_pointer_at)
+_bool_pointer = cast("Callable[[int], Any]", _bool_pointer_at)
+"""The intrinsics as the type checker should see them (an address in, a pointer out)."""
+
+
+@njit(cache=True)
+def f1(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` of table ``t`` as a 1-D ``float64`` array."""
+    return carray(_float_pointer(t[k, 0]), (t[k, 1],))
+
+
+@njit(cache=True)
+def f2(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 2-D ``float64`` array."""
+    return carray(_float_pointer(t[k, 0]), (t[k, 1], t[k, 2]))
+
+
+@njit(cache=True)
+def f3(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 3-D ``float64`` array."""
+    return carray(_float_pointer(t[k, 0]), (t[k, 1], t[k, 2], t[k, 3]))
+
+
+@njit(cache=True)
+def f4(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 4-D ``float64`` array."""
+    return carray(_float_pointer(t[k, 0]), (t[k, 1], t[k, 2], t[k, 3], t[k, 4]))
+
+
+@njit(cache=True)
+def i1(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 1-D ``int64`` array."""
+    return carray(_int_pointer(t[k, 0]), (t[k, 1],))
+
+
+@njit(cache=True)
+def i2(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 2-D ``int64`` array."""
+    return carray(_int_pointer(t[k, 0]), (t[k, 1], t[k, 2]))
+
+
+@njit(cache=True)
+def b1(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 1-D boolean array."""
+    return carray(_bool_pointer(t[k, 0]), (t[k, 1],))
+
+
+@njit(cache=True)
+def b2(t: np.ndarray, k: int) -> np.ndarray:
+    """Row ``k`` as a 2-D boolean array."""
+    return carray(_bool_pointer(t[k, 0]), (t[k, 1], t[k, 2]))
+
+
+def kind_of(a: np.ndarray) -> str:
+    """The reader an array needs: ``f``, ``i`` or ``b`` and its number of dimensions."""
+    for letter, dtype in _DTYPES.items():
+        if a.dtype == dtype and 1 <= a.ndim <= 4:
+            return f"{letter}{a.ndim}"
+    return f"?{a.ndim}"
+
+
+class ArrayTable:
+    """The rows of a compiled call's arrays (module docstring).
+
+    Args:
+        arrays: the arrays, in the order the kernel reads them.
+        kinds: for each, the reader the kernel uses (``"f3"``: :func:`f3` ...).
+        what: the call's name, for the error message.
+
+    Raises:
+        TypeError: an array is not C-contiguous, or not of its kind.
+    """
+
+    def __init__(self, arrays: Sequence[np.ndarray], kinds: Sequence[str], what: str) -> None:
+        if len(arrays) != len(kinds):
+            raise TypeError(f"{what}: {len(arrays)} arrays for {len(kinds)} kinds")
+        rows = np.zeros((len(arrays), 5), dtype=np.int64)
+        for k, (a, kind) in enumerate(zip(arrays, kinds, strict=True)):
+            if not isinstance(a, np.ndarray) or kind_of(a) != kind or not 1 <= a.ndim <= 4:
+                got = kind_of(a) if isinstance(a, np.ndarray) else type(a).__name__
+                raise TypeError(f"{what}: array {k} is {got}, the kernel reads it as {kind}")
+            if not a.flags.c_contiguous:
+                raise TypeError(f"{what}: array {k} is not C-contiguous")
+            rows[k, 0] = a.ctypes.data
+            rows[k, 1:1 + a.ndim] = a.shape
+        self.rows = rows
+        """(n, 5) ``int64``: each array's address and dimensions (the kernel's argument)."""
+        self._arrays = tuple(arrays)  # keeps the memory the rows point to alive
+
+    def __len__(self) -> int:
+        return len(self._arrays)
