@@ -39,6 +39,7 @@ from app.errors import HqpError
 from app.runtime import cores
 from app.runtime.control_loop import PLOT_COLUMNS, ControlLoop, load_scene
 from app.runtime.inputs import InputSlot
+from app.runtime.pacing import raise_thread_priority
 from app.runtime.snapshot import Snapshot
 from app.scenario.scene import Scene
 
@@ -318,6 +319,8 @@ def _child(conn: Connection, scenario: Path, overrides: tuple[str, ...],
     slot = InputSlot()
     loop = ControlLoop(scene, slot, overrides)
     loop.realtime_priority = realtime_priority
+    if realtime_priority is not None:  # the bridge (this thread), once the scene is built
+        raise_thread_priority(niceness=0, realtime_priority=cores.BRIDGE_REALTIME_PRIORITY)
     loop.start()
     sent_epoch = -1
     period = 1.0 / SNAPSHOT_HZ

@@ -34,6 +34,12 @@ CPU (:func:`realtime_priority`)."""
 CONTROL_REALTIME_PRIORITY = 10
 """``SCHED_FIFO`` priority of the control thread on a CPU of its own (1-99; the
 kernel's own real-time threads run at 50-99)."""
+BRIDGE_REALTIME_PRIORITY = 5
+"""``SCHED_FIFO`` priority of the control process's other thread, the bridge that
+receives the inputs and sends the snapshots: below the control thread, above every
+ordinary thread.  It shares the GIL with the control thread; as an ordinary thread
+it was preempted while it held the GIL and the control thread waited for it (steps
+of 25-31 ms wall for 2 ms of CPU in a 20-minute soak, docs/results.md)."""
 
 
 @dataclass(frozen=True)

@@ -151,7 +151,7 @@ def test_the_real_time_priority_comes_only_with_a_cpu_of_its_own() -> None:
 @pytest.mark.parametrize(("pin", "realtime"), [(True, ""), (True, "off"), (False, "")])
 def test_the_control_thread_runs_real_time_on_its_own_cpu(
         pin: bool, realtime: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Pinned, the control thread (and it alone) is SCHED_FIFO where permitted and the
+    """Pinned, the control thread and its bridge are SCHED_FIFO where permitted and the
     loop's statistics say so; unpinned or turned off, no thread is."""
     monkeypatch.setenv(cores.REALTIME_ENV, realtime)  # the control process inherits it
     permitted = _realtime_permitted()
@@ -164,6 +164,9 @@ def test_the_control_thread_runs_real_time_on_its_own_cpu(
         assert not _fifo_threads(os.getpid())
         if pin and not realtime and permitted:
             assert priority == f"SCHED_FIFO {cores.CONTROL_REALTIME_PRIORITY}"
-            assert len(fifo) == 1
+            # The control thread, and the bridge below it (it shares the GIL).
+            assert sorted(os.sched_getparam(t).sched_priority for t in fifo) == [
+                cores.BRIDGE_REALTIME_PRIORITY, cores.CONTROL_REALTIME_PRIORITY]
+            assert child in fifo  # the bridge is the process's main thread
         else:
             assert not fifo and priority.startswith("nice"), priority
