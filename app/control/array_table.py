@@ -27,43 +27,24 @@ from numba.extending import intrinsic
 _DTYPES = {"f": np.dtype(np.float64), "i": np.dtype(np.int64), "b": np.dtype(np.bool_)}
 
 
-@intrinsic
-def _float_pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
-    """The ``float64`` pointer at an integer address."""
-    sig = types.CPointer(types.float64)(types.int64)
+def _pointer_at(element: types.Type) -> Callable[[int], Any]:
+    """An intrinsic that turns an integer address into a pointer to ``element``s."""
 
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+    @intrinsic
+    def pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
+        sig = types.CPointer(element)(types.int64)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
 
+        return sig, codegen
 
-@intrinsic
-def _int_pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
-    """The ``int64`` pointer at an integer address."""
-    sig = types.CPointer(types.int64)(types.int64)
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-    return sig, codegen
+    return cast("Callable[[int], Any]", pointer_at)
 
 
-@intrinsic
-def _bool_pointer_at(typingctx, address):  # type: ignore[no-untyped-def]
-    """The boolean (one byte each) pointer at an integer address."""
-    sig = types.CPointer(types.boolean)(types.int64)
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-    return sig, codegen
-
-
-_float_pointer = cast("Callable[[int], Any]", _float_pointer_at)
-_int_pointer = cast("Callable[[int], Any]", _int_pointer_at)
-_bool_pointer = cast("Callable[[int], Any]", _bool_pointer_at)
-"""The intrinsics as the type checker should see them (an address in, a pointer out)."""
+_float_pointer = _pointer_at(types.float64)
+_int_pointer = _pointer_at(types.int64)
+_bool_pointer = _pointer_at(types.boolean)  # one byte each, as numpy's bool_
 
 
 @njit(cache=True)
