@@ -56,6 +56,16 @@ def joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarra
     return lower.reshape(shape), upper.reshape(shape)
 
 
+def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
+                           v_max: np.ndarray, dt_s: float, gain: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`joint_velocity_bounds_into` of equal-length 1-D arrays, into new arrays."""
+    lower = np.empty(q.shape[0])
+    upper = np.empty(q.shape[0])
+    joint_velocity_bounds_into(q, q_lower, q_upper, v_max, dt_s, gain, lower, upper)
+    return lower, upper
+
+
 def same_1d(*operands: object) -> bool:
     """True if the operands are 1-D arrays of one shape (passed to a kernel as they are)."""
     first = operands[0]
@@ -91,22 +101,11 @@ def _min(a: float, b: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _joint_velocity_bounds(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
-                           v_max: np.ndarray, dt_s: float, gain: float
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Kernel of :func:`joint_velocity_bounds` over equal-length 1-D arrays."""
-    lower = np.empty(q.shape[0])
-    upper = np.empty(q.shape[0])
-    joint_velocity_bounds_into(q, q_lower, q_upper, v_max, dt_s, gain, lower, upper)
-    return lower, upper
-
-
-@njit(cache=True, error_model="numpy")
 def joint_velocity_bounds_into(q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                                v_max: np.ndarray, dt_s: float, gain: float,
                                lower: np.ndarray, upper: np.ndarray) -> None:
-    """:func:`joint_velocity_bounds` of equal-length 1-D arrays into ``lower`` and
-    ``upper`` [rad/s] (the compiled cycle's form: nothing allocated)."""
+    """The kernel of :func:`joint_velocity_bounds`: equal-length 1-D arrays, the bounds
+    written into ``lower`` and ``upper`` [rad/s] (the compiled cycle calls it)."""
     n = q.shape[0]
     for i in range(n):
         # A few ulps of margin so that q + dq dt, rounded, cannot land beyond a limit
