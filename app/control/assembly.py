@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
+from app.control.array_table import ArrayTable, b1, b2, f1, f2, f3, f4, i1, i2
 from app.control.configuration import _transition_gains_into
 from app.limits.insertion import INFLUENCE_M, InsertionLimits, _insertion_level
 from app.limits.velocity_damper import VelocityDamper, _damper_rows
@@ -154,6 +155,9 @@ class CompiledAssembly:
         fov = next((t for t in hierarchy.tasks() if type(t) is FieldOfView), None)
         self.fov = fov
         empty_i, empty_f = np.zeros(0, np.int64), np.zeros(0)
+        self._table: ArrayTable | None = None
+        self._table_settings: Settings | None = None
+        """The table of :func:`_assemble`'s arrays and the settings it was built for."""
         self._fov_arrays = ((fov.cam_arm, fov.follow, fov.n_follow, fov.R_tip_camera,
                              fov.params, fov.angles, fov.distance_m) if fov is not None else
                             (empty_i, np.zeros((0, 1), np.int64), empty_i,
@@ -190,10 +194,19 @@ class CompiledAssembly:
         """This cycle's rows (kinematics and pairs current, targets set with
         :meth:`Configuration.set_targets`)."""
         batch = cfg.pair_batch
-        args = (*self.head(cfg), batch.J, batch.distance_m, batch.d_dot_ext,
-                *self.tail(cfg, settings))
-        _assemble(*args)
+        self.rows(cfg, settings, batch.J, batch.distance_m, batch.d_dot_ext)
         self.after(cfg, settings)
+
+    def rows(self, cfg: Configuration, settings: Settings, J_pairs: np.ndarray,
+             distance_m: np.ndarray, d_dot_ext: np.ndarray) -> None:
+        """:func:`_assemble` with this cycle's pair rows, distances [m] and external
+        distance rates [m/s] (:meth:`run` without its Python part, :meth:`after`)."""
+        table = self._table
+        if table is None or settings is not self._table_settings:  # new settings' arrays
+            table = self._table = ArrayTable((*self.head(cfg), *self.tail(cfg, settings)),
+                                             ASSEMBLE_KINDS, "assemble")
+            self._table_settings = settings
+        _assemble(table.rows, J_pairs, distance_m, d_dot_ext)
 
     def after(self, cfg: Configuration, settings: Settings) -> None:
         """What follows :func:`_assemble` in Python: the field of view's reports and the
@@ -222,23 +235,40 @@ class CompiledAssembly:
                 self._rcm_error, *self._fov_arrays, st.J, st.target, st.weight, st.C, st.d)
 
 
+ASSEMBLE_KINDS = (
+    "i2", "f1", "i1", "f4", "f3", "f4", "f3", "f3",      # 0-7 plan, kinematics
+    "i1", "i1", "f2", "f1", "f1", "f1", "f1",            # 8-14 columns, trocars, joints
+    "f3", "f2", "f2",                                    # 15-17 targets
+    "b1", "b2", "f1", "f1", "f1",                        # 18-22 the settings' pair arrays
+    "f3", "f2", "f2", "f1", "f1", "f1", "f2",            # 23-29 pose rows, manipulability
+    "f1", "f1", "f1", "f1", "f1",                        # 30-34 gains, distances, RCM
+    "i1", "i2", "i1", "f3", "f2", "f2", "f1",            # 35-41 field of view
+    "f2", "f1", "f1", "f2", "f1",                        # 42-46 stacked level rows
+)
+"""The readers of :func:`_assemble`'s table rows (:mod:`app.control.array_table`):
+:meth:`CompiledAssembly.head`'s arrays, then :meth:`CompiledAssembly.tail`'s."""
+
+
 @njit(cache=True)
-def _assemble(plan: np.ndarray, scalars: np.ndarray, flags: np.ndarray, R: np.ndarray,
-              p: np.ndarray, J_lwa: np.ndarray, J_tip_local: np.ndarray,
-              J_tip_world: np.ndarray, col0: np.ndarray, ncol: np.ndarray, trocars: np.ndarray,
-              tracked: np.ndarray, q_driven: np.ndarray, middle: np.ndarray, half: np.ndarray,
-              R_des: np.ndarray, p_des: np.ndarray, twist: np.ndarray, J_pairs: np.ndarray,
-              dist_m: np.ndarray, d_dot_ext: np.ndarray, pair_on: np.ndarray,
-              member: np.ndarray, safety_m: np.ndarray, activation_m: np.ndarray,
-              influence_m: np.ndarray, J_pose: np.ndarray, rate_pose: np.ndarray,
-              e_pose: np.ndarray, ee_pos_error_m: np.ndarray, ee_rot_error_rad: np.ndarray,
-              manip: np.ndarray, manip_grad: np.ndarray, betas: np.ndarray,
-              beta_arm: np.ndarray, min_dist_m: np.ndarray, min_margin_m: np.ndarray,
-              rcm_error_m: np.ndarray, cam_arm: np.ndarray, follow: np.ndarray,
-              n_follow: np.ndarray, R_tip_camera: np.ndarray, fov_params: np.ndarray,
-              fov_angles: np.ndarray, fov_distance_m: np.ndarray, J: np.ndarray,
-              b: np.ndarray, w: np.ndarray, C: np.ndarray, d: np.ndarray) -> None:
-    """The work of :meth:`CompiledAssembly.run` (module docstring)."""
+def _assemble(tbl: np.ndarray, J_pairs: np.ndarray, dist_m: np.ndarray,
+              d_dot_ext: np.ndarray) -> None:
+    """The work of :meth:`CompiledAssembly.run` (module docstring) on the arrays of
+    table ``tbl`` (:data:`ASSEMBLE_KINDS`) and this cycle's pairs: their rows, distances
+    [m] and external distance rates [m/s]."""
+    plan, scalars, flags, R, p = i2(tbl, 0), f1(tbl, 1), i1(tbl, 2), f4(tbl, 3), f3(tbl, 4)
+    J_lwa, J_tip_local, J_tip_world = f4(tbl, 5), f3(tbl, 6), f3(tbl, 7)
+    col0, ncol, trocars = i1(tbl, 8), i1(tbl, 9), f2(tbl, 10)
+    tracked, q_driven = f1(tbl, 11), f1(tbl, 12)
+    middle, half, R_des = f1(tbl, 13), f1(tbl, 14), f3(tbl, 15)
+    p_des, twist = f2(tbl, 16), f2(tbl, 17)
+    pair_on, member, safety_m, activation_m = b1(tbl, 18), b2(tbl, 19), f1(tbl, 20), f1(tbl, 21)
+    influence_m, J_pose, rate_pose, e_pose = f1(tbl, 22), f3(tbl, 23), f2(tbl, 24), f2(tbl, 25)
+    ee_pos_error_m, ee_rot_error_rad, manip = f1(tbl, 26), f1(tbl, 27), f1(tbl, 28)
+    manip_grad, betas, beta_arm, min_dist_m = f2(tbl, 29), f1(tbl, 30), f1(tbl, 31), f1(tbl, 32)
+    min_margin_m, rcm_error_m, cam_arm, follow = f1(tbl, 33), f1(tbl, 34), i1(tbl, 35), i2(tbl, 36)
+    n_follow, R_tip_camera, fov_params = i1(tbl, 37), f3(tbl, 38), f2(tbl, 39)
+    fov_angles, fov_distance_m = f2(tbl, 40), f1(tbl, 41)
+    J, b, w, C, d = f2(tbl, 42), f1(tbl, 43), f1(tbl, 44), f2(tbl, 45), f1(tbl, 46)
     k = R.shape[0]
     # Tip-pose rows and errors [m, rad].
     for i in range(k):

@@ -221,7 +221,7 @@ class HqpController:
         self._rcm_task = next((t for t in self.hierarchy.tasks() if isinstance(t, Rcm)), None)
         self._fov_task = next((t for t in self.hierarchy.tasks()
                                if isinstance(t, FieldOfView)), None)
-        self._cycle = CompiledCycle(cfg, self.assembly, self.joint_limits)
+        self._cycle = CompiledCycle(cfg, self.joint_limits)
         """The cycle's two compiled calls and their arguments."""
         self._apply_settings()
         self._warm_up()
@@ -234,7 +234,6 @@ class HqpController:
         cfg = self.tasks
         self.assembly.configure(self.settings, cfg.tracking_max_linear_m_s,
                                 cfg.tracking_max_angular_rad_s)
-        self._cycle.configure(self.settings)
 
     def _warm_up(self) -> None:
         """One throw-away cycle at the neutral configuration, then the cascade's other
@@ -289,11 +288,11 @@ class HqpController:
         Returns joint velocities of each arm's driven joints [rad/s]; all zeros when
         a hard level fails (``ok`` False, ``message`` says why).
 
-        The rows are two compiled calls around coal (:mod:`app.control.compiled_cycle`);
-        the result's phases [us] are: ``kinematics``, the inputs and the first call
-        (kinematics, the pairs' plan and closed forms); ``distances``, coal's pairs;
-        ``assembly``, the second call (the pairs' rows, the level rows, the box);
-        ``qp``, the cascade and the insertion check.
+        The rows are three compiled calls around coal (:mod:`app.control.compiled_cycle`,
+        :class:`~app.control.assembly.CompiledAssembly`); the result's phases [us] are:
+        ``kinematics``, the inputs and the first call (kinematics, the pairs' plan and
+        closed forms); ``distances``, coal's pairs; ``assembly``, the pairs' rows, the
+        box and the level rows; ``qp``, the cascade and the insertion check.
         """
         t0 = time.perf_counter()
         cfg, settings, cycle = self.config, self.settings, self._cycle
@@ -312,6 +311,7 @@ class HqpController:
         t2 = time.perf_counter()
         p_a, p_b, J_pairs, d_dot_ext = cycle.back(n_idx, self.tasks.joint_limit_gain, distance)
         batch = cfg.batch = PairBatch(distance, p_a, p_b, J_pairs, d_dot_ext)
+        self.assembly.rows(cfg, settings, J_pairs, distance, d_dot_ext)
         self.assembly.after(cfg, settings)
         problems = self.hierarchy.problems
         t3 = time.perf_counter()
