@@ -222,7 +222,7 @@ class HqpController:
         self._fov_task = next((t for t in self.hierarchy.tasks()
                                if isinstance(t, FieldOfView)), None)
         self._cycle = CompiledCycle(cfg, self.joint_limits)
-        """The cycle's two compiled calls and their arguments."""
+        """The first two of the cycle's compiled calls and their arguments."""
         self._apply_settings()
         self._warm_up()
 
