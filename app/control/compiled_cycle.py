@@ -134,7 +134,6 @@ class CompiledCycle:
         kin = cfg.kinematics
         coh = cfg.coherence.arrays()
         motion, rotations, rows = cfg.pair_arrays()
-        self.n_pairs = cfg.n_pairs
         self.lower = np.zeros(cfg.n)
         self.upper = np.zeros(cfg.n)
         """The cycle's joint-velocity box [rad/s] (written by :func:`back`)."""
