@@ -32,6 +32,9 @@ LAND_WITHIN_S = 2.0
 this long after its end [s]."""
 LAND_TOL_M = 1e-6
 """... to this distance [m]."""
+LATE_S = 10.0
+"""A drag that did not land in time is watched this much longer, to tell a late one
+from a lost one in its description [s]."""
 HISTORY_S = 30.0
 """Ended drags are kept this long for the contest check [s]."""
 
@@ -45,6 +48,9 @@ class _Drag:
     free: bool = False
     """The tool was free (or this connection's own) when it started."""
 
+    def duration_s(self) -> float:
+        return float("nan") if self.end_s is None else self.end_s - self.start_s
+
 
 class LandCheck:
     """Which simulated user drags which tool, and whether a free tool's drag lands
@@ -57,11 +63,14 @@ class LandCheck:
         contested: drags of a free tool that another user's drag of the same tool took
             by the operator rules (not in ``started``).
         latency_max_s: the longest time from a drag's end to its landing [s].
-        missed: the first few drags that did not land, described.
+        missed: the first few drags that did not land, described (where the page's
+            and the input slot's targets were, and whether it landed within
+            ``late_s`` more: late, or lost).
     """
 
-    def __init__(self, app: LiveApp) -> None:
+    def __init__(self, app: LiveApp, late_s: float = LATE_S) -> None:
         self.app = app
+        self.late_s = late_s
         self._lock = threading.Lock()
         self._drags: dict[int, list[_Drag]] = {}
         """Per arm, the drags of its target: those going on and those ended lately."""
@@ -107,7 +116,7 @@ class LandCheck:
             with self._lock:
                 self.contested += 1  # another user took it first: the rules, not a loss
             return
-        self._count(arm, last_m, now)
+        self._count(arm, last_m, now, mine, rivals)
 
     def _accepted(self, arm: int, last_m: np.ndarray) -> bool:
         """Whether the app's own input check takes this position (the drags' poses are
@@ -123,7 +132,26 @@ class LandCheck:
             return False
         return True
 
-    def _count(self, arm: int, last_m: np.ndarray, ended_s: float) -> None:
+    def _describe_miss(self, arm: int, got_m: np.ndarray, last_m: np.ndarray, mine: _Drag,
+                       rivals: set[int | None]) -> str:
+        """One line on a drag that did not land: how far the loop's target is, and where
+        the web front end's target and the input slot's are (which side lost it)."""
+        def off_mm(p: object) -> str:
+            if p is None:
+                return "none"
+            return f"{1e3 * float(np.linalg.norm(np.asarray(p, float) - last_m)):.2f} mm"
+        view = self.app.view
+        shown = None if view is None else view.target_of(arm)
+        slot = self.app.slot.target(arm)
+        return (f"arm {arm}: target {off_mm(got_m)} from the drag's last pose after "
+                f"{LAND_WITHIN_S:.0f} s (held by client {self.app.roles.holders()[arm]}; "
+                f"the page's target {off_mm(None if shown is None else shown[0])}, "
+                f"the input slot's {off_mm(None if slot is None else slot.position_m)}; "
+                f"dragged by client {mine.client_id} for {mine.duration_s():.2f} s, "
+                f"rival drags by {sorted(rivals, key=str) or 'none'})")
+
+    def _count(self, arm: int, last_m: np.ndarray, ended_s: float, mine: _Drag,
+               rivals: set[int | None]) -> None:
         loop = self.app.loop
         assert loop is not None
         with self._lock:
@@ -139,11 +167,26 @@ class LandCheck:
                 return
             if now >= deadline:
                 with self._lock:
-                    if len(self.missed) < 5:
-                        off_mm = 1e3 * float(np.linalg.norm(got - last_m))
-                        self.missed.append(
-                            f"arm {arm}: target {off_mm:.2f} mm from the drag's last pose "
-                            f"after {LAND_WITHIN_S:.0f} s (held by client "
-                            f"{self.app.roles.holders()[arm]})")
+                    describe = len(self.missed) < 5
+                if describe:  # late or lost?  (a miss is rare: waiting here costs little)
+                    text = self._describe_miss(arm, got, last_m, mine, rivals)
+                    late = self._lands_within(arm, last_m, self.late_s)
+                    text += (f"; it landed {late + LAND_WITHIN_S:.2f} s after the drag's end"
+                             if late is not None else f"; not within {self.late_s:g} s more")
+                    with self._lock:
+                        self.missed.append(text)
                 return
             time.sleep(0.01)
+
+    def _lands_within(self, arm: int, last_m: np.ndarray, within_s: float) -> float | None:
+        """How long until the loop's target of ``arm`` reaches ``last_m`` (``None``: not
+        within ``within_s``) [s]."""
+        loop = self.app.loop
+        assert loop is not None
+        t0 = time.monotonic()
+        while (waited := time.monotonic() - t0) < within_s:
+            got = loop.snapshot.arms[arm].T_world_target.translation
+            if float(np.linalg.norm(got - last_m)) <= LAND_TOL_M:
+                return waited
+            time.sleep(0.01)
+        return None

@@ -275,6 +275,10 @@ class InputSlot:
         """Whether the user has set a target for ``arm`` (lock-free peek)."""
         return arm in self._targets
 
+    def target(self, arm: int) -> PoseInput | None:
+        """The newest target of ``arm`` (lock-free peek; ``None``: the user set none)."""
+        return self._targets.get(arm)
+
     def has_obstacle(self, index: int) -> bool:
         """Whether the user has moved obstacle ``index`` (lock-free peek)."""
         return index in self._obstacles

@@ -81,7 +81,7 @@ def test_a_contested_tool_goes_to_one_user_and_the_winners_drag_lands(app: LiveA
 def test_an_uncontested_drag_that_does_not_land_is_reported(app: LiveApp) -> None:
     (a, id_a), (b, id_b) = connected(app), connected(app)
     try:
-        check = LandCheck(app)
+        check = LandCheck(app, late_s=0.5)
         name = "/right/target"
         assert app.roles.holders()[1] is None
         wxyz = a.orientations[name]
@@ -102,7 +102,10 @@ def test_an_uncontested_drag_that_does_not_land_is_reported(app: LiveApp) -> Non
         assert check.claim(1, 0, id_a)
         check.release(1, 0, path[-1] + np.array([0.0, 0.0, 0.01]))
         assert (check.started, check.landed, check.contested) == (2, 1, 0)
-        assert len(check.missed) == 1 and "arm 1: target 10.00 mm" in check.missed[0]
+        assert len(check.missed) == 1
+        miss = check.missed[0]
+        assert "arm 1: target 10.00 mm" in miss and "the page's target 10.00 mm" in miss
+        assert f"dragged by client {id_a}" in miss and "not within 0.5 s more" in miss
     finally:
         a.close()
         b.close()
