@@ -105,7 +105,7 @@ def feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, C: np.ndarray,
             return False
     if own1 > own0 and not _max_excess(C, d, x, own0, own1) <= tol:
         return False
-    return not (own0 > 0 and not _max_excess(C, u, x, 0, own0) <= tol)
+    return not (own0 > 0 and not _max_excess(C, u, x, np.int64(0), own0) <= tol)
 
 
 @njit(cache=True)
@@ -147,7 +147,7 @@ def check_step(dq: np.ndarray, step: np.ndarray, lower: np.ndarray, upper: np.nd
     for j in range(n):
         if not (new[j] >= lower[j] - tol and new[j] <= upper[j] + tol):
             return STEP_LEAVES_BOX
-    if i0 > 0 and _max_excess(C, u, new, 0, i0) > tol:
+    if i0 > 0 and _max_excess(C, u, new, np.int64(0), i0) > tol:
         return STEP_BREAKS_KEPT_ROW
     for i in range(a_hard):
         s = 0.0
