@@ -78,7 +78,8 @@ def pack_objective(J: np.ndarray, target: np.ndarray, weight: np.ndarray, A: np.
 
 
 @njit(cache=True)
-def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int, r1: int) -> float:
+def _max_excess(C: np.ndarray, bound: np.ndarray, x: np.ndarray, r0: int | np.int64,
+                r1: int) -> float:
     """``max_i (C_i x - bound_i)`` over rows ``r0:r1`` whose bound is finite (at or
     beyond ``INACTIVE_HALF`` a row binds nothing and is skipped; NaN propagates as
     +inf)."""

@@ -260,10 +260,10 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
         N[j, j] = 1.0
     # np.int64, np.bool_: a constant argument would be typed as a literal and compile
     # a second run_levels (and weighted_rows) beside the one the solver calls (~2 s).
-    stop, identity = run_levels(np.int64(0), A, r, active_row, obj_off, C, d, in_off, u,
-                                damping, lower, upper, dq, N, np.bool_(True), skip_trivial,
-                                unconstrained_first, keep_tol, feas_tol, pivot_tol,
-                                inactive, status, scaled)
+    stop, identity = run_levels(
+        np.int64(0), A, r, active_row, obj_off, C, d, in_off, u,  # type: ignore[arg-type]
+        damping, lower, upper, dq, N, np.bool_(True), skip_trivial,  # type: ignore[arg-type]
+        unconstrained_first, keep_tol, feas_tol, pivot_tol, inactive, status, scaled)
     finite = True
     if stop >= obj_off.shape[0] - 1:
         for j in range(n):
