@@ -94,14 +94,20 @@ def _compile_part(part: str, first: Path | None = None, overrides: list[str] | N
     # built-in scene is built: they differ in which kernels their cycles use (the
     # position-first or 6D pose rows, mesh obstacles, a camera arm, N arms), and one
     # scene left out means that scene compiles at its first start (seconds).  Then
-    # the joint-centering rows (a switch no shipped scene turns on): with them every
-    # kernel of the package is cached (app.runtime.first_start counts them).
+    # the joint-centering rows (a switch no shipped scene turns on), and the parts the
+    # cycle's compiled calls inline (app.control.compiled_cycle), on their own as the
+    # tests' and finite differences' path runs them: with them every kernel of the
+    # package is cached (app.runtime.first_start counts them).
     if first is not None:
         build_scene(load_scenario(first, overrides))
         print(READY_LINE, flush=True)
     for name in builtin_scenarios():
         build_scene(load_scenario(builtin_scenario(name)))
-    build_scene(load_scenario(builtin_scenario("teleop"), ["tasks.joint_centering=true"]))
+    scene = build_scene(load_scenario(builtin_scenario("teleop"),
+                                      ["tasks.joint_centering=true"]))
+    controller = scene.controller
+    controller.update_kinematics([arm.neutral() for arm in controller.arms])
+    controller.evaluate_pair_batch(scene.obstacle_samples(0.0))
 
 
 def cmd_compile(args: argparse.Namespace) -> int:

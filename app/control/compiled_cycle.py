@@ -18,11 +18,19 @@ Here they are two calls:
 The level rows are the assembly's own call after them
 (:meth:`app.control.assembly.CompiledAssembly.rows`), and the cascade's
 (:meth:`app.hqp.solver.HierarchicalQP.solve`): the benchmark times the cascade apart
-and gives its problems to the other solvers.  Kept apart, the assembly compiles
-once: a kernel that calls another compiles it again inside itself, and with the
-assembly in :func:`back` the first start took 65 s instead of 42 s.  The calls run
-the very kernels the parts' own Python methods run, in the same order, so the joint
-velocities are the same to the last bit (``tests/core/test_compiled_cycle.py``).
+and gives its problems to the other solvers.
+
+What a call costs to compile is part of the first start.  A kernel that calls
+another links the callee's code into its own and compiles it again (with the
+assembly in :func:`back` the first start took 65 s instead of 42 s).  So the parts
+only these calls run in control (the tool frames, the capsule placements, the
+pairs' plan and commit) are inlined into them (``inline="always"``: compiled once,
+in the call); the kinematics (:func:`app.model.kinematics._forward`, which the
+insertion probes also run on its own) and the box (its own error model) are called.
+The parts' own Python methods (:meth:`Configuration.update_kinematics
+<app.control.configuration.Configuration.update_kinematics>`, ``update_pairs``) run
+the same kernels, in the same order, one by one: the joint velocities are the same
+to the last bit (``tests/core/test_compiled_cycle.py``).
 
 The arguments are the parts' own arrays, gathered once into tables of addresses
 (:class:`CompiledCycle`, :mod:`app.control.array_table`): a call unboxes each array
@@ -68,13 +76,13 @@ placements, the pairs' tables, references, plan and witness points."""
 
 
 @njit(cache=True)
-def front(t: np.ndarray, far_m: np.ndarray, slack_m: float, distance: np.ndarray
-          ) -> tuple[int, int]:
-    """Kinematics, tool frames, capsule placements and the pairs' plan on the arrays of
-    table ``t`` (:data:`FRONT_KINDS`; module docstring).  ``far_m``: each pair's far
-    distance [m]; ``distance``: the cycle's pair distances [m] (written).  Returns how
-    many pairs were measured and how many of them are left to coal
-    (:func:`app.geometry.coherence._measure_needed`)."""
+def front(t: np.ndarray, far_m: np.ndarray, slack_m: float, distance: np.ndarray,
+          measure: bool) -> tuple[int, int]:
+    """Kinematics, tool frames, capsule placements and (with ``measure``) the pairs' plan
+    on the arrays of table ``t`` (:data:`FRONT_KINDS`; module docstring).  ``far_m``:
+    each pair's far distance [m]; ``distance``: the cycle's pair distances [m]
+    (written).  Returns how many pairs were measured and how many of them are left to
+    coal (:func:`app.geometry.coherence._measure_needed`; none without ``measure``)."""
     q, R, p, J_lwa = f2(t, 0), f4(t, 15), f3(t, 16), f4(t, 17)
     R_links, o_links = f3(t, 22), f2(t, 23)
     _forward(q, i1(t, 1), i1(t, 2), i2(t, 3), i2(t, 4), i2(t, 5), f3(t, 6), f4(t, 7),
@@ -83,6 +91,8 @@ def front(t: np.ndarray, far_m: np.ndarray, slack_m: float, distance: np.ndarray
     _tool_frames(R, p, J_lwa, q, i1(t, 20), i1(t, 21), R_links, o_links, f3(t, 24),
                  f2(t, 25), f3(t, 26), f1(t, 27))
     _capsule_placements(R_links, o_links, i1(t, 28), f1(t, 29), f3(t, 30), f2(t, 31))
+    if not measure:
+        return 0, 0
     motion = f2(t, 35)
     return _measure_needed(i2(t, 32), i1(t, 33), f2(t, 34), R_links, o_links,
                            motion[:, 6:9], f3(t, 36), f1(t, 37), f3(t, 38), f3(t, 39),
@@ -153,12 +163,18 @@ class CompiledCycle:
              limits.q_upper, limits.v_max, self.lower, self.upper), BACK_KINDS, "back")
         """:func:`back`'s arrays."""
         self.dt_s = limits.dt_s
+        self._no_pairs = np.zeros(0)
 
     def front(self, far_m: np.ndarray, distance: np.ndarray) -> tuple[int, int]:
         """:func:`front` at the loaded joints (:meth:`Configuration.load_joints`) and
         placed obstacles; ``far_m``: the pairs' far distances [m]; ``distance``: the
         cycle's pair distances [m] (written)."""
-        return front(self.front_table.rows, far_m, COHERENCE_SLACK_M, distance)
+        return front(self.front_table.rows, far_m, COHERENCE_SLACK_M, distance, True)
+
+    def kinematics(self) -> None:
+        """:func:`front` without the pairs: the frames and Jacobians of every arm, the
+        tool frames and the capsules' placements at the loaded joints."""
+        front(self.front_table.rows, self._no_pairs, COHERENCE_SLACK_M, self._no_pairs, False)
 
     def back(self, n_idx: int, gain: float, distance: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -107,7 +107,7 @@ def _transition_gains_into(dist_m: np.ndarray, pair_on: np.ndarray, member: np.n
                 min_margin[i] = min(min_margin[i], dist_m[p] - safety_m[p])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined by app.control.compiled_cycle
 def _tool_frames(R: np.ndarray, p: np.ndarray, J_lwa: np.ndarray, q: np.ndarray,
                  col0: np.ndarray, ncol: np.ndarray, R_links: np.ndarray, o_links: np.ndarray,
                  R_shaft: np.ndarray, p_shaft: np.ndarray, J_shaft: np.ndarray,

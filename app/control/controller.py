@@ -240,7 +240,8 @@ class HqpController:
         kernels (the fallback solver's): every compiled kernel of the cycle is
         compiled (or loaded from numba's cache) here, never mid-control."""
         q = [a.neutral() for a in self.arms]
-        self.update_kinematics(q)
+        self.config.load_joints(q)
+        self._cycle.kinematics()  # the tips (not update_kinematics: see compiled_cycle)
         targets = [TargetSample(st.T_world_tip.copy(), np.zeros(6)) for st in self.states]
         far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.obstacles]
         self.step(q, targets, far)

@@ -70,7 +70,7 @@ class CapsuleLayout:
         t.setTranslation(self._centre[k])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined by app.control.compiled_cycle
 def _capsule_placements(R_links: np.ndarray, o_links: np.ndarray, link: np.ndarray,
                         z_mid_m: np.ndarray, R: np.ndarray, centre: np.ndarray) -> None:
     """Per capsule ``c`` on link ``l``: ``R[c] = R_l``, ``centre[c] = o_l + R_l e_z z_c``."""

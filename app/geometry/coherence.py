@@ -162,7 +162,7 @@ class PairCoherence:
                 "obstacle_half_m": self._obstacle_half_m, "p_a": self.p_a, "p_b": self.p_b,
                 "normal": self.normal, "rest": self._rest}
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined by app.control.compiled_cycle
 def _measure_needed(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links: np.ndarray,
                     o_links: np.ndarray, centres: np.ndarray, rotations: np.ndarray,
                     reach_m: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray,
@@ -187,7 +187,7 @@ def _measure_needed(table: np.ndarray, link: np.ndarray, z: np.ndarray, R_links:
     return n, m
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined by app.control.compiled_cycle
 def _commit_and_rows(idx: np.ndarray, table: np.ndarray, ends: np.ndarray,
                      centres: np.ndarray, rotations: np.ndarray, ref_a: np.ndarray,
                      ref_b: np.ndarray, ref_R: np.ndarray, d_ref: np.ndarray,
