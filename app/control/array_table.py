@@ -21,8 +21,8 @@ from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 import numpy as np
-from numba import carray, njit, types
-from numba.extending import intrinsic
+from numba import carray, types
+from numba.extending import intrinsic, register_jitable
 
 _DTYPES = {"f": np.dtype(np.float64), "i": np.dtype(np.int64), "b": np.dtype(np.bool_)}
 
@@ -42,67 +42,61 @@ def _pointer_at(element: types.Type) -> Callable[[int], Any]:
     return cast("Callable[[int], Any]", pointer_at)
 
 
-_FLOAT, _INT, _BOOL = types.float64, types.int64, types.boolean  # bool: a byte, as numpy's
-_float_pointer = _pointer_at(_FLOAT)
-_int_pointer = _pointer_at(_INT)
-_bool_pointer = _pointer_at(_BOOL)
+_float_pointer = _pointer_at(types.float64)
+_int_pointer = _pointer_at(types.int64)
+_bool_pointer = _pointer_at(types.boolean)  # one byte each, as numpy's bool_
+
+# The readers are overloads (register_jitable), not kernels: only kernels call them,
+# and an overload is typed with a plain int row first.  A kernel called with a
+# constant row (``f3(t, 16)``) is typed with the literal 16 and compiles once per
+# row: as kernels the readers compiled 106 times in the controller's calls, ~11 s of
+# a first start.  Each now compiles once, when the first kernel that reads a table
+# does (nothing at import: the server binds its port first).
 
 
-def _reads(element: types.Type, ndim: int) -> Any:
-    """The one signature of a reader: (table, row) to a C-contiguous ``ndim``-D array
-    of ``element``.
-
-    Given, so the reader compiles once, when this module is imported.  Without it a
-    kernel's call with a constant row (``f3(t, 16)``) is typed with the literal 16
-    and compiles a reader of its own for every row: 106 of them in the controller's
-    calls, ~11 s of a first start.
-    """
-    return types.Array(element, ndim, "C")(types.Array(types.int64, 2, "C"), types.int64)
-
-
-@njit(cache=True, signature_or_function=_reads(_FLOAT, 1))
+@register_jitable
 def f1(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` of table ``t`` as a 1-D ``float64`` array."""
     return carray(_float_pointer(t[k, 0]), (t[k, 1],))
 
 
-@njit(cache=True, signature_or_function=_reads(_FLOAT, 2))
+@register_jitable
 def f2(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 2-D ``float64`` array."""
     return carray(_float_pointer(t[k, 0]), (t[k, 1], t[k, 2]))
 
 
-@njit(cache=True, signature_or_function=_reads(_FLOAT, 3))
+@register_jitable
 def f3(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 3-D ``float64`` array."""
     return carray(_float_pointer(t[k, 0]), (t[k, 1], t[k, 2], t[k, 3]))
 
 
-@njit(cache=True, signature_or_function=_reads(_FLOAT, 4))
+@register_jitable
 def f4(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 4-D ``float64`` array."""
     return carray(_float_pointer(t[k, 0]), (t[k, 1], t[k, 2], t[k, 3], t[k, 4]))
 
 
-@njit(cache=True, signature_or_function=_reads(_INT, 1))
+@register_jitable
 def i1(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 1-D ``int64`` array."""
     return carray(_int_pointer(t[k, 0]), (t[k, 1],))
 
 
-@njit(cache=True, signature_or_function=_reads(_INT, 2))
+@register_jitable
 def i2(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 2-D ``int64`` array."""
     return carray(_int_pointer(t[k, 0]), (t[k, 1], t[k, 2]))
 
 
-@njit(cache=True, signature_or_function=_reads(_BOOL, 1))
+@register_jitable
 def b1(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 1-D boolean array."""
     return carray(_bool_pointer(t[k, 0]), (t[k, 1],))
 
 
-@njit(cache=True, signature_or_function=_reads(_BOOL, 2))
+@register_jitable
 def b2(t: np.ndarray, k: int) -> np.ndarray:
     """Row ``k`` as a 2-D boolean array."""
     return carray(_bool_pointer(t[k, 0]), (t[k, 1], t[k, 2]))
