@@ -102,6 +102,16 @@ cycles back to back (a cycle takes ~0.25-0.5 ms, so 5 missed slots are made up
 within ~10 ms); beyond it the slots are dropped and counted.  On our shared
 2-core machines single cycles of 1-3 ms (preemption, GC) otherwise cost ~2 % of
 the rate."""
+OVERRUN_REST_FRACTION = 0.1
+"""A real-time control thread sleeps this fraction of an overrun cycle's time before
+the next (see :class:`Pacer`): in states whose cycles cost more than the period
+(hostile drags, a period shorter than the cycle) it otherwise runs back to back and
+its process's bridge, at a lower real-time priority on the same CPU, never runs:
+measured in a 20-minute soak (docs/results.md), the inputs of a dragged target
+reached the loop 10 s late, and a loop at a 0.1 ms period never sent its first
+snapshot.  Resting 10 % keeps the thread's share under the kernel's real-time limit
+(95 % of each second) too.  An ordinary thread needs no rest (the kernel shares its
+CPU fairly)."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
 SNAPSHOT_EVERY = 4
@@ -139,6 +149,8 @@ class ControlLoop(LoopCommands):
         self._stats = EMPTY_STATS
         self._stats_t = 0.0
         self._priority = ""
+        self._overrun_rest = 0.0
+        """:data:`OVERRUN_REST_FRACTION` once the thread runs real-time, else 0."""
         self.scene_overrides = self._overrides
         """The overrides the running scene was built with."""
         self.cycles_run = 0
@@ -247,6 +259,9 @@ class ControlLoop(LoopCommands):
     # --------------------------------------------------------------- the loop
     def _run(self) -> None:
         self._priority = raise_thread_priority(realtime_priority=self.realtime_priority)
+        if self._priority.startswith("SCHED_FIFO"):
+            self._overrun_rest = OVERRUN_REST_FRACTION
+            self._pacer.overrun_rest_fraction = OVERRUN_REST_FRACTION
         self._pacer.restart()
         while not self._stop.is_set():
             try:
@@ -320,7 +335,8 @@ class ControlLoop(LoopCommands):
         self._decimation = max(1, round(PLOT_PERIOD_S / dt))
         capacity = max(2, round(1.0 / dt))
         self._pacer = Pacer(dt, spin_s=SPIN_S, max_lag_periods=CATCH_UP_PERIODS,
-                            sleep_chunk_s=SLEEP_CHUNK_S)
+                            sleep_chunk_s=SLEEP_CHUNK_S,
+                            overrun_rest_fraction=self._overrun_rest)
         self._meter = RateMeter(capacity)
         self._rings = CycleRings(capacity)
         self._dirty = True

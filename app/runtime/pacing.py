@@ -105,11 +105,18 @@ class Pacer:
             longer wait is slept in pieces of at most this length.
         max_lag_periods: largest lag behind the schedule, in periods, that is
             caught up by running cycles back to back (>= 1).
+        overrun_rest_fraction: after a cycle that overran its deadline, sleep this
+            fraction of the time the cycle took (0: none, the next cycle starts at
+            once).  A real-time thread needs it: running back to back it would keep
+            every lower-priority thread of its CPU off it (the control process's
+            bridge, which carries the inputs), and the kernel's real-time throttling
+            stops it for 50 ms once it used 95 % of a second.
     """
 
     def __init__(self, period_s: float, clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0,
-                 max_lag_periods: float = 1.0, sleep_chunk_s: float | None = None) -> None:
+                 max_lag_periods: float = 1.0, sleep_chunk_s: float | None = None,
+                 overrun_rest_fraction: float = 0.0) -> None:
         if not period_s > 0.0:
             raise ValueError(f"period must be positive, got {period_s}")
         if not max_lag_periods >= 1.0:
@@ -120,18 +127,26 @@ class Pacer:
         if sleep_chunk_s is not None and not sleep_chunk_s > 0.0:
             raise ValueError(f"sleep_chunk_s must be positive, got {sleep_chunk_s}")
         self.sleep_chunk_s = sleep_chunk_s
+        if not 0.0 <= overrun_rest_fraction <= 1.0:
+            raise ValueError(f"overrun_rest_fraction must be in [0, 1], "
+                             f"got {overrun_rest_fraction}")
+        self.overrun_rest_fraction = float(overrun_rest_fraction)
         self._clock = clock
         self._sleep = sleep
         self._slot_start = clock()
+        self._resumed = self._slot_start
+        """When the current cycle started (the last return of :meth:`wait`)."""
         self.cycles = 0
         self.overruns = 0
+        self.rests = 0
+        """Overruns followed by a rest (``overrun_rest_fraction``)."""
         self.dropped = 0
         self.wake_late_s = 0.0
         self.wake_late_max_s = 0.0
 
     def restart(self) -> None:
         """Start a fresh schedule now (after a pause or a long scene rebuild)."""
-        self._slot_start = self._clock()
+        self._slot_start = self._resumed = self._clock()
 
     def wait(self) -> None:
         """End the current cycle: sleep until its deadline, or account for the overrun."""
@@ -151,14 +166,20 @@ class Pacer:
             if late > self.wake_late_max_s:
                 self.wake_late_max_s = late
             self._slot_start = deadline
+            self._resumed = deadline + late
             return
         self.overruns += 1
+        if self.overrun_rest_fraction > 0.0:
+            self._sleep(self.overrun_rest_fraction * (now - self._resumed))
+            self.rests += 1
+            now = self._clock()
         lag = now - deadline
         if lag > self.period_s * self.max_lag_periods:
             self.dropped += int(lag / self.period_s)
             self._slot_start = now
         else:
             self._slot_start = deadline
+        self._resumed = now
 
     def counters(self) -> PacerCounters:
         """Counters since construction."""

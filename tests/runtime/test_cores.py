@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from app.runtime import cores
@@ -170,3 +171,39 @@ def test_the_control_thread_runs_real_time_on_its_own_cpu(
             assert child in fifo  # the bridge is the process's main thread
         else:
             assert not fifo and priority.startswith("nice"), priority
+
+
+@needs_two
+def test_a_real_time_loop_whose_cycles_outlast_its_period_still_takes_the_inputs() -> None:
+    """At the shortest accepted period (0.1 ms) every cycle overruns.  A real-time
+    control thread that then ran its cycles back to back kept its bridge (a lower
+    real-time priority on the same CPU) off the CPU: the control process never sent
+    its first snapshot and the app did not start; in a soak, a dragged target reached
+    the loop 10 s late.  After each overrun it rests (app.runtime.control_loop.
+    OVERRUN_REST_FRACTION): the app starts and every drag reaches the loop."""
+    from app.devtools.soak_users import server_client_id
+    from tests.support import connect_client
+
+    names = ("/left/target", "/right/target", "/left/tool_tip", "/right/tool_tip")
+    with running_app(pin_cpus=True, overrides=("scenario.dt_s=0.0001",)) as app:
+        loop = app.loop
+        assert loop is not None
+        assert poll(lambda: loop.snapshot.stats.cycles > 2000, 30.0)
+        stats = loop.snapshot.stats
+        assert stats.overruns > 0.9 * stats.cycles  # the loop is overloaded
+        client = connect_client(app, names, 60.0,
+                                ready=lambda c: server_client_id(c) is not None)
+        try:
+            name = "/right/target"
+            wxyz = client.orientations[name]
+            for k in range(5):
+                p0 = client.world_pose(name).translation.copy()
+                last = p0 + np.array([0.0, 0.004 if k % 2 == 0 else -0.004, 0.0])
+                client.drag_start(name)
+                for s in (0.25, 0.5, 0.75, 1.0):
+                    client.drag_update(name, p0 + (last - p0) * s, wxyz)
+                client.drag_end(name)
+                assert poll(lambda last=last: float(np.linalg.norm(  # type: ignore[misc]
+                    loop.snapshot.arms[1].T_world_target.translation - last)) < 1e-9, 10.0), k
+        finally:
+            client.close()

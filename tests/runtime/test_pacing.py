@@ -80,6 +80,33 @@ def test_persistent_overrun_runs_back_to_back_never_faster() -> None:
     assert pacer.overruns == 100
 
 
+@pytest.mark.parametrize("fraction", [0.05, 0.1, 0.5])
+def test_an_overrun_cycle_is_followed_by_a_rest_of_its_fraction(fraction: float) -> None:
+    """With a rest fraction, a loop whose cycles outlast the period sleeps after each
+    (a real-time thread would otherwise keep its CPU from every other thread): its
+    share of the time is 1 / (1 + fraction), whatever the cycles cost."""
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep, max_lag_periods=5,
+                  overrun_rest_fraction=fraction)
+    work = [0.0013, 0.0021, 0.0035, 0.0013] * 25
+    run(pacer, clock, work)
+    assert pacer.overruns == pacer.rests == len(work)
+    assert clock.sleeps == pytest.approx([fraction * w for w in work])
+    assert sum(work) / (clock.t - 100.0) == pytest.approx(1.0 / (1.0 + fraction))
+
+
+def test_a_rest_follows_only_an_overrun() -> None:
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock, clock.sleep, overrun_rest_fraction=0.1)
+    run(pacer, clock, [0.0004, 0.0015, 0.0002, 0.0004])
+    # Cycle 1 sleeps 0.6 ms to its deadline; cycle 2 (1.5 ms) ends at 2.5 ms, past
+    # its 2 ms deadline: it rests 0.15 ms and keeps the schedule; cycle 3 ends at
+    # 2.85 ms and sleeps to 3 ms, cycle 4 to 4 ms.
+    assert pacer.overruns == pacer.rests == 1
+    assert clock.sleeps == pytest.approx([0.0006, 0.00015, 0.00015, 0.0006])
+    assert clock.t == pytest.approx(100.004)
+
+
 def test_bounded_catch_up_keeps_every_slot_of_a_short_hiccup() -> None:
     """With max_lag_periods=5 a 3.5 ms cycle is made up by back-to-back cycles:
     no slot is dropped and the loop is back on its 1 ms schedule."""
@@ -123,6 +150,9 @@ def test_invalid_arguments() -> None:
         Pacer(0.001, max_lag_periods=0.5)
     with pytest.raises(ValueError):
         RateMeter(1)
+    for fraction in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError):
+            Pacer(0.001, overrun_rest_fraction=fraction)
 
 
 def test_freeze_heap_freezes_what_lives_and_collects_a_replaced_scenes_garbage() -> None:
