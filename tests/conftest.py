@@ -43,6 +43,8 @@ def left_arm(arms: list[ArmModel]) -> ArmModel:
 
 # ------------------------------------------------------------------ test tiers
 SLOW_TESTS = (
+    # a cold compile of three scenes in a process of its own (~80 s)
+    "tests/core/test_hqp_kernels.py::test_no_kernel_is_compiled_for_a_constant_argument",
     # whole files: browser sessions, Dask clusters, soaks, bursts of real signals
     "tests/web/test_web_first_minute.py",
     "tests/sim/test_sweep.py",

@@ -247,7 +247,7 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
     finite (only checked when no level needs a QP; True otherwise)."""
     if pack:
         if A.shape[0]:
-            pack_objective(J, target, weight, A, r, active_row, 0)
+            pack_objective(J, target, weight, A, r, active_row, np.int64(0))  # type: ignore[arg-type]
         for i in range(C.shape[0]):
             d[i] = d_rows[i]
             for j in range(C.shape[1]):

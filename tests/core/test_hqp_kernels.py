@@ -232,32 +232,50 @@ def test_no_kernel_compiles_after_the_controller_is_built() -> None:
     assert after == before, {k: (before[k], after[k]) for k in after if after[k] != before[k]}
 
 
-def test_no_kernel_is_compiled_for_a_constant_argument() -> None:
+_LITERAL_PROBE = """
+import json, sys
+from numba.core import types
+from numba.core.registry import CPUDispatcher
+from app.scenario import load_scenario
+from app.scenario.scene import build_scene
+from tests.core.test_hqp_kernels import _dispatchers
+from tests.support import scenario_path
+for name in sys.argv[1:]:
+    scene = build_scene(load_scenario(scenario_path(name)))
+    q = [qi.copy() for qi in scene.q0]
+    for k in range(20):
+        t = k * scene.scenario.dt_s
+        res = scene.controller.step(q, [tr.sample(t) for tr in scene.trajectories],
+                                    scene.obstacle_samples(t))
+        q = scene.controller.integrate(q, res.dq)
+found = _dispatchers()
+print(json.dumps({"kernels": sum(bool(d.signatures) for d in found.values()),
+                  "literal": {n: [str(s) for s in d.signatures
+                                  if any(isinstance(a, types.Literal) for a in s)]
+                              for n, d in found.items()}}))
+"""
+
+
+def test_no_kernel_is_compiled_for_a_constant_argument(tmp_path: Path) -> None:
     """A kernel called from another with a constant (``f(t, 16)``, ``g(0, ...)``) is
     typed with that literal and compiled for it alone: one more compile per value at
-    every first start (the table readers once compiled 106 times, ~11 s).  After a
-    scene of every kind of row is built and stepped, no kernel of the package has a
-    literal-typed signature (numba lists those loaded from its cache too)."""
-    from numba.core import types
+    every first start (the table readers once compiled 106 times, ~11 s).  Built and
+    stepped in a process with an empty numba cache (so every kernel compiles there:
+    one loaded from a cache would not show what its callers compiled), scenes of
+    every kind of row leave no kernel of the package with a literal-typed signature."""
+    import json
+    import os
+    import subprocess
+    import sys
 
-    from app.scenario import load_scenario
-    from app.scenario.scene import build_scene
-    from tests.support import scenario_path
-
-    dispatchers = _dispatchers()
-    for name in ("teleop", "anatomy_camera", "case3_dynamic_obstacle"):
-        scene = build_scene(load_scenario(scenario_path(name)))
-        q = [qi.copy() for qi in scene.q0]
-        for k in range(20):
-            t = k * scene.scenario.dt_s
-            res = scene.controller.step(q, [tr.sample(t) for tr in scene.trajectories],
-                                        scene.obstacle_samples(t))
-            q = scene.controller.integrate(q, res.dq)
-    literal = {name: [str(sig) for sig in d.signatures  # type: ignore[attr-defined]
-                      if any(isinstance(a, types.Literal) for a in sig)]
-               for name, d in dispatchers.items()}
-    assert any(d.signatures for d in dispatchers.values())  # type: ignore[attr-defined]
-    assert not {k: v for k, v in literal.items() if v}, literal
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    out = subprocess.run([sys.executable, "-c", _LITERAL_PROBE, "teleop", "anatomy_camera",
+                          "case3_dynamic_obstacle"], cwd=root, env=env, capture_output=True,
+                         text=True, timeout=900, check=True)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["kernels"] > 30
+    assert not {k: v for k, v in got["literal"].items() if v}, got["literal"]
 
 
 def test_degenerate_level_recorded_live_is_solved_within_the_relaxed_margin() -> None:
