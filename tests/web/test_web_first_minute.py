@@ -177,6 +177,9 @@ def test_drag_sphere_and_target_and_type_a_distance() -> None:
         field.click()
         field.press("Control+a")
         field.type("15", delay=80)
+        # The page holds the typed text before the blur commits it (under load the
+        # click once came first and nothing was committed).
+        assert poll_until(lambda: field.input_value() == "15", BAIL_OUT_S), field.input_value()
         page.get_by_text("Manipulability").first.click()
         assert poll_until(lambda: loop.snapshot.settings.safety_distance_m
                           == pytest.approx(0.015), BAIL_OUT_S), loop.snapshot.settings
