@@ -152,41 +152,39 @@ class LandCheck:
 
     def _count(self, arm: int, last_m: np.ndarray, ended_s: float, mine: _Drag,
                rivals: set[int | None]) -> None:
-        loop = self.app.loop
-        assert loop is not None
         with self._lock:
             self.started += 1
-        deadline = ended_s + LAND_WITHIN_S
-        while True:
+        start = time.monotonic()
+        waited = self._lands_within(arm, last_m, ended_s + LAND_WITHIN_S - start)
+        if waited is not None:
+            with self._lock:
+                self.landed += 1
+                self.latency_max_s = max(self.latency_max_s, start + waited - ended_s)
+            return
+        with self._lock:
+            describe = len(self.missed) < 5
+        if describe:  # late or lost?  (a miss is rare: waiting here costs little)
+            loop = self.app.loop
+            assert loop is not None
             got = loop.snapshot.arms[arm].T_world_target.translation
-            now = time.monotonic()
-            if float(np.linalg.norm(got - last_m)) <= LAND_TOL_M:
-                with self._lock:
-                    self.landed += 1
-                    self.latency_max_s = max(self.latency_max_s, now - ended_s)
-                return
-            if now >= deadline:
-                with self._lock:
-                    describe = len(self.missed) < 5
-                if describe:  # late or lost?  (a miss is rare: waiting here costs little)
-                    text = self._describe_miss(arm, got, last_m, mine, rivals)
-                    late = self._lands_within(arm, last_m, self.late_s)
-                    text += (f"; it landed {late + LAND_WITHIN_S:.2f} s after the drag's end"
-                             if late is not None else f"; not within {self.late_s:g} s more")
-                    with self._lock:
-                        self.missed.append(text)
-                return
-            time.sleep(0.01)
+            text = self._describe_miss(arm, got, last_m, mine, rivals)
+            late = self._lands_within(arm, last_m, self.late_s)
+            text += (f"; it landed {late + LAND_WITHIN_S:.2f} s after the drag's end"
+                     if late is not None else f"; not within {self.late_s:g} s more")
+            with self._lock:
+                self.missed.append(text)
 
     def _lands_within(self, arm: int, last_m: np.ndarray, within_s: float) -> float | None:
         """How long until the loop's target of ``arm`` reaches ``last_m`` (``None``: not
-        within ``within_s``) [s]."""
+        within ``within_s``; checked once at least) [s]."""
         loop = self.app.loop
         assert loop is not None
         t0 = time.monotonic()
-        while (waited := time.monotonic() - t0) < within_s:
+        while True:
             got = loop.snapshot.arms[arm].T_world_target.translation
+            waited = time.monotonic() - t0
             if float(np.linalg.norm(got - last_m)) <= LAND_TOL_M:
                 return waited
+            if waited >= within_s:
+                return None
             time.sleep(0.01)
-        return None
