@@ -32,6 +32,7 @@ within the bounds (or, if it already lies outside, no farther out) to
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,7 +54,13 @@ checked on the exact kinematics [m]: the second-order term of one step stayed be
 STEP_TOL_M = 1e-6
 """How far past a bound the checked step may leave the trocar [m]."""
 STEP_SEARCH_ITERATIONS = 30
-"""Bisection steps of :func:`insertion_step_fraction` (2^-30 of the step)."""
+"""Most kinematics probes of :func:`insertion_step_fraction` after the whole step's."""
+ARC_TOL_M = 1e-12
+""":func:`insertion_step_fraction` stops once the inside end of its bracket is this
+close to the bound [m] (the arc length's round-off is ~1e-16 m)."""
+BRACKET_TOL = 2.0 ** -30
+""":func:`insertion_step_fraction` stops once its bracket is this narrow (fraction of
+the step)."""
 
 
 @njit(cache=True)
@@ -194,6 +201,20 @@ def insertion_step_fraction(probe: ArmState, q: np.ndarray, dq_driven: np.ndarra
     within ``[sigma_min_m, sigma_max_m]`` (within :data:`STEP_TOL_M`), or not farther
     outside than ``sigma_now_m`` where it already is outside.
 
+    The crossing of the bound that the whole step passes is kept in a bracket: its
+    inside end ``a_in`` (the trocar within the bounds; ``0`` at first) and its
+    outside end (``1`` at first).  Each probe of the exact kinematics is placed at the
+    bracket's root of the quadratic through both ends' arc lengths and the newest
+    end's slope ``d sigma / d a = J_sigma(q_a) dq dt`` (the probe's Jacobian gives it;
+    the middle of the bracket if the quadratic has no root inside).  Over one step the
+    arc length is a quadratic to within its third-order term, also where the
+    trocar sits at the bound and the step only grazes it (a double root, on which
+    Newton's method converges only linearly: 10-15 probes): 2-4 probes, where
+    bisection to 2^-30 of the step took 31 (~1 ms a cycle while a user pulls a tool
+    against a bound).  It stops when the inside end is within :data:`ARC_TOL_M` of the
+    bound or Newton's step from it is below :data:`BRACKET_TOL` of the step, or when
+    the bracket is that narrow.
+
     Args:
         probe: a scratch state of the arm (updated here).
         q: the arm's joints now [rad] (all of them).
@@ -205,22 +226,60 @@ def insertion_step_fraction(probe: ArmState, q: np.ndarray, dq_driven: np.ndarra
     """
     lo = min(sigma_min_m - STEP_TOL_M, sigma_now_m)  # outside already: no farther
     hi = max(sigma_max_m + STEP_TOL_M, sigma_now_m)
-    n = len(dq_driven)
+    q = np.asarray(q, dtype=float)
+    step = dt_s * np.asarray(dq_driven, dtype=float)
+    n = len(step)
+    trocar = np.asarray(trocar_m, dtype=float)
 
-    def inside(a: float) -> bool:
-        qa = np.array(q, dtype=float)
-        qa[:n] += a * dt_s * np.asarray(dq_driven, dtype=float)
+    def arc(a: float) -> tuple[float, float]:
+        """``sigma(a)`` [m] and ``d sigma / d a`` [m] at ``q + a step``."""
+        qa = q.copy()
+        qa[:n] += a * step
         probe.update(qa)
-        return lo <= trocar_arc_length(probe, trocar_m) <= hi
+        return trocar_arc_length(probe, trocar), float(trocar_arc_jacobian(probe, trocar) @ step)
 
-    if inside(1.0):
+    sigma, slope = arc(1.0)
+    if lo <= sigma <= hi:
         return 1.0
-    good, bad = 0.0, 1.0
+    bound = hi if sigma > hi else lo  # f = sigma - bound: <= 0 inside for hi, >= 0 for lo
+    a_in, f_in = 0.0, sigma_now_m - bound
+    a_out, f_out = 1.0, sigma - bound
+    newest_in = False
     for _ in range(STEP_SEARCH_ITERATIONS):
-        mid = 0.5 * (good + bad)
-        if inside(mid):
-            good = mid
+        a, f, other_a, other_f = ((a_in, f_in, a_out, f_out) if newest_in
+                                  else (a_out, f_out, a_in, f_in))
+        nxt = _bracket_root(a, f, slope, other_a, other_f)
+        sigma, slope = arc(nxt)
+        newest_in = lo <= sigma <= hi
+        if newest_in:
+            a_in, f_in = nxt, sigma - bound
+            if abs(f_in) <= max(abs(slope) * BRACKET_TOL, ARC_TOL_M):
+                break
         else:
-            bad = mid
-    return good
+            a_out, f_out = nxt, sigma - bound
+        if abs(a_out - a_in) <= BRACKET_TOL:
+            break
+    return a_in
 
+
+def _bracket_root(a: float, f: float, slope: float, b: float, f_b: float) -> float:
+    """The root strictly between ``a`` and ``b`` of the quadratic ``p`` with ``p(a) = f``,
+    ``p'(a) = slope``, ``p(b) = f_b`` (their middle if it has none there)."""
+    h = b - a
+    c = (f_b - f - slope * h) / (h * h)
+    roots: tuple[float, ...]
+    if c == 0.0:
+        roots = (-f / slope,) if slope != 0.0 else ()
+    else:
+        disc = slope * slope - 4.0 * c * f
+        if disc < 0.0:
+            roots = ()
+        else:
+            sq = math.sqrt(disc)
+            big = -0.5 * (slope + math.copysign(sq, slope))  # no cancellation
+            roots = (f / big if big != 0.0 else 0.0, big / c)
+    left, right = min(a, b), max(a, b)
+    for t in roots:
+        if left < a + t < right:
+            return a + t
+    return 0.5 * (a + b)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -9,10 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.limits.insertion import (
+    ARC_TOL_M,
     INFLUENCE_M,
     LINEAR_MARGIN_M,
+    STEP_TOL_M,
     insertion_rows_into,
     insertion_screen,
+    insertion_step_fraction,
     trocar_arc_jacobian,
     trocar_arc_length,
 )
@@ -93,6 +98,84 @@ def _mixed_scene():  # type: ignore[no-untyped-def]
     if not _MIXED:
         _MIXED.append(build_scene(load_scenario(scenario_path("mixed_arms"))))
     return _MIXED[0]
+
+
+def _bisected_fraction(probe: ArmState, q: np.ndarray, step_rad: np.ndarray,
+                       trocar: np.ndarray, lo: float, hi: float) -> float:
+    """The largest fraction of ``step_rad`` inside ``[lo, hi]``, by 50 bisections."""
+    n = step_rad.size
+
+    def inside(a: float) -> bool:
+        qa = q.copy()
+        qa[:n] += a * step_rad
+        probe.update(qa)
+        return lo <= trocar_arc_length(probe, trocar) <= hi
+
+    if inside(1.0):
+        return 1.0
+    good, bad = 0.0, 1.0
+    for _ in range(50):
+        mid = 0.5 * (good + bad)
+        good, bad = (mid, bad) if inside(mid) else (good, mid)
+    return good
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), step_rad=st.sampled_from([1e-4, 1e-3, 5e-3, 5e-2]),
+       place=st.sampled_from(["inside", "at", "outside"]), upper=st.booleans())
+def test_the_step_check_finds_the_largest_fraction_inside_the_bounds(
+        seed: int, step_rad: float, place: str, upper: bool) -> None:
+    """:func:`insertion_step_fraction` at random configurations, with a bound placed
+    just inside, at or just outside the trocar's arc length and random steps (a grazing
+    step among them): the fraction it returns keeps the trocar within the bounds (or
+    no farther out), and is the largest such (50 bisections are the reference): within
+    1e-7 of the step, or within ARC_TOL_M of the reference's arc length where the arc
+    length hardly changes along the step."""
+    scene = _case1_scene()
+    arm = scene.arms[0]
+    trocar = np.array(scene.scenario.arms[0].trocar_m)
+    rng = np.random.default_rng(seed)
+    q = random_configuration(arm, rng)
+    probe = ArmState(arm)
+    probe.update(q)
+    sigma = trocar_arc_length(probe, trocar)
+    J = trocar_arc_jacobian(probe, trocar)
+    dq = rng.normal(size=PANDA_DRIVEN)
+    if rng.random() < 0.3:  # grazing: no first-order motion along the shaft
+        dq -= J * (J @ dq) / (J @ J)
+    dq *= step_rad / np.abs(dq).max()
+    offset = {"inside": 2e-7, "at": 0.0, "outside": -2e-7}[place]
+    if upper:
+        lo_b, hi_b = sigma - 0.1, sigma + offset
+    else:
+        lo_b, hi_b = sigma - offset, sigma + 0.1
+    a = insertion_step_fraction(probe, q, dq, 1.0, trocar, sigma, lo_b, hi_b)
+    lo = min(lo_b - STEP_TOL_M, sigma)
+    hi = max(hi_b + STEP_TOL_M, sigma)
+    assert 0.0 <= a <= 1.0
+    sigma_a = _arc_after(probe, q, a * dq, trocar)
+    assert lo <= sigma_a <= hi
+    reference = _bisected_fraction(probe, q, dq, trocar, lo, hi)
+    if reference == 1.0:
+        assert a == 1.0
+    else:  # as far along as the reference, to its precision or to ARC_TOL_M
+        assert a <= reference + 1e-9, (a, reference)
+        sigma_ref = _arc_after(probe, q, reference * dq, trocar)
+        assert (reference - a <= 1e-7 or abs(sigma_ref - sigma_a) <= 2 * ARC_TOL_M), (
+            a, reference, sigma_ref - sigma_a)
+
+
+def _arc_after(probe: ArmState, q: np.ndarray, step_rad: np.ndarray,
+               trocar: np.ndarray) -> float:
+    qa = q.copy()
+    qa[:step_rad.size] += step_rad
+    probe.update(qa)
+    return trocar_arc_length(probe, trocar)
+
+
+@functools.cache
+def _case1_scene():  # type: ignore[no-untyped-def]
+    return build_scene(load_scenario(scenario_path("case1_tracking")))
 
 
 def test_rows_inactive_in_the_middle_and_active_near_a_bound() -> None:
