@@ -180,7 +180,8 @@ class HqpController:
         self.coherent_pairs = True
         """Far pairs measured only when they may have come closer, in :meth:`step`
         (:class:`~app.geometry.coherence.PairCoherence`; the same joint velocities)."""
-        self._insertion_probes: list[ArmState] | None = None
+        self._insertion_probes = [ArmState(a) for a in self.arms]
+        """Scratch states of the exact insertion check (:meth:`_keep_insertion`)."""
         self._sigmas = np.zeros(self.n_arms)
         """Each trocar's arc length this cycle [m] (the screen writes it)."""
         self._insertion_check = np.zeros(self.n_arms, dtype=np.bool_)
@@ -246,6 +247,11 @@ class HqpController:
         far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.obstacles]
         self.step(q, targets, far)
         self.hqp.reset()
+        # The exact insertion check's probe (kinematics, arc length and its Jacobian on
+        # a probe's strided arrays): bounds that the probe's state keeps, one probe.
+        for i, probe in enumerate(self._insertion_probes):
+            insertion_step_fraction(probe, q[i], np.zeros(int(self.columns.ncol[i])), self.dt_s,
+                                    self.config.trocars_m[i], -1.0, 1e3, 2e3)
         # The cascade's kernels last (a throw-away cycle compiles the ones it takes):
         # a first start compiles them in a process of their own meanwhile
         # (app.runtime.first_start), so this finds them cached.
@@ -377,8 +383,6 @@ class HqpController:
         lo, hi = t.shaft_trocar_min_m, t.shaft_trocar_max_m
         fractions = np.ones(self.n_arms)
         for i in np.flatnonzero(self._insertion_check).tolist():
-            if self._insertion_probes is None:
-                self._insertion_probes = [ArmState(a) for a in self.arms]
             fractions[i] = insertion_step_fraction(
                 self._insertion_probes[i], q[i], dq_all[self._blocks[i]], self.dt_s,
                 self.config.trocars_m[i], float(sigmas[i]), lo, hi)
