@@ -195,18 +195,14 @@ def row_violation(C: np.ndarray, lo: np.ndarray, up: np.ndarray, x: np.ndarray) 
 
 
 @njit(cache=True)
-def solver_bounds(lo: np.ndarray, up: np.ndarray, infinite: float
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """``lo`` and ``up`` with the bounds beyond :data:`INACTIVE_HALF` set to
-    ``-infinite`` / ``+infinite`` (a QP solver's own infinity)."""
-    lo_s = lo.copy()
-    up_s = up.copy()
+def solver_bounds_into(lo: np.ndarray, up: np.ndarray, infinite: float, lo_s: np.ndarray,
+                       up_s: np.ndarray) -> None:
+    """``lo`` and ``up`` into ``lo_s``, ``up_s`` with the bounds beyond
+    :data:`INACTIVE_HALF` set to ``-infinite`` / ``+infinite`` (a QP solver's own
+    infinity)."""
     for i in range(lo.shape[0]):
-        if lo[i] < -INACTIVE_HALF:
-            lo_s[i] = -infinite
-        if up[i] > INACTIVE_HALF:
-            up_s[i] = infinite
-    return lo_s, up_s
+        lo_s[i] = -infinite if lo[i] < -INACTIVE_HALF else lo[i]
+        up_s[i] = infinite if up[i] > INACTIVE_HALF else up[i]
 
 
 @njit(cache=True)

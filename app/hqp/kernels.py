@@ -51,12 +51,11 @@ from app.hqp.dense import (
     pack_objective,
     qp_is_finite,
     row_violation,
-    solver_bounds,
     step_fraction,
     weighted_rows,
 )
 from app.hqp.projector import project_out
-from app.hqp.qp_solvers import level_qp
+from app.hqp.qp_solvers import DaqpCalls, daqp_solve, level_qp
 
 STATUS_SKIPPED = 0
 STATUS_UNCONSTRAINED = 1
@@ -302,7 +301,6 @@ def warm_up(n: int) -> None:
     qp_is_finite(Hq, np.zeros(n), np.ones((2, n)), -np.ones(2), np.ones(2))
     row_violation(np.ones((2, n)), -np.ones(2), np.ones(2), step)
     max_abs(step)
-    solver_bounds(-np.ones(2), np.ones(2), 1e30)
     # The run of levels without an iterative QP, as HierarchicalQP.solve calls it.
     offsets = np.array([0, 2], dtype=np.int64)
     run_levels(0, np.ones((2, n)), np.ones(2), np.ones(2, dtype=np.bool_), offsets,
@@ -314,3 +312,5 @@ def warm_up(n: int) -> None:
     A = np.zeros((2, n))
     A[0, 0], A[1, 0] = 1.0, -1.0
     primal_active_set(H, -np.ones(n), A, np.full(2, 0.5), np.zeros(n), 20)
+    # DAQP through its C entry point, as the fallback chain calls it.
+    daqp_solve(H, -np.ones(n), A, np.full(2, -0.5), np.full(2, 0.5), DaqpCalls(n, 2))

@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import math
 
-import daqp
 import numpy as np
 from numba import njit
 
-from app.hqp import active_set, dense
+from app.hqp import active_set, daqp_c, dense
 from app.hqp.dense import INACTIVE_HALF, normal_equations, weighted_rows
 from app.tasks.base import INACTIVE_BOUND
 
@@ -77,15 +76,43 @@ def daqp_status(prefix: str, solved: str, x: np.ndarray | None, ok: bool) -> str
     return f"{prefix}_WRONG" if x is not None else f"{prefix}_REFUSED"
 
 
+class DaqpCalls:
+    """What a cascade's DAQP attempts need: the C call's arrays for its largest level
+    (``n_var`` variables, ``n_in`` rows) and the settings buffers of the plain and the
+    proximal attempt (:mod:`app.hqp.daqp_c`)."""
+
+    def __init__(self, n_var: int, n_in: int) -> None:
+        daqp_c.check_layout_once()
+        self.work = daqp_c.Workspace(n_var, n_in)
+        self.lower = np.zeros(max(n_in, 1))
+        self.upper = np.zeros(max(n_in, 1))
+        self._settings: dict[float, np.ndarray] = {}
+
+    def settings(self, eps_prox: float) -> np.ndarray:
+        """The settings buffer of an attempt with this ``eps_prox`` (made once)."""
+        buf = self._settings.get(eps_prox)
+        if buf is None:
+            buf = self._settings[eps_prox] = daqp_c.settings(DAQP_PRIMAL_TOL, DAQP_ITER_LIMIT,
+                                                             eps_prox)
+        return buf
+
+
+DAQP_PRIMAL_TOL = 1e-9
+"""DAQP's primal tolerance (its default, 1e-6, is far above the cascade's 1e-8 margins)."""
+DAQP_AUTO_PROX = -1e-6
+"""``eps_prox`` that leaves the choice of proximal iterations to DAQP (its default)."""
+
+
 def daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
-                up: np.ndarray, eps_prox: float = -1e-6
+                up: np.ndarray, calls: DaqpCalls, eps_prox: float = DAQP_AUTO_PROX
                 ) -> tuple[np.ndarray | None, bool, int]:
     """Solve ``min 1/2 x'Hx + g'x s.t. lo <= Cx <= up`` with DAQP;
     ``(x, success, iterations)``; ``x`` is ``None`` when DAQP refused.
 
     ``eps_prox > 0`` runs DAQP's proximal-point iterations (they converge to the
     same minimiser); the default is DAQP's own automatic choice.  Iterations are
-    capped at :data:`DAQP_ITER_LIMIT`.
+    capped at :data:`DAQP_ITER_LIMIT`.  DAQP is called through its C entry point
+    (:func:`daqp_attempt`), on ``calls``' arrays.
 
     DAQP's answer is checked, not trusted: with the automatic choice it has
     reported success on an ill-conditioned level (Hessian condition 4e6, the
@@ -95,17 +122,54 @@ def daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     point that misses a constraint by more than :data:`DAQP_FEAS_TOL` (scaled
     by ``1 + |x|``) is not a success (``x`` is returned, ``success`` False).
     """
-    lo_d, up_d = dense.solver_bounds(lo, up, 1e30)
-    x, _, exitflag, info = daqp.solve(H, g, C, up_d, lo_d, primal_tol=1e-9,
-                                      eps_prox=eps_prox, iter_limit=DAQP_ITER_LIMIT)
-    iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
-    if exitflag < 1:
+    w = calls.work
+    n, m = H.shape[0], C.shape[0]
+    # The C call reads the arrays' memory as C-ordered float64 (no copy when they are).
+    H, g, C = (np.ascontiguousarray(a, dtype=np.float64) for a in (H, g, C))
+    code, iterations = daqp_attempt(H, g, C, lo, up, calls.lower[:m], calls.upper[:m],
+                                    w.x[:n], w.lam[:m], w.sense[:m], w.problem, w.result,
+                                    calls.settings(eps_prox), DAQP_FEAS_TOL)
+    if code == ATTEMPT_REFUSED:
         return None, False, iterations
-    x = np.asarray(x, dtype=float)
+    return w.x[:n].copy(), code == ATTEMPT_SOLVED, iterations
+
+
+ATTEMPT_REFUSED = 0
+"""DAQP gave no answer (exit flag < 1) or a non-finite one."""
+ATTEMPT_SOLVED = 1
+ATTEMPT_WRONG = 2
+"""DAQP claimed success with a point that misses a constraint (:func:`daqp_solve`)."""
+
+
+@njit(cache=True)
+def daqp_attempt(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                 up: np.ndarray, lo_d: np.ndarray, up_d: np.ndarray, x: np.ndarray,
+                 lam: np.ndarray, sense: np.ndarray, problem: np.ndarray,
+                 result: np.ndarray, settings_buf: np.ndarray, feas_tol: float
+                 ) -> tuple[int, int]:
+    """One DAQP attempt and its check (:func:`daqp_solve`): ``(code, iterations)``,
+    ``code`` one of ``ATTEMPT_*``; the answer in ``x``.  ``lo_d``, ``up_d``: scratch for
+    the bounds in DAQP's terms (inactive ones at its infinity, 1e30)."""
+    dense.solver_bounds_into(lo, up, 1e30, lo_d, up_d)
+    exitflag, iterations = daqp_c.quadprog(H, g, C, up_d, lo_d, x, lam, sense, problem,
+                                           result, settings_buf)
+    return judge_answer(exitflag, C, lo, up, x, feas_tol), iterations
+
+
+@njit(cache=True)
+def judge_answer(exitflag: int, C: np.ndarray, lo: np.ndarray, up: np.ndarray,
+                 x: np.ndarray, feas_tol: float) -> int:
+    """What a DAQP answer ``x`` with this exit flag is worth (``ATTEMPT_*``): refused
+    below exit flag 1 or when not finite, wrong when it misses a row of
+    ``lo <= C x <= up`` by more than ``feas_tol * (1 + |x|)``."""
+    if exitflag < 1:
+        return ATTEMPT_REFUSED
     big = dense.max_abs(x)
     if not math.isfinite(big):
-        return None, False, iterations
-    return x, dense.row_violation(C, lo, up, x) <= DAQP_FEAS_TOL * (1.0 + big), iterations
+        return ATTEMPT_REFUSED
+    if dense.row_violation(C, lo, up, x) <= feas_tol * (1.0 + big):
+        return ATTEMPT_SOLVED
+    return ATTEMPT_WRONG
 
 
 @njit(cache=True)

@@ -363,10 +363,10 @@ def test_every_daqp_answer_is_checked_against_its_constraints(monkeypatch: pytes
     """Fault injection: DAQP reports success (exit flag 1) with a point outside the
     box on every call.  No such point is taken: each level falls through to the
     primal active set, the cycle is not a failure and the answer is in the box and
-    equal to the cascade's with an honest DAQP."""
-    import daqp
-
-    from app.hqp import LevelProblem
+    equal to the cascade's with an honest DAQP.  (DAQP is called from a compiled
+    kernel; the lie is injected after it, and judged by the same judge it uses,
+    which test_daqp_attempt_judges_with_judge_answer ties to it.)"""
+    from app.hqp import LevelProblem, qp_solvers
     from app.tasks.base import InequalityRows, TaskRows
 
     rng = np.random.default_rng(11)
@@ -379,13 +379,15 @@ def test_every_daqp_answer_is_checked_against_its_constraints(monkeypatch: pytes
                 LevelProblem(TaskRows(rng.normal(size=(3, n)), np.ones(3), np.ones(3)))]
     lower, upper = -0.2 * np.ones(n), 0.2 * np.ones(n)
     honest = HierarchicalQP(n, specs).solve(lower, upper, problems)
-    real = daqp.solve
+    real = qp_solvers.daqp_attempt
 
-    def lying(H, g, C, up, lo, **kw):  # type: ignore[no-untyped-def]
-        x, f, _, info = real(H, g, C, up, lo, **kw)
-        return np.asarray(x) + 5.0, f, 1, info
+    def lying(H, g, C, lo, up, lo_d, up_d, x, *rest):  # type: ignore[no-untyped-def]
+        feas_tol = rest[-1]
+        _, iterations = real(H, g, C, lo, up, lo_d, up_d, x, *rest)
+        x += 5.0
+        return qp_solvers.judge_answer(1, C, lo, up, x, feas_tol), iterations
 
-    monkeypatch.setattr(daqp, "solve", lying)
+    monkeypatch.setattr(qp_solvers, "daqp_attempt", lying)
     res = HierarchicalQP(n, specs).solve(lower, upper, problems)
     statuses = [lv.status for lv in res.levels]
     assert res.failure == "", statuses
