@@ -55,7 +55,7 @@ from app.hqp.dense import (
     weighted_rows,
 )
 from app.hqp.projector import project_out
-from app.hqp.qp_solvers import DaqpCalls, daqp_solve, level_qp
+from app.hqp.qp_solvers import ATTEMPT_SOLVED, DaqpCalls, daqp_attempt, daqp_solve, level_qp
 
 STATUS_SKIPPED = 0
 STATUS_UNCONSTRAINED = 1
@@ -63,6 +63,16 @@ STATUS_NEEDS_QP = 2
 STATUS_SCALED = 3
 """The unconstrained minimiser left the box; its largest feasible fraction was taken
 (a level with ``scaled`` set, see :func:`run_levels`)."""
+STATUS_DAQP = 4
+"""Solved by DAQP's first attempt inside :func:`qp_levels`."""
+
+RUN_DONE = 0
+""":func:`qp_levels` ran the cascade to its end."""
+RUN_HAND_BACK = 1
+"""DAQP's first attempt did not solve the level (or its problem is not finite): the
+caller solves it with the whole fallback chain."""
+RUN_REFUSED = 2
+"""The level's answer was refused (:func:`finish_level`'s code says why)."""
 
 
 @njit(cache=True)
@@ -273,6 +283,73 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
     return stop, identity, finite
 
 
+@njit(cache=True)
+def qp_levels(p: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
+              obj_off: np.ndarray, C: np.ndarray, d: np.ndarray, in_off: np.ndarray,
+              u: np.ndarray, damping: np.ndarray, slack_weight: np.ndarray,
+              lower: np.ndarray, upper: np.ndarray, dq: np.ndarray, N: np.ndarray,
+              identity: bool, skip_trivial: bool, unconstrained_first: bool,
+              keep_tol: float, feas_tol: float, pivot_tol: float, accept_tol: float,
+              inactive: float, hard_levels: int, status: np.ndarray, scaled: np.ndarray,
+              iterations: np.ndarray, alpha: np.ndarray, lo_d: np.ndarray,
+              up_d: np.ndarray, x: np.ndarray, lam: np.ndarray, sense: np.ndarray,
+              problem: np.ndarray, result: np.ndarray, settings_buf: np.ndarray,
+              daqp_feas_tol: float) -> tuple[int, bool, int, int]:
+    """The cascade from level ``p`` (which needs an iterative QP) to its end, in one
+    call, while DAQP's first attempt solves each level that needs one.
+
+    Each such level: its QP (:func:`app.hqp.qp_solvers.level_qp`), DAQP through its C
+    entry point with its answer checked (:func:`app.hqp.qp_solvers.daqp_attempt`),
+    the step taken by :func:`finish_level` (``status[p] = STATUS_DAQP``, DAQP's
+    iterations and the step's fraction ``alpha`` in ``iterations[p]``, ``alpha[p]``),
+    then the levels after it by :func:`run_levels` up to the next one that needs a
+    QP.  The same kernels in the same order as the Python loop of
+    :meth:`app.hqp.solver.HierarchicalQP.solve` runs them: the same numbers.
+
+    Bounded without a clock: at most one DAQP call (:data:`~app.hqp.qp_solvers.DAQP_ITER_LIMIT`
+    iterations) per level.  Returns ``(stop, identity, outcome, code)``: ``outcome``
+    ``RUN_DONE`` (``stop`` is the number of levels), ``RUN_HAND_BACK`` (level
+    ``stop`` is left as it was: not finite, or DAQP refused it or was wrong) or
+    ``RUN_REFUSED`` (level ``stop``'s answer refused, ``code`` from
+    :func:`finish_level`; nothing of it was taken).  The first ``hard_levels``
+    levels' task rows may not be moved by a lower level's step.
+    """
+    n_levels = obj_off.shape[0] - 1
+    n = dq.shape[0]
+    while True:
+        a0, a1 = obj_off[p], obj_off[p + 1]
+        i0, i1 = in_off[p], in_off[p + 1]
+        H, g, Cq, lo, up, AN = level_qp(A, r, a0, a1, active_row, N, identity, dq, lower,
+                                        upper, C, d, u, i0, i1, damping[p], slack_weight[p],
+                                        feas_tol, inactive)
+        if not qp_is_finite(H, g, Cq, lo, up):
+            return p, identity, RUN_HAND_BACK, 0
+        n_var, m = H.shape[0], Cq.shape[0]
+        verdict, its = daqp_attempt(H, g, Cq, lo, up, lo_d[:m], up_d[:m], x[:n_var], lam[:m],
+                                    sense[:m], problem, result, settings_buf, daqp_feas_tol)
+        if verdict != ATTEMPT_SOLVED:
+            return p, identity, RUN_HAND_BACK, 0
+        z = x[:n].copy()
+        a_hard = obj_off[min(p, hard_levels)]
+        code, a, projected = finish_level(p, z, N, AN, dq, lower, upper, C, d, u, in_off, A,
+                                          obj_off, active_row, a_hard, accept_tol, keep_tol,
+                                          pivot_tol, inactive, p < n_levels - 1)
+        iterations[p] = its
+        if code != STEP_OK:
+            return p, identity, RUN_REFUSED, code
+        status[p] = STATUS_DAQP
+        alpha[p] = a
+        identity = identity and not projected
+        if p + 1 >= n_levels:
+            return n_levels, identity, RUN_DONE, 0
+        p, identity = run_levels(p + 1, A, r, active_row, obj_off, C, d, in_off, u, damping,
+                                 lower, upper, dq, N, identity, skip_trivial,
+                                 unconstrained_first, keep_tol, feas_tol, pivot_tol, inactive,
+                                 status, scaled)
+        if p >= n_levels:
+            return n_levels, identity, RUN_DONE, 0
+
+
 def warm_up(n: int) -> None:
     """Compile (or load from the cache) the kernels the Python side calls directly,
     with the argument types it uses, so no compilation ever happens mid-control."""
@@ -314,3 +391,15 @@ def warm_up(n: int) -> None:
     primal_active_set(H, -np.ones(n), A, np.full(2, 0.5), np.zeros(n), 20)
     # DAQP through its C entry point, as the fallback chain calls it.
     daqp_solve(H, -np.ones(n), A, np.full(2, -0.5), np.full(2, 0.5), DaqpCalls(n, 2))
+    # The compiled QP levels, as HierarchicalQP.solve calls them: one level whose row
+    # dq = 0 violates (a QP), DAQP solves it.
+    calls = DaqpCalls(n + 1, n + 1)
+    w = calls.work
+    one = np.array([0, 1], dtype=np.int64)
+    qp_levels(0, np.zeros((1, n)), np.zeros(1), np.zeros(1, dtype=np.bool_), one,
+              np.ones((1, n)), np.full(1, -0.1), one, np.full(1, 1e20), np.full(1, 1e-6),
+              np.ones(1), -np.ones(n), np.ones(n), np.zeros(n), np.eye(n), True, True, True,
+              1e-7, 1e-8, 1e-10, 1e-4, 1e20, 1, np.zeros(1, dtype=np.int64),
+              np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.int64), np.ones(1),
+              calls.lower, calls.upper, w.x, w.lam, w.sense, w.problem, w.result,
+              calls.settings(-1e-6), 1e-6)

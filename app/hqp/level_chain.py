@@ -64,7 +64,7 @@ class LevelQpChain:
             self._qps.append(qp)
             self._initialised.append(False)
             carried += spec.n_inequality
-        self._daqp = qp_solvers.DaqpCalls(n + max((s.n_inequality for s in specs), default=0),
+        self.daqp = qp_solvers.DaqpCalls(n + max((s.n_inequality for s in specs), default=0),
                                           n + carried)
 
     def reset(self) -> None:
@@ -125,12 +125,12 @@ class LevelQpChain:
 
     def _try_daqp(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
                   up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up, self._daqp)
+        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up, self.daqp)
         return (x if ok else None), qp_solvers.daqp_status("DAQP", "DAQP_SOLVED", x, ok), it
 
     def _try_daqp_proximal(self, p: int, H: np.ndarray, g: np.ndarray, C: np.ndarray,
                            lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray | None, str, int]:
-        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up, self._daqp,
+        x, ok, it = qp_solvers.daqp_solve(H, g, C, lo, up, self.daqp,
                                            eps_prox=PROXIMAL_EPS)
         status = qp_solvers.daqp_status("DAQP_PROXIMAL", "DAQP_PROXIMAL_SOLVED", x, ok)
         return (x if ok else None), status, it
@@ -141,7 +141,7 @@ class LevelQpChain:
         exceed a kept row or the box by at most that much [rad/s, m/s]; the box is
         clipped after the cascade."""
         x, ok, it = qp_solvers.daqp_solve(H, g, C, np.minimum(lo, -RELAXED_MARGIN),
-                                          np.maximum(up, RELAXED_MARGIN), self._daqp)
+                                          np.maximum(up, RELAXED_MARGIN), self.daqp)
         return (x if ok else None), qp_solvers.daqp_status("DAQP_RELAXED", "DAQP_RELAXED", x,
                                                            ok), it
 

@@ -95,14 +95,18 @@ class LevelReports(Sequence[LevelReport]):
     describe its slowest one): a cascade records the compiled runs (first and
     stop level, time) and the reports of its QP levels, and keeps a copy of the
     levels' status codes; reading builds the :class:`LevelReport` list.  The time
-    of a compiled run is shared equally by the levels it covered.
+    of a compiled run is shared equally by the levels it covered, those DAQP solved
+    inside it (:func:`app.hqp.kernels.qp_levels`) among them.
     """
 
-    __slots__ = ("_names", "_status", "_parts", "_list")
+    __slots__ = ("_names", "_status", "_iterations", "_alpha", "_parts", "_list")
 
-    def __init__(self, names: tuple[str, ...], status: np.ndarray) -> None:
+    def __init__(self, names: tuple[str, ...], status: np.ndarray, iterations: np.ndarray,
+                 alpha: np.ndarray) -> None:
         self._names = names
         self._status = status
+        self._iterations = iterations
+        self._alpha = alpha
         self._parts: list[tuple[int, int, float] | LevelReport] = []
         self._list: list[LevelReport] | None = None
 
@@ -115,8 +119,12 @@ class LevelReports(Sequence[LevelReport]):
         self._parts.append(report)
 
     def done(self) -> LevelReports:
-        """Keep the status codes as they are now (the solver reuses its array)."""
+        """Keep the status codes (and the compiled QP levels' iterations and step
+        fractions) as they are now (the solver reuses its arrays)."""
         self._status = self._status.copy()
+        if (self._status == kernels.STATUS_DAQP).any():
+            self._iterations = self._iterations.copy()
+            self._alpha = self._alpha.copy()
         return self
 
     def _build(self) -> list[LevelReport]:
@@ -132,6 +140,12 @@ class LevelReports(Sequence[LevelReport]):
                 if code == kernels.STATUS_SKIPPED:
                     out.append(LevelReport(self._names[k], "skipped", 0, share_us,
                                            skipped=True, qp=False))
+                elif code == kernels.STATUS_DAQP:
+                    alpha = float(self._alpha[k])
+                    status = ("DAQP_SOLVED" if alpha >= 1.0
+                              else f"DAQP_SOLVED->SCALED({alpha:.3g})")
+                    out.append(LevelReport(self._names[k], status, int(self._iterations[k]),
+                                           share_us))
                 elif code == kernels.STATUS_SCALED:
                     out.append(LevelReport(self._names[k], "UNCONSTRAINED->SCALED", 0,
                                            share_us, qp=False))

@@ -141,6 +141,16 @@ class HierarchicalQP:
         self._damping = np.array([s.damping for s in self.specs], dtype=float)
         self._scaled = np.array([s.scaled for s in self.specs], dtype=np.bool_)
         self._status = np.zeros(len(self.specs), dtype=np.int64)
+        self._slack_weight = np.array([s.slack_weight for s in self.specs], dtype=float)
+        self._iterations = np.zeros(len(self.specs), dtype=np.int64)
+        self._alpha = np.ones(len(self.specs))
+        """DAQP's iterations and the step's fraction of the levels :func:`kernels.qp_levels`
+        solved (their reports read them)."""
+        self._compiled_levels = (backend == "daqp"
+                                 and type(self)._solve_qp is HierarchicalQP._solve_qp)
+        """The levels that need a QP run in :func:`kernels.qp_levels` while DAQP's first
+        attempt solves them; a subclass with its own level solver (the benchmark's
+        baselines) and the proxsuite backend solve every such level in Python."""
         self._N = np.eye(n)
         self._names = tuple(spec.name for spec in self.specs)
         self._stacked_checked: StackedRows | None = None
@@ -239,7 +249,7 @@ class HierarchicalQP:
         N = self._N
         status = self._status
         n_levels = len(self.specs)
-        reports = LevelReports(self._names, status)
+        reports = LevelReports(self._names, status, self._iterations, self._alpha)
         t0 = time.perf_counter()
         stop, identity, finite = kernels.start_cascade(
             stacked is not None, J, target, weight, C_rows, d_rows, self._A, self._r,
@@ -255,11 +265,19 @@ class HierarchicalQP:
         gc_start = COLLECTOR.total_s
         while True:
             try:
-                paused_s = COLLECTOR.total_s - gc_start
-                if (time.perf_counter() - w_start - paused_s > self.time_budget_s
-                        and time.thread_time() - c_start - paused_s > self.time_budget_s):
-                    raise SolverError(self.specs[stop].name, f"cycle time budget of "
-                                      f"{self.time_budget_s * 1e3:g} ms exhausted before it")
+                self._check_budget(stop, c_start, w_start, gc_start)
+                if self._compiled_levels:
+                    p0, t0 = stop, time.perf_counter()
+                    stop, identity, outcome, code = self._qp_levels(stop, lower, upper, dq, N,
+                                                                    identity)
+                    reports.add_run(p0, stop, time.perf_counter() - t0)
+                    if outcome == kernels.RUN_DONE:
+                        break
+                    if outcome == kernels.RUN_REFUSED:
+                        report = LevelReport(self.specs[stop].name, "DAQP_SOLVED",
+                                             int(self._iterations[stop]), 0.0)
+                        return self._refuse(stop, code, report, reports, dq, lower, upper)
+                    self._check_budget(stop, c_start, w_start, gc_start)  # handed back
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
             except SolverError as exc:
                 if stop < self.hard_levels:
@@ -273,18 +291,7 @@ class HierarchicalQP:
                 int(self._obj_off[min(stop, self.hard_levels)]), _ACCEPT_TOL, self.keep_tol,
                 self.pivot_tol, INACTIVE_BOUND, stop < n_levels - 1)
             if code != dense.STEP_OK:
-                # A fallback's answer on an ill-conditioned level (absurd weights) that
-                # leaves the box (also in its largest part inside it) or moves a higher
-                # level's rows: clipping it would break the RCM, so it is refused like
-                # a failed solve.
-                why = _STEP_WHY[code]
-                report.status += "->REFUSED"
-                reports.add(report)
-                if stop < self.hard_levels:
-                    raise SolverError(self.specs[stop].name, why)
-                _clip_finite(dq, lower, upper)
-                return HqpResult(dq, reports.done(), f"{self.specs[stop].name}: {why}; kept "
-                                                     f"the levels above it")
+                return self._refuse(stop, code, report, reports, dq, lower, upper)
             if alpha < 1.0:
                 # Part of the step stays in the box (dq is in it): the largest such part
                 # keeps the rest.  The level's objective is convex and z = 0 is no
@@ -308,6 +315,49 @@ class HierarchicalQP:
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         _clip_finite(dq, lower, upper)
         return HqpResult(dq, reports.done())
+
+    def _check_budget(self, p: int, c_start: float, w_start: float, gc_start: float) -> None:
+        """Raise if the cycle's CPU-time budget is spent before level ``p``'s QP (the
+        garbage collector's pauses left out; see :meth:`solve`)."""
+        paused_s = COLLECTOR.total_s - gc_start
+        if (time.perf_counter() - w_start - paused_s > self.time_budget_s
+                and time.thread_time() - c_start - paused_s > self.time_budget_s):
+            raise SolverError(self.specs[p].name, f"cycle time budget of "
+                              f"{self.time_budget_s * 1e3:g} ms exhausted before it")
+
+    def _qp_levels(self, p: int, lower: np.ndarray, upper: np.ndarray, dq: np.ndarray,
+                   N: np.ndarray, identity: bool) -> tuple[int, bool, int, int]:
+        """The compiled rest of the cascade from level ``p`` (:func:`app.hqp.kernels.qp_levels`)."""
+        calls = self._chain.daqp
+        w = calls.work
+        return kernels.qp_levels(
+            p, self._A, self._r, self._active, self._obj_off, self._C, self._d, self._in_off,
+            self._u, self._damping, self._slack_weight, lower, upper, dq, N, identity,
+            self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
+            self.pivot_tol, _ACCEPT_TOL, INACTIVE_BOUND, self.hard_levels, self._status,
+            self._scaled, self._iterations, self._alpha, calls.lower, calls.upper, w.x, w.lam,
+            w.sense, w.problem, w.result, calls.settings(qp_solvers.DAQP_AUTO_PROX),
+            qp_solvers.DAQP_FEAS_TOL)
+
+    def _refuse(self, p: int, code: int, report: LevelReport, reports: LevelReports,
+                dq: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> HqpResult:
+        """Level ``p``'s answer refused by :func:`app.hqp.kernels.finish_level` (``code``).
+
+        A fallback's answer on an ill-conditioned level (absurd weights) that leaves
+        the box (also in its largest part inside it) or moves a higher level's rows:
+        clipping it would break the RCM, so it is refused like a failed solve.
+
+        Raises:
+            SolverError: ``p`` is a hard level.
+        """
+        why = _STEP_WHY[code]
+        report.status += "->REFUSED"
+        reports.add(report)
+        if p < self.hard_levels:
+            raise SolverError(self.specs[p].name, why)
+        _clip_finite(dq, lower, upper)
+        return HqpResult(dq, reports.done(), f"{self.specs[p].name}: {why}; kept "
+                                             f"the levels above it")
 
     def _solve_level(self, p: int, N: np.ndarray, identity: bool, dq: np.ndarray,
                      lower: np.ndarray, upper: np.ndarray

@@ -365,7 +365,9 @@ def test_every_daqp_answer_is_checked_against_its_constraints(monkeypatch: pytes
     primal active set, the cycle is not a failure and the answer is in the box and
     equal to the cascade's with an honest DAQP.  (DAQP is called from a compiled
     kernel; the lie is injected after it, and judged by the same judge it uses,
-    which test_daqp_attempt_judges_with_judge_answer ties to it.)"""
+    which test_daqp_attempt_judges_with_judge_answer ties to it.  The compiled QP
+    levels hand such a level back to the chain:
+    test_the_compiled_qp_levels_hand_back_what_daqp_does_not_solve.)"""
     from app.hqp import LevelProblem, qp_solvers
     from app.tasks.base import InequalityRows, TaskRows
 
@@ -388,7 +390,9 @@ def test_every_daqp_answer_is_checked_against_its_constraints(monkeypatch: pytes
         return qp_solvers.judge_answer(1, C, lo, up, x, feas_tol), iterations
 
     monkeypatch.setattr(qp_solvers, "daqp_attempt", lying)
-    res = HierarchicalQP(n, specs).solve(lower, upper, problems)
+    chain_only = HierarchicalQP(n, specs)
+    chain_only._compiled_levels = False  # the lie reaches the chain, not the compiled run
+    res = chain_only.solve(lower, upper, problems)
     statuses = [lv.status for lv in res.levels]
     assert res.failure == "", statuses
     qp_levels = [s for s, lv in zip(statuses, res.levels, strict=True) if lv.qp]
@@ -698,3 +702,65 @@ def test_a_non_finite_joint_velocity_never_leaves_the_cascade(bad: float,
         hqp.solve(lower, upper, problems)
     lower[1], upper[1] = -1.0, 1.0
     assert np.isfinite(hqp.solve(lower, upper, problems).dq).all()
+
+
+def _synthetic_cascades(seed: int, count: int):  # type: ignore[no-untyped-def]
+    from tests.core.test_priority import synthetic_problem
+
+    rng = np.random.default_rng(seed)
+    shapes = [(2, 0), (0, 3), (6, 2), (3, 1), (2, 0)]
+    for _ in range(count):
+        yield synthetic_problem(rng, 12, shapes, float(rng.choice([0.3, 3.0, 30.0])),
+                                (0.05, 2.0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), hard=st.integers(0, 5))
+def test_the_compiled_qp_levels_give_the_python_loops_answers(seed: int, hard: int) -> None:
+    """Random cascades with QP levels (targets up to 30, boxes down to 0.05): the
+    levels run in one compiled call (:func:`app.hqp.kernels.qp_levels`) give the same
+    joint velocities to the last bit, the same statuses and iterations and the same
+    failures as the level-by-level Python loop."""
+    from app.errors import SolverError
+
+    qp_levels_seen = 0
+    for specs, problems, lower, upper in _synthetic_cascades(seed, 4):
+        compiled = HierarchicalQP(12, specs, hard_levels=hard)
+        python = HierarchicalQP(12, specs, hard_levels=hard)
+        python._compiled_levels = False
+        try:
+            a = compiled.solve(lower, upper, problems)
+        except SolverError as exc:
+            with pytest.raises(SolverError) as caught:
+                python.solve(lower, upper, problems)
+            assert str(caught.value) == str(exc)
+            continue
+        b = python.solve(lower, upper, problems)
+        np.testing.assert_array_equal(a.dq, b.dq)
+        assert a.failure == b.failure
+        assert ([(lv.status, lv.iterations, lv.qp) for lv in a.levels]
+                == [(lv.status, lv.iterations, lv.qp) for lv in b.levels])
+        qp_levels_seen += sum(lv.qp for lv in a.levels)
+    assert qp_levels_seen > 0  # most of these levels need a QP (~80 % over seeds 0-9)
+
+
+def test_the_compiled_qp_levels_hand_back_what_daqp_does_not_solve() -> None:
+    """With DAQP capped at one iteration it solves no level: the compiled run hands
+    each QP level back untouched, the chain's active set solves it, and the answer is
+    the Python loop's to the last bit."""
+    from app.hqp import daqp_c, qp_solvers
+
+    handed = 0
+    for specs, problems, lower, upper in _synthetic_cascades(5, 12):
+        compiled = HierarchicalQP(12, specs)
+        python = HierarchicalQP(12, specs)
+        python._compiled_levels = False
+        for hqp in (compiled, python):
+            capped = daqp_c.settings(qp_solvers.DAQP_PRIMAL_TOL, 1, qp_solvers.DAQP_AUTO_PROX)
+            hqp._chain.daqp._settings[qp_solvers.DAQP_AUTO_PROX] = capped
+        a = compiled.solve(lower, upper, problems)
+        b = python.solve(lower, upper, problems)
+        np.testing.assert_array_equal(a.dq, b.dq)
+        assert [lv.status for lv in a.levels] == [lv.status for lv in b.levels]
+        handed += sum(lv.status.startswith("DAQP_REFUSED") for lv in a.levels)
+    assert handed >= 3
