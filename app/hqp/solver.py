@@ -94,7 +94,12 @@ class HierarchicalQP:
             (:func:`app.hqp.kernels.warm_up`); a caller that does it later says False.
         time_budget_s: CPU time of the calling thread [s] after which no further
             iterative level QP is started in a cycle (a QP call itself is bounded by
-            its iterations).  CPU time, not wall time: a thread preempted on a loaded
+            its iterations).  It is read before each compiled run of QP levels
+            (:func:`app.hqp.kernels.qp_levels`, at most one DAQP call of
+            :data:`~app.hqp.qp_solvers.DAQP_ITER_LIMIT` iterations a level, no clock
+            inside) and before each level the fallback chain solves, which is where
+            the long calls are (the chain of one degenerate level took over 50 ms).
+            CPU time, not wall time: a thread preempted on a loaded
             machine has not computed for long, and a headless run must not depend on
             the machine's load (wall-time budgets made ``failed_solves`` vary with it).
             ``None``: :data:`CYCLE_TIME_BUDGET_S` at construction.
@@ -209,10 +214,13 @@ class HierarchicalQP:
         """Run the cascade.
 
         Consecutive levels that need no iterative QP run in one compiled call
-        (:func:`app.hqp.kernels.run_levels`); a level whose unconstrained
-        minimiser violates a constraint is solved by the QP solver and the cascade
-        continues after it.  The time of a compiled run is shared equally by
-        the levels it covered (their individual times are not measured).
+        (:func:`app.hqp.kernels.run_levels`); from a level whose unconstrained
+        minimiser violates a constraint on, the rest of the cascade runs in one
+        compiled call too (:func:`app.hqp.kernels.qp_levels`) while DAQP's first
+        attempt solves each QP level; a level it does not solve is solved here by
+        the fallback chain (:meth:`_solve_qp`) and the cascade continues after it.
+        The time of a compiled run is shared equally by the levels it covered
+        (their individual times are not measured).
 
         Args:
             lower, upper: joint velocity bounds [rad/s] (``lower <= upper``).
