@@ -55,6 +55,11 @@ PROBLEM_WORDS = 10
 RESULT_WORDS = 10
 """``DAQPResult`` as 64-bit words (its 64 bytes and spare)."""
 
+NOT_CALLED = -100
+""":func:`quadprog`'s exit flag when it did not call DAQP: an array too small or not
+C-contiguous (DAQP would read or write past it).  DAQP's own flags are -1 to -8 and
+1, 2."""
+
 _PRIMAL_TOL = 0  # byte offsets in DAQPSettings
 _ITER_LIMIT = 44
 _EPS_PROX = 56
@@ -145,10 +150,22 @@ def quadprog(H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
     All arrays C-contiguous: ``H`` (n, n), ``A`` (m, n), float64; ``sense`` int32 (at
     least ``m``); ``problem``, ``result`` int64 scratch (:class:`Workspace`);
     ``settings_buf`` from :func:`settings`.  Infinite bounds are passed as
-    ``+-1e30`` (DAQP's own infinity).
+    ``+-1e30`` (DAQP's own infinity).  Arrays of the wrong size or not contiguous
+    are refused (exit flag :data:`NOT_CALLED`) before DAQP sees them.
     """
     n = H.shape[0]
     m = A.shape[0]
+    if (H.shape[1] != n or f.shape[0] != n or A.shape[1] != n or bupper.shape[0] < m
+            or blower.shape[0] < m or x.shape[0] < n or lam.shape[0] < m
+            or sense.shape[0] < m or problem.shape[0] < PROBLEM_WORDS
+            or result.shape[0] < RESULT_WORDS or settings_buf.shape[0] < SETTINGS_BYTES):
+        return NOT_CALLED, 0
+    if not (H.flags.c_contiguous and A.flags.c_contiguous and f.flags.c_contiguous
+            and bupper.flags.c_contiguous and blower.flags.c_contiguous
+            and x.flags.c_contiguous and lam.flags.c_contiguous
+            and sense.flags.c_contiguous and problem.flags.c_contiguous
+            and result.flags.c_contiguous and settings_buf.flags.c_contiguous):
+        return NOT_CALLED, 0
     for i in range(m):
         sense[i] = 0
     problem[0] = n | (m << 32)  # n, m

@@ -88,6 +88,15 @@ class DaqpCalls:
         self.upper = np.zeros(max(n_in, 1))
         self._settings: dict[float, np.ndarray] = {}
 
+    def fit(self, n_var: int, n_in: int) -> None:
+        """Grow the arrays to hold a problem of this size (a level larger than the
+        cascade's, e.g. a caller's own QP)."""
+        w = self.work
+        if w.x.shape[0] < n_var or w.lam.shape[0] < n_in:
+            self.work = daqp_c.Workspace(max(n_var, w.x.shape[0]), max(n_in, w.lam.shape[0]))
+            self.lower = np.zeros(self.work.lam.shape[0])
+            self.upper = np.zeros(self.work.lam.shape[0])
+
     def settings(self, eps_prox: float) -> np.ndarray:
         """The settings buffer of an attempt with this ``eps_prox`` (made once)."""
         buf = self._settings.get(eps_prox)
@@ -122,8 +131,9 @@ def daqp_solve(H: np.ndarray, g: np.ndarray, C: np.ndarray, lo: np.ndarray,
     point that misses a constraint by more than :data:`DAQP_FEAS_TOL` (scaled
     by ``1 + |x|``) is not a success (``x`` is returned, ``success`` False).
     """
-    w = calls.work
     n, m = H.shape[0], C.shape[0]
+    calls.fit(n, m)
+    w = calls.work
     # The C call reads the arrays' memory as C-ordered float64 (no copy when they are).
     H, g, C = (np.ascontiguousarray(a, dtype=np.float64) for a in (H, g, C))
     code, iterations = daqp_attempt(H, g, C, lo, up, calls.lower[:m], calls.upper[:m],

@@ -123,3 +123,35 @@ def test_daqp_attempt_judges_with_judge_answer(seed: int, n: int, m: int, kind: 
 
 def test_the_layout_check_passes_on_the_installed_daqp() -> None:
     daqp_c.check_layout()
+
+
+def test_arrays_too_small_or_strided_are_refused_before_daqp_sees_them() -> None:
+    """A workspace smaller than the problem, or a strided matrix, gives the exit flag
+    NOT_CALLED: DAQP would write past ``x`` or read the wrong memory."""
+    H, g, C, lo, up = _random_qp(3, 6, 8, "well")
+    lo_d, up_d = solver_bounds(lo, up, 1e30)
+    st = daqp_c.settings(1e-9, 1000, 0.0)
+    small = daqp_c.Workspace(5, 8)
+    assert daqp_c.quadprog(H, g, C, up_d, lo_d, small.x, small.lam, small.sense,
+                           small.problem, small.result, st) == (daqp_c.NOT_CALLED, 0)
+    few = daqp_c.Workspace(6, 7)
+    assert daqp_c.quadprog(H, g, C, up_d, lo_d, few.x, few.lam, few.sense, few.problem,
+                           few.result, st)[0] == daqp_c.NOT_CALLED
+    work = daqp_c.Workspace(6, 8)
+    wide = np.zeros((8, 12))
+    wide[:, ::2] = C
+    assert daqp_c.quadprog(H, g, wide[:, ::2], up_d, lo_d, work.x, work.lam, work.sense,
+                           work.problem, work.result, st)[0] == daqp_c.NOT_CALLED
+    assert daqp_c.quadprog(H, g, C, up_d, lo_d, work.x, work.lam, work.sense, work.problem,
+                           work.result, st[:100])[0] == daqp_c.NOT_CALLED
+    assert daqp_c.quadprog(H, g, C, up_d, lo_d, work.x, work.lam, work.sense, work.problem,
+                           work.result, st)[0] == 1
+
+
+def test_a_cascades_daqp_arrays_grow_for_a_larger_problem() -> None:
+    """``daqp_solve`` on a problem larger than the arrays it was given grows them."""
+    H, g, C, lo, up = _random_qp(4, 10, 20, "well")
+    calls = qp_solvers.DaqpCalls(3, 4)
+    x, ok, _ = qp_solvers.daqp_solve(H, g, C, lo, up, calls)
+    assert ok and x is not None and x.shape == (10,)
+    assert calls.work.x.shape[0] >= 10 and calls.work.lam.shape[0] >= 20
