@@ -46,11 +46,9 @@ from app.hqp.dense import (
     cholesky_solve,
     clip,
     feasible,
-    max_abs,
     normal_equations,
     pack_objective,
     qp_is_finite,
-    row_violation,
     step_fraction,
     weighted_rows,
 )
@@ -284,7 +282,8 @@ def start_cascade(pack: bool, J: np.ndarray, target: np.ndarray, weight: np.ndar
 
 
 @njit(cache=True)
-def qp_levels(p: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
+def qp_levels(p: int, solved: bool, z_solved: np.ndarray, AN_solved: np.ndarray,
+              use_daqp: bool, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
               obj_off: np.ndarray, C: np.ndarray, d: np.ndarray, in_off: np.ndarray,
               u: np.ndarray, damping: np.ndarray, slack_weight: np.ndarray,
               lower: np.ndarray, upper: np.ndarray, dq: np.ndarray, N: np.ndarray,
@@ -296,49 +295,59 @@ def qp_levels(p: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
               problem: np.ndarray, result: np.ndarray, settings_buf: np.ndarray,
               daqp_feas_tol: float) -> tuple[int, bool, int, int]:
     """The cascade from level ``p`` (which needs an iterative QP) to its end, in one
-    call, while DAQP's first attempt solves each level that needs one.
+    call: the cascade's loop, which :meth:`app.hqp.solver.HierarchicalQP.solve` calls
+    again after each level it had to solve itself.
 
-    Each such level: its QP (:func:`app.hqp.qp_solvers.level_qp`), DAQP through its C
-    entry point with its answer checked (:func:`app.hqp.qp_solvers.daqp_attempt`),
-    the step taken by :func:`finish_level` (``status[p] = STATUS_DAQP``, DAQP's
-    iterations and the step's fraction ``alpha`` in ``iterations[p]``, ``alpha[p]``),
-    then the levels after it by :func:`run_levels` up to the next one that needs a
-    QP.  The same kernels in the same order as the Python loop of
-    :meth:`app.hqp.solver.HierarchicalQP.solve` runs them: the same numbers.
+    Each level that needs a QP: its QP (:func:`app.hqp.qp_solvers.level_qp`) and, with
+    ``use_daqp``, DAQP through its C entry point with its answer checked
+    (:func:`app.hqp.qp_solvers.daqp_attempt`; ``status[p] = STATUS_DAQP`` and DAQP's
+    iterations in ``iterations[p]``); the step taken or scaled by :func:`finish_level`
+    (its fraction in ``alpha[p]``); then the levels after it by :func:`run_levels` up
+    to the next one that needs a QP.  With ``solved``, level ``p``'s answer ``z_solved``
+    (and its ``A N``) is given: the caller solved it (the fallback chain) and only its
+    step is taken here.
 
     Bounded without a clock: at most one DAQP call (:data:`~app.hqp.qp_solvers.DAQP_ITER_LIMIT`
     iterations) per level.  Returns ``(stop, identity, outcome, code)``: ``outcome``
     ``RUN_DONE`` (``stop`` is the number of levels), ``RUN_HAND_BACK`` (level
-    ``stop`` is left as it was: not finite, or DAQP refused it or was wrong) or
-    ``RUN_REFUSED`` (level ``stop``'s answer refused, ``code`` from
-    :func:`finish_level`; nothing of it was taken).  The first ``hard_levels``
-    levels' task rows may not be moved by a lower level's step.
+    ``stop`` is left as it was for the caller to solve: not finite, DAQP refused it or
+    was wrong, or ``use_daqp`` is off) or ``RUN_REFUSED`` (level ``stop``'s answer
+    refused, ``code`` from :func:`finish_level`; nothing of it was taken).  The first
+    ``hard_levels`` levels' task rows may not be moved by a lower level's step.
     """
     n_levels = obj_off.shape[0] - 1
     n = dq.shape[0]
     while True:
-        a0, a1 = obj_off[p], obj_off[p + 1]
-        i0, i1 = in_off[p], in_off[p + 1]
-        H, g, Cq, lo, up, AN = level_qp(A, r, a0, a1, active_row, N, identity, dq, lower,
-                                        upper, C, d, u, i0, i1, damping[p], slack_weight[p],
-                                        feas_tol, inactive)
-        if not qp_is_finite(H, g, Cq, lo, up):
-            return p, identity, RUN_HAND_BACK, 0
-        n_var, m = H.shape[0], Cq.shape[0]
-        verdict, its = daqp_attempt(H, g, Cq, lo, up, lo_d[:m], up_d[:m], x[:n_var], lam[:m],
-                                    sense[:m], problem, result, settings_buf, daqp_feas_tol)
-        if verdict != ATTEMPT_SOLVED:
-            return p, identity, RUN_HAND_BACK, 0
-        z = x[:n].copy()
+        if solved:
+            z = z_solved
+            AN = AN_solved
+            solved = False
+        else:
+            if not use_daqp:
+                return p, identity, RUN_HAND_BACK, 0
+            a0, a1 = obj_off[p], obj_off[p + 1]
+            i0, i1 = in_off[p], in_off[p + 1]
+            H, g, Cq, lo, up, AN = level_qp(A, r, a0, a1, active_row, N, identity, dq, lower,
+                                            upper, C, d, u, i0, i1, damping[p],
+                                            slack_weight[p], feas_tol, inactive)
+            if not qp_is_finite(H, g, Cq, lo, up):
+                return p, identity, RUN_HAND_BACK, 0
+            n_var, m = H.shape[0], Cq.shape[0]
+            verdict, its = daqp_attempt(H, g, Cq, lo, up, lo_d[:m], up_d[:m], x[:n_var],
+                                        lam[:m], sense[:m], problem, result, settings_buf,
+                                        daqp_feas_tol)
+            if verdict != ATTEMPT_SOLVED:
+                return p, identity, RUN_HAND_BACK, 0
+            z = x[:n].copy()
+            status[p] = STATUS_DAQP
+            iterations[p] = its
         a_hard = obj_off[min(p, hard_levels)]
         code, a, projected = finish_level(p, z, N, AN, dq, lower, upper, C, d, u, in_off, A,
                                           obj_off, active_row, a_hard, accept_tol, keep_tol,
                                           pivot_tol, inactive, p < n_levels - 1)
-        iterations[p] = its
+        alpha[p] = a
         if code != STEP_OK:
             return p, identity, RUN_REFUSED, code
-        status[p] = STATUS_DAQP
-        alpha[p] = a
         identity = identity and not projected
         if p + 1 >= n_levels:
             return n_levels, identity, RUN_DONE, 0
@@ -352,38 +361,16 @@ def qp_levels(p: int, A: np.ndarray, r: np.ndarray, active_row: np.ndarray,
 
 def warm_up(n: int) -> None:
     """Compile (or load from the cache) the kernels the Python side calls directly,
-    with the argument types it uses, so no compilation ever happens mid-control."""
+    with the argument types it uses, so no compilation ever happens mid-control (the
+    kernels only they call are compiled inside them: :func:`run_levels`,
+    :func:`finish_level` and the rest; :func:`start_cascade` by the controller's
+    throw-away cycle)."""
     N = np.eye(n)
-    AN = np.ones((2, n))
-    project_out(N, AN, AN, np.flatnonzero(np.ones(2, dtype=np.bool_)), 1e-10)
-    project_out(N, AN, np.ones((4, n))[1:3], np.flatnonzero(np.ones(2, dtype=np.bool_)), 1e-10)
-    C = np.ones((1, n))
-    d = np.zeros(1)
-    u = np.zeros(1)
-    off = np.zeros(2, dtype=np.int64)
-    keep_bounds(C, d, np.zeros(n), u, off[0], off[1], 1e-7, 1e20)
-    keep_bounds(C, d, np.zeros(n), u, 0, 1, 1e-7, 1e20)
     on = np.ones(2, np.bool_)
     level_qp(np.ones((2, n)), np.ones(2), 0, 2, on, N, False, np.zeros(n), -np.ones(n),
              np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 1, 2, 1e-6, 1.0, 1e-8, 1e20)
-    level_qp(np.ones((2, n)), np.ones(2), 0, 2, on, N, True, np.zeros(n), -np.ones(n),
-             np.ones(n), np.ones((2, n)), np.zeros(2), np.zeros(2), 0, 0, 1e-6, 1.0, 1e-8, 1e20)
-    step = np.zeros(n)
-    check_step(np.zeros(n), step, -np.ones(n), np.ones(n), C, u, 1, np.ones((2, n)), 2, 1e-4)
-    two = np.array([0, 2], dtype=np.int64)
-    finish_level(0, np.zeros(n), N.copy(), AN.copy(), np.zeros(n), -np.ones(n), np.ones(n),
-                 np.ones((2, n)), np.zeros(2), np.zeros(2), two, np.ones((2, n)), two,
-                 np.ones(2, dtype=np.bool_), 2, 1e-4, 1e-7, 1e-10, 1e20, True)
     Hq = np.eye(n)
     qp_is_finite(Hq, np.zeros(n), np.ones((2, n)), -np.ones(2), np.ones(2))
-    row_violation(np.ones((2, n)), -np.ones(2), np.ones(2), step)
-    max_abs(step)
-    # The run of levels without an iterative QP, as HierarchicalQP.solve calls it.
-    offsets = np.array([0, 2], dtype=np.int64)
-    run_levels(0, np.ones((2, n)), np.ones(2), np.ones(2, dtype=np.bool_), offsets,
-               np.ones((2, n)), np.ones(2), offsets, np.full(2, 1e20), np.full(1, 1e-6),
-               -np.ones(n), np.ones(n), np.zeros(n), np.eye(n), True, True, True, 1e-7, 1e-7,
-               1e-10, 1e20, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_))
     # The fallback solver: a box in one coordinate, so the working set is used too.
     H = np.eye(n)
     A = np.zeros((2, n))
@@ -396,7 +383,8 @@ def warm_up(n: int) -> None:
     calls = DaqpCalls(n + 1, n + 1)
     w = calls.work
     one = np.array([0, 1], dtype=np.int64)
-    qp_levels(0, np.zeros((1, n)), np.zeros(1), np.zeros(1, dtype=np.bool_), one,
+    qp_levels(0, False, np.zeros(n), np.zeros((1, n)), True, np.zeros((1, n)), np.zeros(1),
+              np.zeros(1, dtype=np.bool_), one,
               np.ones((1, n)), np.full(1, -0.1), one, np.full(1, 1e20), np.full(1, 1e-6),
               np.ones(1), -np.ones(n), np.ones(n), np.zeros(n), np.eye(n), True, True, True,
               1e-7, 1e-8, 1e-10, 1e-4, 1e20, 1, np.zeros(1, dtype=np.int64),

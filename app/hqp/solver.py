@@ -153,9 +153,13 @@ class HierarchicalQP:
         solved (their reports read them)."""
         self._compiled_levels = (backend == "daqp"
                                  and type(self)._solve_qp is HierarchicalQP._solve_qp)
-        """The levels that need a QP run in :func:`kernels.qp_levels` while DAQP's first
-        attempt solves them; a subclass with its own level solver (the benchmark's
-        baselines) and the proxsuite backend solve every such level in Python."""
+        """DAQP's first attempt solves the levels that need a QP inside
+        :func:`kernels.qp_levels`; without it (the proxsuite backend, a subclass with its
+        own level solver such as the benchmark's baselines) every such level is handed
+        back to :meth:`_solve_qp`."""
+        self._no_z = np.zeros(n)
+        self._no_AN = np.zeros((1, n))
+        """:func:`kernels.qp_levels`' answer arguments when no level's answer is given."""
         self._N = np.eye(n)
         self._names = tuple(spec.name for spec in self.specs)
         self._stacked_checked: StackedRows | None = None
@@ -271,21 +275,36 @@ class HierarchicalQP:
             return HqpResult(dq, reports.done())
         c_start, w_start = time.thread_time(), time.perf_counter()
         gc_start = COLLECTOR.total_s
+        z, AN, report = self._no_z, self._no_AN, None
         while True:
             try:
                 self._check_budget(stop, c_start, w_start, gc_start)
-                if self._compiled_levels:
-                    p0, t0 = stop, time.perf_counter()
-                    stop, identity, outcome, code = self._qp_levels(stop, lower, upper, dq, N,
-                                                                    identity)
-                    reports.add_run(p0, stop, time.perf_counter() - t0)
-                    if outcome == kernels.RUN_DONE:
-                        break
-                    if outcome == kernels.RUN_REFUSED:
-                        report = LevelReport(self.specs[stop].name, "DAQP_SOLVED",
-                                             int(self._iterations[stop]), 0.0)
-                        return self._refuse(stop, code, report, reports, dq, lower, upper)
-                    self._check_budget(stop, c_start, w_start, gc_start)  # handed back
+                p0, t0 = stop, time.perf_counter()
+                stop, identity, outcome, code = self._qp_levels(stop, report is not None, z,
+                                                                AN, lower, upper, dq, N,
+                                                                identity)
+                elapsed_s = time.perf_counter() - t0
+                if report is not None:  # level p0 was solved by the chain
+                    if outcome == kernels.RUN_REFUSED and stop == p0:
+                        return self._refuse(p0, code, report, reports, dq, lower, upper)
+                    alpha = float(self._alpha[p0])
+                    if alpha < 1.0:
+                        # Part of the step stays in the box (dq is in it): the largest
+                        # such part keeps the rest.  The level's objective is convex and
+                        # z = 0 is no better, so the part is no worse than stopping; the
+                        # levels above are kept exactly as by the whole step.
+                        report.status += f"->SCALED({alpha:.3g})"
+                    reports.add(report)
+                    p0 += 1
+                reports.add_run(p0, stop, elapsed_s)
+                z, AN, report = self._no_z, self._no_AN, None
+                if outcome == kernels.RUN_DONE:
+                    break
+                if outcome == kernels.RUN_REFUSED:  # a level DAQP solved in the run
+                    return self._refuse(stop, code, LevelReport(
+                        self.specs[stop].name, "DAQP_SOLVED", int(self._iterations[stop]),
+                        0.0), reports, dq, lower, upper)
+                self._check_budget(stop, c_start, w_start, gc_start)  # handed back
                 z, AN, report = self._solve_level(stop, N, identity, dq, lower, upper)
             except SolverError as exc:
                 if stop < self.hard_levels:
@@ -293,33 +312,6 @@ class HierarchicalQP:
                 reports.add(LevelReport(self.specs[stop].name, "FAILED", 0, 0.0))
                 _clip_finite(dq, lower, upper)
                 return HqpResult(dq, reports.done(), f"{exc}; kept the levels above it")
-            code, alpha, projected = kernels.finish_level(
-                stop, z, N, AN, dq, lower, upper, self._C, self._d, self._u, self._in_off,
-                self._A, self._obj_off, self._active,
-                int(self._obj_off[min(stop, self.hard_levels)]), _ACCEPT_TOL, self.keep_tol,
-                self.pivot_tol, INACTIVE_BOUND, stop < n_levels - 1)
-            if code != dense.STEP_OK:
-                return self._refuse(stop, code, report, reports, dq, lower, upper)
-            if alpha < 1.0:
-                # Part of the step stays in the box (dq is in it): the largest such part
-                # keeps the rest.  The level's objective is convex and z = 0 is no
-                # better, so the part is no worse than stopping; the levels above are
-                # kept exactly as by the whole step.
-                report.status += f"->SCALED({alpha:.3g})"
-            reports.add(report)
-            identity = identity and not projected
-            p = stop + 1
-            if p >= n_levels:
-                break
-            t0 = time.perf_counter()
-            stop, identity = kernels.run_levels(
-                p, self._A, self._r, self._active, self._obj_off, self._C, self._d,
-                self._in_off, self._u, self._damping, lower, upper, dq, N, identity,
-                self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
-                self.pivot_tol, INACTIVE_BOUND, status, self._scaled)
-            reports.add_run(p, stop, time.perf_counter() - t0)
-            if stop >= n_levels:
-                break
         # Solver tolerances may leave dq a hair outside the box: never let it through.
         _clip_finite(dq, lower, upper)
         return HqpResult(dq, reports.done())
@@ -333,13 +325,16 @@ class HierarchicalQP:
             raise SolverError(self.specs[p].name, f"cycle time budget of "
                               f"{self.time_budget_s * 1e3:g} ms exhausted before it")
 
-    def _qp_levels(self, p: int, lower: np.ndarray, upper: np.ndarray, dq: np.ndarray,
-                   N: np.ndarray, identity: bool) -> tuple[int, bool, int, int]:
-        """The compiled rest of the cascade from level ``p`` (:func:`app.hqp.kernels.qp_levels`)."""
+    def _qp_levels(self, p: int, solved: bool, z: np.ndarray, AN: np.ndarray,
+                   lower: np.ndarray, upper: np.ndarray, dq: np.ndarray, N: np.ndarray,
+                   identity: bool) -> tuple[int, bool, int, int]:
+        """The compiled rest of the cascade from level ``p``, with its answer ``z`` when
+        ``solved`` (:func:`app.hqp.kernels.qp_levels`)."""
         calls = self._chain.daqp
         w = calls.work
         return kernels.qp_levels(
-            p, self._A, self._r, self._active, self._obj_off, self._C, self._d, self._in_off,
+            p, solved, z, AN, self._compiled_levels, self._A, self._r, self._active,
+            self._obj_off, self._C, self._d, self._in_off,
             self._u, self._damping, self._slack_weight, lower, upper, dq, N, identity,
             self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,
             self.pivot_tol, _ACCEPT_TOL, INACTIVE_BOUND, self.hard_levels, self._status,

@@ -717,10 +717,11 @@ def _synthetic_cascades(seed: int, count: int):  # type: ignore[no-untyped-def]
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), hard=st.integers(0, 5))
 def test_the_compiled_qp_levels_give_the_python_loops_answers(seed: int, hard: int) -> None:
-    """Random cascades with QP levels (targets up to 30, boxes down to 0.05): the
-    levels run in one compiled call (:func:`app.hqp.kernels.qp_levels`) give the same
-    joint velocities to the last bit, the same statuses and iterations and the same
-    failures as the level-by-level Python loop."""
+    """Random cascades with QP levels (targets up to 30, boxes down to 0.05): DAQP's
+    first attempt inside the compiled run (:func:`app.hqp.kernels.qp_levels`) gives
+    the same joint velocities to the last bit, the same statuses and iterations and
+    the same failures as every QP level handed back to the Python chain (which
+    calls DAQP first too)."""
     from app.errors import SolverError
 
     qp_levels_seen = 0
@@ -746,8 +747,9 @@ def test_the_compiled_qp_levels_give_the_python_loops_answers(seed: int, hard: i
 
 def test_the_compiled_qp_levels_hand_back_what_daqp_does_not_solve() -> None:
     """With DAQP capped at one iteration it solves no level: the compiled run hands
-    each QP level back untouched, the chain's active set solves it, and the answer is
-    the Python loop's to the last bit."""
+    each QP level back untouched, the chain's active set solves it, the run takes its
+    answer and goes on, and the result is the same to the last bit as with every QP
+    level handed back."""
     from app.hqp import daqp_c, qp_solvers
 
     handed = 0
