@@ -30,7 +30,7 @@ def _compile_notice() -> None:
     """One line on stderr (terminal or not: nohup, ``docker logs``) when the kernels are
     about to be compiled; called once the arguments are known to be good."""
     if _COLD_CACHE:
-        print(f"first start of this version: compiling the numba kernels (~85 s of CPU, "
+        print(f"first start of this version: compiling the numba kernels (~95 s of CPU, "
               f"once; cached in {os.environ.get('NUMBA_CACHE_DIR')})", file=sys.stderr,
               flush=True)
 

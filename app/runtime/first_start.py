@@ -1,7 +1,7 @@
 """The first start of a fresh install: the numba kernels compiled in a child, with progress.
 
 The controller's kernels are compiled once per version into numba's cache
-(``$NUMBA_CACHE_DIR``, set in :mod:`app`).  On a fresh install that takes ~85 s of
+(``$NUMBA_CACHE_DIR``, set in :mod:`app`).  On a fresh install that takes ~95 s of
 CPU.  ``python -m app`` binds its port first and shows the progress in the page
 while :class:`KernelCompile` runs ``python -m app compile`` in two child processes;
 progress is the number of kernels in the cache (one index file each) out of the
