@@ -20,7 +20,8 @@ What is measured, per cycle of the closed loop (one process, one run):
      default before DAQP became the level solver);
    - ``daqp_shortcut`` / ``daqp_every_level``: :class:`DaqpCascade`, a subclass of
      :class:`HierarchicalQP` that keeps one warm-started ``daqp.Model`` per level
-     (ours calls the stateless ``daqp.solve``), with and without the shortcut.
+     (ours calls DAQP's C entry point cold from a kernel, :mod:`app.hqp.daqp_c`), with
+     and without the shortcut.
 
    A baseline's *cycle* is our cycle with our cascade time replaced by its cascade
    time (the non-QP phases are shared, measured once), in wall time and in CPU time
