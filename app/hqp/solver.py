@@ -151,9 +151,9 @@ class HierarchicalQP:
         self._alpha = np.ones(len(self.specs))
         """DAQP's iterations and the step's fraction of the levels :func:`kernels.qp_levels`
         solved (their reports read them)."""
-        self._compiled_levels = (backend == "daqp"
-                                 and type(self)._solve_qp is HierarchicalQP._solve_qp)
-        """DAQP's first attempt solves the levels that need a QP inside
+        self._daqp_in_run = (backend == "daqp"
+                             and type(self)._solve_qp is HierarchicalQP._solve_qp)
+        """Whether DAQP's first attempt solves the levels that need a QP inside
         :func:`kernels.qp_levels`; without it (the proxsuite backend, a subclass with its
         own level solver such as the benchmark's baselines) every such level is handed
         back to :meth:`_solve_qp`."""
@@ -333,7 +333,7 @@ class HierarchicalQP:
         calls = self._chain.daqp
         w = calls.work
         return kernels.qp_levels(
-            p, solved, z, AN, self._compiled_levels, self._A, self._r, self._active,
+            p, solved, z, AN, self._daqp_in_run, self._A, self._r, self._active,
             self._obj_off, self._C, self._d, self._in_off,
             self._u, self._damping, self._slack_weight, lower, upper, dq, N, identity,
             self.skip_trivial, self.unconstrained_first, self.keep_tol, _FEAS_TOL,

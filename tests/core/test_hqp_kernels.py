@@ -391,7 +391,7 @@ def test_every_daqp_answer_is_checked_against_its_constraints(monkeypatch: pytes
 
     monkeypatch.setattr(qp_solvers, "daqp_attempt", lying)
     chain_only = HierarchicalQP(n, specs)
-    chain_only._compiled_levels = False  # the lie reaches the chain, not the compiled run
+    chain_only._daqp_in_run = False  # the lie reaches the chain, not the compiled run
     res = chain_only.solve(lower, upper, problems)
     statuses = [lv.status for lv in res.levels]
     assert res.failure == "", statuses
@@ -728,7 +728,7 @@ def test_the_compiled_qp_levels_give_the_python_loops_answers(seed: int, hard: i
     for specs, problems, lower, upper in _synthetic_cascades(seed, 4):
         compiled = HierarchicalQP(12, specs, hard_levels=hard)
         python = HierarchicalQP(12, specs, hard_levels=hard)
-        python._compiled_levels = False
+        python._daqp_in_run = False
         try:
             a = compiled.solve(lower, upper, problems)
         except SolverError as exc:
@@ -756,7 +756,7 @@ def test_the_compiled_qp_levels_hand_back_what_daqp_does_not_solve() -> None:
     for specs, problems, lower, upper in _synthetic_cascades(5, 12):
         compiled = HierarchicalQP(12, specs)
         python = HierarchicalQP(12, specs)
-        python._compiled_levels = False
+        python._daqp_in_run = False
         for hqp in (compiled, python):
             capped = daqp_c.settings(qp_solvers.DAQP_PRIMAL_TOL, 1, qp_solvers.DAQP_AUTO_PROX)
             hqp._chain.daqp._settings[qp_solvers.DAQP_AUTO_PROX] = capped
