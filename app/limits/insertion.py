@@ -213,7 +213,9 @@ def insertion_step_fraction(probe: ArmState, q: np.ndarray, dq_driven: np.ndarra
     bisection to 2^-30 of the step took 31 (~1 ms a cycle while a user pulls a tool
     against a bound).  It stops when the inside end is within :data:`ARC_TOL_M` of the
     bound or Newton's step from it is below :data:`BRACKET_TOL` of the step, or when
-    the bracket is that narrow.
+    the bracket is that narrow.  A trocar that starts within :data:`ARC_TOL_M` of the
+    bound (where the last scaled step left it) takes one probe more, of the slope at
+    ``a = 0``: ``0`` if the step starts outwards (the trocar holds at the bound).
 
     Args:
         probe: a scratch state of the arm (updated here).
@@ -245,6 +247,15 @@ def insertion_step_fraction(probe: ArmState, q: np.ndarray, dq_driven: np.ndarra
     a_in, f_in = 0.0, sigma_now_m - bound
     a_out, f_out = 1.0, sigma - bound
     newest_in = False
+    if abs(f_in) <= ARC_TOL_M:
+        # The trocar is at the bound already (the last step was scaled to it, or it is
+        # outside and may go no farther): the root is a = 0 unless the step starts
+        # inwards.  The bracket's roots would all fall on its inside end, so each probe
+        # would halve it: 31 probes (~0.6-1.5 ms) every cycle a user pulls against it.
+        _, slope = arc(0.0)
+        if slope * f_out >= 0.0:
+            return 0.0
+        newest_in = True  # the quadratic through a = 0's slope
     for _ in range(STEP_SEARCH_ITERATIONS):
         a, f, other_a, other_f = ((a_in, f_in, a_out, f_out) if newest_in
                                   else (a_out, f_out, a_in, f_in))

@@ -122,15 +122,18 @@ def _bisected_fraction(probe: ArmState, q: np.ndarray, step_rad: np.ndarray,
 
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), step_rad=st.sampled_from([1e-4, 1e-3, 5e-3, 5e-2]),
-       place=st.sampled_from(["inside", "at", "outside"]), upper=st.booleans())
+       place=st.sampled_from(["inside", "at", "outside", "on_tolerance", "beyond"]),
+       upper=st.booleans())
 def test_the_step_check_finds_the_largest_fraction_inside_the_bounds(
         seed: int, step_rad: float, place: str, upper: bool) -> None:
     """:func:`insertion_step_fraction` at random configurations, with a bound placed
-    just inside, at or just outside the trocar's arc length and random steps (a grazing
-    step among them): the fraction it returns keeps the trocar within the bounds (or
-    no farther out), and is the largest such (50 bisections are the reference): within
-    1e-7 of the step, or within ARC_TOL_M of the reference's arc length where the arc
-    length hardly changes along the step."""
+    just inside, at or just outside the trocar's arc length, with the trocar exactly on
+    the bound's tolerance (where a scaled step leaves it) or beyond it, and random
+    steps (a grazing step among them): the fraction it returns keeps the trocar within
+    the bounds (or no farther out), and is the largest such (50 bisections are the
+    reference): within 1e-7 of the step, or within ARC_TOL_M of the reference's arc
+    length where the arc length hardly changes along the step.  It takes at most 7
+    probes of the kinematics (bisection took 31)."""
     scene = _case1_scene()
     arm = scene.arms[0]
     trocar = np.array(scene.scenario.arms[0].trocar_m)
@@ -144,12 +147,23 @@ def test_the_step_check_finds_the_largest_fraction_inside_the_bounds(
     if rng.random() < 0.3:  # grazing: no first-order motion along the shaft
         dq -= J * (J @ dq) / (J @ J)
     dq *= step_rad / np.abs(dq).max()
-    offset = {"inside": 2e-7, "at": 0.0, "outside": -2e-7}[place]
+    offset = {"inside": 2e-7, "at": 0.0, "outside": -2e-7, "on_tolerance": -STEP_TOL_M,
+              "beyond": -1e-4}[place]
     if upper:
         lo_b, hi_b = sigma - 0.1, sigma + offset
     else:
         lo_b, hi_b = sigma - offset, sigma + 0.1
+    probes = [0]
+    update = probe.update
+
+    def counted(qa: np.ndarray) -> None:
+        probes[0] += 1
+        update(qa)
+
+    probe.update = counted  # type: ignore[method-assign]
     a = insertion_step_fraction(probe, q, dq, 1.0, trocar, sigma, lo_b, hi_b)
+    del probe.update
+    assert probes[0] <= 7, probes[0]
     lo = min(lo_b - STEP_TOL_M, sigma)
     hi = max(hi_b + STEP_TOL_M, sigma)
     assert 0.0 <= a <= 1.0
