@@ -20,8 +20,9 @@ def primal_active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray
     cannot report infeasibility (see :func:`app.hqp.qp_solvers.primal_active_set`).
     The equality-constrained step of the working set is solved in its null space
     (SVD), because the KKT matrix is ill-conditioned against flat directions of
-    curvature ~1e-6.  A step below 1e-9 [rad/s] counts as zero (round-off of
-    those flat directions is ~1e-10).
+    curvature ~1e-6; the multipliers come from the same SVD (a second
+    decomposition, ``lstsq``'s, cost ~12 % of a solve).  A step below 1e-9 [rad/s]
+    counts as zero (round-off of those flat directions is ~1e-10).
 
     Returns:
         ``(x, converged, iterations)``.
@@ -34,16 +35,15 @@ def primal_active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray
     in_work = np.zeros(rows, np.bool_)
     for it in range(1, max_iter + 1):
         grad = H @ x + g
+        rank = 0
         if k > 0:
-            Aw = A[work[:k]]
-            _, sv, Vt = np.linalg.svd(Aw)
-            rank = 0
+            U, sv, Vt = np.linalg.svd(A[work[:k]])
             for v in sv:
                 if v > 1e-12 * max(1.0, sv[0]):
                     rank += 1
             Z = Vt[rank:].T.copy()
         else:
-            Aw = A[:0]
+            U, sv, Vt = np.zeros((0, 0)), np.zeros(0), np.zeros((0, n))
             Z = np.eye(n)
         nz = Z.shape[1]
         step = np.zeros(n)
@@ -58,7 +58,16 @@ def primal_active_set(H: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray
         if largest <= 1e-9:
             if k == 0:
                 return x, True, it
-            lam = np.linalg.lstsq(Aw.T.copy(), -grad)[0]
+            # The multipliers of A_w' lam = -grad, least squares from the same SVD
+            # (A_w = U S V'): lam = U_r S_r^-1 V_r' (-grad) over its rank.
+            lam = np.zeros(k)
+            for r in range(rank):
+                c = 0.0
+                for j in range(n):
+                    c -= Vt[r, j] * grad[j]
+                c /= sv[r]
+                for i in range(k):
+                    lam[i] += U[i, r] * c
             worst, scale = 0, 1.0
             for j in range(k):
                 scale = max(scale, abs(lam[j]))
