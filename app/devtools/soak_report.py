@@ -208,9 +208,23 @@ class SoakReport:
         return float(np.percentile(rates, q)) if rates else math.nan
 
     @property
+    def low_steal_windows(self) -> list[tuple[float, float, float, float]]:
+        """The loaded windows in which the host took less than :data:`HIGH_STEAL`."""
+        return [w for w in self.window_trace if not w[3] >= HIGH_STEAL]
+
+    @property
+    def slow_low_steal_windows(self) -> int:
+        """Low-steal windows below :data:`SLOW_WINDOW_FRACTION` of the target rate."""
+        floor = SLOW_WINDOW_FRACTION * self.target_hz
+        return sum(1 for w in self.low_steal_windows if w[1] < floor)
+
+    @property
     def rate_held(self) -> bool:
-        """Every loaded window at :data:`SLOW_WINDOW_FRACTION` of the target rate or above."""
-        return bool(self.window_trace) and self.slow_windows == 0
+        """Every loaded window in which the host took less than :data:`HIGH_STEAL` at
+        :data:`SLOW_WINDOW_FRACTION` of the target rate or above.  A window the host
+        took more of is judged by the invariants alone (no failed solve, the RCM kept:
+        :attr:`ok`): the machine was not ours to run at the rate."""
+        return bool(self.low_steal_windows) and self.slow_low_steal_windows == 0
 
     @property
     def all_free_drags_landed(self) -> bool:
@@ -224,6 +238,10 @@ class SoakReport:
         return {
             "rate": {"held": self.rate_held, "windows": len(self.window_trace),
                      "at_or_above": len(self.window_trace) - self.slow_windows,
+                     "low_steal_windows": len(self.low_steal_windows),
+                     "low_steal_at_or_above": (len(self.low_steal_windows)
+                                               - self.slow_low_steal_windows),
+                     "min_low_steal_hz": self.min_low_steal_hz,
                      "floor_hz": floor, "min_hz": self.rate_min_hz,
                      "p5_hz": self.rate_percentile_hz(5.0),
                      "median_hz": self.rate_percentile_hz(50.0)},
@@ -242,9 +260,12 @@ class SoakReport:
         v = self.verdict()
         rate, mem, drags = v["rate"], v["memory"], v["free_tool_drags"]
         return (f"verdict: rate {'held' if rate['held'] else 'NOT held'} "
-                f"({rate['at_or_above']} of {rate['windows']} 1 s windows at >= "
-                f"{rate['floor_hz']:.0f} Hz; min {rate['min_hz']:.1f}, 5th percentile "
-                f"{rate['p5_hz']:.1f}, median {rate['median_hz']:.1f} Hz); memory "
+                f"({rate['low_steal_at_or_above']} of {rate['low_steal_windows']} low-steal "
+                f"1 s windows at >= {rate['floor_hz']:.0f} Hz, slowest "
+                f"{rate['min_low_steal_hz']:.1f}; all {rate['windows']} windows: "
+                f"{rate['at_or_above']} at >= {rate['floor_hz']:.0f} Hz, min "
+                f"{rate['min_hz']:.1f}, 5th percentile {rate['p5_hz']:.1f}, median "
+                f"{rate['median_hz']:.1f} Hz); memory "
                 f"{'flat' if mem['flat'] else 'NOT flat'} after the warm-up "
                 f"({mem['slope_mb_per_min']:+.2f} MB/min, {mem['growth_mb']:+.1f} MB); "
                 f"drags of a free tool: {drags['landed']} of {drags['sent']} landed "

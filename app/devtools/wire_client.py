@@ -106,9 +106,12 @@ class WireClient:
     def connect(self, handshake: bool = True) -> WireClient:
         """Open the connection, report a camera (unless ``handshake`` is false: a raw
         client that viser never registers), start reading frames."""
+        # No keepalive pings of our own, like a browser's page (its JavaScript cannot
+        # send any): with 30 clients in one process on a host that took a third of the
+        # CPU, a pong read late by the client's own thread ended 5 connections.
         self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
                            max_size=None, compression=None, open_timeout=10,
-                           origin=self.origin)  # type: ignore[arg-type]
+                           origin=self.origin, ping_interval=None)  # type: ignore[arg-type]
         self._thread = threading.Thread(target=self._read, name="wire-client", daemon=True)
         self._thread.start()
         if not handshake:

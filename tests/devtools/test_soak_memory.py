@@ -69,31 +69,42 @@ def test_the_verdict_states_slope_rate_and_drags() -> None:
     r = report_with(kb)
     r.target_hz = 1000.0
     rates = [1000.0] * 100 + [850.0] * 20
-    r.window_trace = [(10.0 + k, hz, 0.5, 0.0) for k, hz in enumerate(rates)]
+    steal = [0.0] * 100 + [0.0] * 15 + [0.3] * 5  # the host's: 5 slow windows apart
+    r.window_trace = [(10.0 + k, hz, 0.5, st) for k, (hz, st) in enumerate(
+        zip(rates, steal, strict=True))]
     r.rate_min_hz = min(rates)
     r.free_drags, r.free_drags_landed, r.free_drags_contested = 40, 39, 2
     r.land_latency_max_s = 0.25
     v = json.loads(json.dumps(r.to_dict()))["verdict"]
     assert v["memory"]["flat"] is True and v["memory"]["slope_mb_per_min"] == pytest.approx(0.0)
-    assert v["rate"] == {"held": False, "windows": 120, "at_or_above": 100, "floor_hz": 900.0,
+    assert v["rate"] == {"held": False, "windows": 120, "at_or_above": 100,
+                         "low_steal_windows": 115, "low_steal_at_or_above": 100,
+                         "min_low_steal_hz": 850.0, "floor_hz": 900.0,
                          "min_hz": 850.0, "p5_hz": pytest.approx(850.0),
                          "median_hz": pytest.approx(1000.0)}
     assert v["free_tool_drags"] == {"all_landed": False, "sent": 40, "landed": 39,
                                     "contested": 2, "latency_max_s": 0.25}
     line = r.verdict_line()
     assert line in r.lines()
-    assert "rate NOT held (100 of 120 1 s windows at >= 900 Hz" in line
+    assert ("rate NOT held (100 of 115 low-steal 1 s windows at >= 900 Hz, slowest "
+            "850.0; all 120 windows: 100 at >= 900 Hz, min 850.0") in line
     assert "memory flat after the warm-up (" in line and "0.00 MB/min, +0.0 MB)" in line
     assert "drags of a free tool: 39 of 40 landed (slowest 0.25 s after its end; " \
         "2 contested, taken first by another user)" in line
 
 
-@pytest.mark.parametrize(("rates", "held"), [([950.0] * 5, True), ([950.0, 899.9], False),
-                                             ([], False)])
-def test_the_rate_holds_when_no_window_is_slow(rates: list[float], held: bool) -> None:
+@pytest.mark.parametrize(("rates", "steal", "held"), [
+    ([950.0] * 5, [0.0] * 5, True), ([950.0, 899.9], [0.0, 0.0], False), ([], [], False),
+    ([950.0, 899.9], [0.0, 0.1], True), ([950.0, 899.9], [0.0, 0.0999], False),
+    ([899.9, 899.9], [0.2, 0.5], False)])
+def test_the_rate_holds_when_no_low_steal_window_is_slow(
+        rates: list[float], steal: list[float], held: bool) -> None:
+    """Slow windows in which the host took 10 % or more are reported apart; with no
+    low-steal window at all there is nothing to hold."""
     r = report_with([500_000] * 121)
     r.target_hz = 1000.0
-    r.window_trace = [(float(k), hz, 0.1, 0.0) for k, hz in enumerate(rates)]
+    r.window_trace = [(float(k), hz, 0.1, st) for k, (hz, st) in enumerate(
+        zip(rates, steal, strict=True))]
     assert r.rate_held is held and r.verdict()["rate"]["held"] is held
 
 
