@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app.control.controller import HqpController, ObstacleSample, StepResult
+from app.hqp.gc_clock import COLLECTOR
 from app.runtime.cycle import (
     OBSTACLE_FOLLOW_RATE_RAD_S,
     OBSTACLE_FOLLOW_SPEED_M_S,
@@ -306,9 +307,10 @@ class ControlLoop(LoopCommands):
         """One control cycle (the shared :meth:`CycleDriver.step`), its checks,
         statistics, recording, snapshot and plot row."""
         driver = self.driver
+        gc_t0 = COLLECTOR.total_s
         t, q, targets, obstacles, res, step_s, thread_t0 = driver.step()
         index = driver.index
-        self._rings.observe(index - 1, step_s, thread_t0, res)
+        self._rings.observe(index - 1, step_s, thread_t0, gc_t0, res)
         self._monitor.observe(q, res)
         self.cycles_run += 1
         rec = self.recorder

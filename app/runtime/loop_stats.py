@@ -7,12 +7,16 @@ import time
 from typing import Any
 
 from app.control.controller import StepResult
+from app.hqp.gc_clock import COLLECTOR
 from app.runtime.invariants import InvariantSummary
 from app.runtime.pacing import Pacer, RateMeter
 from app.runtime.snapshot import LoopStats
 
-NO_SLOW_STEP: tuple[float, float, int, Any] = (0.0, 0.0, -1, None)
-"""No traced step yet: ``(wall_s, cpu_s, cycle, StepResult)``."""
+NO_SLOW_STEP: tuple[float, float, int, Any, float] = (0.0, 0.0, -1, None, 0.0)
+"""No traced step yet: ``(wall_s, cpu_s, cycle, StepResult, gc_s)``."""
+GC_TOLD_S = 1e-4
+"""A traced step tells the garbage collector's pauses in it from this much on [s]
+(a young generation's collection takes microseconds)."""
 
 
 class CycleRings:
@@ -33,10 +37,13 @@ class CycleRings:
         self.block_qp_max = 0.0
         self.slow_now = self.slow_prev = NO_SLOW_STEP
 
-    def observe(self, index: int, step_s: float, thread_t0: float, res: StepResult) -> None:
-        """Cycle ``index`` stepped in ``step_s`` [s] from the thread CPU clock ``thread_t0``."""
+    def observe(self, index: int, step_s: float, thread_t0: float, gc_t0: float,
+                res: StepResult) -> None:
+        """Cycle ``index`` stepped in ``step_s`` [s] from the thread CPU clock ``thread_t0``
+        and the collector's clock ``gc_t0`` (:data:`app.hqp.gc_clock.COLLECTOR`) [s]."""
         if step_s > self.slow_now[0]:
-            self.slow_now = (step_s, time.thread_time() - thread_t0, index, res)
+            self.slow_now = (step_s, time.thread_time() - thread_t0, index, res,
+                             COLLECTOR.total_s - gc_t0)
         k = index % len(self.step)
         self.step[k] = step_s
         if k == len(self.step) - 1:
@@ -88,14 +95,18 @@ class CycleRings:
         )
 
 
-def describe_step(slow: tuple[float, float, int, Any]) -> str:
-    """One line on a traced step ``(wall_s, cpu_s, cycle, StepResult)`` (see
-    :attr:`~app.runtime.snapshot.LoopStats.slowest_step`)."""
-    wall_s, cpu_s, cycle, res = slow
+def describe_step(slow: tuple[float, float, int, Any, float]) -> str:
+    """One line on a traced step ``(wall_s, cpu_s, cycle, StepResult, gc_s)`` (see
+    :attr:`~app.runtime.snapshot.LoopStats.slowest_step`; ``gc_s``: the garbage
+    collector's pauses in it [s], told from :data:`GC_TOLD_S` on)."""
+    wall_s, cpu_s, cycle, res, gc_s = slow
     if res is None:
         return ""
     phases = ", ".join(f"{k} {v / 1e3:.3f}" for k, v in res.phases_us.items())
     solves = "; ".join(f"{lv.name} {lv.status} {lv.iterations} it {lv.solve_time_us / 1e3:.3f} ms"
                        for lv in res.levels if lv.qp and not lv.skipped)
-    return (f"cycle {cycle}: {wall_s * 1e3:.3f} ms wall, {cpu_s * 1e3:.3f} ms CPU; phases [ms] "
+    collector = (f" ({gc_s * 1e3:.3f} ms of it the garbage collector's)"
+                 if gc_s >= GC_TOLD_S else "")
+    return (f"cycle {cycle}: {wall_s * 1e3:.3f} ms wall{collector}, {cpu_s * 1e3:.3f} ms CPU; "
+            f"phases [ms] "
             f"{phases}; QP solves: {solves or 'none'}" + ("" if res.ok else f"; {res.message}"))

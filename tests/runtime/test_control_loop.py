@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +198,27 @@ def test_slowest_step_is_traced(loop: ControlLoop) -> None:
     assert trace.startswith("cycle ") and "ms CPU" in trace and "QP solves" in trace
     wall_ms = float(trace.split(": ")[1].split(" ms wall")[0])
     assert wall_ms == pytest.approx(stats.step_ms_max, abs=1e-3)
+
+
+def test_a_collection_inside_the_slowest_step_is_told(loop: ControlLoop) -> None:
+    """A garbage collection inside a step (the collector's clock of the control thread)
+    is told in the trace of the slowest step, with its share of the wall time."""
+    loop.run_cycles(200)
+    controller = loop.driver.controller
+    step = controller.step
+
+    def step_with_a_collection(*args: object) -> object:
+        junk = [[k] for k in range(200_000)]  # something to scan
+        gc.collect()
+        del junk
+        return step(*args)  # type: ignore[arg-type]
+
+    controller.step = step_with_a_collection  # type: ignore[method-assign]
+    try:
+        loop.run_cycles(1)
+    finally:
+        del controller.step
+    trace = loop._compute_stats().slowest_step
+    wall_ms = float(trace.split(": ")[1].split(" ms wall")[0])
+    gc_ms = float(trace.split(" ms wall (")[1].split(" ms of it the garbage collector's)")[0])
+    assert 0.0 < gc_ms <= wall_ms, trace
