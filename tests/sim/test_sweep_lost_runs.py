@@ -25,7 +25,7 @@ SPEC = """\
 base = "case1_tracking"
 runs = 8
 seed = 40
-set = ["scenario.duration_s=4.0"]
+set = ["scenario.duration_s={duration_s}"]
 """
 
 
@@ -57,9 +57,10 @@ def _cpu_ticks(pid: int) -> int:
     return int(fields[11]) + int(fields[12])
 
 
-def _start(tmp_path: Path) -> subprocess.Popen[str]:
+def _start(tmp_path: Path, duration_s: float = 4.0) -> subprocess.Popen[str]:
+    """A sweep of 8 runs of ``duration_s`` simulated seconds each on 2 workers."""
     spec = tmp_path / "spec.toml"
-    spec.write_text(SPEC)
+    spec.write_text(SPEC.format(duration_s=duration_s))
     return subprocess.Popen([sys.executable, "-m", "app", "sweep", str(spec), "--out",
                              str(tmp_path / "out"), "--workers", "2", "--quiet"], cwd=ROOT,
                             text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -81,11 +82,12 @@ def _finish(proc: subprocess.Popen[str]) -> tuple[str, str]:
 
 @pytest.mark.slow
 def test_a_worker_killed_inside_a_run_costs_only_that_run(tmp_path: Path) -> None:
-    """Wait until a worker has been busy for 3 s (the warm-up takes 2-3 s, a run of 4 s
-    simulated about 1 s), kill it: its run is lost and listed with its seed, every
-    other run is whole.  Busy: a fifth of a core or more (a loaded machine gives a
-    worker less than the half it takes alone; an idle worker takes none)."""
-    proc = _start(tmp_path)
+    """Wait until a worker has been busy for 6 s (the warm-up takes 2-3 s, 4-5 s on a
+    loaded machine, where a kill inside it lost no run; a run of 12 s simulated takes
+    about 3 s), kill it: its run is lost and listed with its seed, every other run is
+    whole.  Busy: a fifth of a core or more (a loaded machine gives a worker less than
+    the half it takes alone; an idle worker takes none)."""
+    proc = _start(tmp_path, duration_s=12.0)
     try:
         busy_since: dict[int, float] = {}
         victim = None
@@ -98,9 +100,9 @@ def test_a_worker_killed_inside_a_run_costs_only_that_run(tmp_path: Path) -> Non
             for p in workers:
                 if _cpu_ticks(p) - before[p] >= 5:  # >= 0.05 s of CPU in 0.25 s
                     busy_since.setdefault(p, now)
-                    if now - busy_since[p] >= 3.0:
+                    if now - busy_since[p] >= 6.0:
                         victim = p
-        assert victim is not None, "no worker was busy for 3 s"
+        assert victim is not None, "no worker was busy for 6 s"
         os.kill(victim, signal.SIGKILL)
     finally:
         out, err = _finish(proc)
