@@ -20,7 +20,10 @@ moved, not turned.
 
 Reported: the cycle time (median, p99, max of the wall time from one cycle's
 end to the next's, the CPU time per cycle), the QP calls per cycle in all and
-per level, the failed solves, the drags by kind and the rejected inputs.
+per level, the failed solves, the drags by kind and the rejected inputs.  The
+bench's own bookkeeping of a cycle (reading its levels and phases, ~25 us) and the
+simulated users' inputs between cycles are left out of both times: before
+2026-12-21 they were in them.
 """
 
 from __future__ import annotations
@@ -141,6 +144,11 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
     qp_time_us = np.zeros(len(names))
     phase_us: dict[str, float] = {}
     ends = np.zeros(cycles + 1)
+    """When each timed cycle's own work ended (its ``on_cycle`` was entered) [s]."""
+    resumed = np.zeros(cycles + 1)
+    """When the loop's work went on after it: this bench's bookkeeping of the cycle
+    and the simulated users' inputs (their drags are the server's work in the live
+    app, not the loop's) are left out of the next cycle's time [s]."""
     timed = {"on": False, "k": 0, "failed": 0}
 
     def on_cycle(t_s: float, q: object, targets: object, obstacles: object, res: Any) -> None:
@@ -149,16 +157,16 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
         k = timed["k"]
         ends[k] = time.perf_counter()
         timed["k"] = k + 1
-        if k == 0:
-            return  # the first end only starts the clock
-        for j, lv in enumerate(res.levels):
-            if lv.qp:
-                qp_calls[j] += 1
-                qp_time_us[j] += lv.solve_time_us
-        for name, us in res.phases_us.items():
-            phase_us[name] = phase_us.get(name, 0.0) + us
-        if not res.ok:
-            timed["failed"] += 1
+        if k > 0:  # the first end only starts the clock
+            for j, lv in enumerate(res.levels):
+                if lv.qp:
+                    qp_calls[j] += 1
+                    qp_time_us[j] += lv.solve_time_us
+            for name, us in res.phases_us.items():
+                phase_us[name] = phase_us.get(name, 0.0) + us
+            if not res.ok:
+                timed["failed"] += 1
+        resumed[k] = time.perf_counter()
 
     loop.on_cycle = on_cycle
     cycle = 0
@@ -175,11 +183,18 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
         if cycle < warmup:
             stop = min(stop, warmup)
         n = max(1, stop - cycle)
+        k = timed["k"]
+        if timed["on"] and k > 0:  # the users' inputs are not the next cycle's work
+            resumed[k - 1] = time.perf_counter()
         loop.run_cycles(n)
         cycle += n
     cpu_s = time.thread_time() - cpu0
     loop.on_cycle = None
-    steps = np.diff(ends[:timed["k"]])
+    k = timed["k"]
+    steps = ends[1:k] - resumed[:k - 1]
+    # Their CPU time as well: the bench's bookkeeping and the users ran alone in this
+    # thread, so their wall time is their CPU time.
+    cpu_s -= float(np.sum(resumed[:k - 1] - ends[:k - 1]))
     n_timed = steps.size
     drags: dict[str, int] = {}
     for u in users:
