@@ -58,6 +58,7 @@ from app.runtime.loop_stats import CycleRings, describe_step
 from app.runtime.pacing import Pacer, RateMeter, freeze_heap, raise_thread_priority
 from app.runtime.snapshot import EMPTY_STATS, ArmSnapshot, LoopStats, Snapshot
 from app.runtime.sources import ControlSource, HistorySource
+from app.runtime.threads import join_thread
 from app.scenario.scene import Scene
 from app.scenario.trajectory import TargetSample
 
@@ -202,8 +203,7 @@ class ControlLoop(LoopCommands):
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop the control thread and wait for it [s]; a recording gets its end line."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        join_thread(self._thread, timeout_s)  # a start cut short by a stop signal too
         self._stop_recording()
 
     @property

@@ -41,6 +41,7 @@ from app.runtime.control_loop import PLOT_COLUMNS, ControlLoop, load_scene
 from app.runtime.inputs import InputSlot
 from app.runtime.pacing import raise_thread_priority
 from app.runtime.snapshot import Snapshot
+from app.runtime.threads import join_thread
 from app.scenario.scene import Scene
 
 SNAPSHOT_HZ = 60.0
@@ -218,8 +219,8 @@ class ControlProcess:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait(timeout_s)
-        for t in self._threads:
-            t.join(timeout_s)
+        for t in self._threads:  # a start cut short by a stop signal too
+            join_thread(t, timeout_s)
         if self._conn is not None:
             self._conn.close()
             self._conn = None

@@ -34,6 +34,7 @@ import viser
 from app.runtime.control_loop import ControlSource
 from app.runtime.inputs import InputSlot
 from app.runtime.pacing import Pacer, RateMeter
+from app.runtime.threads import join_thread
 from app.web.panel import Panel, PublisherStats
 from app.web.scene import SceneView
 from app.web.status import ReachMonitor, Status, compose_status
@@ -96,8 +97,7 @@ class ScenePublisher:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop the thread and wait for it [s]."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        join_thread(self._thread, timeout_s)  # a start cut short by a stop signal too
 
     def stats(self) -> PublisherStats:
         """Rate, mean frame cost and writes per frame, and the number of clients."""

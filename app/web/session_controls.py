@@ -25,6 +25,7 @@ from app.errors import HqpError
 from app.runtime.control_loop import PLOT_COLUMNS, ControlSource
 from app.runtime.inputs import InputSlot, StartRecording
 from app.runtime.snapshot import Snapshot
+from app.runtime.threads import join_thread
 from app.web.access import OperatorRoles
 
 FRAME_PERIOD_S = 1.0 / 30.0
@@ -115,7 +116,7 @@ class SessionControls:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        join_thread(self._thread, 2.0)  # a start cut short by a stop signal too
 
     async def _record_click(self, event: viser.GuiEvent[Any]) -> None:
         if not self.roles.may_move_shared(event.client_id):
