@@ -8,8 +8,10 @@ row, or ``kill -TERM`` to a process group and then to the server, hung the
 server with the port bound.  The handler here takes no lock: it counts the
 signal, writes one byte to a non-blocking pipe (the wake-up) and, during start-up
 only, raises :class:`StopRequested` so a start of several seconds is cut short
-(not inside a garbage-collector callback, where the interpreter would print the
-exception and drop it: start-up's :meth:`StopSignals.checkpoint` raises it then).
+(not inside a callback that C code called, a garbage-collector callback or
+llvmlite's while numba loads a cached kernel, where the interpreter or ctypes would
+print the exception and drop it: start-up's :meth:`StopSignals.checkpoint` raises
+it then).
 The main thread waits on the pipe with ``select``.
 
 Shutdown is bounded: a watchdog thread, started before the handlers, ends the
@@ -50,11 +52,30 @@ class StopRequested(BaseException):
     """
 
 
-def _in_gc_callback(frame: FrameType | None) -> bool:
-    """Whether ``frame`` runs one of ``gc.callbacks`` (no lock taken: a list read)."""
-    code = getattr(frame, "f_code", None)
-    return code is not None and any(getattr(cb, "__code__", None) is code
-                                    for cb in tuple(gc.callbacks))
+_LLVM_CALLBACKS = ("_raw_object_cache_notify", "_raw_object_cache_getbuffer")
+"""llvmlite's ctypes callbacks, which LLVM calls while numba loads or stores a kernel
+of its cache (``llvmlite/binding/executionengine.py``): ctypes prints an exception
+raised in them and drops it."""
+_LLVM_FILE = os.path.join("llvmlite", "binding", "executionengine.py")
+_MAX_DEPTH = 400
+"""How far up the interrupted stack :func:`_in_callback_from_c` looks (frames)."""
+
+
+def _in_callback_from_c(frame: FrameType | None) -> bool:
+    """Whether ``frame`` or one of its callers runs a callback that C code called and
+    whose exception would be printed and dropped: one of ``gc.callbacks`` or
+    llvmlite's object-cache callbacks (:data:`_LLVM_CALLBACKS`).  No lock taken: a
+    list read and attribute reads."""
+    gc_codes = tuple(getattr(cb, "__code__", None) for cb in tuple(gc.callbacks))
+    depth = 0
+    while frame is not None and depth < _MAX_DEPTH:
+        code = frame.f_code
+        if code in gc_codes or (code.co_name in _LLVM_CALLBACKS
+                                and code.co_filename.endswith(_LLVM_FILE)):
+            return True
+        frame = frame.f_back
+        depth += 1
+    return False
 
 
 class StopSignals:
@@ -93,13 +114,13 @@ class StopSignals:
         self.last_signal = signum
         with contextlib.suppress(OSError):  # a full pipe: a wake-up is pending anyway
             os.write(self._write_fd, b"\0")
-        if self._raising and not _in_gc_callback(frame):
+        if self._raising and not _in_callback_from_c(frame):
             raise StopRequested(signum)
 
     def checkpoint(self) -> None:
         """During start-up, raise :class:`StopRequested` if a signal has come (one that
-        landed where it could not raise: inside a garbage-collector callback, whose
-        exceptions the interpreter prints and drops)."""
+        landed where it could not raise: inside a callback from C, whose exceptions
+        are printed and dropped; :func:`_in_callback_from_c`)."""
         if self.count and self._raising:
             raise StopRequested(self.last_signal)
 

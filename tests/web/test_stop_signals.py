@@ -132,3 +132,37 @@ def test_the_handler_takes_no_lock_and_survives_a_flood() -> None:
         assert 2 <= signals.count <= 401  # pending signals of one kind coalesce
         signals.finished()
     assert signal.getsignal(signal.SIGTERM) is not None
+
+
+def test_a_signal_inside_a_callback_from_c_is_kept_for_the_checkpoint() -> None:
+    """During start-up a signal that lands inside a callback C code called (here
+    llvmlite's object-cache callback, which LLVM calls while numba stores or loads a
+    kernel: ctypes printed the StopRequested raised there as "Exception ignored" and
+    dropped it) is not raised there but counted, and the next checkpoint raises it."""
+    import llvmlite.binding as llvm
+    import numba  # noqa: F401  (llvmlite initialised as in the app)
+
+    llvm.initialize_native_target()
+    llvm.initialize_native_asmprinter()
+    machine = llvm.Target.from_default_triple().create_target_machine()
+    engine = llvm.create_mcjit_compiler(llvm.parse_assembly(
+        "define i32 @f() {\n  ret i32 1\n}\n"), machine)
+    raised_inside: list[bool] = []
+
+    with StopSignals(deadline_s=60.0) as signals:
+        def notify(module: object, buffer: bytes) -> None:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.2)  # the handler runs here, inside the callback
+                raised_inside.append(False)
+            except StopRequested:
+                raised_inside.append(True)
+
+        engine.set_object_cache(notify, None)
+        engine.finalize_object()
+        assert raised_inside == [False]
+        assert signals.count == 1
+        with pytest.raises(StopRequested):
+            signals.checkpoint()
+        signals.running()
+        signals.finished()
