@@ -18,8 +18,18 @@ The package is laid out by responsibility:
 - :mod:`app.resources` the shipped tool URDF and built-in scenarios (package data).
 """
 
-import ast as _ast
-import contextlib as _contextlib
+import signal as _signal
+import sys as _sys
+
+if _sys.argv[:1] == ["-m"]:  # ``python -m app...`` is importing its package
+    # Ctrl-C while the package and its libraries import ends the process at once, as
+    # SIGTERM does (see app/__main__.py): not a KeyboardInterrupt inside some
+    # library's import.  Only for that: a program that imports the package keeps
+    # its own handler.
+    _signal.signal(_signal.SIGINT, _signal.SIG_DFL)
+
+import ast as _ast  # noqa: E402
+import contextlib as _contextlib  # noqa: E402
 import hashlib as _hashlib
 import os as _os
 import tempfile as _tempfile

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from app.cli_common import _compile_notice, _print_warnings, note_cache
@@ -152,6 +154,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command is not None and threading.current_thread() is threading.main_thread():
+        # Ctrl-C is KeyboardInterrupt again (:mod:`app.__main__`); the server keeps the
+        # default action until it installs its own handler (:mod:`app.web.stop_signals`).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     note_cache()
     commands = {"run": cmd_run, "report": cmd_report, "bench": cmd_bench, "soak": cmd_soak,
                 "compile": cmd_compile, "sweep": cmd_sweep, None: cmd_serve}

@@ -10,8 +10,8 @@ signal, writes one byte to a non-blocking pipe (the wake-up) and, during start-u
 only, raises :class:`StopRequested` so a start of several seconds is cut short
 (not inside a callback that C code called, a garbage-collector callback or
 llvmlite's while numba loads a cached kernel, where the interpreter or ctypes would
-print the exception and drop it: start-up's :meth:`StopSignals.checkpoint` raises
-it then).
+print the exception and drop it, nor inside a module's import, which it would leave
+half done: start-up's :meth:`StopSignals.checkpoint` raises it then).
 The main thread waits on the pipe with ``select``.
 
 Shutdown is bounded: a watchdog thread, started before the handlers, ends the
@@ -58,20 +58,28 @@ of its cache (``llvmlite/binding/executionengine.py``): ctypes prints an excepti
 raised in them and drops it."""
 _LLVM_FILE = os.path.join("llvmlite", "binding", "executionengine.py")
 _MAX_DEPTH = 400
-"""How far up the interrupted stack :func:`_in_callback_from_c` looks (frames)."""
+"""How far up the interrupted stack :func:`_unsafe_to_raise` looks (frames)."""
 
 
-def _in_callback_from_c(frame: FrameType | None) -> bool:
-    """Whether ``frame`` or one of its callers runs a callback that C code called and
-    whose exception would be printed and dropped: one of ``gc.callbacks`` or
-    llvmlite's object-cache callbacks (:data:`_LLVM_CALLBACKS`).  No lock taken: a
-    list read and attribute reads."""
+_IMPORT_FILES = ("<frozen importlib._bootstrap>", "<frozen importlib._bootstrap_external>")
+"""The import machinery's frames: an exception raised inside a module's import leaves
+it half imported, and a library that catches it there (trimesh wraps a failed
+optional import, then fails at its next use: "unsupported operand type(s) for |:
+'ExceptionWrapper' and 'NoneType'") breaks the clean stop."""
+
+
+def _unsafe_to_raise(frame: FrameType | None) -> bool:
+    """Whether ``frame`` or one of its callers is a place a raise must not come from:
+    a callback that C code called, whose exception would be printed and dropped (one
+    of ``gc.callbacks``, llvmlite's object-cache callbacks :data:`_LLVM_CALLBACKS`),
+    or a module's import (:data:`_IMPORT_FILES`).  No lock taken: a list read and
+    attribute reads."""
     gc_codes = tuple(getattr(cb, "__code__", None) for cb in tuple(gc.callbacks))
     depth = 0
     while frame is not None and depth < _MAX_DEPTH:
         code = frame.f_code
-        if code in gc_codes or (code.co_name in _LLVM_CALLBACKS
-                                and code.co_filename.endswith(_LLVM_FILE)):
+        if code in gc_codes or code.co_filename in _IMPORT_FILES or (
+                code.co_name in _LLVM_CALLBACKS and code.co_filename.endswith(_LLVM_FILE)):
             return True
         frame = frame.f_back
         depth += 1
@@ -114,13 +122,13 @@ class StopSignals:
         self.last_signal = signum
         with contextlib.suppress(OSError):  # a full pipe: a wake-up is pending anyway
             os.write(self._write_fd, b"\0")
-        if self._raising and not _in_callback_from_c(frame):
+        if self._raising and not _unsafe_to_raise(frame):
             raise StopRequested(signum)
 
     def checkpoint(self) -> None:
         """During start-up, raise :class:`StopRequested` if a signal has come (one that
         landed where it could not raise: inside a callback from C, whose exceptions
-        are printed and dropped; :func:`_in_callback_from_c`)."""
+        are printed and dropped, or inside an import; :func:`_unsafe_to_raise`)."""
         if self.count and self._raising:
             raise StopRequested(self.last_signal)
 

@@ -166,3 +166,45 @@ def test_a_signal_inside_a_callback_from_c_is_kept_for_the_checkpoint() -> None:
             signals.checkpoint()
         signals.running()
         signals.finished()
+
+
+def test_a_signal_inside_an_import_is_kept_for_the_checkpoint(tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    """A signal that lands while a module imports is not raised inside it (that left
+    trimesh half imported and the stop failed with a TypeError) but counted: the import
+    completes and the next checkpoint raises it."""
+    (tmp_path / "hqp_slow_module.py").write_text(
+        "import os, signal, time\n"
+        "os.kill(os.getpid(), signal.SIGTERM)\n"
+        "time.sleep(0.2)  # the handler runs here, inside the import\n"
+        "COMPLETE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with StopSignals(deadline_s=60.0) as signals:
+        import hqp_slow_module  # type: ignore[import-not-found]
+
+        assert hqp_slow_module.COMPLETE and signals.count == 1
+        with pytest.raises(StopRequested):
+            signals.checkpoint()
+        signals.running()
+        signals.finished()
+    sys.modules.pop("hqp_slow_module", None)
+
+
+@pytest.mark.parametrize("delay_s", [0.1, 0.25, 0.5, 0.8])
+def test_ctrl_c_while_the_package_imports_ends_it_without_a_traceback(delay_s: float) -> None:
+    """SIGINT before the server's handlers exist (the package still importing): the
+    process ends by the signal at once, printing nothing (Python's KeyboardInterrupt
+    inside a library's import printed a traceback).  From 0.1 s: the interpreter's
+    own start, before the package's first line, keeps Python's handler."""
+    proc = _server(free_port())
+    time.sleep(delay_s)
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=END_WITHIN_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode in (0, -signal.SIGINT, 130), out
+    assert "Traceback" not in out and "Exception ignored" not in out, out
