@@ -107,9 +107,9 @@ class WireClient:
         """Open the connection, report a camera (unless ``handshake`` is false: a raw
         client that viser never registers), start reading frames."""
         # No keepalive pings of our own, like a browser's page (its JavaScript cannot
-        # send any).  The server's pings stay: this client's reading thread answers
-        # them, but waits for the connection's lock while a send of ours blocks (the
-        # server not reading), and the server then closes the connection after 20 s.
+        # send any).  The server's pings stay: a client that reads 20 s behind (its
+        # pong queued behind megabytes of unread scene updates) is closed by the
+        # server, as a page that falls that far behind is.
         self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
                            max_size=None, compression=None, open_timeout=10,
                            origin=self.origin, ping_interval=None)  # type: ignore[arg-type]
