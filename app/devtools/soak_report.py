@@ -145,16 +145,20 @@ class SoakReport:
         """Every invariant held and the app kept running and serving."""
         return not self.problems and self.invariants is not None and self.invariants.ok
 
+    def _slow(self, windows: list[tuple[float, float, float, float]]) -> int:
+        """How many of ``windows`` are below :data:`SLOW_WINDOW_FRACTION` of the target."""
+        floor = SLOW_WINDOW_FRACTION * self.target_hz
+        return sum(1 for w in windows if w[1] < floor)
+
     @property
     def slow_windows(self) -> int:
         """Loaded windows below :data:`SLOW_WINDOW_FRACTION` of the target rate."""
-        floor = SLOW_WINDOW_FRACTION * self.target_hz
-        return sum(1 for w in self.window_trace if w[1] < floor)
+        return self._slow(self.window_trace)
 
     @property
     def min_low_steal_hz(self) -> float:
         """The slowest loaded window whose steal share is below :data:`HIGH_STEAL`."""
-        rates = [w[1] for w in self.window_trace if not w[3] >= HIGH_STEAL]
+        rates = [w[1] for w in self.low_steal_windows]
         return float(min(rates)) if rates else math.nan
 
     @property
@@ -215,8 +219,7 @@ class SoakReport:
     @property
     def slow_low_steal_windows(self) -> int:
         """Low-steal windows below :data:`SLOW_WINDOW_FRACTION` of the target rate."""
-        floor = SLOW_WINDOW_FRACTION * self.target_hz
-        return sum(1 for w in self.low_steal_windows if w[1] < floor)
+        return self._slow(self.low_steal_windows)
 
     @property
     def rate_held(self) -> bool:
