@@ -22,10 +22,12 @@ import signal as _signal
 import sys as _sys
 
 if _sys.argv[:1] == ["-m"]:  # ``python -m app...`` is importing its package
-    # Ctrl-C while the package and its libraries import ends the process at once, as
-    # SIGTERM does (see app/__main__.py): not a KeyboardInterrupt inside some
-    # library's import.  Only for that: a program that imports the package keeps
-    # its own handler.
+    # Ctrl-C while the package and its libraries import (pinocchio, coal, viser: a
+    # second or more on a loaded machine) ends the process at once, as SIGTERM does:
+    # Python's handler would raise KeyboardInterrupt inside some library's import,
+    # and one that catches it there (trimesh wraps failed optional imports) is left
+    # half imported.  Only then: a program that imports the package keeps its own
+    # handler.  app.cli.main puts Python's back for the commands.
     _signal.signal(_signal.SIGINT, _signal.SIG_DFL)
 
 import ast as _ast  # noqa: E402
