@@ -144,7 +144,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
         report.target_hz = 1.0 / float(scene.scenario.dt_s)
         lands = LandCheck(app)
         fleet = _fleet(config, app.url, layout, lands)
-        report.clients_pid = fleet.pid if isinstance(fleet, ChildFleet) else os.getpid()
+        report.clients_pids = fleet.pids if isinstance(fleet, ChildFleet) else (os.getpid(),)
         fleet.connect_first()
 
         # t, step, wake, trace, (steal, total) ticks
@@ -158,7 +158,8 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
                                  stats.slowest_step, cpu_steal()))
             around_us.append((stats.cycle_ms_mean - stats.step_ms_mean) * 1e3)
             report.memory_trace.append((round(now, 3), rss_kb(os.getpid()),
-                                        rss_kb(report.control_pid), rss_kb(report.clients_pid)))
+                                        rss_kb(report.control_pid),
+                                        sum(rss_kb(p) for p in report.clients_pids)))
             queued = app.buffers.queued() if app.buffers is not None else (-1, -1, -1)
             heap = heap_kb() or {}
             report.server_trace.append((round(now, 3), *queued, heap.get("arenas", -1),
@@ -195,7 +196,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
 
         def cpu_mark() -> tuple[float, float, float, float]:
             return (time.monotonic(), cpu_s(report.control_pid), cpu_s(os.getpid()),
-                    cpu_s(report.clients_pid))
+                    sum(cpu_s(p) for p in report.clients_pids))
 
         def cpu_use(start: tuple[float, float, float, float], samples: list[tuple[float, int]]
                     ) -> tuple[float, float, float]:
@@ -208,7 +209,7 @@ def run_soak(config: SoakConfig, progress: Progress | None = None) -> SoakReport
             return per_cycle, (now[2] - start[2]) / wall, (now[3] - start[3]) / wall
 
         base: list[tuple[float, int]] = []
-        where = "in their own process" if config.clients_process else "in the server's process"
+        where = "in their own processes" if config.clients_process else "in the server's process"
         say(f"phase 1: one idle client for {baseline_s:.0f} s (the clients run {where})")
         cpu_idle = cpu_mark()
         run_phase(time.monotonic() + baseline_s, base)

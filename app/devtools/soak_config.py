@@ -49,7 +49,7 @@ class SoakConfig:
         control: where the control loop runs (see :class:`~app.web.server.LiveApp`).
         reloaders: how many of the clients that do not drag leave and reconnect in a
             loop (a page reloaded over and over).
-        clients_process: the simulated clients run in a child process of their own
+        clients_process: the simulated clients run in child processes of their own
             (:class:`~app.devtools.soak_fleet.ChildFleet`), so that the server's memory
             and CPU figures are the server's alone; ``False``: on threads of the
             server's process.

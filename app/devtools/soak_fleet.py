@@ -1,14 +1,19 @@
-"""The soak's simulated clients as one fleet, run in a process of their own (the
+"""The soak's simulated clients as one fleet, run in processes of their own (the
 default) or in the server's process.
 
-A :class:`Fleet` holds every simulated client of a soak: the one idle client of the
-first phase, then the watchers, the draggers and the reloaders of the loaded phase.
-:class:`ChildFleet` runs a :class:`Fleet` in a child process (started with
-``spawn``: the server's threads are not forked) and drives it over a pipe with the
-same four calls (:meth:`~Fleet.connect_first`, :meth:`~Fleet.load`,
-:meth:`~Fleet.stop`, :meth:`~Fleet.close`), so that the server's resident memory
-and CPU time are the server's alone: 30 clients, their websocket buffers and their
-copies of the scene are not counted in it.
+A :class:`Fleet` holds simulated clients of a soak: the one idle client of the first
+phase, then the watchers, the draggers and the reloaders of the loaded phase.
+:class:`ChildFleet` splits them over child processes (:func:`split_fleet`: the
+draggers apart, then the watchers, then the reloaders, at most
+:data:`CLIENTS_PER_PROCESS` a process), each a :class:`Fleet` started with
+``spawn`` (the server's threads are not forked) and driven over a pipe with the same
+four calls (:meth:`~Fleet.connect_first`, :meth:`~Fleet.load`, :meth:`~Fleet.stop`,
+:meth:`~Fleet.close`).  So the server's resident memory and CPU time are the
+server's alone (30 clients, their websocket buffers and their copies of the scene
+are not counted in it), and no client waits for the interpreter lock behind 29
+others: in one process of 30 clients on this 2-core machine the readers fell minutes
+behind the server (megabytes of updates unread), and the server closed the
+draggers' connections when their answers to its pings did not come in time.
 
 Whether a drag of a free tool lands is decided in the server's process
 (:class:`~app.devtools.soak_landing.LandCheck` reads the app's operator rules and
@@ -21,7 +26,7 @@ from __future__ import annotations
 import multiprocessing
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -41,7 +46,9 @@ from app.runtime import cores
 JOIN_S = 10.0
 """How long a dragger's thread is waited for when the fleet stops [s]."""
 CHILD_START_S = 120.0
-"""Bail-out for the child process to import its modules and answer [s]."""
+"""Bail-out for a child process to import its modules and answer [s]."""
+CLIENTS_PER_PROCESS = 6
+"""Most simulated clients in one child process of a :class:`ChildFleet`."""
 
 
 @dataclass
@@ -66,7 +73,66 @@ class FleetResult:
     first_non_finite: str = ""
     disconnects: int = 0
     errors: list[str] = field(default_factory=list)
-    pid: int = 0
+    pids: tuple[int, ...] = ()
+
+    def merged(self, other: FleetResult) -> FleetResult:
+        """This result and another process's, added up."""
+        drags = dict(self.drags)
+        for kind, n in other.drags.items():
+            drags[kind] = drags.get(kind, 0) + n
+        return FleetResult(drags, self.updates_sent + other.updates_sent,
+                           self.reloads + other.reloads, self.non_finite + other.non_finite,
+                           self.first_non_finite or other.first_non_finite,
+                           self.disconnects + other.disconnects, self.errors + other.errors,
+                           self.pids + other.pids)
+
+
+@dataclass(frozen=True)
+class FleetShare:
+    """The clients one process of a :class:`ChildFleet` runs.
+
+    Attributes:
+        clients: its clients, reloaders included.
+        draggers: how many of them drag.
+        reloaders: how many of them reload in a loop.
+        first_dragger: the fleet-wide number of its first dragger (its seed and its
+            land-check key).
+        first_reloader: the fleet-wide number of its first reloader (its seed).
+        first: whether it holds the first phase's idle client.
+    """
+
+    clients: int
+    draggers: int = 0
+    reloaders: int = 0
+    first_dragger: int = 0
+    first_reloader: int = 0
+    first: bool = False
+
+
+def split_fleet(clients: int, draggers: int, reloaders: int,
+                per_process: int = CLIENTS_PER_PROCESS) -> list[FleetShare]:
+    """The processes of a fleet: the draggers first (the first of them is the first
+    phase's client), then the watchers, then the reloaders, each kind in processes
+    of at most ``per_process`` clients.
+
+    The first phase's client is always connected, so the fleet holds at least one
+    client that stays (a watcher if no one drags).
+    """
+    if per_process < 1:
+        raise ValueError(f"per_process must be at least 1, not {per_process}")
+    stays = max(clients - reloaders, 1)
+    watchers = stays - draggers
+    shares: list[FleetShare] = []
+    for start in range(0, draggers, per_process):
+        n = min(per_process, draggers - start)
+        shares.append(FleetShare(n, draggers=n, first_dragger=start))
+    for start in range(0, watchers, per_process):
+        shares.append(FleetShare(min(per_process, watchers - start)))
+    for start in range(0, reloaders, per_process):
+        n = min(per_process, reloaders - start)
+        shares.append(FleetShare(n, reloaders=n, first_reloader=start))
+    shares[0] = replace(shares[0], first=True)
+    return shares
 
 
 class Fleet:
@@ -80,13 +146,16 @@ class Fleet:
         reloaders: how many of the others reload in a loop.
         seed: seed of the drags and the reload times.
         lands: where the draggers' drags of a free tool are checked, or ``None``.
+        first_dragger, first_reloader: the fleet-wide numbers of this one's first
+            dragger and reloader (a :class:`FleetShare` of a larger fleet).
     """
 
     def __init__(self, url: str, layout: DragLayout, clients: int, draggers: int,
-                 reloaders: int, seed: int, lands: Sequence[Lands | None] | Lands | None
-                 ) -> None:
+                 reloaders: int, seed: int, lands: Sequence[Lands | None] | Lands | None,
+                 first_dragger: int = 0, first_reloader: int = 0) -> None:
         self.url, self.layout = url, layout
         self.n_clients, self.n_draggers, self.n_reloaders = clients, draggers, reloaders
+        self.first_dragger, self.first_reloader = first_dragger, first_reloader
         self.seed = seed
         self._lands = lands
         self.stop_event = threading.Event()
@@ -109,13 +178,14 @@ class Fleet:
         while len(self.clients) < self.n_clients - self.n_reloaders:
             self.clients.append(connect(self.url, self.layout.arms))
         for k in range(self.n_draggers):
-            d = Dragger(self.clients[k], self.layout, np.random.default_rng([self.seed, k]),
-                        self.stop_event, self._lands_of(k), key=k)
+            key = self.first_dragger + k
+            d = Dragger(self.clients[k], self.layout, np.random.default_rng([self.seed, key]),
+                        self.stop_event, self._lands_of(k), key=key)
             self.draggers.append(d)
             d.start()
         for k in range(self.n_reloaders):
-            r = Reloader(self.url, self.layout.arms,
-                         np.random.default_rng([self.seed, 1000 + k]), self.stop_event)
+            r = Reloader(self.url, self.layout.arms, np.random.default_rng(
+                [self.seed, 1000 + self.first_reloader + k]), self.stop_event)
             self.reloaders.append(r)
             r.start()
 
@@ -128,7 +198,7 @@ class Fleet:
             d.join(JOIN_S)
         for r in self.reloaders:
             r.join(CONNECT_TIMEOUT_S)
-        out = FleetResult(pid=os.getpid())
+        out = FleetResult(pids=(os.getpid(),))
         for d in self.draggers:
             for kind, n in d.drags.items():
                 out.drags[kind] = out.drags.get(kind, 0) + n
@@ -178,12 +248,14 @@ class _LandsOverPipe:
 
 
 def _child_main(conn: Connection, land_conns: list[Connection], url: str,
-                layout: DragLayout, counts: tuple[int, int, int], seed: int) -> None:
-    """The child process: run a :class:`Fleet`, one command from ``conn`` at a time
-    (``"first"``, ``"load"``, ``"stop"``, ``"close"``); each is answered with
-    ``("ok", value)`` or ``("error", message)``."""
+                layout: DragLayout, share: FleetShare, seed: int) -> None:
+    """A child process: run a :class:`Fleet` of ``share``'s clients, one command from
+    ``conn`` at a time (``"first"``, ``"load"``, ``"stop"``, ``"close"``); each is
+    answered with ``("ok", value)`` or ``("error", message)``."""
     cores.unpin()  # the clients are not the server: off its CPUs (app.runtime.cores)
-    fleet = Fleet(url, layout, *counts, seed, [_LandsOverPipe(c) for c in land_conns])
+    fleet = Fleet(url, layout, share.clients, share.draggers, share.reloaders, seed,
+                  [_LandsOverPipe(c) for c in land_conns], share.first_dragger,
+                  share.first_reloader)
     conn.send(("ok", None))
     while True:
         try:
@@ -211,25 +283,19 @@ def _child_main(conn: Connection, land_conns: list[Connection], url: str,
     conn.close()
 
 
-class ChildFleet:
-    """A :class:`Fleet` in a child process of its own, with the same calls.
+class _Child:
+    """One child process of a :class:`ChildFleet`: its pipe, and a thread in this
+    process per dragger that answers the dragger's land checks."""
 
-    Args:
-        url, layout, clients, draggers, reloaders, seed: see :class:`Fleet`.
-        lands: the server-side check the child's draggers ask, or ``None``.
-    """
-
-    def __init__(self, url: str, layout: DragLayout, clients: int, draggers: int,
-                 reloaders: int, seed: int, lands: Any = None) -> None:
-        ctx = multiprocessing.get_context("spawn")
+    def __init__(self, ctx: Any, url: str, layout: DragLayout, share: FleetShare, seed: int,
+                 lands: Any) -> None:
         self._lands = lands
-        pairs = [ctx.Pipe() for _ in range(draggers)] if lands is not None else []
-        self._conn, child_conn = ctx.Pipe()
-        self._process = ctx.Process(
+        pairs = [ctx.Pipe() for _ in range(share.draggers)] if lands is not None else []
+        self.conn, child_conn = ctx.Pipe()
+        self.process = ctx.Process(
             target=_child_main, name="soak-clients", daemon=True,
-            args=(child_conn, [b for _, b in pairs], url, layout,
-                  (clients, draggers, reloaders), seed))
-        self._process.start()
+            args=(child_conn, [b for _, b in pairs], url, layout, share, seed))
+        self.process.start()
         child_conn.close()
         for _, b in pairs:
             b.close()
@@ -237,12 +303,6 @@ class ChildFleet:
                                           name="soak-lands") for a, _ in pairs]
         for t in self._servers:
             t.start()
-        self._answer(CHILD_START_S)
-
-    @property
-    def pid(self) -> int:
-        """The child process's id."""
-        return int(self._process.pid or 0)
 
     def _serve(self, conn: Connection) -> None:
         """Answer one dragger's claims and releases until its pipe closes."""
@@ -263,40 +323,97 @@ class ChildFleet:
             except OSError:
                 return
 
-    def _answer(self, timeout_s: float) -> Any:
-        if not self._conn.poll(timeout_s):
+    def answer(self, timeout_s: float) -> Any:
+        if not self.conn.poll(timeout_s):
             raise RuntimeError(f"the clients' process did not answer within {timeout_s:.0f} s")
-        status, value = self._conn.recv()
+        status, value = self.conn.recv()
         if status != "ok":
             raise RuntimeError(value)
         return value
 
-    def _call(self, command: str, timeout_s: float) -> Any:
-        self._conn.send(command)
-        return self._answer(timeout_s)
-
-    def connect_first(self) -> None:
-        self._call("first", CONNECT_TIMEOUT_S + 5.0)
-
-    def load(self) -> None:
-        self._call("load", 30 * CONNECT_TIMEOUT_S)
-
-    def stop(self) -> FleetResult:
-        result = self._call("stop", 2 * CONNECT_TIMEOUT_S + 30.0)
-        assert isinstance(result, FleetResult)
-        return result
-
-    def close(self) -> None:
-        """Close the clients and end the child (killed if it does not end in time)."""
+    def ask_close(self) -> None:
+        """Tell the child to close its clients and end."""
         try:
-            if self._process.is_alive():
-                self._conn.send("close")
+            if self.process.is_alive():
+                self.conn.send("close")
         except OSError:
             pass
-        self._process.join(CONNECT_TIMEOUT_S + 10.0)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join(5.0)
-        self._conn.close()
+
+    def join(self) -> None:
+        """Wait for the child to end (killed if it does not end in time)."""
+        self.process.join(CONNECT_TIMEOUT_S + 10.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(5.0)
+        self.conn.close()
         for t in self._servers:
             t.join(1.0)
+
+
+class ChildFleet:
+    """A fleet in child processes of its own (:func:`split_fleet`), with the calls
+    of a :class:`Fleet`.
+
+    Args:
+        url, layout, clients, draggers, reloaders, seed: see :class:`Fleet`.
+        lands: the server-side check the children's draggers ask, or ``None``.
+        per_process: most clients in one child process.
+    """
+
+    def __init__(self, url: str, layout: DragLayout, clients: int, draggers: int,
+                 reloaders: int, seed: int, lands: Any = None,
+                 per_process: int = CLIENTS_PER_PROCESS) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._per_process = per_process
+        self._children: list[_Child] = []
+        try:
+            for share in split_fleet(clients, draggers, reloaders, per_process):
+                self._children.append(_Child(ctx, url, layout, share, seed, lands))
+            for child in self._children:
+                child.answer(CHILD_START_S)
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def pids(self) -> tuple[int, ...]:
+        """The child processes' ids."""
+        return tuple(int(c.process.pid or 0) for c in self._children)
+
+    def _call(self, command: str, timeout_s: float, children: list[_Child] | None = None
+              ) -> list[Any]:
+        """Send ``command`` to every child (or those given) at once, then collect their
+        answers (an error of any is raised after all have answered)."""
+        chosen = self._children if children is None else children
+        for c in chosen:
+            c.conn.send(command)
+        answers: list[Any] = []
+        failure: Exception | None = None
+        for c in chosen:
+            try:
+                answers.append(c.answer(timeout_s))
+            except RuntimeError as exc:
+                failure = failure or exc
+        if failure is not None:
+            raise failure
+        return answers
+
+    def connect_first(self) -> None:
+        self._call("first", CONNECT_TIMEOUT_S + 5.0, self._children[:1])
+
+    def load(self) -> None:
+        self._call("load", (self._per_process + 1) * CONNECT_TIMEOUT_S)
+
+    def stop(self) -> FleetResult:
+        out = FleetResult()
+        for result in self._call("stop", 2 * CONNECT_TIMEOUT_S + 30.0):
+            assert isinstance(result, FleetResult)
+            out = out.merged(result)
+        return out
+
+    def close(self) -> None:
+        """Close the clients and end the children (all told first, then waited for)."""
+        for c in self._children:
+            c.ask_close()
+        for c in self._children:
+            c.join()

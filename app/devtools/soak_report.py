@@ -79,7 +79,8 @@ class SoakReport:
     rss_control_kb: tuple[int, int] = (0, 0)
     memory_trace: list[tuple[float, int, int, int]] = field(default_factory=list)
     """Every sample of both phases: (time [s since start], the server's, the control
-    process's and the clients' process's VmRSS [kB]; 0 where there is no such process)."""
+    process's and the clients' processes' VmRSS [kB], summed; 0 where there is no such
+    process)."""
     server_trace: list[tuple[float, int, int, int, int, int, int]] = field(
         default_factory=list)
     """With every memory sample, where the server's memory is: (time [s since start],
@@ -96,8 +97,8 @@ class SoakReport:
     """When the loaded phase began [s since start]."""
     loaded_until_s: float = math.nan
     """... and when it ended."""
-    clients_pid: int = 0
-    """The process the simulated clients ran in (the server's with
+    clients_pids: tuple[int, ...] = ()
+    """The processes the simulated clients ran in (the server's with
     ``clients_process=False``)."""
     control_pid: int = 0
     control_priority: str = ""
@@ -122,9 +123,8 @@ class SoakReport:
     when they run in it) per wall second, (idle, loaded) [cores]; with the loop in a
     thread it includes the loop."""
     clients_cpu_cores: tuple[float, float] = (math.nan, math.nan)
-    """CPU time of the clients' process per wall second, (idle, loaded) [cores] (the
-    server's own figure with ``clients_process=False``): near a whole core, the
-    clients read the scene slower than it is sent."""
+    """CPU time of the clients' processes per wall second, (idle, loaded) [cores] (the
+    server's own figure with ``clients_process=False``)."""
     steal_mean: float = math.nan
     """The host's steal share of the machine's CPU time over the loaded phase."""
     free_drags: int = 0
@@ -345,7 +345,7 @@ class SoakReport:
                                   "slope_per_min_after_warmup": self.memory_slope_kb_min},
                        "control": {"pid": self.control_pid, "start": self.rss_control_kb[0],
                                    "end": self.rss_control_kb[1]},
-                       "clients": {"pid": self.clients_pid,
+                       "clients": {"pids": list(self.clients_pids),
                                    "own_process": self.config.clients_process},
                        "loaded_from_s": self.loaded_from_s,
                        "trace": {"columns": ["t_s", "server", "control", "clients"],

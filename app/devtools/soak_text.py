@@ -65,7 +65,7 @@ def report_lines(r: SoakReport) -> list[str]:
                f"{c.reloaders} reloading client(s)")
     s0, s1 = r.rss_server_kb
     c0, c1 = r.rss_control_kb
-    alone = "alone, the clients in their own process" if c.clients_process else (
+    alone = "alone, the clients in their own processes" if c.clients_process else (
         "with the simulated clients in it")
     out.append(f"memory (VmRSS): server ({alone}) {s0 / 1024:.1f} MB with every client "
                f"connected, {r.rss_server_warm_kb / 1024:.1f} MB after "
@@ -79,7 +79,7 @@ def report_lines(r: SoakReport) -> list[str]:
     (ci, cl), (si, sl) = r.control_cpu_ms_per_cycle, r.server_cpu_cores
     out.append(f"CPU: control process {ci:.3f} ms a cycle with one idle client, {cl:.3f} "
                f"loaded; server process {si:.2f} / {sl:.2f} of a core"
-               + (f", clients' process {r.clients_cpu_cores[0]:.2f} / "
+               + (f", clients' processes {r.clients_cpu_cores[0]:.2f} / "
                   f"{r.clients_cpu_cores[1]:.2f}" if c.clients_process else ""))
     ai, al = r.loop_around_us
     out.append(f"the loop besides the controller step (inputs, checks, statistics, "

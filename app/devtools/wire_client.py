@@ -14,6 +14,7 @@ into those buffers.  Client -> server frames are plain msgpack dicts.
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -28,10 +29,13 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 Message = dict[str, Any]
+_CONTAINERS = (dict, list)
+_NON_FINITE_BITS = re.compile(rb"\xcb[\x7f\xff][\xf0-\xff]|\xca[\x7f\xff][\x80-\xff]", re.DOTALL)
+"""A msgpack float 64 or float 32 marker followed by an all-ones exponent."""
 
 
-def decode_frame(frame: bytes) -> tuple[list[Message], list[np.ndarray]]:
-    """Messages of one server frame, placeholders resolved, and its float buffers."""
+def _inflate(frame: bytes) -> tuple[bytes, dict[str, Any], list[memoryview]]:
+    """One server frame's msgpack bytes, their payload and its raw buffers."""
     inner_size = int.from_bytes(frame[0:8], "little")
     compressed_size = int.from_bytes(frame[8:16], "little")
     inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + compressed_size],
@@ -44,21 +48,47 @@ def decode_frame(frame: bytes) -> tuple[list[Message], list[np.ndarray]]:
         offset += (8 - offset % 8) % 8
         buffers.append(view[offset:offset + length])
         offset += length
-    arrays: list[np.ndarray] = []
+    return inner, payload, buffers
 
-    def resolve(obj: Any) -> Any:
-        if isinstance(obj, dict):
+
+def _resolved(payload: dict[str, Any], buffers: list[memoryview]
+              ) -> tuple[list[Message], list[np.ndarray]]:
+    """The payload's messages with their buffer placeholders made arrays, and the
+    float arrays among them (a frame without buffers is taken as it is)."""
+    messages = list(payload.get("messages", ()))
+    arrays: list[np.ndarray] = []
+    if not buffers:
+        return messages, arrays
+
+    def resolve(obj: Any) -> Any:  # only containers are walked: most values are scalars
+        if type(obj) is dict:
             if "__binary_index" in obj and "dtype" in obj:
                 arr = np.frombuffer(buffers[obj["__binary_index"]], dtype=np.dtype(obj["dtype"]))
                 if arr.dtype.kind == "f":
                     arrays.append(arr)
                 return arr
-            return {k: resolve(v) for k, v in obj.items()}
-        if isinstance(obj, list | tuple):
-            return [resolve(v) for v in obj]
-        return obj
+            return {k: resolve(v) if type(v) in _CONTAINERS else v for k, v in obj.items()}
+        return [resolve(v) if type(v) in _CONTAINERS else v for v in obj]
 
-    return [resolve(m) for m in payload.get("messages", ())], arrays
+    return [resolve(m) if type(m) in _CONTAINERS else m for m in messages], arrays
+
+
+def decode_frame(frame: bytes) -> tuple[list[Message], list[np.ndarray]]:
+    """Messages of one server frame, placeholders resolved, and its float buffers."""
+    _, payload, buffers = _inflate(frame)
+    return _resolved(payload, buffers)
+
+
+def may_hold_non_finite(packed: bytes) -> bool:
+    """Whether msgpack bytes may encode a non-finite float.
+
+    Every msgpack float is a marker byte (``0xcb`` float 64, ``0xca`` float 32) and
+    its big-endian bits, whose exponent is all ones only for inf and NaN.  A marker
+    byte inside a string or a binary field can make this say ``True`` for a
+    payload that holds no such float, never ``False`` for one that does: it is a
+    cheap filter before :func:`iter_numbers` walks the decoded messages.
+    """
+    return _NON_FINITE_BITS.search(packed) is not None
 
 
 def iter_numbers(obj: Any) -> Iterator[float]:
@@ -151,14 +181,16 @@ class WireClient:
                 self._cond.notify_all()
 
     def _handle(self, frame: bytes) -> None:
-        messages, arrays = decode_frame(frame)
+        packed, payload, buffers = _inflate(frame)
+        messages, arrays = _resolved(payload, buffers)
+        suspect = may_hold_non_finite(packed)  # the walk below only when it may find one
         with self._cond:
             for arr in arrays:
                 if not np.all(np.isfinite(arr)):
                     self.non_finite.append(f"binary buffer of {arr.size} floats")
             for msg in messages:
                 self.message_count += 1
-                if any(not math.isfinite(v) for v in iter_numbers(msg)):
+                if suspect and any(not math.isfinite(v) for v in iter_numbers(msg)):
                     self.non_finite.append(str(msg.get("type")) + " " + str(msg.get("name", "")))
                 self._apply(msg)
             self._cond.notify_all()

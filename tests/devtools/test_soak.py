@@ -186,7 +186,8 @@ def test_short_soak_holds_the_invariants() -> None:
     # the clients ran in a process of their own, which has exited too; the server's
     # memory was sampled with every rate window
     assert report.config.clients_process
-    assert report.clients_pid not in (0, os.getpid()) and rss_kb(report.clients_pid) == 0
+    assert report.clients_pids and os.getpid() not in report.clients_pids
+    assert all(p > 0 and rss_kb(p) == 0 for p in report.clients_pids)
     assert len(report.memory_trace) >= report.windows
     assert all(row[1] > 0 and row[2] > 0 for row in report.memory_trace)
     assert report.rss_server_warm_kb > 0 and report.to_dict()["rss_kb"]["server"]["flat"] in (
@@ -298,6 +299,6 @@ def test_soak_with_the_clients_in_the_server_process() -> None:
     report = run_soak(SoakConfig(SOAK_S, clients=3, draggers=1, seed=5, reloaders=1,
                                  clients_process=False))
     assert report.ok, report.lines()
-    assert report.clients_pid == os.getpid()
+    assert report.clients_pids == (os.getpid(),)
     assert sum(report.drags.values()) > 0 and report.reloads >= 1
     assert any("with the simulated clients in it" in line for line in report.lines())
