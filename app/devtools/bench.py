@@ -45,7 +45,13 @@ Phases are the controller's own ``StepResult.phases_us`` (what each holds:
 levels' ``LevelReport.solve_time_us`` and ``hqp_solve_ms`` times
 ``HierarchicalQP.solve`` alone.  ``cycle_cpu_ms`` is the thread CPU time of the
 same cycle: on a shared machine, wall-clock p99/max include preemption that the
-CPU time does not.  The garbage collector stays enabled (as in the live app).
+CPU time does not.  The garbage collector stays enabled, and the heap is frozen
+once the scene is built and warmed up, as the live loop does
+(:func:`app.runtime.pacing.freeze_heap`).  The problems the bench captures for the
+baselines are its own objects, not the controller's: they are frozen too, every
+:data:`FREEZE_EVERY` cycles between two timed ones, so that a full collection does
+not scan thousands of cycles' captures inside a timed cycle (it made the worst
+cycle 84-101 ms).
 
 OSQP 1.0 prints "Polishing not needed ..." on the C ``stdout`` even when not
 verbose; the measurement loops therefore run with file descriptor 1 redirected to
@@ -71,6 +77,7 @@ from app.devtools.bench_contenders import (
 from app.devtools.bench_env import _c_stdout_silenced, _machine, _versions, rss_mb
 from app.devtools.bench_result import TimedCycles, _summary, bench_result
 from app.hqp import LevelProblem
+from app.runtime.pacing import freeze_heap
 from app.scenario import load_scenario
 from app.scenario.scene import Scene, build_scene
 from app.tasks.base import INACTIVE_BOUND
@@ -81,6 +88,9 @@ MEMORY_EARLY_CYCLES = 1000
 MEMORY_LIMIT_MB = 5.0
 """Allowed growth of the resident memory between the two readings [MB]."""
 
+FREEZE_EVERY = 500
+"""The bench's captures are frozen out of the collector's way every this many timed
+cycles (see the module docstring)."""
 BASELINE_WARMUP_CYCLES = 50
 """Untimed cycles the baselines solve before timing starts (fills their warm starts)."""
 
@@ -160,6 +170,7 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
         maxlen=BASELINE_WARMUP_CYCLES)
     replay: list[tuple[tuple[np.ndarray, np.ndarray, list[LevelProblem]], float, float]] = []
     t_wall0 = time.perf_counter()
+    frozen_before = gc.get_freeze_count() > 0
     try:
         with _c_stdout_silenced():
             k_start, q = _warm_up(scene, q, scenario.steps, capture, history)
@@ -168,6 +179,7 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
                 for c in contenders:
                     _solve_contender(c, *args)
             history.clear()
+            freeze_heap()  # as the live loop does once its scene is built
             for j in range(cycles):
                 k = k_start + j
                 t = k * dt
@@ -203,6 +215,8 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
                     replay.append((capture.args, cycle_us - capture.solve_us,
                                    cpu_us[j] - capture.solve_cpu_us))
                 q = q_next
+                if j % FREEZE_EVERY == FREEZE_EVERY - 1:
+                    gc.freeze()  # the captures so far (module docstring)
                 if progress and j % 500 == 0:
                     sys.stderr.write(f"\rbench {j}/{cycles} cycles")
                     sys.stderr.flush()
@@ -222,6 +236,9 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
             replay.clear()
     finally:
         delattr(ctl.hqp, "solve")
+        gc.unfreeze()  # the caller's heap as it was (a test process goes on)
+        if frozen_before:
+            gc.freeze()
     if progress:
         sys.stderr.write(f"\rbench {cycles}/{cycles} cycles\n")
     bench_wall_s = time.perf_counter() - t_wall0
