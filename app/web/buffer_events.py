@@ -118,3 +118,16 @@ class BufferGuard:
 def guard_buffers(server: viser.ViserServer) -> BufferGuard:
     """Make every message buffer of ``server`` safe to push to from any thread."""
     return BufferGuard(server)
+
+
+def page_may_have_left(client: viser.ClientHandle) -> contextlib.AbstractContextManager[None]:
+    """Around writes to one page from a thread other than viser's: the page may leave
+    between the check that it is still there and the write (a reload, a closed tab).
+    viser drops such a write, which is right, and warns once per connection
+    ("Queued a ... on a closed connection"), which here is no fault: the 5-minute
+    soak with 10 pages reloading printed it on the server's terminal.  Writes inside
+    this context are viser's "sanctioned dead writes" (no warning); a viser without
+    that context warns as before."""
+    buffer = client._websock_connection.get_message_buffer()
+    sanctioned = getattr(buffer, "sanctioned_dead_writes", None)
+    return sanctioned() if sanctioned is not None else contextlib.nullcontext()

@@ -27,6 +27,7 @@ import viser
 from viser import _messages
 
 from app.scenario.viewing import CameraView, project
+from app.web.buffer_events import page_may_have_left
 
 NEAR_CAMERA_M = 0.04
 """A handle this close to a page's camera is hidden on that page [m] (about two gizmo
@@ -156,14 +157,15 @@ class PageDeclutter:
                 if near == was:
                     continue
                 conn = client._websock_connection  # viser has no per-client visibility API
-                for name in near - was:
-                    conn.queue_message(_messages.SetSceneNodeVisibilityMessage(name, False))
-                    sent += 1
-                for name in was - near:
-                    if name in shown:  # still in the scene: as the scene shows it
-                        conn.queue_message(_messages.SetSceneNodeVisibilityMessage(
-                            name, shown[name]))
+                with page_may_have_left(client):
+                    for name in near - was:
+                        conn.queue_message(_messages.SetSceneNodeVisibilityMessage(name, False))
                         sent += 1
+                    for name in was - near:
+                        if name in shown:  # still in the scene: as the scene shows it
+                            conn.queue_message(_messages.SetSceneNodeVisibilityMessage(
+                                name, shown[name]))
+                            sent += 1
                 self._hidden[cid] = near
         return sent
 

@@ -36,6 +36,7 @@ from app.scenario.viewing import (
     frame_site_above,
     tool_direction,
 )
+from app.web.buffer_events import page_may_have_left
 from app.web.declutter import Label
 from app.web.page import (
     HEARTBEAT_PERIOD_S,
@@ -334,17 +335,18 @@ class CameraDirector:
         change is seen one frame after it arrives.  Per client: a page with a GPU
         keeps the full drawing.
         """
-        client.scene.configure_environment_map(None)
-        client.scene.configure_default_lights(True, cast_shadow=False)
-        client.scene.add_light_hemisphere(FAST_LIGHT_NODE, sky_color=(255, 255, 255),
-                                          ground_color=(120, 120, 120), intensity=2.0)
-        client._websock_connection.queue_message(  # viser has no per-client visibility API
-            _messages.SetSceneNodeVisibilityMessage(WALL_NODE, False))
+        with page_may_have_left(client):
+            client.scene.configure_environment_map(None)
+            client.scene.configure_default_lights(True, cast_shadow=False)
+            client.scene.add_light_hemisphere(FAST_LIGHT_NODE, sky_color=(255, 255, 255),
+                                              ground_color=(120, 120, 120), intensity=2.0)
+            client._websock_connection.queue_message(  # no per-client visibility API
+                _messages.SetSceneNodeVisibilityMessage(WALL_NODE, False))
 
     @staticmethod
     def _apply(client: viser.ClientHandle, view: CameraView) -> None:
         cam = client.camera
-        with client.atomic():
+        with page_may_have_left(client), client.atomic():
             cam.up_direction = tuple(view.up)
             cam.position = tuple(view.position_m)
             cam.look_at = tuple(view.look_at_m)

@@ -166,3 +166,29 @@ def test_per_page_work_runs_outside_the_broadcast_block(app: LiveApp) -> None:
     assert min(inside) >= 1  # the shared scene's frame: inside
     assert 0.0 < publisher.atomic_share() < 1.0
     assert publisher.errors == 0
+
+
+def test_a_write_to_a_page_that_left_is_dropped_without_a_warning(
+        plain_server: viser.ViserServer) -> None:
+    """The per-page threads write to a page that may leave between their check and
+    the write: viser drops it; inside page_may_have_left it does not warn either."""
+    import warnings
+
+    from app.web.buffer_events import page_may_have_left
+
+    handles = []
+    for _ in range(2):
+        client = WireClient(f"http://127.0.0.1:{plain_server.get_port()}").connect()
+        assert poll(lambda: len(plain_server.get_clients()) == 1, BAIL_OUT_S)
+        (handle,) = plain_server.get_clients().values()
+        client.close()
+        assert poll(lambda h=handle: h.client_id not in plain_server.get_clients(), BAIL_OUT_S)
+        handles.append(handle)
+    sanctioned, plain = handles
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with page_may_have_left(sanctioned):
+            sanctioned.camera.position = (1.0, 2.0, 3.0)
+        assert not [w for w in caught if "closed connection" in str(w.message)]
+        plain.camera.position = (1.0, 2.0, 3.0)  # what viser says without it
+        assert [w for w in caught if "closed connection" in str(w.message)]
