@@ -47,7 +47,7 @@ levels' ``LevelReport.solve_time_us`` and ``hqp_solve_ms`` times
 same cycle: on a shared machine, wall-clock p99/max include preemption that the
 CPU time does not.  The garbage collector stays enabled, and the heap is frozen
 once the scene is built and warmed up, as the live loop does
-(:func:`app.runtime.pacing.freeze_heap`).  The problems the bench captures for the
+(:func:`app.devtools.bench_env.frozen_heap`).  The problems the bench captures for the
 baselines are its own objects, not the controller's: they are frozen too, every
 :data:`FREEZE_EVERY` cycles between two timed ones, so that a full collection does
 not scan thousands of cycles' captures inside a timed cycle (it made the worst
@@ -60,6 +60,7 @@ verbose; the measurement loops therefore run with file descriptor 1 redirected t
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import sys
 import time
@@ -74,10 +75,9 @@ from app.devtools.bench_contenders import (
     _make_contenders,
     _solve_contender,
 )
-from app.devtools.bench_env import _c_stdout_silenced, _machine, _versions, rss_mb
+from app.devtools.bench_env import _c_stdout_silenced, _machine, _versions, frozen_heap, rss_mb
 from app.devtools.bench_result import TimedCycles, _summary, bench_result
 from app.hqp import LevelProblem
-from app.runtime.pacing import freeze_heap
 from app.scenario import load_scenario
 from app.scenario.scene import Scene, build_scene
 from app.tasks.base import INACTIVE_BOUND
@@ -170,16 +170,15 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
         maxlen=BASELINE_WARMUP_CYCLES)
     replay: list[tuple[tuple[np.ndarray, np.ndarray, list[LevelProblem]], float, float]] = []
     t_wall0 = time.perf_counter()
-    frozen_before = gc.get_freeze_count() > 0
     try:
-        with _c_stdout_silenced():
+        with _c_stdout_silenced(), contextlib.ExitStack() as timing:
             k_start, q = _warm_up(scene, q, scenario.steps, capture, history)
             # The baselines replay the last warm-up cycles, untimed, to fill their warm starts.
             for args in history:
                 for c in contenders:
                     _solve_contender(c, *args)
             history.clear()
-            freeze_heap()  # as the live loop does once its scene is built
+            timing.enter_context(frozen_heap())  # as the live loop runs once it is built
             for j in range(cycles):
                 k = k_start + j
                 t = k * dt
@@ -236,9 +235,6 @@ def run_bench(scenario_path: str | Path, cycles: int, overrides: list[str] | Non
             replay.clear()
     finally:
         delattr(ctl.hqp, "solve")
-        gc.unfreeze()  # the caller's heap as it was (a test process goes on)
-        if frozen_before:
-            gc.freeze()
     if progress:
         sys.stderr.write(f"\rbench {cycles}/{cycles} cycles\n")
     bench_wall_s = time.perf_counter() - t_wall0

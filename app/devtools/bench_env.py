@@ -1,17 +1,21 @@
 """What :mod:`app.devtools.bench` reads of the process and the machine it runs on (the
-resident memory, the packages' versions, the CPU and its load) and the C-level
-``stdout`` it silences while it measures (OSQP prints on it even when not verbose)."""
+resident memory, the packages' versions, the CPU and its load), the C-level
+``stdout`` it silences while it measures (OSQP prints on it even when not verbose)
+and the heap it freezes while it times, as the live loop does (:func:`frozen_heap`)."""
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import importlib.metadata
 import os
 import platform
 import sys
 from collections.abc import Iterator
 from typing import Any
+
+from app.runtime.pacing import freeze_heap
 
 
 def rss_mb() -> float:
@@ -24,6 +28,23 @@ def rss_mb() -> float:
     except OSError:
         pass
     return float("nan")
+
+
+@contextlib.contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Time with the heap frozen, as the live loop runs once its scene is built
+    (:func:`app.runtime.pacing.freeze_heap`): a full collection of the objects alive
+    at the start does not land inside a timed cycle.  The collector stays enabled for
+    what the cycles allocate.  On the way out the caller's heap is as it was (frozen
+    or not), so a test process goes on collecting its garbage."""
+    frozen_before = gc.get_freeze_count() > 0
+    freeze_heap()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if frozen_before:
+            gc.freeze()
 
 
 @contextlib.contextmanager

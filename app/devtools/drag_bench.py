@@ -23,11 +23,13 @@ end to the next's, the CPU time per cycle), the QP calls per cycle in all and
 per level, the failed solves, the drags by kind and the rejected inputs.  The
 bench's own bookkeeping of a cycle (reading its levels and phases, ~25 us) and the
 simulated users' inputs between cycles are left out of both times: before
-2026-12-21 they were in them.
+2026-12-21 they were in them.  The timed cycles run with the heap frozen, as the
+live loop runs (:func:`app.devtools.bench_env.frozen_heap`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Sequence
@@ -37,6 +39,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from app.devtools.bench_env import frozen_heap
 from app.devtools.soak import PAUSE_S, DragLayout, drag_goal, drag_pose, drag_timing
 from app.runtime.control_loop import ControlLoop, load_scene
 from app.runtime.inputs import InputSlot, InvalidInput, validate_point, validate_pose
@@ -172,22 +175,24 @@ def run_drag_bench(scenario_path: str | Path, cycles: int, overrides: Sequence[s
     cycle = 0
     total = warmup + cycles + 1
     cpu0 = 0.0
-    while cycle < total:
-        if cycle == warmup:
-            timed["on"] = True
-            cpu0 = time.thread_time()
-        for u in users:
-            u.act(cycle)
-        # Run up to the next drag event (at least one cycle), never across the warm-up's end.
-        stop = min([u.next_event() for u in users] + [total])
-        if cycle < warmup:
-            stop = min(stop, warmup)
-        n = max(1, stop - cycle)
-        k = timed["k"]
-        if timed["on"] and k > 0:  # the users' inputs are not the next cycle's work
-            resumed[k - 1] = time.perf_counter()
-        loop.run_cycles(n)
-        cycle += n
+    with contextlib.ExitStack() as timing:
+        while cycle < total:
+            if cycle == warmup:
+                timed["on"] = True
+                timing.enter_context(frozen_heap())  # as the live loop runs once built
+                cpu0 = time.thread_time()
+            for u in users:
+                u.act(cycle)
+            # Run up to the next drag event (at least one cycle), never across the warm-up's end.
+            stop = min([u.next_event() for u in users] + [total])
+            if cycle < warmup:
+                stop = min(stop, warmup)
+            n = max(1, stop - cycle)
+            k = timed["k"]
+            if timed["on"] and k > 0:  # the users' inputs are not the next cycle's work
+                resumed[k - 1] = time.perf_counter()
+            loop.run_cycles(n)
+            cycle += n
     cpu_s = time.thread_time() - cpu0
     loop.on_cycle = None
     k = timed["k"]

@@ -241,3 +241,32 @@ def test_scale_curves_cover_arms_and_pairs() -> None:
         "far_pairs"]] * 6
     assert np.isfinite(r["us_per_far_pair"])
     assert "CPU cost of a far pair" in scale_summary(r)
+
+
+@pytest.mark.parametrize("frozen_before", [False, True])
+def test_the_benches_give_the_callers_heap_back(frozen_before: bool) -> None:
+    """Both benches time their cycles with the heap frozen, as the live loop runs
+    (:func:`frozen_heap`), and leave the caller's heap as they found it: a test
+    process goes on collecting its garbage."""
+    import gc
+
+    from app.devtools.bench_env import frozen_heap
+    from app.devtools.drag_bench import run_drag_bench
+    from app.resources import builtin_scenario
+
+    gc.unfreeze()
+    if frozen_before:
+        gc.freeze()
+    try:
+        young = [[k] for k in range(3)]  # tracked containers, in generation 0 now
+        with frozen_heap():
+            assert gc.get_freeze_count() > 0
+            assert not any(any(x is y for y in gc.get_objects(0)) for x in young)
+        assert (gc.get_freeze_count() > 0) == frozen_before
+        run_bench(SCENARIO, 5, quiet=True, baselines=False)
+        assert (gc.get_freeze_count() > 0) == frozen_before
+        d = run_drag_bench(builtin_scenario("teleop"), 20, seed=1, warmup=5)
+        assert d["cycles"] > 0
+        assert (gc.get_freeze_count() > 0) == frozen_before
+    finally:
+        gc.unfreeze()
