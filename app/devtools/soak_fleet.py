@@ -289,6 +289,7 @@ class _Child:
 
     def __init__(self, ctx: Any, url: str, layout: DragLayout, share: FleetShare, seed: int,
                  lands: Any) -> None:
+        self.share = share
         self._lands = lands
         pairs = [ctx.Pipe() for _ in range(share.draggers)] if lands is not None else []
         self.conn, child_conn = ctx.Pipe()
@@ -399,7 +400,8 @@ class ChildFleet:
         return answers
 
     def connect_first(self) -> None:
-        self._call("first", CONNECT_TIMEOUT_S + 5.0, self._children[:1])
+        self._call("first", CONNECT_TIMEOUT_S + 5.0,
+                   [c for c in self._children if c.share.first])
 
     def load(self) -> None:
         self._call("load", (self._per_process + 1) * CONNECT_TIMEOUT_S)
