@@ -262,7 +262,10 @@ class SoakReport:
         """:meth:`verdict` in one line."""
         v = self.verdict()
         rate, mem, drags = v["rate"], v["memory"], v["free_tool_drags"]
-        return (f"verdict: rate {'held' if rate['held'] else 'NOT held'} "
+        judged = "held" if rate["held"] else "NOT held" if rate["low_steal_windows"] else (
+            f"not shown held (the host took {100 * HIGH_STEAL:.0f} % or more of every "
+            "window)")
+        return (f"verdict: rate {judged} "
                 f"({rate['low_steal_at_or_above']} of {rate['low_steal_windows']} low-steal "
                 f"1 s windows at >= {rate['floor_hz']:.0f} Hz, slowest "
                 f"{rate['min_low_steal_hz']:.1f}; all {rate['windows']} windows: "

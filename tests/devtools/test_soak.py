@@ -202,7 +202,10 @@ def test_short_soak_holds_the_invariants() -> None:
     # the host's steal share of each window, from /proc/stat: a fraction
     assert all(0.0 <= w[3] <= 1.0 for w in trace)
     low = [w[1] for w in trace if w[3] < 0.1]
-    assert report.min_low_steal_hz == (pytest.approx(min(low)) if low else report.min_low_steal_hz)
+    if low:
+        assert report.min_low_steal_hz == pytest.approx(min(low))
+    else:  # the host took 10 % or more of every window (CI saw 17.9 % over a run)
+        assert math.isnan(report.min_low_steal_hz) and not report.rate_held
     assert len(report.high_steal_windows) + len(low) == len(trace)
     floor = 0.9 * report.target_hz
     assert report.slow_windows == sum(1 for w in trace if w[1] < floor)
