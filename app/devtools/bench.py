@@ -51,7 +51,7 @@ once the scene is built and warmed up, as the live loop does
 baselines are its own objects, not the controller's: they are frozen too, every
 :data:`FREEZE_EVERY` cycles between two timed ones, so that a full collection does
 not scan thousands of cycles' captures inside a timed cycle (it made the worst
-cycle 84-101 ms).
+cycle 84-300 ms).
 
 OSQP 1.0 prints "Polishing not needed ..." on the C ``stdout`` even when not
 verbose; the measurement loops therefore run with file descriptor 1 redirected to
