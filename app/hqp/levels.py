@@ -122,7 +122,8 @@ class LevelReports(Sequence[LevelReport]):
         """Keep the status codes (and the compiled QP levels' iterations and step
         fractions) as they are now (the solver reuses its arrays)."""
         self._status = self._status.copy()
-        if (self._status == kernels.STATUS_DAQP).any():
+        # ``in`` on the list: numpy's ``(a == v).any()`` costs ~4 us on five levels.
+        if kernels.STATUS_DAQP in self._status.tolist():
             self._iterations = self._iterations.copy()
             self._alpha = self._alpha.copy()
         return self
