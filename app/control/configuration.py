@@ -31,6 +31,10 @@ from app.model.kinematics import SHAFT, StackedKinematics
 from app.model.robot import ArmModel
 from app.model.state import ArmState, chain_tables
 
+_NO_TWIST = np.zeros(6)
+"""The body twist of a target without one [m/s, rad/s] (read only)."""
+_NO_TWIST.flags.writeable = False
+
 
 @dataclass(frozen=True)
 class ArmColumns:
@@ -197,6 +201,10 @@ class Configuration:
         k = self.n_arms
         self._motion = np.zeros((len(self.obstacles), 9))
         self._rotations = np.tile(np.eye(3), (len(self.obstacles), 1, 1))
+        self._own_rotation = [False] * len(self.obstacles)
+        """Whether row ``k`` of the rotations holds the shape's own (unturned) one."""
+        self._spinning = [False] * len(self.obstacles)
+        """Whether obstacle ``k``'s angular velocity in the motion rows may be nonzero."""
         self.R_links = np.zeros((3 * k, 3, 3))
         self.o_links = np.zeros((3 * k, 3))
         """Every arm's tool-link placements [m], link ``3 i + {shaft, wrist, jaw}``."""
@@ -312,30 +320,49 @@ class Configuration:
     def place_obstacles(self, obstacles: list[ObstacleSample]) -> None:
         """Place every obstacle's shape and write its motion rows (velocity [m/s],
         angular velocity [rad/s], centre [m]) and orientation for the pairs."""
+        if len(obstacles) != len(self.obstacles):
+            raise ValueError(f"obstacles: {len(obstacles)} samples, expected "
+                             f"{len(self.obstacles)}")
+        if not obstacles:
+            return
         motion = self._motion
         rotations = self._rotations
+        own, spinning = self._own_rotation, self._spinning
+        # One conversion per column block for all obstacles (~0.6 us a numpy write).
+        motion[:, 0:3] = [ob.velocity_m_s for ob in obstacles]
+        motion[:, 6:9] = [ob.centre_m for ob in obstacles]
         for k, (shape, ob) in enumerate(zip(self.obstacles, obstacles, strict=True)):
-            shape.place(ob.centre_m, ob.rotation)
-            rotations[k] = (ob.rotation if ob.rotation is not None
-                            else shape.transform.getRotation())
-            row = motion[k]
-            row[0:3] = ob.velocity_m_s
-            row[3:6] = 0.0 if ob.angular_velocity_rad_s is None else ob.angular_velocity_rad_s
-            row[6:9] = ob.centre_m
+            rotation = ob.rotation
+            shape.place(ob.centre_m, rotation)
+            if rotation is not None:
+                rotations[k] = rotation
+                own[k] = False
+            elif not own[k]:
+                # A shape placed without a rotation has its own fixed one: read once.
+                rotations[k] = shape.transform.getRotation()
+                own[k] = True
+            w = ob.angular_velocity_rad_s
+            if w is not None:
+                motion[k, 3:6] = w
+                spinning[k] = True
+            elif spinning[k]:
+                motion[k, 3:6] = 0.0
+                spinning[k] = False
 
     def set_targets(self, targets: list[TargetSample]) -> None:
         """This cycle's targets, also as the arrays the compiled assembly reads."""
         if len(targets) != self.n_arms:
             raise ValueError(f"targets: {len(targets)} arms, expected {self.n_arms}")
         self.targets = targets
-        for i, tg in enumerate(targets):
-            H = tg.T_world_target.homogeneous  # one conversion from pinocchio, not two
-            self.R_des[i] = H[:3, :3]
-            self.p_des[i] = H[:3, 3]
-            if tg.twist_body is None:
-                self.twist_des[i] = 0.0
-            else:
-                self.twist_des[i] = tg.twist_body
+        if not targets:
+            return
+        # One conversion from pinocchio per target and one numpy write per array for
+        # all of them (each write costs ~0.6 us whatever it copies).
+        H = np.array([tg.T_world_target.homogeneous for tg in targets])
+        self.R_des[:] = H[:, :3, :3]
+        self.p_des[:] = H[:, :3, 3]
+        self.twist_des[:] = [_NO_TWIST if tg.twist_body is None else tg.twist_body
+                             for tg in targets]
 
     def update(self, q: list[np.ndarray], targets: list[TargetSample],
                obstacles: list[ObstacleSample]) -> None:

@@ -151,7 +151,9 @@ class HqpController:
         trocars_m: trocar point of each arm [m].
         obstacles: each obstacle's collision shape (an object with ``geometry``,
             ``transform`` and ``place(position_m, rotation)``, e.g.
-            :class:`app.scenario.obstacles.SphereShape`).
+            :class:`app.scenario.obstacles.SphereShape`; placed with ``rotation``
+            ``None``, a shape takes its own fixed orientation, which the controller
+            reads off ``transform`` once until a sample turns it).
         tasks, collision: the controller's configuration (:mod:`app.control.settings`).
         dt_s: control period [s].
         obstacle_names: labels of the obstacles (default ``obstacle<k>``).
