@@ -219,11 +219,14 @@ class FieldOfView(Task):
 
     def collect_reports(self) -> None:
         """:attr:`reports` from the last fill's angles and distances."""
-        self.reports = [
-            CameraReport(cam.arm, self.angles[k, :len(cam.follow)].copy(),
-                         float(self.distance_m[k]),
-                         bool(np.all(self.angles[k, :len(cam.follow)] <= 0.5 * cam.fov_rad)))
-            for k, cam in enumerate(self.cameras)]
+        reports = []
+        for k, cam in enumerate(self.cameras):
+            angles = self.angles[k, :len(cam.follow)].copy()
+            half = 0.5 * cam.fov_rad
+            # On the list: numpy's all() costs ~3 us on a few angles (a NaN is not in view).
+            reports.append(CameraReport(cam.arm, angles, float(self.distance_m[k]),
+                                        all(a <= half for a in angles.tolist())))
+        self.reports = reports
 
     def n_rows(self, cfg: Configuration) -> int:
         for k, cam in enumerate(self.cameras):
