@@ -85,10 +85,12 @@ def _compile_part(part: str, first: Path | None = None, overrides: list[str] | N
 
     if part == "solver":
         from app.hqp.kernels import warm_up
+        from app.limits.joint_limits import limit_excess
         from app.tasks.manipulability import manipulability
 
         warm_up(18)
         manipulability(np.eye(6, 9))
+        limit_excess(np.zeros(1), np.zeros(1), np.ones(1))
         return
     # Building a controller compiles (or loads) every kernel its cycle uses.  Every
     # built-in scene is built: they differ in which kernels their cycles use (the

@@ -27,6 +27,8 @@ range at its velocity limit, and no state, however corrupted, asks more.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -149,3 +151,18 @@ class JointLimits:
         """Bounds on the stacked driven-joint velocity at ``q_driven`` [rad/s]."""
         return _joint_velocity_bounds(q_driven, self.q_lower, self.q_upper, self.v_max,
                                       self.dt_s, float(gain))
+
+
+@njit(cache=True)
+def limit_excess(x: np.ndarray, mid: np.ndarray, half: np.ndarray) -> float:
+    """``x <- |x - mid| - half`` in place, and its largest entry (NaN if any is NaN;
+    ``-inf`` if ``x`` is empty): > 0 where ``x`` is outside ``mid -+ half``.  The invariant
+    monitor's limit check (:mod:`app.runtime.invariants`): one call instead of four
+    numpy ones (~3 us a cycle)."""
+    out = -math.inf
+    for i in range(x.shape[0]):
+        v = abs(x[i] - mid[i]) - half[i]
+        x[i] = v
+        if v > out or v != v:
+            out = v
+    return out

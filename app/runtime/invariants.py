@@ -2,11 +2,12 @@
 
 :class:`InvariantMonitor` is fed each cycle's input joint state and
 :class:`~app.control.controller.StepResult` (``observe``) and keeps counters only: no
-per-cycle allocation beyond a few small temporaries, a handful of numpy calls
-(4-6 us per cycle on the 2-core target, timed over 50 000 calls with a real
-two-arm step result).  The loop publishes :meth:`InvariantMonitor.summary` with
-its statistics (:attr:`~app.runtime.snapshot.LoopStats.invariants`), so in process
-mode the parent reads what the child checked.
+per-cycle allocation beyond a few small temporaries, one numpy call and one
+compiled one (:func:`limit_excess`) on the fast path (~5 us per cycle on the
+2-core target, timed over 20 000 calls with a real two-arm step result).  The
+loop publishes :meth:`InvariantMonitor.summary` with its statistics
+(:attr:`~app.runtime.snapshot.LoopStats.invariants`), so in process mode the parent
+reads what the child checked.
 
 Invariants (a cycle that breaks one is counted once per kind):
 
@@ -29,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from app.control.controller import StepResult
+from app.limits.joint_limits import limit_excess
 from app.model.robot import ArmModel
 
 RCM_LIMIT_M = 1e-4
@@ -39,6 +41,7 @@ LIMIT_TOL_RAD = 1e-9
 _max = np.maximum.reduce
 _NO_BOUND = 1e300
 """Half-width of the velocity entries of the check buffer (only inf and NaN exceed it)."""
+
 
 
 class InvariantSummary(NamedTuple):
@@ -143,6 +146,7 @@ class InvariantMonitor:
                                      np.full(n_dq, _NO_BOUND)])
         self._nq = lower.size
         self._buf = np.empty_like(self._mid)
+        limit_excess(self._buf.copy(), self._mid, self._half)  # loaded before the loop runs
         self._labels = tuple(pair_labels)
         safety = np.asarray(safety_distance_m, dtype=float)
         self._safety = np.broadcast_to(safety, (len(self._labels),)).copy() if safety.ndim == 0 \
@@ -165,10 +169,7 @@ class InvariantMonitor:
         # velocity (half = 1e300 there), NaN for a NaN; the max propagates NaN.
         np.concatenate((*[qi[:n] for qi, n in zip(q, self._driven, strict=True)], *res.dq),
                        out=buf)
-        np.subtract(buf, mid, out=buf)
-        np.abs(buf, out=buf)
-        np.subtract(buf, half, out=buf)
-        excess = float(_max(buf))
+        excess = limit_excess(buf, mid, half)
         rcm = 0.0
         dmin = math.inf
         for a in res.arms:

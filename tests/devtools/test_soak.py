@@ -17,10 +17,13 @@ from dataclasses import replace
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.control.controller import StepResult
 from app.devtools.soak import SoakConfig, rss_kb, run_soak
 from app.devtools.soak_landing import LAND_WITHIN_S
+from app.limits.joint_limits import limit_excess
 from app.runtime.control_loop import ControlLoop, load_scene
 from app.runtime.control_process import _from_wire, _to_wire
 from app.runtime.inputs import InputSlot
@@ -29,6 +32,26 @@ from tests.support import PANDA_DRIVEN, ROOT, scenario_path
 
 SOAK_S = 12.0
 """Length of the in-suite soak [s] (the 20-minute one is run by hand)."""
+
+
+_ENTRY = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                   st.sampled_from([0.0, -0.0, 1e300, -1e300, math.inf, -math.inf, math.nan]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(_ENTRY, st.floats(-1e6, 1e6), st.floats(0.0, 1e300)), min_size=1,
+                max_size=40))
+def test_the_compiled_limit_check_is_numpys(rows: list[tuple[float, float, float]]) -> None:
+    """The monitor's fast path (:func:`limit_excess`) writes and returns what numpy's
+    four calls did: ``|x - mid| - half`` and its maximum, NaN if any entry is NaN."""
+    x, mid, half = (np.array(c, dtype=float) for c in zip(*rows, strict=True))
+    with np.errstate(invalid="ignore", over="ignore"):
+        want = np.abs(x - mid) - half
+        want_max = float(np.maximum.reduce(want))
+    got = x.copy()
+    got_max = limit_excess(got, mid, half)
+    np.testing.assert_array_equal(got, want)
+    assert (math.isnan(got_max) and math.isnan(want_max)) or got_max == want_max
 
 
 @pytest.fixture(scope="module")
