@@ -116,11 +116,13 @@ snapshot.  Resting 10 % keeps the thread's share under the kernel's real-time li
 CPU fairly)."""
 STATS_EVERY = 50
 """Cycles between two refreshes of the loop statistics."""
-SNAPSHOT_EVERY = 4
-"""Cycles between two published snapshots while playing: 250 Hz at 1 kHz, above the
-60 Hz the control process sends and the ~30 Hz the publisher draws.  A cycle that
-failed or touched is published at once, and the last cycle before a pause or the
-end of :meth:`ControlLoop.run_cycles` too (building one every cycle cost ~2 % of it)."""
+SNAPSHOT_EVERY = 8
+"""Cycles between two published snapshots while playing: 125 Hz at 1 kHz, twice the
+60 Hz the control process sends and four times the ~30 Hz the publisher draws (a
+sent snapshot is at most 8 ms old; building one costs ~35 us, ~4 us a cycle).  A
+cycle that failed or touched is published at once, and the last cycle before a
+pause or the end of :meth:`ControlLoop.run_cycles` too (building one every cycle
+cost ~2 % of it)."""
 STATS_PERIOD_S = 0.1
 """Longest wall time between two refreshes of the statistics [s] (when cycles are slow)."""
 
