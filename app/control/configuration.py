@@ -156,7 +156,8 @@ class Configuration:
         """Each arm's joint vector shape (all its joints)."""
         self.capsules = [[CapsuleShape(s) for s in tool_capsules(a.geometry)] for a in arms]
         """Every arm's collision capsules.  A cycle gives coal placements
-        (``transform``) only to those coal measures (:class:`CapsuleLayout`);
+        (``transform``) only to those of the pairs coal measures in it
+        (:meth:`PairCoherence.measure_rest <app.geometry.coherence.PairCoherence.measure_rest>`);
         :meth:`place_capsules` places them all."""
         self.obstacles = list(obstacles)
         self.position_first = tracking == "position_first"

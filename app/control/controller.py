@@ -313,7 +313,6 @@ class HqpController:
                                distance)
         t1 = time.perf_counter()
         coherence = cfg.coherence
-        cfg.capsule_layout.place_coal()
         if m:
             coherence.measure_rest(distance, m)
         coherence.measured = n_idx

@@ -63,8 +63,9 @@ class CapsuleLayout:
         return self.link, self.z_mid_m, self._R, self._centre
 
     def place_one(self, k: int) -> None:
-        """Give capsule ``k`` its coal placement of the last :meth:`place` (a capsule
-        left out there whose closed-form distance fell back to coal)."""
+        """Give capsule ``k`` its coal placement of the last :meth:`place` or
+        :func:`_capsule_placements` (coal measures one of its pairs next:
+        :meth:`~app.geometry.coherence.PairCoherence.measure_rest`)."""
         t = self.capsules[k].transform
         t.setRotation(self._R[k])
         t.setTranslation(self._centre[k])

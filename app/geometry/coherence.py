@@ -142,13 +142,23 @@ class PairCoherence:
 
     def measure_rest(self, distance: np.ndarray, m: int) -> None:
         """Coal's share of a cycle: the first ``m`` pairs the plan left to it
-        (:func:`_measure_needed`'s ``rest``), their distances into ``distance`` [m]."""
+        (:func:`_measure_needed`'s ``rest``), their distances into ``distance`` [m].
+
+        With a layout, the capsules of these pairs (and only these) get their coal
+        placements of the cycle first, each once: a pair the plan did not ask for
+        needs none, and placing every capsule of a coal pair each cycle cost ~1 us a
+        capsule (16 us of an anatomy cycle)."""
         pairs, layout, table = self.pairs, self.layout, self.table
+        placed: set[int] = set()
         for k in self._rest[:m].tolist():
-            if layout is not None and self.kind[k] != PAIR_COAL:  # touching segments
-                layout.place_one(int(table[k, 0]))
-                if table[k, 1] >= 0:
-                    layout.place_one(int(table[k, 1]))
+            if layout is not None:
+                a, b, _ = table[k].tolist()
+                if a not in placed:
+                    layout.place_one(a)
+                    placed.add(a)
+                if b >= 0 and b not in placed:
+                    layout.place_one(b)
+                    placed.add(b)
             distance[k] = pairs[k].query_into(self.p_a[k], self.p_b[k], self.normal[k])
 
     def arrays(self) -> dict[str, np.ndarray]:
