@@ -228,11 +228,20 @@ def level_qp(A: np.ndarray, r: np.ndarray, a0: int, a1: int, active: np.ndarray,
         cdq = 0.0
         for k in range(n):
             cdq += C_all[src, k] * dq[k]
-        for j in range(n):
-            s = 0.0
+        # C_src N as weighted_rows forms A N: a copy under the identity (+ 0.0 turns a
+        # -0.0 into the product's +0.0), else the row's nonzero entries' multiples of
+        # N's rows summed in the dot product's order (an exact zero adds nothing: the
+        # other arms' columns of a one-arm row).  The same numbers, ~n^2 fewer products
+        # a row where the arms are apart (~40 rows of a drag's QP levels).
+        if identity:
+            for j in range(n):
+                C[row, j] = C_all[src, j] + 0.0
+        else:
             for k in range(n):
-                s += C_all[src, k] * N[k, j]
-            C[row, j] = s
+                c = C_all[src, k]
+                if c != 0.0:
+                    for j in range(n):
+                        C[row, j] += c * N[k, j]
         if q < m:
             C[row, n + q] = -1.0
             up[row] = d_all[src] - cdq if d_all[src] < INACTIVE_HALF else inactive

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.hqp import HierarchicalQP, LevelSpec, dense, kernels, projector
+from app.hqp import HierarchicalQP, LevelSpec, dense, kernels, projector, qp_solvers
 
 
 def _spd(rng: np.random.Generator, n: int, damping: float) -> np.ndarray:
@@ -125,6 +126,46 @@ def test_the_kernels_skip_exact_zeros_of_one_arm_rows_and_match_numpy(
             for b in range(len(widths)):
                 if a != b:
                     assert not N[starts[a]:starts[a + 1], starts[b]:starts[b + 1]].any()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), widths=st.lists(st.integers(6, 9), min_size=1,
+                                                        max_size=3),
+       coupled=st.integers(0, 2), identity=st.booleans(), own=st.integers(0, 4))
+def test_a_levels_qp_rows_are_the_dot_products_to_the_last_bit(
+        seed: int, widths: list[int], coupled: int, identity: bool, own: int) -> None:
+    """``level_qp``'s constraint rows ``C N`` (it skips a row's exact zeros and copies
+    under the identity) are the plain dot products over ``k`` in order, bit for bit:
+    the answers do not depend on the shortcut.  Signed zeros included."""
+    rng = np.random.default_rng(seed)
+    n = sum(widths)
+    N = np.eye(n)
+    if not identity:
+        hi = _block_rows(rng, widths, 2, coupled)
+        projector.project_out(N, hi, hi, np.arange(hi.shape[0]), 1e-10)
+    C_all = _block_rows(rng, widths, 3, coupled)
+    C_all[rng.random(C_all.shape) < 0.1] = -0.0  # signed zeros inside the blocks
+    i_total = C_all.shape[0]
+    i0 = min(own, i_total)  # kept rows of higher levels before the level's own
+    d_all = np.where(rng.random(i_total) < 0.2, 1e300, rng.normal(size=i_total))
+    u_all = rng.normal(size=i_total)
+    dq = 0.1 * rng.normal(size=n)
+    A = _block_rows(rng, widths, 2, 0)
+    r = rng.normal(size=A.shape[0])
+    active = np.ones(A.shape[0], np.bool_)
+    _, _, C, _, up, _ = qp_solvers.level_qp(
+        A, r, 0, A.shape[0], active, N, identity, dq, -np.ones(n), np.ones(n), C_all,
+        d_all, u_all, i0, i_total, 1e-6, 1e3, 1e-8, 1e300)
+    m = i_total - i0
+    for q in range(m + i0):
+        src = i0 + q if q < m else q - m
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += float(C_all[src, k]) * float(N[k, j])
+            got = C[n + q, j]
+            assert got == s and math.copysign(1.0, got) == math.copysign(1.0, s), (q, j)
+    assert np.array_equal(C[:n, :n], N)
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e-3, 1e-6])
