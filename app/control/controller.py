@@ -79,7 +79,7 @@ from app.limits.insertion import (
 from app.limits.joint_limits import JointLimits
 from app.model.collision import CAPSULES
 from app.model.robot import ArmModel
-from app.model.state import ArmState
+from app.model.state import ArmState, euler_step
 from app.tasks.field_of_view import CameraReport, FieldOfView
 from app.tasks.rcm import Rcm, rcm_error_m
 
@@ -247,7 +247,7 @@ class HqpController:
         self._cycle.kinematics()  # the tips (not update_kinematics: see compiled_cycle)
         targets = [TargetSample(st.T_world_tip.copy(), np.zeros(6)) for st in self.states]
         far = [ObstacleSample(np.full(3, 1e3), np.zeros(3)) for _ in self.obstacles]
-        self.step(q, targets, far)
+        self.integrate(q, self.step(q, targets, far).dq)
         self.hqp.reset()
         # The exact insertion check's probe (kinematics, arc length and its Jacobian on
         # a probe's strided arrays): bounds that the probe's state keeps, one probe.
@@ -401,10 +401,15 @@ class HqpController:
         return out
 
     def integrate(self, q: list[np.ndarray], dq: list[np.ndarray]) -> list[np.ndarray]:
-        """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged)."""
+        """Explicit Euler step of the driven joints: ``q + dq dt`` (grasp unchanged;
+        :func:`app.model.state.euler_step`)."""
+        dt = self.dt_s
         out = []
         for qi, dqi in zip(q, dq, strict=True):
-            qn = qi.copy()
-            qn[:len(dqi)] += dqi * self.dt_s
-            out.append(qn)
+            qa = np.ascontiguousarray(qi, dtype=float)  # the kernel's one signature
+            da = np.ascontiguousarray(dqi, dtype=float)
+            if qa.ndim != 1 or da.ndim != 1 or da.shape[0] > qa.shape[0]:
+                raise ValueError(f"integrate: q of shape {qa.shape} and dq of shape "
+                                 f"{da.shape} (one vector each, dq no longer than q)")
+            out.append(euler_step(qa, da, dt))
         return out

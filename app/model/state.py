@@ -19,9 +19,21 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from app.model.kinematics import JAW, SHAFT, TIP, WRIST, ChainTables, StackedKinematics
 from app.model.robot import ArmModel
+
+
+@njit(cache=True)
+def euler_step(q: np.ndarray, dq: np.ndarray, dt_s: float) -> np.ndarray:
+    """``q + dq dt`` on the first ``len(dq)`` joints (the driven ones), the others
+    copied [rad]: numpy's ``q[:n] += dq * dt`` to the last bit (the product rounded,
+    then the sum), in one call instead of four."""
+    out = q.copy()
+    for i in range(dq.shape[0]):
+        out[i] = q[i] + dq[i] * dt_s
+    return out
 
 
 def skew(v: np.ndarray) -> np.ndarray:

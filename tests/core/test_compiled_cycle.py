@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies
 
 from app.control.controller import HqpController
 from app.geometry.closest import PAIR_COAL
+from app.model.state import euler_step
 from app.scenario import load_scenario
 from app.scenario.scene import Scene, build_scene
 from tests.support import scenario_path
@@ -100,3 +102,29 @@ def test_a_change_of_settings_reaches_the_compiled_calls() -> None:
         changed += not np.array_equal(np.concatenate(a.dq), np.concatenate(c.dq))
         q = ref.controller.integrate(q, b.dq)
     assert changed, "the wider safety distance changed nothing: the test sees no change"
+
+
+@settings(max_examples=200, deadline=None)
+@given(strategies.lists(strategies.tuples(strategies.floats(-10.0, 10.0),
+                                         strategies.floats(-1e3, 1e3)), min_size=1, max_size=12),
+       strategies.integers(0, 3), strategies.floats(1e-5, 0.1))
+def test_the_euler_step_is_numpys_to_the_last_bit(
+        joints: list[tuple[float, float]], grasp: int, dt_s: float) -> None:
+    """:func:`euler_step` (the controller's ``integrate``) is ``q[:n] += dq * dt``
+    exactly, the joints after the driven ones copied."""
+    q = np.array([j[0] for j in joints] + [0.01 * k for k in range(grasp)])
+    dq = np.array([j[1] for j in joints])
+    want = q.copy()
+    want[:len(dq)] += dq * dt_s
+    got = euler_step(q, dq, dt_s)
+    assert np.array_equal(got, want) and got is not q
+    assert np.array_equal(q[len(dq):], got[len(dq):])
+
+
+def test_integrate_refuses_a_velocity_longer_than_the_joints() -> None:
+    ctl = build_scene(load_scenario(scenario_path("teleop"))).controller
+    q = [a.neutral() for a in ctl.arms]
+    with pytest.raises(ValueError, match="dq no longer than q"):
+        ctl.integrate(q, [np.zeros(len(qi) + 1) for qi in q])
+    with pytest.raises(ValueError, match="one vector each"):
+        ctl.integrate(q, [np.zeros((2, 2)) for _ in q])
