@@ -43,7 +43,6 @@ _NO_BOUND = 1e300
 """Half-width of the velocity entries of the check buffer (only inf and NaN exceed it)."""
 
 
-
 class InvariantSummary(NamedTuple):
     """Counters of an :class:`InvariantMonitor` at one instant.
 
