@@ -636,3 +636,39 @@ def test_scene_view_draws_every_shape() -> None:
         assert all(not g._impl.props.disable_rotations for g in gizmos.values())
     finally:
         server.stop()
+
+
+def test_placed_obstacles_give_the_pairs_their_poses_and_motion(
+        case4_scene: Scene, mesh_files: dict[str, Path]) -> None:
+    """However samples alternate between turned, unturned, spinning and still, the
+    pairs' orientation and motion rows are the shapes' coal poses and the samples'
+    velocities (the configuration reads an unturned shape's own rotation once)."""
+    sc = case4_scene.scenario
+    specs = [replace(s, rpy_rad=(0.3 * k, -0.2, 0.1 * k), name=f"o{k}")
+             for k, s in enumerate(_specs(mesh_files).values())]
+    shapes = [ObstacleShape(s) for s in specs]
+    ctl = HqpController(case4_scene.arms, [np.asarray(a.trocar_m, float) for a in sc.arms],
+                        shapes, sc.tasks, sc.collision, sc.dt_s, [s.name for s in specs])
+    cfg = ctl.config
+    motion, rotations, _ = cfg.pair_arrays()
+    rng = np.random.default_rng(SEED + 300)
+    for _ in range(40):
+        samples = []
+        for _shape in shapes:
+            turned = rng.random() < 0.4
+            spin = rng.random() < 0.4
+            samples.append(ObstacleSample(rng.normal(size=3), rng.normal(size=3),
+                                          _random_rotation(rng) if turned else None,
+                                          rng.normal(size=3) if spin else None))
+        cfg.place_obstacles(samples)
+        for k, (shape, ob) in enumerate(zip(shapes, samples, strict=True)):
+            R_want = shape.rotation0 if ob.rotation is None else ob.rotation
+            np.testing.assert_array_equal(shape.transform.getRotation(), R_want)
+            np.testing.assert_array_equal(rotations[k], R_want)
+            np.testing.assert_array_equal(shape.transform.getTranslation(), ob.centre_m)
+            np.testing.assert_array_equal(motion[k, 0:3], ob.velocity_m_s)
+            w = ob.angular_velocity_rad_s
+            np.testing.assert_array_equal(motion[k, 3:6], np.zeros(3) if w is None else w)
+            np.testing.assert_array_equal(motion[k, 6:9], ob.centre_m)
+    with pytest.raises(ValueError, match="obstacles: 1 samples, expected"):
+        cfg.place_obstacles(samples[:1])
