@@ -40,6 +40,7 @@ kernels read the tables' rows (:data:`FRONT_KINDS`, :data:`BACK_KINDS`).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -82,7 +83,9 @@ def front(t: np.ndarray, far_m: np.ndarray, slack_m: float, distance: np.ndarray
     on the arrays of table ``t`` (:data:`FRONT_KINDS`; module docstring).  ``far_m``:
     each pair's far distance [m]; ``distance``: the cycle's pair distances [m]
     (written).  Returns how many pairs were measured and how many of them are left to
-    coal (:func:`app.geometry.coherence._measure_needed`; none without ``measure``)."""
+    coal (:func:`app.geometry.coherence._measure_needed`; none without ``measure``),
+    or ``(-1, k)`` when obstacle ``k``'s centre, velocity, angular velocity or
+    rotation is not finite (nothing measured)."""
     q, R, p, J_lwa = f2(t, 0), f4(t, 15), f3(t, 16), f4(t, 17)
     R_links, o_links = f3(t, 22), f2(t, 23)
     _forward(q, i1(t, 1), i1(t, 2), i2(t, 3), i2(t, 4), i2(t, 5), f3(t, 6), f4(t, 7),
@@ -93,7 +96,15 @@ def front(t: np.ndarray, far_m: np.ndarray, slack_m: float, distance: np.ndarray
     _capsule_placements(R_links, o_links, i1(t, 28), f1(t, 29), f3(t, 30), f2(t, 31))
     if not measure:
         return 0, 0
-    motion = f2(t, 35)
+    motion, rotations = f2(t, 35), f3(t, 36)
+    for k in range(motion.shape[0]):  # an obstacle at NaN would keep its pairs' last distance
+        for i in range(9):
+            if not math.isfinite(motion[k, i]):
+                return -1, k
+        for i in range(3):
+            for j in range(3):
+                if not math.isfinite(rotations[k, i, j]):
+                    return -1, k
     return _measure_needed(i2(t, 32), i1(t, 33), f2(t, 34), R_links, o_links,
                            motion[:, 6:9], f3(t, 36), f1(t, 37), f3(t, 38), f3(t, 39),
                            f3(t, 40), f1(t, 41), far_m, slack_m, f3(t, 42), distance,

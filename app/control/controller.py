@@ -198,6 +198,8 @@ class HqpController:
         self.states = cfg.states
         self.capsules = cfg.capsules
         self.obstacles = shapes
+        self.obstacle_names = list(names)
+        """Each obstacle's label (the pairs' ``|name``)."""
         self.pairs = cfg.pairs
         self.n_pairs = cfg.n_pairs
         self.rcm_rows = tasks.rcm_rows
@@ -302,6 +304,11 @@ class HqpController:
         ``kinematics``, the inputs and the first call (kinematics, the pairs' plan and
         closed forms); ``distances``, coal's pairs; ``assembly``, the pairs' rows, the
         box and the level rows; ``qp``, the cascade and the insertion check.
+
+        Raises:
+            ValueError: the inputs do not fit the controller (arms, obstacles or
+                targets counted or shaped otherwise), or an obstacle's sample is not
+                finite (its pairs would keep their last distances).
         """
         t0 = time.perf_counter()
         cfg, settings, cycle = self.config, self.settings, self._cycle
@@ -311,6 +318,12 @@ class HqpController:
         distance = np.empty(self.n_pairs)
         n_idx, m = cycle.front(cfg.far(settings.far_m if self.coherent_pairs else None),
                                distance)
+        if n_idx < 0:
+            ob = obstacles[m]
+            raise ValueError(f"obstacles[{m}] ({self.obstacle_names[m]}): not finite "
+                             f"(centre_m {np.asarray(ob.centre_m).tolist()}, velocity_m_s "
+                             f"{np.asarray(ob.velocity_m_s).tolist()}, rotation and angular "
+                             f"velocity finite or None)")
         t1 = time.perf_counter()
         coherence = cfg.coherence
         if m:

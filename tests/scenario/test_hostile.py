@@ -241,6 +241,28 @@ def test_a_joint_state_far_outside_its_limits_moves_within_the_velocity_limits(
         (np.abs(dq) / ctl.joint_limits.v_max).max()
 
 
+_GOOD = (np.array([-0.03427, 0.01763, -0.08]), np.zeros(3), None, None)
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    (0, np.array([np.nan, 0.0, -0.08])), (0, np.array([0.0, np.inf, -0.08])),
+    (1, np.array([0.0, -np.inf, 0.0])), (2, np.full((3, 3), np.nan)),
+    (3, np.array([0.0, 0.0, np.nan]))])
+def test_an_obstacle_sample_that_is_not_finite_is_refused_by_name(field: int,
+                                                                 value: np.ndarray) -> None:
+    """A library caller's obstacle at NaN or infinity: the pairs' plan would keep their
+    last distances (a NaN never compares as moved), so the step refuses it, naming
+    the obstacle; the next finite sample steps as before."""
+    ctl, q, trajectories = _direct_controller()
+    targets = [tr.sample(0.0) for tr in trajectories]
+    fields = list(_GOOD)
+    fields[field] = value
+    with pytest.raises(ValueError, match=r"obstacles\[0\] \(.+\): not finite"):
+        ctl.step(q, targets, [ObstacleSample(*fields)])
+    res = ctl.step(q, targets, [ObstacleSample(*_GOOD)])
+    assert res.ok and all(np.isfinite(d).all() for d in res.dq)
+
+
 # ------------------------------------------------------------ insertion range at start
 def _with_left_target(tmp_path: Path, position: str) -> Path:
     text = scenario_path("teleop").read_text().replace(
